@@ -54,3 +54,37 @@ def worst_outlier(w: np.ndarray, alpha: float, eligible: np.ndarray | None = Non
         return None
     i = int(np.nanargmax(a))
     return i if a.flat[i] > critical_value(alpha) else None
+
+
+def global_test(sigma0: float, redundancy: int, alpha: float = 0.05, sigma_image_um: float | None = None):
+    """The chi-square test of v'Pv = sigma0^2 * redundancy against its a-priori expectation.
+
+    Two-sided at ``alpha``; returns a :class:`core.report.GlobalTest` (None without redundancy).
+    ``sigma_image_um``: the a-priori image sigma, to suggest the one the data support.
+    """
+    from scipy.stats import chi2
+
+    from .report import GlobalTest
+
+    if redundancy <= 0 or not np.isfinite(sigma0):
+        return None
+    stat = float(sigma0) ** 2 * redundancy
+    lower, upper = (float(chi2.ppf(alpha / 2.0, redundancy)), float(chi2.ppf(1.0 - alpha / 2.0, redundancy)))
+    suggested = float(sigma_image_um * sigma0) if sigma_image_um else None
+    return GlobalTest(stat, int(redundancy), lower, upper, float(alpha), bool(lower <= stat <= upper),
+                      float(sigma0), suggested)
+
+
+def tau_critical_value(alpha: float, redundancy: int) -> float:
+    """Pope's tau-test: the critical value of tau = v / (sigma0_hat sqrt(q_vv)) for redundancy f.
+
+    tau^2 (f - 1) / (f - tau^2) is Fisher-distributed; equivalently
+    tau_c = sqrt(f) t / sqrt(f - 1 + t^2) with t Student's t quantile (1 - alpha/2, f - 1).
+    """
+    from scipy.stats import t as student_t
+
+    f = int(redundancy)
+    if f <= 1:
+        return float("inf")
+    tq = float(student_t.ppf(1.0 - alpha / 2.0, f - 1))
+    return float(np.sqrt(f) * tq / np.sqrt(f - 1 + tq * tq))

@@ -59,6 +59,58 @@ class PointResidual:
 
 
 @dataclass
+class GlobalTest:
+    """The global (chi-square) test of the adjustment: is sigma0 compatible with the a-priori sigmas?
+
+    ``statistic`` = v'Pv = sigma0^2 * redundancy, chi-square with ``redundancy`` degrees of freedom
+    when the a-priori sigmas are right and there are no blunders; ``lower``/``upper`` are its two-sided
+    bounds at ``alpha``. ``suggested_sigma_image_um`` is the image sigma the data suggest
+    (a-priori sigma * sigma0) where the adjustment has image observations.
+    """
+
+    statistic: float
+    redundancy: int
+    lower: float
+    upper: float
+    alpha: float
+    passed: bool
+    sigma0: float
+    suggested_sigma_image_um: Optional[float] = None
+
+    def line(self) -> str:
+        verdict = "passed" if self.passed else "REJECTED"
+        text = (f"global test {verdict}: v'Pv {self.statistic:.1f} with {self.redundancy} degrees of freedom, "
+                f"bounds [{self.lower:.1f}, {self.upper:.1f}] at alpha {self.alpha:g} (sigma0 {self.sigma0:.3f})")
+        if not self.passed and self.suggested_sigma_image_um:
+            text += f"; the data suggest an image sigma of {self.suggested_sigma_image_um:.2f} um"
+        return text
+
+    def as_json(self) -> dict:
+        return {"statistic": self.statistic, "redundancy": self.redundancy, "lower": self.lower,
+                "upper": self.upper, "alpha": self.alpha, "passed": self.passed, "sigma0": self.sigma0,
+                "suggested_sigma_image_um": self.suggested_sigma_image_um}
+
+
+@dataclass
+class ControlTest:
+    """One control coordinate tested like any other observation (metres).
+
+    ``v_m`` = given minus adjusted, ``r`` its redundancy number, ``w`` the standardised residual
+    (Baarda's w with the a-priori sigma, or Pope's tau with sigma0, as ``SolveReport.snooping`` says),
+    ``mdb_m`` the minimal detectable blunder; ``flagged``: rejected by data snooping.
+    """
+
+    point_id: str
+    axis: str  # "X", "Y" or "Z"
+    v_m: float
+    sigma_m: float
+    r: float
+    w: float
+    mdb_m: float
+    flagged: bool = False
+
+
+@dataclass
 class SolveReport:
     method: str
     usable: bool
@@ -79,6 +131,15 @@ class SolveReport:
     counts: dict[str, Any] = field(default_factory=dict)  # unknowns, observations, ... (method-specific)
     details: dict[str, Any] = field(default_factory=dict)  # windows, joins, strip fit ... (method-specific)
     warnings: list[str] = field(default_factory=list)
+    global_test: Optional[GlobalTest] = None
+    control_tests: list[ControlTest] = field(default_factory=list)
+    # snooping: {"test": "w"|"tau", "alpha": .., "critical": .., "removed": n, "reason": "why this test"}
+    snooping: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def flagged_control(self) -> list[tuple[str, str]]:
+        """Control coordinates rejected by data snooping: [(point, axis), ...], axis X, Y or Z."""
+        return [(c.point_id, c.axis) for c in self.control_tests if c.flagged]
 
     @staticmethod
     def rmse(items: list[PointResidual]) -> list[Optional[float]]:
@@ -113,6 +174,11 @@ class SolveReport:
         if self.residuals.flagged_axes:
             shown = ", ".join(f"{p}/{q}/{a}" for p, q, a in self.residuals.flagged_axes[:8])
             lines.append(f"  flagged {len(self.residuals.flagged_axes)}: {shown}")
+        if self.global_test is not None:
+            lines.append("  " + self.global_test.line())
+        if self.flagged_control:
+            shown = ", ".join(f"{p}/{a}" for p, a in self.flagged_control[:8])
+            lines.append(f"  flagged control {len(self.flagged_control)}: {shown}")
         for w in self.warnings[:10]:
             lines.append(f"  warning: {w}")
         return "\n".join(lines)
@@ -133,6 +199,9 @@ class SolveReport:
             "check_rmse_m": self.check_rmse_m,
             "control_rmse_m": self.control_rmse_m,
             "flagged": [list(f) for f in self.residuals.flagged_axes],
+            "flagged_control": [list(f) for f in self.flagged_control],
+            "global_test": self.global_test.as_json() if self.global_test else None,
+            "snooping": self.snooping,
             "counts": self.counts,
             "warnings": self.warnings,
             "solved_at": _now(),
