@@ -30,10 +30,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from core.bundle import BundleConfig, ControlObservations, bundle_adjust  # noqa: E402
-from core.geometry import rotation_matrix  # noqa: E402
-from core.observations import collect  # noqa: E402
-from core.synthetic import make_strip  # noqa: E402
+from triplet_at.core.bundle import BundleConfig, ControlObservations, bundle_adjust  # noqa: E402
+from triplet_at.core.geometry import rotation_matrix  # noqa: E402
+from triplet_at.core.observations import collect  # noqa: E402
+from triplet_at.core.synthetic import make_strip  # noqa: E402
 
 PIXEL_MM = 0.005  # the "pixel" of the COLMAP camera (photo coordinates are mm)
 
@@ -58,7 +58,7 @@ def make_problem(n_photos: int, seed: int = 0):
 
 
 def rms_um(obs, eo, X) -> float:
-    from core.geometry import project
+    from triplet_at.core.geometry import project
 
     xy = project(X[obs.point_index], eo[obs.photo_index, :3], eo[obs.photo_index, 3:], obs.focal_mm[obs.photo_index])
     return float(np.sqrt(np.mean((obs.xy_mm - xy) ** 2)) * 1e3)
@@ -139,7 +139,7 @@ def run_ceres(obs, is_ctrl, eo0, X0):
     dt_setup = t - t_setup
     flip = np.diag([1.0, -1.0, -1.0])
     eo = np.empty_like(eo0)
-    from core.geometry import angles_from_matrix
+    from triplet_at.core.geometry import angles_from_matrix
 
     for k in range(len(obs.photo_ids)):
         img = rec.image(k + 1)
@@ -194,8 +194,8 @@ def benchmark(sizes, repeat=3):
 
 def paper_comparison(n=10, repeat=3):
     """Time of (pairs + grand adjustment) / time of (triplets), and the check-point RMSE of each."""
-    from core.bundle import BundleConfig as BC
-    from core.solve import solve_project
+    from triplet_at.core.bundle import BundleConfig as BC
+    from triplet_at.core.solve import solve_project
 
     s = make_strip(n, seed=0)
     p = s.project

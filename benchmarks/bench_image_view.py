@@ -29,8 +29,8 @@ os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
 from PySide6.QtCore import QPointF  # noqa: E402
 from PySide6.QtWidgets import QApplication  # noqa: E402
 
-from app.image_pyramid import ImagePyramid, shared_tile_cache  # noqa: E402
-from app.photo_view import PhotoView  # noqa: E402
+from triplet_at.app.view.image_pyramid import ImagePyramid, shared_tile_cache  # noqa: E402
+from triplet_at.app.gui.photo_view import PhotoView  # noqa: E402
 
 DEFAULT_IMAGE = ROOT / "resources" / "strasbourg" / "images" / "8937.jpg"
 

@@ -19,9 +19,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from core.report import SolveError  # noqa: E402
-from core.solve import solve_project  # noqa: E402
-from core.synthetic import make_strip  # noqa: E402
+from triplet_at.core.report import SolveError  # noqa: E402
+from triplet_at.core.solve import solve_project  # noqa: E402
+from triplet_at.core.synthetic import make_strip  # noqa: E402
 
 METHODS = ("pairs", "triplets", "quads", "bundle")
 

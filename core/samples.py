@@ -1,6 +1,6 @@
 """The bundled sample projects (built from the data in ``resources/``).
 
-``python -m core.samples`` rebuilds the project files in ``resources/``.
+``python -m triplet_at.core.samples`` rebuilds the project files in ``resources/``.
 """
 from __future__ import annotations
 
@@ -9,7 +9,15 @@ from pathlib import Path
 from .formats.photomodeler import read_dbat_control, read_marks
 from .model import Camera, GroundPoint, Measurement, Photo, Project, Settings
 
-RESOURCES = Path(__file__).resolve().parent.parent / "resources"
+def _resources_folder() -> Path:
+    """The samples' folder: the package data ``triplet_at.resources`` (``resources/`` of the source
+    tree, inside the wheel when installed), found by ``importlib.resources``."""
+    from importlib.resources import files
+
+    return Path(str(files("triplet_at.resources")))
+
+
+RESOURCES = _resources_folder()
 STRASBOURG = RESOURCES / "strasbourg"
 STRASBOURG_PHOTOS = ["8811", "8936", "8937", "8938", "9111"]  # PhotoModeler photo numbers 1..5
 # 8936-8938 are one strip; 8811 and 9111 come from the neighbouring strips.

@@ -14,7 +14,7 @@ from typing import Callable, Optional
 from .model import METHODS, Project
 from .report import SolveError, SolveReport
 
-METHOD_MODULES = {"pairs": "core.strip", "triplets": "core.strip", "quads": "core.strip", "bundle": "core.bundle"}
+METHOD_MODULES = {"pairs": "triplet_at.core.strip", "triplets": "triplet_at.core.strip", "quads": "triplet_at.core.strip", "bundle": "triplet_at.core.bundle"}
 STAGES: dict[str, Callable[..., SolveReport]] = {}
 
 

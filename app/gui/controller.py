@@ -1,0 +1,383 @@
+"""The controller: owns the Project and its QUndoStack; widgets request, it decides.
+
+Widgets never touch the document. They call the controller's request methods
+(``place``, ``move``, ``delete``, ``rename``, ``push``...); the controller turns each
+into a ``core.commands`` command, applies it once to check that the document accepts
+it, and pushes it on the undo stack. The document's own events
+(``project.events``) are re-emitted as the Qt signal ``document_changed``, from
+which every view refreshes.
+"""
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import replace
+from pathlib import Path
+from typing import Callable, Optional
+
+from PySide6.QtCore import QObject, Signal
+from PySide6.QtGui import QUndoStack
+
+from triplet_at.core.commands import (
+    AddMeasurement,
+    Command,
+    CommandError,
+    Macro,
+    MoveMeasurement,
+    RemoveMeasurement,
+    RenamePoint,
+    SetAttributes,
+    SetResults,
+)
+from triplet_at.core.model import Change, Measurement, Photo, Project
+from triplet_at.core.project_file import ProjectFileError, load_project, save_project
+
+from triplet_at.app.gui.undo import CoreUndoCommand
+
+log = logging.getLogger(__name__)
+
+MODES = ("navigate", "measure", "fiducial")
+
+
+class ProjectController(QObject):
+    """The document, its undo stack, the current photo/point/mode and the last solve."""
+
+    project_replaced = Signal()
+    document_changed = Signal(object)  # core.model.Change
+    current_photo_changed = Signal(str)
+    current_point_changed = Signal(str)
+    mode_changed = Signal(str)
+    modified_changed = Signal(bool)
+    path_changed = Signal(str)
+    message = Signal(str, str)  # level ("info", "warning", "error"), text
+    report_changed = Signal()
+
+    def __init__(self, parent: Optional[QObject] = None):
+        super().__init__(parent)
+        self.project = Project()
+        self.path: Optional[Path] = None
+        self.stack = QUndoStack(self)
+        self.stack.cleanChanged.connect(self._on_clean_changed)
+        self.report = None  # the last SolveReport of this session (in memory: EO for predictions)
+        self.current_photo_id: str = ""
+        self.current_point_id: str = ""
+        self.mode = "navigate"
+        self._drag_serial = 0
+        self._recovered = False  # the document came from a recovery file: unsaved although the stack is clean
+        # Asked before a destructive step; the window installs a dialog, tests a stub.
+        self.confirm: Callable[[str], bool] = lambda question: True
+        self._attach(self.project)
+
+    # ------------------------------------------------------------------ document
+    def _attach(self, project: Project) -> None:
+        project.events.connect(self._on_change)
+
+    def _on_change(self, change: Change) -> None:
+        self.document_changed.emit(change)
+
+    def replace_project(self, project: Project, path: Optional[Path], recovered: bool = False) -> None:
+        """Make ``project`` the document (a fresh undo stack)."""
+        try:
+            self.project.events.disconnect(self._on_change)
+        except ValueError:
+            pass
+        self.stack.clear()
+        self.project = project
+        self.path = Path(path) if path else None
+        self.report = None
+        self._recovered = recovered
+        self._attach(project)
+        self.current_photo_id = project.photos[0].id if project.photos else ""
+        self.current_point_id = ""
+        self.project_replaced.emit()
+        self.path_changed.emit(str(self.path or ""))
+        self.modified_changed.emit(self.is_modified())
+        self.current_photo_changed.emit(self.current_photo_id)
+        self.current_point_changed.emit("")
+
+    def _on_clean_changed(self, _clean: bool) -> None:
+        try:
+            self.modified_changed.emit(self.is_modified())
+        except RuntimeError:  # the stack emits while it is destroyed with the window
+            pass
+
+    def is_modified(self) -> bool:
+        return self._recovered or not self.stack.isClean()
+
+    def new_project(self) -> None:
+        self.replace_project(Project(), None)
+
+    def open_project(self, path, recovered_from: Optional[Path] = None) -> bool:
+        """Load ``path`` (or its recovery file); False with an error message if it cannot be read."""
+        path = Path(path)
+        source = recovered_from or path
+        try:
+            project = load_project(source)
+        except ProjectFileError as exc:
+            problems = "\n".join(f"• {p}" for p in exc.problems[:30])
+            more = f"\n… and {len(exc.problems) - 30} more" if len(exc.problems) > 30 else ""
+            self.message.emit("error", f"Cannot open {source}:\n{problems}{more}")
+            log.error("cannot open %s: %s", source, exc)
+            return False
+        self.replace_project(project, path, recovered=recovered_from is not None)
+        log.info("opened %s%s", path, f" (recovered from {recovered_from})" if recovered_from else "")
+        missing = self.missing_images()
+        if missing:
+            names = ", ".join(f"{pid} ({img})" for pid, img in missing)
+            log.warning("images not found: %s", names)
+        return True
+
+    def save(self, path=None) -> bool:
+        """Save atomically to ``path`` (or the current path); errors become a message."""
+        target = Path(path) if path else self.path
+        if target is None:
+            self.message.emit("error", "The project has no file name yet: use Save As.")
+            return False
+        project = self.project
+        if path is not None and self.path is not None and Path(path).resolve().parent != self.path.resolve().parent:
+            project = self._rebased_copy(Path(path))
+        try:
+            save_project(project, target)
+        except ProjectFileError as exc:
+            self.message.emit("error", str(exc))
+            log.error("%s", exc)
+            return False
+        if project is not self.project:  # image paths rebased to the new folder: reload that document
+            self.project.events.disconnect(self._on_change)
+            self.project = project
+            self._attach(project)
+            self.stack.clear()
+            self.project_replaced.emit()
+        self.path = target
+        self._recovered = False
+        self.stack.setClean()
+        self.modified_changed.emit(False)
+        self.path_changed.emit(str(target))
+        log.info("saved %s", target)
+        return True
+
+    def _rebased_copy(self, new_path: Path) -> Project:
+        """A copy whose relative image paths still point at the same files from ``new_path``'s folder."""
+        copy = self.project.copy()
+        for photo in copy.photos:
+            resolved = self.image_path(photo)
+            if resolved is not None and photo.image and not os.path.isabs(photo.image):
+                photo.image = os.path.relpath(resolved, new_path.resolve().parent)
+        return copy
+
+    # ------------------------------------------------------------------ commands
+    def push(self, command: Command) -> bool:
+        """Apply ``command`` and put it on the undo stack; a refused command becomes a message."""
+        try:
+            command.do(self.project)
+        except (CommandError, KeyError, ValueError) as exc:
+            text = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
+            self.message.emit("warning", f"{command.text}: {text}")
+            log.warning("%s refused: %s", command.text, text)
+            return False
+        self.stack.push(CoreUndoCommand(self.project, command))
+        return True
+
+    # ------------------------------------------------------------------ current state
+    def set_current_photo(self, photo_id: str) -> None:
+        if photo_id != self.current_photo_id and (not photo_id or photo_id in self.project.photo_ids()):
+            self.current_photo_id = photo_id
+            self.current_photo_changed.emit(photo_id)
+
+    def current_photo(self) -> Optional[Photo]:
+        try:
+            return self.project.photo(self.current_photo_id)
+        except KeyError:
+            return None
+
+    def step_photo(self, delta: int) -> None:
+        """Next (+1) or previous (-1) photo in flight order, strip after strip."""
+        ids = [p.id for strip in self.project.strips() for p in strip]
+        if not ids:
+            return
+        i = ids.index(self.current_photo_id) if self.current_photo_id in ids else 0
+        self.set_current_photo(ids[max(0, min(len(ids) - 1, i + delta))])
+
+    def neighbours(self, photo_id: str) -> list[str]:
+        """The photo and its neighbours in its strip (a triplet where there are three)."""
+        for strip in self.project.strips():
+            ids = [p.id for p in strip]
+            if photo_id in ids:
+                i = ids.index(photo_id)
+                lo = max(0, min(i - 1, len(ids) - 3))
+                return ids[lo:lo + 3]
+        return [photo_id] if photo_id else []
+
+    def set_current_point(self, point_id: str) -> None:
+        point_id = point_id.strip()
+        if point_id != self.current_point_id:
+            self.current_point_id = point_id
+            self.current_point_changed.emit(point_id)
+
+    def set_mode(self, mode: str) -> None:
+        if mode not in MODES:
+            raise ValueError(f"unknown mode {mode!r} (one of {', '.join(MODES)})")
+        if mode != self.mode:
+            self.mode = mode
+            self.mode_changed.emit(mode)
+
+    def next_free_point_id(self) -> str:
+        """One more than the largest numeric point id (measured or ground); '1' if none."""
+        ids = {m.point_id for _, m in self.project.iter_measurements()} | set(self.project.points)
+        numbers = [int(i) for i in ids if i.isdigit()]
+        n = max(numbers) + 1 if numbers else 1
+        while str(n) in ids:
+            n += 1
+        return str(n)
+
+    # ------------------------------------------------------------------ measuring
+    def place(self, photo_id: str, x: float, y: float) -> bool:
+        """A click on a photo: a measurement in measure mode, the next fiducial in fiducial mode."""
+        if self.mode == "fiducial":
+            return self.place_fiducial(photo_id, x, y)
+        if self.mode != "measure":
+            return False
+        photo = self.project.photo(photo_id)
+        point_id = self.current_point_id
+        if not point_id or photo.find(point_id, "tie") is not None:
+            point_id = self.next_free_point_id()
+            self.set_current_point(point_id)
+        role = self.project.point_role(point_id)
+        kind = "check" if role == "check" else "control" if role in ("control", "horizontal", "vertical") else "tie"
+        m = Measurement(point_id=point_id, x=float(x), y=float(y), unit="px", kind=kind)
+        return self.push(AddMeasurement(photo_id, m))
+
+    def next_fiducial(self, photo_id: str) -> Optional[str]:
+        photo = self.project.photo(photo_id)
+        cam = self.project.cameras.get(photo.camera_id)
+        if cam is None:
+            return None
+        for fid in cam.fiducials_mm:
+            if photo.find(fid, "fiducial") is None:
+                return fid
+        return None
+
+    def place_fiducial(self, photo_id: str, x: float, y: float) -> bool:
+        fid = self.next_fiducial(photo_id)
+        if fid is None:
+            photo = self.project.photo(photo_id)
+            cam = self.project.cameras.get(photo.camera_id)
+            if cam is None or not cam.fiducials_mm:
+                self.message.emit("warning", f"camera of photo {photo_id} has no calibrated fiducials")
+            else:
+                self.message.emit("info", f"all fiducials of photo {photo_id} are measured (drag one to re-measure)")
+            return False
+        m = Measurement(point_id=fid, x=float(x), y=float(y), unit="px", kind="fiducial")
+        return self.push(AddMeasurement(photo_id, m))
+
+    def _is_fiducial(self, photo_id: str, point_id: str) -> bool:
+        photo = self.project.photo(photo_id)
+        has_fid = photo.find(point_id, "fiducial") is not None
+        has_point = photo.find(point_id, "tie") is not None
+        return has_fid and (self.mode == "fiducial" or not has_point)
+
+    def move(self, photo_id: str, point_id: str, x: float, y: float, final: bool = True) -> bool:
+        """A drag of a mark: every move of one drag merges into one undo step; ``final`` ends it."""
+        ok = self.push(MoveMeasurement(photo_id, point_id, float(x), float(y),
+                                       fiducial=self._is_fiducial(photo_id, point_id),
+                                       merge_key=("drag", self._drag_serial)))
+        if final:
+            self._drag_serial += 1
+        return ok
+
+    def nudge(self, photo_id: str, point_id: str, dx: float, dy: float) -> bool:
+        photo = self.project.photo(photo_id)
+        fid = self._is_fiducial(photo_id, point_id)
+        m = photo.find(point_id, "fiducial" if fid else "tie")
+        if m is None:
+            return False
+        self._drag_serial += 1  # a nudge never merges with a drag before it
+        return self.push(MoveMeasurement(photo_id, point_id, m.x + dx, m.y + dy, fiducial=fid,
+                                         label=f"nudge {point_id} on {photo_id} by ({dx:+.2g}, {dy:+.2g}) px"))
+
+    def delete(self, photo_id: str, point_id: str) -> bool:
+        return self.push(RemoveMeasurement(photo_id, point_id, fiducial=self._is_fiducial(photo_id, point_id)))
+
+    def rename(self, photo_id: Optional[str], old_id: str, new_id: str) -> bool:
+        ok = self.push(RenamePoint(old_id, new_id.strip(), photo_id))
+        if ok and self.current_point_id == old_id:
+            self.set_current_point(new_id.strip())
+        return ok
+
+    def edit_measurement(self, photo_id: str, point_id: str, fiducial: bool, **fields) -> bool:
+        """Change fields of a measurement other than x, y (unit, sigma, kind): remove + add as one step."""
+        photo = self.project.photo(photo_id)
+        m = photo.find(point_id, "fiducial" if fiducial else "tie")
+        if m is None:
+            return False
+        new = replace(m, **fields)
+        what = ", ".join(fields)
+        return self.push(Macro([RemoveMeasurement(photo_id, point_id, fiducial), AddMeasurement(photo_id, new)],
+                               label=f"change {what} of {point_id} on {photo_id}"))
+
+    # ------------------------------------------------------------------ interior orientation
+    def interior(self, photo_id: str):
+        """The interior orientation of a photo from its measured fiducials, or (None, reason)."""
+        try:
+            photo = self.project.photo(photo_id)
+        except KeyError:
+            return None, "no photo"
+        cam = self.project.cameras.get(photo.camera_id)
+        if cam is None or not cam.fiducials_mm:
+            return None, "the camera has no calibrated fiducials"
+        fids = [m for m in photo.fiducials() if m.active and m.point_id in cam.fiducials_mm]
+        needed = {"similarity": 2, "affine": 3, "projective": 4}.get(self.project.settings.io_model, 3)
+        if len(fids) < needed:
+            return None, f"{len(fids)} of {len(cam.fiducials_mm)} fiducials measured ({needed} needed for {self.project.settings.io_model})"
+        try:
+            from triplet_at.core.interior import interior_orientation
+        except ImportError:
+            return None, "interior orientation is not available in this build"
+        try:
+            return interior_orientation(cam, photo, self.project.settings.io_model), ""
+        except Exception as exc:  # noqa: BLE001 - any failure is shown, not raised
+            return None, str(exc)
+
+    # ------------------------------------------------------------------ images
+    def project_folder(self) -> Path:
+        return self.path.resolve().parent if self.path else Path.cwd()
+
+    def image_path(self, photo: Photo) -> Optional[Path]:
+        if not photo.image:
+            return None
+        p = Path(photo.image)
+        return p if p.is_absolute() else self.project_folder() / p
+
+    def missing_images(self) -> list[tuple[str, str]]:
+        """(photo id, image path) of every photo whose image file is not found."""
+        out = []
+        for photo in self.project.photos:
+            p = self.image_path(photo)
+            if p is not None and not p.is_file():
+                out.append((photo.id, photo.image))
+        return out
+
+    def relocate_images(self, folder) -> int:
+        """Point every missing image at a file of the same name in ``folder``; one undo step."""
+        folder = Path(folder)
+        commands = []
+        for photo_id, image in self.missing_images():
+            candidate = folder / Path(image.replace("\\", "/")).name
+            if candidate.is_file():
+                new = os.path.relpath(candidate.resolve(), self.project_folder()) if self.path else str(candidate.resolve())
+                commands.append(SetAttributes(f"photo:{photo_id}", {"image": new}))
+        if not commands:
+            self.message.emit("warning", f"none of the missing images is in {folder}")
+            return 0
+        self.push(Macro(commands, label=f"relocate {len(commands)} image(s) to {folder}"))
+        still = self.missing_images()
+        if still:
+            self.message.emit("warning", "still missing: " + ", ".join(pid for pid, _ in still))
+        return len(commands)
+
+    # ------------------------------------------------------------------ solve results
+    def store_report(self, method: str, report) -> None:
+        """Keep the report (EO for predictions) and store its summary in the document, undoably."""
+        self.report = report
+        self.push(SetResults(method, report.summary()))
+        self.report_changed.emit()

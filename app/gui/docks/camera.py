@@ -1,0 +1,193 @@
+"""The camera: focal length, principal point, pixel size, fiducials and distortion.
+
+Each field is validated when it is left (Enter or focus out) and changed through a
+``SetAttributes`` command on ``camera:<id>``, so camera edits are undoable like any
+other. Fiducial coordinates (calibrated, mm in the fiducial frame) are edited in
+their own table.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+from PySide6.QtCore import QTimer
+from PySide6.QtWidgets import (
+    QAbstractItemView,
+    QComboBox,
+    QFormLayout,
+    QHeaderView,
+    QLabel,
+    QLineEdit,
+    QPushButton,
+    QTableWidget,
+    QTableWidgetItem,
+    QWidget,
+)
+
+from triplet_at.core.commands import SetAttributes
+
+from triplet_at.app.view.numeric_entry import EntryError, parse_number, parse_point_id
+from triplet_at.app.gui.widgets import RefreshLater, button_row, compact_table, panel_layout, problem_label
+
+# field label, getter, setter -> values dict for SetAttributes, positive?
+_FIELDS = [
+    ("focal", "Focal length (mm)"),
+    ("ppx", "Principal point x (mm)"),
+    ("ppy", "Principal point y (mm)"),
+    ("pixel", "Pixel size (mm)"),
+    ("k1", "K1 (mm⁻²)"),
+    ("k2", "K2 (mm⁻⁴)"),
+    ("k3", "K3 (mm⁻⁶)"),
+    ("p1", "P1"),
+    ("p2", "P2"),
+]
+
+
+class CameraPanel(QWidget):
+    def __init__(self, controller, parent=None):
+        super().__init__(parent)
+        self.controller = controller
+        self.camera_box = QComboBox()
+        self.camera_box.currentIndexChanged.connect(lambda _i: self.refresh())
+        self.edits: dict[str, QLineEdit] = {}
+        form = QFormLayout()
+        form.addRow("Camera", self.camera_box)
+        self.size_label = QLabel()
+        for key, label in _FIELDS:
+            e = QLineEdit()
+            e.setObjectName(f"camera_{key}")
+            e.editingFinished.connect(lambda k=key: self._commit(k))
+            self.edits[key] = e
+            form.addRow(label, e)
+        form.addRow("Image size (px)", self.size_label)
+        self.fiducials = QTableWidget(0, 3)
+        self.fiducials.setHorizontalHeaderLabels(["Fiducial", "x (mm)", "y (mm)"])
+        compact_table(self.fiducials, QHeaderView.ResizeMode.Stretch)
+        self.fiducials.setSelectionBehavior(QAbstractItemView.SelectionBehavior.SelectRows)
+        self.fiducials.itemChanged.connect(self._fiducial_edited)
+        self.add_fid = QPushButton("Add fiducial")
+        self.del_fid = QPushButton("Remove")
+        self.add_fid.clicked.connect(self.add_fiducial)
+        self.del_fid.clicked.connect(self.remove_fiducial)
+        self.status = problem_label()
+        lay = panel_layout(self)
+        lay.addLayout(form)
+        lay.addWidget(QLabel("Calibrated fiducials"))
+        lay.addWidget(self.fiducials, 1)
+        lay.addLayout(button_row(self.add_fid, self.del_fid))
+        lay.addWidget(self.status)
+        self._filling = False
+        self._refresh_later = RefreshLater(self.refresh, self)
+        controller.project_replaced.connect(self.reload_cameras)
+        controller.document_changed.connect(self._on_change)
+        self.reload_cameras()
+
+    # ------------------------------------------------------------------ refresh
+    def camera(self):
+        cid = self.camera_box.currentData()
+        return self.controller.project.cameras.get(cid) if cid else None
+
+    def reload_cameras(self) -> None:
+        self._filling = True
+        self.camera_box.clear()
+        for cam in self.controller.project.cameras.values():
+            self.camera_box.addItem(f"{cam.id}  {cam.name}".strip(), cam.id)
+        self._filling = False
+        self.refresh()
+
+    def _on_change(self, change) -> None:
+        if change.what == "camera_changed":
+            self._refresh_later()
+
+    def refresh(self) -> None:
+        cam = self.camera()
+        self._filling = True
+        values = self._values(cam) if cam else {}
+        for key, e in self.edits.items():
+            e.setEnabled(cam is not None)
+            v = values.get(key)
+            e.setText("" if v is None else f"{v:.12g}")
+        self.size_label.setText(f"{cam.image_size_px[0]} × {cam.image_size_px[1]}" if cam and cam.image_size_px else "—")
+        self.fiducials.setRowCount(0)
+        if cam:
+            for fid, (x, y) in cam.fiducials_mm.items():
+                r = self.fiducials.rowCount()
+                self.fiducials.insertRow(r)
+                for col, text in enumerate((fid, f"{x:.4f}", f"{y:.4f}")):
+                    self.fiducials.setItem(r, col, QTableWidgetItem(text))
+        self._filling = False
+
+    @staticmethod
+    def _values(cam) -> dict:
+        d = cam.distortion
+        return {"focal": cam.focal_mm, "ppx": cam.principal_point_mm[0], "ppy": cam.principal_point_mm[1],
+                "pixel": cam.pixel_size_mm, "k1": d.k1, "k2": d.k2, "k3": d.k3, "p1": d.p1, "p2": d.p2}
+
+    # ------------------------------------------------------------------ edits
+    def _commit(self, key: str) -> None:
+        cam = self.camera()
+        if cam is None or self._filling:
+            return
+        label = dict(_FIELDS)[key]
+        try:
+            v = parse_number(self.edits[key].text(), label, allow_empty=(key == "pixel"),
+                             positive=key in ("focal", "pixel"))
+        except EntryError as exc:
+            self.status.setText(str(exc))
+            self.refresh()
+            return
+        if v == self._values(cam)[key]:
+            return
+        self.status.clear()
+        if key == "focal":
+            values = {"focal_mm": v}
+        elif key in ("ppx", "ppy"):
+            pp = list(cam.principal_point_mm)
+            pp[0 if key == "ppx" else 1] = v
+            values = {"principal_point_mm": tuple(pp)}
+        elif key == "pixel":
+            values = {"pixel_size_mm": v}
+        else:
+            values = {"distortion": replace(cam.distortion, **{key: v})}
+        self.controller.push(SetAttributes(f"camera:{cam.id}", values))
+
+    def _fiducial_edited(self, item: QTableWidgetItem) -> None:
+        if self._filling:
+            return
+        cam = self.camera()
+        if cam is None:
+            return
+        new = {}
+        try:
+            for r in range(self.fiducials.rowCount()):
+                cells = [self.fiducials.item(r, c).text() if self.fiducials.item(r, c) else "" for c in range(3)]
+                fid = parse_point_id(cells[0], f"fiducial row {r + 1}")
+                if fid in new:
+                    raise EntryError(f"fiducial {fid} is given twice")
+                new[fid] = (parse_number(cells[1], f"fiducial {fid} x"), parse_number(cells[2], f"fiducial {fid} y"))
+        except EntryError as exc:
+            self.status.setText(str(exc))
+            QTimer.singleShot(0, self.refresh)
+            return
+        self.status.clear()
+        if new != cam.fiducials_mm:
+            self.controller.push(SetAttributes(f"camera:{cam.id}", {"fiducials_mm": new}))
+
+    def add_fiducial(self) -> None:
+        cam = self.camera()
+        if cam is None:
+            return
+        n = len(cam.fiducials_mm) + 1
+        while str(n) in cam.fiducials_mm:
+            n += 1
+        new = dict(cam.fiducials_mm)
+        new[str(n)] = (0.0, 0.0)
+        self.controller.push(SetAttributes(f"camera:{cam.id}", {"fiducials_mm": new}))
+
+    def remove_fiducial(self) -> None:
+        cam = self.camera()
+        rows = self.fiducials.selectionModel().selectedRows()
+        if cam is None or not rows:
+            return
+        fid = self.fiducials.item(rows[0].row(), 0).text()
+        new = {k: v for k, v in cam.fiducials_mm.items() if k != fid}
+        self.controller.push(SetAttributes(f"camera:{cam.id}", {"fiducials_mm": new}))

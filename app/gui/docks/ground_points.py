@@ -1,0 +1,158 @@
+"""Ground points: control, check and tie points with their coordinates and sigmas.
+
+Columns: id, role, X, Y, Z (m, the project's control CRS) and sigma X, Y, Z (m;
+blank = not controlled, 0 = fixed), and the number of photos measuring the point.
+Every cell is validated on its own and becomes a ``SetGroundPoint`` (or, for the id,
+a ``RenamePoint`` of the point everywhere) through the controller.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+from PySide6.QtCore import Qt
+from PySide6.QtGui import QBrush, QColor
+from PySide6.QtWidgets import QAbstractItemView, QHeaderView, QPushButton, QTableView, QWidget
+
+from triplet_at.core.commands import SetGroundPoint
+from triplet_at.core.model import GroundPoint
+
+from triplet_at.app.view.numeric_entry import EntryError, parse_number, parse_point_id, parse_role
+from triplet_at.app.gui.widgets import CheckedTableModel, RefreshLater, button_row, compact_table, panel_layout, problem_label
+
+COLUMNS = ["Id", "Role", "X (m)", "Y (m)", "Z (m)", "σX", "σY", "σZ", "Photos"]
+ROLE_COLOURS = {"control": "#c0392b", "horizontal": "#ca6f1e", "vertical": "#b9770e", "check": "#2471a3", "tie": "#1e8449"}
+
+
+def _key(pid: str):
+    return (not pid.isdigit(), int(pid) if pid.isdigit() else 0, pid)
+
+
+class GroundPointModel(CheckedTableModel):
+    columns = COLUMNS
+
+    def __init__(self, controller, parent=None):
+        super().__init__(parent)
+        self.controller = controller
+        self.ids: list[str] = []
+        self.rays: dict[str, int] = {}
+
+    def reload(self) -> None:
+        self.beginResetModel()
+        project = self.controller.project
+        self.ids = sorted(project.points, key=_key)
+        self.rays = {}
+        for _, m in project.iter_measurements():
+            self.rays[m.point_id] = self.rays.get(m.point_id, 0) + 1
+        self.endResetModel()
+
+    def row_count(self) -> int:
+        return len(self.ids)
+
+    def row_name(self, row: int):
+        return self.ids[row] if 0 <= row < len(self.ids) else None
+
+    def flags(self, index):
+        f = Qt.ItemFlag.ItemIsEnabled | Qt.ItemFlag.ItemIsSelectable
+        return f if index.column() == 8 else f | Qt.ItemFlag.ItemIsEditable
+
+    def point(self, row: int) -> GroundPoint:
+        return self.controller.project.points[self.ids[row]]
+
+    def data(self, index, role=Qt.ItemDataRole.DisplayRole):
+        if not (0 <= index.row() < len(self.ids)):
+            return None
+        g = self.point(index.row())
+        col = index.column()
+        if role in (Qt.ItemDataRole.DisplayRole, Qt.ItemDataRole.EditRole):
+            if col == 0:
+                return g.id
+            if col == 1:
+                return g.role
+            if col in (2, 3, 4):
+                v = (g.X, g.Y, g.Z)[col - 2]
+                return "" if v is None else f"{v:.3f}"
+            if col in (5, 6, 7):
+                s = g.sigma_m[col - 5]
+                return "" if s is None else f"{s:g}"
+            if col == 8:
+                return str(self.rays.get(g.id, 0))
+        if role == Qt.ItemDataRole.ForegroundRole and col in (0, 1):
+            return QBrush(QColor(ROLE_COLOURS.get(g.role, "#000000")))
+        if role == Qt.ItemDataRole.TextAlignmentRole and col >= 2:
+            return int(Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter)
+        return None
+
+    def edit(self, index, value, role) -> bool:
+        if role != Qt.ItemDataRole.EditRole:
+            return False
+        g = self.point(index.row())
+        col = index.column()
+        text = str(value)
+        c = self.controller
+        if col == 0:
+            new = parse_point_id(text, "id")
+            if new == g.id:
+                return False
+            if new in c.project.points:
+                raise EntryError(f"id: {new} is already a ground point")
+            return c.rename(None, g.id, new)
+        if col == 1:
+            new_g = replace(g, role=parse_role(text))
+        elif col in (2, 3, 4):
+            v = parse_number(text, COLUMNS[col], allow_empty=True)
+            new_g = replace(g, **{"XYZ"[col - 2]: v})
+        elif col in (5, 6, 7):
+            s = parse_number(text, COLUMNS[col] + " (m)", allow_empty=True)
+            if s is not None and s < 0:
+                raise EntryError(f"{COLUMNS[col]}: a sigma cannot be negative")
+            sig = list(g.sigma_m)
+            sig[col - 5] = s
+            new_g = replace(g, sigma_m=tuple(sig))
+        else:
+            return False
+        if new_g == g:
+            return False
+        return c.push(SetGroundPoint(g.id, new_g))
+
+
+class GroundPointsPanel(QWidget):
+    def __init__(self, controller, parent=None):
+        super().__init__(parent)
+        self.controller = controller
+        self.model = GroundPointModel(controller, self)
+        self.view = QTableView(self)
+        self.view.setModel(self.model)
+        self.view.setSelectionBehavior(QAbstractItemView.SelectionBehavior.SelectRows)
+        compact_table(self.view, QHeaderView.ResizeMode.ResizeToContents)
+        self.add_button = QPushButton("Add point")
+        self.delete_button = QPushButton("Delete")
+        self.status = problem_label()
+        lay = panel_layout(self)
+        lay.addWidget(self.view, 1)
+        lay.addLayout(button_row(self.add_button, self.delete_button))
+        lay.addWidget(self.status)
+        self.add_button.clicked.connect(self.add_point)
+        self.delete_button.clicked.connect(self.delete_selected)
+        self.model.problem.connect(self.status.setText)
+        self.view.selectionModel().selectionChanged.connect(self._on_selection)
+        self._reload_later = RefreshLater(self.model.reload, self)
+        controller.document_changed.connect(self._reload_later)
+        controller.project_replaced.connect(self.model.reload)
+        self.model.reload()
+
+    def _on_selection(self, *_):
+        rows = self.view.selectionModel().selectedRows()
+        if rows:
+            self.controller.set_current_point(self.model.ids[rows[0].row()])
+
+    def add_point(self) -> bool:
+        c = self.controller
+        pid = c.current_point_id if c.current_point_id and c.current_point_id not in c.project.points else c.next_free_point_id()
+        return c.push(SetGroundPoint(pid, GroundPoint(id=pid, role="control")))
+
+    def delete_selected(self) -> bool:
+        rows = self.view.selectionModel().selectedRows()
+        if not rows:
+            return False
+        pid = self.model.ids[rows[0].row()]
+        return self.controller.push(SetGroundPoint(pid, None))

@@ -1,0 +1,113 @@
+"""Small pieces shared by the docks and panels: the compact table look, the panel margins,
+the red problem line, a button row, deferred refresh, and a table model whose cells are
+validated one by one.
+
+They hold no photogrammetry; they exist so that every panel looks and behaves alike
+(2 px margins, 20 px table rows, one redraw per edit, refused entries said under the table).
+"""
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+from PySide6.QtCore import QAbstractTableModel, QModelIndex, QObject, Qt, QTimer, Signal
+from PySide6.QtWidgets import QHBoxLayout, QHeaderView, QLabel, QVBoxLayout, QWidget
+
+from triplet_at.app.view.numeric_entry import EntryError
+
+PROBLEM_COLOUR = "#c0392b"
+
+
+def compact_table(view, resize_mode: QHeaderView.ResizeMode) -> None:
+    """No row numbers, 20 px rows, the columns sized by ``resize_mode`` (a QTableView or QTableWidget)."""
+    view.verticalHeader().setVisible(False)
+    view.verticalHeader().setDefaultSectionSize(20)
+    view.horizontalHeader().setSectionResizeMode(resize_mode)
+
+
+def panel_layout(panel: QWidget) -> QVBoxLayout:
+    """The vertical layout of a dock panel, with the 2 px margins every panel uses."""
+    lay = QVBoxLayout(panel)
+    lay.setContentsMargins(2, 2, 2, 2)
+    return lay
+
+
+def problem_label() -> QLabel:
+    """The red, wrapped line under a table or form that says why an entry was refused."""
+    label = QLabel()
+    label.setStyleSheet(f"color: {PROBLEM_COLOUR};")
+    label.setWordWrap(True)
+    return label
+
+
+def button_row(*buttons: QWidget) -> QHBoxLayout:
+    """The buttons side by side, packed to the left."""
+    row = QHBoxLayout()
+    for b in buttons:
+        row.addWidget(b)
+    row.addStretch(1)
+    return row
+
+
+class RefreshLater(QObject):
+    """Call ``callback`` once on the next turn of the event loop, however often it is asked
+    before then: the many change events of one edit (a drag, an import) make one redraw.
+
+    A child of the panel it refreshes, so a request pending when the panel goes away is dropped.
+    """
+
+    def __init__(self, callback: Callable[[], None], parent: QObject):
+        super().__init__(parent)
+        self._callback = callback
+        self.pending = False
+
+    def __call__(self, *_signal_args) -> None:
+        if not self.pending:
+            self.pending = True
+            QTimer.singleShot(0, self._run)
+
+    def _run(self) -> None:
+        self.pending = False
+        self._callback()
+
+
+class CheckedTableModel(QAbstractTableModel):
+    """A flat table with fixed column titles whose cells are edited one at a time and checked
+    (``app.numeric_entry``): an entry refused with an ``EntryError`` leaves the cell as it was and
+    is reported by ``problem`` as "<row name>: <why>".
+
+    Subclasses set ``columns`` and implement ``row_count``, ``row_name`` (None for a row that is
+    not there) and ``edit`` (True when the document changed).
+    """
+
+    problem = Signal(str)
+    columns: Sequence[str] = ()
+
+    def row_count(self) -> int:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def row_name(self, row: int):  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def edit(self, index, value, role) -> bool:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def rowCount(self, parent=QModelIndex()):  # noqa: N802
+        return 0 if parent.isValid() else self.row_count()
+
+    def columnCount(self, parent=QModelIndex()):  # noqa: N802
+        return 0 if parent.isValid() else len(self.columns)
+
+    def headerData(self, section, orientation, role=Qt.ItemDataRole.DisplayRole):  # noqa: N802
+        if role == Qt.ItemDataRole.DisplayRole and orientation == Qt.Orientation.Horizontal:
+            return self.columns[section]
+        return None
+
+    def setData(self, index, value, role=Qt.ItemDataRole.EditRole):  # noqa: N802
+        name = self.row_name(index.row())
+        if name is None:
+            return False
+        try:
+            return self.edit(index, value, role)
+        except EntryError as exc:
+            self.problem.emit(f"{name}: {exc}")
+            return False

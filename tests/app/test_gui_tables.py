@@ -1,0 +1,145 @@
+"""Numeric entry and the editable tables: typed and pasted coordinates, ground points, camera."""
+from __future__ import annotations
+
+import pytest
+from PySide6.QtGui import QGuiApplication
+
+from triplet_at.core.project_file import dumps
+from triplet_at.core.samples import strasbourg_project
+
+from triplet_at.app.view.numeric_entry import EntryError, parse_number, parse_rows
+
+
+def test_parse_rows_reports_each_bad_cell_with_its_line():
+    rows, problems = parse_rows("point\tx\ty\n101\t12.5\t-3\n102, 1e3, 4,5\n103 7 l2\n104 1 2 0 tie\n105 1\n101 0 0\n")
+    assert [(r.point_id, r.x, r.y) for r in rows] == [("101", 12.5, -3.0), ("102", 1000.0, 4.0), ("101", 0.0, 0.0)]
+    assert any(p.startswith("line 4, y:") and "'l2'" in p for p in problems)
+    assert any(p.startswith("line 5, sigma_um: must be positive") for p in problems)
+    assert any(p.startswith("line 6:") for p in problems)
+    assert "point 101 is given more than once" in problems
+    rows, problems = parse_rows("7 1,5 2,25 3 check")
+    assert problems == [] and (rows[0].x, rows[0].y, rows[0].sigma_um, rows[0].kind) == (1.5, 2.25, 3.0, "check")
+
+
+@pytest.mark.parametrize("text", ["", "nan", "inf", "1..2", "abc"])
+def test_parse_number_refuses(text):
+    with pytest.raises(EntryError):
+        parse_number(text, "x")
+
+
+@pytest.fixture
+def sxb(window):
+    window.controller.replace_project(strasbourg_project(with_images=False), None)
+    window.controller.set_current_photo("8937")
+    return window
+
+
+def test_typed_entry_and_paste_are_one_step_each(sxb, qtbot):
+    w, c = sxb, sxb.controller
+    photo = c.project.photo("8937")
+    panel = w.points
+    panel.entry_point.setText("5001")
+    panel.entry_x.setText("100.25")
+    panel.entry_y.setText("200,5")
+    assert panel.add_typed()
+    assert photo.find("5001").x == 100.25 and photo.find("5001").y == 200.5
+    assert panel.entry_point.text() == ""
+    existing = photo.points()[0].point_id
+    QGuiApplication.clipboard().setText(f"5002\t1\t2\n5003\t3\t4\t2.5\n{existing}\t10\t20\n")
+    before = c.stack.count()
+    panel.paste_button.click()
+    assert c.stack.count() == before + 1, "a pasted block is one undo step"
+    assert photo.find("5003").sigma_um == 2.5
+    assert (photo.find(existing).x, photo.find(existing).y) == (10.0, 20.0), "a pasted existing point is re-measured"
+    # a block with one bad cell changes nothing and says where
+    snapshot = dumps(c.project)
+    assert not panel.add_text("5004 1 2\n5005 x 3\n")
+    assert "line 2, x" in panel.status.text()
+    assert dumps(c.project) == snapshot
+    c.stack.undo()
+    assert photo.find("5002") is None and photo.find(existing).x != 10.0
+    qtbot.waitUntil(lambda: panel.model.row_of("5001") >= 0)
+    assert panel.model.row_of("5002") == -1
+
+
+def test_ground_point_cells_are_validated_and_undoable(sxb, qtbot):
+    w, c = sxb, sxb.controller
+    model = w.ground.model
+    pid = model.ids[0]
+    row = 0
+    g0 = c.project.points[pid]
+    assert model.setData(model.index(row, 4), "150.25")
+    assert c.project.points[pid].Z == 150.25
+    assert model.setData(model.index(row, 1), "check")
+    assert c.project.points[pid].role == "check"
+    assert not model.setData(model.index(row, 1), "benchmark")
+    assert "not one of" in w.ground.status.text()
+    assert not model.setData(model.index(row, 5), "-0.1")
+    assert model.setData(model.index(row, 7), "")
+    assert c.project.points[pid].sigma_m[2] is None
+    other = model.ids[1]
+    assert not model.setData(model.index(row, 0), other), "an id already used is refused"
+    assert model.setData(model.index(row, 0), "X" + pid)
+    assert "X" + pid in c.project.points and pid not in c.project.points
+    assert all(m.point_id != pid for _, m in c.project.iter_measurements())
+    for _ in range(4):
+        c.stack.undo()
+    assert c.project.points[pid] == g0
+    c.set_current_point("")
+    expected = c.next_free_point_id()
+    w.ground.add_button.click()
+    assert c.project.points[expected].role == "control" and not c.project.points[expected].has_xyz()
+    qtbot.waitUntil(lambda: expected in model.ids)
+    c.stack.undo()
+    assert expected not in c.project.points
+
+
+def test_camera_fields_go_through_commands(sxb, qtbot):
+    w, c = sxb, sxb.controller
+    cam = c.project.cameras["sxb"]
+    edit = w.camera.edits["focal"]
+    edit.setText("124.5")
+    edit.editingFinished.emit()
+    assert cam.focal_mm == 124.5
+    edit.setText("-3")
+    edit.editingFinished.emit()
+    assert cam.focal_mm == 124.5 and "positive" in w.camera.status.text()
+    w.camera.edits["k1"].setText("1e-5")
+    w.camera.edits["k1"].editingFinished.emit()
+    assert cam.distortion.k1 == 1e-5
+    w.camera.add_fiducial()
+    assert list(cam.fiducials_mm) == ["1"]
+    qtbot.waitUntil(lambda: w.camera.fiducials.rowCount() == 1)
+    w.camera.fiducials.item(0, 1).setText("-26.5")
+    assert cam.fiducials_mm["1"] == (-26.5, 0.0)
+    w.camera.fiducials.item(0, 2).setText("abc")
+    assert cam.fiducials_mm["1"] == (-26.5, 0.0) and "not a number" in w.camera.status.text()
+    for _ in range(4):
+        c.stack.undo()
+    assert cam.focal_mm == 123.939 and cam.distortion.k1 == 0.0 and cam.fiducials_mm == {}
+
+
+def test_strip_panel_and_photo_navigation(sxb, qtbot):
+    w, c = sxb, sxb.controller
+    tree = w.strip.tree
+    assert tree.topLevelItemCount() == 3
+    assert [tree.topLevelItem(1).child(i).text(0) for i in range(3)] == ["8936", "8937", "8938"]
+    assert w.strip._items["8937"].isSelected()
+    assert w.strip._items["8937"].text(2) == str(len(c.project.photo("8937").points()))
+    w.act_next.trigger()
+    assert c.current_photo_id == "8938"
+    w.act_next.trigger()
+    assert c.current_photo_id == "9111"
+    w.act_prev.trigger()
+    w.act_prev.trigger()
+    w.act_prev.trigger()
+    assert c.current_photo_id == "8936"
+    tree.setCurrentItem(w.strip._items["8811"])  # what a click does
+    assert c.current_photo_id == "8811"
+    assert "Photo 8811" in w.points.title.text()
+    w.act_triplet.setChecked(True)
+    w.act_triplet.trigger()  # toggles off again and calls the slot
+    w.act_triplet.trigger()
+    c.set_current_photo("8937")
+    assert w.measure.visible_photo_ids() == ["8936", "8937", "8938"]
+    assert [p.photo_id for p in w.measure.panes] == ["8936", "8937", "8938"]

@@ -1,0 +1,204 @@
+"""The project file: round trip, versions, validation with locations, atomic save."""
+import json
+import os
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from triplet_at.core import migrations
+from triplet_at.core.model import Measurement
+from triplet_at.core.project_file import ProjectFileError, dumps, load_project, loads, save_project
+from triplet_at.core.samples import STRASBOURG_PROJECT, strasbourg_project
+
+FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
+
+
+def test_every_version_fixture_loads():
+    files = sorted(FIXTURES.glob("project_v*.json"))
+    versions = {int(f.stem.split("_v")[1]) for f in files}
+    assert versions == set(range(1, migrations.CURRENT_VERSION + 1)), "a fixture of every schema version must exist"
+    for f in files:
+        p = load_project(f)
+        assert p.photos and p.cameras
+
+
+def test_fixture_v1_content():
+    p = load_project(FIXTURES / "project_v1.json")
+    assert p.control_crs == "EPSG:32632+5773"
+    cam = p.cameras["rc30"]
+    assert cam.focal_mm == 153.358 and cam.fiducials_mm["2"] == (106.004, 106.008)
+    assert cam.distortion.radial_table == [(0.0, 0.0), (50.0, 2.0), (100.0, -1.5)]
+    ph = p.photo("27")
+    assert ph.approx_eo.kappa_deg == 90.0
+    assert [m.kind for m in ph.measurements] == ["fiducial", "tie", "control"]
+    assert ph.measurements[2].active is False and ph.measurements[2].unit == "mm"
+    assert p.points["v1"].sigma_m == (None, None, 0.0) and p.points["v1"].role == "vertical"
+    assert p.settings.io_model == "projective" and p.settings.terrain_height_m == 1100.0
+
+
+def test_round_trip_identical(tmp_path):
+    for src in (FIXTURES / "project_v1.json", STRASBOURG_PROJECT):
+        p1 = load_project(src)
+        out = tmp_path / "p.tat"
+        save_project(p1, out)
+        p2 = load_project(out)
+        assert p1 == p2
+        assert dumps(p1) == dumps(p2)
+
+
+def test_bundled_sample_is_current():
+    from triplet_at.core.samples import CALGARY_PROJECT, calgary_project
+
+    assert load_project(STRASBOURG_PROJECT) == strasbourg_project()
+    assert load_project(CALGARY_PROJECT) == calgary_project()
+
+
+def test_newer_version_refused(tmp_path):
+    doc = json.loads((FIXTURES / "project_v1.json").read_text())
+    doc["schema_version"] = migrations.CURRENT_VERSION + 1
+    f = tmp_path / "new.tat"
+    f.write_text(json.dumps(doc))
+    with pytest.raises(ProjectFileError, match="newer triplet-at"):
+        load_project(f)
+
+
+def test_migration_registry_applies_in_order():
+    calls = []
+    reg = {1: lambda d: calls.append(1) or {**d, "a": 1}, 2: lambda d: calls.append(2) or {**d, "b": d["a"] + 1}}
+    out = migrations.migrate({"schema_version": 1}, registry=reg, current=3)
+    assert calls == [1, 2] and out == {"schema_version": 3, "a": 1, "b": 2}
+    with pytest.raises(migrations.MigrationError, match="no migration from version 1"):
+        migrations.migrate({"schema_version": 1}, registry={}, current=2)
+
+
+def test_every_problem_reported_with_location(tmp_path):
+    doc = json.loads((FIXTURES / "project_v1.json").read_text())
+    doc["photos"][0]["measurements"][1]["x"] = "12,5"
+    doc["photos"][1]["measurements"][0]["unit"] = "inch"
+    doc["photos"][1]["camera"] = "nope"
+    doc["points"][0]["sigma_m"] = [0.1, -1, 0.1]
+    doc["cameras"][0]["focal_mm"] = -3
+    doc["settings"]["snooping_alpha"] = 2
+    f = tmp_path / "bad.tat"
+    original = json.dumps(doc)
+    f.write_text(original)
+    with pytest.raises(ProjectFileError) as e:
+        load_project(f)
+    probs = e.value.problems
+    for expected in ("photos[0].measurements[1].x: not a number",
+                     "photos[1].measurements[0].unit: 'inch' is not one of px, mm",
+                     "photos[1].camera: no camera 'nope'",
+                     "points[0].sigma_m[1]: must not be negative",
+                     "cameras[0].focal_mm: must be positive",
+                     "settings.snooping_alpha: must lie between 0 and 1"):
+        assert expected in probs, probs
+    assert f.read_text() == original  # a failed load never touches the file
+
+
+def test_duplicates_and_missing_fields():
+    doc = json.loads((FIXTURES / "project_v1.json").read_text())
+    doc["photos"][1]["id"] = "27"
+    doc["photos"][0]["measurements"].append(dict(doc["photos"][0]["measurements"][1]))
+    del doc["points"][0]["role"]
+    doc["points"][1]["X"] = None  # a check point needs X
+    with pytest.raises(ProjectFileError) as e:
+        loads(json.dumps(doc))
+    text = "\n".join(e.value.problems)
+    assert "photos[1].id: duplicate photo id '27'" in text
+    assert "photos[0].measurements[3].point: point '100' measured twice on photo '27'" in text
+    assert "points[0].role: missing" in text
+    assert "points[1].X: a check point needs this coordinate" in text
+
+
+@pytest.mark.parametrize("raw, msg", [
+    (b"", "invalid JSON"),
+    (b"\xff\xfe\x00", "not UTF-8"),
+    (b"[1, 2]", "top level is not a JSON object"),
+    (b'{"photos": []}', "schema_version: missing"),
+    (b'{"schema_version": "1"}', "not an integer"),
+    (b'{"schema_version": 1, "cameras": [], "photos": [], "points": [], "x": NaN}', "NaN is not allowed"),
+    (b'{"schema_version": 1, "cameras": [{"id": "c", "focal_mm": 1' + b"0" * 400 + b'}], "photos": [], "points": []}',
+     "cameras\\[0\\].focal_mm: not a finite number"),
+])
+def test_garbage_gives_clear_error(raw, msg):
+    with pytest.raises(ProjectFileError, match=msg):
+        loads(raw)
+
+
+def test_atomic_save_keeps_backup_and_survives_failure(tmp_path, monkeypatch):
+    p = strasbourg_project()
+    f = tmp_path / "s.tat"
+    save_project(p, f)
+    first = f.read_bytes()
+    p.photos[0].measurements.append(Measurement("999", 1.0, 2.0))
+    save_project(p, f)
+    assert (tmp_path / "s.tat.bak").read_bytes() == first
+    second = f.read_bytes()
+
+    # A full disk (or a crash) in the middle of writing: the old file stays whole, no temp file is left.
+    real_fsync = os.fsync
+
+    def failing_fsync(fd):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "fsync", failing_fsync)
+    p.photos[0].measurements.append(Measurement("1000", 1.0, 2.0))
+    with pytest.raises(ProjectFileError, match="No space left on device"):
+        save_project(p, f)
+    monkeypatch.setattr(os, "fsync", real_fsync)
+    assert f.read_bytes() == second
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["s.tat", "s.tat.bak"]
+    assert load_project(f).photos[0].measurements[-1].point_id == "999"
+
+
+def test_save_refuses_nan(tmp_path):
+    p = strasbourg_project()
+    p.points["317"].X = float("nan")
+    with pytest.raises(ProjectFileError, match="cannot save"):
+        save_project(p, tmp_path / "x.tat")
+    assert not list(tmp_path.iterdir())
+
+
+VALID = (FIXTURES / "project_v1.json").read_bytes()
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.data())
+def test_random_corruption_loads_or_raises_project_file_error(data):
+    raw = bytearray(VALID)
+    for _ in range(data.draw(st.integers(1, 6))):
+        op = data.draw(st.sampled_from(["flip", "delete", "insert", "truncate"]))
+        if not raw:
+            break
+        i = data.draw(st.integers(0, len(raw) - 1))
+        if op == "flip":
+            raw[i] = data.draw(st.integers(0, 255))
+        elif op == "delete":
+            del raw[i:i + data.draw(st.integers(1, 20))]
+        elif op == "insert":
+            raw[i:i] = data.draw(st.binary(min_size=1, max_size=8))
+        else:
+            del raw[i:]
+    try:
+        project = loads(bytes(raw))
+    except ProjectFileError as exc:
+        assert exc.problems and all(isinstance(s, str) for s in exc.problems)
+    else:
+        assert project is not None
+        loads(dumps(project))  # whatever loads can be saved and loaded again
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.recursive(st.none() | st.booleans() | st.floats(allow_nan=False) | st.integers() | st.text(max_size=5),
+                    lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=6), c, max_size=4),
+                    max_leaves=20),
+       st.sampled_from(["photos", "cameras", "points", "settings", "results", "name", "control_crs"]))
+def test_wrong_types_anywhere_give_project_file_error(value, key):
+    doc = json.loads(VALID)
+    doc[key] = value
+    try:
+        loads(json.dumps(doc))
+    except ProjectFileError:
+        pass
