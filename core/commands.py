@@ -11,10 +11,11 @@ import copy
 from dataclasses import dataclass, field, replace
 from typing import Any, Optional
 
+from .errors import TripletError
 from .model import Change, GroundPoint, Measurement, Photo, Project
 
 
-class CommandError(Exception):
+class CommandError(TripletError):
     """A command that cannot be applied to the document as it is."""
 
 

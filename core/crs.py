@@ -35,13 +35,14 @@ from typing import Iterable, Optional, Sequence, Union
 
 import numpy as np
 
+from .errors import TripletError
 from .geometry import angles_from_matrix, rotation_matrix
 from .model import GroundPoint
 
 log = logging.getLogger(__name__)
 
 
-class CRSError(ValueError):
+class CRSError(TripletError, ValueError):
     """A control CRS, or coordinates in it, that cannot be transformed; the message says which."""
 
 

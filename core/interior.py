@@ -26,10 +26,11 @@ from typing import Optional
 
 import numpy as np
 
+from .errors import TripletError
 from .model import IO_MODELS, Camera, Photo
 
 
-class RefinementError(Exception):
+class RefinementError(TripletError):
     """A photo whose measurements cannot be turned into photo coordinates.
 
     Defined here, the first stage of the refinement, so that ``core.corrections`` and

@@ -16,11 +16,12 @@ from __future__ import annotations
 
 import copy
 from typing import Callable
+from .errors import TripletError
 
 CURRENT_VERSION = 1
 
 
-class MigrationError(Exception):
+class MigrationError(TripletError):
     pass
 
 

@@ -26,11 +26,12 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Callable, Iterable, Iterator, Optional
 
+from .methods import METHODS  # noqa: F401 - re-exported: the names come from the registry (core.methods)
+
 MEASUREMENT_KINDS = ("tie", "control", "check", "fiducial")
 POINT_ROLES = ("control", "horizontal", "vertical", "check", "tie")
 UNITS = ("px", "mm")
 IO_MODELS = ("similarity", "affine", "projective")
-METHODS = ("pairs", "triplets", "quads", "bundle")
 CONTROL_ROLES = ("control", "horizontal", "vertical")
 
 

@@ -16,6 +16,7 @@ import math
 import os
 import shutil
 import tempfile
+import typing
 from pathlib import Path
 from typing import Any, Optional
 
@@ -37,20 +38,29 @@ from .model import (
 )
 
 log = logging.getLogger(__name__)
+from .errors import TripletError, format_problems
+
+SETTING_CHOICES = {"method": METHODS, "io_model": IO_MODELS}  # str settings with a closed vocabulary
+
+
+def _unwrap_optional(tp):
+    """(X, True) for Optional[X], else (tp, False)."""
+    if typing.get_origin(tp) is typing.Union:
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if len(args) == 1 and len(typing.get_args(tp)) == 2:
+            return args[0], True
+    return tp, False
 
 SCHEMA_VERSION = migrations.CURRENT_VERSION
 FORMAT_NAME = "triplet-at project"
 
 
-class ProjectFileError(Exception):
+class ProjectFileError(TripletError):
     """A project file that cannot be read; ``problems`` lists every problem found."""
 
     def __init__(self, path, problems: list[str]):
         self.path = str(path)
-        self.problems = list(problems)
-        shown = "; ".join(self.problems[:5])
-        more = f" (and {len(self.problems) - 5} more)" if len(self.problems) > 5 else ""
-        super().__init__(f"{self.path}: {shown}{more}")
+        super().__init__(f"{self.path}: {format_problems(problems)}", problems)
 
 
 # --------------------------------------------------------------------------- write
@@ -376,23 +386,29 @@ class _Validator:
         return p
 
     def settings(self, d: dict) -> Settings:
+        """Every field of :class:`Settings`, checked by its type (``typing.get_type_hints``):
+        bool, int, float, ``Optional[...]`` (null allowed), str with the named choices, Literal."""
         s = Settings()
-        for name, f in Settings.__dataclass_fields__.items():
+        hints = typing.get_type_hints(Settings)
+        for name in Settings.__dataclass_fields__:
             if name not in d:
                 continue
             where = f"settings.{name}"
             default = getattr(s, name)
-            if f.type in ("float", float):
-                val = self.num(d, name, where, default=default)
-            elif f.type in ("Optional[float]",):
-                val = self.num(d, name, where, optional_null=True, default=default)
-            elif f.type in ("int", int):
-                val = self.integer(d, name, where, default=default)
-            elif f.type in ("bool", bool):
+            kind, optional = _unwrap_optional(hints[name])
+            if optional and d[name] is None:
+                setattr(s, name, None)
+                continue
+            if kind is bool:
                 val = self.boolean(d, name, where, default)
+            elif kind is int:
+                val = self.integer(d, name, where, default=default)
+            elif kind is float:
+                val = self.num(d, name, where, default=default)
+            elif typing.get_origin(kind) is typing.Literal:
+                val = self.string(d, name, where, choices=typing.get_args(kind), default=default)
             else:
-                choices = {"method": METHODS, "io_model": IO_MODELS}.get(name)
-                val = self.string(d, name, where, choices=choices, default=default)
+                val = self.string(d, name, where, choices=SETTING_CHOICES.get(name), default=default)
             setattr(s, name, val)
         if s.image_sigma_um <= 0:
             self.bad("settings.image_sigma_um", "must be positive")

@@ -13,6 +13,7 @@ from typing import Any, Optional
 
 import numpy as np
 
+from .errors import TripletError
 from .model import ExteriorOrientation
 
 FLAG_BLUNDER = "blunder"
@@ -242,7 +243,7 @@ def stored_solution(results: dict) -> tuple[Optional[str], dict[str, ExteriorOri
     return method, photos, points
 
 
-class SolveError(Exception):
+class SolveError(TripletError):
     """A solve that cannot be done or cannot converge; the message says why and names the photos."""
 
     def __init__(self, message: str, photos: Optional[list[str]] = None):

@@ -11,10 +11,11 @@ from __future__ import annotations
 import importlib
 from typing import Callable, Optional
 
+from .methods import REGISTRY
 from .model import METHODS, Project
 from .report import SolveError, SolveReport
 
-METHOD_MODULES = {"pairs": "triplet_at.core.strip", "triplets": "triplet_at.core.strip", "quads": "triplet_at.core.strip", "bundle": "triplet_at.core.bundle"}
+METHOD_MODULES = {m.name: f"{__package__}.{m.module}" for m in REGISTRY.values()}
 STAGES: dict[str, Callable[..., SolveReport]] = {}
 
 

@@ -24,6 +24,7 @@ from typing import Optional
 
 import numpy as np
 
+from .errors import TripletError
 from .geometry import project as project_points
 from .model import (Camera, ExteriorOrientation, GroundPoint, Measurement, Photo, Project, Settings)
 
@@ -38,7 +39,7 @@ SCAN_MARGIN_MM = 6.0  # the scanned film extends this far beyond the format on e
 FIDUCIAL_OFFSET_MM = 3.0  # fiducial marks lie this far outside the format edge (in the margin)
 
 
-class SyntheticError(ValueError):
+class SyntheticError(TripletError, ValueError):
     """Parameters that cannot make a strip (named in the message)."""
 
 

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .errors import TripletError
 from .batched import inv3
 from .geometry import angles_from_matrix, collinearity, rotation_matrix, rotation_matrix_derivatives
 from .observations import ImageObservations
@@ -150,7 +151,9 @@ class WindowRun:
     found: np.ndarray = None  # (n,) bool: the row of the window in which a rejected observation was found
 
 
-class WindowError(Exception):
+class WindowError(TripletError):
+    """A window that cannot be oriented; ``photos`` are the photos to look at."""
+
     def __init__(self, message, photos=None):
         self.photos = list(photos or [])
         super().__init__(message)

@@ -14,6 +14,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from triplet_at.app.cli.main import CliError, refuse_overwrite, save_and_describe
+from triplet_at.core.methods import METHODS
 
 
 def add_commands(subparsers) -> None:
@@ -33,7 +34,7 @@ def add_commands(subparsers) -> None:
     e.add_argument("format", choices=list(EXPORTERS), metavar="FORMAT", help=", ".join(EXPORTERS))
     e.add_argument("project", metavar="PROJECT")
     e.add_argument("out", metavar="OUT", help="the file, stem or folder to write")
-    e.add_argument("--method", dest="solve_method", choices=["pairs", "triplets", "quads", "bundle"],
+    e.add_argument("--method", dest="solve_method", choices=METHODS,
                    help="solve first and export that orientation (default: the approximate orientation)")
     e.add_argument("--set", dest="options", action="append", default=[], metavar="KEY=VALUE",
                    help="a format option (--set help lists them)")

@@ -17,11 +17,13 @@ import json
 import logging
 import sys
 from pathlib import Path
+from triplet_at.core.errors import TripletError
+from triplet_at.core.methods import METHODS
 
 EXTRA_COMMANDS = []  # modules with add_commands(subparsers): registered below when present
 
 
-class CliError(Exception):
+class CliError(TripletError):
     """A failure to report as one line and exit 1."""
 
 
@@ -104,6 +106,9 @@ def _cmd_gui(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="triplet-at", description="Aerotriangulation by triplets (Mikhail 1961).")
+    from triplet_at import __version__
+
+    ap.add_argument("--version", action="version", version=f"triplet-at {__version__}")
     ap.add_argument("-v", "--verbose", action="store_true", help="log progress to stderr")
     sub = ap.add_subparsers(dest="command")
 
@@ -112,7 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--screenshot", metavar="FILE.png",
                    help="render the main window (1600 x 1000) headless to FILE and exit, after --photo, "
                         "--triplet and --solve; the project is not changed")
-    g.add_argument("--solve", metavar="METHOD", choices=["pairs", "triplets", "quads", "bundle"],
+    g.add_argument("--solve", metavar="METHOD", choices=METHODS,
                    help="solve with METHOD once the photos are shown (residual tables and vectors after it)")
     g.add_argument("--photo", metavar="ID", help="make photo ID current")
     g.add_argument("--triplet", action="store_true", default=None,
@@ -136,7 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("solve", help="orient the photos and adjust")
     s.add_argument("project")
-    s.add_argument("--method", choices=["pairs", "triplets", "quads", "bundle"], default=None)
+    s.add_argument("--method", choices=METHODS, default=None)
     s.add_argument("--export", metavar="DIR")
     s.add_argument("--save", action="store_true", help="store the results in the project file")
     s.set_defaults(func=_cmd_solve)
@@ -155,23 +160,15 @@ def main(argv=None) -> int:
     if args.command is None:
         args = ap.parse_args(["gui"])
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    from triplet_at.core.formats import FormatError
-    from triplet_at.core.project_file import ProjectFileError
-
     try:
         if getattr(args, "method", "unset") is None:
             from triplet_at.core.project_file import load_project
 
             args.method = load_project(args.project).settings.method
         return args.func(args)
-    except (CliError, ProjectFileError, FormatError) as exc:
+    except (TripletError, OSError, ValueError) as exc:  # user-facing errors: one line, exit 1
         print(f"triplet-at: error: {_one_line(exc)}", file=sys.stderr)
         return 1
-    except Exception as exc:  # a solver's own error types carry a message for the user
-        if type(exc).__module__.startswith("triplet_at.core") or isinstance(exc, (OSError, ValueError)):
-            print(f"triplet-at: error: {_one_line(exc)}", file=sys.stderr)
-            return 1
-        raise
 
 
 def _one_line(exc: Exception) -> str:

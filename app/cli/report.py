@@ -11,6 +11,7 @@ import logging
 from pathlib import Path
 
 from triplet_at.app.cli.main import CliError
+from triplet_at.core.methods import METHODS
 from triplet_at.app.view.report_export import write_report
 
 log = logging.getLogger(__name__)
@@ -20,7 +21,7 @@ def add_commands(subparsers) -> None:
     r = subparsers.add_parser("report", help="solve and write a self-contained HTML report")
     r.add_argument("project", metavar="PROJECT")
     r.add_argument("-o", "--output", required=True, metavar="REPORT.html")
-    r.add_argument("--method", choices=["pairs", "triplets", "quads", "bundle"], default=None,
+    r.add_argument("--method", choices=METHODS, default=None,
                    help="the method of the report (default: the project's setting)")
     r.add_argument("--no-comparison", action="store_true", help="do not solve with the other methods")
     r.add_argument("--no-3d", action="store_true", help="no rendering of the 3D strip model")

@@ -14,6 +14,7 @@ from typing import Callable, Optional
 
 from PySide6.QtCore import QObject, QThread, Signal, Slot
 
+from triplet_at.core.errors import TripletError
 from triplet_at.core.model import Project
 
 log = logging.getLogger(__name__)
@@ -56,7 +57,7 @@ class SolveWorker(QObject):
                 return
             name = type(exc).__name__
             text = str(exc) or name
-            if not type(exc).__module__.startswith("triplet_at.core"):
+            if not isinstance(exc, TripletError):  # a bug: logged with its traceback
                 log.exception("solve %s failed", self.method)
                 text = f"{name}: {text}"
             self.failed.emit(text)

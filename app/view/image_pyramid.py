@@ -37,6 +37,7 @@ from typing import Callable, Optional
 
 import numpy as np
 from PIL import Image
+from triplet_at.core.errors import TripletError
 
 log = logging.getLogger(__name__)
 
@@ -156,7 +157,7 @@ def _cache_key(path: Path, tile_size: int) -> str:
     return hashlib.sha1(ident.encode("utf-8")).hexdigest()[:24]
 
 
-class ImagePyramidError(Exception):
+class ImagePyramidError(TripletError):
     """An image that cannot be read or a pyramid that cannot be built (the message names the file)."""
 
 

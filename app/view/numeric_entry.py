@@ -13,6 +13,7 @@ import re
 from dataclasses import dataclass
 from typing import Optional
 
+from triplet_at.core.errors import TripletError
 from triplet_at.core.model import MEASUREMENT_KINDS, POINT_ROLES, UNITS
 
 _TABS = re.compile(r"[\t;]")
@@ -29,7 +30,7 @@ def split_cells(line: str) -> list[str]:
     return blank
 
 
-class EntryError(ValueError):
+class EntryError(TripletError, ValueError):
     """A cell that is not acceptable; the message says what was expected."""
 
 

@@ -1,0 +1,40 @@
+"""The command line's conventions (issue 13): --version, python -m triplet_at, the method
+choices from the registry, user errors as one line."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from triplet_at import __version__
+from triplet_at.app.cli import build_parser, main
+from triplet_at.core.methods import METHODS
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0
+    assert capsys.readouterr().out.strip() == f"triplet-at {__version__}"
+
+
+def test_python_dash_m():
+    r = subprocess.run([sys.executable, "-m", "triplet_at", "--version"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and r.stdout.strip() == f"triplet-at {__version__}"
+
+
+def test_method_choices_come_from_the_registry():
+    ap = build_parser()
+    sub = next(a for a in ap._actions if a.dest == "command")
+    for name in ("solve", "report"):
+        method = next(a for a in sub.choices[name]._actions if a.dest == "method")
+        assert tuple(method.choices) == METHODS
+
+
+def test_a_user_error_is_one_line(tmp_path, capsys):
+    bad = tmp_path / "bad.tat"
+    bad.write_text("{not json")
+    assert main(["info", str(bad)]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("triplet-at: error: ") and err.count("\n") == 1

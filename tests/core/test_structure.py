@@ -1,0 +1,93 @@
+"""The package's structure (issue 13): one error base class that the front ends catch, one method
+registry that every front end reads, a settings validator driven by the type hints."""
+from __future__ import annotations
+
+import dataclasses
+import json
+from typing import Literal, Optional
+
+import pytest
+
+from triplet_at.core import project_file
+from triplet_at.core.errors import TripletError, format_problems
+from triplet_at.core.methods import METHODS, REGISTRY
+from triplet_at.core.model import Settings
+
+
+def test_every_user_facing_error_derives_from_the_base():
+    from triplet_at.core.commands import CommandError
+    from triplet_at.core.crs import CRSError
+    from triplet_at.core.formats import FormatError
+    from triplet_at.core.interior import RefinementError
+    from triplet_at.core.migrations import MigrationError
+    from triplet_at.core.project_file import ProjectFileError
+    from triplet_at.core.report import SolveError
+    from triplet_at.core.window import WindowError
+
+    for cls in (CommandError, CRSError, FormatError, RefinementError, MigrationError, ProjectFileError, SolveError,
+                WindowError):
+        assert issubclass(cls, TripletError), cls
+
+
+def test_problems_are_cut_after_five():
+    e = TripletError(problems=[f"line {i}: bad" for i in range(1, 9)])
+    assert str(e) == "line 1: bad; line 2: bad; line 3: bad; line 4: bad; line 5: bad (and 3 more)"
+    assert len(e.problems) == 8
+    assert format_problems(["a"]) == "a"
+
+
+def test_the_method_registry_is_what_the_dispatcher_knows():
+    from triplet_at.core import solve
+
+    assert METHODS == tuple(REGISTRY) == ("pairs", "triplets", "quads", "bundle")
+    assert set(solve.METHOD_MODULES) == set(METHODS)
+    for module in solve.METHOD_MODULES.values():
+        assert module.startswith("triplet_at.core.")
+
+
+def test_an_unknown_method_is_a_user_error(tmp_path):
+    from triplet_at.core.report import SolveError
+    from triplet_at.core.solve import solve_project
+    from triplet_at.core.synthetic import make_strip
+
+    with pytest.raises(SolveError, match="unknown method 'fives'"):
+        solve_project(make_strip(3).project, "fives")
+
+
+def _writer(tmp_path):
+    """A saved project and a function that loads it with some settings changed."""
+    from triplet_at.core.synthetic import make_strip
+
+    base = tmp_path / "base.tat"
+    project_file.save_project(make_strip(3).project, base, keep_backup=False)
+    doc0 = json.loads(base.read_text())
+
+    def load(values: dict):
+        doc = json.loads(json.dumps(doc0))
+        doc["settings"].update(values)
+        path = tmp_path / "p.tat"
+        path.write_text(json.dumps(doc))
+        return project_file.load_project(path)
+
+    return load
+
+
+@dataclasses.dataclass
+class _MoreSettings(Settings):
+    window_limit: Optional[int] = None  # a new Optional[int] setting is checked as a number
+    test_kind: Literal["w", "tau"] = "w"
+
+
+def test_the_validator_reads_the_type_hints(monkeypatch, tmp_path):
+    load = _writer(tmp_path)
+    monkeypatch.setattr(project_file, "Settings", _MoreSettings)
+    p = load({"window_limit": 7, "test_kind": "tau"})
+    assert p.settings.window_limit == 7 and p.settings.test_kind == "tau"
+    p = load({"window_limit": None})
+    assert p.settings.window_limit is None
+    with pytest.raises(project_file.ProjectFileError, match="settings.window_limit"):
+        load({"window_limit": "seven"})
+    with pytest.raises(project_file.ProjectFileError, match="settings.test_kind"):
+        load({"test_kind": "chi"})
+    with pytest.raises(project_file.ProjectFileError, match="settings.method"):
+        load({"method": "fives"})
