@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass, field, replace
-from typing import Any, Optional
+from typing import Any, Literal, Optional
 
 from .errors import TripletError
-from .model import Change, GroundPoint, Measurement, Photo, Project
+from .model import Change, ChangeKind, GroundPoint, Measurement, Photo, Project
 
 
 class CommandError(TripletError):
@@ -55,12 +55,12 @@ class AddMeasurement(Command):
         if photo.find(self.measurement.point_id, "fiducial" if fid else "tie") is not None:
             raise CommandError(f"photo {self.photo_id}: {self.measurement.point_id} is already measured")
         photo.measurements.append(copy.copy(self.measurement))
-        project.events.emit(Change("measurement_added", self.photo_id, self.measurement.point_id))
+        project.events.emit(Change(ChangeKind.MEASUREMENT_ADDED, self.photo_id, self.measurement.point_id))
 
     def undo(self, project):
         photo = project.photo(self.photo_id)
         del photo.measurements[_index(photo, self.measurement.point_id, self.measurement.kind == "fiducial")]
-        project.events.emit(Change("measurement_removed", self.photo_id, self.measurement.point_id))
+        project.events.emit(Change(ChangeKind.MEASUREMENT_REMOVED, self.photo_id, self.measurement.point_id))
 
 
 @dataclass
@@ -78,12 +78,12 @@ class RemoveMeasurement(Command):
         photo = project.photo(self.photo_id)
         i = _index(photo, self.point_id, self.fiducial)
         self._removed = (i, photo.measurements.pop(i))
-        project.events.emit(Change("measurement_removed", self.photo_id, self.point_id))
+        project.events.emit(Change(ChangeKind.MEASUREMENT_REMOVED, self.photo_id, self.point_id))
 
     def undo(self, project):
         i, m = self._removed
         project.photo(self.photo_id).measurements.insert(i, m)
-        project.events.emit(Change("measurement_added", self.photo_id, self.point_id))
+        project.events.emit(Change(ChangeKind.MEASUREMENT_ADDED, self.photo_id, self.point_id))
 
 
 @dataclass
@@ -109,13 +109,13 @@ class MoveMeasurement(Command):
         if self._old is None:
             self._old = (m.x, m.y)
         m.x, m.y = float(self.x), float(self.y)
-        project.events.emit(Change("measurement_moved", self.photo_id, self.point_id))
+        project.events.emit(Change(ChangeKind.MEASUREMENT_MOVED, self.photo_id, self.point_id))
 
     def undo(self, project):
         photo = project.photo(self.photo_id)
         m = photo.measurements[_index(photo, self.point_id, self.fiducial)]
         m.x, m.y = self._old
-        project.events.emit(Change("measurement_moved", self.photo_id, self.point_id))
+        project.events.emit(Change(ChangeKind.MEASUREMENT_MOVED, self.photo_id, self.point_id))
 
     def merge_with(self, other):
         if (isinstance(other, MoveMeasurement) and self.merge_key is not None and other.merge_key == self.merge_key
@@ -153,13 +153,13 @@ class SetMeasurementActive(Command):
         for m in ms:
             m.active = self.active
         for photo_id, point_id in self.items:
-            project.events.emit(Change("measurement_state", photo_id, point_id))
+            project.events.emit(Change(ChangeKind.MEASUREMENT_STATE, photo_id, point_id))
 
     def undo(self, project):
         for m, a in zip(self._ms(project), self._old):
             m.active = a
         for photo_id, point_id in self.items:
-            project.events.emit(Change("measurement_state", photo_id, point_id))
+            project.events.emit(Change(ChangeKind.MEASUREMENT_STATE, photo_id, point_id))
 
 
 @dataclass
@@ -194,12 +194,12 @@ class RenamePoint(Command):
             for m in photo.measurements:
                 if m.point_id == a and m.kind != "fiducial":
                     m.point_id = b
-                    project.events.emit(Change("measurement_renamed", photo.id, b))
+                    project.events.emit(Change(ChangeKind.MEASUREMENT_RENAMED, photo.id, b))
         if self.photo_id is None and a in project.points and b not in project.points:
             gp = project.points.pop(a)
             gp.id = b
             project.points[b] = gp
-            project.events.emit(Change("point_changed", None, b))
+            project.events.emit(Change(ChangeKind.POINT_CHANGED, None, b))
 
 
 @dataclass
@@ -222,38 +222,75 @@ class SetGroundPoint(Command):
             project.points.pop(self.point_id, None)
         else:
             project.points[self.point_id] = replace(self.point, id=self.point_id)
-        project.events.emit(Change("point_changed", None, self.point_id))
+        project.events.emit(Change(ChangeKind.POINT_CHANGED, None, self.point_id))
 
     def undo(self, project):
         if self._had:
             project.points[self.point_id] = self._old
         else:
             project.points.pop(self.point_id, None)
-        project.events.emit(Change("point_changed", None, self.point_id))
+        project.events.emit(Change(ChangeKind.POINT_CHANGED, None, self.point_id))
+
+
+@dataclass(frozen=True)
+class Target:
+    """What :class:`SetAttributes` changes: the settings, a camera or a photo (by id)."""
+
+    kind: Literal["settings", "camera", "photo"]
+    id: Optional[str] = None
+
+    @classmethod
+    def parse(cls, text: "str | Target") -> "Target":
+        """``"settings"``, ``"camera:<id>"`` or ``"photo:<id>"`` (or a Target) as a Target."""
+        if isinstance(text, Target):
+            return text
+        kind, _, ident = str(text).partition(":")
+        if kind == "settings" and not ident:
+            return cls("settings")
+        if kind in ("camera", "photo") and ident:
+            return cls(kind, ident)
+        raise CommandError(f"unknown target {text!r} (settings, camera:<id> or photo:<id>)")
+
+    @property
+    def change(self) -> ChangeKind:
+        return TARGET_CHANGES[self.kind]
+
+    def __str__(self) -> str:
+        return self.kind if self.id is None else f"{self.kind}:{self.id}"
+
+
+TARGET_CHANGES = {"settings": ChangeKind.SETTINGS_CHANGED, "camera": ChangeKind.CAMERA_CHANGED,
+                  "photo": ChangeKind.PHOTO_CHANGED}
 
 
 @dataclass
 class SetAttributes(Command):
-    """Change fields of the settings, a camera or a photo: ``target`` is
-    ``"settings"``, ``"camera:<id>"`` or ``"photo:<id>"``; ``values`` field -> new value."""
+    """Change fields of the settings, a camera or a photo: ``target`` is a :class:`Target`
+    (or its text ``"settings"``, ``"camera:<id>"``, ``"photo:<id>"``); ``values`` field -> new value."""
 
-    target: str
+    target: Target
     values: dict
     _old: dict = field(default_factory=dict, repr=False)
+
+    def __post_init__(self):
+        self.target = Target.parse(self.target)
 
     @property
     def text(self):
         return f"change {', '.join(self.values)} of {self.target}"
 
     def _obj(self, project):
-        if self.target == "settings":
+        t = self.target
+        if t.kind == "settings":
             return project.settings
-        kind, _, ident = self.target.partition(":")
-        if kind == "camera":
-            return project.cameras[ident]
-        if kind == "photo":
-            return project.photo(ident)
-        raise CommandError(f"unknown target {self.target!r}")
+        if t.kind == "camera":
+            if t.id not in project.cameras:
+                raise CommandError(f"no camera {t.id!r}")
+            return project.cameras[t.id]
+        return project.photo(t.id)
+
+    def _emit(self, project):
+        project.events.emit(Change(self.target.change, self.target.id))  # the id rides in the first id field
 
     def do(self, project):
         obj = self._obj(project)
@@ -263,17 +300,17 @@ class SetAttributes(Command):
         self._old = {k: copy.deepcopy(getattr(obj, k)) for k in self.values}
         for k, v in self.values.items():
             setattr(obj, k, copy.deepcopy(v))
-        if self.target.startswith("photo:") and ("strip" in self.values or "position" in self.values):
+        if self.target.kind == "photo" and ("strip" in self.values or "position" in self.values):
             project.sort_photos()
-        project.events.emit(Change(f"{self.target.partition(':')[0]}_changed", self.target.partition(":")[2] or None))
+        self._emit(project)
 
     def undo(self, project):
         obj = self._obj(project)
         for k, v in self._old.items():
             setattr(obj, k, v)
-        if self.target.startswith("photo:"):
+        if self.target.kind == "photo":
             project.sort_photos()
-        project.events.emit(Change(f"{self.target.partition(':')[0]}_changed", self.target.partition(":")[2] or None))
+        self._emit(project)
 
 
 @dataclass
@@ -294,14 +331,14 @@ class SetResults(Command):
             project.results.pop(self.method, None)
         else:
             project.results[self.method] = self.summary
-        project.events.emit(Change("results_changed"))
+        project.events.emit(Change(ChangeKind.RESULTS_CHANGED))
 
     def undo(self, project):
         if self._had:
             project.results[self.method] = self._old
         else:
             project.results.pop(self.method, None)
-        project.events.emit(Change("results_changed"))
+        project.events.emit(Change(ChangeKind.RESULTS_CHANGED))
 
 
 @dataclass

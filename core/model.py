@@ -23,15 +23,20 @@ modification made by the GUI goes through the command objects of ``core.commands
 from __future__ import annotations
 
 import dataclasses
+import enum
 from dataclasses import dataclass, field
-from typing import Callable, Iterable, Iterator, Optional
+from typing import Callable, Iterable, Iterator, Literal, Optional, get_args
 
-from .methods import METHODS  # noqa: F401 - re-exported: the names come from the registry (core.methods)
+from .methods import METHODS, Method  # noqa: F401 - re-exported: the names come from the registry (core.methods)
 
-MEASUREMENT_KINDS = ("tie", "control", "check", "fiducial")
-POINT_ROLES = ("control", "horizontal", "vertical", "check", "tie")
-UNITS = ("px", "mm")
-IO_MODELS = ("similarity", "affine", "projective")
+MeasurementKind = Literal["tie", "control", "check", "fiducial"]
+PointRole = Literal["control", "horizontal", "vertical", "check", "tie"]
+Unit = Literal["px", "mm"]
+IOModel = Literal["similarity", "affine", "projective"]
+MEASUREMENT_KINDS = get_args(MeasurementKind)
+POINT_ROLES = get_args(PointRole)
+UNITS = get_args(Unit)
+IO_MODELS = get_args(IOModel)
 CONTROL_ROLES = ("control", "horizontal", "vertical")
 
 
@@ -97,10 +102,10 @@ class Measurement:
     point_id: str
     x: float
     y: float
-    unit: str = "px"
+    unit: Unit = "px"
     sigma_um: Optional[float] = None  # None: the project's image sigma
     active: bool = True
-    kind: str = "tie"
+    kind: MeasurementKind = "tie"
 
 
 @dataclass
@@ -142,7 +147,7 @@ class GroundPoint:
     Y: Optional[float] = None
     Z: Optional[float] = None
     sigma_m: tuple[Optional[float], Optional[float], Optional[float]] = (None, None, None)
-    role: str = "tie"
+    role: PointRole = "tie"
     name: str = ""
 
     def has_xyz(self) -> bool:
@@ -154,8 +159,8 @@ class Settings:
     """Options of the solves. One comment an option, units in the name."""
 
     image_sigma_um: float = 5.0  # a-priori sigma of an image coordinate
-    method: str = "triplets"  # default method of `solve`
-    io_model: str = "affine"  # interior orientation from fiducials
+    method: Method = "triplets"  # default method of `solve` (core.methods)
+    io_model: IOModel = "affine"  # interior orientation from fiducials
     io_warning_um: float = 15.0  # warn when a fiducial residual exceeds this
     snooping_alpha: float = 0.001  # significance level of Baarda's data snooping
     max_iterations: int = 30  # Gauss-Newton iterations before giving up
@@ -168,13 +173,35 @@ class Settings:
     flying_height_m: Optional[float] = None  # above the datum, for photos without approximate Z0 (refraction)
 
 
+class ChangeKind(str, enum.Enum):
+    """What changed in the document: the vocabulary of the change events (a str, so that views
+    may compare with the plain names too)."""
+
+    MEASUREMENT_ADDED = "measurement_added"
+    MEASUREMENT_REMOVED = "measurement_removed"
+    MEASUREMENT_MOVED = "measurement_moved"
+    MEASUREMENT_STATE = "measurement_state"  # switched on/off (rejected)
+    MEASUREMENT_RENAMED = "measurement_renamed"
+    POINT_CHANGED = "point_changed"
+    SETTINGS_CHANGED = "settings_changed"
+    CAMERA_CHANGED = "camera_changed"
+    PHOTO_CHANGED = "photo_changed"
+    RESULTS_CHANGED = "results_changed"
+
+    def __str__(self) -> str:
+        return self.value
+
+
 @dataclass
 class Change:
-    """A change of the document: ``what`` names it, ids locate it."""
+    """A change of the document: ``what`` names it (a :class:`ChangeKind`), ids locate it."""
 
-    what: str
+    what: ChangeKind
     photo_id: Optional[str] = None
     point_id: Optional[str] = None
+
+    def __post_init__(self):
+        self.what = ChangeKind(self.what)  # an unknown name is a programming error, caught at once
 
 
 class Events:

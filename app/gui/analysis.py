@@ -19,11 +19,12 @@ from PySide6.QtWidgets import QDockWidget, QFileDialog
 from triplet_at.app.gui.plots import AnalysisPlots
 from triplet_at.app.gui.residuals_panel import ResidualsPanel
 from triplet_at.app.gui.solve_worker import SolveRunner
+from triplet_at.core.model import ChangeKind
 
 log = logging.getLogger(__name__)
 
-RESOLVE_CHANGES = ("measurement_state", "measurement_moved", "measurement_added", "measurement_removed",
-                   "measurement_renamed", "point_changed", "settings_changed", "camera_changed", "photo_changed")
+RESOLVE_CHANGES = (ChangeKind.MEASUREMENT_STATE, ChangeKind.MEASUREMENT_MOVED, ChangeKind.MEASUREMENT_ADDED, ChangeKind.MEASUREMENT_REMOVED,
+                   ChangeKind.MEASUREMENT_RENAMED, ChangeKind.POINT_CHANGED, ChangeKind.SETTINGS_CHANGED, ChangeKind.CAMERA_CHANGED, ChangeKind.PHOTO_CHANGED)
 
 
 class AutoResolver(QObject):

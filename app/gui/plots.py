@@ -29,6 +29,7 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
+from triplet_at.core.model import ChangeKind
 from triplet_at.core import diagnostics as dg
 from triplet_at.core.reliability import R_UNCHECKED
 
@@ -476,10 +477,10 @@ class AnalysisPlots(QWidget):
         self.refresh()
 
     def _on_document(self, change) -> None:
-        if change.what in ("measurement_state", "measurement_moved", "measurement_added", "measurement_removed"):
+        if change.what in (ChangeKind.MEASUREMENT_STATE, ChangeKind.MEASUREMENT_MOVED, ChangeKind.MEASUREMENT_ADDED, ChangeKind.MEASUREMENT_REMOVED):
             self._xy = None
             self._draw_photo()
-        elif change.what == "results_changed" and self._stored:
+        elif change.what == ChangeKind.RESULTS_CHANGED and self._stored:
             self.comparison.set_results(_stored_comparison(self.controller.project))
 
     _stored = True  # the comparison shown comes from project.results (not a fresh run)

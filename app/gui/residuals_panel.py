@@ -33,6 +33,7 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
+from triplet_at.core.model import ChangeKind
 from triplet_at.core import diagnostics as dg
 from triplet_at.core.commands import SetMeasurementActive
 
@@ -374,8 +375,8 @@ class ResidualsPanel(QWidget):
         controller.report_changed.connect(self.schedule_refresh)
         controller.project_replaced.connect(self.schedule_refresh)
         controller.document_changed.connect(
-            lambda ch: ch.what in ("measurement_state", "measurement_added", "measurement_removed",
-                                   "measurement_renamed", "point_changed") and self.schedule_refresh())
+            lambda ch: ch.what in (ChangeKind.MEASUREMENT_STATE, ChangeKind.MEASUREMENT_ADDED, ChangeKind.MEASUREMENT_REMOVED,
+                                   ChangeKind.MEASUREMENT_RENAMED, ChangeKind.POINT_CHANGED) and self.schedule_refresh())
         controller.current_point_changed.connect(self.select_point)
         self.refresh()
 

@@ -91,3 +91,35 @@ def test_the_validator_reads_the_type_hints(monkeypatch, tmp_path):
         load({"test_kind": "chi"})
     with pytest.raises(project_file.ProjectFileError, match="settings.method"):
         load({"method": "fives"})
+
+
+def test_change_kinds_are_a_closed_vocabulary():
+    from triplet_at.core.model import Change, ChangeKind
+
+    assert Change("photo_changed").what is ChangeKind.PHOTO_CHANGED
+    assert Change(ChangeKind.RESULTS_CHANGED).what == "results_changed"  # views may compare with names
+    with pytest.raises(ValueError):
+        Change("photo_chnaged")
+
+
+def test_set_attributes_targets_are_typed():
+    from triplet_at.core.commands import CommandError, SetAttributes, Target
+    from triplet_at.core.model import ChangeKind
+    from triplet_at.core.samples import strasbourg_project
+
+    p = strasbourg_project(with_images=False)
+    seen = []
+    p.events.connect(lambda ch: seen.append((ch.what, ch.photo_id)))
+    cam = next(iter(p.cameras))
+    for target, kind, ident in ((Target("settings"), ChangeKind.SETTINGS_CHANGED, None),
+                                (f"camera:{cam}", ChangeKind.CAMERA_CHANGED, cam),
+                                (Target("photo", "8811"), ChangeKind.PHOTO_CHANGED, "8811")):
+        cmd = SetAttributes(target, {"name": "x"} if "camera" in str(target) else
+                            ({"image_sigma_um": 2.0} if str(target) == "settings" else {"strip": 9}))
+        assert isinstance(cmd.target, Target)
+        cmd.do(p)
+        cmd.undo(p)
+        assert seen[-2:] == [(kind, ident), (kind, ident)]
+    for bad in ("camera", "photos:8811", "settings:x"):
+        with pytest.raises(CommandError, match="unknown target"):
+            SetAttributes(bad, {})

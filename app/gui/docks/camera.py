@@ -23,6 +23,7 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
+from triplet_at.core.model import ChangeKind
 from triplet_at.core.commands import SetAttributes
 
 from triplet_at.app.view.numeric_entry import EntryError, parse_number, parse_point_id
@@ -95,7 +96,7 @@ class CameraPanel(QWidget):
         self.refresh()
 
     def _on_change(self, change) -> None:
-        if change.what == "camera_changed":
+        if change.what == ChangeKind.CAMERA_CHANGED:
             self._refresh_later()
 
     def refresh(self) -> None:

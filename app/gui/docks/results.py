@@ -22,6 +22,7 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
+from triplet_at.core.model import ChangeKind
 from triplet_at.core.model import METHODS
 
 from triplet_at.app.gui.solve_worker import SolveRunner
@@ -124,7 +125,7 @@ class ResultsPanel(QWidget):
         self.runner: Optional[SolveRunner] = None
         self.last_error = ""
         controller.project_replaced.connect(self._on_project)
-        controller.document_changed.connect(lambda ch: ch.what == "results_changed" and self.show_results())
+        controller.document_changed.connect(lambda ch: ch.what == ChangeKind.RESULTS_CHANGED and self.show_results())
         controller.report_changed.connect(lambda: self.show_results())  # the automatic re-solves too
         self._on_project()
 
