@@ -155,6 +155,9 @@ def main(argv=None) -> int:
     if args.command is None:
         args = ap.parse_args(["gui"])
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    from triplet_at.app.view.log_file import install_log_file
+
+    install_log_file()
     from triplet_at.core.formats import FormatError
     from triplet_at.core.project_file import ProjectFileError
 

@@ -3,7 +3,8 @@
 While the document has unsaved edits it is written (atomically, by
 ``core.project_file.save_project``) every ``interval_s`` seconds and after every
 ``every_edits`` edits to ``<project>.recovery`` next to the project file -- or, for a
-project never saved, to ``untitled.recovery.tat`` in the per-user recovery folder.
+project never saved, to ``untitled.recovery.tat`` in the per-user recovery folder
+(``app.view.paths.recovery_dir()``, ``$TRIPLET_AT_RECOVERY_DIR`` in tests).
 Saving or closing cleanly deletes it; so a recovery file found when a project is
 opened is the trace of a crash, and is offered if it is newer than the project.
 """
@@ -13,8 +14,9 @@ import logging
 from pathlib import Path
 from typing import Optional
 
-from PySide6.QtCore import QObject, QStandardPaths, QTimer, Signal
+from PySide6.QtCore import QObject, QTimer, Signal
 
+from triplet_at.app.view.paths import recovery_dir
 from triplet_at.core.project_file import ProjectFileError, save_project
 
 log = logging.getLogger(__name__)
@@ -25,8 +27,7 @@ def recovery_path_for(project_path: Optional[Path]) -> Path:
     if project_path is not None:
         p = Path(project_path)
         return p.with_name(p.name + ".recovery")
-    folder = Path(QStandardPaths.writableLocation(QStandardPaths.StandardLocation.AppDataLocation)) / "recovery"
-    return folder / "untitled.recovery.tat"
+    return recovery_dir() / "untitled.recovery.tat"
 
 
 def pending_recovery(project_path) -> Optional[Path]:

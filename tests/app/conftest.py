@@ -1,5 +1,5 @@
-"""Fixtures of the GUI tests: the offscreen platform, QSettings isolated per test,
-the image-pyramid cache in a temporary folder, and a rendered synthetic photo."""
+"""Fixtures of the GUI tests: the offscreen platform, QSettings and the recovery folder isolated
+per test, the image-pyramid cache in a temporary folder, and a rendered synthetic photo."""
 from __future__ import annotations
 
 import os
@@ -17,6 +17,12 @@ def _pyramid_cache(tmp_path_factory):
     if "TRIPLET_AT_CACHE_DIR" not in os.environ:
         os.environ["TRIPLET_AT_CACHE_DIR"] = str(tmp_path_factory.mktemp("pyramids"))
     yield
+
+
+@pytest.fixture(autouse=True)
+def _isolated_recovery(monkeypatch, tmp_path):
+    """Recovery copies of untitled projects go to a folder of this test only."""
+    monkeypatch.setenv("TRIPLET_AT_RECOVERY_DIR", str(tmp_path / "recovery"))
 
 
 @pytest.fixture(autouse=True)
