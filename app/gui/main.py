@@ -32,7 +32,22 @@ def application():
         app = QApplication(sys.argv[:1])
     app.setOrganizationName(ORGANISATION)
     app.setApplicationName(APPLICATION)
+    app.setDesktopFileName(APPLICATION)  # resources/triplet-at.desktop: the window's entry on Wayland
+    if app.windowIcon().isNull():
+        app.setWindowIcon(application_icon())
     return app
+
+
+def application_icon():
+    """The application icon (``resources/icons/triplet-at.svg``, with its 256 px rendering)."""
+    from importlib.resources import files
+
+    from PySide6.QtGui import QIcon
+
+    icons = files("triplet_at.resources") / "icons"
+    icon = QIcon(str(icons / "triplet-at.png"))
+    icon.addFile(str(icons / "triplet-at.svg"))
+    return icon
 
 
 def run_gui(project_path: Optional[str], screenshot: Optional[str] = None, solve: Optional[str] = None,
