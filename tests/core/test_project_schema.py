@@ -52,16 +52,16 @@ def test_freshly_saved_projects_conform(validator, tmp_path):
     path = save_project(project, tmp_path / "fixture.tat")
     assert problems(validator, json.loads(path.read_text(encoding="utf-8"))) == []
 
-    # a solved synthetic strip, with the stored solution in its results
+    # a solved synthetic strip, with two stored solutions in its results
     from triplet_at.core.solve import solve_project
     from triplet_at.core.synthetic import make_strip
 
     strip = make_strip(n_photos=4, seed=1)
-    report = solve_project(strip.project, "triplets")
-    SetResults("triplets", report.summary()).do(strip.project)
+    for method in ("triplets", "bundle"):
+        SetResults(method, solve_project(strip.project, method).summary()).do(strip.project)
     path = save_project(strip.project, tmp_path / "solved.tat")
     doc = json.loads(path.read_text(encoding="utf-8"))
-    assert doc["results"]["triplets"]["photos"]
+    assert doc["results"]["triplets"]["photos"] and doc["results"]["bundle"]["photos"]
     assert problems(validator, doc) == []
 
 
