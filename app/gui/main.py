@@ -32,7 +32,22 @@ def application():
         app = QApplication(sys.argv[:1])
     app.setOrganizationName(ORGANISATION)
     app.setApplicationName(APPLICATION)
+    app.setDesktopFileName(APPLICATION)  # resources/triplet-at.desktop: the window's entry on Wayland
+    if app.windowIcon().isNull():
+        app.setWindowIcon(application_icon())
     return app
+
+
+def application_icon():
+    """The application icon (``resources/icons/triplet-at.svg``, with its 256 px rendering)."""
+    from importlib.resources import files
+
+    from PySide6.QtGui import QIcon
+
+    icons = files("triplet_at.resources") / "icons"
+    icon = QIcon(str(icons / "triplet-at.png"))
+    icon.addFile(str(icons / "triplet-at.svg"))
+    return icon
 
 
 def run_gui(project_path: Optional[str], screenshot: Optional[str] = None, solve: Optional[str] = None,
@@ -145,8 +160,10 @@ def _screenshot(app, window, path: Path, solve: Optional[str] = None) -> int:
 def main(argv=None) -> int:
     """The ``triplet-at-gui`` entry point (desktop file, start menus): the window on an optional
     project file, the bundled sample otherwise; errors go to the log and a message box."""
+    from triplet_at.app.view.log_file import install_log_file
     from triplet_at.core.samples import default_sample
 
+    install_log_file()
     args = list(sys.argv[1:] if argv is None else argv)
     project = args[0] if args else str(default_sample())
     return run_gui(project)
