@@ -5,20 +5,35 @@ film scans) is far too large to decode on every open. :class:`ImagePyramid` ther
 
 * shows a fast *overview* at once: Pillow's JPEG draft mode decodes at 1/8 scale directly
   from the DCT coefficients (about 0.05 s for a Strasbourg scan);
-* builds the full pyramid in a background thread: level ``k`` is the photo reduced by
-  ``2**k`` with a box filter (level 0 is the full resolution), cut into square tiles,
-  each tile compressed with zlib (level 1: lossless, fast) into one pack file;
-* caches the pack on disk under the user cache directory, keyed by the file's absolute
-  path, modification time and size, so the next open reads only the tiles it shows;
+* builds the pyramid in a background thread into a standard tiled pyramidal TIFF (BigTIFF,
+  deflate, one page a level, the reduced ones marked as such): with libvips (``pyvips``),
+  which streams the photo and needs a fraction of its decoded size in memory, or with
+  Pillow and tifffile when pyvips is not installed. Level ``k`` is the photo reduced by
+  ``2**k`` with a 2 x 2 box filter (level 0 is the full resolution);
+* reads an already tiled TIFF (a scanner's, a BigTIFF, 8 or 16 bits) in place with tifffile,
+  its own reduced pages as the coarse levels, without any build;
+* caches a built pyramid on disk under the user cache directory (``platformdirs``), keyed by
+  the file's absolute path, modification time and size, so the next open reads only the
+  tiles it shows;
 * keeps decoded tiles in an LRU :class:`TileCache` bounded in bytes (shared by all
   pyramids), so memory stays bounded however far the operator pans.
+
+Pixel values: the pyramid keeps the photo's own samples, 8 or 16 bits. ``region`` and
+``tile`` give the display an 8-bit view (a 16-bit scan stretched linearly from 0 to its
+maximum); ``read_full_resolution`` gives image matching the stored values, so a 16-bit
+scan keeps its full range for least-squares matching. Other sample types (32-bit integers,
+floats) are stretched to 8 bits when the pyramid is built.
 
 Pixel convention (the one of ``core/model.py``): image pixel ``(c, r)`` (column, row)
 covers ``[c, c+1) x [r, r+1)`` in image coordinates whose origin is the top-left corner
 of the image, x right, row down; the centre of the top-left pixel is ``(0.5, 0.5)``.
 A level-``k`` pixel ``(c, r)`` covers level-0 ``[c*2**k, (c+1)*2**k) x [r*2**k, (r+1)*2**k)``.
+A built level has ``ceil(size / 2**k)`` pixels: the photo is extended by copies of its last
+column and row to a multiple of ``2**(levels-1)`` before reduction, so a partial edge
+pixel averages the photo's edge with its copies (both builders give the same pixels).
 
-This module is Qt-free (numpy, Pillow, threads); the Qt side lives in ``app/photo_view.py``.
+This module is Qt-free (numpy, Pillow, tifffile, optionally pyvips, threads); the Qt side
+lives in ``app/gui/photo_view.py``.
 """
 from __future__ import annotations
 
@@ -30,12 +45,13 @@ import shutil
 import tempfile
 import threading
 import time
-import zlib
 from collections import OrderedDict
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Callable, Iterator, Optional
 
 import numpy as np
+import platformdirs
+import tifffile
 from PIL import Image
 
 log = logging.getLogger(__name__)
@@ -48,11 +64,15 @@ MAX_IMAGE_PIXELS = 1_000_000_000
 if Image.MAX_IMAGE_PIXELS is not None and Image.MAX_IMAGE_PIXELS < MAX_IMAGE_PIXELS:
     Image.MAX_IMAGE_PIXELS = MAX_IMAGE_PIXELS
 
-CACHE_FORMAT_VERSION = 1
+CACHE_FORMAT_VERSION = 2  # 1: zlib tiles in a pack file; 2: a tiled pyramidal TIFF
+PYRAMID_FILE = "pyramid.tif"  # the pyramid in a cache entry, next to its meta.json
 DEFAULT_TILE_SIZE = 512  # px, square tiles of every level
 DEFAULT_TILE_CACHE_MB = 256  # decoded tiles kept in memory, all pyramids together
 DEFAULT_DISK_CACHE_MB = 4096  # pyramids kept on disk before the least recently used go
 OVERVIEW_REDUCTION = 8  # JPEG draft scale of the first display (1/8 is libjpeg's smallest)
+DEFLATE_LEVEL = 1  # lossless and fast: a build is bound by compression, a cache entry is ~40 MB
+SMALL_LEVEL_PIXELS = 2**24  # a tiled TIFF's coarser levels it lacks are reduced in memory from one this small
+BACKENDS = ("pyvips", "pillow")  # the builders, best first
 
 
 def default_cache_dir() -> Path:
@@ -60,16 +80,33 @@ def default_cache_dir() -> Path:
     env = os.environ.get("TRIPLET_AT_CACHE_DIR")
     if env:
         return Path(env)
-    try:
-        import platformdirs
+    return Path(platformdirs.user_cache_dir("triplet-at", appauthor=False)) / "pyramids"
 
-        base = Path(platformdirs.user_cache_dir("triplet-at", appauthor=False))
-    except ImportError:  # platformdirs is optional: follow XDG on its absence
-        base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "triplet-at"
-    return base / "pyramids"
+
+def _import_pyvips():
+    """The ``pyvips`` module, or None when it or its libvips cannot be loaded."""
+    try:
+        import pyvips
+    except (ImportError, OSError):
+        return None
+    return pyvips
+
+
+def choose_backend(requested: str | None = None) -> str:
+    """The builder to use: ``requested`` ("pyvips" or "pillow"), or None for the best installed."""
+    if requested not in (None, *BACKENDS):
+        raise ValueError(f"unknown pyramid backend {requested!r}: expected one of {', '.join(BACKENDS)}")
+    if requested == "pillow":
+        return "pillow"
+    if _import_pyvips() is not None:
+        return "pyvips"
+    if requested == "pyvips":
+        raise ImagePyramidError("the pyvips pyramid builder is not available (pip install pyvips pyvips-binary)")
+    return "pillow"
 
 
 class TileCache:
+
     """A thread-safe LRU cache of decoded tiles, bounded in bytes."""
 
     def __init__(self, max_bytes: int = DEFAULT_TILE_CACHE_MB * 2**20) -> None:
@@ -134,20 +171,282 @@ def level_size(width: int, height: int, level: int) -> tuple[int, int]:
     return (-(-width // f), -(-height // f))
 
 
-def _normalise_mode(img: Image.Image) -> Image.Image:
-    """Bring any Pillow mode to 8-bit "L" or "RGB" for display."""
+# -- pixel values --------------------------------------------------------------------
+def _to_display(arr: np.ndarray, display_max: float) -> np.ndarray:
+    """The 8-bit view of stored samples: 8-bit as they are, deeper ones stretched from 0 to ``display_max``."""
+    if arr.dtype == np.uint8:
+        return arr
+    scaled = arr.astype(np.float32) * np.float32(255.0 / display_max) + np.float32(0.5)
+    return np.clip(scaled, 0, 255).astype(np.uint8)
+
+
+def _pillow_samples(img: Image.Image) -> tuple[Image.Image, np.dtype, float]:
+    """Bring a Pillow image to what the pyramid stores: ``(image, sample type, display maximum)``.
+
+    "L" and "RGB" stay 8-bit; 16-bit grey ("I;16*") is kept as 16-bit values in an "I" image
+    (Pillow reduces "I", not "I;16"); 32-bit integers and floats are stretched to 8 bits
+    between 0 and their maximum; the other modes are converted to "L" or "RGB".
+    """
     if img.mode in ("L", "RGB"):
-        return img
-    if img.mode in ("I;16", "I;16B", "I;16L", "I", "F"):
-        # 16-bit and float scans: stretch linearly to 8 bits between 0 and the maximum
+        return img, np.dtype(np.uint8), 255.0
+    if img.mode.startswith("I;16"):
+        deep = img.convert("I")
+        return deep, np.dtype(np.uint16), float(deep.getextrema()[1]) or 1.0
+    if img.mode in ("I", "F"):
         arr = np.asarray(img, dtype=np.float32)
         top = float(arr.max()) or 1.0
-        return Image.fromarray(np.clip(arr * (255.0 / top), 0, 255).astype(np.uint8), "L")
+        return Image.fromarray(np.clip(arr * (255.0 / top), 0, 255).astype(np.uint8), "L"), np.dtype(np.uint8), 255.0
     if img.mode in ("1", "LA", "La"):
-        return img.convert("L")
+        return img.convert("L"), np.dtype(np.uint8), 255.0
     if img.mode == "P":
-        return img.convert("RGB") if "transparency" not in img.info else img.convert("RGBA").convert("RGB")
-    return img.convert("RGB")
+        rgb = img.convert("RGBA").convert("RGB") if "transparency" in img.info else img.convert("RGB")
+        return rgb, np.dtype(np.uint8), 255.0
+    return img.convert("RGB"), np.dtype(np.uint8), 255.0
+
+
+def _normalise_mode(img: Image.Image) -> Image.Image:
+    """Bring any Pillow mode to 8-bit "L" or "RGB" for display."""
+    out, dtype, top = _pillow_samples(img)
+    if dtype == np.uint8:
+        return out
+    return Image.fromarray(_to_display(np.asarray(out), top), "L")
+
+
+def _halve_array(arr: np.ndarray) -> np.ndarray:
+    """The 2 x 2 box mean of ``arr`` (rounded), an odd last row or column averaged with its copy."""
+    h, w = arr.shape[:2]
+    pad = ((0, h % 2), (0, w % 2)) + ((0, 0),) * (arr.ndim - 2)
+    a = np.pad(arr, pad, mode="edge").astype(np.uint32)
+    s = a[0::2, 0::2] + a[1::2, 0::2] + a[0::2, 1::2] + a[1::2, 1::2]
+    return ((s + 2) // 4).astype(arr.dtype)
+
+
+# -- levels served from tiles ------------------------------------------------------------
+class _TiledTiff:
+    """An open tiled TIFF whose tiles are read one by one (tifffile), from any thread."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.file = tifffile.TiffFile(path)
+        self._lock = threading.Lock()
+
+    def read(self, offset: int, length: int) -> bytes:
+        with self._lock:
+            fh = self.file.filehandle
+            fh.seek(offset)
+            return fh.read(length)
+
+    def close(self) -> None:
+        with self._lock:
+            self.file.close()
+
+
+class _TiffLevel:
+    """One level served from one tiled page of a TIFF, ``width x height`` px of it (the page may be larger)."""
+
+    def __init__(self, tiff: _TiledTiff, page, width: int, height: int) -> None:
+        self.tiff, self.page = tiff, page
+        self.width, self.height = int(width), int(height)
+        self.tile_width, self.tile_height = int(page.tilewidth), int(page.tilelength)
+        self._across = -(-int(page.imagewidth) // self.tile_width)
+        self._samples = int(page.samplesperpixel)
+
+    def read_tile(self, tx: int, ty: int) -> np.ndarray:
+        """Tile ``(tx, ty)``, cut to the level, as ``(rows, cols)`` or ``(rows, cols, 3)`` native samples."""
+        th = min(self.tile_height, self.height - ty * self.tile_height)
+        tw = min(self.tile_width, self.width - tx * self.tile_width)
+        i = ty * self._across + tx
+        length = int(self.page.databytecounts[i])
+        if length == 0:  # a sparse tile: never written, all zero
+            seg = np.zeros((self.tile_height, self.tile_width, self._samples), self.page.dtype)
+        else:
+            seg, _, _ = self.page.decode(self.tiff.read(int(self.page.dataoffsets[i]), length), i)
+            seg = seg.reshape(self.tile_height, self.tile_width, self._samples)
+        arr = seg[:th, :tw, 0] if self._samples == 1 else seg[:th, :tw]
+        if not arr.dtype.isnative:
+            arr = arr.astype(arr.dtype.newbyteorder("="))
+        return np.ascontiguousarray(arr)
+
+
+class _ArrayLevel:
+    """A small level held in memory, cut into tiles of ``tile`` px."""
+
+    def __init__(self, arr: np.ndarray, tile: int) -> None:
+        self.arr = arr
+        self.height, self.width = arr.shape[:2]
+        self.tile_width = self.tile_height = int(tile)
+
+    def read_tile(self, tx: int, ty: int) -> np.ndarray:
+        t = self.tile_width
+        return self.arr[ty * t:(ty + 1) * t, tx * t:(tx + 1) * t]
+
+
+def _servable(page) -> bool:
+    """Whether tifffile can serve ``page`` tile by tile as grey or RGB, 8 or 16 bits."""
+    return (page.is_tiled and page.imagedepth == 1 and page.dtype in (np.uint8, np.uint16)
+            and page.samplesperpixel in (1, 3) and (page.samplesperpixel == 1 or page.planarconfig == 1)
+            and int(page.photometric) in (tifffile.PHOTOMETRIC.MINISBLACK, tifffile.PHOTOMETRIC.RGB))
+
+
+def _tiled_tiff_levels(path: Path) -> Optional[tuple[_TiledTiff, list[_TiffLevel]]]:
+    """The levels of ``path`` if it is a tiled TIFF that can be read in place, else None.
+
+    Level 0 is the first page; its reduced pages (or SubIFDs) follow as levels 1, 2, ...
+    as long as each is 1/2**k of it (rounded down or up) with the same samples.
+    """
+    if path.suffix.lower() not in (".tif", ".tiff"):
+        return None
+    try:
+        tiff = _TiledTiff(path)
+    except Exception:  # noqa: BLE001 - not a TIFF tifffile reads: build it like any other image
+        return None
+    try:
+        series = tiff.file.series[0]
+        base = series.levels[0].keyframe
+        if not _servable(base) or tuple(series.shape) != tuple(base.shape):
+            raise ValueError("not one tiled grey or RGB page of 8 or 16 bits")
+        width, height = int(base.imagewidth), int(base.imagelength)
+        levels = [_TiffLevel(tiff, base, width, height)]
+        for k, sub in enumerate(series.levels[1:], start=1):
+            page = sub.keyframe
+            w, h = int(page.imagewidth), int(page.imagelength)
+            ok_size = width >> k <= w <= -(-width // 2**k) and height >> k <= h <= -(-height // 2**k)
+            if not (ok_size and _servable(page) and page.dtype == base.dtype
+                    and page.samplesperpixel == base.samplesperpixel):
+                break
+            levels.append(_TiffLevel(tiff, page, w, h))
+        for lvl in (levels[0], levels[-1]):
+            lvl.read_tile(0, 0)  # its compression decodes here (JPEG-in-TIFF needs imagecodecs)
+    except Exception as exc:  # noqa: BLE001 - any doubt: build the pyramid instead
+        log.info("%s is not read in place (%s): a pyramid is built", path.name, exc)
+        tiff.close()
+        return None
+    return tiff, levels
+
+
+# -- builders ----------------------------------------------------------------------------
+def _vips_samples(img):
+    """A libvips image brought to what the pyramid stores: ``(image, mode, sample type, display maximum)``."""
+    if img.interpretation == "cmyk":
+        img = img.colourspace("srgb")
+    if img.bands == 2:  # grey and alpha
+        img = img.extract_band(0)
+    elif img.bands > 3:  # colour and alpha
+        img = img.extract_band(0, n=3)
+    mode = "RGB" if img.bands == 3 else "L"
+    if img.format == "uchar":
+        return img.copy(interpretation="srgb" if mode == "RGB" else "b-w"), mode, np.dtype(np.uint8), 255.0
+    top = float(img.max()) or 1.0  # one pass over the photo (never a JPEG here)
+    if img.format == "ushort":
+        return img.copy(interpretation="rgb16" if mode == "RGB" else "grey16"), mode, np.dtype(np.uint16), top
+    img = (img * (255.0 / top)).cast("uchar")  # 32-bit integers and floats: stretched to 8 bits
+    return img.copy(interpretation="srgb" if mode == "RGB" else "b-w"), mode, np.dtype(np.uint8), 255.0
+
+
+def _build_with_vips(path: Path, out: Path, tile: int, n_levels: int, on_overview=None) -> dict:
+    """Write the pyramid of ``path`` to ``out`` with libvips: streamed, so memory stays small.
+
+    libvips halves each level with a 2 x 2 box into whole pixels, so the photo is first
+    extended by copies of its edge to a multiple of ``2**(n_levels-1)``; the served levels
+    are the first ``ceil(size / 2**k)`` pixels of each page.
+    """
+    pyvips = _import_pyvips()
+    head = pyvips.Image.new_from_file(str(path), revalidate=True)  # the header only, pixels on demand
+    if head.format == "uchar":  # one sequential pass: decode, reduce and write as the rows come
+        head = pyvips.Image.new_from_file(str(path), access="sequential", revalidate=True)
+    img, mode, dtype, display_max = _vips_samples(head)
+    f = 2 ** (n_levels - 1)
+    width, height = -(-img.width // f) * f, -(-img.height // f) * f
+    if (width, height) != (img.width, img.height):
+        img = img.embed(0, 0, width, height, extend="copy")
+    img.tiffsave(str(out), tile=True, tile_width=tile, tile_height=tile, pyramid=True, bigtiff=True,
+                 compression="deflate", level=DEFLATE_LEVEL, predictor="none", strip=True)
+    return {"mode": mode, "dtype": dtype.name, "display_max": display_max}
+
+
+def _pillow_tiles(img: Image.Image, tile: int, dtype: np.dtype) -> Iterator[np.ndarray]:
+    """The tiles of ``img`` row by row, the edge ones padded with zeros to full size."""
+    w, h = img.size
+    for ty in range(-(-h // tile)):
+        for tx in range(-(-w // tile)):
+            box = (tx * tile, ty * tile, (tx + 1) * tile, (ty + 1) * tile)
+            yield np.asarray(img.crop(box)).astype(dtype, copy=False)
+
+
+def _line(img: Image.Image, box, extra, size) -> Image.Image:
+    """``img.crop(box)`` extended to ``size`` by the pixel ``extra`` (for the edge lines of the Pillow build)."""
+    line = img.crop(box)
+    if line.size != size:
+        longer = Image.new(img.mode, size)
+        longer.paste(line, (0, 0))
+        longer.putpixel((size[0] - 1, size[1] - 1), extra)
+        line = longer
+    return line
+
+
+def _halve_pillow(img: Image.Image, right: Image.Image, bottom: Image.Image, corner, first: bool):
+    """The next level, the same pixels as the libvips build.
+
+    libvips reduces the photo extended by copies of its last column (``right``), last row
+    (``bottom``) and corner; here only the edge lines are carried from level to level and
+    an odd level is extended by one column or row of them before Pillow's box reduction.
+    Level 0 needs no copy: there the extension is the edge itself, which ``reduce`` averages
+    alone.
+    """
+    w, h = img.size
+    src = img
+    if not first and (w % 2 or h % 2):
+        src = Image.new(img.mode, (w + w % 2, h + h % 2))
+        src.paste(img, (0, 0))
+        if w % 2:
+            src.paste(right, (w, 0))
+        if h % 2:
+            src.paste(bottom, (0, h))
+        if w % 2 and h % 2:
+            src.putpixel((w, h), corner)
+    half = src.reduce(2)
+    if src is not img:
+        src.close()
+    right = _line(right, (0, 0, 1, h), corner, (1, h + h % 2)).reduce((1, 2))
+    bottom = _line(bottom, (0, 0, w, 1), corner, (w + w % 2, 1)).reduce((2, 1))
+    return half, right, bottom
+
+
+def _build_with_pillow(path: Path, out: Path, tile: int, n_levels: int, on_overview=None) -> dict:
+    """Write the pyramid of ``path`` to ``out`` with Pillow (decodes the whole photo) and tifffile.
+
+    ``on_overview(level, image)`` is given the first coarse level (an 8-bit image) as soon
+    as it is made, for a display while the finer ones are still written.
+    """
+    src = Image.open(path)
+    src.load()
+    img, dtype, display_max = _pillow_samples(src)  # no copy when already "L" or "RGB": memory is the limit
+    if img is not src:
+        src.close()
+    mode = "RGB" if img.mode == "RGB" else "L"
+    w, h = img.size
+    right, bottom = img.crop((w - 1, 0, w, h)), img.crop((0, h - 1, w, h))
+    corner = img.getpixel((w - 1, h - 1))
+    photometric = "rgb" if mode == "RGB" else "minisblack"
+    with tifffile.TiffWriter(out, bigtiff=True) as tif:
+        for k in range(n_levels):
+            w, h = img.size
+            shape = (h, w, 3) if mode == "RGB" else (h, w)
+            tif.write(_pillow_tiles(img, tile, dtype), shape=shape, dtype=dtype, tile=(tile, tile),
+                      photometric=photometric, compression="zlib", compressionargs={"level": DEFLATE_LEVEL},
+                      subfiletype=1 if k else 0, metadata=None)
+            if k + 1 < n_levels:
+                nxt, right, bottom = _halve_pillow(img, right, bottom, corner, first=k == 0)
+                img.close()
+                img = nxt
+                if on_overview is not None and k + 1 >= 3:
+                    shown = img if dtype == np.uint8 else Image.fromarray(_to_display(np.asarray(img), display_max))
+                    on_overview(k + 1, shown)
+        img.close()
+    return {"mode": mode, "dtype": dtype.name, "display_max": display_max}
+
+
+_BUILDERS = {"pyvips": _build_with_vips, "pillow": _build_with_pillow}
 
 
 def _cache_key(path: Path, tile_size: int) -> str:
@@ -165,9 +464,10 @@ class ImagePyramid:
 
     Use :meth:`open`. ``level_size(k)`` gives the size of level k; ``region(k, x0, y0, x1, y1)``
     the pixels of level k in ``[x0, x1) x [y0, y1)`` (level-k pixel indices) as a uint8 array
-    ``(rows, cols)`` or ``(rows, cols, 3)``. While the pyramid is being built only the
-    overview levels (``finest_available`` and coarser) are served; ``add_listener`` is told
-    (from the worker thread) when the build completes or fails.
+    ``(rows, cols)`` or ``(rows, cols, 3)`` for the display; ``read_full_resolution`` the
+    stored level-0 values for matching. While the pyramid is being built only the overview
+    levels (``finest_available`` and coarser) are served; ``add_listener`` is told (from the
+    worker thread) when the build completes or fails.
     """
 
     _open: "OrderedDict[tuple, ImagePyramid]" = OrderedDict()
@@ -175,24 +475,28 @@ class ImagePyramid:
     MAX_OPEN = 8  # pyramids kept open per process (their overviews stay in memory)
 
     def __init__(self, path: Path, *, cache_dir: Path, tile_size: int, tile_cache: TileCache,
-                 disk_cache_mb: float = DEFAULT_DISK_CACHE_MB) -> None:
+                 disk_cache_mb: float = DEFAULT_DISK_CACHE_MB, backend: str | None = None) -> None:
         self.path = path
         self.cache_dir = cache_dir
         self.tile_size = tile_size
         self.tile_cache = tile_cache
         self.disk_cache_mb = disk_cache_mb
+        self.requested_backend = backend
         self.key = _cache_key(path, tile_size)
         self.entry_dir = cache_dir / self.key
         self.width = 0
         self.height = 0
         self.mode = "L"
+        self.dtype = np.dtype(np.uint8)  # the stored samples: uint8 or uint16
+        self.display_max = 255.0  # the stored value shown as white
         self.n_levels = 1
         self.error: Optional[str] = None
         self.build_seconds: Optional[float] = None
+        self.backend: Optional[str] = None  # the builder that made the pyramid (None: not built by us)
         self.from_cache = False
-        self._index: Optional[list[list[tuple[int, int]]]] = None  # per level, per tile (offset, length)
-        self._pack = None
-        self._pack_lock = threading.Lock()
+        self.in_place = False  # a tiled TIFF read as it is, without a build
+        self._levels: Optional[list] = None  # once complete: _TiffLevel or _ArrayLevel per level
+        self._tiff: Optional[_TiledTiff] = None
         self._memory_levels: dict[int, np.ndarray] = {}
         self._listeners: list[Callable[["ImagePyramid"], None]] = []
         self._done = threading.Event()
@@ -202,24 +506,27 @@ class ImagePyramid:
     @classmethod
     def open(cls, path: str | os.PathLike, *, cache_dir: str | os.PathLike | None = None,
              tile_size: int = DEFAULT_TILE_SIZE, tile_cache: TileCache | None = None,
-             background: bool = True, disk_cache_mb: float = DEFAULT_DISK_CACHE_MB) -> "ImagePyramid":
-        """Open ``path``: from the disk cache if it is there, else overview now and build.
+             background: bool = True, disk_cache_mb: float = DEFAULT_DISK_CACHE_MB,
+             backend: str | None = None) -> "ImagePyramid":
+        """Open ``path``: in place if it is a tiled TIFF, else from the disk cache, else overview now and build.
 
-        ``background=False`` builds in the calling thread (tests, command line).
+        ``background=False`` builds in the calling thread (tests, command line). ``backend``
+        picks the builder ("pyvips" or "pillow"; None: pyvips when installed).
         Raises :class:`ImagePyramidError` for a missing or unreadable file.
         """
         p = Path(path)
         if not p.is_file():
             raise ImagePyramidError(f"image file not found: {p}")
+        choose_backend(backend)  # an unknown or missing one fails here, not in the worker
         cdir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-        key = (str(p.resolve()), p.stat().st_mtime_ns, p.stat().st_size, str(cdir), tile_size)
+        key = (str(p.resolve()), p.stat().st_mtime_ns, p.stat().st_size, str(cdir), tile_size, backend)
         with cls._open_lock:
             pyr = cls._open.get(key)
             if pyr is not None and pyr.error is None:
                 cls._open.move_to_end(key)
                 return pyr
         pyr = cls(p, cache_dir=cdir, tile_size=tile_size, tile_cache=tile_cache or shared_tile_cache(),
-                  disk_cache_mb=disk_cache_mb)
+                  disk_cache_mb=disk_cache_mb, backend=backend)
         pyr._start(background)
         with cls._open_lock:
             cls._open[key] = pyr
@@ -235,8 +542,8 @@ class ImagePyramid:
             cls._open.clear()
 
     def _start(self, background: bool) -> None:
-        if self._load_cached():
-            self.from_cache = True
+        if self._open_in_place() or self._load_cached():
+            self.from_cache = not self.in_place
             self._done.set()
             return
         self._read_overview()
@@ -249,25 +556,70 @@ class ImagePyramid:
             if self.error:
                 raise ImagePyramidError(self.error)
 
+    def _open_in_place(self) -> bool:
+        """Serve a tiled TIFF from its own tiles and reduced pages; coarser levels it lacks are
+        reduced in memory from its coarsest one when that is small. False: build a pyramid."""
+        found = _tiled_tiff_levels(self.path)
+        if found is None:
+            return False
+        tiff, levels = found
+        base, coarsest = levels[0], levels[-1]
+        n_levels = n_levels_for(base.width, base.height, base.tile_width)
+        dtype = np.dtype(base.page.dtype).newbyteorder("=")
+        display_max = 255.0
+        if len(levels) < n_levels or dtype != np.uint8:
+            if coarsest.width * coarsest.height > SMALL_LEVEL_PIXELS:
+                log.info("%s is tiled but has no reduced pages: a pyramid is built", self.path.name)
+                tiff.close()
+                return False
+            arr = coarsest.page.asarray()
+            arr = arr.astype(dtype, copy=False)[: coarsest.height, : coarsest.width]
+            # the maximum of the coarsest level: the white of the display (box means lower it a little)
+            display_max = (float(arr.max()) or 1.0) if dtype != np.uint8 else 255.0
+            while len(levels) < n_levels:
+                arr = _halve_array(arr)
+                levels.append(_ArrayLevel(arr, base.tile_width))
+        self.width, self.height = base.width, base.height
+        self.mode = "RGB" if base.page.samplesperpixel == 3 else "L"
+        self.dtype, self.display_max = dtype, display_max
+        self.tile_size, self.n_levels = base.tile_width, len(levels)
+        self._tiff = tiff
+        self.in_place = True
+        self._levels = levels  # last: another thread serves tiles as soon as it is set
+        return True
+
     def _load_cached(self) -> bool:
         meta_path = self.entry_dir / "meta.json"
         if not meta_path.is_file():
             return False
+        tiff = None
         try:
             meta = json.loads(meta_path.read_text())
             if meta.get("version") != CACHE_FORMAT_VERSION:
                 return False
-            index = [[tuple(t) for t in lvl] for lvl in meta["index"]]
-            if len(index) != meta["levels"] or meta["tile_size"] != self.tile_size:
-                raise ValueError("inconsistent index")
+            sizes = [tuple(s) for s in meta["level_sizes"]]
+            if len(sizes) != meta["levels"] or meta["tile_size"] != self.tile_size:
+                raise ValueError("inconsistent meta data")
+            tiff = _TiledTiff(self.entry_dir / PYRAMID_FILE)
+            pages = tiff.file.pages
+            if len(pages) < len(sizes):
+                raise ValueError(f"{len(pages)} pages for {len(sizes)} levels")
+            levels = [_TiffLevel(tiff, pages[k], w, h) for k, (w, h) in enumerate(sizes)]
+            if any(lvl.page.imagewidth < lvl.width or lvl.page.imagelength < lvl.height for lvl in levels):
+                raise ValueError("a page smaller than its level")
             self.width, self.height = meta["size"]
             self.mode = meta["mode"]
+            self.dtype = np.dtype(meta["dtype"])
+            self.display_max = float(meta["display_max"])
+            self.backend = meta.get("backend")
             self.n_levels = meta["levels"]
-            self._pack = open(self.entry_dir / "tiles.bin", "rb")
-            self._index = index  # last: another thread serves tiles as soon as it is set
+            self._tiff = tiff
+            self._levels = levels  # last: another thread serves tiles as soon as it is set
             os.utime(meta_path)  # the disk cache evicts the least recently used
-        except (OSError, ValueError, KeyError, TypeError) as exc:
+        except (OSError, ValueError, KeyError, TypeError, IndexError, tifffile.TiffFileError) as exc:
             log.warning("ignoring a damaged pyramid cache %s: %s", self.entry_dir, exc)
+            if tiff is not None:
+                tiff.close()
             shutil.rmtree(self.entry_dir, ignore_errors=True)
             return False
         return True
@@ -289,7 +641,22 @@ class ImagePyramid:
                 else:
                     self.mode = "L" if img.mode in ("1", "L", "LA", "I;16", "I;16B", "I;16L", "I", "F") else "RGB"
         except (OSError, ValueError, Image.DecompressionBombError) as exc:
-            raise ImagePyramidError(f"cannot read image {self.path}: {exc}") from exc
+            if not self._read_header_with_vips():
+                raise ImagePyramidError(f"cannot read image {self.path}: {exc}") from exc
+
+    def _read_header_with_vips(self) -> bool:
+        """The size and mode from libvips, for files Pillow does not read (a BigTIFF in strips, ...)."""
+        pyvips = _import_pyvips() if choose_backend(self.requested_backend) == "pyvips" else None
+        if pyvips is None:
+            return False
+        try:
+            head = pyvips.Image.new_from_file(str(self.path))
+        except pyvips.Error:
+            return False
+        self.width, self.height = head.width, head.height
+        self.n_levels = n_levels_for(self.width, self.height, self.tile_size)
+        self.mode = "L" if head.bands in (1, 2) else "RGB"
+        return True
 
     def _set_overview(self, level: int, img: Image.Image) -> None:
         """Keep ``img`` as level ``level`` in memory, with the coarser levels reduced from it."""
@@ -304,12 +671,12 @@ class ImagePyramid:
     def _build_safely(self) -> None:
         t0 = time.perf_counter()
         try:
-            # one build at a time per process: a build holds the whole decoded photo in memory
-            # (4 bytes a pixel for RGB: 460 MB for a Strasbourg scan), and the machine's cores are few
+            # one build at a time per process: the machine's cores are few, and the Pillow
+            # builder holds the whole decoded photo in memory (460 MB for a Strasbourg scan)
             with _build_slot:
                 self._build()
             self.build_seconds = time.perf_counter() - t0
-            log.info("pyramid of %s built in %.2f s", self.path.name, self.build_seconds)
+            log.info("pyramid of %s built with %s in %.2f s", self.path.name, self.backend, self.build_seconds)
         except Exception as exc:  # noqa: BLE001 - reported to the listeners, the view shows it
             self.error = f"cannot build the image pyramid of {self.path}: {exc}"
             log.error(self.error)
@@ -321,42 +688,21 @@ class ImagePyramid:
                 except Exception:  # noqa: BLE001 - a dead listener must not kill the worker
                     log.debug("pyramid listener failed", exc_info=True)
 
+    def _on_build_overview(self, level: int, img: Image.Image) -> None:
+        if not self._memory_levels:  # no JPEG overview: publish the coarse levels as soon as we have them
+            self._set_overview(level, img)
+
     def _build(self) -> None:
+        backend = choose_backend(self.requested_backend)
         self.cache_dir.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{self.key}-", dir=self.cache_dir))
         try:
-            src = Image.open(self.path)
-            src.load()
-            img = _normalise_mode(src)  # no copy when already "L" or "RGB": memory is the limit here
-            if img is not src:
-                src.close()
-            self.mode = img.mode
-            index: list[list[tuple[int, int]]] = []
-            T = self.tile_size
-            offset = 0
-            with open(tmp / "tiles.bin", "wb") as pack:
-                for k in range(self.n_levels):
-                    w, h = img.size
-                    entries = []
-                    for ty in range(-(-h // T)):
-                        for tx in range(-(-w // T)):
-                            box = (tx * T, ty * T, min(w, (tx + 1) * T), min(h, (ty + 1) * T))
-                            data = zlib.compress(img.crop(box).tobytes(), 1)
-                            pack.write(data)
-                            entries.append((offset, len(data)))
-                            offset += len(data)
-                    index.append(entries)
-                    if k + 1 < self.n_levels:
-                        nxt = img.reduce(2)
-                        img.close()
-                        img = nxt
-                        if k + 1 >= 3 and not self._memory_levels:
-                            # no JPEG overview: publish the coarse levels as soon as we have them
-                            self._set_overview(k + 1, img)
-                img.close()
+            info = _BUILDERS[backend](self.path, tmp / PYRAMID_FILE, self.tile_size, self.n_levels,
+                                      self._on_build_overview)
             meta = {"version": CACHE_FORMAT_VERSION, "source": str(self.path.resolve()),
-                    "size": [self.width, self.height], "mode": self.mode, "levels": self.n_levels,
-                    "tile_size": T, "index": index}
+                    "size": [self.width, self.height], "levels": self.n_levels, "tile_size": self.tile_size,
+                    "level_sizes": [list(self.level_size(k)) for k in range(self.n_levels)],
+                    "backend": backend, **info}
             (tmp / "meta.json").write_text(json.dumps(meta))
             if not self.entry_dir.exists():
                 try:
@@ -402,12 +748,12 @@ class ImagePyramid:
 
     @property
     def is_complete(self) -> bool:
-        return self._index is not None
+        return self._levels is not None
 
     @property
     def finest_available(self) -> Optional[int]:
         """The finest level that can be served now (0 once built), None before any."""
-        if self._index is not None:
+        if self._levels is not None:
             return 0
         levels = self._memory_levels
         return min(levels) if levels else None
@@ -431,6 +777,10 @@ class ImagePyramid:
             self._listeners.remove(callback)
 
     def level_size(self, level: int) -> tuple[int, int]:
+        """Size of level ``level`` (a tiled TIFF read in place may round its reduced pages down)."""
+        levels = self._levels
+        if levels is not None and 0 <= level < len(levels):
+            return (levels[level].width, levels[level].height)
         return level_size(self.width, self.height, level)
 
     def level_for_scale(self, scale: float) -> int:
@@ -442,71 +792,80 @@ class ImagePyramid:
 
     # -- pixels ------------------------------------------------------------------
     def tile(self, level: int, tx: int, ty: int) -> np.ndarray:
-        """Tile ``(tx, ty)`` of ``level`` from the built pyramid (LRU cached)."""
-        if self._index is None:
+        """Tile ``(tx, ty)`` of ``level`` from the built pyramid, 8-bit for the display (LRU cached)."""
+        return self._tile(level, tx, ty, stored=False)
+
+    def _tile(self, level: int, tx: int, ty: int, stored: bool) -> np.ndarray:
+        """A tile as stored (``stored``: 8 or 16 bits) or as displayed (8 bits)."""
+        levels = self._levels
+        if levels is None:
             raise ImagePyramidError(f"the pyramid of {self.path} is not built yet")
-        key = (self.key, level, tx, ty)
-        arr = self.tile_cache.get(key)
-        if arr is not None:
-            return arr
-        w, h = self.level_size(level)
-        T = self.tile_size
-        ntx = -(-w // T)
-        if not (0 <= level < self.n_levels and 0 <= tx < ntx and 0 <= ty * T < h):
+        if not 0 <= level < len(levels):
+            raise IndexError(f"level {level} is outside the {len(levels)} levels of {self.path.name}")
+        lvl = levels[level]
+        if not (0 <= tx * lvl.tile_width < lvl.width and 0 <= ty * lvl.tile_height < lvl.height):
             raise IndexError(f"tile ({tx}, {ty}) of level {level} is outside {self.path.name}")
-        offset, length = self._index[level][ty * ntx + tx]
-        with self._pack_lock:
-            self._pack.seek(offset)
-            data = self._pack.read(length)
-        tw, th = min(T, w - tx * T), min(T, h - ty * T)
-        shape = (th, tw, 3) if self.mode == "RGB" else (th, tw)
-        arr = np.frombuffer(zlib.decompress(data), dtype=np.uint8).reshape(shape)
-        self.tile_cache.put(key, arr)
+        stored = stored or self.dtype == np.uint8  # 8-bit samples are their own display
+        key = (self.key, level, tx, ty, stored)
+        arr = self.tile_cache.get(key)
+        if arr is None:
+            arr = lvl.read_tile(tx, ty)
+            if not stored:
+                arr = _to_display(arr, self.display_max)
+            self.tile_cache.put(key, arr)
         return arr
 
     def region(self, level: int, x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
-        """Pixels of ``level`` in ``[x0, x1) x [y0, y1)`` (level-k indices, clipped to the level).
+        """Pixels of ``level`` in ``[x0, x1) x [y0, y1)`` (level-k indices, clipped to the level), 8-bit.
 
         Serves level ``level`` itself when it is available; raises ImagePyramidError when it
         is not (ask ``finest_available`` first).
         """
+        return self._region(level, x0, y0, x1, y1, stored=False)
+
+    def _region(self, level: int, x0: int, y0: int, x1: int, y1: int, stored: bool) -> np.ndarray:
         w, h = self.level_size(level)
         x0, y0 = max(0, int(x0)), max(0, int(y0))
         x1, y1 = min(w, int(x1)), min(h, int(y1))
         shape = (max(0, y1 - y0), max(0, x1 - x0)) + ((3,) if self.mode == "RGB" else ())
+        levels = self._levels
         if shape[0] == 0 or shape[1] == 0:
-            return np.zeros(shape, np.uint8)
-        if self._index is None:
+            return np.zeros(shape, self.dtype if stored and levels is not None else np.uint8)
+        if levels is None:
             mem = self._memory_levels.get(level)
-            if mem is None:
+            if mem is None or stored:
                 raise ImagePyramidError(f"level {level} of {self.path.name} is not available yet")
             return mem[y0:y1, x0:x1]
-        T = self.tile_size
-        out = np.empty(shape, np.uint8)
-        for ty in range(y0 // T, (y1 - 1) // T + 1):
-            for tx in range(x0 // T, (x1 - 1) // T + 1):
-                t = self.tile(level, tx, ty)
-                ax0, ay0 = max(x0, tx * T), max(y0, ty * T)
-                ax1, ay1 = min(x1, tx * T + t.shape[1]), min(y1, ty * T + t.shape[0])
-                out[ay0 - y0:ay1 - y0, ax0 - x0:ax1 - x0] = t[ay0 - ty * T:ay1 - ty * T, ax0 - tx * T:ax1 - tx * T]
+        lvl = levels[level]
+        tw, th = lvl.tile_width, lvl.tile_height
+        out = None
+        for ty in range(y0 // th, (y1 - 1) // th + 1):
+            for tx in range(x0 // tw, (x1 - 1) // tw + 1):
+                t = self._tile(level, tx, ty, stored)
+                if out is None:
+                    out = np.empty(shape, t.dtype)
+                ax0, ay0 = max(x0, tx * tw), max(y0, ty * th)
+                ax1, ay1 = min(x1, tx * tw + t.shape[1]), min(y1, ty * th + t.shape[0])
+                out[ay0 - y0:ay1 - y0, ax0 - x0:ax1 - x0] = t[ay0 - ty * th:ay1 - ty * th, ax0 - tx * tw:ax1 - tx * tw]
         return out
 
     def read_full_resolution(self, x0: int, y0: int, x1: int, y1: int, gray: bool = True) -> np.ndarray:
-        """Level-0 pixels of ``[x0, x1) x [y0, y1)`` for image matching: float64, grey by default.
+        """Level-0 values of ``[x0, x1) x [y0, y1)`` for image matching: float64, grey by default.
 
+        The stored samples, not the display's: a 16-bit scan gives values up to 65535.
         Waits for the build if it is still running (matching needs the full resolution).
         """
         if not self.is_complete:
             self.wait()
             if self.error:
                 raise ImagePyramidError(self.error)
-        arr = self.region(0, x0, y0, x1, y1).astype(np.float64)
+        arr = self._region(0, x0, y0, x1, y1, stored=True).astype(np.float64)
         if gray and arr.ndim == 3:
             arr = arr @ np.array([0.299, 0.587, 0.114])
         return arr
 
     def close(self) -> None:
-        with self._pack_lock:
-            if self._pack is not None:
-                self._pack.close()
-                self._pack = None
+        """Close the TIFF the tiles come from (the pyramid serves no more tiles after this)."""
+        tiff, self._tiff = self._tiff, None
+        if tiff is not None:
+            tiff.close()
