@@ -4,6 +4,10 @@ Run on demand (not part of the tests):
 ``QT_QPA_PLATFORM=offscreen .venv/bin/python benchmarks/bench_image_view.py [IMAGE]``
 
 Prints
+* the pyramid build with each backend (libvips through pyvips, and the Pillow fallback),
+  each in a fresh process without Qt: wall time (best of ``--repeat``; the cores may be
+  shared), CPU time of all threads, peak memory (VmHWM) over the process's resident set
+  before the build, and the size of the cache entry;
 * time to first display, cold (no pyramid cached: JPEG draft overview) and warm (the
   pyramid read from the disk cache), each from ``set_image`` to a painted frame;
 * how long the background build of the pyramid takes, and the size of the cache entry;
@@ -15,22 +19,25 @@ Prints
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import shutil
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
 
-from PySide6.QtCore import QPointF  # noqa: E402
-from PySide6.QtWidgets import QApplication  # noqa: E402
+if TYPE_CHECKING:  # Qt is imported only where the view is measured
+    from PySide6.QtWidgets import QApplication
 
-from triplet_at.app.view.image_pyramid import ImagePyramid, shared_tile_cache  # noqa: E402
-from triplet_at.app.gui.photo_view import PhotoView  # noqa: E402
+    from triplet_at.app.gui.photo_view import PhotoView
 
 DEFAULT_IMAGE = ROOT / "resources" / "strasbourg" / "images" / "8937.jpg"
 
@@ -46,6 +53,52 @@ def rss_mb(field: str = "VmRSS") -> float:
     return float("nan")
 
 
+def cpu_seconds() -> float:
+    """User and system time of this process, all its threads (libvips works in several), s."""
+    import resource
+
+    use = resource.getrusage(resource.RUSAGE_SELF)
+    return use.ru_utime + use.ru_stime
+
+
+def build_once(image: str, backend: str) -> None:
+    """Build the pyramid of ``image`` with ``backend`` here (a fresh process) and print a JSON line."""
+    from triplet_at.app.view.image_pyramid import ImagePyramid, TileCache
+
+    cache = tempfile.mkdtemp(prefix=f"tat-bench-{backend}-")
+    try:
+        base = rss_mb()
+        cpu0, t0 = cpu_seconds(), time.perf_counter()
+        pyr = ImagePyramid.open(image, cache_dir=cache, background=False, backend=backend, tile_cache=TileCache())
+        seconds, cpu = time.perf_counter() - t0, cpu_seconds() - cpu0
+        size = sum(f.stat().st_size for f in Path(pyr.entry_dir).iterdir())
+        print(json.dumps({"backend": pyr.backend, "seconds": seconds, "cpu_seconds": cpu, "base_mb": base, "peak_mb": rss_mb("VmHWM"),
+                          "cache_mb": size / 1e6, "levels": pyr.n_levels}))
+    finally:
+        shutil.rmtree(cache, ignore_errors=True)
+
+
+def compare_backends(image: str, repeat: int) -> None:
+    """The build with each backend, ``repeat`` times each in a fresh process: best time, its peak memory."""
+    from triplet_at.app.view.image_pyramid import BACKENDS, _import_pyvips
+
+    for backend in BACKENDS:
+        if backend == "pyvips" and _import_pyvips() is None:
+            print(f"build with {backend:7s}: not installed")
+            continue
+        runs = []
+        for _ in range(repeat):
+            out = subprocess.run([sys.executable, __file__, image, "--build-only", backend], check=True,
+                                 capture_output=True, text=True).stdout
+            runs.append(json.loads(out.strip().splitlines()[-1]))
+        best = min(runs, key=lambda r: r["seconds"])
+        times = ", ".join(f"{r['seconds']:.2f}" for r in runs)
+        print(f"build with {backend:7s}: {best['seconds']:5.2f} s (runs: {times} s; CPU {best['cpu_seconds']:.2f} s), peak "
+              f"{best['peak_mb'] - best['base_mb']:4.0f} MB over the {best['base_mb']:.0f} MB before "
+              f"(VmHWM {max(r['peak_mb'] for r in runs):.0f} MB); cache entry {best['cache_mb']:.1f} MB, "
+              f"{best['levels']} levels")
+
+
 def first_display(app: QApplication, view: PhotoView, path: str) -> float:
     t0 = time.perf_counter()
     view.set_image(path)
@@ -56,6 +109,8 @@ def first_display(app: QApplication, view: PhotoView, path: str) -> float:
 
 def redraws(app: QApplication, view: PhotoView, zoom: float, steps: int, step_px: float) -> list[float]:
     """Per-frame times (ms) of a pan across the photo at ``zoom``, then of zooming in and out."""
+    from PySide6.QtCore import QPointF
+
     w, h = view.image_size
     times = []
     view.centre_on(w * 0.2, h * 0.2, zoom)
@@ -83,7 +138,21 @@ def main() -> None:
     ap.add_argument("image", nargs="?", default=str(DEFAULT_IMAGE))
     ap.add_argument("--width", type=int, default=1600, help="view width (px)")
     ap.add_argument("--height", type=int, default=1000, help="view height (px)")
+    ap.add_argument("--repeat", type=int, default=3, help="builds per backend (the best time is shown)")
+    ap.add_argument("--build-only", metavar="BACKEND", help="build once with BACKEND and print JSON (internal)")
     args = ap.parse_args()
+    if args.build_only:
+        build_once(args.image, args.build_only)
+        return
+    compare_backends(args.image, args.repeat)
+
+    # the view itself, with the default backend (Qt only from here: the builds above ran without it)
+    from PySide6.QtCore import QPointF
+    from PySide6.QtWidgets import QApplication
+
+    from triplet_at.app.gui.photo_view import PhotoView
+    from triplet_at.app.view.image_pyramid import ImagePyramid, shared_tile_cache
+
     cache = tempfile.mkdtemp(prefix="tat-bench-pyramids-")
     os.environ["TRIPLET_AT_CACHE_DIR"] = cache
 
@@ -105,10 +174,10 @@ def main() -> None:
     print(f"first display, cold (draft overview, level {pyr.finest_available}): {cold * 1e3:7.1f} ms")
     t0 = time.perf_counter()
     pyr.wait()
-    print(f"pyramid build in the background:            {pyr.build_seconds:7.2f} s "
+    print(f"pyramid build in the background ({pyr.backend}):   {pyr.build_seconds:7.2f} s "
           f"({pyr.n_levels} levels, {pyr.tile_size} px tiles; waited {time.perf_counter() - t0:.2f} s)")
     size = sum(f.stat().st_size for f in Path(pyr.entry_dir).iterdir())
-    print(f"disk cache entry:                           {size / 1e6:7.1f} MB (zlib tiles, lossless)")
+    print(f"disk cache entry:                           {size / 1e6:7.1f} MB (tiled pyramidal TIFF, deflate, lossless)")
     peak = rss_mb("VmHWM")
     app.processEvents()
 
@@ -118,7 +187,7 @@ def main() -> None:
     print(f"first display, warm (pyramid from disk):    {warm * 1e3:7.1f} ms")
 
     print(f"memory: RSS {rss0:.0f} MB before, {rss_first:.0f} MB after the first display "
-          f"(+{rss_first - rss0:.0f}), peak {peak:.0f} MB during the build")
+          f"(+{rss_first - rss0:.0f}), peak {peak:.0f} MB during the build (VmHWM, with Qt)")
 
     for zoom, label in ((1.0, "zoom 1 (level 0)"), (4.0, "zoom 4 (level 0)"), (0.3, "zoom 0.3 (level 1)")):
         shared_tile_cache().clear()
@@ -158,8 +227,6 @@ def main() -> None:
     cache_mb = shared_tile_cache().nbytes / 2**20
     print(f"after panning over the whole photo at zoom 1: RSS {rss_mb():.0f} MB "
           f"(tile cache {cache_mb:.0f} MB of {shared_tile_cache().max_bytes / 2**20:.0f} MB)")
-    import shutil
-
     shutil.rmtree(cache, ignore_errors=True)
 
 
