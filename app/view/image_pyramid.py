@@ -351,9 +351,12 @@ def _build_with_vips(path: Path, out: Path, tile: int, n_levels: int, on_overvie
     are the first ``ceil(size / 2**k)`` pixels of each page.
     """
     pyvips = _import_pyvips()
-    head = pyvips.Image.new_from_file(str(path), revalidate=True)  # the header only, pixels on demand
+    # no operation cache: nothing is computed twice here, and a cached load would keep the
+    # photo's file (and a random-access decode of it) open after the build
+    pyvips.cache_set_max(0)
+    head = pyvips.Image.new_from_file(str(path))  # the header only, pixels on demand
     if head.format == "uchar":  # one sequential pass: decode, reduce and write as the rows come
-        head = pyvips.Image.new_from_file(str(path), access="sequential", revalidate=True)
+        head = pyvips.Image.new_from_file(str(path), access="sequential")
     img, mode, dtype, display_max = _vips_samples(head)
     f = 2 ** (n_levels - 1)
     width, height = -(-img.width // f) * f, -(-img.height // f) * f
@@ -492,7 +495,7 @@ class ImagePyramid:
         self.n_levels = 1
         self.error: Optional[str] = None
         self.build_seconds: Optional[float] = None
-        self.backend: Optional[str] = None  # the builder that made the pyramid (None: not built by us)
+        self.backend: Optional[str] = None  # the builder that made the pyramid (None: a TIFF read in place)
         self.from_cache = False
         self.in_place = False  # a tiled TIFF read as it is, without a build
         self._levels: Optional[list] = None  # once complete: _TiffLevel or _ArrayLevel per level
@@ -697,8 +700,16 @@ class ImagePyramid:
         self.cache_dir.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{self.key}-", dir=self.cache_dir))
         try:
-            info = _BUILDERS[backend](self.path, tmp / PYRAMID_FILE, self.tile_size, self.n_levels,
-                                      self._on_build_overview)
+            args = (self.path, tmp / PYRAMID_FILE, self.tile_size, self.n_levels, self._on_build_overview)
+            try:
+                info = _BUILDERS[backend](*args)
+            except Exception as exc:  # noqa: BLE001 - e.g. a format libvips does not read
+                if backend != "pyvips" or self.requested_backend is not None:
+                    raise
+                log.warning("libvips cannot build the pyramid of %s (%s): trying Pillow", self.path.name, exc)
+                backend = "pillow"
+                info = _build_with_pillow(*args)
+            self.backend = backend
             meta = {"version": CACHE_FORMAT_VERSION, "source": str(self.path.resolve()),
                     "size": [self.width, self.height], "levels": self.n_levels, "tile_size": self.tile_size,
                     "level_sizes": [list(self.level_size(k)) for k in range(self.n_levels)],

@@ -212,3 +212,14 @@ def test_a_damaged_cache_entry_is_rebuilt(tmp_path):
     again = ImagePyramid.open(tmp_path / "photo.png", tile_size=64, background=False)
     assert not again.from_cache and again.is_complete
     np.testing.assert_array_equal(again.region(0, 0, 0, 300, 200), arr)
+
+
+@needs_pyvips
+def test_a_format_libvips_does_not_read_is_built_with_pillow(tmp_path):
+    arr = _test_image(300, 200)
+    Image.fromarray(arr).save(tmp_path / "photo.bmp")  # no BMP loader in the libvips wheel
+    pyr = ImagePyramid.open(tmp_path / "photo.bmp", tile_size=64, background=False)
+    assert pyr.backend == "pillow"
+    np.testing.assert_array_equal(pyr.region(0, 0, 0, 300, 200), arr)
+    with pytest.raises(ImagePyramidError, match="cannot build"):  # asked for libvips: no second try
+        ImagePyramid.open(tmp_path / "photo.bmp", tile_size=128, background=False, backend="pyvips")
