@@ -343,8 +343,9 @@ def _vips_samples(img):
     return img.copy(interpretation="srgb" if mode == "RGB" else "b-w"), mode, np.dtype(np.uint8), 255.0
 
 
-def _build_with_vips(path: Path, out: Path, tile: int, n_levels: int, on_overview=None) -> dict:
-    """Write the pyramid of ``path`` to ``out`` with libvips: streamed, so memory stays small.
+def _build_with_vips(path: Path, out: Path, tile: int, n_levels: int, on_overview=None, first_level: int = 0) -> dict:
+    """Write levels ``first_level`` .. ``n_levels - 1`` of ``path`` to ``out`` with libvips: streamed,
+    so memory stays small (``first_level`` 1: level 0 is the tiled source itself).
 
     libvips halves each level with a 2 x 2 box into whole pixels, so the photo is first
     extended by copies of its edge to a multiple of ``2**(n_levels-1)``; the served levels
@@ -362,6 +363,8 @@ def _build_with_vips(path: Path, out: Path, tile: int, n_levels: int, on_overvie
     width, height = -(-img.width // f) * f, -(-img.height // f) * f
     if (width, height) != (img.width, img.height):
         img = img.embed(0, 0, width, height, extend="copy")
+    if first_level:
+        img = img.shrink(2**first_level, 2**first_level)  # the same 2 x 2 box means, whole pixels
     img.tiffsave(str(out), tile=True, tile_width=tile, tile_height=tile, pyramid=True, bigtiff=True,
                  compression="deflate", level=DEFLATE_LEVEL, predictor="none", strip=True)
     return {"mode": mode, "dtype": dtype.name, "display_max": display_max}
@@ -415,14 +418,33 @@ def _halve_pillow(img: Image.Image, right: Image.Image, bottom: Image.Image, cor
     return half, right, bottom
 
 
-def _build_with_pillow(path: Path, out: Path, tile: int, n_levels: int, on_overview=None) -> dict:
-    """Write the pyramid of ``path`` to ``out`` with Pillow (decodes the whole photo) and tifffile.
+def _open_with_pillow(path: Path) -> Image.Image:
+    """The decoded photo as a Pillow image; a TIFF Pillow does not read (a BigTIFF) through tifffile."""
+    try:
+        src = Image.open(path)
+        src.load()
+        return src
+    except (OSError, ValueError) as exc:
+        if path.suffix.lower() not in (".tif", ".tiff"):
+            raise
+        try:
+            arr = tifffile.imread(path, key=0)
+        except Exception:  # noqa: BLE001 - report Pillow's reason, the first one
+            raise exc from None
+        if arr.dtype == np.uint16 and arr.ndim == 3:  # Pillow has no 16-bit colour: keep the top 8 bits
+            arr = (arr >> 8).astype(np.uint8)
+        return Image.fromarray(arr)
+
+
+def _build_with_pillow(path: Path, out: Path, tile: int, n_levels: int, on_overview=None,
+                       first_level: int = 0) -> dict:
+    """Write levels ``first_level`` .. ``n_levels - 1`` of ``path`` to ``out`` with Pillow (decodes
+    the whole photo) and tifffile.
 
     ``on_overview(level, image)`` is given the first coarse level (an 8-bit image) as soon
     as it is made, for a display while the finer ones are still written.
     """
-    src = Image.open(path)
-    src.load()
+    src = _open_with_pillow(path)
     img, dtype, display_max = _pillow_samples(src)  # no copy when already "L" or "RGB": memory is the limit
     if img is not src:
         src.close()
@@ -435,9 +457,10 @@ def _build_with_pillow(path: Path, out: Path, tile: int, n_levels: int, on_overv
         for k in range(n_levels):
             w, h = img.size
             shape = (h, w, 3) if mode == "RGB" else (h, w)
-            tif.write(_pillow_tiles(img, tile, dtype), shape=shape, dtype=dtype, tile=(tile, tile),
-                      photometric=photometric, compression="zlib", compressionargs={"level": DEFLATE_LEVEL},
-                      subfiletype=1 if k else 0, metadata=None)
+            if k >= first_level:
+                tif.write(_pillow_tiles(img, tile, dtype), shape=shape, dtype=dtype, tile=(tile, tile),
+                          photometric=photometric, compression="zlib", compressionargs={"level": DEFLATE_LEVEL},
+                          subfiletype=1 if k else 0, metadata=None)
             if k + 1 < n_levels:
                 nxt, right, bottom = _halve_pillow(img, right, bottom, corner, first=k == 0)
                 img.close()
@@ -499,7 +522,8 @@ class ImagePyramid:
         self.from_cache = False
         self.in_place = False  # a tiled TIFF read as it is, without a build
         self._levels: Optional[list] = None  # once complete: _TiffLevel or _ArrayLevel per level
-        self._tiff: Optional[_TiledTiff] = None
+        self._tiff: Optional[_TiledTiff] = None  # the cached pyramid's TIFF
+        self._source: Optional[_TiffLevel] = None  # level 0 of a tiled TIFF read in place
         self._memory_levels: dict[int, np.ndarray] = {}
         self._listeners: list[Callable[["ImagePyramid"], None]] = []
         self._done = threading.Event()
@@ -545,8 +569,11 @@ class ImagePyramid:
             cls._open.clear()
 
     def _start(self, background: bool) -> None:
-        if self._open_in_place() or self._load_cached():
-            self.from_cache = not self.in_place
+        if self._open_in_place():
+            self._done.set()
+            return
+        if self._load_cached():
+            self.from_cache = True
             self._done.set()
             return
         self._read_overview()
@@ -561,7 +588,11 @@ class ImagePyramid:
 
     def _open_in_place(self) -> bool:
         """Serve a tiled TIFF from its own tiles and reduced pages; coarser levels it lacks are
-        reduced in memory from its coarsest one when that is small. False: build a pyramid."""
+        reduced in memory from its coarsest one when that is small.
+
+        False: a pyramid is needed; for a tiled TIFF whose coarsest page is large (no reduced
+        pages) only the reduced levels are built, level 0 stays the file's (``self._source``).
+        """
         found = _tiled_tiff_levels(self.path)
         if found is None:
             return False
@@ -572,8 +603,8 @@ class ImagePyramid:
         display_max = 255.0
         if len(levels) < n_levels or dtype != np.uint8:
             if coarsest.width * coarsest.height > SMALL_LEVEL_PIXELS:
-                log.info("%s is tiled but has no reduced pages: a pyramid is built", self.path.name)
-                tiff.close()
+                log.info("%s is tiled but has too few reduced pages: its reduced levels are built", self.path.name)
+                self._source = base
                 return False
             arr = coarsest.page.asarray()
             arr = arr.astype(dtype, copy=False)[: coarsest.height, : coarsest.width]
@@ -603,11 +634,15 @@ class ImagePyramid:
             sizes = [tuple(s) for s in meta["level_sizes"]]
             if len(sizes) != meta["levels"] or meta["tile_size"] != self.tile_size:
                 raise ValueError("inconsistent meta data")
+            first = meta.get("first_level", 0)  # 1: level 0 is the tiled source itself
+            if first and self._source is None:
+                raise ValueError("no tiled source for level 0")
             tiff = _TiledTiff(self.entry_dir / PYRAMID_FILE)
             pages = tiff.file.pages
-            if len(pages) < len(sizes):
-                raise ValueError(f"{len(pages)} pages for {len(sizes)} levels")
-            levels = [_TiffLevel(tiff, pages[k], w, h) for k, (w, h) in enumerate(sizes)]
+            if len(pages) < len(sizes) - first:
+                raise ValueError(f"{len(pages)} pages for {len(sizes) - first} levels")
+            levels = [self._source] if first else []
+            levels += [_TiffLevel(tiff, pages[k - first], w, h) for k, (w, h) in enumerate(sizes) if k >= first]
             if any(lvl.page.imagewidth < lvl.width or lvl.page.imagelength < lvl.height for lvl in levels):
                 raise ValueError("a page smaller than its level")
             self.width, self.height = meta["size"]
@@ -616,6 +651,7 @@ class ImagePyramid:
             self.display_max = float(meta["display_max"])
             self.backend = meta.get("backend")
             self.n_levels = meta["levels"]
+            self.in_place = bool(first)
             self._tiff = tiff
             self._levels = levels  # last: another thread serves tiles as soon as it is set
             os.utime(meta_path)  # the disk cache evicts the least recently used
@@ -644,21 +680,33 @@ class ImagePyramid:
                 else:
                     self.mode = "L" if img.mode in ("1", "L", "LA", "I;16", "I;16B", "I;16L", "I", "F") else "RGB"
         except (OSError, ValueError, Image.DecompressionBombError) as exc:
-            if not self._read_header_with_vips():
+            if not self._read_header_otherwise():
                 raise ImagePyramidError(f"cannot read image {self.path}: {exc}") from exc
 
-    def _read_header_with_vips(self) -> bool:
-        """The size and mode from libvips, for files Pillow does not read (a BigTIFF in strips, ...)."""
-        pyvips = _import_pyvips() if choose_backend(self.requested_backend) == "pyvips" else None
-        if pyvips is None:
+    def _read_header_otherwise(self) -> bool:
+        """The size and mode of a file Pillow does not read (a BigTIFF, ...): from tifffile or libvips."""
+        size_bands = None
+        if self._source is not None:
+            size_bands = (self._source.width, self._source.height, self._source._samples)
+        elif self.path.suffix.lower() in (".tif", ".tiff"):
+            try:
+                with tifffile.TiffFile(self.path) as tif:
+                    page = tif.pages[0]
+                    size_bands = (int(page.imagewidth), int(page.imagelength), int(page.samplesperpixel))
+            except Exception:  # noqa: BLE001 - not a TIFF after all: ask libvips
+                size_bands = None
+        if size_bands is None and choose_backend(self.requested_backend) == "pyvips":
+            pyvips = _import_pyvips()
+            try:
+                head = pyvips.Image.new_from_file(str(self.path))
+                size_bands = (head.width, head.height, head.bands)
+            except pyvips.Error:
+                size_bands = None
+        if size_bands is None:
             return False
-        try:
-            head = pyvips.Image.new_from_file(str(self.path))
-        except pyvips.Error:
-            return False
-        self.width, self.height = head.width, head.height
+        self.width, self.height, bands = size_bands
         self.n_levels = n_levels_for(self.width, self.height, self.tile_size)
-        self.mode = "L" if head.bands in (1, 2) else "RGB"
+        self.mode = "L" if bands in (1, 2) else "RGB"
         return True
 
     def _set_overview(self, level: int, img: Image.Image) -> None:
@@ -700,7 +748,8 @@ class ImagePyramid:
         self.cache_dir.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{self.key}-", dir=self.cache_dir))
         try:
-            args = (self.path, tmp / PYRAMID_FILE, self.tile_size, self.n_levels, self._on_build_overview)
+            first_level = 1 if self._source is not None else 0
+            args = (self.path, tmp / PYRAMID_FILE, self.tile_size, self.n_levels, self._on_build_overview, first_level)
             try:
                 info = _BUILDERS[backend](*args)
             except Exception as exc:  # noqa: BLE001 - e.g. a format libvips does not read
@@ -713,7 +762,7 @@ class ImagePyramid:
             meta = {"version": CACHE_FORMAT_VERSION, "source": str(self.path.resolve()),
                     "size": [self.width, self.height], "levels": self.n_levels, "tile_size": self.tile_size,
                     "level_sizes": [list(self.level_size(k)) for k in range(self.n_levels)],
-                    "backend": backend, **info}
+                    "first_level": first_level, "backend": backend, **info}
             (tmp / "meta.json").write_text(json.dumps(meta))
             if not self.entry_dir.exists():
                 try:
@@ -877,6 +926,7 @@ class ImagePyramid:
 
     def close(self) -> None:
         """Close the TIFF the tiles come from (the pyramid serves no more tiles after this)."""
-        tiff, self._tiff = self._tiff, None
-        if tiff is not None:
-            tiff.close()
+        for tiff in (self._tiff, self._source.tiff if self._source is not None else None):
+            if tiff is not None:
+                tiff.close()
+        self._tiff = self._source = None

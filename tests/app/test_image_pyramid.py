@@ -223,3 +223,32 @@ def test_a_format_libvips_does_not_read_is_built_with_pillow(tmp_path):
     np.testing.assert_array_equal(pyr.region(0, 0, 0, 300, 200), arr)
     with pytest.raises(ImagePyramidError, match="cannot build"):  # asked for libvips: no second try
         ImagePyramid.open(tmp_path / "photo.bmp", tile_size=128, background=False, backend="pyvips")
+
+
+@pytest.mark.parametrize("backend", ["pyvips", "pillow"])
+def test_a_tiled_tiff_without_reduced_pages_gets_only_its_reduced_levels_built(tmp_path, monkeypatch, backend):
+    """Level 0 of a large tiled TIFF with no overviews stays the file's: only levels 1.. are cached."""
+    if backend == "pyvips" and not HAVE_PYVIPS:
+        pytest.skip("pyvips (libvips) is not installed")
+    monkeypatch.setattr(image_pyramid, "SMALL_LEVEL_PIXELS", 10_000)  # "large" for a test
+    rng = np.random.default_rng(11)
+    data = rng.integers(1000, 60000, (768, 1024)).astype(np.uint16)
+    path = tmp_path / "scan.tif"
+    _write_tiled_tiff(path, data, 256, "none")
+    pyr = _open(path, backend, tmp_path, 128)
+    assert pyr.in_place and pyr.backend == backend and pyr.n_levels == 4 and pyr.dtype == np.uint16
+    assert pyr._levels[0].tiff.path == path  # level 0: the scan's own tiles
+    np.testing.assert_array_equal(pyr.read_full_resolution(0, 0, 1024, 768), data)
+    assert pyr.display_max == data.max()
+    with tifffile.TiffFile(pyr.entry_dir / image_pyramid.PYRAMID_FILE) as tif:
+        assert [p.shape for p in tif.pages] == [(384, 512), (192, 256), (96, 128)]  # levels 1, 2, 3 only
+    expected = data
+    for k in range(1, 4):
+        expected = image_pyramid._halve_array(expected)
+        shown = np.minimum(expected * (255.0 / pyr.display_max), 255)
+        np.testing.assert_allclose(pyr.region(k, 0, 0, *pyr.level_size(k)), shown, atol=0.51)
+    # the next open finds the reduced levels in the cache and level 0 in the file again
+    pyr.close()
+    again = _open(path, backend, tmp_path, 128)
+    assert again.from_cache and again.in_place
+    np.testing.assert_array_equal(again.read_full_resolution(100, 200, 400, 500), data[200:500, 100:400])
