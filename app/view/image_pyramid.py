@@ -11,7 +11,8 @@ film scans) is far too large to decode on every open. :class:`ImagePyramid` ther
   Pillow and tifffile when pyvips is not installed. Level ``k`` is the photo reduced by
   ``2**k`` with a 2 x 2 box filter (level 0 is the full resolution);
 * reads an already tiled TIFF (a scanner's, a BigTIFF, 8 or 16 bits) in place with tifffile,
-  its own reduced pages as the coarse levels, without any build;
+  its own reduced pages as the coarse levels, without any build (a large one without
+  reduced pages gets only those built; its level 0 is never copied);
 * caches a built pyramid on disk under the user cache directory (``platformdirs``), keyed by
   the file's absolute path, modification time and size, so the next open reads only the
   tiles it shows;
@@ -20,7 +21,8 @@ film scans) is far too large to decode on every open. :class:`ImagePyramid` ther
 
 Pixel values: the pyramid keeps the photo's own samples, 8 or 16 bits. ``region`` and
 ``tile`` give the display an 8-bit view (a 16-bit scan stretched linearly from 0 to its
-maximum); ``read_full_resolution`` gives image matching the stored values, so a 16-bit
+maximum, or for a TIFF read in place the maximum of its coarsest page);
+``read_full_resolution`` gives image matching the stored values, so a 16-bit
 scan keeps its full range for least-squares matching. Other sample types (32-bit integers,
 floats) are stretched to 8 bits when the pyramid is built.
 
@@ -66,11 +68,11 @@ if Image.MAX_IMAGE_PIXELS is not None and Image.MAX_IMAGE_PIXELS < MAX_IMAGE_PIX
 
 CACHE_FORMAT_VERSION = 2  # 1: zlib tiles in a pack file; 2: a tiled pyramidal TIFF
 PYRAMID_FILE = "pyramid.tif"  # the pyramid in a cache entry, next to its meta.json
-DEFAULT_TILE_SIZE = 512  # px, square tiles of every level
+DEFAULT_TILE_SIZE = 512  # px, square tiles of every built level (a TIFF read in place keeps its own)
 DEFAULT_TILE_CACHE_MB = 256  # decoded tiles kept in memory, all pyramids together
 DEFAULT_DISK_CACHE_MB = 4096  # pyramids kept on disk before the least recently used go
 OVERVIEW_REDUCTION = 8  # JPEG draft scale of the first display (1/8 is libjpeg's smallest)
-DEFLATE_LEVEL = 1  # lossless and fast: a build is bound by compression, a cache entry is ~40 MB
+DEFLATE_LEVEL = 1  # lossless and fast: a build is bound by compression (41 MB for a Strasbourg scan)
 SMALL_LEVEL_PIXELS = 2**24  # a tiled TIFF's coarser levels it lacks are reduced in memory from one this small
 BACKENDS = ("pyvips", "pillow")  # the builders, best first
 
@@ -106,7 +108,6 @@ def choose_backend(requested: str | None = None) -> str:
 
 
 class TileCache:
-
     """A thread-safe LRU cache of decoded tiles, bounded in bytes."""
 
     def __init__(self, max_bytes: int = DEFAULT_TILE_CACHE_MB * 2**20) -> None:
@@ -260,7 +261,8 @@ class _TiffLevel:
         if length == 0:  # a sparse tile: never written, all zero
             seg = np.zeros((self.tile_height, self.tile_width, self._samples), self.page.dtype)
         else:
-            seg, _, _ = self.page.decode(self.tiff.read(int(self.page.dataoffsets[i]), length), i)
+            data = self.tiff.read(int(self.page.dataoffsets[i]), length)
+            seg, _, _ = self.page.decode(data, i, jpegtables=self.page.jpegtables)
             seg = seg.reshape(self.tile_height, self.tile_width, self._samples)
         arr = seg[:th, :tw, 0] if self._samples == 1 else seg[:th, :tw]
         if not arr.dtype.isnative:
@@ -282,10 +284,17 @@ class _ArrayLevel:
 
 
 def _servable(page) -> bool:
-    """Whether tifffile can serve ``page`` tile by tile as grey or RGB, 8 or 16 bits."""
+    """Whether tifffile can serve ``page`` tile by tile as grey or RGB, 8 or 16 bits.
+
+    (Whether it decodes the compression is tried on a tile: LZW and JPEG need imagecodecs;
+    JPEG's YCbCr comes out as RGB.)
+    """
+    colour = {tifffile.PHOTOMETRIC.MINISBLACK, tifffile.PHOTOMETRIC.RGB}
+    if page.compression == tifffile.COMPRESSION.JPEG:
+        colour.add(tifffile.PHOTOMETRIC.YCBCR)
     return (page.is_tiled and page.imagedepth == 1 and page.dtype in (np.uint8, np.uint16)
             and page.samplesperpixel in (1, 3) and (page.samplesperpixel == 1 or page.planarconfig == 1)
-            and int(page.photometric) in (tifffile.PHOTOMETRIC.MINISBLACK, tifffile.PHOTOMETRIC.RGB))
+            and page.photometric in colour)
 
 
 def _tiled_tiff_levels(path: Path) -> Optional[tuple[_TiledTiff, list[_TiffLevel]]]:

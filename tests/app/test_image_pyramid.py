@@ -117,7 +117,7 @@ def test_a_16_bit_png_keeps_its_values_for_matching(tmp_path, backend):
     assert pyr.region(2, 0, 0, 75, 51).dtype == np.uint8
 
 
-def _write_tiled_tiff(path, data, tile, levels="pages", **kwargs):
+def _write_tiled_tiff(path, data, tile, levels="pages", compression="zlib", **kwargs):
     """A scanner-like tiled TIFF: level 0, and its reduced levels as pages, as SubIFDs or none."""
     reduced = []
     cur = data
@@ -125,7 +125,7 @@ def _write_tiled_tiff(path, data, tile, levels="pages", **kwargs):
         cur = image_pyramid._halve_array(cur)
         reduced.append(cur)
     photometric = "rgb" if data.ndim == 3 else "minisblack"
-    opts = dict(tile=(tile, tile), photometric=photometric, compression="zlib", metadata=None, **kwargs)
+    opts = dict(tile=(tile, tile), photometric=photometric, compression=compression, metadata=None, **kwargs)
     with tifffile.TiffWriter(path, bigtiff=True) as tif:
         tif.write(data, subifds=len(reduced) if levels == "subifds" else None, **opts)
         for lvl in reduced:
@@ -252,3 +252,25 @@ def test_a_tiled_tiff_without_reduced_pages_gets_only_its_reduced_levels_built(t
     again = _open(path, backend, tmp_path, 128)
     assert again.from_cache and again.in_place
     np.testing.assert_array_equal(again.read_full_resolution(100, 200, 400, 500), data[200:500, 100:400])
+
+
+@pytest.mark.parametrize("compression, rgb", [("lzw", False), ("jpeg", True)])
+def test_scanner_compressions_are_read_in_place(tmp_path, isolated_cache, compression, rgb):
+    """LZW (16-bit grey) and JPEG (YCbCr) tiled TIFFs, the usual scanner outputs, need imagecodecs."""
+    pytest.importorskip("imagecodecs")
+    if rgb:  # smooth colours: JPEG's 4:2:0 chroma would blur the test pattern's fine detail
+        y, x = np.mgrid[0:480, 0:640]
+        data = np.stack([x * 255 // 639, y * 255 // 479, (x + y) * 255 // 1118], axis=2).astype(np.uint8)
+    else:
+        data = (np.add.outer(np.arange(480), np.arange(640)) * 50).astype(np.uint16)
+    args = {"compressionargs": {"level": 95}} if compression == "jpeg" else {}
+    written = _write_tiled_tiff(tmp_path / "scan.tif", data, 128, "pages", compression, **args)
+    pyr = ImagePyramid.open(tmp_path / "scan.tif")
+    assert pyr.in_place and pyr.n_levels == 4 and not isolated_cache.exists()
+    got = pyr.read_full_resolution(0, 0, 640, 480, gray=False)
+    if compression == "lzw":
+        np.testing.assert_array_equal(got, data)  # lossless, 16 bits
+    else:
+        assert np.abs(got - data).mean() < 3.0  # JPEG, decoded from YCbCr to RGB
+        assert pyr.mode == "RGB" and pyr.region(2, 0, 0, 160, 120).shape == (120, 160, 3)
+    assert len(written) == 4
