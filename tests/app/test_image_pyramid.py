@@ -254,23 +254,36 @@ def test_a_tiled_tiff_without_reduced_pages_gets_only_its_reduced_levels_built(t
     np.testing.assert_array_equal(again.read_full_resolution(100, 200, 400, 500), data[200:500, 100:400])
 
 
-@pytest.mark.parametrize("compression, rgb", [("lzw", False), ("jpeg", True)])
-def test_scanner_compressions_are_read_in_place(tmp_path, isolated_cache, compression, rgb):
-    """LZW (16-bit grey) and JPEG (YCbCr) tiled TIFFs, the usual scanner outputs, need imagecodecs."""
+@pytest.mark.parametrize("kind", ["lzw", "jpeg", "jpeg-ycbcr"])
+def test_scanner_compressions_are_read_in_place(tmp_path, isolated_cache, kind):
+    """LZW (16-bit grey) and JPEG (RGB, and YCbCr as libvips writes it) tiled TIFFs, the usual
+    scanner outputs, are read in place (tifffile with imagecodecs)."""
     pytest.importorskip("imagecodecs")
-    if rgb:  # smooth colours: JPEG's 4:2:0 chroma would blur the test pattern's fine detail
+    path = tmp_path / "scan.tif"
+    if kind == "lzw":
+        data = (np.add.outer(np.arange(480), np.arange(640)) * 50).astype(np.uint16)
+        _write_tiled_tiff(path, data, 128, "pages", "lzw")
+    else:  # smooth colours: JPEG's chroma subsampling would blur the test pattern's fine detail
         y, x = np.mgrid[0:480, 0:640]
         data = np.stack([x * 255 // 639, y * 255 // 479, (x + y) * 255 // 1118], axis=2).astype(np.uint8)
-    else:
-        data = (np.add.outer(np.arange(480), np.arange(640)) * 50).astype(np.uint16)
-    args = {"compressionargs": {"level": 95}} if compression == "jpeg" else {}
-    written = _write_tiled_tiff(tmp_path / "scan.tif", data, 128, "pages", compression, **args)
-    pyr = ImagePyramid.open(tmp_path / "scan.tif")
+        if kind == "jpeg":
+            _write_tiled_tiff(path, data, 128, "pages", "jpeg", compressionargs={"level": 95})
+        else:
+            if not HAVE_PYVIPS:
+                pytest.skip("pyvips (libvips) is not installed")
+            import pyvips
+
+            pyvips.Image.new_from_array(data, interpretation="srgb").tiffsave(
+                str(path), tile=True, tile_width=128, tile_height=128, pyramid=True, compression="jpeg", Q=75)
+    with tifffile.TiffFile(path) as tif:
+        assert tif.pages[0].compression == {"lzw": 5}.get(kind, 7)
+        if kind == "jpeg-ycbcr":
+            assert tif.pages[0].photometric == tifffile.PHOTOMETRIC.YCBCR
+    pyr = ImagePyramid.open(path)
     assert pyr.in_place and pyr.n_levels == 4 and not isolated_cache.exists()
     got = pyr.read_full_resolution(0, 0, 640, 480, gray=False)
-    if compression == "lzw":
+    if kind == "lzw":
         np.testing.assert_array_equal(got, data)  # lossless, 16 bits
     else:
-        assert np.abs(got - data).mean() < 3.0  # JPEG, decoded from YCbCr to RGB
+        assert np.abs(got - data).mean() < 2.0  # JPEG, YCbCr decoded to RGB
         assert pyr.mode == "RGB" and pyr.region(2, 0, 0, 160, 120).shape == (120, 160, 3)
-    assert len(written) == 4
