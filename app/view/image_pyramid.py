@@ -73,7 +73,9 @@ DEFAULT_TILE_CACHE_MB = 256  # decoded tiles kept in memory, all pyramids togeth
 DEFAULT_DISK_CACHE_MB = 4096  # pyramids kept on disk before the least recently used go
 OVERVIEW_REDUCTION = 8  # JPEG draft scale of the first display (1/8 is libjpeg's smallest)
 DEFLATE_LEVEL = 1  # lossless and fast: a build is bound by compression (41 MB for a Strasbourg scan)
-SMALL_LEVEL_PIXELS = 2**24  # a tiled TIFF's coarser levels it lacks are reduced in memory from one this small
+# a tiled TIFF's coarser levels it lacks are reduced in memory, at open, from a page this small
+# (about 30 ms); from a larger one they are built in the background like a pyramid
+SMALL_LEVEL_PIXELS = 2**22
 BACKENDS = ("pyvips", "pillow")  # the builders, best first
 
 
