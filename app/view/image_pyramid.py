@@ -52,7 +52,6 @@ from pathlib import Path
 from typing import Callable, Iterator, Optional
 
 import numpy as np
-import platformdirs
 import tifffile
 from PIL import Image
 from triplet_at.core.errors import TripletError
@@ -81,11 +80,11 @@ BACKENDS = ("pyvips", "pillow")  # the builders, best first
 
 
 def default_cache_dir() -> Path:
-    """Where pyramids are cached: ``$TRIPLET_AT_CACHE_DIR`` or the user cache directory."""
-    env = os.environ.get("TRIPLET_AT_CACHE_DIR")
-    if env:
-        return Path(env)
-    return Path(platformdirs.user_cache_dir("triplet-at", appauthor=False)) / "pyramids"
+    """Where pyramids are cached: ``pyramids/`` in the one cache folder of ``app.view.paths``
+    (``$TRIPLET_AT_CACHE_DIR`` or the user cache directory)."""
+    from triplet_at.app.view.paths import cache_dir
+
+    return cache_dir() / "pyramids"
 
 
 def _import_pyvips():

@@ -23,7 +23,7 @@ def isolated_cache(tmp_path, monkeypatch):
     """Every test gets its own pyramid cache and a fresh registry of open pyramids."""
     monkeypatch.setenv("TRIPLET_AT_CACHE_DIR", str(tmp_path / "cache"))
     ImagePyramid.forget_open()
-    yield tmp_path / "cache"
+    yield tmp_path / "cache" / "pyramids"  # the pyramids' folder in the one cache folder (app.view.paths)
     ImagePyramid.forget_open()
 
 
