@@ -10,9 +10,9 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 from pathlib import Path
 
+from .atomic import AtomicBatch
 from .model import Project
 from .report import SolveReport
 
@@ -21,15 +21,6 @@ def _fmt(x, digits=6):
     if x is None or (isinstance(x, float) and not math.isfinite(x)):
         return ""
     return f"{x:.{digits}f}"
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", encoding="utf-8", newline="") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
 
 
 def _csv(rows, header) -> str:
@@ -44,8 +35,15 @@ def _csv(rows, header) -> str:
 
 def export_solution(project: Project, report: SolveReport, folder) -> list[Path]:
     folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        from .atomic import OutputError
+
+        raise OutputError(folder, f"cannot make the folder: {exc.strerror or exc}") from None
     out = []
+    files = AtomicBatch()  # the four files together: a failure leaves the old export or none
+    _write_atomic = files.add
     rows = []
     for p in project.photos:
         e = report.photos.get(p.id)
@@ -72,4 +70,5 @@ def export_solution(project: Project, report: SolveReport, folder) -> list[Path]
     path = folder / "summary.json"
     _write_atomic(path, json.dumps(summary, indent=1) + "\n")
     out.append(path)
+    files.commit()
     return out

@@ -19,6 +19,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from . import diagnostics as dg
+from .atomic import write_atomic
 from .comparison import MethodResult, comparison_basis
 from .model import Project
 from .report import SolveReport
@@ -386,5 +387,5 @@ def _redundancy_cells(o) -> tuple[str, str]:
 def write_html_report(path, project: Project, report: SolveReport, comparison=None, images=None) -> Path:
     """Write the report to ``path`` (UTF-8) and return the path."""
     path = Path(path)
-    path.write_text(html_report(project, report, comparison, images), encoding="utf-8")
+    write_atomic(path, html_report(project, report, comparison, images))  # never a truncated report
     return path

@@ -4,22 +4,26 @@
   file, collecting *every* problem with its location
   (``photos[3].measurements[12].x: not a number``) into one ``ProjectFileError``.
   It never modifies the file.
-* ``save_project(project, path)`` writes a temporary file in the same folder,
-  flushes and fsyncs it, keeps the previous file as ``<name>.bak`` and renames the
-  new file over the old one, so a crash or a full disk never leaves half a file.
+* ``save_project(project, path)`` writes a temporary file in the same folder
+  (``core.atomic``), flushes and fsyncs it, keeps the previous file as ``<name>.bak``
+  and renames the new file over the old one, so a crash or a full disk never leaves
+  half a file nor a stray temporary; a symbolic link is followed, a read-only file
+  refused, and with ``expect_fingerprint`` a file changed on disk meanwhile is not
+  overwritten. ``update_project`` is the locked read-modify-write of ``solve --save``.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import math
 import os
-import shutil
-import tempfile
+import time
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Optional
 
-from . import migrations
+from . import atomic, migrations
 from .model import (
     IO_MODELS,
     MEASUREMENT_KINDS,
@@ -126,57 +130,132 @@ def dumps(project: Project) -> str:
     return json.dumps(project_to_dict(project), indent=1, ensure_ascii=False, allow_nan=False) + "\n"
 
 
-def save_project(project: Project, path, keep_backup: bool = True) -> Path:
-    """Save atomically; the previous file becomes ``path + '.bak'``."""
+class ProjectChangedError(ProjectFileError):
+    """The file changed on disk since it was read: saving would silently replace someone's work."""
+
+
+_UNSET = object()
+
+
+def file_fingerprint(path) -> Optional[str]:
+    """The SHA-256 of a file's bytes (None when there is no file): what a save compares against."""
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except FileNotFoundError:
+        return None
+    except OSError as exc:
+        raise ProjectFileError(path, [f"cannot read: {exc.strerror or exc}"]) from None
+
+
+@contextmanager
+def project_lock(path, timeout_s: float = 60.0):
+    """An exclusive lock on the project's folder for one read-modify-write (``flock`` on the
+    folder; a no-op where there is none). Two writers take turns and never lose each other's save."""
+    folder = Path(path).parent if str(Path(path).parent) else Path(".")
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        yield
+        return
+    try:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    raise ProjectFileError(path, [f"another program has been saving in {folder} for "
+                                                  f"{timeout_s:.0f} s; not saved"]) from None
+                time.sleep(0.02)
+            except OSError:  # a file system without locks
+                break
+        yield
+    finally:
+        os.close(fd)  # closing releases the lock
+
+
+def save_project(project: Project, path, keep_backup: bool = True, expect_fingerprint=_UNSET) -> Path:
+    """Save atomically (``core.atomic``); the previous file becomes ``path + '.bak'``.
+
+    A symbolic link is followed (its target is replaced); a read-only file is refused.
+    ``expect_fingerprint`` (from ``file_fingerprint`` when the file was read; None for a
+    file that did not exist) makes the save a compare-and-swap: if the file changed on
+    disk meanwhile, ``ProjectChangedError`` and nothing is written.
+    """
     path = Path(path)
     try:
         text = dumps(project)
     except ValueError as exc:  # NaN or infinity somewhere in the document
         raise ProjectFileError(path, [f"cannot save: {exc}"]) from exc
     folder = path.parent if str(path.parent) else Path(".")
-    folder.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        # mkstemp makes the file 0600: give the project the previous file's mode, or the umask's
-        if path.exists():
-            os.chmod(tmp, path.stat().st_mode & 0o7777)
-        else:
-            mask = os.umask(0)
-            os.umask(mask)
-            os.chmod(tmp, 0o666 & ~mask)
-        if keep_backup and path.exists():
-            backup = path.with_name(path.name + ".bak")
-            fdb, tmpb = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".bak.tmp", dir=folder)
-            os.close(fdb)
-            shutil.copy2(path, tmpb)
-            os.replace(tmpb, backup)
-        os.replace(tmp, path)
+        folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise ProjectFileError(path, [f"cannot save: {exc.strerror or exc}"]) from exc
-    _fsync_dir(folder)
+        raise ProjectFileError(path, [f"cannot save: {exc.strerror or exc}"]) from None
+    with project_lock(path):
+        if expect_fingerprint is not _UNSET and file_fingerprint(path) != expect_fingerprint:
+            raise ProjectChangedError(path, ["changed on disk since it was opened; not overwritten "
+                                             "(reload it, or save under another name)"])
+        _write_project_text(text, path, keep_backup)
     log.info("saved %s", path)
     return path
 
 
-def _fsync_dir(folder: Path) -> None:
+def _write_project_text(text: str, path: Path, keep_backup: bool) -> None:
     try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
+        target = atomic.resolve_target(path)
+    except atomic.OutputError as exc:
+        raise ProjectFileError(path, [exc.reason]) from None
+    folder = target.parent
+    atomic.clean_orphans(folder, target.name)
+    atomic.clean_orphans(folder, target.name + ".bak")
+    tmp = atomic.temp_name(target)
+    tmpb = None
     try:
-        os.fsync(fd)
-    except OSError:
-        pass
+        atomic._write_temp(tmp, text.encode("utf-8"), atomic._mode_for(target))
+        if keep_backup and target.exists():
+            backup = target.with_name(target.name + ".bak")
+            tmpb = atomic.temp_name(backup)
+            atomic._write_temp(tmpb, target.read_bytes(), atomic._mode_for(target))
+            atomic._ops.replace(str(tmpb), str(backup))
+            tmpb = None
+        atomic._ops.replace(str(tmp), str(target))
+        tmp = None
+    except OSError as exc:
+        raise ProjectFileError(path, [atomic._reason(exc)]) from None
     finally:
-        os.close(fd)
+        for t in (tmp, tmpb):
+            if t is not None:
+                atomic._remove(t)
+    atomic.fsync_folder(folder)
+
+
+def update_project(path, change, timeout_s: float = 60.0) -> Project:
+    """Read, ``change(project)`` and save ``path`` under the folder lock, so that two programs
+    updating one file (two ``solve --save``) each keep the other's change. The saved project."""
+    with project_lock(path, timeout_s):
+        project = load_project(path)
+        change(project)
+        try:
+            text = dumps(project)
+        except ValueError as exc:
+            raise ProjectFileError(path, [f"cannot save: {exc}"]) from exc
+        _write_project_text(text, Path(path), keep_backup=True)
+    log.info("updated %s", path)
+    return project
+
+
+def content_without_results(project: Project) -> dict:
+    """The document minus its stored results: what a solve's results depend on."""
+    d = project_to_dict(project)
+    d.pop("results", None)
+    return d
 
 
 # --------------------------------------------------------------------------- read

@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..atomic import AtomicBatch
 from ..geometry import rotation_matrix
 from ..model import Camera, Project
 from . import FormatError
@@ -214,10 +215,12 @@ def write(project: Project, report=None, out=None) -> list[Path]:
     pt_lines.insert(2, f"# Number of points: {n_written}")
 
     written = []
+    files = AtomicBatch()  # the three files together: a failure leaves the old model or none
     for name, lines in (("cameras.txt", cam_lines), ("images.txt", img_lines), ("points3D.txt", pt_lines)):
         path = folder / name
-        path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+        files.add(path, "\n".join(lines) + "\n")
         written.append(path)
+    files.commit()
     return written
 
 

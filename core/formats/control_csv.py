@@ -26,6 +26,7 @@ import re
 from pathlib import Path
 from typing import Optional
 
+from ..atomic import write_atomic
 from ..model import CONTROL_ROLES, GroundPoint, Measurement, Photo, Project
 from . import FormatError
 from .lines import data_lines, is_number, match_photo, measurement_pixels, number, photo_name
@@ -226,7 +227,7 @@ def write(project: Project, report=None, out=None, flavour: Optional[str] = None
         raise FormatError(f"control-csv flavour {flavour!r} is not one of {', '.join(FLAVOURS)}")
     lines = _odm_lines(project) if flavour == "odm" else _metashape_lines(project)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    write_atomic(out, "\n".join(lines) + "\n")
     return [out]
 
 

@@ -20,6 +20,7 @@ import logging
 from pathlib import Path
 from typing import Optional
 
+from ..atomic import write_atomic
 from ..model import ExteriorOrientation, Project
 from . import FormatError
 from .lines import data_lines, is_number, match_photo, number, photo_name, photo_orientations, split_fields
@@ -134,5 +135,5 @@ def write(project: Project, report=None, out=None, separator: str = "comma", nam
         lines.append(sep.join([name] + vals))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    write_atomic(out, "\n".join(lines) + "\n")
     return [out]

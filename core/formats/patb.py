@@ -39,6 +39,7 @@ from typing import Optional
 
 import numpy as np
 
+from ..atomic import AtomicBatch
 from ..geometry import angles_from_matrix, rotation_matrix
 from ..model import Camera, ExteriorOrientation, GroundPoint, Measurement, Photo, Project
 from . import FormatError
@@ -333,6 +334,12 @@ def write(project: Project, report=None, out=None, matrix: str = "image_to_objec
     stem.parent.mkdir(parents=True, exist_ok=True)
     numbers = _photo_numbers(project)
     written: list[Path] = []
+    files = AtomicBatch()  # all files together: a failure leaves the old set or none, never half of one
+
+    def _write(path: Path, lines: list[str]) -> Path:
+        files.add(path, "\n".join(lines) + "\n")
+        return path
+
     digits = 6 if unit == "mm" else 3
 
     lines: list[str] = []
@@ -378,7 +385,8 @@ def write(project: Project, report=None, out=None, matrix: str = "image_to_objec
     mapfile = stem.with_name(stem.name + ".map")
     if any(numbers[p.id] != p.id for p in project.photos):
         written.append(_write(mapfile, [f"{numbers[p.id]} {p.id}" for p in project.photos]))
-    elif mapfile.exists():
+    files.commit()
+    if mapfile.exists() and mapfile not in written:
         mapfile.unlink()  # a stale map would rename the photos on import
     return written
 
@@ -398,11 +406,6 @@ def _stem(project: Project, out) -> Path:
         safe = "".join(c if c.isalnum() or c in "-_" else "_" for c in project.name) or "block"
         return out / safe
     return out.with_suffix("") if out.suffix.lower() in EXTENSIONS + (".map",) else out
-
-
-def _write(path: Path, lines: list[str]) -> Path:
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
-    return path
 
 
 def _check_convention(matrix: str) -> None:

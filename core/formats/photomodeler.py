@@ -13,6 +13,7 @@ import math
 from pathlib import Path
 from typing import Optional, Sequence
 
+from ..atomic import write_atomic
 from ..model import Measurement
 from . import FormatError
 
@@ -143,7 +144,7 @@ def write_marks(project, path, photo_names: Optional[Sequence[str]] = None) -> P
 
         logging.getLogger(__name__).warning("photomodeler: %d mark(s) in mm could not be put in pixels", skipped)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    write_atomic(path, "\n".join(lines) + "\n")
     return path
 
 
