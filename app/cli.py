@@ -73,11 +73,19 @@ def _cmd_import_csv(args) -> int:
 
 
 def _cmd_solve(args) -> int:
-    from core.project_file import load_project, save_project
+    from core.project_file import load_project
     from core.solve import solve_project
 
+    from app.cli_guard import SolveTimeout, store_results, time_limit
+    from core.project_file import content_without_results
+
     project = load_project(args.project)
-    report = solve_project(project, args.method)
+    loaded = content_without_results(project) if args.save else None  # --save: compare-and-swap
+    try:
+        with time_limit(args.max_seconds) as cancelled:
+            report = solve_project(project, args.method, cancelled=cancelled)
+    except SolveTimeout as exc:
+        raise CliError(str(exc)) from None
     print(report.brief())
     if args.export:
         from core.export import export_solution
@@ -85,10 +93,7 @@ def _cmd_solve(args) -> int:
         written = export_solution(project, report, args.export)
         print(f"exported {', '.join(p.name for p in written)} to {args.export}")
     if args.save:
-        from core.commands import SetResults
-
-        SetResults(args.method, report.summary()).do(project)
-        save_project(project, args.project)
+        store_results(args.project, loaded, args.method, report.summary())
         print(f"saved the results in {args.project}")
     return 0 if report.usable else 1
 
@@ -139,6 +144,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--method", choices=["pairs", "triplets", "quads", "bundle"], default=None)
     s.add_argument("--export", metavar="DIR")
     s.add_argument("--save", action="store_true", help="store the results in the project file")
+    s.add_argument("--max-seconds", type=float, metavar="S", help="stop a solve still running after S seconds")
     s.set_defaults(func=_cmd_solve)
 
     from app import cli_interchange, cli_report  # import / export FORMAT (core.formats.registry); report

@@ -30,7 +30,15 @@ from core.commands import (
     SetResults,
 )
 from core.model import Change, Measurement, Photo, Project
-from core.project_file import ProjectFileError, load_project, save_project
+from core.project_file import (
+    ProjectChangedError,
+    ProjectFileError,
+    file_fingerprint,
+    images_outside_folder,
+    load_project,
+    outside_images_message,
+    save_project,
+)
 
 from .undo import CoreUndoCommand
 
@@ -63,6 +71,7 @@ class ProjectController(QObject):
         self.current_point_id: str = ""
         self.mode = "navigate"
         self._drag_serial = 0
+        self._disk_fingerprint: Optional[str] = None  # the file's SHA-256 when opened or saved (compare-and-swap)
         self._recovered = False  # the document came from a recovery file: unsaved although the stack is clean
         # Asked before a destructive step; the window installs a dialog, tests a stub.
         self.confirm: Callable[[str], bool] = lambda question: True
@@ -120,6 +129,10 @@ class ProjectController(QObject):
             log.error("cannot open %s: %s", source, exc)
             return False
         self.replace_project(project, path, recovered=recovered_from is not None)
+        self._disk_fingerprint = _fingerprint_or_none(path)
+        outside = images_outside_folder(project, path)
+        if outside:
+            self.message.emit("warning", outside_images_message(outside))
         log.info("opened %s%s", path, f" (recovered from {recovered_from})" if recovered_from else "")
         missing = self.missing_images()
         if missing:
@@ -136,12 +149,22 @@ class ProjectController(QObject):
         project = self.project
         if path is not None and self.path is not None and Path(path).resolve().parent != self.path.resolve().parent:
             project = self._rebased_copy(Path(path))
+        same_file = self.path is not None and _same_file(target, self.path)
+        expect = {"expect_fingerprint": self._disk_fingerprint} if same_file and self._disk_fingerprint else {}
         try:
-            save_project(project, target)
+            try:
+                save_project(project, target, **expect)
+            except ProjectChangedError:
+                if not self.confirm(f"{target} was changed on disk by another program since it was opened.\n"
+                                    "Overwrite it with this version?"):
+                    self.message.emit("warning", f"{target} changed on disk: not saved (reopen it, or Save As)")
+                    return False
+                save_project(project, target)
         except ProjectFileError as exc:
             self.message.emit("error", str(exc))
             log.error("%s", exc)
             return False
+        self._disk_fingerprint = _fingerprint_or_none(target)
         if project is not self.project:  # image paths rebased to the new folder: reload that document
             self.project.events.disconnect(self._on_change)
             self.project = project
@@ -381,3 +404,17 @@ class ProjectController(QObject):
         self.report = report
         self.push(SetResults(method, report.summary()))
         self.report_changed.emit()
+
+
+def _fingerprint_or_none(path) -> Optional[str]:
+    try:
+        return file_fingerprint(path) if path else None
+    except ProjectFileError:
+        return None
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return Path(a).resolve() == Path(b).resolve()
+    except OSError:
+        return False

@@ -97,6 +97,8 @@ def refraction_coefficient(flying_height_m: float, terrain_height_m: float) -> f
     hh, h = flying_height_m / 1000.0, terrain_height_m / 1000.0
     if not hh > h:
         raise ValueError(f"flying height {flying_height_m:g} m is not above the terrain height {terrain_height_m:g} m")
+    if not hh > 0:  # the model divides by H: it holds for flights above the vertical datum
+        raise ValueError(f"flying height {flying_height_m:g} m: the refraction model needs a height above sea level")
     return (2410.0 * hh / (hh * hh - 6.0 * hh + 250.0) - 2410.0 * h * h / ((h * h - 6.0 * h + 250.0) * hh)) * 1e-6
 
 
@@ -155,6 +157,10 @@ def photo_corrections(project: Project, camera: Camera, xy_mm: np.ndarray, photo
             raise RefinementError(f"{where}: flying height {hf:g} m is not above the terrain height {ht:g} m")
         f2 = camera.focal_mm * camera.focal_mm
         if s.apply_refraction:  # K (1 + r^2 / f^2)
+            if not hf > 0:
+                where = f"photo {photo.id}" if photo is not None else "the project"
+                raise RefinementError(f"{where}: flying height {hf:g} m: settings.apply_refraction needs a flying "
+                                      "height above sea level (the model divides by it)")
             k = refraction_coefficient(hf, ht)
             c0, c1 = c0 + k, c1 + k / f2
         if s.apply_earth_curvature:  # - r^2 H' / (2 R f^2)

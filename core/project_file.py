@@ -43,6 +43,9 @@ from .model import (
 log = logging.getLogger(__name__)
 
 SCHEMA_VERSION = migrations.CURRENT_VERSION
+MAX_SIGMA_M = 1e6  # a control sigma beyond 1000 km makes its weight underflow (and its square overflow)
+MAX_SIGMA_UM = 1e6  # an image sigma beyond 1 m
+MAX_PROJECT_BYTES = 2 * 1024 ** 3  # far larger than any real project: refused with a message
 FORMAT_NAME = "triplet-at project"
 
 
@@ -263,6 +266,13 @@ def load_project(path) -> Project:
     """Read, migrate and validate a project file; raise ProjectFileError listing every problem."""
     path = Path(path)
     try:
+        size = path.stat().st_size
+    except OSError:
+        size = 0
+    if size > MAX_PROJECT_BYTES:
+        raise ProjectFileError(path, [f"{size / 1024 ** 3:.1f} GB is far larger than any real project "
+                                      f"(the limit is {MAX_PROJECT_BYTES / 1024 ** 3:.0f} GB); not read"])
+    try:
         raw = path.read_bytes()
     except OSError as exc:
         raise ProjectFileError(path, [f"cannot read: {exc.strerror or exc}"]) from None
@@ -293,6 +303,38 @@ def loads(raw, path="<project>") -> Project:
     if v.problems:
         raise ProjectFileError(path, v.problems)
     return project
+
+
+def validate_project(project: Project, source="<import>") -> Project:
+    """The project as the loader would read it back, or ProjectFileError naming ``source`` and every
+    problem: importers call it so that they never write a project that ``load_project`` refuses."""
+    try:
+        text = dumps(project)
+    except ValueError as exc:
+        raise ProjectFileError(source, [f"not a valid project ({exc})"]) from None
+    try:
+        return loads(text, source)
+    except ProjectFileError as exc:
+        raise ProjectFileError(source, [_named(project, p) for p in exc.problems]) from None
+
+
+def _named(project: Project, problem: str) -> str:
+    """'points[3].sigma_m[0]: ...' with the point's (photo's, camera's) id added: the user knows ids."""
+    import re
+
+    m = re.match(r"^(points|photos|cameras)\[(\d+)\](.*)$", problem)
+    if not m:
+        return problem
+    kind, i, rest = m.group(1), int(m.group(2)), m.group(3)
+    items = {"points": list(project.points), "photos": [p.id for p in project.photos],
+             "cameras": list(project.cameras)}[kind]
+    if i >= len(items):
+        return problem
+    what = {"points": "point", "photos": "photo", "cameras": "camera"}[kind]
+    from .formats.lines import quoted
+
+    rest = rest.lstrip(".")
+    return f"{what} {quoted(items[i])}" + (f" {rest}" if rest else "")
 
 
 def _reject_constant(name):
@@ -473,8 +515,8 @@ class _Validator:
                 choices = {"method": METHODS, "io_model": IO_MODELS}.get(name)
                 val = self.string(d, name, where, choices=choices, default=default)
             setattr(s, name, val)
-        if s.image_sigma_um <= 0:
-            self.bad("settings.image_sigma_um", "must be positive")
+        if not 0 < s.image_sigma_um <= MAX_SIGMA_UM:
+            self.bad("settings.image_sigma_um", f"must be positive and at most {MAX_SIGMA_UM:g}")
             s.image_sigma_um = Settings.image_sigma_um
         if not 0 < s.snooping_alpha < 1:
             self.bad("settings.snooping_alpha", "must lie between 0 and 1")
@@ -568,6 +610,8 @@ class _Validator:
         y = self.num(m, "y", f"{where}.y")
         unit = self.string(m, "unit", f"{where}.unit", choices=UNITS, default="px")
         sigma = self.num(m, "sigma_um", f"{where}.sigma_um", required=False, optional_null=True, positive=True)
+        if sigma is not None and sigma > MAX_SIGMA_UM:
+            self.bad(f"{where}.sigma_um", f"{sigma:g} is beyond {MAX_SIGMA_UM:g} um")
         active = self.boolean(m, "active", f"{where}.active", True)
         kind = self.string(m, "kind", f"{where}.kind", required=False, choices=MEASUREMENT_KINDS, default="tie")
         if len(self.problems) > n:
@@ -593,6 +637,9 @@ class _Validator:
                 v = self._item_num(s, f"{where}.sigma_m[{i}]")
                 if v is not None and v < 0:
                     self.bad(f"{where}.sigma_m[{i}]", "must not be negative")
+                elif v is not None and v > MAX_SIGMA_M:
+                    self.bad(f"{where}.sigma_m[{i}]", f"{v:g} m is beyond {MAX_SIGMA_M:g} m: a coordinate that free "
+                             "controls nothing (leave it out: role horizontal, vertical, check or tie)")
                 sig[i] = v
         need = {"control": (0, 1, 2), "check": (0, 1, 2), "horizontal": (0, 1), "vertical": (2,), "tie": ()}.get(role, ())
         for i in need:
@@ -610,6 +657,32 @@ def load_or_none(path) -> tuple[Optional[Project], Optional[str]]:
         return load_project(path), None
     except ProjectFileError as exc:
         return None, str(exc)
+
+
+def images_outside_folder(project: Project, project_path) -> list[tuple[str, str]]:
+    """(photo id, image path) of the photos whose image lies outside the project file's folder
+    (absolute, or relative with '..'): legitimate or not, a project that reads files elsewhere
+    says so when it opens (the GUI's message, ``info``)."""
+    if project_path is None:
+        return []
+    folder = Path(os.path.abspath(Path(project_path).parent))
+    out = []
+    for p in project.photos:
+        if not p.image:
+            continue
+        full = Path(os.path.abspath(folder / p.image))
+        if full != folder and folder not in full.parents:
+            out.append((p.id, p.image))
+    return out
+
+
+def outside_images_message(outside: list[tuple[str, str]], shown: int = 5) -> str:
+    """One line: how many images lie outside the project folder, the first few named (cut)."""
+    from .formats.lines import shorten
+
+    names = ", ".join(f"{shorten(pid, 40)}: {shorten(img, 80)}" for pid, img in outside[:shown])
+    more = f" and {len(outside) - shown} more" if len(outside) > shown else ""
+    return f"{len(outside)} image path(s) point outside the project's folder ({names}{more})"
 
 
 def as_json_value(value: Any) -> Any:

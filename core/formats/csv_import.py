@@ -17,15 +17,13 @@ Every bad row is reported as ``file:line:column: message``; nothing is returned
 from __future__ import annotations
 
 import csv
-import io
-import json
 import math
 from pathlib import Path
 from typing import Optional
 
 from ..model import POINT_ROLES, Camera, GroundPoint, Measurement, Photo, Project, Settings
 from . import FormatError
-from .lines import number, read_text
+from .lines import csv_rows, load_json, number, read_text, shorten
 
 HEIGHT_ONLY_SIGMA_M = 1000.0
 
@@ -41,9 +39,17 @@ def _read_text(path: Path, problems: list[str]) -> Optional[str]:
 
 def _rows(path: Path, text: str, required: list[str], optional: list[str], problems: list[str]):
     """Yield (line number, {column: (value, column number)}) of a CSV file with a header."""
-    reader = csv.reader(io.StringIO(text))
+    reader = csv_rows(text)
     header = None
-    for row in reader:
+    known = set(required + optional)
+    while True:
+        try:
+            row = next(reader)
+        except StopIteration:
+            break
+        except csv.Error as exc:
+            problems.append(f"{path}:{reader.line_num}: not CSV ({shorten(exc, 60)})")
+            return
         line = reader.line_num
         if not row or all(not c.strip() for c in row) or row[0].lstrip().startswith("#"):
             continue
@@ -54,9 +60,12 @@ def _rows(path: Path, text: str, required: list[str], optional: list[str], probl
                 problems.append(f"{path}:{line}: header lacks column(s) {', '.join(missing)} "
                                 f"(expected {','.join(required + optional)})")
                 return
-            unknown = [c for c in header if c not in required + optional]
+            unknown = [c for c in header if c not in known]
             if unknown:
-                problems.append(f"{path}:{line}: unknown column(s) {', '.join(unknown)}")
+                problems.append(f"{path}:{line}: unknown column(s) {', '.join(shorten(c) for c in unknown[:5])}")
+                return
+            if len(set(header)) != len(header):
+                problems.append(f"{path}:{line}: a column is named twice")
                 return
             continue
         if len(row) != len(header):
@@ -79,9 +88,9 @@ def read_camera(path: Path, problems: list[str]) -> Optional[Camera]:
     if text is None:
         return None
     try:
-        d = json.loads(text)
-    except json.JSONDecodeError as exc:
-        problems.append(f"{path}:{exc.lineno}:{exc.colno}: invalid JSON ({exc.msg})")
+        d = load_json(path, text)
+    except FormatError as exc:
+        problems.extend(exc.problems)
         return None
     if not isinstance(d, dict):
         problems.append(f"{path}: the top level is not a JSON object")
@@ -97,7 +106,7 @@ def read_camera(path: Path, problems: list[str]) -> Optional[Camera]:
              "fiducials_mm", "distortion"}
     for k in d:
         if k not in known:
-            v.bad(f"camera.{k}", "unknown field")
+            v.bad(f"camera.{shorten(k)}", "unknown field")
     problems.extend(f"{path}: {p}" for p in v.problems)
     return cam if not v.problems else None
 
@@ -121,7 +130,8 @@ def read_observations(path: Path, problems: list[str]) -> list[tuple[str, Measur
             problems.append(f"{path}:{line}:{rec['sigma_um'][1]}: sigma_um must be positive")
             sigma = None
         if (photo, point) in seen and photo and point:
-            problems.append(f"{path}:{line}: point {point} on photo {photo} already given on line {seen[(photo, point)]}")
+            problems.append(f"{path}:{line}: point {shorten(point)} on photo {shorten(photo)} already given on line "
+                            f"{seen[(photo, point)]}")
             continue
         seen[(photo, point)] = line
         if x is None or y is None or not photo or not point:
@@ -142,7 +152,7 @@ def read_control(path: Path, problems: list[str]) -> list[GroundPoint]:
             problems.append(f"{path}:{line}:{rec['point'][1]}: empty point id")
             continue
         if pid in seen:
-            problems.append(f"{path}:{line}: point {pid} already given on line {seen[pid]}")
+            problems.append(f"{path}:{line}: point {shorten(pid)} already given on line {seen[pid]}")
             continue
         seen[pid] = line
         xyz = [_number(path, line, rec, c, problems) for c in ("X", "Y", "Z")]
@@ -152,7 +162,7 @@ def read_control(path: Path, problems: list[str]) -> list[GroundPoint]:
                 problems.append(f"{path}:{line}:{rec[c][1]}: {c} must not be negative")
         role = rec.get("role", ("", 0))[0]
         if role and role not in POINT_ROLES:
-            problems.append(f"{path}:{line}:{rec['role'][1]}: role {role!r} is not one of {', '.join(POINT_ROLES)}")
+            problems.append(f"{path}:{line}:{rec['role'][1]}: role {shorten(role)!r} is not one of {', '.join(POINT_ROLES)}")
             continue
         if None in xyz or None in sig:
             continue
@@ -185,7 +195,7 @@ def read_strip_order(path: Path, problems: list[str]) -> list[list[str]]:
                 strips.append([])
             continue
         if s in seen:
-            problems.append(f"{path}:{lineno}: photo {s} already listed on line {seen[s]}")
+            problems.append(f"{path}:{lineno}: photo {shorten(s)} already listed on line {seen[s]}")
             continue
         seen[s] = lineno
         strips[-1].append(s)
@@ -194,7 +204,16 @@ def read_strip_order(path: Path, problems: list[str]) -> list[list[str]]:
 
 def import_csv(observations, control, camera, strip_order=None, image_sigma_um: Optional[float] = None,
                name: Optional[str] = None) -> Project:
-    """Build a project from the CSV exchange files; raise FormatError listing every problem."""
+    """Build a project from the CSV exchange files; raise FormatError listing every problem.
+    The project is validated as ``load_project`` validates a file (one validator for both)."""
+    from .registry import checked_import, reader_errors
+
+    with reader_errors(observations):
+        project = _import_csv(observations, control, camera, strip_order, image_sigma_um, name)
+    return checked_import(project, observations)
+
+
+def _import_csv(observations, control, camera, strip_order, image_sigma_um, name) -> Project:
     problems: list[str] = []
     obs_path, ctl_path, cam_path = Path(observations), Path(control), Path(camera)
     cam = read_camera(cam_path, problems)
@@ -206,19 +225,17 @@ def import_csv(observations, control, camera, strip_order=None, image_sigma_um: 
     if problems:
         raise FormatError(problems)
 
-    photo_ids: list[str] = []
-    for pid, _, _ in obs:
-        if pid not in photo_ids:
-            photo_ids.append(pid)
+    photo_ids = list(dict.fromkeys(pid for pid, _, _ in obs))  # first-seen order, linear
     if order is not None:
-        listed = [p for s in order for p in s]
+        listed = {p for s in order for p in s}
         for pid, _, line in obs:
             if pid not in listed:
-                problems.append(f"{obs_path}:{line}: photo {pid} is not in {strip_order}")
-                listed.append(pid)  # report once
+                problems.append(f"{obs_path}:{line}: photo {shorten(pid)} is not in {strip_order}")
+                listed.add(pid)  # report once
+        observed = set(photo_ids)
         for p in [p for s in order for p in s]:
-            if p not in photo_ids:
-                problems.append(f"{strip_order}: photo {p} has no observations in {obs_path}")
+            if p not in observed:
+                problems.append(f"{strip_order}: photo {shorten(p)} has no observations in {obs_path}")
         strips = order
     else:
         strips = [photo_ids]

@@ -13,15 +13,83 @@ from ..model import CONTROL_ROLES, ExteriorOrientation, Measurement, Photo, Proj
 from . import FormatError
 
 
-def read_text(path) -> str:
-    """The text of a UTF-8 file (a byte-order mark dropped); FormatError if unreadable or not UTF-8."""
+MAX_INPUT_BYTES = 2 * 1024 ** 3  # far larger than any real exchange file: refused with a message
+MESSAGE_VALUE_CHARS = 40  # a value quoted in a message is cut to this with an ellipsis
+
+
+def shorten(value, limit: int = MESSAGE_VALUE_CHARS) -> str:
+    """``value`` as text cut to ``limit`` characters with an ellipsis (and its length) when longer,
+    newlines shown as spaces: what a one-line message quotes."""
+    text = " ".join(str(value).split()) if ("\n" in str(value) or "\r" in str(value)) else str(value)
+    if len(text) <= limit:
+        return text
+    return f"{text[:limit]}… ({len(text)} characters)"
+
+
+def quoted(value, limit: int = MESSAGE_VALUE_CHARS) -> str:
+    """``repr``-like quoting of a value for a message, cut by ``shorten``."""
+    text = str(value)
+    if len(text) <= limit:
+        return repr(text)
+    return repr(text[:limit])[:-1] + "…' (" + f"{len(text)} characters)"
+
+
+def check_size(path) -> None:
+    """FormatError for an input far larger than any real one (``MAX_INPUT_BYTES``)."""
     path = Path(path)
     try:
-        return path.read_text(encoding="utf-8-sig")
+        size = path.stat().st_size
+    except OSError:
+        return  # the read that follows says why
+    if size > MAX_INPUT_BYTES:
+        raise FormatError(f"{path}: {size / 1024 ** 3:.1f} GB is far larger than any real input "
+                          f"(the limit is {MAX_INPUT_BYTES / 1024 ** 3:.0f} GB); not read")
+
+
+def read_text(path) -> str:
+    """The text of a UTF-8 file (a byte-order mark dropped); FormatError if unreadable, not UTF-8 or huge."""
+    path = Path(path)
+    check_size(path)
+    try:
+        data = path.read_bytes()
     except OSError as exc:
         raise FormatError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    try:
+        return data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
-        raise FormatError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+        line = data.count(b"\n", 0, exc.start) + 1
+        col = exc.start - (data.rfind(b"\n", 0, exc.start) + 1) + 1
+        raise FormatError(f"{path}:{line}:{col}: not UTF-8 text (byte {exc.start}: 0x{data[exc.start]:02x}); "
+                          "save the file as UTF-8") from None
+
+
+def load_json(path, text: str):
+    """The JSON document of ``text`` (from ``path``); FormatError 'file:line:column' when it is not
+    JSON, uses NaN/Infinity or nests deeper than Python's recursion allows (a camera file has 3 levels)."""
+    import json
+
+    def constant(name):
+        raise ValueError(f"{name} is not allowed")
+
+    try:
+        return json.loads(text, parse_constant=constant)
+    except json.JSONDecodeError as exc:
+        raise FormatError(f"{path}:{exc.lineno}:{exc.colno}: invalid JSON ({exc.msg})") from None
+    except ValueError as exc:
+        raise FormatError(f"{path}: invalid JSON ({shorten(exc, 80)})") from None
+    except RecursionError:
+        raise FormatError(f"{path}: invalid JSON (nested too deeply)") from None
+
+
+def csv_rows(text: str):
+    """``csv.reader`` over ``text`` with the field limit raised to the text's length, so that
+    a long line is read (or reported by the caller) instead of ending in ``_csv.Error``."""
+    import csv
+    import io
+
+    if len(text) + 1 > csv.field_size_limit():
+        csv.field_size_limit(min(len(text) + 1, 2 ** 31 - 1))
+    return csv.reader(io.StringIO(text))
 
 
 def read_lines(path) -> list[tuple[int, str]]:
@@ -64,11 +132,11 @@ def number(token: str, where: str, what: str, problems: list[str]) -> Optional[f
     """A finite float from ``token``, or None with a problem 'where: what ... is not a number'."""
     try:
         v = float(token)
-    except ValueError:
-        problems.append(f"{where}: {what} {token!r} is not a number")
+    except (ValueError, OverflowError):
+        problems.append(f"{where}: {what} {quoted(token)} is not a number")
         return None
     if not math.isfinite(v):
-        problems.append(f"{where}: {what} {token!r} is not a finite number")
+        problems.append(f"{where}: {what} {quoted(token)} is not a finite number")
         return None
     return v
 
@@ -157,5 +225,5 @@ def measurement_pixels(project: Project, photo: Photo, m: Measurement) -> Option
 def check_token(value: str, what: str) -> str:
     """An id written into a whitespace-separated format must be one non-empty token."""
     if not value or any(c.isspace() for c in value):
-        raise FormatError(f"{what} {value!r} cannot be written: ids in this format are single words")
+        raise FormatError(f"{what} {quoted(value)} cannot be written: ids in this format are single words")
     return value

@@ -43,7 +43,17 @@ from ..atomic import AtomicBatch
 from ..geometry import angles_from_matrix, rotation_matrix
 from ..model import Camera, ExteriorOrientation, GroundPoint, Measurement, Photo, Project
 from . import FormatError
-from .lines import check_token, field_lines, is_number, measurement_kind, number, photo_orientations, read_lines
+from .lines import (
+    check_token,
+    data_lines,
+    field_lines,
+    is_number,
+    measurement_kind,
+    number,
+    photo_orientations,
+    quoted,
+    shorten,
+)
 
 log = logging.getLogger(__name__)
 
@@ -83,17 +93,18 @@ def read_image_coordinates(path, unit: str = "mm") -> list[ImageBlock]:
                 problems.append(f"{where}: photo header has {len(f)} fields, expected 1 or 2 (photo number [camera constant])")
                 continue
             if not _is_int(f[0]):
-                problems.append(f"{where}: photo number {f[0]!r} is not an integer")
+                problems.append(f"{where}: photo number {quoted(f[0])} is not an integer")
                 continue
             c = None
             if len(f) == 2:
                 c = number(f[1], f"{where}:2", "camera constant", problems)
                 if c is not None and c <= 0:
-                    problems.append(f"{where}:2: camera constant {f[1]} is not positive")
+                    problems.append(f"{where}:2: camera constant {shorten(f[1])} is not positive")
             if f[0] in seen_photos:
-                problems.append(f"{where}: photo {f[0]} has a second block")
+                problems.append(f"{where}: photo {shorten(f[0])} has a second block")
             seen_photos.add(f[0])
             current = ImageBlock(f[0], c, lineno)
+            current_points: set[str] = set()
             continue
         if f[0] == END:
             if len(f) != 1 and not all(is_number(t) for t in f[1:]):
@@ -108,12 +119,13 @@ def read_image_coordinates(path, unit: str = "mm") -> list[ImageBlock]:
         y = number(f[2], f"{where}:3", "y", problems)
         if x is None or y is None:
             continue
-        if any(m.point_id == f[0] for m in current.measurements):
-            problems.append(f"{where}: point {f[0]} measured twice on photo {current.photo}")
+        if f[0] in current_points:  # a set: the reader stays linear in the points per photo
+            problems.append(f"{where}: point {shorten(f[0])} measured twice on photo {shorten(current.photo)}")
             continue
+        current_points.add(f[0])
         current.measurements.append(Measurement(point_id=f[0], x=x * scale, y=y * scale, unit="mm"))
     if current is not None:
-        problems.append(f"{path}:{current.line}: truncated block: photo {current.photo} has no -99 end record")
+        problems.append(f"{path}:{current.line}: truncated block: photo {shorten(current.photo)} has no -99 end record")
     if problems:
         raise FormatError(problems)
     return blocks
@@ -135,14 +147,14 @@ def read_control(path, sigma_m: Optional[tuple[float, float, float]] = None) -> 
         xyz = [number(t, f"{where}:{i + 2}", a, problems) for i, (t, a) in enumerate(zip(f[1:4], "XYZ"))]
         code = 3
         if len(f) == 5:
-            if not _is_int(f[4]) or int(f[4]) not in CODE_ROLES:
-                problems.append(f"{where}:5: point code {f[4]!r} is not one of {sorted(CODE_ROLES)}")
+            if f[4].lstrip("+") not in {str(k) for k in CODE_ROLES}:
+                problems.append(f"{where}:5: point code {quoted(f[4])} is not one of {sorted(CODE_ROLES)}")
                 continue
             code = int(f[4])
         if any(v is None for v in xyz):
             continue
         if f[0] in seen:
-            problems.append(f"{where}: point {f[0]} listed twice")
+            problems.append(f"{where}: point {shorten(f[0])} listed twice")
             continue
         seen.add(f[0])
         role = CODE_ROLES[code]
@@ -177,7 +189,7 @@ def read_orientations(path, matrix: str = "image_to_object") -> dict[str, tuple[
                 problems.append(f"{where}: orientation header has {len(f)} fields, expected 4 (photo X0 Y0 Z0)")
                 continue
             if not _is_int(f[0]):
-                problems.append(f"{where}: photo number {f[0]!r} is not an integer")
+                problems.append(f"{where}: photo number {quoted(f[0])} is not an integer")
                 continue
             xyz = [number(t, f"{where}:{i + 2}", a, problems) for i, (t, a) in enumerate(zip(f[1:], ("X0", "Y0", "Z0")))]
             if any(v is None for v in xyz):
@@ -186,7 +198,8 @@ def read_orientations(path, matrix: str = "image_to_object") -> dict[str, tuple[
             elements = []
             continue
         if len(elements) + len(f) > 9:
-            problems.append(f"{where}: rotation matrix of photo {header[0]} has {len(elements) + len(f)} elements, expected 9")
+            problems.append(f"{where}: rotation matrix of photo {shorten(header[0])} has {len(elements) + len(f)} "
+                            "elements, expected 9")
             header = None
             continue
         vals = [number(t, f"{where}:{i + 1}", "rotation matrix element", problems) for i, t in enumerate(f)]
@@ -199,47 +212,67 @@ def read_orientations(path, matrix: str = "image_to_object") -> dict[str, tuple[
             R = np.array(elements).reshape(3, 3)
             err = np.abs(R @ R.T - np.eye(3)).max()
             if err > ORTHONORMAL_TOLERANCE or np.linalg.det(R) < 0:
-                problems.append(f"{path}:{hline}: photo {pid}: the matrix is not a rotation (|R R^T - I| = {err:.2g}, "
+                problems.append(f"{path}:{hline}: photo {shorten(pid)}: the matrix is not a rotation (|R R^T - I| = {err:.2g}, "
                                 f"det {np.linalg.det(R):.6f})")
             elif pid in out:
-                problems.append(f"{path}:{hline}: photo {pid} listed twice")
+                problems.append(f"{path}:{hline}: photo {shorten(pid)} listed twice")
             else:
                 M = R.T if matrix == "image_to_object" else R
                 om, ph, ka = np.degrees(angles_from_matrix(M))
                 out[pid] = (ExteriorOrientation(*xyz, float(om), float(ph), float(ka)), hline)
             header = None
     if header is not None:
-        problems.append(f"{path}:{header[2]}: truncated block: photo {header[0]} has {len(elements)} of the 9 rotation elements")
+        problems.append(f"{path}:{header[2]}: truncated block: photo {shorten(header[0])} has {len(elements)} of the 9 rotation elements")
     if problems:
         raise FormatError(problems)
     return out
 
 
 def read_photo_map(path) -> dict[str, str]:
-    """``<number> <photo id>`` lines of a .map file."""
+    """{PAT-B number: id} of a map file: ``<number> <id>`` lines (ours, ``.map``) or ``<id> <number>``
+    (PCI's ``AT_point_map.txt`` may list them either way); ``#`` comments and a header line skipped."""
     path = Path(path)
     out, problems = {}, []
-    for lineno, text in read_lines(path):
-        f = text.split(None, 1)
-        if not f:
+    for lineno, text in data_lines(path):
+        f = text.replace(",", " ").replace("\t", " ").split()
+        if len(f) >= 2 and _is_int(f[0]) and len(f[0]) < 20:
+            num, name = f[0], text.split(None, 1)[1].strip().strip(",").strip()
+        elif len(f) == 2 and _is_int(f[1]) and len(f[1]) < 20:
+            num, name = f[1], f[0]
+        elif lineno == 1 and not any(_is_int(t) for t in f):
+            continue  # a header line
+        else:
+            problems.append(f"{path}:{lineno}: expected '<number> <id>' (or '<id> <number>'), "
+                            f"not {quoted(text)}")
             continue
-        if len(f) != 2 or not _is_int(f[0]):
-            problems.append(f"{path}:{lineno}: expected '<photo number> <photo id>'")
+        if num in out and out[num] != name:
+            problems.append(f"{path}:{lineno}: number {num} mapped twice ({shorten(out[num])} and {shorten(name)})")
             continue
-        out[f[0]] = f[1].strip()
+        out[num] = name
     if problems:
         raise FormatError(problems)
     return out
 
 
+# PCI OrthoEngine names its PAT-B files patb_img.im, patb_cntl.con, patb_eo.txt (the orientation in .ori
+# records) and AT_point_map.txt (PAT-B numbers and the project's ids); in a folder these are found too.
+ORI_TEXT_PATTERNS = ("*_eo.txt", "*eo.txt", "*_ori.txt")
+MAP_TEXT_PATTERNS = ("*point_map*.txt", "*_map.txt")
+
+
 def patb_files(source) -> dict[str, Path]:
     """The PAT-B files of ``source``: a stem (``block`` for block.im ...), one of the files, or a folder holding
-    one file of each kind. Only the files that exist are returned (keys 'im', 'con', 'ori', 'map')."""
+    one file of each kind (PCI's patb_eo.txt and AT_point_map.txt count as the .ori and the map). Only the files
+    that exist are returned (keys 'im', 'con', 'ori', 'map')."""
     source = Path(source)
     if source.is_dir():
         found: dict[str, Path] = {}
         for ext in EXTENSIONS + (".map",):
-            hits = sorted(source.glob(f"*{ext}"))
+            hits = sorted(h for h in source.glob(f"*{ext}") if h.is_file())
+            if not hits and ext in (".ori", ".map"):
+                patterns = ORI_TEXT_PATTERNS if ext == ".ori" else MAP_TEXT_PATTERNS
+                hits = sorted({h for pat in patterns for h in source.glob(pat) if h.is_file()}
+                              | {h for pat in patterns for h in source.glob(pat.upper()) if h.is_file()})
             if len(hits) > 1:
                 raise FormatError(f"{source}: {len(hits)} {ext} files ({', '.join(h.name for h in hits)}); give the stem")
             if hits:
@@ -261,6 +294,9 @@ def read(source, into: Optional[Project] = None, focal_mm: Optional[float] = Non
     if not any(k in files for k in ("im", "con", "ori")):
         raise FormatError(f"{source}: no PAT-B file (.im, .con or .ori) found")
     names = read_photo_map(files["map"]) if "map" in files else {}
+    point_names: dict[str, str] = {}
+    if "map" in files and "point" in files["map"].name.lower():  # PCI's AT_point_map.txt: the points' ids
+        point_names, names = names, {}
     piece = Project(name=Path(source).stem or "patb")
     problems: list[str] = []
     if "im" in files:
@@ -280,18 +316,24 @@ def read(source, into: Optional[Project] = None, focal_mm: Optional[float] = Non
             if c not in cams:
                 cams[c] = Camera(id=f"patb-{len(cams) + 1}", name=f"PAT-B camera c = {c:g} mm", focal_mm=c)
             piece.cameras[cams[c].id] = cams[c]
+            for m in b.measurements:
+                m.point_id = point_names.get(m.point_id, m.point_id)
             ph = Photo(id=pid, camera_id=cams[c].id, position=k, measurements=b.measurements)
             piece.photos.append(ph)
     if problems:
         raise FormatError(problems)
     if "con" in files:
         for g in read_control(files["con"], sigma_m):
+            g.id = point_names.get(g.id, g.id)
             if sigma_m is None and into is not None and g.id in into.points and g.role != "check" \
                     and into.points[g.id].role == g.role:  # PAT-B has no sigmas: keep the project's
                 g.sigma_m = into.points[g.id].sigma_m
             piece.points[g.id] = g
     if "ori" in files:
         eos = read_orientations(files["ori"], matrix)
+        if not eos:
+            problems.append(f"{files['ori']}: no orientation record read (expected per photo 'number X0 Y0 Z0' "
+                            "and the nine rotation elements, as PAT-B .ori)")
         for num, (eo, line) in eos.items():
             pid = names.get(num, num)
             try:
@@ -306,6 +348,16 @@ def read(source, into: Optional[Project] = None, focal_mm: Optional[float] = Non
                                     f"with that photo (import --into)")
     if problems:
         raise FormatError(problems)
+    if "map" in files:
+        used = {p.id for p in piece.photos} | set(piece.points) | {m.point_id for p in piece.photos for m in p.measurements}
+        mapping = point_names or names
+        unused = [n for n, v in mapping.items() if v not in used]
+        if unused and len(unused) == len(mapping):
+            kind = "point" if point_names else "photo"
+            raise FormatError(f"{files['map']}: none of its {len(mapping)} numbers is a {kind} of the PAT-B files")
+        if unused:
+            log.warning("%s: %d number(s) match no photo or point (%s)", files["map"], len(unused),
+                        ", ".join(shorten(n, 12) for n in unused[:5]))
     for p in piece.photos:
         for m in p.measurements:
             m.kind = measurement_kind(piece.point_role(m.point_id) if m.point_id in piece.points else

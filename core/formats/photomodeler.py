@@ -8,7 +8,6 @@ Y down. Photos are numbered from 1; a ``photo_names`` list maps them to ids.
 from __future__ import annotations
 
 import csv
-import io
 import math
 from pathlib import Path
 from typing import Optional, Sequence
@@ -16,6 +15,7 @@ from typing import Optional, Sequence
 from ..atomic import write_atomic
 from ..model import Measurement
 from . import FormatError
+from .lines import csv_rows, data_lines, number, quoted, read_text, shorten
 
 HEADER_START = "Object Point ID"
 
@@ -23,23 +23,28 @@ HEADER_START = "Object Point ID"
 def read_marks(path, photo_names: Optional[Sequence[str]] = None) -> dict[str, list[Measurement]]:
     """Marks per photo id: {photo id: [Measurement in px]}; FormatError on a bad line."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8-sig", errors="strict")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise FormatError(f"{path}: cannot read ({exc})") from None
-    lines = text.splitlines()
+    lines = read_text(path).splitlines()
     start = next((i for i, l in enumerate(lines) if l.startswith(HEADER_START)), None)
     if start is None:
         raise FormatError(f"{path}: no header line starting with {HEADER_START!r}")
-    header = [h.strip() for h in next(csv.reader([lines[start]]))]
+    header = [h.strip() for h in next(csv_rows(lines[start]), [])]
     try:
         ci, cp, cx, cy = (header.index(h) for h in ("Object Point ID", "Photo #", "X (pixels)", "Y (pixels)"))
     except ValueError as exc:
-        raise FormatError(f"{path}:{start + 1}: header lacks a column ({exc})") from None
+        raise FormatError(f"{path}:{start + 1}: header lacks a column ({shorten(exc)})") from None
     problems: list[str] = []
     out: dict[str, list[Measurement]] = {}
     seen: set[tuple[str, str]] = set()
-    for lineno, row in enumerate(csv.reader(io.StringIO("\n".join(lines[start + 1:]))), start + 2):
+    rows = csv_rows("\n".join(lines[start + 1:]))
+    lineno = start + 1
+    while True:
+        try:
+            row = next(rows)
+        except StopIteration:
+            break
+        except csv.Error as exc:
+            raise FormatError(f"{path}:{start + 1 + rows.line_num}: not CSV ({shorten(exc, 60)})") from None
+        lineno = start + 1 + rows.line_num
         if not row or all(not c.strip() for c in row):
             continue
         if len(row) <= max(ci, cp, cx, cy):
@@ -47,9 +52,9 @@ def read_marks(path, photo_names: Optional[Sequence[str]] = None) -> dict[str, l
             continue
         pid = row[ci].strip()
         try:
-            num = int(row[cp])
+            num = int(row[cp]) if len(row[cp]) < 20 else int("x")
         except ValueError:
-            problems.append(f"{path}:{lineno}:{cp + 1}: photo number {row[cp].strip()!r} is not an integer")
+            problems.append(f"{path}:{lineno}:{cp + 1}: photo number {quoted(row[cp].strip())} is not an integer")
             continue
         vals = []
         for col in (cx, cy):
@@ -59,7 +64,8 @@ def read_marks(path, photo_names: Optional[Sequence[str]] = None) -> dict[str, l
                     raise ValueError
                 vals.append(v)
             except ValueError:
-                problems.append(f"{path}:{lineno}:{col + 1}: {header[col]} {row[col].strip()!r} is not a number")
+                problems.append(f"{path}:{lineno}:{col + 1}: {shorten(header[col])} {quoted(row[col].strip())} "
+                                "is not a number")
         if len(vals) != 2 or not pid:
             if not pid:
                 problems.append(f"{path}:{lineno}:{ci + 1}: empty point id")
@@ -72,7 +78,7 @@ def read_marks(path, photo_names: Optional[Sequence[str]] = None) -> dict[str, l
         else:
             photo = str(num)
         if (photo, pid) in seen:
-            problems.append(f"{path}:{lineno}: point {pid} marked twice on photo {photo}")
+            problems.append(f"{path}:{lineno}: point {shorten(pid)} marked twice on photo {shorten(photo)}")
             continue
         seen.add((photo, pid))
         out.setdefault(photo, []).append(Measurement(point_id=pid, x=vals[0], y=vals[1], unit="px"))
@@ -86,18 +92,24 @@ def read_dbat_control(path) -> list[tuple[str, str, float, float, float, Optiona
     path = Path(path)
     problems = []
     out = []
-    for lineno, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
-        s = line.strip()
-        if not s or s.startswith("#"):
-            continue
+    seen: dict[str, int] = {}
+    for lineno, s in data_lines(path):
         parts = [p.strip() for p in s.split(",")]
         if len(parts) not in (5, 8):
-            problems.append(f"{path}:{lineno}: {len(parts)} fields, expected 5 or 8")
+            problems.append(f"{path}:{lineno}: {len(parts)} fields, expected 5 or 8 (id, name, X, Y, Z[, sX, sY, sZ])")
             continue
-        try:
-            nums = [float(p) for p in parts[2:]]
-        except ValueError:
-            problems.append(f"{path}:{lineno}: a coordinate or sigma is not a number")
+        n = len(problems)
+        nums = [number(t, f"{path}:{lineno}:{i + 3}", a, problems)
+                for i, (t, a) in enumerate(zip(parts[2:], ("X", "Y", "Z", "sX", "sY", "sZ")))]
+        if not parts[0]:
+            problems.append(f"{path}:{lineno}:1: empty point id")
+        elif parts[0] in seen:
+            problems.append(f"{path}:{lineno}:1: point {shorten(parts[0])} already given on line {seen[parts[0]]}")
+        seen.setdefault(parts[0], lineno)
+        for i, v in enumerate(nums[3:]):
+            if v is not None and v < 0:
+                problems.append(f"{path}:{lineno}:{i + 6}: {('sX', 'sY', 'sZ')[i]} must not be negative")
+        if len(problems) > n:
             continue
         out.append((parts[0], parts[1], nums[0], nums[1], nums[2], tuple(nums[3:6]) if len(nums) == 6 else None))
     if problems:
@@ -159,9 +171,9 @@ def preamble_photo_names(path) -> Optional[list[str]]:
     """The photo numbering of a ``Photos: 1=id, ...`` preamble line, if the file has one."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8-sig")
-    except (OSError, UnicodeDecodeError):
-        return None
+        text = read_text(path)
+    except FormatError:
+        return None  # read_marks says why
     for lineno, line in enumerate(text.splitlines(), 1):
         if line.startswith(HEADER_START):
             return None
@@ -171,7 +183,9 @@ def preamble_photo_names(path) -> Optional[list[str]]:
             for p in pairs:
                 num, _, name = p.partition("=")
                 if not num.strip().isdigit() or not name.strip():
-                    raise FormatError(f"{path}:{lineno}: {PHOTOS_PREAMBLE} entry {p!r} is not 'number=photo'")
+                    raise FormatError(f"{path}:{lineno}: {PHOTOS_PREAMBLE} entry {quoted(p)} is not 'number=photo'")
+                if len(num.strip()) > 9:
+                    raise FormatError(f"{path}:{lineno}: {PHOTOS_PREAMBLE} number {quoted(num.strip())} is too large")
                 out[int(num)] = name.strip()
             if sorted(out) != list(range(1, len(out) + 1)):
                 raise FormatError(f"{path}:{lineno}: {PHOTOS_PREAMBLE} numbers are not 1..{len(out)}")

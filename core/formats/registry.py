@@ -22,13 +22,19 @@ Qt-free: the GUI builds its menus from ``description`` and ``file_filter``.
 from __future__ import annotations
 
 import copy
+import csv
+import logging
+from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Callable, Optional
 
 import numpy as np
 
 from ..model import Project
 from . import FormatError
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -43,9 +49,14 @@ class FormatEntry:
     options: dict = field(default_factory=dict)  # option -> (type, help)
 
     def read(self, source, into: Optional[Project] = None, **options) -> Project:
+        """The imported project, validated as the loader validates a project file: an import never
+        gives a project that ``load_project`` would refuse. Every failure is a FormatError."""
         if self.needs_project and into is None:
             raise FormatError(f"{self.name} import {self.merges}: it needs an existing project (--into PROJECT)")
-        return self.function(source, into=into, **self._checked(options))
+        options = self._checked(options)
+        with reader_errors(source):
+            project = self.function(source, into=into, **options)
+        return checked_import(project, source)
 
     def write(self, project: Project, report, out, **options):
         return self.function(project, report, out, **self._checked(options))
@@ -56,6 +67,40 @@ class FormatEntry:
             known = ", ".join(self.options) or "none"
             raise FormatError(f"{self.name}: unknown option(s) {', '.join(unknown)} (known: {known})")
         return options
+
+
+# What a reader's own checks may miss, turned into one line naming the file (never a traceback).
+UNEXPECTED_READ_ERRORS = (ValueError, TypeError, KeyError, IndexError, ArithmeticError, RecursionError,
+                          UnicodeError, MemoryError, csv.Error)
+
+
+@contextmanager
+def reader_errors(source):
+    """Turn an unexpected exception inside a reader into a one-line FormatError naming ``source``."""
+    from .lines import check_size, shorten
+
+    if source is not None and Path(source).is_file():
+        check_size(source)
+    try:
+        yield
+    except FormatError:
+        raise
+    except UNEXPECTED_READ_ERRORS as exc:
+        log.debug("reading %s", source, exc_info=True)
+        what = "too large" if isinstance(exc, MemoryError) else shorten(exc, 100) or type(exc).__name__
+        raise FormatError(f"{source}: cannot read ({what})") from None
+
+
+def checked_import(project: Project, source) -> Project:
+    """``project`` if the loader would accept it, else FormatError with the loader's problems named."""
+    from ..project_file import ProjectFileError, validate_project
+
+    try:
+        validate_project(project, source)
+    except ProjectFileError as exc:
+        raise FormatError([f"{source}: the import would give a project that cannot be loaded: {p}"
+                           for p in exc.problems]) from None
+    return project
 
 
 def parse_option(entry: FormatEntry, key: str, text: str):

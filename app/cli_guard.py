@@ -1,0 +1,75 @@
+"""Limits and safe saves for the command line's `solve`: a time limit the user sets
+(``--max-seconds``) and the locked compare-and-swap store of ``--save``.
+
+* ``time_limit(seconds)`` yields a ``cancelled()`` for the solver's stage boundaries
+  and, as a backstop inside a long stage, an alarm that interrupts the main thread a
+  little after the deadline; either ends in ``SolveTimeout`` (one line, nothing written).
+* ``store_results(path, loaded, method, summary)`` reads the project again under the
+  folder lock, checks that its data (all but the stored results) is still what was
+  solved, adds the results and saves: two ``solve --save`` at once both keep their
+  results, and a project edited meanwhile is not overwritten by an outdated solve.
+"""
+from __future__ import annotations
+
+import signal
+import threading
+import time
+from contextlib import contextmanager
+from typing import Optional
+
+GRACE_S = 2.0  # the alarm strikes this long after the deadline when no stage boundary came
+
+
+class SolveTimeout(Exception):
+    """The solve ran past ``--max-seconds``; nothing was saved or exported."""
+
+
+@contextmanager
+def time_limit(seconds: Optional[float]):
+    """``with time_limit(s) as cancelled: solve_project(..., cancelled=cancelled)``."""
+    if seconds is None:
+        yield None
+        return
+    if not seconds > 0:
+        raise SolveTimeout(f"--max-seconds {seconds} must be a positive number of seconds")
+    deadline = time.monotonic() + seconds
+
+    def cancelled() -> bool:
+        return time.monotonic() > deadline
+
+    def on_alarm(signum, frame):
+        raise SolveTimeout(f"the solve ran past --max-seconds {seconds:g} s and was stopped; nothing saved")
+
+    use_alarm = threading.current_thread() is threading.main_thread() and hasattr(signal, "setitimer")
+    if use_alarm:
+        old = signal.signal(signal.SIGALRM, on_alarm)
+        signal.setitimer(signal.ITIMER_REAL, seconds + GRACE_S)
+    try:
+        yield cancelled
+    except SolveTimeout:
+        raise
+    except Exception as exc:
+        if cancelled():  # the solver stopped at a stage boundary because of the deadline
+            raise SolveTimeout(f"the solve ran past --max-seconds {seconds:g} s and was stopped "
+                               f"({exc}); nothing saved") from None
+        raise
+    finally:
+        if use_alarm:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            signal.signal(signal.SIGALRM, old)
+
+
+def store_results(path, loaded: dict, method: str, summary: dict):
+    """Store ``summary`` as the ``method`` results of the project file ``path`` (locked
+    read-modify-write); ProjectFileError if its data changed since it was ``loaded``
+    (``core.project_file.content_without_results`` of the solved project)."""
+    from core.commands import SetResults
+    from core.project_file import ProjectChangedError, content_without_results, update_project
+
+    def change(fresh):
+        if content_without_results(fresh) != loaded:
+            raise ProjectChangedError(path, ["changed on disk while it was being solved; the results are not "
+                                             "saved (solve again)"])
+        SetResults(method, summary).do(fresh)
+
+    return update_project(path, change)
