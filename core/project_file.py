@@ -53,11 +53,13 @@ class ProjectFileError(Exception):
     """A project file that cannot be read; ``problems`` lists every problem found."""
 
     def __init__(self, path, problems: list[str]):
+        from .formats import one_line
+
         self.path = str(path)
-        self.problems = list(problems)
+        self.problems = [one_line(p) for p in problems]
         shown = "; ".join(self.problems[:5])
         more = f" (and {len(self.problems) - 5} more)" if len(self.problems) > 5 else ""
-        super().__init__(f"{self.path}: {shown}{more}")
+        super().__init__(f"{one_line(self.path)}: {shown}{more}")
 
 
 # --------------------------------------------------------------------------- write
@@ -337,6 +339,13 @@ def _named(project: Project, problem: str) -> str:
     return f"{what} {quoted(items[i])}" + (f" {rest}" if rest else "")
 
 
+def _q(value) -> str:
+    """A value quoted in a problem, cut to a few dozen characters (``core.formats.lines.quoted``)."""
+    from .formats.lines import quoted
+
+    return quoted(value)
+
+
 def _reject_constant(name):
     raise ValueError(f"invalid JSON: {name} is not allowed")
 
@@ -413,7 +422,7 @@ class _Validator:
         if required and not optional_null and choices is None and val == "" and where.endswith(".id"):
             self.bad(where, "empty")
         if choices is not None and val not in choices:
-            self.bad(where, f"{val!r} is not one of {', '.join(choices)}")
+            self.bad(where, f"{_q(val)} is not one of {', '.join(choices)}")
             return default
         return val
 
@@ -474,7 +483,7 @@ class _Validator:
             cam = self.camera(c, f"cameras[{i}]")
             if cam is not None:
                 if cam.id in p.cameras:
-                    self.bad(f"cameras[{i}].id", f"duplicate camera id {cam.id!r}")
+                    self.bad(f"cameras[{i}].id", f"duplicate camera id {_q(cam.id)}")
                 p.cameras[cam.id] = cam
         self.camera_ids = set(p.cameras) | {c.get("id") for c in doc.get("cameras", []) if isinstance(c, dict)} \
             if isinstance(doc.get("cameras"), list) else set(p.cameras)
@@ -483,14 +492,14 @@ class _Validator:
             photo = self.photo(ph, f"photos[{i}]", p)
             if photo is not None:
                 if photo.id in seen_photos:
-                    self.bad(f"photos[{i}].id", f"duplicate photo id {photo.id!r}")
+                    self.bad(f"photos[{i}].id", f"duplicate photo id {_q(photo.id)}")
                 seen_photos.add(photo.id)
                 p.photos.append(photo)
         for i, g in enumerate(self.lst(doc, "points", "points")):
             gp = self.point(g, f"points[{i}]")
             if gp is not None:
                 if gp.id in p.points:
-                    self.bad(f"points[{i}].id", f"duplicate point id {gp.id!r}")
+                    self.bad(f"points[{i}].id", f"duplicate point id {_q(gp.id)}")
                 p.points[gp.id] = gp
         res = self.obj(doc, "results", "results", required=False)
         p.results = res if res is not None else {}
@@ -576,7 +585,7 @@ class _Validator:
         pid = self.string(ph, "id", f"{where}.id")
         cam = self.string(ph, "camera", f"{where}.camera")
         if cam and cam not in self.camera_ids:
-            self.bad(f"{where}.camera", f"no camera {cam!r}")
+            self.bad(f"{where}.camera", f"no camera {_q(cam)}")
         image = self.string(ph, "image", f"{where}.image", required=False, optional_null=True, default=None)
         strip = self.integer(ph, "strip", f"{where}.strip", required=False)
         position = self.integer(ph, "position", f"{where}.position", required=False)
@@ -593,7 +602,7 @@ class _Validator:
             if mm is not None:
                 key = (mm.point_id, mm.kind == "fiducial")
                 if key in seen:
-                    self.bad(f"{where}.measurements[{j}].point", f"point {mm.point_id!r} measured twice on photo {pid!r}")
+                    self.bad(f"{where}.measurements[{j}].point", f"point {_q(mm.point_id)} measured twice on photo {_q(pid)}")
                 seen.add(key)
                 photo.measurements.append(mm)
         return photo

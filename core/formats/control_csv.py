@@ -29,7 +29,7 @@ from typing import Optional
 from ..atomic import write_atomic
 from ..model import CONTROL_ROLES, GroundPoint, Measurement, Photo, Project
 from . import FormatError
-from .lines import data_lines, is_number, match_photo, measurement_pixels, number, photo_name
+from .lines import data_lines, is_number, match_photo, measurement_pixels, number, photo_name, shorten
 
 log = logging.getLogger(__name__)
 
@@ -205,7 +205,7 @@ def read(source, into: Optional[Project] = None, flavour: str = "auto", sigma_m=
             raise FormatError(f"{source}: no image name matches a photo of the project (first: {marks[0][0]})")
         if unmatched:
             log.warning("control-csv: marks on %d image(s) not in the project dropped: %s",
-                        len(set(unmatched)), ", ".join(sorted(set(unmatched))[:10]))
+                        len(set(unmatched)), ", ".join(shorten(u) for u in sorted(set(unmatched))[:10]))
         piece.photos = list(by_photo.values())
     if into is None:
         return piece

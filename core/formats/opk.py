@@ -23,7 +23,7 @@ from typing import Optional
 from ..atomic import write_atomic
 from ..model import ExteriorOrientation, Project
 from . import FormatError
-from .lines import data_lines, is_number, match_photo, number, photo_name, photo_orientations, split_fields
+from .lines import data_lines, is_number, match_photo, number, photo_name, photo_orientations, shorten, split_fields
 
 log = logging.getLogger(__name__)
 
@@ -97,7 +97,7 @@ def read(source, into: Optional[Project] = None, strict: str = "no") -> Project:
         raise FormatError(f"{source}: no image name matches a photo of the project "
                           f"(first: {rows[0][0]}; photos: {', '.join(new.photo_ids()[:5])})")
     if unmatched:
-        log.warning("opk: %d image(s) match no photo: %s", len(unmatched), ", ".join(unmatched[:10]))
+        log.warning("opk: %d image(s) match no photo: %s", len(unmatched), ", ".join(shorten(u) for u in unmatched[:10]))
     if crs and not new.control_crs:
         new.control_crs = crs
     elif crs and new.control_crs != crs:
