@@ -40,6 +40,7 @@ from core.project_file import (
     save_project,
 )
 
+from .plain_text import elide, is_file
 from .undo import CoreUndoCommand
 
 log = logging.getLogger(__name__)
@@ -136,7 +137,7 @@ class ProjectController(QObject):
         log.info("opened %s%s", path, f" (recovered from {recovered_from})" if recovered_from else "")
         missing = self.missing_images()
         if missing:
-            names = ", ".join(f"{pid} ({img})" for pid, img in missing)
+            names = ", ".join(f"{elide(pid, 60)} ({elide(img, 100)})" for pid, img in missing[:20])
             log.warning("images not found: %s", names)
         return True
 
@@ -376,7 +377,7 @@ class ProjectController(QObject):
         out = []
         for photo in self.project.photos:
             p = self.image_path(photo)
-            if p is not None and not p.is_file():
+            if p is not None and not is_file(p):  # a 5000-character path is missing, not a traceback
                 out.append((photo.id, photo.image))
         return out
 

@@ -209,7 +209,7 @@ class ImagePyramid:
         Raises :class:`ImagePyramidError` for a missing or unreadable file.
         """
         p = Path(path)
-        if not p.is_file():
+        if not _is_file(p):
             raise ImagePyramidError(f"image file not found: {p}")
         cdir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
         key = (str(p.resolve()), p.stat().st_mtime_ns, p.stat().st_size, str(cdir), tile_size)
@@ -510,3 +510,10 @@ class ImagePyramid:
             if self._pack is not None:
                 self._pack.close()
                 self._pack = None
+
+
+def _is_file(p: Path) -> bool:
+    try:
+        return p.is_file()
+    except (OSError, ValueError):  # a name too long for the file system: not found
+        return False

@@ -38,6 +38,7 @@ from .docks.point_table import PointTablePanel
 from .docks.results import ResultsPanel
 from .docks.strip import StripPanel
 from .measure_panel import MeasurePanel
+from .plain_text import elide, plain, tip
 from .prediction import pixel_to_mm_function
 
 log = logging.getLogger(__name__)
@@ -92,7 +93,7 @@ class MainWindow(QMainWindow):
         self.banner = QWidget(self)
         self.banner.setObjectName("missingBanner")
         self.banner.setStyleSheet("#missingBanner { background: #fdebd0; } QLabel { color: #784212; }")
-        self.banner_label = QLabel()
+        self.banner_label = plain(QLabel())
         self.banner_label.setWordWrap(True)
         relocate = QPushButton("Relocate images…")
         relocate.clicked.connect(self.relocate_images)
@@ -284,10 +285,10 @@ class MainWindow(QMainWindow):
 
     def _build_status(self) -> None:
         sb = self.statusBar()
-        self.cursor_label = QLabel("")
+        self.cursor_label = plain(QLabel(""))
         self.mm_label = QLabel("")
-        self.point_label = QLabel("")
-        self.solve_label = QLabel("idle")
+        self.point_label = plain(QLabel(""))
+        self.solve_label = plain(QLabel("idle"))
         for w in (self.cursor_label, self.mm_label, self.point_label, self.solve_label):
             w.setMinimumWidth(120)
             sb.addPermanentWidget(w)
@@ -320,7 +321,10 @@ class MainWindow(QMainWindow):
 
     # ------------------------------------------------------------------ hooks for dialogs
     def ask(self, title: str, question: str) -> bool:
-        return QMessageBox.question(self, title, question) == QMessageBox.StandardButton.Yes
+        box = QMessageBox(QMessageBox.Icon.Question, title, question,
+                          QMessageBox.StandardButton.Yes | QMessageBox.StandardButton.No, self)
+        box.setTextFormat(Qt.TextFormat.PlainText)  # paths and ids in the question are data, not markup
+        return box.exec() == QMessageBox.StandardButton.Yes
 
     def ask_save(self) -> str:
         """'save', 'discard' or 'cancel' before unsaved work is lost."""
@@ -334,7 +338,9 @@ class MainWindow(QMainWindow):
         """Errors in a (non-blocking) message box; warnings and information in the status bar and log."""
         self.last_message = (level, text)
         if level == "error":
-            box = QMessageBox(QMessageBox.Icon.Critical, "triplet-at", text, QMessageBox.StandardButton.Ok, self)
+            box = QMessageBox(QMessageBox.Icon.Critical, "triplet-at", elide(text, 4000), QMessageBox.StandardButton.Ok,
+                              self)
+            box.setTextFormat(Qt.TextFormat.PlainText)
             box.setAttribute(Qt.WidgetAttribute.WA_DeleteOnClose)
             box.open()
             self._message_box = box
@@ -353,7 +359,7 @@ class MainWindow(QMainWindow):
         self._update_title()
         missing = self.controller.missing_images()
         if missing:
-            shown = ", ".join(f"{pid} ({img})" for pid, img in missing[:6]) + (" …" if len(missing) > 6 else "")
+            shown = ", ".join(f"{elide(pid, 60)} ({elide(img, 100)})" for pid, img in missing[:6]) + (" …" if len(missing) > 6 else "")
             self.banner_label.setText(f"{len(missing)} image(s) not found: {shown}. "
                                       "Numeric work is possible; relocate them to measure.")
             self.banner.show()
@@ -450,7 +456,7 @@ class MainWindow(QMainWindow):
         files = self.recent_files()
         for i, f in enumerate(files):
             a = self.recent_menu.addAction(f"&{i + 1} {Path(f).name}")
-            a.setToolTip(f)
+            a.setToolTip(tip(f))
             a.triggered.connect(lambda _=False, f=f: self.open_path(f))
         self.recent_menu.setEnabled(bool(files))
 

@@ -17,6 +17,7 @@ from PySide6.QtWidgets import QHBoxLayout, QInputDialog, QLabel, QSizePolicy, QS
 
 from app.photo_view import PhotoView, PointMark
 
+from .plain_text import elide, is_file, plain
 from .prediction import mm_to_pixel, pixel_to_mm_function, predict
 from .widgets import RefreshLater
 
@@ -31,7 +32,7 @@ class _PhotoPane(QWidget):
     def __init__(self, parent=None):
         super().__init__(parent)
         self.photo_id = ""
-        self.title = QLabel()
+        self.title = plain(QLabel())
         self.title.setObjectName("photoTitle")
         self.title.setStyleSheet("QLabel#photoTitle { font-weight: bold; padding: 2px 4px; }")
         # a long title (current, image missing) must not widen its pane: the triplet shares the width equally
@@ -160,7 +161,7 @@ class MeasurePanel(QWidget):
         cam = c.project.cameras.get(photo.camera_id)
         path = c.image_path(photo)
         size = tuple(cam.image_size_px) if cam is not None and cam.image_size_px else None
-        exists = path is not None and path.is_file()
+        exists = is_file(path)
         key = (str(path) if exists else None, size)
         if key != pane._image_key:
             pane.view.set_image(str(path) if exists else None, size)
@@ -169,7 +170,7 @@ class MeasurePanel(QWidget):
         pixel_um = 1000.0 * cam.pixel_size_mm if cam is not None and cam.pixel_size_mm else 0.0
         pane.view.set_residual_scale(self.residual_px_per_um * pixel_um)
         current = " (current)" if self.triplet and pane.photo_id == c.current_photo_id else ""
-        missing = "" if exists else ("  — image missing: " + (photo.image or "none")) if photo.image else "  — no image"
+        missing = "" if exists else ("  — image missing: " + elide(photo.image or "none")) if photo.image else "  — no image"
         pane.title.setText(f"Photo {photo.id}  · strip {photo.strip} #{photo.position}{current}{missing}")
 
     def refresh(self) -> None:

@@ -314,6 +314,7 @@ def make_view_class():
             self.reset_button = QPushButton("Reset view")
             self.top_button = QPushButton("Top")
             self.info = QLabel("")
+            self.info.setTextFormat(Qt.TextFormat.PlainText)
             row = QHBoxLayout()
             row.setContentsMargins(0, 0, 0, 0)
             for w in (self.colour_box, self.terrain_box, self.ellipsoid_box, self.ellipsoid_scale, self.top_button,

@@ -704,6 +704,7 @@ class TripletView(QWidget):
             lay.setContentsMargins(0, 0, 0, 0)
             lay.setSpacing(2)
             label = QLabel(photo_id, col)
+            label.setTextFormat(Qt.TextFormat.PlainText)  # an id is data, not markup
             label.setAlignment(Qt.AlignmentFlag.AlignCenter)
             view = PhotoView(col, cache_dir=self._cache_dir)
             lay.addWidget(label)

@@ -32,6 +32,7 @@ from PySide6.QtWidgets import (
 from core import diagnostics as dg
 from core.reliability import R_UNCHECKED
 
+from .plain_text import plain, tip
 from .widgets import panel_layout
 
 log = logging.getLogger(__name__)
@@ -363,7 +364,7 @@ class MethodComparisonPlot(QWidget):
         self.button = QPushButton("Compare all methods")
         self.button.setToolTip("Solve with pairs, triplets, quadruplets and the bundle in the background")
         self.button.clicked.connect(self.compare_requested.emit)
-        self.note = QLabel("")
+        self.note = plain(QLabel(""))
         # one line (the reasons of failures in its tooltip): a word-wrapped label gives the tab a
         # height-for-width, and the dock's scroll area would then size it to its full size hint
         self.note.setWordWrap(False)
@@ -425,7 +426,7 @@ class MethodComparisonPlot(QWidget):
         # one line: the failures' reasons (long: every window that failed) go to the tooltip
         short = [r.method for r in self.results if not r.ok]
         self.note.setText(text + (f"; failed: {', '.join(short)} (hover for why)" if short else ""))
-        self.note.setToolTip("\n".join(failed))
+        self.note.setToolTip(tip("\n".join(failed)))
 
 
 class AnalysisPlots(QWidget):

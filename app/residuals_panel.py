@@ -36,6 +36,7 @@ from PySide6.QtWidgets import (
 from core import diagnostics as dg
 from core.commands import SetMeasurementActive
 
+from .plain_text import plain
 from .widgets import RefreshLater, compact_table, panel_layout
 
 log = logging.getLogger(__name__)
@@ -358,7 +359,7 @@ class ResidualsPanel(QWidget):
         self.reject_button = QPushButton("Reject flagged")
         self.reject_button.setToolTip("Switch off every observation rejected by data snooping (one undo step)")
         self.reject_button.clicked.connect(self.reject_flagged)
-        self.status = QLabel("no solve yet")
+        self.status = plain(QLabel("no solve yet"))
         self.status.setObjectName("residualStatus")
         row = QHBoxLayout()
         row.setContentsMargins(0, 0, 0, 0)

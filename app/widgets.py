@@ -34,6 +34,7 @@ def panel_layout(panel: QWidget) -> QVBoxLayout:
 def problem_label() -> QLabel:
     """The red, wrapped line under a table or form that says why an entry was refused."""
     label = QLabel()
+    label.setTextFormat(Qt.TextFormat.PlainText)  # the reason quotes ids: data, not markup
     label.setStyleSheet(f"color: {PROBLEM_COLOUR};")
     label.setWordWrap(True)
     return label

@@ -11,6 +11,7 @@ import math
 from PySide6.QtGui import QBrush, QColor
 from PySide6.QtWidgets import QHeaderView, QLabel, QTableWidget, QTableWidgetItem, QWidget
 
+from ..plain_text import plain
 from ..widgets import RefreshLater, compact_table, panel_layout
 
 BAD = QColor("#f5b7b1")
@@ -20,7 +21,7 @@ class InteriorPanel(QWidget):
     def __init__(self, controller, parent=None):
         super().__init__(parent)
         self.controller = controller
-        self.summary = QLabel()
+        self.summary = plain(QLabel())
         self.summary.setWordWrap(True)
         self.table = QTableWidget(0, 4)
         self.table.setHorizontalHeaderLabels(["Fiducial", "vx (µm)", "vy (µm)", "|v| (µm)"])

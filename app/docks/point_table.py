@@ -27,6 +27,7 @@ from core.commands import AddMeasurement, Macro, MoveMeasurement, SetMeasurement
 from core.model import Measurement
 
 from ..numeric_entry import EntryError, parse_kind, parse_number, parse_point_id, parse_rows, parse_unit
+from ..plain_text import plain
 from ..widgets import CheckedTableModel, RefreshLater, compact_table, panel_layout, problem_label
 
 COLUMNS = ["Point", "x", "y", "Unit", "σ (µm)", "Kind", "Active"]
@@ -175,7 +176,7 @@ class PointTablePanel(QWidget):
         self.view.setEditTriggers(QAbstractItemView.EditTrigger.DoubleClicked
                                   | QAbstractItemView.EditTrigger.EditKeyPressed
                                   | QAbstractItemView.EditTrigger.AnyKeyPressed)
-        self.title = QLabel()
+        self.title = plain(QLabel())
         self.entry_point = QLineEdit(placeholderText="point")
         self.entry_x = QLineEdit(placeholderText="x (px)")
         self.entry_y = QLineEdit(placeholderText="y (px)")

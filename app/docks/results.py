@@ -10,7 +10,7 @@ from __future__ import annotations
 import logging
 from typing import Callable, Optional
 
-from PySide6.QtCore import Signal
+from PySide6.QtCore import Qt, Signal
 from PySide6.QtWidgets import (
     QComboBox,
     QHBoxLayout,
@@ -211,7 +211,9 @@ class ResultsPanel(QWidget):
         self.cancel_button.setEnabled(False)
 
     def _show_message(self, title: str, text: str) -> None:
-        QMessageBox.warning(self, title, text)
+        box = QMessageBox(QMessageBox.Icon.Warning, title, text, QMessageBox.StandardButton.Ok, self)
+        box.setTextFormat(Qt.TextFormat.PlainText)  # the reason names ids and paths
+        box.exec()
 
     def show_results(self, report=None) -> None:
         """The stored summaries, one block per method, and the last report's brief."""
@@ -233,7 +235,7 @@ class ResultsPanel(QWidget):
                 return "—" if not isinstance(v, (int, float)) else f"{v:.{digits}f}"
 
             html.append(
-                f"<p><b>{method}</b>: {'usable' if s.get('usable') else '<span style=color:#c0392b>not usable</span>'}, "
+                f"<p><b>{_esc(str(method))}</b>: {'usable' if s.get('usable') else '<span style=color:#c0392b>not usable</span>'}, "
                 f"σ0 {fmt(s.get('sigma0'), 4)}, {s.get('iterations', '?')} iterations, "
                 f"redundancy {s.get('redundancy', '?')}<br>"
                 + (f"check RMSE X {fmt(rm[0])} Y {fmt(rm[1])} Z {fmt(rm[2])} m; "

@@ -12,6 +12,7 @@ from PySide6.QtWidgets import QAbstractItemView, QTreeWidget, QTreeWidgetItem, Q
 
 from core.report import stored_solution
 
+from ..plain_text import tip
 from ..widgets import RefreshLater, panel_layout
 
 COLUMNS = ["Photo", "Fiducials", "Points", "Oriented", "Image"]
@@ -66,7 +67,7 @@ class StripPanel(QWidget):
                 img = "missing" if p.id in missing else ("" if p.image else "none")
                 item = QTreeWidgetItem([p.id, fid_text, str(len(p.points())), ori, img or "ok"])
                 item.setData(0, Qt.ItemDataRole.UserRole, p.id)
-                item.setToolTip(0, f"photo {p.id}, strip {p.strip}, position {p.position}, image {p.image}")
+                item.setToolTip(0, tip(f"photo {p.id}, strip {p.strip}, position {p.position}, image {p.image}"))
                 if p.id in missing:
                     item.setForeground(4, QBrush(QColor("#c0392b")))
                 top.addChild(item)
