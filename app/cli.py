@@ -54,6 +54,11 @@ def _cmd_info(args) -> int:
     print(f"points: {c['points']}  (control {c['control']}, check {c['check']})")
     print(f"image measurements: {c['measurements']}  (fiducials {c['fiducial_measurements']})")
     print(f"control CRS: {project.control_crs or 'local'}")
+    from core.project_file import images_outside_folder, outside_images_message
+
+    outside = images_outside_folder(project, args.project)
+    if outside:
+        print(f"note: {outside_images_message(outside)}")
     print("measurements per photo:")
     for strip in project.strips():
         for p in strip:
