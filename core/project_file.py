@@ -297,7 +297,7 @@ def loads(raw, path="<project>") -> Project:
     if not isinstance(doc, dict):
         raise ProjectFileError(path, ["the top level is not a JSON object"])
     try:
-        doc = migrations.migrate(doc)
+        doc = migrations.migrate(doc, copy_input=False)  # the document was parsed here: no copy needed
     except migrations.MigrationError as exc:
         raise ProjectFileError(path, [str(exc)]) from None
     v = _Validator()
@@ -310,14 +310,11 @@ def loads(raw, path="<project>") -> Project:
 def validate_project(project: Project, source="<import>") -> Project:
     """The project as the loader would read it back, or ProjectFileError naming ``source`` and every
     problem: importers call it so that they never write a project that ``load_project`` refuses."""
-    try:
-        text = dumps(project)
-    except ValueError as exc:
-        raise ProjectFileError(source, [f"not a valid project ({exc})"]) from None
-    try:
-        return loads(text, source)
-    except ProjectFileError as exc:
-        raise ProjectFileError(source, [_named(project, p) for p in exc.problems]) from None
+    v = _Validator()  # the loader's validator, on the document the save would write
+    loaded = v.project(project_to_dict(project))
+    if v.problems:
+        raise ProjectFileError(source, [_named(project, p) for p in v.problems])
+    return loaded
 
 
 def _named(project: Project, problem: str) -> str:
@@ -608,6 +605,9 @@ class _Validator:
         return photo
 
     def measurement(self, m, where) -> Optional[Measurement]:
+        fast = _clean_measurement(m)  # the common case without building a location string for every field
+        if fast is not None:
+            return fast
         if not isinstance(m, dict):
             self.bad(where, "not an object")
             return None
@@ -628,6 +628,9 @@ class _Validator:
         return Measurement(point_id=pid, x=x, y=y, unit=unit, sigma_um=sigma, active=active, kind=kind)
 
     def point(self, g, where) -> Optional[GroundPoint]:
+        fast = _clean_point(g)
+        if fast is not None:
+            return fast
         if not isinstance(g, dict):
             self.bad(where, "not an object")
             return None
@@ -658,6 +661,49 @@ class _Validator:
             return None
         return GroundPoint(id=gid, X=xyz[0], Y=xyz[1], Z=xyz[2], sigma_m=tuple(sig), role=role,
                            name=self.string(g, "name", f"{where}.name", required=False))
+
+
+def _finite(v) -> bool:
+    return type(v) is float and math.isfinite(v)
+
+
+_ROLE_NEEDS = {"control": (0, 1, 2), "check": (0, 1, 2), "horizontal": (0, 1), "vertical": (2,), "tie": ()}
+
+
+def _clean_measurement(m) -> Optional[Measurement]:
+    """The measurement of a record that the full check would pass without a problem, else None
+    (then ``_Validator.measurement`` looks at it field by field). Only a speed-up: it accepts a
+    subset of what the full check accepts and builds the same Measurement."""
+    if type(m) is not dict:
+        return None
+    pid, x, y, unit = m.get("point"), m.get("x"), m.get("y"), m.get("unit")
+    sigma, active, kind = m.get("sigma_um"), m.get("active", True), m.get("kind", "tie")
+    if not (type(pid) is str and pid.strip() and _finite(x) and _finite(y) and unit in UNITS
+            and type(active) is bool and type(kind) is str and kind in MEASUREMENT_KINDS):
+        return None
+    if sigma is not None and not (_finite(sigma) and 0 < sigma <= MAX_SIGMA_UM):
+        return None
+    return Measurement(point_id=pid, x=x, y=y, unit=unit, sigma_um=sigma, active=active, kind=kind)
+
+
+def _clean_point(g) -> Optional[GroundPoint]:
+    """As ``_clean_measurement``, for a ground point."""
+    if type(g) is not dict:
+        return None
+    gid, role, sig, name = g.get("id"), g.get("role"), g.get("sigma_m", [None, None, None]), g.get("name", "")
+    if not (type(gid) is str and gid and type(role) is str and role in POINT_ROLES and type(name) is str
+            and type(sig) is list and len(sig) == 3):
+        return None
+    xyz = (g.get("X"), g.get("Y"), g.get("Z"))
+    for v in xyz:
+        if v is not None and not _finite(v):
+            return None
+    for s in sig:
+        if s is not None and not (_finite(s) and 0 <= s <= MAX_SIGMA_M):
+            return None
+    if any(xyz[i] is None for i in _ROLE_NEEDS[role]):
+        return None
+    return GroundPoint(id=gid, X=xyz[0], Y=xyz[1], Z=xyz[2], sigma_m=tuple(sig), role=role, name=name)
 
 
 def load_or_none(path) -> tuple[Optional[Project], Optional[str]]:
