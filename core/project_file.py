@@ -311,29 +311,33 @@ def validate_project(project: Project, source="<import>") -> Project:
     """The project as the loader would read it back, or ProjectFileError naming ``source`` and every
     problem: importers call it so that they never write a project that ``load_project`` refuses."""
     v = _Validator()  # the loader's validator, on the document the save would write
-    loaded = v.project(project_to_dict(project))
+    doc = project_to_dict(project)
+    loaded = v.project(doc)
     if v.problems:
-        raise ProjectFileError(source, [_named(project, p) for p in v.problems])
+        raise ProjectFileError(source, [_named(doc, p, index=False) for p in v.problems])
     return loaded
 
 
-def _named(project: Project, problem: str) -> str:
-    """'points[3].sigma_m[0]: ...' with the point's (photo's, camera's) id added: the user knows ids."""
+def _named(doc: dict, problem: str, index: bool = True) -> str:
+    """'points[3].sigma_m[0]: ...' with the point's (photo's, camera's) id: the user knows ids.
+    ``index``: keep the location in the file first ('points[3].sigma_m[0]: ... (point 'A12')')."""
     import re
 
     m = re.match(r"^(points|photos|cameras)\[(\d+)\](.*)$", problem)
-    if not m:
+    items = doc.get(m.group(1)) if m and isinstance(doc, dict) else None
+    if not isinstance(items, list) or int(m.group(2)) >= len(items) or not isinstance(items[int(m.group(2))], dict):
         return problem
     kind, i, rest = m.group(1), int(m.group(2)), m.group(3)
-    items = {"points": list(project.points), "photos": [p.id for p in project.photos],
-             "cameras": list(project.cameras)}[kind]
-    if i >= len(items):
+    item_id = items[i].get("id")
+    if not isinstance(item_id, str) or not item_id:
         return problem
     what = {"points": "point", "photos": "photo", "cameras": "camera"}[kind]
     from .formats.lines import quoted
 
+    if index:
+        return f"{problem} ({what} {quoted(item_id)})"
     rest = rest.lstrip(".")
-    return f"{what} {quoted(items[i])}" + (f" {rest}" if rest else "")
+    return f"{what} {quoted(item_id)}" + (f" {rest}" if rest else "")
 
 
 def _q(value) -> str:

@@ -122,7 +122,7 @@ def test_extreme_sigma_is_refused_naming_the_point(tmp_path):
     with pytest.raises(ProjectFileError, match=rf"point '{g.id}' sigma_m\[0\]: 1e\+200 m is beyond"):
         validate_project(p, "x")
     save_project(p, tmp_path / "p.tat")  # the save writes it; the load names the setting
-    with pytest.raises(ProjectFileError, match=r"points\[\d+\]\.sigma_m\[0\]: 1e\+200 m"):
+    with pytest.raises(ProjectFileError, match=r"points\[\d+\]\.sigma_m\[0\]: 1e\+200 m is beyond"):
         load_project(tmp_path / "p.tat")
 
 
