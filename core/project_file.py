@@ -4,23 +4,27 @@
   file, collecting *every* problem with its location
   (``photos[3].measurements[12].x: not a number``) into one ``ProjectFileError``.
   It never modifies the file.
-* ``save_project(project, path)`` writes a temporary file in the same folder,
-  flushes and fsyncs it, keeps the previous file as ``<name>.bak`` and renames the
-  new file over the old one, so a crash or a full disk never leaves half a file.
+* ``save_project(project, path)`` writes a temporary file in the same folder
+  (``core.atomic``), flushes and fsyncs it, keeps the previous file as ``<name>.bak``
+  and renames the new file over the old one, so a crash or a full disk never leaves
+  half a file nor a stray temporary; a symbolic link is followed, a read-only file
+  refused, and with ``expect_fingerprint`` a file changed on disk meanwhile is not
+  overwritten. ``update_project`` is the locked read-modify-write of ``solve --save``.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import math
 import os
-import shutil
-import tempfile
 import typing
+import time
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Optional
 
-from . import migrations
+from . import atomic, migrations
 from .model import (
     IO_MODELS,
     MEASUREMENT_KINDS,
@@ -52,6 +56,9 @@ def _unwrap_optional(tp):
     return tp, False
 
 SCHEMA_VERSION = migrations.CURRENT_VERSION
+MAX_SIGMA_M = 1e6  # a control sigma beyond 1000 km makes its weight underflow (and its square overflow)
+MAX_SIGMA_UM = 1e6  # an image sigma beyond 1 m
+MAX_PROJECT_BYTES = 2 * 1024 ** 3  # far larger than any real project: refused with a message
 FORMAT_NAME = "triplet-at project"
 
 
@@ -59,8 +66,11 @@ class ProjectFileError(TripletError):
     """A project file that cannot be read; ``problems`` lists every problem found."""
 
     def __init__(self, path, problems: list[str]):
+        from .formats import one_line
+
         self.path = str(path)
-        super().__init__(f"{self.path}: {format_problems(problems)}", problems)
+        problems = [one_line(p) for p in problems]
+        super().__init__(f"{one_line(self.path)}: {format_problems(problems)}", problems)
 
 
 # --------------------------------------------------------------------------- write
@@ -136,63 +146,145 @@ def dumps(project: Project) -> str:
     return json.dumps(project_to_dict(project), indent=1, ensure_ascii=False, allow_nan=False) + "\n"
 
 
-def save_project(project: Project, path, keep_backup: bool = True) -> Path:
-    """Save atomically; the previous file becomes ``path + '.bak'``."""
+class ProjectChangedError(ProjectFileError):
+    """The file changed on disk since it was read: saving would silently replace someone's work."""
+
+
+_UNSET = object()
+
+
+def file_fingerprint(path) -> Optional[str]:
+    """The SHA-256 of a file's bytes (None when there is no file): what a save compares against."""
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except FileNotFoundError:
+        return None
+    except OSError as exc:
+        raise ProjectFileError(path, [f"cannot read: {exc.strerror or exc}"]) from None
+
+
+@contextmanager
+def project_lock(path, timeout_s: float = 60.0):
+    """An exclusive lock on the project's folder for one read-modify-write (``flock`` on the
+    folder; a no-op where there is none). Two writers take turns and never lose each other's save."""
+    folder = Path(path).parent if str(Path(path).parent) else Path(".")
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        yield
+        return
+    try:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    raise ProjectFileError(path, [f"another program has been saving in {folder} for "
+                                                  f"{timeout_s:.0f} s; not saved"]) from None
+                time.sleep(0.02)
+            except OSError:  # a file system without locks
+                break
+        yield
+    finally:
+        os.close(fd)  # closing releases the lock
+
+
+def save_project(project: Project, path, keep_backup: bool = True, expect_fingerprint=_UNSET) -> Path:
+    """Save atomically (``core.atomic``); the previous file becomes ``path + '.bak'``.
+
+    A symbolic link is followed (its target is replaced); a read-only file is refused.
+    ``expect_fingerprint`` (from ``file_fingerprint`` when the file was read; None for a
+    file that did not exist) makes the save a compare-and-swap: if the file changed on
+    disk meanwhile, ``ProjectChangedError`` and nothing is written.
+    """
     path = Path(path)
     try:
         text = dumps(project)
     except ValueError as exc:  # NaN or infinity somewhere in the document
         raise ProjectFileError(path, [f"cannot save: {exc}"]) from exc
     folder = path.parent if str(path.parent) else Path(".")
-    folder.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        # mkstemp makes the file 0600: give the project the previous file's mode, or the umask's
-        if path.exists():
-            os.chmod(tmp, path.stat().st_mode & 0o7777)
-        else:
-            mask = os.umask(0)
-            os.umask(mask)
-            os.chmod(tmp, 0o666 & ~mask)
-        if keep_backup and path.exists():
-            backup = path.with_name(path.name + ".bak")
-            fdb, tmpb = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".bak.tmp", dir=folder)
-            os.close(fdb)
-            shutil.copy2(path, tmpb)
-            os.replace(tmpb, backup)
-        os.replace(tmp, path)
+        folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise ProjectFileError(path, [f"cannot save: {exc.strerror or exc}"]) from exc
-    _fsync_dir(folder)
+        raise ProjectFileError(path, [f"cannot save: {exc.strerror or exc}"]) from None
+    with project_lock(path):
+        if expect_fingerprint is not _UNSET and file_fingerprint(path) != expect_fingerprint:
+            raise ProjectChangedError(path, ["changed on disk since it was opened; not overwritten "
+                                             "(reload it, or save under another name)"])
+        _write_project_text(text, path, keep_backup)
     log.info("saved %s", path)
     return path
 
 
-def _fsync_dir(folder: Path) -> None:
+def _write_project_text(text: str, path: Path, keep_backup: bool) -> None:
     try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
+        target = atomic.resolve_target(path)
+    except atomic.OutputError as exc:
+        raise ProjectFileError(path, [exc.reason]) from None
+    folder = target.parent
+    atomic.clean_orphans(folder, target.name)
+    atomic.clean_orphans(folder, target.name + ".bak")
+    tmp = atomic.temp_name(target)
+    tmpb = None
     try:
-        os.fsync(fd)
-    except OSError:
-        pass
+        atomic._write_temp(tmp, text.encode("utf-8"), atomic._mode_for(target))
+        if keep_backup and target.exists():
+            backup = target.with_name(target.name + ".bak")
+            tmpb = atomic.temp_name(backup)
+            atomic._write_temp(tmpb, target.read_bytes(), atomic._mode_for(target))
+            atomic._ops.replace(str(tmpb), str(backup))
+            tmpb = None
+        atomic._ops.replace(str(tmp), str(target))
+        tmp = None
+    except OSError as exc:
+        raise ProjectFileError(path, [atomic._reason(exc)]) from None
     finally:
-        os.close(fd)
+        for t in (tmp, tmpb):
+            if t is not None:
+                atomic._remove(t)
+    atomic.fsync_folder(folder)
+
+
+def update_project(path, change, timeout_s: float = 60.0) -> Project:
+    """Read, ``change(project)`` and save ``path`` under the folder lock, so that two programs
+    updating one file (two ``solve --save``) each keep the other's change. The saved project."""
+    with project_lock(path, timeout_s):
+        project = load_project(path)
+        change(project)
+        try:
+            text = dumps(project)
+        except ValueError as exc:
+            raise ProjectFileError(path, [f"cannot save: {exc}"]) from exc
+        _write_project_text(text, Path(path), keep_backup=True)
+    log.info("updated %s", path)
+    return project
+
+
+def content_without_results(project: Project) -> dict:
+    """The document minus its stored results: what a solve's results depend on."""
+    d = project_to_dict(project)
+    d.pop("results", None)
+    return d
 
 
 # --------------------------------------------------------------------------- read
 def load_project(path) -> Project:
     """Read, migrate and validate a project file; raise ProjectFileError listing every problem."""
     path = Path(path)
+    try:
+        size = path.stat().st_size
+    except OSError:
+        size = 0
+    if size > MAX_PROJECT_BYTES:
+        raise ProjectFileError(path, [f"{size / 1024 ** 3:.1f} GB is far larger than any real project "
+                                      f"(the limit is {MAX_PROJECT_BYTES / 1024 ** 3:.0f} GB); not read"])
     try:
         raw = path.read_bytes()
     except OSError as exc:
@@ -216,7 +308,7 @@ def loads(raw, path="<project>") -> Project:
     if not isinstance(doc, dict):
         raise ProjectFileError(path, ["the top level is not a JSON object"])
     try:
-        doc = migrations.migrate(doc)
+        doc = migrations.migrate(doc, copy_input=False)  # the document was parsed here: no copy needed
     except migrations.MigrationError as exc:
         raise ProjectFileError(path, [str(exc)]) from None
     v = _Validator()
@@ -224,6 +316,46 @@ def loads(raw, path="<project>") -> Project:
     if v.problems:
         raise ProjectFileError(path, v.problems)
     return project
+
+
+def validate_project(project: Project, source="<import>") -> Project:
+    """The project as the loader would read it back, or ProjectFileError naming ``source`` and every
+    problem: importers call it so that they never write a project that ``load_project`` refuses."""
+    v = _Validator()  # the loader's validator, on the document the save would write
+    doc = project_to_dict(project)
+    loaded = v.project(doc)
+    if v.problems:
+        raise ProjectFileError(source, [_named(doc, p, index=False) for p in v.problems])
+    return loaded
+
+
+def _named(doc: dict, problem: str, index: bool = True) -> str:
+    """'points[3].sigma_m[0]: ...' with the point's (photo's, camera's) id: the user knows ids.
+    ``index``: keep the location in the file first ('points[3].sigma_m[0]: ... (point 'A12')')."""
+    import re
+
+    m = re.match(r"^(points|photos|cameras)\[(\d+)\](.*)$", problem)
+    items = doc.get(m.group(1)) if m and isinstance(doc, dict) else None
+    if not isinstance(items, list) or int(m.group(2)) >= len(items) or not isinstance(items[int(m.group(2))], dict):
+        return problem
+    kind, i, rest = m.group(1), int(m.group(2)), m.group(3)
+    item_id = items[i].get("id")
+    if not isinstance(item_id, str) or not item_id:
+        return problem
+    what = {"points": "point", "photos": "photo", "cameras": "camera"}[kind]
+    from .formats.lines import quoted
+
+    if index:
+        return f"{problem} ({what} {quoted(item_id)})"
+    rest = rest.lstrip(".")
+    return f"{what} {quoted(item_id)}" + (f" {rest}" if rest else "")
+
+
+def _q(value) -> str:
+    """A value quoted in a problem, cut to a few dozen characters (``core.formats.lines.quoted``)."""
+    from .formats.lines import quoted
+
+    return quoted(value)
 
 
 def _reject_constant(name):
@@ -302,7 +434,7 @@ class _Validator:
         if required and not optional_null and choices is None and val == "" and where.endswith(".id"):
             self.bad(where, "empty")
         if choices is not None and val not in choices:
-            self.bad(where, f"{val!r} is not one of {', '.join(choices)}")
+            self.bad(where, f"{_q(val)} is not one of {', '.join(choices)}")
             return default
         return val
 
@@ -363,7 +495,7 @@ class _Validator:
             cam = self.camera(c, f"cameras[{i}]")
             if cam is not None:
                 if cam.id in p.cameras:
-                    self.bad(f"cameras[{i}].id", f"duplicate camera id {cam.id!r}")
+                    self.bad(f"cameras[{i}].id", f"duplicate camera id {_q(cam.id)}")
                 p.cameras[cam.id] = cam
         self.camera_ids = set(p.cameras) | {c.get("id") for c in doc.get("cameras", []) if isinstance(c, dict)} \
             if isinstance(doc.get("cameras"), list) else set(p.cameras)
@@ -372,14 +504,14 @@ class _Validator:
             photo = self.photo(ph, f"photos[{i}]", p)
             if photo is not None:
                 if photo.id in seen_photos:
-                    self.bad(f"photos[{i}].id", f"duplicate photo id {photo.id!r}")
+                    self.bad(f"photos[{i}].id", f"duplicate photo id {_q(photo.id)}")
                 seen_photos.add(photo.id)
                 p.photos.append(photo)
         for i, g in enumerate(self.lst(doc, "points", "points")):
             gp = self.point(g, f"points[{i}]")
             if gp is not None:
                 if gp.id in p.points:
-                    self.bad(f"points[{i}].id", f"duplicate point id {gp.id!r}")
+                    self.bad(f"points[{i}].id", f"duplicate point id {_q(gp.id)}")
                 p.points[gp.id] = gp
         res = self.obj(doc, "results", "results", required=False)
         p.results = res if res is not None else {}
@@ -410,8 +542,8 @@ class _Validator:
             else:
                 val = self.string(d, name, where, choices=SETTING_CHOICES.get(name), default=default)
             setattr(s, name, val)
-        if s.image_sigma_um <= 0:
-            self.bad("settings.image_sigma_um", "must be positive")
+        if not 0 < s.image_sigma_um <= MAX_SIGMA_UM:
+            self.bad("settings.image_sigma_um", f"must be positive and at most {MAX_SIGMA_UM:g}")
             s.image_sigma_um = Settings.image_sigma_um
         if not 0 < s.snooping_alpha < 1:
             self.bad("settings.snooping_alpha", "must lie between 0 and 1")
@@ -471,7 +603,7 @@ class _Validator:
         pid = self.string(ph, "id", f"{where}.id")
         cam = self.string(ph, "camera", f"{where}.camera")
         if cam and cam not in self.camera_ids:
-            self.bad(f"{where}.camera", f"no camera {cam!r}")
+            self.bad(f"{where}.camera", f"no camera {_q(cam)}")
         image = self.string(ph, "image", f"{where}.image", required=False, optional_null=True, default=None)
         strip = self.integer(ph, "strip", f"{where}.strip", required=False)
         position = self.integer(ph, "position", f"{where}.position", required=False)
@@ -488,12 +620,15 @@ class _Validator:
             if mm is not None:
                 key = (mm.point_id, mm.kind == "fiducial")
                 if key in seen:
-                    self.bad(f"{where}.measurements[{j}].point", f"point {mm.point_id!r} measured twice on photo {pid!r}")
+                    self.bad(f"{where}.measurements[{j}].point", f"point {_q(mm.point_id)} measured twice on photo {_q(pid)}")
                 seen.add(key)
                 photo.measurements.append(mm)
         return photo
 
     def measurement(self, m, where) -> Optional[Measurement]:
+        fast = _clean_measurement(m)  # the common case without building a location string for every field
+        if fast is not None:
+            return fast
         if not isinstance(m, dict):
             self.bad(where, "not an object")
             return None
@@ -505,6 +640,8 @@ class _Validator:
         y = self.num(m, "y", f"{where}.y")
         unit = self.string(m, "unit", f"{where}.unit", choices=UNITS, default="px")
         sigma = self.num(m, "sigma_um", f"{where}.sigma_um", required=False, optional_null=True, positive=True)
+        if sigma is not None and sigma > MAX_SIGMA_UM:
+            self.bad(f"{where}.sigma_um", f"{sigma:g} is beyond {MAX_SIGMA_UM:g} um")
         active = self.boolean(m, "active", f"{where}.active", True)
         kind = self.string(m, "kind", f"{where}.kind", required=False, choices=MEASUREMENT_KINDS, default="tie")
         if len(self.problems) > n:
@@ -512,6 +649,9 @@ class _Validator:
         return Measurement(point_id=pid, x=x, y=y, unit=unit, sigma_um=sigma, active=active, kind=kind)
 
     def point(self, g, where) -> Optional[GroundPoint]:
+        fast = _clean_point(g)
+        if fast is not None:
+            return fast
         if not isinstance(g, dict):
             self.bad(where, "not an object")
             return None
@@ -530,6 +670,9 @@ class _Validator:
                 v = self._item_num(s, f"{where}.sigma_m[{i}]")
                 if v is not None and v < 0:
                     self.bad(f"{where}.sigma_m[{i}]", "must not be negative")
+                elif v is not None and v > MAX_SIGMA_M:
+                    self.bad(f"{where}.sigma_m[{i}]", f"{v:g} m is beyond {MAX_SIGMA_M:g} m: a coordinate that free "
+                             "controls nothing (leave it out: role horizontal, vertical, check or tie)")
                 sig[i] = v
         need = {"control": (0, 1, 2), "check": (0, 1, 2), "horizontal": (0, 1), "vertical": (2,), "tie": ()}.get(role, ())
         for i in need:
@@ -541,12 +684,81 @@ class _Validator:
                            name=self.string(g, "name", f"{where}.name", required=False))
 
 
+def _finite(v) -> bool:
+    return type(v) is float and math.isfinite(v)
+
+
+_ROLE_NEEDS = {"control": (0, 1, 2), "check": (0, 1, 2), "horizontal": (0, 1), "vertical": (2,), "tie": ()}
+
+
+def _clean_measurement(m) -> Optional[Measurement]:
+    """The measurement of a record that the full check would pass without a problem, else None
+    (then ``_Validator.measurement`` looks at it field by field). Only a speed-up: it accepts a
+    subset of what the full check accepts and builds the same Measurement."""
+    if type(m) is not dict:
+        return None
+    pid, x, y, unit = m.get("point"), m.get("x"), m.get("y"), m.get("unit")
+    sigma, active, kind = m.get("sigma_um"), m.get("active", True), m.get("kind", "tie")
+    if not (type(pid) is str and pid.strip() and _finite(x) and _finite(y) and unit in UNITS
+            and type(active) is bool and type(kind) is str and kind in MEASUREMENT_KINDS):
+        return None
+    if sigma is not None and not (_finite(sigma) and 0 < sigma <= MAX_SIGMA_UM):
+        return None
+    return Measurement(point_id=pid, x=x, y=y, unit=unit, sigma_um=sigma, active=active, kind=kind)
+
+
+def _clean_point(g) -> Optional[GroundPoint]:
+    """As ``_clean_measurement``, for a ground point."""
+    if type(g) is not dict:
+        return None
+    gid, role, sig, name = g.get("id"), g.get("role"), g.get("sigma_m", [None, None, None]), g.get("name", "")
+    if not (type(gid) is str and gid and type(role) is str and role in POINT_ROLES and type(name) is str
+            and type(sig) is list and len(sig) == 3):
+        return None
+    xyz = (g.get("X"), g.get("Y"), g.get("Z"))
+    for v in xyz:
+        if v is not None and not _finite(v):
+            return None
+    for s in sig:
+        if s is not None and not (_finite(s) and 0 <= s <= MAX_SIGMA_M):
+            return None
+    if any(xyz[i] is None for i in _ROLE_NEEDS[role]):
+        return None
+    return GroundPoint(id=gid, X=xyz[0], Y=xyz[1], Z=xyz[2], sigma_m=tuple(sig), role=role, name=name)
+
+
 def load_or_none(path) -> tuple[Optional[Project], Optional[str]]:
     """Convenience for front ends: (project, None) or (None, message)."""
     try:
         return load_project(path), None
     except ProjectFileError as exc:
         return None, str(exc)
+
+
+def images_outside_folder(project: Project, project_path) -> list[tuple[str, str]]:
+    """(photo id, image path) of the photos whose image lies outside the project file's folder
+    (absolute, or relative with '..'): legitimate or not, a project that reads files elsewhere
+    says so when it opens (the GUI's message, ``info``)."""
+    if project_path is None:
+        return []
+    folder = Path(os.path.abspath(Path(project_path).parent))
+    out = []
+    for p in project.photos:
+        if not p.image:
+            continue
+        full = Path(os.path.abspath(folder / p.image))
+        if full != folder and folder not in full.parents:
+            out.append((p.id, p.image))
+    return out
+
+
+def outside_images_message(outside: list[tuple[str, str]], shown: int = 5) -> str:
+    """One line: how many images lie outside the project folder, the first few named (cut)."""
+    from .formats.lines import shorten
+
+    names = ", ".join(f"{shorten(pid, 40)}: {shorten(img, 80)}" for pid, img in outside[:shown])
+    more = f" and {len(outside) - shown} more" if len(outside) > shown else ""
+    return f"{len(outside)} image path(s) point outside the project's folder ({names}{more})"
 
 
 def as_json_value(value: Any) -> Any:

@@ -56,6 +56,11 @@ def _cmd_info(args) -> int:
     print(f"points: {c['points']}  (control {c['control']}, check {c['check']})")
     print(f"image measurements: {c['measurements']}  (fiducials {c['fiducial_measurements']})")
     print(f"control CRS: {project.control_crs or 'local'}")
+    from triplet_at.core.project_file import images_outside_folder, outside_images_message
+
+    outside = images_outside_folder(project, args.project)
+    if outside:
+        print(f"note: {outside_images_message(outside)}")
     print("measurements per photo:")
     for strip in project.strips():
         for p in strip:
@@ -75,11 +80,19 @@ def _cmd_import_csv(args) -> int:
 
 
 def _cmd_solve(args) -> int:
-    from triplet_at.core.project_file import load_project, save_project
+    from triplet_at.core.project_file import load_project
     from triplet_at.core.solve import solve_project
 
+    from triplet_at.app.cli.guard import SolveTimeout, store_results, time_limit
+    from triplet_at.core.project_file import content_without_results
+
     project = load_project(args.project)
-    report = solve_project(project, args.method)
+    loaded = content_without_results(project) if args.save else None  # --save: compare-and-swap
+    try:
+        with time_limit(args.max_seconds) as cancelled:
+            report = solve_project(project, args.method, cancelled=cancelled)
+    except SolveTimeout as exc:
+        raise CliError(str(exc)) from None
     print(report.brief())
     if args.export:
         from triplet_at.core.export import export_solution
@@ -87,10 +100,7 @@ def _cmd_solve(args) -> int:
         written = export_solution(project, report, args.export)
         print(f"exported {', '.join(p.name for p in written)} to {args.export}")
     if args.save:
-        from triplet_at.core.commands import SetResults
-
-        SetResults(args.method, report.summary()).do(project)
-        save_project(project, args.project)
+        store_results(args.project, loaded, args.method, report.summary())
         print(f"saved the results in {args.project}")
     return 0 if report.usable else 1
 
@@ -144,6 +154,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--method", choices=METHODS, default=None)
     s.add_argument("--export", metavar="DIR")
     s.add_argument("--save", action="store_true", help="store the results in the project file")
+    s.add_argument("--max-seconds", type=float, metavar="S", help="stop a solve still running after S seconds")
     s.set_defaults(func=_cmd_solve)
 
     from triplet_at.app.cli import interchange, report  # import / export FORMAT (core.formats.registry); report

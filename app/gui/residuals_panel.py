@@ -37,6 +37,7 @@ from triplet_at.core.model import ChangeKind
 from triplet_at.core import diagnostics as dg
 from triplet_at.core.commands import SetMeasurementActive
 
+from triplet_at.app.gui.plain_text import plain
 from triplet_at.app.gui.widgets import RefreshLater, compact_table, panel_layout
 
 log = logging.getLogger(__name__)
@@ -359,7 +360,7 @@ class ResidualsPanel(QWidget):
         self.reject_button = QPushButton("Reject flagged")
         self.reject_button.setToolTip("Switch off every observation rejected by data snooping (one undo step)")
         self.reject_button.clicked.connect(self.reject_flagged)
-        self.status = QLabel("no solve yet")
+        self.status = plain(QLabel("no solve yet"))
         self.status.setObjectName("residualStatus")
         row = QHBoxLayout()
         row.setContentsMargins(0, 0, 0, 0)

@@ -553,7 +553,7 @@ class ImagePyramid:
         Raises :class:`ImagePyramidError` for a missing or unreadable file.
         """
         p = Path(path)
-        if not p.is_file():
+        if not _is_file(p):
             raise ImagePyramidError(f"image file not found: {p}")
         choose_backend(backend)  # an unknown or missing one fails here, not in the worker
         cdir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
@@ -941,3 +941,10 @@ class ImagePyramid:
             if tiff is not None:
                 tiff.close()
         self._tiff = self._source = None
+
+
+def _is_file(p: Path) -> bool:
+    try:
+        return p.is_file()
+    except (OSError, ValueError):  # a name too long for the file system: not found
+        return False

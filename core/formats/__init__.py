@@ -1,8 +1,6 @@
 """Readers and writers of exchange formats (no Qt). Each raises ``FormatError``
 naming the file and line of the first problems it finds."""
-
-
-from ..errors import TripletError
+from ..errors import MAX_PROBLEM_CHARS, LONG_RUN, TripletError, one_line  # noqa: F401 - re-exported
 
 
 class FormatError(TripletError):

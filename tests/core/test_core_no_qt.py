@@ -12,8 +12,9 @@ class Block(importlib.abc.MetaPathFinder):
         if name.split('.')[0] in ('PySide6', 'PyQt5', 'PyQt6', 'pyqtgraph', 'pyvistaqt', 'qtpy', 'shiboken6'):
             raise ImportError('Qt is blocked in this test: ' + name)
 sys.meta_path.insert(0, Block())
-import pkgutil, core
-for m in pkgutil.walk_packages(core.__path__, 'core.'):
+import pkgutil
+import triplet_at.core as core
+for m in pkgutil.walk_packages(core.__path__, 'triplet_at.core.'):
     importlib.import_module(m.name)
 from triplet_at.core.samples import strasbourg_project
 from triplet_at.core.observations import collect
@@ -26,7 +27,7 @@ print('ok')
 
 
 def test_core_imports_with_qt_blocked():
-    out = subprocess.run([sys.executable, "-c", BLOCK], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    out = subprocess.run([sys.executable, "-c", BLOCK], cwd=ROOT / "tests", capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().endswith("ok")
 

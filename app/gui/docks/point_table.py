@@ -27,6 +27,7 @@ from triplet_at.core.commands import AddMeasurement, Macro, MoveMeasurement, Set
 from triplet_at.core.model import Measurement
 
 from triplet_at.app.view.numeric_entry import EntryError, parse_kind, parse_number, parse_point_id, parse_rows, parse_unit
+from triplet_at.app.gui.plain_text import plain
 from triplet_at.app.gui.widgets import CheckedTableModel, RefreshLater, compact_table, panel_layout, problem_label
 
 COLUMNS = ["Point", "x", "y", "Unit", "σ (µm)", "Kind", "Active"]
@@ -175,7 +176,7 @@ class PointTablePanel(QWidget):
         self.view.setEditTriggers(QAbstractItemView.EditTrigger.DoubleClicked
                                   | QAbstractItemView.EditTrigger.EditKeyPressed
                                   | QAbstractItemView.EditTrigger.AnyKeyPressed)
-        self.title = QLabel()
+        self.title = plain(QLabel())
         self.entry_point = QLineEdit(placeholderText="point")
         self.entry_x = QLineEdit(placeholderText="x (px)")
         self.entry_y = QLineEdit(placeholderText="y (px)")
