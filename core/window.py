@@ -533,7 +533,7 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
     v, Jo, Jp, depth, N = ne["v"], ne["Jo"], ne["Jp"], ne["depth"], ne["N"]
     finite = np.isfinite(N).all(axis=(1, 2))
     N[~finite] = np.eye(K6)
-    cond = np.where(finite, np.linalg.cond(N), np.inf)
+    cond = np.where(finite, equilibrated_condition(N), np.inf)
     with np.errstate(all="ignore"):
         Qoo = np.linalg.inv(N)
     Qoo = np.where(fixed[:, :, None] | fixed[:, None, :], 0.0, Qoo)
@@ -563,6 +563,25 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
     return dict(eo=eo, points=pts, v=v, r=r, q=q, w=w, use=use, sigma0=sigma0, redundancy=redundancy,
                 converged=converged & ~bad_depth & ok, diverged=~ok,
                 iterations=iterations, cond=cond, bad_depth=bad_depth)
+
+
+def equilibrated_condition(N: np.ndarray) -> np.ndarray:
+    """Condition number of the Jacobi-scaled normal matrices ``D N D``, ``D = diag(N)^-1/2`` (batched).
+
+    Scale-free: multiplying every weight by a factor, or changing the unit of an unknown, leaves it
+    unchanged, so it judges the geometry and not the a-priori sigma or the amount of data (the
+    unscaled condition grows with 1/sigma^2 and with the number of points). A zero diagonal (an
+    unknown no observation touches) gives infinity.
+    """
+    d = np.diagonal(N, axis1=-2, axis2=-1)
+    with np.errstate(all="ignore"):
+        scale = np.where(d > 0, 1.0 / np.sqrt(d), 0.0)
+    Ns = N * scale[..., :, None] * scale[..., None, :]
+    out = np.linalg.cond(Ns)
+    return np.where((d > 0).all(axis=-1), out, np.inf)
+
+
+DEGENERATE_CONDITION = 1e12  # equilibrated condition above which a window's geometry counts as degenerate
 
 
 def _initial_eo(batch: WindowBatch) -> np.ndarray:
@@ -696,8 +715,9 @@ def _finish(obs, batch, config, state, rejected, seconds, rejected_axis, rejecte
             msg = f"{WINDOW_NAMES.get(k)} {'-'.join(ids)}: points behind a camera (the solution diverged or the photos are not in order)"
         elif not conv:
             msg = f"{WINDOW_NAMES.get(k)} {'-'.join(ids)}: did not converge in {state['iterations']} iterations"
-        elif state["cond"][wi] > 1e12:
-            msg = f"{WINDOW_NAMES.get(k)} {'-'.join(ids)}: degenerate geometry (condition {state['cond'][wi]:.1e})"
+        elif state["cond"][wi] > DEGENERATE_CONDITION:
+            msg = (f"{WINDOW_NAMES.get(k)} {'-'.join(ids)}: degenerate geometry (condition of the scaled normal "
+                   f"equations {state['cond'][wi]:.1e})")
             conv = False
         windows.append(WindowSolution(
             index=wi, photo_ids=ids, kind=WINDOW_NAMES.get(k, f"{k}-window"), converged=conv,
