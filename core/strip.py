@@ -38,12 +38,16 @@ class StripConfig:
     window: WindowConfig = field(default_factory=WindowConfig)
     polynomial_degree: int = 3  # strip correction after the similarity: 0 (none), 2 or 3 (lowered to what
     #                             the control along the strip determines)
+    global_alpha: float = 0.05  # significance level of the global (chi-square) test of sigma0
+    max_control_rejected_fraction: float = 0.25  # snooping removes at most this share of the control coordinates
 
     @staticmethod
     def from_project(project: Project, k: int) -> "StripConfig":
         s = project.settings
-        return StripConfig(k=k, window=WindowConfig(k=k, max_iterations=s.max_iterations, alpha=s.snooping_alpha),
-                           polynomial_degree=s.strip_polynomial_degree)
+        window = WindowConfig(k=k, max_iterations=s.max_iterations, alpha=s.snooping_alpha,
+                              snooping=bool(getattr(s, "snooping", True)), test=getattr(s, "snooping_test", "w"))
+        return StripConfig(k=k, window=window, polynomial_degree=s.strip_polynomial_degree,
+                           global_alpha=getattr(s, "global_test_alpha", 0.05))
 
 
 @dataclass
@@ -169,6 +173,9 @@ class ControlFit:
     sigma0: float
     polynomial: Optional["StripPolynomial"]
     ties: Optional[dict] = None  # blocks: how the strips agree at their shared points
+    # the observations of the fit: ids (control first, then ties of other strips), model xyz, ground xyz,
+    # weights (n, 3), sigmas (n, 3; m) and the number of control rows
+    data: Optional[dict] = None
 
 
 @dataclass
@@ -219,9 +226,12 @@ class StripPolynomial:
         return np.column_stack([dXY, dZ])
 
 
+HELD_WEIGHT = 1.0 / 1e-4 ** 2  # the weight of a control coordinate with sigma 0 (held): sigma 0.1 mm
+
+
 def control_weights(project: Project, ids: list[str]) -> tuple[np.ndarray, np.ndarray]:
     """Given coordinates (n, 3) and weights (n, 3) of control points: 1/sigma^2, a large weight for
-    sigma 0 (held fixed), 0 where the role does not control the axis."""
+    sigma 0 (held fixed, ``HELD_WEIGHT``), 0 where the role does not control the axis."""
     xyz = np.zeros((len(ids), 3))
     W = np.zeros((len(ids), 3))
     for i, q in enumerate(ids):
@@ -414,13 +424,78 @@ def run(project: Project, config: Optional[StripConfig] = None, method: str = "t
         if ids:
             models.append(chain_windows(wrun, ids))
     step(0.7, "fitting to control")
-    ground_pts, fits, centres_g, rotations_g = _fit_block(project, models, config, warnings)
+    ground_pts, fits, centres_g, rotations_g, control_tests, fit_stats, n_control_removed = \
+        _fit_and_test_control(project, models, config, warnings)
     step(0.85, "resection")
     eo_ground, res_info = _resect_all(project, obs, ground_pts, centres_g, rotations_g, warnings)
     report = _report(project, obs, wrun, models, fits, ground_pts, eo_ground, res_info, method, config,
                      time.perf_counter() - t0, warnings)
+    _add_tests(project, report, wrun, fit_stats, control_tests, n_control_removed, config)
     step(1.0, "done")
     return report
+
+
+def _add_tests(project, report: SolveReport, wrun: WindowRun, fit_stats, control_tests, n_control_removed,
+               config: StripConfig) -> None:
+    """sigma0 and the global test of the whole strip solution (the windows' v'Pv and redundancy plus the
+    fits' to control), the control tests, and what the data snooping did and why.
+
+    The windows overlap (an image point takes part in up to k windows), so the sum is over the
+    windows' own adjustments: each window's v'Pv is chi-square with its redundancy, the expectations
+    add; the bounds treat the sum as one chi-square, which is approximate where windows share images."""
+    from .reliability import global_test
+
+    vv_w = sum(w_.sigma0 ** 2 * w_.redundancy for w_ in wrun.windows if w_.redundancy > 0 and np.isfinite(w_.sigma0))
+    red_w = sum(w_.redundancy for w_ in wrun.windows if w_.redundancy > 0)
+    vv_f = sum(st.vpv for st in fit_stats if st.redundancy > 0)
+    red_f = sum(st.redundancy for st in fit_stats if st.redundancy > 0)
+    red = red_w + red_f
+    sigma0 = float(np.sqrt((vv_w + vv_f) / red)) if red > 0 else float("nan")
+    report.sigma0 = sigma0
+    report.redundancy = int(red)
+    report.global_test = global_test(sigma0, red, config.global_alpha, project.settings.image_sigma_um)
+    report.control_tests = control_tests
+    report.details["sigma0_parts"] = {
+        "windows": {"vpv": vv_w, "redundancy": int(red_w),
+                    "sigma0": float(np.sqrt(vv_w / red_w)) if red_w > 0 else None},
+        "control_fit": {"vpv": vv_f, "redundancy": int(red_f),
+                        "sigma0": float(np.sqrt(vv_f / red_f)) if red_f > 0 else None}}
+    wcfg = config.window
+    n_img = len(report.residuals.flagged_axes)
+    if wcfg.test == "tau":
+        crit = float(np.median(wrun.critical_values)) if wrun.critical_values is not None and len(wrun.critical_values) else None
+        reason = ("Pope's tau-test: every residual standardised with the estimated sigma0 of its window (and of "
+                  "the strip fit for control), so the a-priori image sigma does not decide what is removed")
+        if report.global_test is not None and not report.global_test.passed:
+            reason += f"; the global test rejects the a-priori sigma (sigma0 {sigma0:.2f}), which the tau-test does not use"
+    else:
+        from .reliability import critical_value
+
+        crit = critical_value(wcfg.alpha)
+        reason = f"Baarda's w-test with the a-priori image sigma ({project.settings.image_sigma_um:g} um)"
+        gt = report.global_test
+        if gt is not None and gt.passed:
+            reason += ", which the global test accepts"
+        elif gt is not None:
+            effect = ("removes observations that a test with the estimated sigma0 would keep" if sigma0 > 1
+                      else "misses blunders that a test with the estimated sigma0 would find")
+            reason += (f", as set; the global test rejects that sigma (sigma0 {sigma0:.2f}), so the w-test {effect}: "
+                       f"use the tau-test (--test tau) or an image sigma of {gt.suggested_sigma_image_um:.2f} um")
+    if not wcfg.snooping:
+        reason = "data snooping is off (as set): nothing was removed"
+    report.snooping = {"test": wcfg.test, "alpha": wcfg.alpha, "critical": crit, "removed": n_img + n_control_removed,
+                       "removed_images": n_img, "removed_control": n_control_removed, "reason": reason,
+                       "enabled": bool(wcfg.snooping)}
+    report.warnings.extend(wrun.snooping_notes)
+    if report.global_test is not None and not report.global_test.passed:
+        report.warnings.append(report.global_test.line() + f"; snooping: {reason}")
+
+
+def _model_point_sigma_m(tie_sigma: np.ndarray) -> np.ndarray:
+    """A-priori sigma (X, Y, Z in m) of a model point against the fitted strip: the image sigma at the
+    photo scale in plan, three times that in height (half the tie sigma, which is the sigma of the
+    difference of two strips' positions)."""
+    return np.asarray(tie_sigma, float) / 2.0
 
 
 def _tie_sigma_m(project, models, fits) -> np.ndarray:
@@ -439,23 +514,38 @@ def _tie_sigma_m(project, models, fits) -> np.ndarray:
     return np.array([s_xy, s_xy, 3.0 * s_xy])
 
 
-def _fit_block(project, models, config, warnings=None):
+def _fit_block(project, models, config, warnings=None, excluded=None):
     """Fit every strip to control and to the other strips: each strip's similarity (and polynomial)
     is fitted to its control and to the current ground positions of the points it shares with the
     other strips, weighted by the image sigma at the photo scale; the fits alternate until the
-    shared points move by less than a millimetre (block Gauss-Seidel on the joint problem)."""
+    shared points move by less than a millimetre (block Gauss-Seidel on the joint problem).
+
+    A control coordinate's sigma is its own combined with the model point's (the image sigma at the
+    photo scale, as for the ties): the model is not free of error, and the test of the control
+    (``core.strip_control``) needs the sigma of the difference. The first round fits to the control
+    sigmas alone to find the photo scale. ``excluded``: (point, axis 0-2) pairs left out (rejected
+    by data snooping)."""
     ctrl_ids = {g.id for g in project.control_points()}
+    excluded = excluded or {}
     fits: list[Optional[ControlFit]] = [None] * len(models)
     order = sorted(range(len(models)), key=lambda i: -len(ctrl_ids & set(models[i].points)))
     previous: dict[str, np.ndarray] = {}
     tie_sigma = np.full(3, 0.5)
-    for round_ in range(30 if len(models) > 1 else 1):
+    for round_ in range(30 if len(models) > 1 else 2):
         if round_ == 1:
             tie_sigma = _tie_sigma_m(project, models, fits)
+            model_sigma = _model_point_sigma_m(tie_sigma)
         for si in order:
             m = models[si]
             ids = [q for q in m.points if q in ctrl_ids]
             gxyz, W = control_weights(project, ids)
+            if round_ >= 1:  # the model point's sigma added to the control's (held coordinates stay held)
+                with np.errstate(divide="ignore"):
+                    W = np.where((W > 0) & (W < 0.99 * HELD_WEIGHT), 1.0 / (1.0 / np.where(W > 0, W, 1.0) + model_sigma ** 2), W)
+            for i, q in enumerate(ids):
+                for a in range(3):
+                    if (q, a) in excluded:
+                        W[i, a] = 0.0
             src = [m.points[q] for q in ids]
             dst = list(gxyz)
             Ws = list(W)
@@ -472,14 +562,19 @@ def _fit_block(project, models, config, warnings=None):
                 dst.append(np.mean(xs, axis=0))
                 Ws.append(1.0 / tie_sigma ** 2)
             if len(src) < 3:
-                if round_ == 0:
+                if round_ == 0 or len(models) == 1:
                     continue
                 raise SolveError(f"strip of photos {m.photo_ids[0]}..{m.photo_ids[-1]} has neither control nor "
                                  f"enough points common with other strips ({len(src)})", m.photo_ids)
             degree = config.polynomial_degree if len(ids) else 0
             fits[si] = fit_to_control(np.array(src), np.array(dst), np.array(Ws),
                                       np.array([m.centres[p] for p in m.photo_ids]), degree)
-        if len(models) > 1 and all(f is not None for f in fits):
+            Wa = np.array(Ws)
+            with np.errstate(divide="ignore"):
+                sig = np.where(Wa > 0, 1.0 / np.sqrt(np.where(Wa > 0, Wa, 1.0)), np.nan)
+            fits[si].data = {"ids": ids + list(others), "model": np.array(src), "ground": np.array(dst), "W": Wa,
+                             "sigma": sig, "n_control": len(ids)}
+        if len(models) > 1 and round_ >= 1 and all(f is not None for f in fits):
             shared = _shared_positions(models, fits, ctrl_ids)
             moved = max((float(np.abs(x - previous[q]).max()) for q, x in shared.items() if q in previous),
                         default=np.inf)
@@ -517,6 +612,108 @@ def _fit_block(project, models, config, warnings=None):
             warnings.append(f"strips disagree by {ties['worst_m']:.2f} m at point {worst} (tie sigma "
                             f"{tie_sigma.max():.2f} m): check its measurements on the strips that share it")
     return ground, fits, centres_g, rot_g
+
+
+MIN_CONTROL_REDUNDANCY_TO_REMOVE = 3  # snooping removes a control coordinate only from a fit with this redundancy
+
+
+def _fit_and_test_control(project, models, config: StripConfig, warnings):
+    """The strip fit with its control tested like every other observation: after each fit every
+    control coordinate gets its residual, redundancy number, w (or tau) and MDB
+    (``core.strip_control``); data snooping removes the worst coordinate above the critical value in
+    every strip (one a strip and round: in one fit all control coordinates are correlated; strips
+    that share no control point are tested in the same round), refits, and stops when none is left,
+    when a removal would leave a fit without redundancy, or at the cap (a share of the control
+    coordinates), which is a warning with the count.
+
+    Returns (ground, fits, centres, rotations, control tests, fit statistics, removals)."""
+    from .report import ControlTest
+    from .strip_control import AXES, fit_statistics, mdb, standardised_control_residuals
+
+    wcfg = config.window
+    excluded: dict[tuple[str, int], tuple[float, float]] = {}  # (point, axis) -> (w, r) when rejected
+    n_ctrl = 0
+    cap = None
+    while True:
+        local_warnings: list[str] = []
+        ground, fits, centres_g, rot_g = _fit_block(project, models, config, local_warnings, excluded)
+        stats = [fit_statistics(f, f.data["model"], f.data["ground"], f.data["W"]) for f in fits]
+        values = [standardised_control_residuals(st, f.data["sigma"], wcfg.test, wcfg.alpha)
+                  for st, f in zip(stats, fits)]
+        if cap is None:
+            n_ctrl = sum(int((f.data["W"][:f.data["n_control"]] > 0).sum()) for f in fits)
+            cap = max(1, int(config.max_control_rejected_fraction * n_ctrl))
+        if not wcfg.snooping:
+            break
+        chosen: dict[tuple[str, int], tuple[float, float]] = {}
+        suspects: list[str] = []
+        for f, st, (w, crit) in zip(fits, stats, values):
+            nc = f.data["n_control"]
+            aw = np.abs(np.nan_to_num(w[:nc] / crit))
+            if not aw.size or aw.max() <= 1.0:
+                continue
+            i, a = np.unravel_index(int(np.argmax(aw)), aw.shape)
+            key = (f.data["ids"][i], int(a))
+            if st.redundancy < MIN_CONTROL_REDUNDANCY_TO_REMOVE:
+                m = models[fits.index(f)]
+                suspects.append(f"suspect control {key[0]}/{AXES[key[1]]} (|{wcfg.test}| {abs(w[i, a]):.1f} above "
+                                f"{crit:.2f}) in the fit of strip {m.photo_ids[0]}..{m.photo_ids[-1]}: not removed, the "
+                                f"fit's redundancy {st.redundancy} is too small to tell which control coordinate is "
+                                "at fault; check the control")
+                continue
+            if key not in chosen or abs(chosen[key][0]) < abs(w[i, a]):
+                chosen[key] = (float(w[i, a]), float(st.r[i, a]))
+        if not chosen:
+            warnings.extend(suspects)
+            break
+        if len(excluded) + len(chosen) > cap:
+            warnings.append(f"data snooping of the control stopped at its cap of {cap} removal(s) "
+                            f"({config.max_control_rejected_fraction:.0%} of {n_ctrl} control coordinates); "
+                            f"{len(chosen)} more exceed the critical value: check the control")
+            break
+        trial = dict(excluded)
+        trial.update(chosen)
+        try:
+            _fit_block(project, models, config, None, trial)
+        except SolveError:
+            names = ", ".join(f"{q}/{AXES[a]}" for q, a in chosen)
+            warnings.append(f"suspect control {names}: its test exceeds the critical value, but without it the "
+                            "strip could not be fitted; check it")
+            break
+        excluded = trial
+    warnings.extend(local_warnings)
+    # one test record per control coordinate: from the strip where it is best checked
+    tests: dict[tuple[str, int], ControlTest] = {}
+    for f, st, (w, crit) in zip(fits, stats, values):
+        for i in range(f.data["n_control"]):
+            q = f.data["ids"][i]
+            for a in range(3):
+                key = (q, a)
+                if key in excluded:
+                    w0, r0 = excluded[key]
+                    g = project.points[q]
+                    given = (g.X, g.Y, g.Z)[a]
+                    if given is None:
+                        continue
+                    sig = f.data["sigma"][i, a]
+                    if not np.isfinite(sig):  # excluded: its weight is 0 in this fit; the sigma it had
+                        _, W0 = control_weights(project, [q])
+                        model_sigma = _model_point_sigma_m(_tie_sigma_m(project, models, fits))
+                        sig = float(np.sqrt(1.0 / W0[0, a] + model_sigma[a] ** 2))
+                    adjusted = apply_fit(f, f.data["model"][i][None])[0][a]
+                    rec = ControlTest(q, AXES[a], float(given - adjusted), float(sig), r0, w0,
+                                      float(mdb(np.array(sig), np.array(r0), wcfg.alpha)), True)
+                elif f.data["W"][i, a] > 0:
+                    sig = float(f.data["sigma"][i, a])
+                    r = float(st.r[i, a])
+                    rec = ControlTest(q, AXES[a], float(st.v[i, a]), sig, r, float(w[i, a]),
+                                      float(mdb(np.array(sig), np.array(r), wcfg.alpha)), False)
+                else:
+                    continue
+                old = tests.get(key)
+                if old is None or (not old.flagged and (rec.flagged or rec.r > old.r)):
+                    tests[key] = rec
+    return ground, fits, centres_g, rot_g, list(tests.values()), stats, len(excluded)
 
 
 def _shared_positions(models, fits, ctrl_ids) -> dict[str, np.ndarray]:

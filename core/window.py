@@ -70,6 +70,8 @@ class WindowConfig:
     min_points_per_photo: int = 4  # below this a photo cannot be oriented in its window
     min_points_after_rejection: int = 5  # data snooping never leaves a photo of a window with fewer points
     max_snooping_rounds: int = 30  # rounds of data snooping (each re-solves only the windows it changed)
+    test: str = "w"  # "w": Baarda's w-test (a-priori sigma); "tau": Pope's tau-test (each window's sigma0)
+    max_rejected_fraction: float = 0.05  # data snooping removes at most this share of the image points
 
 
 @dataclass
@@ -148,6 +150,8 @@ class WindowRun:
     r_flight: np.ndarray = None  # (n, 2) redundancy numbers along / across the flight (x-parallax, y-parallax)
     suspects: list = field(default_factory=list)  # (photo, point, |w|) above the critical value but kept
     found: np.ndarray = None  # (n,) bool: the row of the window in which a rejected observation was found
+    snooping_notes: list = field(default_factory=list)  # caps reached: what was left untested (for warnings)
+    critical_values: np.ndarray = None  # (W,) the critical value of the test in every window
 
 
 class WindowError(Exception):
@@ -250,7 +254,12 @@ def orient_windows(obs: ImageObservations, windows: list[list[int]], config: Win
     rejected_w = np.zeros(len(batch.win))
     found = np.zeros(len(batch.win), bool)  # the row (window) in which a rejected observation was found
     n_rounds = config.max_snooping_rounds if config.snooping else 0
-    crit = critical_value(config.alpha)
+    if config.test not in ("w", "tau"):
+        raise WindowError(f"unknown snooping test {config.test!r} (w or tau)")
+    n_points = int(obs.active.sum())
+    cap = max(1, int(config.max_rejected_fraction * n_points))
+    n_removed = 0
+    notes: list[str] = []
     batch.use = obs.active[batch.obs_index]
     state = _solve(batch, config)
     hit_windows = None
@@ -263,7 +272,7 @@ def orient_windows(obs: ImageObservations, windows: list[list[int]], config: Win
             sub, rows, pts_sel = _sub_batch(batch, hit_windows)
             sub_state = _solve(sub, config, {"eo": state["eo"][hit_windows], "points": state["points"][pts_sel]})
             _merge_state(state, sub_state, hit_windows, rows, pts_sel)
-        if round_ == n_rounds:
+        if round_ == n_rounds and not config.snooping:
             break
         # data snooping: in every window the worst |w| above the critical value is rejected, then re-solve
         aw = np.where(batch.use[:, None] & (state["r"] > R_UNCHECKED), np.abs(state["w"]), 0.0).max(axis=1)
@@ -275,15 +284,31 @@ def orient_windows(obs: ImageObservations, windows: list[list[int]], config: Win
         most = np.zeros(obs.n, np.int64)
         np.maximum.at(most, batch.obs_index, np.where(batch.use, rays, 0))
         aw = np.where(rays == most[batch.obs_index], aw, 0.0)
+        crit_win = _critical_values(config, state)
+        if config.test == "tau":  # Pope: the residual standardised with the window's own sigma0
+            s0 = state["sigma0"][batch.win]
+            with np.errstate(all="ignore"):
+                aw = np.where(np.isfinite(s0) & (s0 > 0), aw / s0, 0.0)
         worst = np.full(len(batch.photos), -1)
         best = np.zeros(len(batch.photos))
         order = np.lexsort((aw, batch.win))  # by window, then |w|: the last of each window is its worst
         last = order[np.flatnonzero(np.r_[batch.win[order][1:] != batch.win[order][:-1], True])]
         worst[batch.win[last]] = last
         best[batch.win[last]] = aw[last]
-        cand = worst[(best > crit) & (worst >= 0)]
+        cand = worst[(best > crit_win) & (worst >= 0)]
         if len(cand) == 0:
             break
+        if round_ == n_rounds or n_removed + len(cand) > cap:
+            at_rounds = round_ == n_rounds
+            left = len(cand) if at_rounds else n_removed + len(cand) - cap
+            why = (f"{n_rounds} rounds" if at_rounds else
+                   f"{cap} removals ({config.max_rejected_fraction:.0%} of the {n_points} image points)")
+            notes.append(f"data snooping stopped at its cap of {why} after {n_removed + (0 if at_rounds else max(cap - n_removed, 0))} "
+                         f"removal(s); {left} more observation(s) still exceed the critical value: check the "
+                         "measurements or the a-priori image sigma")
+            cand = np.zeros(0, int) if at_rounds else cand[np.argsort(-aw[cand])][:max(cap - n_removed, 0)]
+            if len(cand) == 0:
+                break
         # the largest |w| first, and one rejection per round in any group of windows that share the
         # observation: a blunder seen in several overlapping windows must not take its neighbours with it
         chosen = cand[np.argsort(-aw[cand])]
@@ -324,11 +349,28 @@ def orient_windows(obs: ImageObservations, windows: list[list[int]], config: Win
         rejected_w[hit] = obs_w[batch.obs_index[hit]]
         rejected[hit] = True
         found[chosen] = True
+        n_removed += len(chosen)
         hit_windows = np.unique(batch.win[hit])
     run = _finish(obs, batch, config, state, rejected, time.perf_counter() - t0, rejected_axis, rejected_w, found)
+    run.snooping_notes = notes
+    run.critical_values = _critical_values(config, state)
     run.suspects = [(obs.photo_ids[obs.photo_index[batch.obs_index[i]]], obs.point_ids[batch.pt_global[batch.pt[i]]],
                      w_) for i, w_ in sorted(suspects.items())]
     return run
+
+
+def _critical_values(config: WindowConfig, state: dict) -> np.ndarray:
+    """Per window, the critical value of the snooping test: the normal quantile (w-test), or Pope's
+    tau critical value for the window's redundancy f: sqrt(f) t / sqrt(f - 1 + t^2), t = t(1 - alpha/2, f - 1)."""
+    red = np.asarray(state["redundancy"], float)
+    if config.test != "tau":
+        return np.full(len(red), critical_value(config.alpha))
+    from scipy.stats import t as student_t
+
+    with np.errstate(all="ignore"):
+        tq = student_t.ppf(1.0 - config.alpha / 2.0, np.maximum(red - 1, 1))
+        tau = np.sqrt(red) * tq / np.sqrt(red - 1 + tq * tq)
+    return np.where(red > 1, tau, np.inf)
 
 
 _PER_WINDOW = ("eo", "sigma0", "redundancy", "converged", "cond", "bad_depth", "diverged")
