@@ -52,3 +52,66 @@ def test_dense_strip_solves_at_any_image_sigma(dense, method):
         for p, e in ref.photos.items():
             np.testing.assert_allclose(rep.photos[p].as_tuple(), e.as_tuple(), atol=1e-6)
     assert max(ref.check_rmse_m) < 0.2
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("axis, which", [("Z", 0), ("X", 5), ("Y", 11)])
+def test_control_blunder_of_1000_m_is_named(method, axis, which):
+    """One control coordinate off by 1000 m: the method names that point and axis, nothing else, and the
+    check points come out as without the blunder."""
+    from core.synthetic import make_strip
+    from core.synthetic_cases import control_blunder
+
+    s, q = control_blunder(axis=axis, which=which, size_m=1000.0)
+    rep = solve_project(s.project, method)
+    clean = solve_project(make_strip(10, seed=22).project, method)
+    assert rep.flagged_control == [(q, axis)]
+    bad = next(c for c in rep.control_tests if c.flagged)
+    assert abs(bad.v_m - 1000.0) < 1.0  # given - adjusted
+    assert abs(bad.w) > 100 and 0 < bad.r <= 1 and bad.mdb_m > 0
+    others = [c for c in rep.control_tests if not c.flagged]
+    assert len(others) >= 30 and all(not np.isfinite(c.w) or abs(c.w) < 3.29 for c in others)
+    np.testing.assert_allclose(rep.check_rmse_m, clean.check_rmse_m, atol=0.05)  # one control coordinate fewer
+    assert max(rep.check_rmse_m) < 0.2
+    assert rep.global_test is not None and rep.global_test.passed
+    summary = rep.summary()
+    assert summary["flagged_control"] == [[q, axis]]
+    assert summary["global_test"]["passed"] and summary["snooping"]["removed_control"] == 1
+
+
+def test_control_tests_cover_every_control_coordinate():
+    from core.synthetic import make_strip
+
+    s = make_strip(10, seed=23)
+    rep = solve_project(s.project, "triplets")
+    n_ctrl = sum(1 for g in s.project.points.values() if g.role == "control")
+    assert len(rep.control_tests) == 3 * n_ctrl and not rep.flagged_control
+    r = np.array([c.r for c in rep.control_tests])
+    parts = rep.details["sigma0_parts"]
+    # the redundancy numbers of the fit sum to its redundancy (ties of other strips: none here)
+    assert np.isclose(r.sum(), parts["control_fit"]["redundancy"], atol=1e-6)
+    assert rep.redundancy == parts["windows"]["redundancy"] + parts["control_fit"]["redundancy"]
+    vpv = parts["windows"]["vpv"] + parts["control_fit"]["vpv"]
+    assert np.isclose(rep.sigma0, np.sqrt(vpv / rep.redundancy))
+    assert rep.global_test.redundancy == rep.redundancy and rep.global_test.lower < rep.global_test.statistic
+
+
+def test_wrong_a_priori_sigma_global_test_and_tau():
+    """True image sigma 10 um, a-priori 5 um: the global test rejects the a-priori sigma and says so; the
+    w-test (a-priori sigma) removes good image points and control, Pope's tau-test (estimated sigma0)
+    keeps them; the report says which test was used and why."""
+    from core.synthetic import make_strip
+    from core.synthetic_cases import set_image_sigma
+
+    s = make_strip(10, seed=23, image_sigma_um=10.0, extra_points=True)
+    set_image_sigma(s, 5.0)
+    rep_w = solve_project(s.project, "triplets")
+    assert not rep_w.global_test.passed and rep_w.global_test.statistic > rep_w.global_test.upper
+    assert 6.0 < rep_w.global_test.suggested_sigma_image_um < 12.0  # after the w-test removed the largest residuals
+    assert rep_w.snooping["test"] == "w" and "rejects" in rep_w.snooping["reason"] and "--test tau" in rep_w.snooping["reason"]
+    assert any("global test REJECTED" in w for w in rep_w.warnings)
+    s.project.settings.snooping_test = "tau"
+    rep_t = solve_project(s.project, "triplets")
+    assert rep_t.snooping["test"] == "tau" and "Pope" in rep_t.snooping["reason"]
+    assert rep_t.snooping["removed"] < rep_w.snooping["removed"] and rep_t.snooping["removed"] <= 1
+    assert 1.5 < rep_t.sigma0 < 2.5
