@@ -5,7 +5,10 @@
     triplet-at import-csv --observations OBS.csv --control CONTROL.csv --camera CAMERA.json
                           [--strip-order ORDER.txt] [--image-sigma-um 5] -o PROJECT
     triplet-at info PROJECT
-    triplet-at solve PROJECT --method {pairs,triplets,quads,bundle} [--export DIR] [--save]
+    triplet-at solve PROJECT --method {pairs,triplets,quads,bundle} [--export DIR] [--save] [--json]
+                     [--image-sigma-um S] [--alpha A] [--test {w,tau}] [--no-snooping]
+                     [--robust {huber,danish}] [--start {auto,triplets,similarity,approximate}]
+                     [--check-points {ties,independent}]
 
 Exit code 0 on success; otherwise 1 (or 2 for bad usage) with a one-line reason on stderr.
 Qt is imported only by the `gui` command.
@@ -15,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from pathlib import Path
 
@@ -72,25 +76,89 @@ def _cmd_import_csv(args) -> int:
     return 0
 
 
+def apply_solve_options(project, args) -> list[str]:
+    """The expert options of ``solve`` into the project's settings (for this solve, and stored with
+    ``--save``); returns what was changed, as ``name=value`` texts."""
+    s = project.settings
+    changes = []
+    for option, name in (("image_sigma_um", "image_sigma_um"), ("alpha", "snooping_alpha"), ("test", "snooping_test"),
+                         ("robust", "robust"), ("start", "start"), ("check_points", "check_points")):
+        value = getattr(args, option, None)
+        if value is not None:
+            setattr(s, name, value)
+            changes.append(f"{name}={value}")
+    if getattr(args, "no_snooping", False):
+        s.snooping = False
+        changes.append("snooping=False")
+    if args.image_sigma_um is not None and args.image_sigma_um <= 0:
+        raise CliError(f"--image-sigma-um {args.image_sigma_um:g}: must be positive")
+    if args.alpha is not None and not 0 < args.alpha < 1:
+        raise CliError(f"--alpha {args.alpha:g}: must lie between 0 and 1")
+    return changes
+
+
 def _cmd_solve(args) -> int:
     from core.project_file import load_project, save_project
     from core.solve import solve_project
 
     project = load_project(args.project)
+    changes = apply_solve_options(project, args)
+    notes = []
+    if args.robust and args.method != "bundle":
+        notes.append(f"--robust {args.robust} applies to the bundle only; the {args.method} solve ignores it")
+    if args.start and args.start != "auto" and args.method != "bundle":
+        notes.append(f"--start {args.start} applies to the bundle only")
     report = solve_project(project, args.method)
-    print(report.brief())
+    out = sys.stderr if args.json else sys.stdout
+    if changes:
+        print(f"settings for this solve: {', '.join(changes)}", file=out)
+    for n in notes:
+        print(f"note: {n}", file=out)
+    if args.json:
+        json.dump(report.summary(), sys.stdout, indent=1)
+        print()
+    else:
+        print(report.brief())
+        print(_test_lines(report))
     if args.export:
         from core.export import export_solution
 
         written = export_solution(project, report, args.export)
-        print(f"exported {', '.join(p.name for p in written)} to {args.export}")
+        print(f"exported {', '.join(p.name for p in written)} to {args.export}", file=out)
     if args.save:
         from core.commands import SetResults
 
         SetResults(args.method, report.summary()).do(project)
         save_project(project, args.project)
-        print(f"saved the results in {args.project}")
+        print(f"saved the results in {args.project}", file=out)
     return 0 if report.usable else 1
+
+
+def _test_lines(report) -> str:
+    """The statistics a photogrammetrist reads first: the global test, the snooping and its reason, and
+    the control coordinates (w or tau, redundancy number, MDB) -- flagged ones first."""
+    lines = []
+    if report.global_test is None:
+        lines.append("  global test: no redundancy")
+    sn = report.snooping or {}
+    if sn:
+        crit = sn.get("critical")
+        lines.append(f"  snooping: {sn.get('test', 'w')}-test, alpha {sn.get('alpha', 0):g}"
+                     + (f", critical value {crit:.2f}" if isinstance(crit, (int, float)) else "")
+                     + f", removed {sn.get('removed', 0)}; {sn.get('reason', '')}")
+    tests = sorted(report.control_tests, key=lambda c: (not c.flagged, -abs(c.w) if c.w == c.w else 0.0))
+    if tests:
+        name = "tau" if sn.get("test") == "tau" else "w"
+        lines.append(f"  control coordinates tested: {len(tests)}, flagged {len(report.flagged_control)}")
+        lines.append(f"    {'point':<12s}{'axis':>5s}{'v (m)':>11s}{'sigma (m)':>11s}{'r':>7s}{name:>8s}{'MDB (m)':>10s}  flag")
+        for c in tests[:12]:
+            w = f"{c.w:8.2f}" if c.w == c.w else f"{'-':>8s}"
+            mdb = f"{c.mdb_m:10.3f}" if c.mdb_m == c.mdb_m else f"{'-':>10s}"
+            lines.append(f"    {c.point_id:<12s}{c.axis:>5s}{c.v_m:11.3f}{c.sigma_m:11.3f}{c.r:7.3f}{w}{mdb}  "
+                         + ("rejected" if c.flagged else ""))
+        if len(tests) > 12:
+            lines.append(f"    ... {len(tests) - 12} more (summary.json, the report)")
+    return "\n".join(lines)
 
 
 def _cmd_gui(args) -> int:
@@ -139,6 +207,20 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--method", choices=["pairs", "triplets", "quads", "bundle"], default=None)
     s.add_argument("--export", metavar="DIR")
     s.add_argument("--save", action="store_true", help="store the results in the project file")
+    s.add_argument("--json", action="store_true", help="print the summary (summary.json) on stdout, the rest on stderr")
+    x = s.add_argument_group("expert options (override the project's settings for this solve; kept with --save)")
+    x.add_argument("--image-sigma-um", type=float, metavar="S",
+                   help="a-priori sigma of an image coordinate without its own sigma (um)")
+    x.add_argument("--alpha", type=float, metavar="A", help="significance level of the data snooping (e.g. 0.001)")
+    x.add_argument("--test", choices=["w", "tau"], help="data snooping by Baarda's w-test (a-priori sigma) or "
+                   "Pope's tau-test (estimated sigma0)")
+    x.add_argument("--no-snooping", action="store_true", help="no data snooping: the statistics only")
+    x.add_argument("--robust", choices=["huber", "danish"], help="bundle: robust down-weighting before the snooping")
+    x.add_argument("--start", choices=["auto", "triplets", "similarity", "approximate"],
+                   help="bundle: initial values (auto: approximate orientation if given, else a similarity start)")
+    x.add_argument("--check-points", choices=["ties", "independent"],
+                   help="check points' images tie the photos (ties) or stay out of the adjustment and are "
+                        "intersected afterwards (independent)")
     s.set_defaults(func=_cmd_solve)
 
     from app import cli_interchange, cli_report  # import / export FORMAT (core.formats.registry); report
@@ -155,6 +237,19 @@ def main(argv=None) -> int:
     if args.command is None:
         args = ap.parse_args(["gui"])
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+
+    try:
+        return _run(args)
+    except BrokenPipeError:  # the reader went away (| head): end quietly
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        except OSError:
+            pass
+        return 0
+
+
+def _run(args) -> int:
     from core.formats import FormatError
     from core.project_file import ProjectFileError
 
@@ -164,6 +259,8 @@ def main(argv=None) -> int:
 
             args.method = load_project(args.project).settings.method
         return args.func(args)
+    except BrokenPipeError:
+        raise
     except (CliError, ProjectFileError, FormatError) as exc:
         print(f"triplet-at: error: {_one_line(exc)}", file=sys.stderr)
         return 1

@@ -6,8 +6,8 @@
 FORMAT is one of patb, opk, colmap (export only), control-csv, photomodeler.
 ``import`` writes a new project file ``PROJECT``: the file's content alone, or
 merged into a copy of ``EXISTING`` (which is not modified). ``export`` writes the
-orientation of a fresh solve with ``--method``, else the photos' approximate
-orientation. ``--set`` passes a format's options (``--set help`` lists them).
+orientation of a fresh solve with ``--method``, else the solution stored in the project
+(``solve --save``), else the photos' approximate orientation; it says which. ``--set`` passes a format's options (``--set help`` lists them).
 """
 from __future__ import annotations
 
@@ -34,7 +34,8 @@ def add_commands(subparsers) -> None:
     e.add_argument("project", metavar="PROJECT")
     e.add_argument("out", metavar="OUT", help="the file, stem or folder to write")
     e.add_argument("--method", dest="solve_method", choices=["pairs", "triplets", "quads", "bundle"],
-                   help="solve first and export that orientation (default: the approximate orientation)")
+                   help="solve first and export that orientation (default: the solution stored in the project, "
+                        "else the approximate orientation)")
     e.add_argument("--set", dest="options", action="append", default=[], metavar="KEY=VALUE",
                    help="a format option (--set help lists them)")
     e.set_defaults(func=_cmd_export)
@@ -75,6 +76,21 @@ def _cmd_import(args) -> int:
     return 0
 
 
+def stored_report(project):
+    """The solution stored in the project (``solve --save``, the GUI's save) as an object with ``photos``
+    and ``points`` for the exporters, and the words that say which solve it is; (None, None) without one."""
+    from types import SimpleNamespace
+
+    from core.report import stored_solution
+
+    method, photos, points = stored_solution(project.results)
+    if method is None or not photos:
+        return None, None
+    when = (project.results.get(method) or {}).get("solved_at")
+    return SimpleNamespace(method=method, photos=photos, points=points), \
+        f"the stored {method} solution" + (f" of {when}" if when else "")
+
+
 def _cmd_export(args) -> int:
     from core.formats.registry import exporter
     from core.project_file import load_project
@@ -89,7 +105,10 @@ def _cmd_export(args) -> int:
         report = solve_project(project, args.solve_method)
         if not report.usable:
             raise CliError(f"the {args.solve_method} solve is not usable ({report.message}); nothing exported")
+    source = f"the {args.solve_method} solution" if report is not None else None
+    if report is None:
+        report, source = stored_report(project)
     written = entry.write(project, report, args.out, **options)
-    source = f"the {args.solve_method} solution" if report is not None else "the approximate orientation"
+    source = source or "the approximate orientation"
     print(f"exported {', '.join(str(p) for p in written)} ({source})")
     return 0

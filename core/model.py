@@ -148,6 +148,12 @@ class GroundPoint:
         return self.X is not None and self.Y is not None and self.Z is not None
 
 
+SNOOPING_TESTS = ("w", "tau")
+ROBUST_CHOICES = ("none", "huber", "danish")
+START_CHOICES = ("auto", "triplets", "similarity", "approximate")
+CHECK_POINT_CHOICES = ("ties", "independent")
+
+
 @dataclass
 class Settings:
     """Options of the solves. One comment an option, units in the name."""
@@ -157,6 +163,12 @@ class Settings:
     io_model: str = "affine"  # interior orientation from fiducials
     io_warning_um: float = 15.0  # warn when a fiducial residual exceeds this
     snooping_alpha: float = 0.001  # significance level of Baarda's data snooping
+    snooping: bool = True  # data snooping (iterative removal of the worst observation above the critical value)
+    snooping_test: str = "w"  # "w": Baarda's w-test with the a-priori sigma; "tau": Pope's tau-test with sigma0
+    global_test_alpha: float = 0.05  # significance level of the chi-square global test of sigma0
+    robust: str = "none"  # bundle: "none", "huber" or "danish" down-weighting before the snooping
+    start: str = "auto"  # bundle initial values: "auto", "triplets", "similarity" or "approximate"
+    check_points: str = "ties"  # check points' images tie the photos ("ties") or stay out ("independent")
     max_iterations: int = 30  # Gauss-Newton iterations before giving up
     convergence_tolerance: float = 1e-10  # relative change of the parameters
     apply_refraction: bool = False  # atmospheric refraction correction

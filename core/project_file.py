@@ -21,10 +21,14 @@ from typing import Any, Optional
 
 from . import migrations
 from .model import (
+    CHECK_POINT_CHOICES,
     IO_MODELS,
     MEASUREMENT_KINDS,
     METHODS,
     POINT_ROLES,
+    ROBUST_CHOICES,
+    SNOOPING_TESTS,
+    START_CHOICES,
     UNITS,
     Camera,
     Distortion,
@@ -391,7 +395,9 @@ class _Validator:
             elif f.type in ("bool", bool):
                 val = self.boolean(d, name, where, default)
             else:
-                choices = {"method": METHODS, "io_model": IO_MODELS}.get(name)
+                choices = {"method": METHODS, "io_model": IO_MODELS, "snooping_test": SNOOPING_TESTS,
+                           "robust": ROBUST_CHOICES, "start": START_CHOICES,
+                           "check_points": CHECK_POINT_CHOICES}.get(name)
                 val = self.string(d, name, where, choices=choices, default=default)
             setattr(s, name, val)
         if s.image_sigma_um <= 0:
@@ -400,6 +406,9 @@ class _Validator:
         if not 0 < s.snooping_alpha < 1:
             self.bad("settings.snooping_alpha", "must lie between 0 and 1")
             s.snooping_alpha = Settings.snooping_alpha
+        if not 0 < s.global_test_alpha < 1:
+            self.bad("settings.global_test_alpha", "must lie between 0 and 1")
+            s.global_test_alpha = Settings.global_test_alpha
         if s.max_iterations < 1:
             self.bad("settings.max_iterations", "must be at least 1")
         if s.strip_polynomial_degree not in (0, 1, 2, 3):

@@ -41,9 +41,35 @@ def solve_project(project: Project, method: Optional[str] = None, config=None, p
     if method not in STAGES:
         raise SolveError(f"method {method} is not available in this build")
     stage = STAGES[method]
+    if config is None:
+        config = config_from_settings(project, method)
     if not project.control_crs:
         return stage(project, config=config, method=method, progress=progress, cancelled=cancelled)
     return _solve_in_local_frame(project, stage, method, config, progress, cancelled)
+
+
+def config_from_settings(project: Project, method: str):
+    """The typed config of ``method`` from the project's settings (the CLI's expert options and the GUI's
+    settings land there): a ``StripConfig`` for pairs/triplets/quads, a ``BundleConfig`` for the bundle
+    (snooping on/off and level, robust down-weighting, the initial values, check points as ties or
+    independent; fields the BundleConfig does not have are left to its defaults)."""
+    s = project.settings
+    if method == "bundle":
+        from .bundle import BundleConfig
+
+        fields = BundleConfig.__dataclass_fields__
+        robust = getattr(s, "robust", "none")
+        kw = {"snooping": bool(getattr(s, "snooping", True)), "snooping_alpha": s.snooping_alpha,
+              "robust": None if robust in (None, "", "none") else robust,
+              "initial": {"approximate": "approx"}.get(getattr(s, "start", "auto"), getattr(s, "start", "auto")),
+              "check_points_as_ties": getattr(s, "check_points", "ties") != "independent"}
+        for name in ("snooping_test", "test"):  # the w/tau choice, where the bundle offers it
+            if name in fields:
+                kw[name] = getattr(s, "snooping_test", "w")
+        return BundleConfig(**{k: v for k, v in kw.items() if k in fields})
+    from .strip import METHOD_K, StripConfig
+
+    return StripConfig.from_project(project, METHOD_K[method])
 
 
 def _solve_in_local_frame(project: Project, stage, method, config, progress, cancelled) -> SolveReport:
@@ -126,6 +152,9 @@ def _solve_in_local_frame(project: Project, stage, method, config, progress, can
             if x is None:
                 continue
             d = [x[i] - v if v is not None else float("nan") for i, v in enumerate((g.X, g.Y, g.Z))]
+            for i, before in enumerate((it.dX, it.dY, it.dZ)):
+                if not np.isfinite(before):  # not given, or rejected by data snooping: stays out of the RMSE
+                    d[i] = float("nan")
             if g.role == "vertical":
                 d[0] = d[1] = float("nan")
             if g.role == "horizontal":

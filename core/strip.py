@@ -40,6 +40,8 @@ class StripConfig:
     #                             the control along the strip determines)
     global_alpha: float = 0.05  # significance level of the global (chi-square) test of sigma0
     max_control_rejected_fraction: float = 0.25  # snooping removes at most this share of the control coordinates
+    check_points_as_ties: bool = True  # check points' images tie the windows; False: left out of the windows
+    #                                    and intersected from the resected photos afterwards (independent check)
 
     @staticmethod
     def from_project(project: Project, k: int) -> "StripConfig":
@@ -47,7 +49,8 @@ class StripConfig:
         window = WindowConfig(k=k, max_iterations=s.max_iterations, alpha=s.snooping_alpha,
                               snooping=bool(getattr(s, "snooping", True)), test=getattr(s, "snooping_test", "w"))
         return StripConfig(k=k, window=window, polynomial_degree=s.strip_polynomial_degree,
-                           global_alpha=getattr(s, "global_test_alpha", 0.05))
+                           global_alpha=getattr(s, "global_test_alpha", 0.05),
+                           check_points_as_ties=getattr(s, "check_points", "ties") != "independent")
 
 
 @dataclass
@@ -392,6 +395,12 @@ def run(project: Project, config: Optional[StripConfig] = None, method: str = "t
 
     step(0.0, "refining image coordinates")
     obs = collect(project)
+    all_obs, obs_check = obs, None
+    if not config.check_points_as_ties:  # independent check: their images stay out of the windows
+        is_check = np.array([project.point_role(q) == "check" and project.points[q].has_xyz()
+                             for q in obs.point_ids], bool)
+        obs_check = is_check[obs.point_index] if obs.n else np.zeros(0, bool)
+        obs = obs.select(~obs_check)
     index = {pid: i for i, pid in enumerate(obs.photo_ids)}
     strips = [[index[p.id] for p in s] for s in project.strips()]
     windows, strip_of_window = [], []
@@ -428,6 +437,8 @@ def run(project: Project, config: Optional[StripConfig] = None, method: str = "t
         _fit_and_test_control(project, models, config, warnings)
     step(0.85, "resection")
     eo_ground, res_info = _resect_all(project, obs, ground_pts, centres_g, rotations_g, warnings)
+    if obs_check is not None:
+        _intersect_check_points(all_obs, obs_check, eo_ground, ground_pts, warnings)
     report = _report(project, obs, wrun, models, fits, ground_pts, eo_ground, res_info, method, config,
                      time.perf_counter() - t0, warnings)
     _add_tests(project, report, wrun, fit_stats, control_tests, n_control_removed, config)
@@ -455,6 +466,14 @@ def _add_tests(project, report: SolveReport, wrun: WindowRun, fit_stats, control
     report.redundancy = int(red)
     report.global_test = global_test(sigma0, red, config.global_alpha, project.settings.image_sigma_um)
     report.control_tests = control_tests
+    # the control RMSE over the accepted coordinates: a rejected one shows in its test (v = given - adjusted)
+    rejected = {(c.point_id, c.axis) for c in control_tests if c.flagged}
+    for item in report.control_residuals:
+        for axis in "XYZ":
+            if (item.point_id, axis) in rejected:
+                setattr(item, "d" + axis, float("nan"))
+    if rejected:
+        report.message += f"; control RMSE without the {len(rejected)} rejected coordinate(s)"
     report.details["sigma0_parts"] = {
         "windows": {"vpv": vv_w, "redundancy": int(red_w),
                     "sigma0": float(np.sqrt(vv_w / red_w)) if red_w > 0 else None},
@@ -765,6 +784,35 @@ def _resect_all(project, obs: ImageObservations, ground, centres_g, rotations_g,
             eo[p] = ExteriorOrientation(*e[:3], *np.degrees(e[3:]))
     return eo, {"sigma0": res.sigma0, "redundancy": res.redundancy, "sigmas": res.sigmas, "v_mm": res.v_mm,
                 "rows": sel}
+
+
+def _intersect_check_points(all_obs: ImageObservations, obs_check: np.ndarray, eo_ground, ground, warnings) -> None:
+    """Independent check points: intersected from the resected photos (their images took no part in the
+    windows, the chaining or the fit), into ``ground``."""
+    from .bundle_start import intersect
+
+    ids = all_obs.photo_ids
+    eo = np.zeros((len(ids), 6))
+    oriented = np.zeros(len(ids), bool)
+    for i, p in enumerate(ids):
+        if p in eo_ground:
+            e = eo_ground[p]
+            eo[i] = [e.X0, e.Y0, e.Z0, *np.radians([e.omega_deg, e.phi_deg, e.kappa_deg])]
+            oriented[i] = True
+    sel = obs_check & all_obs.active & oriented[all_obs.photo_index]
+    X, rays = intersect(all_obs.xy_mm[sel], all_obs.photo_index[sel], all_obs.point_index[sel],
+                        len(all_obs.point_ids), eo, all_obs.focal_mm)
+    missing = []
+    for j in np.unique(all_obs.point_index[obs_check]):
+        q = all_obs.point_ids[j]
+        ground.pop(q, None)
+        if np.isfinite(X[j]).all():
+            ground[q] = X[j]
+        else:
+            missing.append(q)
+    if missing:
+        warnings.append(f"check point(s) {', '.join(missing[:10])} could not be intersected (fewer than two rays "
+                        "on oriented photos)")
 
 
 def _images_of(obs: ImageObservations, point_id: str) -> set[tuple[str, str]]:
