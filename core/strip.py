@@ -250,6 +250,9 @@ def control_weights(project: Project, ids: list[str]) -> tuple[np.ndarray, np.nd
     return xyz, W
 
 
+MIN_POLYNOMIAL_COVER = 0.6  # share of the strip's length the control must span for a polynomial correction
+
+
 def fit_to_control(model_xyz: np.ndarray, ground: np.ndarray, W: np.ndarray, centres: np.ndarray,
                    degree: int, project_points_model: Optional[np.ndarray] = None) -> ControlFit:
     """7-parameter fit, then the polynomial strip correction of the degree the control allows."""
@@ -287,8 +290,15 @@ def fit_to_control(model_xyz: np.ndarray, ground: np.ndarray, W: np.ndarray, cen
         # redundancy: 7 similarity parameters plus 2 (d - 1) planimetric and d terms in height
         while dmax >= 2 and int((W > 0).sum()) - 7 - 2 * (dmax - 1) - dmax < 2:
             dmax -= 1
+        # a polynomial is not extrapolated: the control must spread over most of the strip (u in -1..1)
+        cover = min((np.ptp(u[m]) / 2.0 if m.any() else 0.0) for m in (plan, height))
+        if cover < MIN_POLYNOMIAL_COVER:
+            dmax = 0
         use = min(degree, max(dmax, 0))
-        if use < degree:
+        if use < degree and cover < MIN_POLYNOMIAL_COVER:
+            reason = (f"reduced from {degree} to {use}: the control covers {cover:.0%} of the strip's length (a "
+                      f"polynomial needs {MIN_POLYNOMIAL_COVER:.0%}; it would be extrapolated)")
+        elif use < degree:
             reason = (f"reduced from {degree} to {use}: the control has {stations(plan)} planimetric and "
                       f"{stations(height)} height stations along a strip of {len(centres)} photos")
         if use >= 2:
@@ -403,6 +413,8 @@ def run(project: Project, config: Optional[StripConfig] = None, method: str = "t
         obs = obs.select(~obs_check)
     index = {pid: i for i, pid in enumerate(obs.photo_ids)}
     strips = [[index[p.id] for p in s] for s in project.strips()]
+    warnings = list(obs.warnings)
+    strips = split_at_breaks(project, obs, strips, k, warnings)
     windows, strip_of_window = [], []
     for si, s in enumerate(strips):
         ws = strip_windows(s, k)
@@ -418,7 +430,6 @@ def run(project: Project, config: Optional[StripConfig] = None, method: str = "t
     except WindowError as exc:
         raise SolveError(str(exc), exc.photos) from None
     failed = [w for w in wrun.windows if not w.ok]
-    warnings = list(obs.warnings)
     if failed:
         photos = list(dict.fromkeys(p for w in failed for p in w.photo_ids))
         common = set(failed[0].photo_ids).intersection(*(w.photo_ids for w in failed[1:]))
@@ -517,6 +528,100 @@ def _model_point_sigma_m(tie_sigma: np.ndarray) -> np.ndarray:
     return np.asarray(tie_sigma, float) / 2.0
 
 
+MIN_TRIPLE_POINTS = 2  # points on three consecutive photos that carry the scale from one model to the next
+MIN_PAIR_POINTS = {2: 6}  # points two consecutive photos must share: a pair needs 6 (5 unknowns, redundancy 1)
+
+
+@dataclass
+class StripBreak:
+    """Where a strip cannot be carried on: consecutive photos that share too few points."""
+
+    photos: list[str]  # the two or three consecutive photos
+    shared: int  # the points they share
+    before: int  # the part before the break ends with this position (index into the strip)
+    after: int  # the part after it starts here
+
+    def text(self) -> str:
+        n = "no point" if self.shared == 0 else f"only {self.shared} point{'s' if self.shared > 1 else ''}"
+        names = " and ".join(self.photos) if len(self.photos) == 2 else ", ".join(self.photos)
+        return (f"photos {names} share {n}: the strip breaks between {self.photos[0]} and "
+                f"{self.photos[-1]}")
+
+
+def strip_breaks(obs: ImageObservations, strip: list[int], k: int) -> list[StripBreak]:
+    """The breaks of one strip (photo indices in flight order) for windows of k photos: two consecutive
+    photos sharing fewer than ``MIN_PAIR_POINTS`` points (pairs only: the others carry on through the
+    next photo), or three consecutive photos sharing fewer than ``MIN_TRIPLE_POINTS`` (the scale cannot
+    be carried from one model to the next: a triplet of them is singular, pairs cannot be chained)."""
+    n_pt = len(obs.point_ids)
+    seen = {}
+    for p in strip:
+        seen[p] = np.zeros(n_pt, bool)
+    use = obs.active
+    for p in strip:
+        seen[p][obs.point_index[use & (obs.photo_index == p)]] = True
+    breaks: list[StripBreak] = []
+    min_pair = MIN_PAIR_POINTS.get(k, 1)
+    i = 0
+    while i < len(strip) - 1:
+        a, b = strip[i], strip[i + 1]
+        c2 = int((seen[a] & seen[b]).sum())
+        if c2 < min_pair:
+            breaks.append(StripBreak([obs.photo_ids[a], obs.photo_ids[b]], c2, i, i + 1))
+            i += 1
+            continue
+        if i < len(strip) - 2:
+            c = strip[i + 2]
+            c3 = int((seen[a] & seen[b] & seen[c]).sum())
+            if c3 < MIN_TRIPLE_POINTS and int((seen[b] & seen[c]).sum()) >= min_pair:
+                breaks.append(StripBreak([obs.photo_ids[a], obs.photo_ids[b], obs.photo_ids[c]], c3, i + 1, i + 1))
+        i += 1
+    return breaks
+
+
+def split_at_breaks(project: Project, obs: ImageObservations, strips: list[list[int]], k: int,
+                    warnings: list[str]) -> list[list[int]]:
+    """Strips cut at their breaks into parts solved as separate strips -- where every part has photos
+    enough for a window and control enough for its own fit (2 planimetric and 3 height control points
+    seen on two of its photos); otherwise a SolveError with the break in words."""
+    out: list[list[int]] = []
+    ctrl = {g.id: g for g in project.control_points()}
+    for s in strips:
+        breaks = strip_breaks(obs, s, k) if len(s) >= k else []
+        if not breaks:
+            out.append(s)
+            continue
+        text = "; ".join(b.text() for b in breaks)
+        parts, start = [], 0
+        for b in breaks:
+            parts.append(s[start:b.before + 1])
+            start = b.after
+        parts.append(s[start:])
+        problems = []
+        for part in parts:
+            ids = [obs.photo_ids[p] for p in part]
+            name = f"{ids[0]}..{ids[-1]}" if len(ids) > 1 else ids[0]
+            if len(part) < k:
+                problems.append(f"the part {name} has {len(part)} photo(s), fewer than a {WINDOW_NAMES[k]}")
+                continue
+            rows = np.isin(obs.photo_index, part) & obs.active
+            rays = np.bincount(obs.point_index[rows], minlength=len(obs.point_ids))
+            seen = [obs.point_ids[j] for j in np.flatnonzero(rays >= 2) if obs.point_ids[j] in ctrl]
+            n_plan = sum(1 for q in seen if ctrl[q].X is not None and ctrl[q].Y is not None
+                         and ctrl[q].role in ("control", "horizontal"))
+            n_height = sum(1 for q in seen if ctrl[q].Z is not None and ctrl[q].role in ("control", "vertical"))
+            if n_plan < 2 or n_height < 3:
+                problems.append(f"the part {name} sees {n_plan} planimetric and {n_height} height control point(s) "
+                                "(2 and 3 needed to fit it on its own)")
+        photos = [p for b in breaks for p in b.photos]
+        if problems:
+            raise SolveError(f"{text}; cannot solve the parts as separate strips: {'; '.join(problems)} "
+                             "(measure more points across the break, or check the flight order)", photos)
+        warnings.append(f"{text}: solved as {len(parts)} separate strips, each fitted to its own control")
+        out += parts
+    return out
+
+
 def _tie_sigma_m(project, models, fits) -> np.ndarray:
     """A-priori sigma (X, Y, Z in m) of a strip's tie point: the image sigma at the photo scale,
     twice for the intersection in plan and thrice more in height (base/height ~ 0.6)."""
@@ -595,6 +700,8 @@ def _fit_block(project, models, config, warnings=None, excluded=None):
                              "sigma": sig, "n_control": len(ids)}
         if len(models) > 1 and round_ >= 1 and all(f is not None for f in fits):
             shared = _shared_positions(models, fits, ctrl_ids)
+            if not shared:
+                break  # strips that share no point: nothing to iterate
             moved = max((float(np.abs(x - previous[q]).max()) for q, x in shared.items() if q in previous),
                         default=np.inf)
             previous = shared

@@ -97,11 +97,11 @@ def control_blunder(n_photos: int = 10, seed: int = 22, axis: str = "Z", size_m:
     return s, q
 
 
-def broken_strip(n_photos: int = 10, seed: int = 25, at: int = 4) -> tuple[SyntheticStrip, list[str]]:
-    """A strip whose photos ``at-1, at, at+1`` (flight order) share no point: the images of the
-    points seen on all three are removed from the middle photo (as if it were tilted away from
-    them). Returns the strip and the three photo ids."""
-    s = make_strip(n_photos, seed=seed, control="ends")
+def broken_strip(n_photos: int = 10, seed: int = 25, at: int = 4, per_photo: int = 40) -> tuple[SyntheticStrip, list[str]]:
+    """A strip (columns plus ~``per_photo`` ties a photo, control at both ends) whose photos ``at-1, at,
+    at+1`` (flight order) share no point: the images of the points seen on all three are removed from
+    the middle photo (as if it were tilted away from them). Returns the strip and the three photo ids."""
+    s = dense_strip(n_photos, per_photo=per_photo, noise_um=5.0, seed=seed)
     photos = sorted(s.project.photos, key=lambda p: (p.strip, p.position))
     a, b, c = photos[at - 1], photos[at], photos[at + 1]
     on = [{m.point_id for m in p.measurements if m.kind != "fiducial"} for p in (a, b, c)]

@@ -121,7 +121,7 @@ def test_solve_cli_errors_are_one_line(tmp_path, capsys):
     save_project(s.project, path)
     assert main(["solve", str(path), "--method", "triplets"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "too few points" in err[0] and s.project.photos[2].id in err[0]
+    assert len(err) == 1 and "the strip breaks between" in err[0] and s.project.photos[2].id in err[0]
 
 
 def test_bundled_synthetic_sample_blunders_found_by_triplets():
@@ -158,7 +158,8 @@ def test_photos_out_of_flight_order_are_reported():
     ph = s.project.photos
     ph[2].position, ph[5].position = ph[5].position, ph[2].position
     s.project.sort_photos()
-    with pytest.raises(SolveError, match="too few points: photo .* common with the other photos of triplet"):
+    with pytest.raises(SolveError, match="photos 1-2 and 1-6 share no point: the strip breaks between 1-2 and 1-6.*"
+                                         "check the flight order"):
         solve_project(s.project, "triplets")
 
 

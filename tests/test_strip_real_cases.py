@@ -115,3 +115,58 @@ def test_wrong_a_priori_sigma_global_test_and_tau():
     assert rep_t.snooping["test"] == "tau" and "Pope" in rep_t.snooping["reason"]
     assert rep_t.snooping["removed"] < rep_w.snooping["removed"] and rep_t.snooping["removed"] <= 1
     assert 1.5 < rep_t.sigma0 < 2.5
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_strip_break_is_said_in_words_and_the_parts_solved(method):
+    """Photos 1-04, 1-05, 1-06 share no point (1-05 lost its triple overlap): the solve says where the strip
+    breaks and, with control at both ends, solves the two parts as separate strips."""
+    from core.synthetic_cases import broken_strip
+
+    s, ids = broken_strip()
+    rep = solve_project(s.project, method)
+    text = f"photos {', '.join(ids)} share no point: the strip breaks between {ids[0]} and {ids[2]}"
+    assert any(w.startswith(text) and "solved as 2 separate strips" in w for w in rep.warnings), rep.warnings
+    assert len(rep.details["control_fit"]) == 2 and set(rep.photos) == set(s.truth_eo)
+    assert max(rep.check_rmse_m) < 1.5  # each part is held at one end only
+
+
+def test_strip_break_without_control_for_a_part_stops_with_the_message():
+    from core.report import SolveError
+    from core.synthetic_cases import broken_strip
+
+    s, ids = broken_strip()
+    last = [p for p in s.project.photos if p.position >= 8]
+    for p in last:
+        for m in p.measurements:
+            g = s.project.points.get(m.point_id)
+            if g is not None and g.role == "control":
+                g.role = "tie"
+    with pytest.raises(SolveError) as e:
+        solve_project(s.project, "triplets")
+    msg = str(e.value)
+    assert msg.startswith(f"photos {', '.join(ids)} share no point: the strip breaks between {ids[0]} and {ids[2]}")
+    assert "the part 1-05..1-10 sees 0 planimetric and 0 height control point(s)" in msg
+    assert ids[1] in e.value.photos
+
+
+def test_pairs_break_where_two_photos_share_too_few_points():
+    from core.report import SolveError
+    from core.synthetic_cases import dense_strip
+
+    s = dense_strip(10, per_photo=40, noise_um=5.0)
+    a, b = s.project.photos[4], s.project.photos[5]
+    def points(p):
+        return {m.point_id for m in p.measurements if m.kind != "fiducial"}
+
+    drop = set(sorted(points(a) & points(b))[:-3])  # three points left in common
+    b.measurements = [m for m in b.measurements if m.point_id not in drop]
+    text = f"photos {a.id} and {b.id} share only 3 points: the strip breaks between {a.id} and {b.id}"
+    rep = solve_project(s.project, "pairs")  # control at both ends: two strips
+    assert any(w.startswith(text) for w in rep.warnings) and len(rep.details["control_fit"]) == 2
+    for p in s.project.photos[6:]:  # no control after the break: stop with the message
+        for q in points(p):
+            if s.project.points[q].role == "control":
+                s.project.points[q].role = "tie"
+    with pytest.raises(SolveError, match=text):
+        solve_project(s.project, "pairs")
