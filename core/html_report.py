@@ -276,6 +276,7 @@ def html_report(project: Project, report: SolveReport, comparison: Optional[list
     ], text_cols=2, cls="kv"))
     if report.details.get("count_table"):  # the paper's table for a typical window of the actual data
         parts.append(f"<p><b>The paper's count table</b></p><pre>{_e(report.details['count_table'])}</pre>")
+    parts.append(_global_test_html(report))
     if report.warnings:
         parts.append("<p><b>Warnings</b></p><ul>" + "".join(f"<li>{_e(w)}</li>" for w in report.warnings[:50]) + "</ul>")
 
@@ -297,6 +298,8 @@ def html_report(project: Project, report: SolveReport, comparison: Optional[list
         rows = [(p.point_id, p.role, p.rays, _f(p.dX), _f(p.dY), _f(p.dZ)) for p in items]
         rows.append(("RMSE", "", "", _f(rm[0]), _f(rm[1]), _f(rm[2])))
         parts.append(_table(["point", "role", "rays", "dX (m)", "dY (m)", "dZ (m)"], rows, text_cols=2))
+
+    parts.append(_control_tests_html(report))
 
     # charts
     w = dg.finite_w(report)
@@ -359,6 +362,45 @@ def html_report(project: Project, report: SolveReport, comparison: Optional[list
     parts.append(_obs_table(obs, crit))
     parts.append("</body></html>")
     return "".join(parts)
+
+
+def _global_test_html(report: SolveReport) -> str:
+    """The global test of sigma0 and what the data snooping did and why."""
+    gt = report.global_test
+    rows = []
+    if gt is None:
+        rows.append(("global test", "no redundancy"))
+    else:
+        verdict = '<span class="ok">passed</span>' if gt.passed else '<span class="bad">REJECTED</span>'
+        rows += [("global test (χ²)", _Raw(verdict)), ("v'Pv", _f(gt.statistic, 2)), ("degrees of freedom", gt.redundancy),
+                 ("bounds", f"[{gt.lower:.2f}, {gt.upper:.2f}] at α = {gt.alpha:g}")]
+        if gt.suggested_sigma_image_um:
+            rows.append(("image σ the data suggest", f"{gt.suggested_sigma_image_um:.2f} µm"))
+    sn = report.snooping or {}
+    if sn:
+        crit = sn.get("critical")
+        rows += [("data snooping", f"{'Pope τ' if sn.get('test') == 'tau' else 'Baarda w'}-test, α = {sn.get('alpha', 0):g}"
+                  + (f", critical value {crit:.2f}" if isinstance(crit, (int, float)) else "")),
+                 ("removed", f"{sn.get('removed', 0)}" + (f" ({sn.get('removed_images', 0)} image, "
+                                                          f"{sn.get('removed_control', 0)} control)"
+                                                          if "removed_control" in sn else "")),
+                 ("why this test", sn.get("reason", ""))]
+    return "<h2>Global test and data snooping</h2>" + _table(["", ""], rows, text_cols=2, cls="kv")
+
+
+def _control_tests_html(report: SolveReport) -> str:
+    """Every control coordinate tested like an observation: v, sigma, r, w (or tau), MDB, flag."""
+    tests = report.control_tests
+    if not tests:
+        return ""
+    name = "τ" if (report.snooping or {}).get("test") == "tau" else "w"
+    ordered = sorted(tests, key=lambda c: (not c.flagged, -abs(c.w) if np.isfinite(c.w) else 0.0))
+    rows = [(c.point_id, c.axis, _f(c.v_m), _f(c.sigma_m), _f(c.r, 3), _f(c.w, 2), _f(c.mdb_m),
+             "rejected" if c.flagged else "") for c in ordered]
+    flagged = ", ".join(f"{p}/{a}" for p, a in report.flagged_control) or "none"
+    return (f"<h2>Control coordinates tested ({len(tests)}; flagged: {_e(flagged)})</h2>"
+            + _table(["point", "axis", "v = given − adjusted (m)", "σ (m)", "r", name, "MDB (m)", "flag"], rows,
+                     ["blunder" if c.flagged else "" for c in ordered], text_cols=2))
 
 
 def _obs_table(rows: list[dg.ObservationRow], crit: float) -> str:

@@ -109,6 +109,10 @@ class ControlTest:
     mdb_m: float
     flagged: bool = False
 
+    def as_json(self) -> dict:
+        return {"point": self.point_id, "axis": self.axis, "v_m": self.v_m, "sigma_m": self.sigma_m, "r": self.r,
+                "w": self.w, "mdb_m": self.mdb_m, "flagged": self.flagged}
+
 
 @dataclass
 class SolveReport:
@@ -200,6 +204,7 @@ class SolveReport:
             "control_rmse_m": self.control_rmse_m,
             "flagged": [list(f) for f in self.residuals.flagged_axes],
             "flagged_control": [list(f) for f in self.flagged_control],
+            "control_tests": [c.as_json() for c in self.control_tests],
             "global_test": self.global_test.as_json() if self.global_test else None,
             "snooping": self.snooping,
             "counts": self.counts,

@@ -143,3 +143,21 @@ def test_strip_panel_and_photo_navigation(sxb, qtbot):
     c.set_current_photo("8937")
     assert w.measure.visible_photo_ids() == ["8936", "8937", "8938"]
     assert [p.photo_id for p in w.measure.panes] == ["8936", "8937", "8938"]
+
+
+def test_ground_point_table_shows_the_control_tests(window, qtbot):
+    """After a solve, the control coordinates' w and the rejected axis, as plain text in the table."""
+    from core.solve import solve_project
+    from core.synthetic_cases import control_blunder
+
+    s, q = control_blunder()
+    c = window.controller
+    c.replace_project(s.project, None)
+    c.store_report("triplets", solve_project(c.project, "triplets"))
+    model = window.ground.model
+    qtbot.waitUntil(lambda: model.tests.get(q, "").endswith("rejected Z"))
+    text = model.data(model.index(model.ids.index(q), 9))
+    assert text.startswith("w X ") and " Z 4" in text and text.endswith("rejected Z")
+    other = next(g for g in c.project.points.values() if g.role == "control" and g.id != q).id
+    assert "rejected" not in model.data(model.index(model.ids.index(other), 9))
+    assert model.data(model.index(model.ids.index(next(p for p, g in c.project.points.items() if g.role == "tie")), 9)) == ""

@@ -140,3 +140,18 @@ def test_cli_report_embeds_the_3d_picture(tmp_path, strip):
 
     img = np.asarray(Image.open(BytesIO(base64.b64decode(src.group(1)))).convert("RGB"))
     assert img.shape[0] > 300 and img.std() > 5
+
+
+def test_report_shows_the_global_test_and_the_control_tests():
+    from core.html_report import html_report
+    from core.solve import solve_project
+    from core.synthetic_cases import control_blunder
+
+    s, q = control_blunder()
+    rep = solve_project(s.project, "pairs")
+    page = html_report(s.project, rep)
+    assert "<h2>Global test and data snooping</h2>" in page and "passed" in page
+    assert f"Control coordinates tested (36; flagged: {q}/Z)" in page
+    assert "why this test" in page and "Baarda" in page
+    i = page.index("Control coordinates tested")
+    assert f'<tr class="blunder"><td class="t">{q}</td><td class="t">Z</td>' in page[i:]

@@ -1,7 +1,8 @@
 """Ground points: control, check and tie points with their coordinates and sigmas.
 
 Columns: id, role, X, Y, Z (m, the project's control CRS) and sigma X, Y, Z (m;
-blank = not controlled, 0 = fixed), and the number of photos measuring the point.
+blank = not controlled, 0 = fixed), the number of photos measuring the point, and for control
+the last solve's test of each coordinate (w or tau per axis, "rejected" where data snooping removed it).
 Every cell is validated on its own and becomes a ``SetGroundPoint`` (or, for the id,
 a ``RenamePoint`` of the point everywhere) through the controller.
 """
@@ -19,12 +20,41 @@ from core.model import GroundPoint
 from ..numeric_entry import EntryError, parse_number, parse_point_id, parse_role
 from ..widgets import CheckedTableModel, RefreshLater, button_row, compact_table, panel_layout, problem_label
 
-COLUMNS = ["Id", "Role", "X (m)", "Y (m)", "Z (m)", "σX", "σY", "σZ", "Photos"]
+COLUMNS = ["Id", "Role", "X (m)", "Y (m)", "Z (m)", "σX", "σY", "σZ", "Photos", "Control test"]
 ROLE_COLOURS = {"control": "#c0392b", "horizontal": "#ca6f1e", "vertical": "#b9770e", "check": "#2471a3", "tie": "#1e8449"}
 
 
 def _key(pid: str):
     return (not pid.isdigit(), int(pid) if pid.isdigit() else 0, pid)
+
+
+def control_test_texts(controller) -> dict[str, str]:
+    """Per control point, its coordinates' test in the last solve: "w X 0.52 Y -1.20 Z 4556.0 rejected Z"
+    (tau instead of w when the solve used Pope's test); from the session's report, else the stored one."""
+    report = getattr(controller, "report", None)
+    items, test = [], "w"
+    if report is not None and getattr(report, "control_tests", None):
+        items = [(c.point_id, c.axis, c.w, c.flagged) for c in report.control_tests]
+        test = (report.snooping or {}).get("test", "w")
+    else:
+        from core.report import stored_solution
+
+        method, _, _ = stored_solution(controller.project.results)
+        summary = controller.project.results.get(method, {}) if method else {}
+        for c in summary.get("control_tests") or []:
+            if isinstance(c, dict) and {"point", "axis"} <= set(c):
+                items.append((str(c["point"]), str(c["axis"]), c.get("w"), bool(c.get("flagged"))))
+        test = (summary.get("snooping") or {}).get("test", "w")
+    by_point: dict[str, list] = {}
+    for q, axis, w, flagged in items:
+        by_point.setdefault(q, []).append((axis, w, flagged))
+    out = {}
+    for q, rows in by_point.items():
+        rows.sort()
+        parts = [f"{a} {w:.2f}" if isinstance(w, (int, float)) and w == w else f"{a} -" for a, w, _ in rows]
+        bad = [a for a, _, f in rows if f]
+        out[q] = f"{test} " + " ".join(parts) + (f"  rejected {' '.join(bad)}" if bad else "")
+    return out
 
 
 class GroundPointModel(CheckedTableModel):
@@ -35,6 +65,7 @@ class GroundPointModel(CheckedTableModel):
         self.controller = controller
         self.ids: list[str] = []
         self.rays: dict[str, int] = {}
+        self.tests: dict[str, str] = {}  # point -> the control test of the last solve, as text
 
     def reload(self) -> None:
         self.beginResetModel()
@@ -43,6 +74,7 @@ class GroundPointModel(CheckedTableModel):
         self.rays = {}
         for _, m in project.iter_measurements():
             self.rays[m.point_id] = self.rays.get(m.point_id, 0) + 1
+        self.tests = control_test_texts(self.controller)
         self.endResetModel()
 
     def row_count(self) -> int:
@@ -53,7 +85,7 @@ class GroundPointModel(CheckedTableModel):
 
     def flags(self, index):
         f = Qt.ItemFlag.ItemIsEnabled | Qt.ItemFlag.ItemIsSelectable
-        return f if index.column() == 8 else f | Qt.ItemFlag.ItemIsEditable
+        return f if index.column() >= 8 else f | Qt.ItemFlag.ItemIsEditable
 
     def point(self, row: int) -> GroundPoint:
         return self.controller.project.points[self.ids[row]]
@@ -76,6 +108,8 @@ class GroundPointModel(CheckedTableModel):
                 return "" if s is None else f"{s:g}"
             if col == 8:
                 return str(self.rays.get(g.id, 0))
+            if col == 9:
+                return self.tests.get(g.id, "")
         if role == Qt.ItemDataRole.ForegroundRole and col in (0, 1):
             return QBrush(QColor(ROLE_COLOURS.get(g.role, "#000000")))
         if role == Qt.ItemDataRole.TextAlignmentRole and col >= 2:
@@ -138,6 +172,7 @@ class GroundPointsPanel(QWidget):
         self._reload_later = RefreshLater(self.model.reload, self)
         controller.document_changed.connect(self._reload_later)
         controller.project_replaced.connect(self.model.reload)
+        controller.report_changed.connect(self._reload_later)
         self.model.reload()
 
     def _on_selection(self, *_):
