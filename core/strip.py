@@ -195,6 +195,7 @@ class StripPolynomial:
     half_length: float
     ab: np.ndarray  # planimetric coefficients [a0..a_d, b0..b_d]
     cd: np.ndarray  # height coefficients [c0..c_d, d0, d1]
+    last_change: Optional[float] = None  # the fit's last correction where it stopped at its iteration cap
 
     def _uv(self, XY):
         d = XY - self.origin
@@ -368,8 +369,11 @@ def _fit_similarity_and_polynomial(model_xyz, ground, W, plan, T: Similarity, po
         t += dx[4:7]
         ab[plan_cols] += dx[7:7 + npl]
         cd[height_cols] += dx[7 + npl:]
-        if np.abs(dx).max() < 1e-10:
+        last_change = float(np.abs(dx).max())
+        if last_change < 1e-10:
+            last_change = None  # converged
             break
+    poly.last_change = last_change  # None when converged, else the last correction at the iteration cap
     T = Similarity(float(np.exp(ls)), rotation_matrix(ang).T @ R0, t)
     poly.ab, poly.cd = ab, cd
     tg = T.apply(model_xyz)
@@ -452,13 +456,13 @@ def run(project: Project, config: Optional[StripConfig] = None, method: str = "t
         _intersect_check_points(all_obs, obs_check, eo_ground, ground_pts, warnings)
     report = _report(project, obs, wrun, models, fits, ground_pts, eo_ground, res_info, method, config,
                      time.perf_counter() - t0, warnings)
-    _add_tests(project, report, wrun, fit_stats, control_tests, n_control_removed, config)
+    _add_tests(project, report, wrun, models, fits, fit_stats, control_tests, n_control_removed, config)
     step(1.0, "done")
     return report
 
 
-def _add_tests(project, report: SolveReport, wrun: WindowRun, fit_stats, control_tests, n_control_removed,
-               config: StripConfig) -> None:
+def _add_tests(project, report: SolveReport, wrun: WindowRun, models, fits, fit_stats, control_tests,
+               n_control_removed, config: StripConfig) -> None:
     """sigma0 and the global test of the whole strip solution (the windows' v'Pv and redundancy plus the
     fits' to control), the control tests, and what the data snooping did and why.
 
@@ -517,6 +521,11 @@ def _add_tests(project, report: SolveReport, wrun: WindowRun, fit_stats, control
                        "removed_images": n_img, "removed_control": n_control_removed, "reason": reason,
                        "enabled": bool(wcfg.snooping)}
     report.warnings.extend(wrun.snooping_notes)
+    report.warnings.extend(wrun.iteration_notes)
+    for m, f in zip(models, fits):
+        if f.polynomial is not None and f.polynomial.last_change is not None:
+            report.warnings.append(f"the fit of strip {m.photo_ids[0]}..{m.photo_ids[-1]} to control reached its "
+                                   f"iteration cap; the last change was {f.polynomial.last_change:.1e}")
     if report.global_test is not None and not report.global_test.passed:
         report.warnings.append(report.global_test.line() + f"; snooping: {reason}")
 

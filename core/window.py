@@ -151,6 +151,7 @@ class WindowRun:
     suspects: list = field(default_factory=list)  # (photo, point, |w|) above the critical value but kept
     found: np.ndarray = None  # (n,) bool: the row of the window in which a rejected observation was found
     snooping_notes: list = field(default_factory=list)  # caps reached: what was left untested (for warnings)
+    iteration_notes: list = field(default_factory=list)  # windows accepted at the iteration cap, with the last change
     critical_values: np.ndarray = None  # (W,) the critical value of the test in every window
 
 
@@ -373,7 +374,7 @@ def _critical_values(config: WindowConfig, state: dict) -> np.ndarray:
     return np.where(red > 1, tau, np.inf)
 
 
-_PER_WINDOW = ("eo", "sigma0", "redundancy", "converged", "cond", "bad_depth", "diverged")
+_PER_WINDOW = ("eo", "sigma0", "redundancy", "converged", "cond", "bad_depth", "diverged", "last_step")
 _PER_OBSERVATION = ("v", "r", "q", "w", "use")
 
 
@@ -536,6 +537,7 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
     win, slot, pt = batch.win, batch.slot, batch.pt
     groups = {"pt": _Groups(pt, P), "pw": _Groups(batch.pt_window, W), "fixed": fixed}
     converged = np.zeros(W, bool)
+    last_step = np.zeros(W)  # the largest correction of each window's last iteration (model units / rad)
     iterations = 0
     for it in range(config.max_iterations):
         iterations = it + 1
@@ -567,6 +569,7 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
         if diverged.any():  # freeze a diverged window (reported), keep the others going
             converged |= diverged
             eo[diverged] = np.nan
+        last_step = np.where(converged, last_step, step)
         converged |= step < max(config.tolerance, 1e-12) * 1e3  # corrections at 1e-7 level: converged
         if converged.all():
             break
@@ -604,7 +607,7 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
     ok = np.isfinite(eo).all(axis=(1, 2)) & finite
     return dict(eo=eo, points=pts, v=v, r=r, q=q, w=w, use=use, sigma0=sigma0, redundancy=redundancy,
                 converged=converged & ~bad_depth & ok, diverged=~ok,
-                iterations=iterations, cond=cond, bad_depth=bad_depth)
+                iterations=iterations, cond=cond, bad_depth=bad_depth, last_step=last_step)
 
 
 def equilibrated_condition(N: np.ndarray) -> np.ndarray:
@@ -623,6 +626,7 @@ def equilibrated_condition(N: np.ndarray) -> np.ndarray:
     return np.where((d > 0).all(axis=-1), out, np.inf)
 
 
+ITERATION_CAP_ACCEPT = 1e-5  # at the iteration cap a window whose last change is below this (model units / rad) is kept
 DEGENERATE_CONDITION = 1e12  # equilibrated condition above which a window's geometry counts as degenerate
 
 
@@ -734,6 +738,7 @@ def _finish(obs, batch, config, state, rejected, seconds, rejected_axis, rejecte
     rays_all = np.bincount(batch.pt[use], minlength=len(batch.pt_window))
     inactive = ~obs.active[batch.obs_index]
     windows = []
+    notes: list[str] = []
     fixed = datum_mask(k)
     for wi in range(W):
         sel = np.nonzero((batch.pt_window == wi) & (rays_all >= 2))[0]  # the model points of the solution
@@ -755,8 +760,13 @@ def _finish(obs, batch, config, state, rejected, seconds, rejected_axis, rejecte
             msg = f"{WINDOW_NAMES.get(k)} {'-'.join(ids)}: the solution diverged (check the measurements and the photo order)"
         elif state["bad_depth"][wi]:
             msg = f"{WINDOW_NAMES.get(k)} {'-'.join(ids)}: points behind a camera (the solution diverged or the photos are not in order)"
+        elif not conv and state["last_step"][wi] < ITERATION_CAP_ACCEPT:
+            conv = True  # the cap is reached, but the solution no longer moves: usable, with a warning
+            notes.append(f"{WINDOW_NAMES.get(k)} {'-'.join(ids)}: iteration cap of {config.max_iterations} reached; "
+                         f"the last change was {state['last_step'][wi]:.1e} (model units / rad), accepted")
         elif not conv:
-            msg = f"{WINDOW_NAMES.get(k)} {'-'.join(ids)}: did not converge in {state['iterations']} iterations"
+            msg = (f"{WINDOW_NAMES.get(k)} {'-'.join(ids)}: did not converge in {state['iterations']} iterations "
+                   f"(the last change was {state['last_step'][wi]:.1e} model units / rad)")
         elif state["cond"][wi] > DEGENERATE_CONDITION:
             msg = (f"{WINDOW_NAMES.get(k)} {'-'.join(ids)}: degenerate geometry (condition of the scaled normal "
                    f"equations {state['cond'][wi]:.1e})")
@@ -770,4 +780,4 @@ def _finish(obs, batch, config, state, rejected, seconds, rejected_axis, rejecte
     quarter_obs = (np.round(np.degrees(theta[batch.win]) / 90.0).astype(int) % 2).astype(np.int8)
     return WindowRun(k=k, windows=windows, obs_index=batch.obs_index, win=batch.win, v_mm=v_true, r=r, w=w_true,
                      mdb_mm=mdb, rejected=rejected, rejected_axis=rejected_axis ^ quarter_obs, inactive=inactive,
-                     seconds=seconds, r_flight=r_flight, found=found)
+                     seconds=seconds, r_flight=r_flight, found=found, iteration_notes=notes)

@@ -170,3 +170,22 @@ def test_pairs_break_where_two_photos_share_too_few_points():
                 s.project.points[q].role = "tie"
     with pytest.raises(SolveError, match=text):
         solve_project(s.project, "pairs")
+
+
+def test_iteration_cap_is_a_warning_with_the_remaining_change(monkeypatch):
+    """At the iteration cap a window whose solution no longer moves is kept with a warning that gives the
+    last change; one that still moves is an error that gives it too."""
+    import core.window as window
+    from core.report import SolveError
+    from core.synthetic import make_strip
+
+    s = make_strip(10, seed=22)
+    cfg = StripConfig.from_project(s.project, 3)
+    cfg.window.max_iterations = 2
+    with pytest.raises(SolveError, match=r"did not converge in 2 iterations \(the last change was [0-9.]+e-0[0-9] model"):
+        solve_project(s.project, "triplets", cfg)
+    monkeypatch.setattr(window, "ITERATION_CAP_ACCEPT", 1e-2)
+    rep = solve_project(s.project, "triplets", cfg)
+    notes = [w for w in rep.warnings if "iteration cap of 2 reached; the last change was" in w]
+    assert len(notes) == 8 and rep.converged
+    assert max(rep.check_rmse_m) < 0.5
