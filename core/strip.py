@@ -647,7 +647,7 @@ def _tie_sigma_m(project, models, fits) -> np.ndarray:
     return np.array([s_xy, s_xy, 3.0 * s_xy])
 
 
-def _fit_block(project, models, config, warnings=None, excluded=None):
+def _fit_block(project, models, config, warnings=None, excluded=None, finish=True):
     """Fit every strip to control and to the other strips: each strip's similarity (and polynomial)
     is fitted to its control and to the current ground positions of the points it shares with the
     other strips, weighted by the image sigma at the photo scale; the fits alternate until the
@@ -657,7 +657,8 @@ def _fit_block(project, models, config, warnings=None, excluded=None):
     photo scale, as for the ties): the model is not free of error, and the test of the control
     (``core.strip_control``) needs the sigma of the difference. The first round fits to the control
     sigmas alone to find the photo scale. ``excluded``: (point, axis 0-2) pairs left out (rejected
-    by data snooping)."""
+    by data snooping). ``finish=False`` returns the fits alone (no ground coordinates, for the snooping
+    rounds)."""
     ctrl_ids = {g.id for g in project.control_points()}
     excluded = excluded or {}
     fits: list[Optional[ControlFit]] = [None] * len(models)
@@ -722,6 +723,8 @@ def _fit_block(project, models, config, warnings=None, excluded=None):
             raise SolveError(f"too little control to fit the strip {m.photo_ids[0]}..{m.photo_ids[-1]}: it sees "
                              f"{n_ctrl} control point(s) (a 3D similarity needs 3 with X, Y and Z, or 2 with X and Y and 3 with Z) "
                              f"and no points of a strip already fitted", m.photo_ids)
+    if not finish:
+        return fits
     acc: dict[str, list[np.ndarray]] = {}
     centres_g, rot_g = {}, {}
     for m, f in zip(models, fits):
@@ -769,9 +772,8 @@ def _fit_and_test_control(project, models, config: StripConfig, warnings):
     excluded: dict[tuple[str, int], tuple[float, float]] = {}  # (point, axis) -> (w, r) when rejected
     n_ctrl = 0
     cap = None
+    fits = _fit_block(project, models, config, None, excluded, finish=False)
     while True:
-        local_warnings: list[str] = []
-        ground, fits, centres_g, rot_g = _fit_block(project, models, config, local_warnings, excluded)
         stats = [fit_statistics(f, f.data["model"], f.data["ground"], f.data["W"]) for f in fits]
         values = [standardised_control_residuals(st, f.data["sigma"], wcfg.test, wcfg.alpha)
                   for st, f in zip(stats, fits)]
@@ -809,13 +811,17 @@ def _fit_and_test_control(project, models, config: StripConfig, warnings):
         trial = dict(excluded)
         trial.update(chosen)
         try:
-            _fit_block(project, models, config, None, trial)
+            fits = _fit_block(project, models, config, None, trial, finish=False)
         except SolveError:
             names = ", ".join(f"{q}/{AXES[a]}" for q, a in chosen)
             warnings.append(f"suspect control {names}: its test exceeds the critical value, but without it the "
                             "strip could not be fitted; check it")
             break
         excluded = trial
+    local_warnings: list[str] = []
+    ground, fits, centres_g, rot_g = _fit_block(project, models, config, local_warnings, excluded)
+    stats = [fit_statistics(f, f.data["model"], f.data["ground"], f.data["W"]) for f in fits]
+    values = [standardised_control_residuals(st, f.data["sigma"], wcfg.test, wcfg.alpha) for st, f in zip(stats, fits)]
     warnings.extend(local_warnings)
     # one test record per control coordinate: from the strip where it is best checked
     tests: dict[tuple[str, int], ControlTest] = {}
