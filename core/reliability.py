@@ -75,16 +75,17 @@ def global_test(sigma0: float, redundancy: int, alpha: float = 0.05, sigma_image
                       float(sigma0), suggested)
 
 
-def tau_critical_value(alpha: float, redundancy: int) -> float:
+def tau_critical_value(alpha: float, redundancy):
     """Pope's tau-test: the critical value of tau = v / (sigma0_hat sqrt(q_vv)) for redundancy f.
 
     tau^2 (f - 1) / (f - tau^2) is Fisher-distributed; equivalently
     tau_c = sqrt(f) t / sqrt(f - 1 + t^2) with t Student's t quantile (1 - alpha/2, f - 1).
+    ``redundancy`` may be an array (one value each); f <= 1 gives infinity (nothing can be tested).
     """
     from scipy.stats import t as student_t
 
-    f = int(redundancy)
-    if f <= 1:
-        return float("inf")
-    tq = float(student_t.ppf(1.0 - alpha / 2.0, f - 1))
-    return float(np.sqrt(f) * tq / np.sqrt(f - 1 + tq * tq))
+    f = np.asarray(redundancy, float)
+    with np.errstate(all="ignore"):
+        tq = student_t.ppf(1.0 - alpha / 2.0, np.maximum(f - 1, 1))
+        tau = np.where(f > 1, np.sqrt(f) * tq / np.sqrt(f - 1 + tq * tq), np.inf)
+    return float(tau) if tau.ndim == 0 else tau

@@ -35,7 +35,8 @@ import numpy as np
 from .batched import inv3
 from .geometry import angles_from_matrix, collinearity, rotation_matrix, rotation_matrix_derivatives
 from .observations import ImageObservations
-from .reliability import R_UNCHECKED, critical_value, minimal_detectable_blunder, standardised_residuals
+from .reliability import (R_UNCHECKED, critical_value, minimal_detectable_blunder, standardised_residuals,
+                          tau_critical_value)
 
 log = logging.getLogger(__name__)
 
@@ -362,16 +363,11 @@ def orient_windows(obs: ImageObservations, windows: list[list[int]], config: Win
 
 def _critical_values(config: WindowConfig, state: dict) -> np.ndarray:
     """Per window, the critical value of the snooping test: the normal quantile (w-test), or Pope's
-    tau critical value for the window's redundancy f: sqrt(f) t / sqrt(f - 1 + t^2), t = t(1 - alpha/2, f - 1)."""
+    tau critical value for the window's redundancy (``core.reliability.tau_critical_value``)."""
     red = np.asarray(state["redundancy"], float)
     if config.test != "tau":
         return np.full(len(red), critical_value(config.alpha))
-    from scipy.stats import t as student_t
-
-    with np.errstate(all="ignore"):
-        tq = student_t.ppf(1.0 - config.alpha / 2.0, np.maximum(red - 1, 1))
-        tau = np.sqrt(red) * tq / np.sqrt(red - 1 + tq * tq)
-    return np.where(red > 1, tau, np.inf)
+    return np.atleast_1d(tau_critical_value(config.alpha, red))
 
 
 _PER_WINDOW = ("eo", "sigma0", "redundancy", "converged", "cond", "bad_depth", "diverged", "last_step")

@@ -189,3 +189,31 @@ def test_iteration_cap_is_a_warning_with_the_remaining_change(monkeypatch):
     notes = [w for w in rep.warnings if "iteration cap of 2 reached; the last change was" in w]
     assert len(notes) == 8 and rep.converged
     assert max(rep.check_rmse_m) < 0.5
+
+
+def test_tau_critical_value():
+    from core.reliability import critical_value, tau_critical_value
+
+    f = np.array([2, 4, 10, 100, 100000])
+    tau = tau_critical_value(0.001, f)
+    assert (tau < np.sqrt(f)).all() and np.all(np.diff(tau) > 0)
+    assert abs(tau[-1] - critical_value(0.001)) < 1e-3 and tau_critical_value(0.001, 1) == np.inf
+    assert np.isclose(tau_critical_value(0.001, 10), tau[2])
+
+
+def test_dense_strip_with_tau_snooping_does_not_depend_on_the_a_priori_sigma(dense):
+    """Pope's tau-test standardises with the estimated sigma0: with snooping on, the a-priori sigma (all
+    sigmas scaled alike) changes neither what is removed nor the coordinates."""
+    out = {}
+    for sigma in (0.5, 2.0, 20.0):
+        set_image_sigma(dense, sigma, control_factor=sigma / 2.0)
+        dense.project.settings.snooping_test = "tau"
+        out[sigma] = solve_project(dense.project, "triplets")
+        set_image_sigma(dense, 2.0, control_factor=2.0 / sigma)
+        dense.project.settings.snooping_test = "w"
+    ref = out[2.0]
+    for sigma, rep in out.items():
+        assert rep.residuals.flagged_axes == ref.residuals.flagged_axes and rep.flagged_control == ref.flagged_control
+        assert rep.snooping["test"] == "tau"
+        for q, x in ref.points.items():
+            np.testing.assert_allclose(rep.points[q], x, atol=1e-6)
