@@ -34,6 +34,8 @@ class MethodResult:
     seconds: Optional[float] = None  # wall time of the solve
     flagged: int = 0  # image coordinates rejected by data snooping
     report: Optional[SolveReport] = field(default=None, repr=False, compare=False)
+    flagged_control: int = 0  # control coordinates rejected by data snooping
+    global_test_passed: Optional[bool] = None  # the chi-square test of sigma0 (None: not made)
 
     @property
     def check_rmse_3d_m(self) -> Optional[float]:
@@ -84,7 +86,8 @@ def compare_methods(project: Project, methods=METHODS, progress: Optional[Callab
             continue
         out.append(MethodResult(m, rep.usable, rep.message, rep.sigma0, rep.check_rmse_m, rep.control_rmse_m,
                                 len(rep.check_residuals), time.perf_counter() - t0, len(rep.residuals.flagged_axes),
-                                rep if keep_reports else None))
+                                rep if keep_reports else None, len(rep.flagged_control),
+                                None if rep.global_test is None else bool(rep.global_test.passed)))
     if progress is not None:
         progress(1.0, "comparison done")
     return out
@@ -99,5 +102,8 @@ def from_results(project: Project) -> list[MethodResult]:
             continue
         out.append(MethodResult(m, bool(s.get("usable")), str(s.get("message", "")), s.get("sigma0"),
                                 list(s.get("check_rmse_m") or [None] * 3), list(s.get("control_rmse_m") or [None] * 3),
-                                0, s.get("solve_seconds"), len(s.get("flagged") or [])))
+                                0, s.get("solve_seconds"), len(s.get("flagged") or []), None,
+                                len(s.get("flagged_control") or []),
+                                (s.get("global_test") or {}).get("passed") if isinstance(s.get("global_test"), dict)
+                                else None))
     return out

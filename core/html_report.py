@@ -332,10 +332,12 @@ def html_report(project: Project, report: SolveReport, comparison: Optional[list
         for r in comparison:
             rm = r.check_rmse_m
             rows.append((r.method, "yes" if r.ok else "no", _f(r.sigma0, 4), _f(rm[0]), _f(rm[1]), _f(rm[2]),
-                         _f(r.check_rmse_3d_m), _f(r.control_rmse_3d_m), r.flagged,
+                         _f(r.check_rmse_3d_m), _f(r.control_rmse_3d_m), r.flagged, r.flagged_control,
+                         {True: "passed", False: "rejected", None: "—"}[r.global_test_passed],
                          "—" if r.seconds is None else f"{r.seconds * 1e3:.1f}", r.message if not r.ok else ""))
         parts.append(_table(["method", "usable", "σ0", "check RMSE X (m)", "Y (m)", "Z (m)", "check 3D (m)",
-                             "control 3D (m)", "flagged", "time (ms)", "note"], rows, text_cols=1))
+                             "control 3D (m)", "flagged", "flagged control", "global test", "time (ms)", "note"], rows,
+                            text_cols=1))
 
     # windows
     wins = dg.window_rows(project, report)
