@@ -899,6 +899,10 @@ def _resect_all(project, obs: ImageObservations, ground, centres_g, rotations_g,
                             f"and it sees {len(rows)} adjusted point(s) (at least {MIN_RESECTION_POINTS} to resect it)")
     sel = np.nonzero(have & oriented[obs.photo_index])[0]
     res = resect(obs.photo_index[sel], obs.xy_mm[sel], pts[sel], obs.focal_mm, start, obs.sigma_mm[sel])
+    stuck = [p for i, p in enumerate(ids) if oriented[i] and not res.converged[i]]
+    if stuck:
+        warnings.append(f"the resection of photo(s) {', '.join(stuck[:10])} reached its iteration cap of "
+                        f"{res.iterations} without converging: check their measurements")
     eo = {}
     for i, p in enumerate(ids):
         if oriented[i]:
