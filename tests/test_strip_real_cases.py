@@ -6,7 +6,7 @@ import pytest
 from core.solve import solve_project
 from core.strip import StripConfig
 from core.synthetic_cases import dense_strip, set_image_sigma
-from core.window import WindowConfig, equilibrated_condition
+from core.window import equilibrated_condition
 
 METHODS = ["pairs", "triplets", "quads"]
 
