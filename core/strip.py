@@ -752,6 +752,23 @@ def _fit_block(project, models, config, warnings=None, excluded=None, finish=Tru
     return ground, fits, centres_g, rot_g
 
 
+def _tied_groups(models) -> list[int]:
+    """Per strip, the number of its group of strips tied together by shared points (a blunder in one
+    strip's fit moves the ties of its neighbours, so they are tested one at a time)."""
+    group = list(range(len(models)))
+
+    def root(i):
+        while group[i] != i:
+            i = group[i]
+        return i
+    pts = [set(m.points) for m in models]
+    for i in range(len(models)):
+        for j in range(i + 1, len(models)):
+            if pts[i] & pts[j]:
+                group[root(j)] = root(i)
+    return [root(i) for i in range(len(models))]
+
+
 MIN_CONTROL_REDUNDANCY_TO_REMOVE = 3  # snooping removes a control coordinate only from a fit with this redundancy
 
 
@@ -759,10 +776,15 @@ def _fit_and_test_control(project, models, config: StripConfig, warnings):
     """The strip fit with its control tested like every other observation: after each fit every
     control coordinate gets its residual, redundancy number, w (or tau) and MDB
     (``core.strip_control``); data snooping removes the worst coordinate above the critical value in
-    every strip (one a strip and round: in one fit all control coordinates are correlated; strips
-    that share no control point are tested in the same round), refits, and stops when none is left,
+    every group of strips tied together (one a round: in one fit all control coordinates are
+    correlated, and a blunder moves the ties of the neighbouring strips; separate strips are tested in
+    the same round), refits, and stops when none is left,
     when a removal would leave a fit without redundancy, or at the cap (a share of the control
     coordinates), which is a warning with the count.
+
+    The image coordinates are tested before, in the windows: those hold no control, so a control
+    error cannot move their residuals, while an image blunder would move the model points the control
+    is compared with -- hence images first, then control, on one test (w or tau) and level.
 
     Returns (ground, fits, centres, rotations, control tests, fit statistics, removals)."""
     from .report import ControlTest
@@ -773,6 +795,7 @@ def _fit_and_test_control(project, models, config: StripConfig, warnings):
     n_ctrl = 0
     cap = None
     fits = _fit_block(project, models, config, None, excluded, finish=False)
+    groups = _tied_groups(models)
     while True:
         stats = [fit_statistics(f, f.data["model"], f.data["ground"], f.data["W"]) for f in fits]
         values = [standardised_control_residuals(st, f.data["sigma"], wcfg.test, wcfg.alpha)
@@ -782,9 +805,9 @@ def _fit_and_test_control(project, models, config: StripConfig, warnings):
             cap = max(1, int(config.max_control_rejected_fraction * n_ctrl))
         if not wcfg.snooping:
             break
-        chosen: dict[tuple[str, int], tuple[float, float]] = {}
+        best_of_group: dict[int, tuple] = {}  # group -> (|w| / critical, key, w, r): one a round in tied strips
         suspects: list[str] = []
-        for f, st, (w, crit) in zip(fits, stats, values):
+        for si, (f, st, (w, crit)) in enumerate(zip(fits, stats, values)):
             nc = f.data["n_control"]
             aw = np.abs(np.nan_to_num(w[:nc] / crit))
             if not aw.size or aw.max() <= 1.0:
@@ -798,8 +821,10 @@ def _fit_and_test_control(project, models, config: StripConfig, warnings):
                                 f"fit's redundancy {st.redundancy} is too small to tell which control coordinate is "
                                 "at fault; check the control")
                 continue
-            if key not in chosen or abs(chosen[key][0]) < abs(w[i, a]):
-                chosen[key] = (float(w[i, a]), float(st.r[i, a]))
+            g = groups[si]
+            if g not in best_of_group or best_of_group[g][0] < aw[i, a]:
+                best_of_group[g] = (float(aw[i, a]), key, float(w[i, a]), float(st.r[i, a]))
+        chosen = {key: (w0, r0) for _, key, w0, r0 in best_of_group.values()}
         if not chosen:
             warnings.extend(suspects)
             break

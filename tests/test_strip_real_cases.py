@@ -217,3 +217,16 @@ def test_dense_strip_with_tau_snooping_does_not_depend_on_the_a_priori_sigma(den
         assert rep.snooping["test"] == "tau"
         for q, x in ref.points.items():
             np.testing.assert_allclose(rep.points[q], x, atol=1e-6)
+
+
+def test_control_blunder_in_a_block_is_named_alone():
+    """Two strips tied by shared points: a 1000 m error in one strip's control moves the ties of the
+    other strip's fit, so the strips are tested one removal a round and only the blunder is named."""
+    from core.synthetic import make_strip
+
+    s = make_strip(10, seed=22, n_strips=2)
+    q = sorted(q for q, g in s.project.points.items() if g.role == "control")[3]
+    s.project.points[q].Y += 1000.0
+    rep = solve_project(s.project, "triplets")
+    assert rep.flagged_control == [(q, "Y")] and rep.global_test.passed
+    assert max(rep.check_rmse_m) < 0.3
