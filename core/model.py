@@ -154,6 +154,16 @@ class GroundPoint:
         return self.X is not None and self.Y is not None and self.Z is not None
 
 
+SnoopingTest = Literal["w", "tau"]
+RobustMethod = Literal["none", "huber", "danish"]
+StartMethod = Literal["auto", "triplets", "similarity", "approximate"]
+CheckPointUse = Literal["ties", "independent"]
+SNOOPING_TESTS = get_args(SnoopingTest)
+ROBUST_CHOICES = get_args(RobustMethod)
+START_CHOICES = get_args(StartMethod)
+CHECK_POINT_CHOICES = get_args(CheckPointUse)
+
+
 @dataclass
 class Settings:
     """Options of the solves. One comment an option, units in the name."""
@@ -163,6 +173,12 @@ class Settings:
     io_model: IOModel = "affine"  # interior orientation from fiducials
     io_warning_um: float = 15.0  # warn when a fiducial residual exceeds this
     snooping_alpha: float = 0.001  # significance level of Baarda's data snooping
+    snooping: bool = True  # data snooping (iterative removal of the worst observation above the critical value)
+    snooping_test: SnoopingTest = "w"  # "w": Baarda's w-test with the a-priori sigma; "tau": Pope's tau-test with sigma0
+    global_test_alpha: float = 0.05  # significance level of the chi-square global test of sigma0
+    robust: RobustMethod = "none"  # bundle: "none", "huber" or "danish" down-weighting before the snooping
+    start: StartMethod = "auto"  # bundle initial values: "auto", "triplets", "similarity" or "approximate"
+    check_points: CheckPointUse = "ties"  # check points' images tie the photos ("ties") or stay out ("independent")
     max_iterations: int = 30  # Gauss-Newton iterations before giving up
     convergence_tolerance: float = 1e-10  # relative change of the parameters
     apply_refraction: bool = False  # atmospheric refraction correction

@@ -548,6 +548,9 @@ class _Validator:
         if not 0 < s.snooping_alpha < 1:
             self.bad("settings.snooping_alpha", "must lie between 0 and 1")
             s.snooping_alpha = Settings.snooping_alpha
+        if not 0 < s.global_test_alpha < 1:
+            self.bad("settings.global_test_alpha", "must lie between 0 and 1")
+            s.global_test_alpha = Settings.global_test_alpha
         if s.max_iterations < 1:
             self.bad("settings.max_iterations", "must be at least 1")
         if s.strip_polynomial_degree not in (0, 1, 2, 3):

@@ -38,12 +38,19 @@ class StripConfig:
     window: WindowConfig = field(default_factory=WindowConfig)
     polynomial_degree: int = 3  # strip correction after the similarity: 0 (none), 2 or 3 (lowered to what
     #                             the control along the strip determines)
+    global_alpha: float = 0.05  # significance level of the global (chi-square) test of sigma0
+    max_control_rejected_fraction: float = 0.25  # snooping removes at most this share of the control coordinates
+    check_points_as_ties: bool = True  # check points' images tie the windows; False: left out of the windows
+    #                                    and intersected from the resected photos afterwards (independent check)
 
     @staticmethod
     def from_project(project: Project, k: int) -> "StripConfig":
         s = project.settings
-        return StripConfig(k=k, window=WindowConfig(k=k, max_iterations=s.max_iterations, alpha=s.snooping_alpha),
-                           polynomial_degree=s.strip_polynomial_degree)
+        window = WindowConfig(k=k, max_iterations=s.max_iterations, alpha=s.snooping_alpha,
+                              snooping=bool(getattr(s, "snooping", True)), test=getattr(s, "snooping_test", "w"))
+        return StripConfig(k=k, window=window, polynomial_degree=s.strip_polynomial_degree,
+                           global_alpha=getattr(s, "global_test_alpha", 0.05),
+                           check_points_as_ties=getattr(s, "check_points", "ties") != "independent")
 
 
 @dataclass
@@ -169,6 +176,9 @@ class ControlFit:
     sigma0: float
     polynomial: Optional["StripPolynomial"]
     ties: Optional[dict] = None  # blocks: how the strips agree at their shared points
+    # the observations of the fit: ids (control first, then ties of other strips), model xyz, ground xyz,
+    # weights (n, 3), sigmas (n, 3; m) and the number of control rows
+    data: Optional[dict] = None
 
 
 @dataclass
@@ -185,6 +195,7 @@ class StripPolynomial:
     half_length: float
     ab: np.ndarray  # planimetric coefficients [a0..a_d, b0..b_d]
     cd: np.ndarray  # height coefficients [c0..c_d, d0, d1]
+    last_change: Optional[float] = None  # the fit's last correction where it stopped at its iteration cap
 
     def _uv(self, XY):
         d = XY - self.origin
@@ -219,9 +230,12 @@ class StripPolynomial:
         return np.column_stack([dXY, dZ])
 
 
+HELD_WEIGHT = 1.0 / 1e-4 ** 2  # the weight of a control coordinate with sigma 0 (held): sigma 0.1 mm
+
+
 def control_weights(project: Project, ids: list[str]) -> tuple[np.ndarray, np.ndarray]:
     """Given coordinates (n, 3) and weights (n, 3) of control points: 1/sigma^2, a large weight for
-    sigma 0 (held fixed), 0 where the role does not control the axis."""
+    sigma 0 (held fixed, ``HELD_WEIGHT``), 0 where the role does not control the axis."""
     xyz = np.zeros((len(ids), 3))
     W = np.zeros((len(ids), 3))
     for i, q in enumerate(ids):
@@ -235,6 +249,9 @@ def control_weights(project: Project, ids: list[str]) -> tuple[np.ndarray, np.nd
             s = g.sigma_m[a]
             W[i, a] = 1.0 / max(s, 1e-4) ** 2 if s is not None else 1.0 / 0.1 ** 2
     return xyz, W
+
+
+MIN_POLYNOMIAL_COVER = 0.6  # share of the strip's length the control must span for a polynomial correction
 
 
 def fit_to_control(model_xyz: np.ndarray, ground: np.ndarray, W: np.ndarray, centres: np.ndarray,
@@ -274,8 +291,15 @@ def fit_to_control(model_xyz: np.ndarray, ground: np.ndarray, W: np.ndarray, cen
         # redundancy: 7 similarity parameters plus 2 (d - 1) planimetric and d terms in height
         while dmax >= 2 and int((W > 0).sum()) - 7 - 2 * (dmax - 1) - dmax < 2:
             dmax -= 1
+        # a polynomial is not extrapolated: the control must spread over most of the strip (u in -1..1)
+        cover = min((np.ptp(u[m]) / 2.0 if m.any() else 0.0) for m in (plan, height))
+        if cover < MIN_POLYNOMIAL_COVER:
+            dmax = 0
         use = min(degree, max(dmax, 0))
-        if use < degree:
+        if use < degree and cover < MIN_POLYNOMIAL_COVER:
+            reason = (f"reduced from {degree} to {use}: the control covers {cover:.0%} of the strip's length (a "
+                      f"polynomial needs {MIN_POLYNOMIAL_COVER:.0%}; it would be extrapolated)")
+        elif use < degree:
             reason = (f"reduced from {degree} to {use}: the control has {stations(plan)} planimetric and "
                       f"{stations(height)} height stations along a strip of {len(centres)} photos")
         if use >= 2:
@@ -345,8 +369,11 @@ def _fit_similarity_and_polynomial(model_xyz, ground, W, plan, T: Similarity, po
         t += dx[4:7]
         ab[plan_cols] += dx[7:7 + npl]
         cd[height_cols] += dx[7 + npl:]
-        if np.abs(dx).max() < 1e-10:
+        last_change = float(np.abs(dx).max())
+        if last_change < 1e-10:
+            last_change = None  # converged
             break
+    poly.last_change = last_change  # None when converged, else the last correction at the iteration cap
     T = Similarity(float(np.exp(ls)), rotation_matrix(ang).T @ R0, t)
     poly.ab, poly.cd = ab, cd
     tg = T.apply(model_xyz)
@@ -382,8 +409,16 @@ def run(project: Project, config: Optional[StripConfig] = None, method: str = "t
 
     step(0.0, "refining image coordinates")
     obs = collect(project)
+    all_obs, obs_check = obs, None
+    if not config.check_points_as_ties:  # independent check: their images stay out of the windows
+        is_check = np.array([project.point_role(q) == "check" and project.points[q].has_xyz()
+                             for q in obs.point_ids], bool)
+        obs_check = is_check[obs.point_index] if obs.n else np.zeros(0, bool)
+        obs = obs.select(~obs_check)
     index = {pid: i for i, pid in enumerate(obs.photo_ids)}
     strips = [[index[p.id] for p in s] for s in project.strips()]
+    warnings = list(obs.warnings)
+    strips = split_at_breaks(project, obs, strips, k, warnings)
     windows, strip_of_window = [], []
     for si, s in enumerate(strips):
         ws = strip_windows(s, k)
@@ -399,7 +434,6 @@ def run(project: Project, config: Optional[StripConfig] = None, method: str = "t
     except WindowError as exc:
         raise SolveError(str(exc), exc.photos) from None
     failed = [w for w in wrun.windows if not w.ok]
-    warnings = list(obs.warnings)
     if failed:
         photos = list(dict.fromkeys(p for w in failed for p in w.photo_ids))
         common = set(failed[0].photo_ids).intersection(*(w.photo_ids for w in failed[1:]))
@@ -414,13 +448,187 @@ def run(project: Project, config: Optional[StripConfig] = None, method: str = "t
         if ids:
             models.append(chain_windows(wrun, ids))
     step(0.7, "fitting to control")
-    ground_pts, fits, centres_g, rotations_g = _fit_block(project, models, config, warnings)
+    ground_pts, fits, centres_g, rotations_g, control_tests, fit_stats, n_control_removed = \
+        _fit_and_test_control(project, models, config, warnings)
     step(0.85, "resection")
     eo_ground, res_info = _resect_all(project, obs, ground_pts, centres_g, rotations_g, warnings)
+    if obs_check is not None:
+        _intersect_check_points(all_obs, obs_check, eo_ground, ground_pts, warnings)
     report = _report(project, obs, wrun, models, fits, ground_pts, eo_ground, res_info, method, config,
                      time.perf_counter() - t0, warnings)
+    _add_tests(project, report, wrun, models, fits, fit_stats, control_tests, n_control_removed, config)
     step(1.0, "done")
     return report
+
+
+def _add_tests(project, report: SolveReport, wrun: WindowRun, models, fits, fit_stats, control_tests,
+               n_control_removed, config: StripConfig) -> None:
+    """sigma0 and the global test of the whole strip solution (the windows' v'Pv and redundancy plus the
+    fits' to control), the control tests, and what the data snooping did and why.
+
+    The windows overlap (an image point takes part in up to k windows), so the sum is over the
+    windows' own adjustments: each window's v'Pv is chi-square with its redundancy, the expectations
+    add; the bounds treat the sum as one chi-square, which is approximate where windows share images."""
+    from .reliability import global_test
+
+    vv_w = sum(w_.sigma0 ** 2 * w_.redundancy for w_ in wrun.windows if w_.redundancy > 0 and np.isfinite(w_.sigma0))
+    red_w = sum(w_.redundancy for w_ in wrun.windows if w_.redundancy > 0)
+    vv_f = sum(st.vpv for st in fit_stats if st.redundancy > 0)
+    red_f = sum(st.redundancy for st in fit_stats if st.redundancy > 0)
+    red = red_w + red_f
+    sigma0 = float(np.sqrt((vv_w + vv_f) / red)) if red > 0 else float("nan")
+    report.sigma0 = sigma0
+    report.redundancy = int(red)
+    report.global_test = global_test(sigma0, red, config.global_alpha, project.settings.image_sigma_um)
+    report.control_tests = control_tests
+    # the control RMSE over the accepted coordinates: a rejected one shows in its test (v = given - adjusted)
+    rejected = {(c.point_id, c.axis) for c in control_tests if c.flagged}
+    for item in report.control_residuals:
+        for axis in "XYZ":
+            if (item.point_id, axis) in rejected:
+                setattr(item, "d" + axis, float("nan"))
+    if rejected:
+        report.message += f"; control RMSE without the {len(rejected)} rejected coordinate(s)"
+    report.details["sigma0_parts"] = {
+        "windows": {"vpv": vv_w, "redundancy": int(red_w),
+                    "sigma0": float(np.sqrt(vv_w / red_w)) if red_w > 0 else None},
+        "control_fit": {"vpv": vv_f, "redundancy": int(red_f),
+                        "sigma0": float(np.sqrt(vv_f / red_f)) if red_f > 0 else None}}
+    wcfg = config.window
+    n_img = len(report.residuals.flagged_axes)
+    if wcfg.test == "tau":
+        crit = float(np.median(wrun.critical_values)) if wrun.critical_values is not None and len(wrun.critical_values) else None
+        reason = ("Pope's tau-test: every residual standardised with the estimated sigma0 of its window (and of "
+                  "the strip fit for control), so the a-priori image sigma does not decide what is removed")
+        if report.global_test is not None and not report.global_test.passed:
+            reason += f"; the global test rejects the a-priori sigma (sigma0 {sigma0:.2f}), which the tau-test does not use"
+    else:
+        from .reliability import critical_value
+
+        crit = critical_value(wcfg.alpha)
+        reason = f"Baarda's w-test with the a-priori image sigma ({project.settings.image_sigma_um:g} um)"
+        gt = report.global_test
+        if gt is not None and gt.passed:
+            reason += ", which the global test accepts"
+        elif gt is not None:
+            effect = ("removes observations that a test with the estimated sigma0 would keep" if sigma0 > 1
+                      else "misses blunders that a test with the estimated sigma0 would find")
+            reason += (f", as set; the global test rejects that sigma (sigma0 {sigma0:.2f}), so the w-test {effect}: "
+                       f"use the tau-test (--test tau) or an image sigma of {gt.suggested_sigma_image_um:.2f} um")
+    if not wcfg.snooping:
+        reason = "data snooping is off (as set): nothing was removed"
+    report.snooping = {"test": wcfg.test, "alpha": wcfg.alpha, "critical": crit, "removed": n_img + n_control_removed,
+                       "removed_images": n_img, "removed_control": n_control_removed, "reason": reason,
+                       "enabled": bool(wcfg.snooping)}
+    report.warnings.extend(wrun.snooping_notes)
+    report.warnings.extend(wrun.iteration_notes)
+    for m, f in zip(models, fits):
+        if f.polynomial is not None and f.polynomial.last_change is not None:
+            report.warnings.append(f"the fit of strip {m.photo_ids[0]}..{m.photo_ids[-1]} to control reached its "
+                                   f"iteration cap; the last change was {f.polynomial.last_change:.1e}")
+    if report.global_test is not None and not report.global_test.passed:
+        report.warnings.append(report.global_test.line() + f"; snooping: {reason}")
+
+
+def _model_point_sigma_m(tie_sigma: np.ndarray) -> np.ndarray:
+    """A-priori sigma (X, Y, Z in m) of a model point against the fitted strip: the image sigma at the
+    photo scale in plan, three times that in height (half the tie sigma, which is the sigma of the
+    difference of two strips' positions)."""
+    return np.asarray(tie_sigma, float) / 2.0
+
+
+MIN_TRIPLE_POINTS = 2  # points on three consecutive photos that carry the scale from one model to the next
+MIN_PAIR_POINTS = {2: 6}  # points two consecutive photos must share: a pair needs 6 (5 unknowns, redundancy 1)
+
+
+@dataclass
+class StripBreak:
+    """Where a strip cannot be carried on: consecutive photos that share too few points."""
+
+    photos: list[str]  # the two or three consecutive photos
+    shared: int  # the points they share
+    before: int  # the part before the break ends with this position (index into the strip)
+    after: int  # the part after it starts here
+
+    def text(self) -> str:
+        n = "no point" if self.shared == 0 else f"only {self.shared} point{'s' if self.shared > 1 else ''}"
+        names = " and ".join(self.photos) if len(self.photos) == 2 else ", ".join(self.photos)
+        return (f"photos {names} share {n}: the strip breaks between {self.photos[0]} and "
+                f"{self.photos[-1]}")
+
+
+def strip_breaks(obs: ImageObservations, strip: list[int], k: int) -> list[StripBreak]:
+    """The breaks of one strip (photo indices in flight order) for windows of k photos: two consecutive
+    photos sharing fewer than ``MIN_PAIR_POINTS`` points (pairs only: the others carry on through the
+    next photo), or three consecutive photos sharing fewer than ``MIN_TRIPLE_POINTS`` (the scale cannot
+    be carried from one model to the next: a triplet of them is singular, pairs cannot be chained)."""
+    n_pt = len(obs.point_ids)
+    seen = {}
+    for p in strip:
+        seen[p] = np.zeros(n_pt, bool)
+    use = obs.active
+    for p in strip:
+        seen[p][obs.point_index[use & (obs.photo_index == p)]] = True
+    breaks: list[StripBreak] = []
+    min_pair = MIN_PAIR_POINTS.get(k, 1)
+    i = 0
+    while i < len(strip) - 1:
+        a, b = strip[i], strip[i + 1]
+        c2 = int((seen[a] & seen[b]).sum())
+        if c2 < min_pair:
+            breaks.append(StripBreak([obs.photo_ids[a], obs.photo_ids[b]], c2, i, i + 1))
+            i += 1
+            continue
+        if i < len(strip) - 2:
+            c = strip[i + 2]
+            c3 = int((seen[a] & seen[b] & seen[c]).sum())
+            if c3 < MIN_TRIPLE_POINTS and int((seen[b] & seen[c]).sum()) >= min_pair:
+                breaks.append(StripBreak([obs.photo_ids[a], obs.photo_ids[b], obs.photo_ids[c]], c3, i + 1, i + 1))
+        i += 1
+    return breaks
+
+
+def split_at_breaks(project: Project, obs: ImageObservations, strips: list[list[int]], k: int,
+                    warnings: list[str]) -> list[list[int]]:
+    """Strips cut at their breaks into parts solved as separate strips -- where every part has photos
+    enough for a window and control enough for its own fit (2 planimetric and 3 height control points
+    seen on two of its photos); otherwise a SolveError with the break in words."""
+    out: list[list[int]] = []
+    ctrl = {g.id: g for g in project.control_points()}
+    for s in strips:
+        breaks = strip_breaks(obs, s, k) if len(s) >= k else []
+        if not breaks:
+            out.append(s)
+            continue
+        text = "; ".join(b.text() for b in breaks)
+        parts, start = [], 0
+        for b in breaks:
+            parts.append(s[start:b.before + 1])
+            start = b.after
+        parts.append(s[start:])
+        problems = []
+        for part in parts:
+            ids = [obs.photo_ids[p] for p in part]
+            name = f"{ids[0]}..{ids[-1]}" if len(ids) > 1 else ids[0]
+            if len(part) < k:
+                problems.append(f"the part {name} has {len(part)} photo(s), fewer than a {WINDOW_NAMES[k]}")
+                continue
+            rows = np.isin(obs.photo_index, part) & obs.active
+            rays = np.bincount(obs.point_index[rows], minlength=len(obs.point_ids))
+            seen = [obs.point_ids[j] for j in np.flatnonzero(rays >= 2) if obs.point_ids[j] in ctrl]
+            n_plan = sum(1 for q in seen if ctrl[q].X is not None and ctrl[q].Y is not None
+                         and ctrl[q].role in ("control", "horizontal"))
+            n_height = sum(1 for q in seen if ctrl[q].Z is not None and ctrl[q].role in ("control", "vertical"))
+            if n_plan < 2 or n_height < 3:
+                problems.append(f"the part {name} sees {n_plan} planimetric and {n_height} height control point(s) "
+                                "(2 and 3 needed to fit it on its own)")
+        photos = [p for b in breaks for p in b.photos]
+        if problems:
+            raise SolveError(f"{text}; cannot solve the parts as separate strips: {'; '.join(problems)} "
+                             "(measure more points across the break, or check the flight order)", photos)
+        warnings.append(f"{text}: solved as {len(parts)} separate strips, each fitted to its own control")
+        out += parts
+    return out
 
 
 def _tie_sigma_m(project, models, fits) -> np.ndarray:
@@ -439,23 +647,39 @@ def _tie_sigma_m(project, models, fits) -> np.ndarray:
     return np.array([s_xy, s_xy, 3.0 * s_xy])
 
 
-def _fit_block(project, models, config, warnings=None):
+def _fit_block(project, models, config, warnings=None, excluded=None, finish=True):
     """Fit every strip to control and to the other strips: each strip's similarity (and polynomial)
     is fitted to its control and to the current ground positions of the points it shares with the
     other strips, weighted by the image sigma at the photo scale; the fits alternate until the
-    shared points move by less than a millimetre (block Gauss-Seidel on the joint problem)."""
+    shared points move by less than a millimetre (block Gauss-Seidel on the joint problem).
+
+    A control coordinate's sigma is its own combined with the model point's (the image sigma at the
+    photo scale, as for the ties): the model is not free of error, and the test of the control
+    (``core.strip_control``) needs the sigma of the difference. The first round fits to the control
+    sigmas alone to find the photo scale. ``excluded``: (point, axis 0-2) pairs left out (rejected
+    by data snooping). ``finish=False`` returns the fits alone (no ground coordinates, for the snooping
+    rounds)."""
     ctrl_ids = {g.id for g in project.control_points()}
+    excluded = excluded or {}
     fits: list[Optional[ControlFit]] = [None] * len(models)
     order = sorted(range(len(models)), key=lambda i: -len(ctrl_ids & set(models[i].points)))
     previous: dict[str, np.ndarray] = {}
     tie_sigma = np.full(3, 0.5)
-    for round_ in range(30 if len(models) > 1 else 1):
+    for round_ in range(30 if len(models) > 1 else 2):
         if round_ == 1:
             tie_sigma = _tie_sigma_m(project, models, fits)
+            model_sigma = _model_point_sigma_m(tie_sigma)
         for si in order:
             m = models[si]
             ids = [q for q in m.points if q in ctrl_ids]
             gxyz, W = control_weights(project, ids)
+            if round_ >= 1:  # the model point's sigma added to the control's (held coordinates stay held)
+                with np.errstate(divide="ignore"):
+                    W = np.where((W > 0) & (W < 0.99 * HELD_WEIGHT), 1.0 / (1.0 / np.where(W > 0, W, 1.0) + model_sigma ** 2), W)
+            for i, q in enumerate(ids):
+                for a in range(3):
+                    if (q, a) in excluded:
+                        W[i, a] = 0.0
             src = [m.points[q] for q in ids]
             dst = list(gxyz)
             Ws = list(W)
@@ -472,15 +696,22 @@ def _fit_block(project, models, config, warnings=None):
                 dst.append(np.mean(xs, axis=0))
                 Ws.append(1.0 / tie_sigma ** 2)
             if len(src) < 3:
-                if round_ == 0:
+                if round_ == 0 or len(models) == 1:
                     continue
                 raise SolveError(f"strip of photos {m.photo_ids[0]}..{m.photo_ids[-1]} has neither control nor "
                                  f"enough points common with other strips ({len(src)})", m.photo_ids)
             degree = config.polynomial_degree if len(ids) else 0
             fits[si] = fit_to_control(np.array(src), np.array(dst), np.array(Ws),
                                       np.array([m.centres[p] for p in m.photo_ids]), degree)
-        if len(models) > 1 and all(f is not None for f in fits):
+            Wa = np.array(Ws)
+            with np.errstate(divide="ignore"):
+                sig = np.where(Wa > 0, 1.0 / np.sqrt(np.where(Wa > 0, Wa, 1.0)), np.nan)
+            fits[si].data = {"ids": ids + list(others), "model": np.array(src), "ground": np.array(dst), "W": Wa,
+                             "sigma": sig, "n_control": len(ids)}
+        if len(models) > 1 and round_ >= 1 and all(f is not None for f in fits):
             shared = _shared_positions(models, fits, ctrl_ids)
+            if not shared:
+                break  # strips that share no point: nothing to iterate
             moved = max((float(np.abs(x - previous[q]).max()) for q, x in shared.items() if q in previous),
                         default=np.inf)
             previous = shared
@@ -492,6 +723,8 @@ def _fit_block(project, models, config, warnings=None):
             raise SolveError(f"too little control to fit the strip {m.photo_ids[0]}..{m.photo_ids[-1]}: it sees "
                              f"{n_ctrl} control point(s) (a 3D similarity needs 3 with X, Y and Z, or 2 with X and Y and 3 with Z) "
                              f"and no points of a strip already fitted", m.photo_ids)
+    if not finish:
+        return fits
     acc: dict[str, list[np.ndarray]] = {}
     centres_g, rot_g = {}, {}
     for m, f in zip(models, fits):
@@ -517,6 +750,136 @@ def _fit_block(project, models, config, warnings=None):
             warnings.append(f"strips disagree by {ties['worst_m']:.2f} m at point {worst} (tie sigma "
                             f"{tie_sigma.max():.2f} m): check its measurements on the strips that share it")
     return ground, fits, centres_g, rot_g
+
+
+def _tied_groups(models) -> list[int]:
+    """Per strip, the number of its group of strips tied together by shared points (a blunder in one
+    strip's fit moves the ties of its neighbours, so they are tested one at a time)."""
+    group = list(range(len(models)))
+
+    def root(i):
+        while group[i] != i:
+            i = group[i]
+        return i
+    pts = [set(m.points) for m in models]
+    for i in range(len(models)):
+        for j in range(i + 1, len(models)):
+            if pts[i] & pts[j]:
+                group[root(j)] = root(i)
+    return [root(i) for i in range(len(models))]
+
+
+MIN_CONTROL_REDUNDANCY_TO_REMOVE = 3  # snooping removes a control coordinate only from a fit with this redundancy
+
+
+def _fit_and_test_control(project, models, config: StripConfig, warnings):
+    """The strip fit with its control tested like every other observation: after each fit every
+    control coordinate gets its residual, redundancy number, w (or tau) and MDB
+    (``core.strip_control``); data snooping removes the worst coordinate above the critical value in
+    every group of strips tied together (one a round: in one fit all control coordinates are
+    correlated, and a blunder moves the ties of the neighbouring strips; separate strips are tested in
+    the same round), refits, and stops when none is left,
+    when a removal would leave a fit without redundancy, or at the cap (a share of the control
+    coordinates), which is a warning with the count.
+
+    The image coordinates are tested before, in the windows: those hold no control, so a control
+    error cannot move their residuals, while an image blunder would move the model points the control
+    is compared with -- hence images first, then control, on one test (w or tau) and level.
+
+    Returns (ground, fits, centres, rotations, control tests, fit statistics, removals)."""
+    from .report import ControlTest
+    from .strip_control import AXES, fit_statistics, mdb, standardised_control_residuals
+
+    wcfg = config.window
+    excluded: dict[tuple[str, int], tuple[float, float]] = {}  # (point, axis) -> (w, r) when rejected
+    n_ctrl = 0
+    cap = None
+    fits = _fit_block(project, models, config, None, excluded, finish=False)
+    groups = _tied_groups(models)
+    while True:
+        stats = [fit_statistics(f, f.data["model"], f.data["ground"], f.data["W"]) for f in fits]
+        values = [standardised_control_residuals(st, f.data["sigma"], wcfg.test, wcfg.alpha)
+                  for st, f in zip(stats, fits)]
+        if cap is None:
+            n_ctrl = sum(int((f.data["W"][:f.data["n_control"]] > 0).sum()) for f in fits)
+            cap = max(1, int(config.max_control_rejected_fraction * n_ctrl))
+        if not wcfg.snooping:
+            break
+        best_of_group: dict[int, tuple] = {}  # group -> (|w| / critical, key, w, r): one a round in tied strips
+        suspects: list[str] = []
+        for si, (f, st, (w, crit)) in enumerate(zip(fits, stats, values)):
+            nc = f.data["n_control"]
+            aw = np.abs(np.nan_to_num(w[:nc] / crit))
+            if not aw.size or aw.max() <= 1.0:
+                continue
+            i, a = np.unravel_index(int(np.argmax(aw)), aw.shape)
+            key = (f.data["ids"][i], int(a))
+            if st.redundancy < MIN_CONTROL_REDUNDANCY_TO_REMOVE:
+                m = models[fits.index(f)]
+                suspects.append(f"suspect control {key[0]}/{AXES[key[1]]} (|{wcfg.test}| {abs(w[i, a]):.1f} above "
+                                f"{crit:.2f}) in the fit of strip {m.photo_ids[0]}..{m.photo_ids[-1]}: not removed, the "
+                                f"fit's redundancy {st.redundancy} is too small to tell which control coordinate is "
+                                "at fault; check the control")
+                continue
+            g = groups[si]
+            if g not in best_of_group or best_of_group[g][0] < aw[i, a]:
+                best_of_group[g] = (float(aw[i, a]), key, float(w[i, a]), float(st.r[i, a]))
+        chosen = {key: (w0, r0) for _, key, w0, r0 in best_of_group.values()}
+        if not chosen:
+            warnings.extend(suspects)
+            break
+        if len(excluded) + len(chosen) > cap:
+            warnings.append(f"data snooping of the control stopped at its cap of {cap} removal(s) "
+                            f"({config.max_control_rejected_fraction:.0%} of {n_ctrl} control coordinates); "
+                            f"{len(chosen)} more exceed the critical value: check the control")
+            break
+        trial = dict(excluded)
+        trial.update(chosen)
+        try:
+            fits = _fit_block(project, models, config, None, trial, finish=False)
+        except SolveError:
+            names = ", ".join(f"{q}/{AXES[a]}" for q, a in chosen)
+            warnings.append(f"suspect control {names}: its test exceeds the critical value, but without it the "
+                            "strip could not be fitted; check it")
+            break
+        excluded = trial
+    local_warnings: list[str] = []
+    ground, fits, centres_g, rot_g = _fit_block(project, models, config, local_warnings, excluded)
+    stats = [fit_statistics(f, f.data["model"], f.data["ground"], f.data["W"]) for f in fits]
+    values = [standardised_control_residuals(st, f.data["sigma"], wcfg.test, wcfg.alpha) for st, f in zip(stats, fits)]
+    warnings.extend(local_warnings)
+    # one test record per control coordinate: from the strip where it is best checked
+    tests: dict[tuple[str, int], ControlTest] = {}
+    for f, st, (w, crit) in zip(fits, stats, values):
+        for i in range(f.data["n_control"]):
+            q = f.data["ids"][i]
+            for a in range(3):
+                key = (q, a)
+                if key in excluded:
+                    w0, r0 = excluded[key]
+                    g = project.points[q]
+                    given = (g.X, g.Y, g.Z)[a]
+                    if given is None:
+                        continue
+                    sig = f.data["sigma"][i, a]
+                    if not np.isfinite(sig):  # excluded: its weight is 0 in this fit; the sigma it had
+                        _, W0 = control_weights(project, [q])
+                        model_sigma = _model_point_sigma_m(_tie_sigma_m(project, models, fits))
+                        sig = float(np.sqrt(1.0 / W0[0, a] + model_sigma[a] ** 2))
+                    adjusted = apply_fit(f, f.data["model"][i][None])[0][a]
+                    rec = ControlTest(q, AXES[a], float(given - adjusted), float(sig), r0, w0,
+                                      float(mdb(np.array(sig), np.array(r0), wcfg.alpha)), True)
+                elif f.data["W"][i, a] > 0:
+                    sig = float(f.data["sigma"][i, a])
+                    r = float(st.r[i, a])
+                    rec = ControlTest(q, AXES[a], float(st.v[i, a]), sig, r, float(w[i, a]),
+                                      float(mdb(np.array(sig), np.array(r), wcfg.alpha)), False)
+                else:
+                    continue
+                old = tests.get(key)
+                if old is None or (not old.flagged and (rec.flagged or rec.r > old.r)):
+                    tests[key] = rec
+    return ground, fits, centres_g, rot_g, list(tests.values()), stats, len(excluded)
 
 
 def _shared_positions(models, fits, ctrl_ids) -> dict[str, np.ndarray]:
@@ -561,6 +924,10 @@ def _resect_all(project, obs: ImageObservations, ground, centres_g, rotations_g,
                             f"and it sees {len(rows)} adjusted point(s) (at least {MIN_RESECTION_POINTS} to resect it)")
     sel = np.nonzero(have & oriented[obs.photo_index])[0]
     res = resect(obs.photo_index[sel], obs.xy_mm[sel], pts[sel], obs.focal_mm, start, obs.sigma_mm[sel])
+    stuck = [p for i, p in enumerate(ids) if oriented[i] and not res.converged[i]]
+    if stuck:
+        warnings.append(f"the resection of photo(s) {', '.join(stuck[:10])} reached its iteration cap of "
+                        f"{res.iterations} without converging: check their measurements")
     eo = {}
     for i, p in enumerate(ids):
         if oriented[i]:
@@ -568,6 +935,35 @@ def _resect_all(project, obs: ImageObservations, ground, centres_g, rotations_g,
             eo[p] = ExteriorOrientation(*e[:3], *np.degrees(e[3:]))
     return eo, {"sigma0": res.sigma0, "redundancy": res.redundancy, "sigmas": res.sigmas, "v_mm": res.v_mm,
                 "rows": sel}
+
+
+def _intersect_check_points(all_obs: ImageObservations, obs_check: np.ndarray, eo_ground, ground, warnings) -> None:
+    """Independent check points: intersected from the resected photos (their images took no part in the
+    windows, the chaining or the fit), into ``ground``."""
+    from .bundle_start import intersect
+
+    ids = all_obs.photo_ids
+    eo = np.zeros((len(ids), 6))
+    oriented = np.zeros(len(ids), bool)
+    for i, p in enumerate(ids):
+        if p in eo_ground:
+            e = eo_ground[p]
+            eo[i] = [e.X0, e.Y0, e.Z0, *np.radians([e.omega_deg, e.phi_deg, e.kappa_deg])]
+            oriented[i] = True
+    sel = obs_check & all_obs.active & oriented[all_obs.photo_index]
+    X, rays = intersect(all_obs.xy_mm[sel], all_obs.photo_index[sel], all_obs.point_index[sel],
+                        len(all_obs.point_ids), eo, all_obs.focal_mm)
+    missing = []
+    for j in np.unique(all_obs.point_index[obs_check]):
+        q = all_obs.point_ids[j]
+        ground.pop(q, None)
+        if np.isfinite(X[j]).all():
+            ground[q] = X[j]
+        else:
+            missing.append(q)
+    if missing:
+        warnings.append(f"check point(s) {', '.join(missing[:10])} could not be intersected (fewer than two rays "
+                        "on oriented photos)")
 
 
 def _images_of(obs: ImageObservations, point_id: str) -> set[tuple[str, str]]:

@@ -36,7 +36,8 @@ from .errors import TripletError
 from .batched import inv3
 from .geometry import angles_from_matrix, collinearity, rotation_matrix, rotation_matrix_derivatives
 from .observations import ImageObservations
-from .reliability import R_UNCHECKED, critical_value, minimal_detectable_blunder, standardised_residuals
+from .reliability import (R_UNCHECKED, critical_value, minimal_detectable_blunder, standardised_residuals,
+                          tau_critical_value)
 
 log = logging.getLogger(__name__)
 
@@ -71,6 +72,8 @@ class WindowConfig:
     min_points_per_photo: int = 4  # below this a photo cannot be oriented in its window
     min_points_after_rejection: int = 5  # data snooping never leaves a photo of a window with fewer points
     max_snooping_rounds: int = 30  # rounds of data snooping (each re-solves only the windows it changed)
+    test: str = "w"  # "w": Baarda's w-test (a-priori sigma); "tau": Pope's tau-test (each window's sigma0)
+    max_rejected_fraction: float = 0.05  # data snooping removes at most this share of the image points
 
 
 @dataclass
@@ -149,6 +152,9 @@ class WindowRun:
     r_flight: np.ndarray = None  # (n, 2) redundancy numbers along / across the flight (x-parallax, y-parallax)
     suspects: list = field(default_factory=list)  # (photo, point, |w|) above the critical value but kept
     found: np.ndarray = None  # (n,) bool: the row of the window in which a rejected observation was found
+    snooping_notes: list = field(default_factory=list)  # caps reached: what was left untested (for warnings)
+    iteration_notes: list = field(default_factory=list)  # windows accepted at the iteration cap, with the last change
+    critical_values: np.ndarray = None  # (W,) the critical value of the test in every window
 
 
 class WindowError(TripletError):
@@ -253,7 +259,12 @@ def orient_windows(obs: ImageObservations, windows: list[list[int]], config: Win
     rejected_w = np.zeros(len(batch.win))
     found = np.zeros(len(batch.win), bool)  # the row (window) in which a rejected observation was found
     n_rounds = config.max_snooping_rounds if config.snooping else 0
-    crit = critical_value(config.alpha)
+    if config.test not in ("w", "tau"):
+        raise WindowError(f"unknown snooping test {config.test!r} (w or tau)")
+    n_points = int(obs.active.sum())
+    cap = max(1, int(config.max_rejected_fraction * n_points))
+    n_removed = 0
+    notes: list[str] = []
     batch.use = obs.active[batch.obs_index]
     state = _solve(batch, config)
     hit_windows = None
@@ -266,7 +277,7 @@ def orient_windows(obs: ImageObservations, windows: list[list[int]], config: Win
             sub, rows, pts_sel = _sub_batch(batch, hit_windows)
             sub_state = _solve(sub, config, {"eo": state["eo"][hit_windows], "points": state["points"][pts_sel]})
             _merge_state(state, sub_state, hit_windows, rows, pts_sel)
-        if round_ == n_rounds:
+        if round_ == n_rounds and not config.snooping:
             break
         # data snooping: in every window the worst |w| above the critical value is rejected, then re-solve
         aw = np.where(batch.use[:, None] & (state["r"] > R_UNCHECKED), np.abs(state["w"]), 0.0).max(axis=1)
@@ -278,15 +289,31 @@ def orient_windows(obs: ImageObservations, windows: list[list[int]], config: Win
         most = np.zeros(obs.n, np.int64)
         np.maximum.at(most, batch.obs_index, np.where(batch.use, rays, 0))
         aw = np.where(rays == most[batch.obs_index], aw, 0.0)
+        crit_win = _critical_values(config, state)
+        if config.test == "tau":  # Pope: the residual standardised with the window's own sigma0
+            s0 = state["sigma0"][batch.win]
+            with np.errstate(all="ignore"):
+                aw = np.where(np.isfinite(s0) & (s0 > 0), aw / s0, 0.0)
         worst = np.full(len(batch.photos), -1)
         best = np.zeros(len(batch.photos))
         order = np.lexsort((aw, batch.win))  # by window, then |w|: the last of each window is its worst
         last = order[np.flatnonzero(np.r_[batch.win[order][1:] != batch.win[order][:-1], True])]
         worst[batch.win[last]] = last
         best[batch.win[last]] = aw[last]
-        cand = worst[(best > crit) & (worst >= 0)]
+        cand = worst[(best > crit_win) & (worst >= 0)]
         if len(cand) == 0:
             break
+        if round_ == n_rounds or n_removed + len(cand) > cap:
+            at_rounds = round_ == n_rounds
+            left = len(cand) if at_rounds else n_removed + len(cand) - cap
+            why = (f"{n_rounds} rounds" if at_rounds else
+                   f"{cap} removals ({config.max_rejected_fraction:.0%} of the {n_points} image points)")
+            notes.append(f"data snooping stopped at its cap of {why} after {n_removed + (0 if at_rounds else max(cap - n_removed, 0))} "
+                         f"removal(s); {left} more observation(s) still exceed the critical value: check the "
+                         "measurements or the a-priori image sigma")
+            cand = np.zeros(0, int) if at_rounds else cand[np.argsort(-aw[cand])][:max(cap - n_removed, 0)]
+            if len(cand) == 0:
+                break
         # the largest |w| first, and one rejection per round in any group of windows that share the
         # observation: a blunder seen in several overlapping windows must not take its neighbours with it
         chosen = cand[np.argsort(-aw[cand])]
@@ -327,14 +354,26 @@ def orient_windows(obs: ImageObservations, windows: list[list[int]], config: Win
         rejected_w[hit] = obs_w[batch.obs_index[hit]]
         rejected[hit] = True
         found[chosen] = True
+        n_removed += len(chosen)
         hit_windows = np.unique(batch.win[hit])
     run = _finish(obs, batch, config, state, rejected, time.perf_counter() - t0, rejected_axis, rejected_w, found)
+    run.snooping_notes = notes
+    run.critical_values = _critical_values(config, state)
     run.suspects = [(obs.photo_ids[obs.photo_index[batch.obs_index[i]]], obs.point_ids[batch.pt_global[batch.pt[i]]],
                      w_) for i, w_ in sorted(suspects.items())]
     return run
 
 
-_PER_WINDOW = ("eo", "sigma0", "redundancy", "converged", "cond", "bad_depth", "diverged")
+def _critical_values(config: WindowConfig, state: dict) -> np.ndarray:
+    """Per window, the critical value of the snooping test: the normal quantile (w-test), or Pope's
+    tau critical value for the window's redundancy (``core.reliability.tau_critical_value``)."""
+    red = np.asarray(state["redundancy"], float)
+    if config.test != "tau":
+        return np.full(len(red), critical_value(config.alpha))
+    return np.atleast_1d(tau_critical_value(config.alpha, red))
+
+
+_PER_WINDOW = ("eo", "sigma0", "redundancy", "converged", "cond", "bad_depth", "diverged", "last_step")
 _PER_OBSERVATION = ("v", "r", "q", "w", "use")
 
 
@@ -497,6 +536,7 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
     win, slot, pt = batch.win, batch.slot, batch.pt
     groups = {"pt": _Groups(pt, P), "pw": _Groups(batch.pt_window, W), "fixed": fixed}
     converged = np.zeros(W, bool)
+    last_step = np.zeros(W)  # the largest correction of each window's last iteration (model units / rad)
     iterations = 0
     for it in range(config.max_iterations):
         iterations = it + 1
@@ -528,6 +568,7 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
         if diverged.any():  # freeze a diverged window (reported), keep the others going
             converged |= diverged
             eo[diverged] = np.nan
+        last_step = np.where(converged, last_step, step)
         converged |= step < max(config.tolerance, 1e-12) * 1e3  # corrections at 1e-7 level: converged
         if converged.all():
             break
@@ -536,7 +577,7 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
     v, Jo, Jp, depth, N = ne["v"], ne["Jo"], ne["Jp"], ne["depth"], ne["N"]
     finite = np.isfinite(N).all(axis=(1, 2))
     N[~finite] = np.eye(K6)
-    cond = np.where(finite, np.linalg.cond(N), np.inf)
+    cond = np.where(finite, equilibrated_condition(N), np.inf)
     with np.errstate(all="ignore"):
         Qoo = np.linalg.inv(N)
     Qoo = np.where(fixed[:, :, None] | fixed[:, None, :], 0.0, Qoo)
@@ -565,7 +606,27 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
     ok = np.isfinite(eo).all(axis=(1, 2)) & finite
     return dict(eo=eo, points=pts, v=v, r=r, q=q, w=w, use=use, sigma0=sigma0, redundancy=redundancy,
                 converged=converged & ~bad_depth & ok, diverged=~ok,
-                iterations=iterations, cond=cond, bad_depth=bad_depth)
+                iterations=iterations, cond=cond, bad_depth=bad_depth, last_step=last_step)
+
+
+def equilibrated_condition(N: np.ndarray) -> np.ndarray:
+    """Condition number of the Jacobi-scaled normal matrices ``D N D``, ``D = diag(N)^-1/2`` (batched).
+
+    Scale-free: multiplying every weight by a factor, or changing the unit of an unknown, leaves it
+    unchanged, so it judges the geometry and not the a-priori sigma or the amount of data (the
+    unscaled condition grows with 1/sigma^2 and with the number of points). A zero diagonal (an
+    unknown no observation touches) gives infinity.
+    """
+    d = np.diagonal(N, axis1=-2, axis2=-1)
+    with np.errstate(all="ignore"):
+        scale = np.where(d > 0, 1.0 / np.sqrt(d), 0.0)
+    Ns = N * scale[..., :, None] * scale[..., None, :]
+    out = np.linalg.cond(Ns)
+    return np.where((d > 0).all(axis=-1), out, np.inf)
+
+
+ITERATION_CAP_ACCEPT = 1e-5  # at the iteration cap a window whose last change is below this (model units / rad) is kept
+DEGENERATE_CONDITION = 1e12  # equilibrated condition above which a window's geometry counts as degenerate
 
 
 def _initial_eo(batch: WindowBatch) -> np.ndarray:
@@ -676,6 +737,7 @@ def _finish(obs, batch, config, state, rejected, seconds, rejected_axis, rejecte
     rays_all = np.bincount(batch.pt[use], minlength=len(batch.pt_window))
     inactive = ~obs.active[batch.obs_index]
     windows = []
+    notes: list[str] = []
     fixed = datum_mask(k)
     for wi in range(W):
         sel = np.nonzero((batch.pt_window == wi) & (rays_all >= 2))[0]  # the model points of the solution
@@ -697,10 +759,16 @@ def _finish(obs, batch, config, state, rejected, seconds, rejected_axis, rejecte
             msg = f"{WINDOW_NAMES.get(k)} {'-'.join(ids)}: the solution diverged (check the measurements and the photo order)"
         elif state["bad_depth"][wi]:
             msg = f"{WINDOW_NAMES.get(k)} {'-'.join(ids)}: points behind a camera (the solution diverged or the photos are not in order)"
+        elif not conv and state["last_step"][wi] < ITERATION_CAP_ACCEPT:
+            conv = True  # the cap is reached, but the solution no longer moves: usable, with a warning
+            notes.append(f"{WINDOW_NAMES.get(k)} {'-'.join(ids)}: iteration cap of {config.max_iterations} reached; "
+                         f"the last change was {state['last_step'][wi]:.1e} (model units / rad), accepted")
         elif not conv:
-            msg = f"{WINDOW_NAMES.get(k)} {'-'.join(ids)}: did not converge in {state['iterations']} iterations"
-        elif state["cond"][wi] > 1e12:
-            msg = f"{WINDOW_NAMES.get(k)} {'-'.join(ids)}: degenerate geometry (condition {state['cond'][wi]:.1e})"
+            msg = (f"{WINDOW_NAMES.get(k)} {'-'.join(ids)}: did not converge in {state['iterations']} iterations "
+                   f"(the last change was {state['last_step'][wi]:.1e} model units / rad)")
+        elif state["cond"][wi] > DEGENERATE_CONDITION:
+            msg = (f"{WINDOW_NAMES.get(k)} {'-'.join(ids)}: degenerate geometry (condition of the scaled normal "
+                   f"equations {state['cond'][wi]:.1e})")
             conv = False
         windows.append(WindowSolution(
             index=wi, photo_ids=ids, kind=WINDOW_NAMES.get(k, f"{k}-window"), converged=conv,
@@ -711,4 +779,4 @@ def _finish(obs, batch, config, state, rejected, seconds, rejected_axis, rejecte
     quarter_obs = (np.round(np.degrees(theta[batch.win]) / 90.0).astype(int) % 2).astype(np.int8)
     return WindowRun(k=k, windows=windows, obs_index=batch.obs_index, win=batch.win, v_mm=v_true, r=r, w=w_true,
                      mdb_mm=mdb, rejected=rejected, rejected_axis=rejected_axis ^ quarter_obs, inactive=inactive,
-                     seconds=seconds, r_flight=r_flight, found=found)
+                     seconds=seconds, r_flight=r_flight, found=found, iteration_notes=notes)

@@ -11,6 +11,8 @@
 """
 from __future__ import annotations
 
+import copy
+
 import signal
 import threading
 import time
@@ -59,10 +61,11 @@ def time_limit(seconds: Optional[float]):
             signal.signal(signal.SIGALRM, old)
 
 
-def store_results(path, loaded: dict, method: str, summary: dict):
+def store_results(path, loaded: dict, method: str, summary: dict, settings=None):
     """Store ``summary`` as the ``method`` results of the project file ``path`` (locked
     read-modify-write); ProjectFileError if its data changed since it was ``loaded``
-    (``core.project_file.content_without_results`` of the solved project)."""
+    (``core.project_file.content_without_results`` of the solved project). ``settings``: the
+    settings the solve ran with (the expert options of ``solve``), stored with the results."""
     from triplet_at.core.commands import SetResults
     from triplet_at.core.project_file import ProjectChangedError, content_without_results, update_project
 
@@ -70,6 +73,8 @@ def store_results(path, loaded: dict, method: str, summary: dict):
         if content_without_results(fresh) != loaded:
             raise ProjectChangedError(path, ["changed on disk while it was being solved; the results are not "
                                              "saved (solve again)"])
+        if settings is not None:
+            fresh.settings = copy.deepcopy(settings)
         SetResults(method, summary).do(fresh)
 
     return update_project(path, change)
