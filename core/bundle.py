@@ -729,6 +729,18 @@ def _eo_array(eos: dict[str, ExteriorOrientation], ids: list[str]) -> np.ndarray
     return out
 
 
+def _triplet_stage(project: Project) -> SolveReport:
+    """The triplet strip solution (steps 6-9) of ``project`` as it is given to this stage.
+
+    A stage calls the other stage directly, never the dispatcher ``core.solve.solve_project``: inside
+    a solve in a control CRS the project is already in the local frame, and the dispatcher would read
+    its local metres as CRS coordinates a second time.
+    """
+    from . import strip
+
+    return strip.run(project, method="triplets")
+
+
 def _initial_values(project: Project, obs: ImageObservations, cfg: BundleConfig):
     """(initial_eo or None for the automatic start, initial_points or None) and the source's name."""
     ids = obs.photo_ids
@@ -738,9 +750,7 @@ def _initial_values(project: Project, obs: ImageObservations, cfg: BundleConfig)
     elif cfg.initial == "given":
         raise SolveError("bundle: initial='given' but no initial_eo in the config")
     elif cfg.initial == "triplets":
-        from .solve import solve_project
-
-        strip = solve_project(project, "triplets")
+        strip = _triplet_stage(project)
         eo_dict, pts_dict, source = strip.photos, strip.points, "triplet strip solution"
     elif cfg.initial in ("auto", "approx"):
         approx = {p.id: p.approx_eo for p in project.photos if p.approx_eo is not None}
@@ -751,10 +761,8 @@ def _initial_values(project: Project, obs: ImageObservations, cfg: BundleConfig)
             raise SolveError("bundle: no approximate orientation for photo(s) " + ", ".join(missing), missing)
         elif all(len(s) >= 3 for s in project.strips()):
             # the paper's order: the triplet strip solution (steps 6-9) starts the grand adjustment
-            from .solve import solve_project
-
             try:
-                strip = solve_project(project, "triplets")
+                strip = _triplet_stage(project)
             except SolveError as exc:
                 log.info("bundle: no triplet start (%s); similarity start", exc)
             else:

@@ -57,3 +57,31 @@ def test_height_only_control_in_a_crs():
     vert = [r for r in rep.control_residuals if r.role == "vertical"]
     assert vert and all(np.isnan(r.dX) and abs(r.dZ) < 0.01 for r in vert)
     assert max(rep.check_rmse_m) < 0.01
+
+
+GEOGRAPHIC = "EPSG:4326+5773"  # WGS84 longitude, latitude + EGM96 heights
+GEO_ORIGIN = np.array([7.75, 48.58, 500.0])  # degrees, degrees, m
+
+
+@pytest.mark.parametrize("initial", ["triplets", "auto"])
+def test_bundle_with_a_triplet_start_in_a_geographic_crs(initial):
+    """The bundle's triplet start runs on the project already in the local frame (stage calls stage), so
+    longitude/latitude control is not read a second time as if the local metres were degrees."""
+    from core.bundle import BundleConfig
+
+    s = make_strip(12, seed=5, origin_m=(0.0, 0.0), terrain_mean_m=0.0, image_sigma_um=0.0)
+    frame = LocalFrame.at(GEOGRAPHIC, GEO_ORIGIN)
+    for g in s.project.points.values():
+        if g.has_xyz():
+            g.X, g.Y, g.Z = frame.to_crs(np.array([[g.X, g.Y, g.Z]]))[0]
+    truth = {q: frame.to_crs(x[None])[0] for q, x in s.truth_points.items()}
+    s.project.control_crs = GEOGRAPHIC
+    s.project.settings.strip_polynomial_degree = 0
+    rep = solve_project(s.project, "bundle", BundleConfig(initial=initial))
+    assert rep.converged
+    assert rep.details["initial_values"] == "triplet strip solution"
+    for q in rep.check_residuals:
+        x = rep.points[q.point_id]
+        lon_m = (x[0] - truth[q.point_id][0]) * 111320.0 * np.cos(np.radians(GEO_ORIGIN[1]))
+        lat_m = (x[1] - truth[q.point_id][1]) * 111320.0
+        assert abs(lon_m) < 0.01 and abs(lat_m) < 0.01 and abs(x[2] - truth[q.point_id][2]) < 0.01
