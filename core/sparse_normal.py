@@ -38,10 +38,12 @@ log = logging.getLogger(__name__)
 CAM = 6  # unknowns per photo
 PT = 3  # unknowns per point
 BAND_STORAGE_FACTOR = 6.0  # use the band solver while its storage <= this x the nonzeros of S (+ a floor)
+BAND_INVERSE_MIN_BLOCK = 48  # the band's selected inverse works on dense blocks of at least this size
 PIVOT_RATIO = 1e-11  # a Cholesky pivot below this fraction of its diagonal: parameter not determined
 
 
 _pbtrf = lapack.dpbtrf
+_trtri = lapack.dtrtri
 _pbtrs = lapack.dpbtrs
 _I6, _I3 = np.arange(6), np.arange(3)
 _A6, _B6 = np.meshgrid(np.arange(6), np.arange(6), indexing="ij")  # row / column within a 6x6 block
@@ -256,38 +258,57 @@ class Factor:
 
 
     def _band_inverse_blocks(self) -> np.ndarray:
-        """Selected inverse Z = S^-1 within the band: for i = N-1 .. 0, with l = L[i+1:i+kd+1, i],
-        Z[i, j] = -(Z[j, i+1:] . l) / L_ii for j > i and Z_ii = 1 / L_ii^2 - (Z[i, i+1:] . l) / L_ii."""
+        """Selected inverse Z = S^-1 within the band, by Takahashi's recurrence on dense blocks.
+
+        With the band factor L (half-bandwidth kd) partitioned into blocks of b >= kd scalars, L is
+        block lower bidiagonal (L_JJ lower triangular, L_{J+1,J}); from Z L = L^-T, for J = last .. 0:
+            Z_{J+1,J} = -Z_{J+1,J+1} L_{J+1,J} L_JJ^-1
+            Z_JJ      = (L_JJ^-T - Z_{J+1,J}^T L_{J+1,J}) L_JJ^-1
+        -- the exact inverse on the block-tridiagonal pattern, which holds the band and so every block
+        of S. About 4 N b^2 flops in BLAS-3 products and N / b Python steps (nothing N x N).
+        """
         st = self.st
         N = self.N
-        kd = self.cb.shape[0] - 1
         cb = self.cb
-        # Zr[i, t] = Z[i, i + t], t = 0..kd, padded with zero rows beyond N
-        Zr = np.zeros((N + kd + 1, kd + 1))
-        a, b = np.meshgrid(np.arange(kd), np.arange(kd), indexing="ij")
-        off_r = np.minimum(a, b)
-        off_c = np.abs(a - b)
-        Lcol = np.zeros((kd, N))
-        if kd:
-            Lcol[:, :] = cb[1:, :]
-            # entries past the end of the matrix are not part of the factor
-            valid = (np.arange(1, kd + 1)[:, None] + np.arange(N)[None, :]) < N
-            Lcol *= valid
-        diag = cb[0]
-        for i in range(N - 1, -1, -1):
-            lii = diag[i]
-            if kd:
-                l = Lcol[:, i]
-                win = Zr[i + 1 + off_r, off_c]  # Z[i+1:i+1+kd, i+1:i+1+kd]
-                y = win @ l
-                Zr[i, 1:] = -y / lii
-                Zr[i, 0] = 1.0 / (lii * lii) - (Zr[i, 1:] @ l) / lii
+        kd = cb.shape[0] - 1
+        b = min(N, max(kd, BAND_INVERSE_MIN_BLOCK))
+        nblk = -(-N // b)
+        Np = nblk * b  # padded: identity beyond N (its inverse there is the identity and decoupled)
+        band = np.zeros((kd + 1, Np + b))
+        band[:, :N] = cb
+        band[0, N:Np] = 1.0
+        valid = (np.arange(kd + 1)[:, None] + np.arange(Np + b)[None, :]) < Np
+        band *= valid
+        # dense block column J (2b x b): rows J*b .. J*b+2b of columns J*b .. J*b+b, from L[j + d, j] = band[d, j]
+        d_idx, c_idx = np.meshgrid(np.arange(kd + 1), np.arange(b), indexing="ij")
+        r_idx = c_idx + d_idx
+        Zd = np.empty((nblk, b, b))  # Z_JJ
+        Zs = np.empty((max(nblk - 1, 0), b, b))  # Z_{J+1,J}
+        ident = np.eye(b)
+        for J in range(nblk - 1, -1, -1):
+            col = np.zeros((2 * b, b))
+            col[r_idx, c_idx] = band[:, J * b:(J + 1) * b]
+            Ljj, Lsub = col[:b], col[b:]
+            Linv = _trtri(Ljj, lower=1)[0]  # L_JJ^-1 (lower)
+            if J == nblk - 1:
+                Zjj = Linv.T @ Linv
             else:
-                Zr[i, 0] = 1.0 / (lii * lii)
+                Zsub = -(Zd[J + 1] @ Lsub) @ Linv
+                Zs[J] = Zsub
+                Zjj = (Linv.T - Zsub.T @ Lsub) @ Linv
+            Zd[J] = 0.5 * (Zjj + Zjj.T)
+        del ident
         a6, b6 = np.meshgrid(np.arange(CAM), np.arange(CAM), indexing="ij")
         gi = (st.perm[st.block_row] * CAM)[:, None, None] + a6[None]
         gj = (st.perm[st.block_col] * CAM)[:, None, None] + b6[None]
-        return Zr[np.minimum(gi, gj), np.abs(gi - gj)]
+        hi, lo = np.maximum(gi, gj), np.minimum(gi, gj)
+        Bh, Bl = hi // b, lo // b
+        same = Bh == Bl
+        out = np.empty(gi.shape)
+        out[same] = Zd[Bh[same], hi[same] % b, lo[same] % b]
+        nb_ = ~same
+        out[nb_] = Zs[Bl[nb_], hi[nb_] % b, lo[nb_] % b]
+        return out
 
 
 @dataclass

@@ -1,0 +1,65 @@
+"""The bundle at block scale: exact statistics from the band's blocked selected inverse, starts for blocks."""
+import numpy as np
+import pytest
+
+from core.bundle import BundleConfig, ControlObservations, _Problem, control_from_project
+from core.observations import collect
+from core.solve import solve_project
+from core.sparse_normal import Factor, covariance_blocks, normal_blocks, observation_cofactor, reduced_system
+from core.synthetic import make_strip
+
+
+def _block_problem(n_strips=4, n_photos=10, seed=2):
+    s = make_strip(n_photos, n_strips=n_strips, seed=seed, extra_points=True, with_fiducials=False)
+    obs = collect(s.project)
+    ctrl = control_from_project(s.project, obs.point_ids, BundleConfig())
+    ids = obs.photo_ids
+    eo = np.array([[*s.truth_eo[p].as_tuple()[:3], *np.radians(s.truth_eo[p].as_tuple()[3:])] for p in ids])
+    X = np.array([s.truth_points[p] for p in obs.point_ids])
+    offset = np.round(np.nanmean(ctrl.xyz, axis=0))
+    prob = _Problem(obs, ctrl, None, np.zeros((len(ids), 6), bool), offset)
+    return prob, eo - np.r_[offset, 0, 0, 0], X - offset
+
+
+@pytest.mark.parametrize("shape", [(4, 10), (3, 20)])
+def test_blocked_selected_inverse_equals_the_dense_inverse_on_a_block(shape):
+    """Every 6x6 block of S^-1 on the pattern of S, the point blocks and the observations' cofactors
+    from the band's blocked Takahashi recurrence agree with the dense inverse of all unknowns."""
+    prob, eo, X = _block_problem(*shape)
+    st = prob.st
+    v, A_c, A_p, _ = prob.linearise(eo, X)
+    weight = 1.0 / prob.sigma ** 2
+    pv, cv = prob.direct_residuals(eo, X)
+    nb = normal_blocks(st, A_c, A_p, weight, v, prob.ctrl_weight, pv, prob.prior_weight, cv)
+    blocks, _, Vinv, _ = reduced_system(st, nb)
+    factor = Factor(st, blocks)
+    assert factor.cb is not None and factor.N > 2 * 48  # the band path, several blocks of the recurrence
+    Qb = factor.inverse_blocks()
+    Sinv = factor.solve(np.eye(factor.N))
+    for b, (k, l) in enumerate(zip(st.block_row, st.block_col)):
+        ref = Sinv[6 * k:6 * k + 6, 6 * l:6 * l + 6]
+        np.testing.assert_allclose(Qb[b], ref, rtol=1e-7, atol=1e-9 * np.abs(ref).max())
+    cov = covariance_blocks(st, factor, nb, Vinv)
+    q = observation_cofactor(st, A_c, A_p, cov)
+    # dense normal matrix of all unknowns (image rows and control rows)
+    nc, npt, n = prob.n_cam, prob.n_pt, len(prob.cam)
+    A = np.zeros((2 * n + 3 * npt, 6 * nc + 3 * npt))
+    rows = np.arange(n)
+    for a in range(2):
+        for e in range(6):
+            A[2 * rows + a, 6 * prob.cam + e] = A_c[:, a, e]
+        for e in range(3):
+            A[2 * rows + a, 6 * nc + 3 * prob.pt + e] = A_p[:, a, e]
+    A[2 * n:, 6 * nc:] = np.eye(3 * npt)
+    P = np.concatenate([weight.ravel(), prob.ctrl_weight.ravel()])
+    Q = np.linalg.inv(A.T @ (P[:, None] * A))
+    for k in range(nc):
+        ref = Q[6 * k:6 * k + 6, 6 * k:6 * k + 6]
+        np.testing.assert_allclose(cov.cam[k], ref, rtol=1e-6, atol=1e-9 * np.abs(ref).max())
+    for j in range(npt):
+        b = 6 * nc + 3 * j
+        np.testing.assert_allclose(cov.point[j], Q[b:b + 3, b:b + 3], rtol=1e-6, atol=1e-12)
+    Qll = np.einsum("ij,jk,ik->i", A[:2 * n], Q, A[:2 * n]).reshape(n, 2)
+    np.testing.assert_allclose(q, Qll, rtol=1e-6, atol=1e-15)
+    r = 1.0 - weight * q
+    assert np.all((r > -1e-9) & (r < 1 + 1e-9))
