@@ -21,6 +21,7 @@ coordinates and sigmas in mm; residuals reported in um. Angles of reports in deg
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -36,7 +37,7 @@ from .bundle_start import automatic_start, intersect
 from .geometry import collinearity_jacobian, collinearity_staged
 from .model import CONTROL_ROLES, ExteriorOrientation, Project
 from .observations import ImageObservations, collect
-from .report import FLAG_BLUNDER, FLAG_INACTIVE, ObservationResiduals, PointResidual, SolveError, SolveReport
+from .report import FLAG_BLUNDER, FLAG_INACTIVE, ControlTest, ObservationResiduals, PointResidual, SolveError, SolveReport
 from .solve import register
 from . import sparse_normal
 from .sparse_normal import (SingularSystem, SmallSystem, SparseSystem, Structure, build_structure, covariance_blocks,
@@ -46,7 +47,8 @@ log = logging.getLogger(__name__)
 
 EO_NAMES = ("X0", "Y0", "Z0", "omega", "phi", "kappa")
 ROBUST_METHODS = (None, "huber", "danish")
-INITIAL_SOURCES = ("auto", "given", "approx", "similarity", "triplets")
+INITIAL_SOURCES = ("auto", "given", "approx", "similarity", "triplets")  # "approximate" is read as "approx"
+SNOOPING_TESTS = ("auto", "w", "tau")
 CORRELATION_LIMIT = 0.95
 NEXT_STEP_MARGIN = 1e-3  # stop when the extrapolated next decrease of v'Pv is below this x the tolerance
 
@@ -62,9 +64,14 @@ class BundleConfig:
     interior: str = "fixed"  # interior orientation: only "fixed" (self-calibration would add camera blocks)
     max_iterations: Optional[int] = None  # Gauss-Newton iterations per adjustment
     tolerance: Optional[float] = None  # converged when the relative change of v'Pv falls below this
-    snooping: bool = True  # Baarda data snooping, iterative
-    snooping_alpha: Optional[float] = None  # significance level (default project.settings.snooping_alpha)
-    max_snooping_rounds: int = 50  # image points removed at most
+    snooping: bool = True  # data snooping of image points and control coordinates together, iterative
+    snooping_alpha: Optional[float] = None  # significance level of one test (default project.settings.snooping_alpha)
+    snooping_test: str = "auto"  # "w": Baarda's w (a-priori sigma), "tau": Pope's tau (sigma0 a posteriori),
+    #                              "auto": w while the global test accepts the a-priori sigma, tau when it rejects it
+    global_alpha: float = 0.05  # significance level of the global (chi-square) test of sigma0
+    max_snooping_rounds: int = 50  # rounds of removals (each round removes every independent outlier at once)
+    max_snooping_fraction: float = 0.05  # at most this fraction of the observations is removed (then a warning)
+    image_sigma_um: Optional[float] = None  # a-priori sigma of every image coordinate (None: the measurements')
     robust: Optional[str] = None  # None, "huber" or "danish": iterative down-weighting before snooping
     robust_k: float = 2.5  # the robust function's threshold on the standardised residual
     robust_reject: float = 0.05  # weight factor below which the robust method removes an observation
@@ -80,6 +87,15 @@ class BundleConfig:
             raise SolveError(f"bundle: interior orientation {self.interior!r} is not supported (only 'fixed')")
         if self.robust not in ROBUST_METHODS:
             raise SolveError(f"bundle: robust must be one of None, 'huber', 'danish' (got {self.robust!r})")
+        if self.initial == "approximate":
+            self.initial = "approx"
+        if self.snooping_test not in SNOOPING_TESTS:
+            raise SolveError(f"bundle: snooping_test must be one of {', '.join(SNOOPING_TESTS)} "
+                             f"(got {self.snooping_test!r})")
+        if self.image_sigma_um is not None and not self.image_sigma_um > 0:
+            raise SolveError(f"bundle: image_sigma_um must be positive (got {self.image_sigma_um!r})")
+        if not 0 < self.global_alpha < 1 or not 0 < self.max_snooping_fraction <= 1:
+            raise SolveError("bundle: global_alpha and max_snooping_fraction must lie between 0 and 1")
         if self.initial not in INITIAL_SOURCES:
             raise SolveError(f"bundle: initial must be one of {', '.join(INITIAL_SOURCES)} (got {self.initial!r})")
 
@@ -141,6 +157,12 @@ class BundleResult:
     warnings: list[str]
     seconds: float
     weight_factor: Optional[np.ndarray] = None  # (n, 2) robust factors
+    control_sigma: Optional[np.ndarray] = None  # (n_pt, 3) a-priori sigmas of the weighted control (nan: none)
+    control_w: Optional[np.ndarray] = None  # (n_pt, 3) test statistic (w or tau) of each weighted control coordinate
+    control_mdb: Optional[np.ndarray] = None  # (n_pt, 3) minimal detectable blunder (m)
+    control_flagged: Optional[np.ndarray] = None  # (n_pt, 3) bool: removed by data snooping
+    global_test: Optional[object] = None  # core.report.GlobalTest of the final adjustment
+    snooping: dict = dataclasses.field(default_factory=dict)  # test, alpha, critical, removed, reason, ...
 
 
 class _Problem:
@@ -385,36 +407,157 @@ def bundle_adjust(obs: ImageObservations, initial_eo: Optional[np.ndarray] = Non
         sol = adjust("after robust")
         stats = _statistics(prob, sol, used & pt_used[obs.point_index], pt_used, weight_factor, alpha)
 
+    ctrl_sigma = np.where(prob.ctrl_weight > 0, control.sigma, np.nan)
+    ctrl_flagged = np.zeros((n_pt, 3), bool)
+    ctrl_removed_w = np.full((n_pt, 3), np.nan)
+    sigma_image_um = float(np.median(obs.sigma_mm)) * 1e3 if obs.n else None
+    snoop_info: dict = {}
+    test_name = "w"
+    gt0 = None
+    if cfg.statistics:
+        gt0 = reliability.global_test(stats["sigma0"], stats["redundancy"], cfg.global_alpha, sigma_image_um)
+        test_name, reason = _choose_test(cfg.snooping_test, gt0)
+        snoop_info = {"test": test_name, "alpha": alpha, "reason": reason, "removed": 0,
+                      "global_test_before": gt0.as_json() if gt0 else None}
     if cfg.statistics and cfg.snooping:
-        for rnd in range(cfg.max_snooping_rounds):
-            if cancelled and cancelled():
-                raise SolveError("bundle: cancelled")
-            use_obs = used & pt_used[obs.point_index]
-            eligible = np.repeat(use_obs[:, None], 2, axis=1)
-            worst = reliability.worst_outlier(stats["w_apriori"], alpha, eligible)
-            if worst is None:
-                break
-            i, ax = divmod(worst, 2)
-            removed.append({"photo": ids_c[obs.photo_index[i]], "point": ids_p[obs.point_index[i]], "axis": "xy"[ax],
-                            "w": float(stats["w_apriori"][i, ax]), "v_um": float(sol["v"][i, ax] * 1e3),
-                            "round": rnd + 1, "by": "data snooping"})
-            flagged_axes.append((int(i), int(ax)))
-            log.info("data snooping: removing %s on photo %s (w = %.2f)", removed[-1]["point"], removed[-1]["photo"],
-                     removed[-1]["w"])
-            used[i] = False
-            blunder[i] = True
-            before = pt_used.copy()
-            pt_used = point_mask(used)
-            lost = before & ~pt_used
-            if lost.any():
-                warnings.append("after removing blunders, point(s) " + ", ".join(ids_p[j] for j in np.flatnonzero(lost))
-                                + " are no longer determined and were left out")
-            if progress:
-                progress(min(0.9, 0.1 + 0.8 * (rnd + 1) / cfg.max_snooping_rounds), f"bundle: data snooping {rnd + 1}")
-            sol = adjust(f"snooping {rnd + 1}")
-            stats = _statistics(prob, sol, used & pt_used[obs.point_index], pt_used, weight_factor, alpha)
+        n_observations = 2 * int(np.count_nonzero(used & pt_used[obs.point_index])) \
+            + int(np.count_nonzero(prob.ctrl_weight[pt_used] > 0))
+        cap = max(1, int(math.ceil(cfg.max_snooping_fraction * n_observations)))
+        neighbours = _photo_neighbourhoods(prob)
+        protected = np.zeros((n_pt, 3), bool)  # control coordinates the datum needs
+        blocked_pt = np.zeros(n_pt, bool)  # near a removal since the redundancy numbers were computed
+        blocked_cam = np.zeros(n_cam, bool)
+        state = {"stale": False, "rounds": 0, "full": 0, "cap_reached": False}
+
+        def snoop(test_name: str) -> int:
+            """Rounds of removals with one test until no independent outlier is left; the count removed."""
+            nonlocal stats, sol, pt_used
+            n_before = len(removed)
+            stale = state["stale"]  # redundancy numbers from before the last removals (valid away from them)
+            n_rounds, n_full, cap_reached = state["rounds"], state["full"], False
+            while True:
+                if cancelled and cancelled():
+                    raise SolveError("bundle: cancelled")
+                use_obs = used & pt_used[obs.point_index]
+                redundancy_now = _counts(prob, use_obs, pt_used)
+                redundancy_now = redundancy_now[1] - redundancy_now[0]
+                sigma0_now = math.sqrt(max(sol["cost"], 0.0) / redundancy_now) if redundancy_now > 0 else float("nan")
+                crit = _critical(test_name, alpha, redundancy_now)
+                w_img, w_ctl = _test_values(prob, sol, stats, use_obs, pt_used, test_name, sigma0_now)
+                w_ctl[protected] = np.nan
+                picks = _independent_outliers(prob, w_img, w_ctl, crit, use_obs, pt_used, blocked_pt, blocked_cam,
+                                              neighbours)
+                if picks and (len(removed) >= cap or n_rounds >= cfg.max_snooping_rounds):
+                    cap_reached = True
+                    break
+                picks = picks[:cap - len(removed)]
+                if not picks:
+                    if stale:  # nothing left away from the removals: fresh redundancy numbers, look again
+                        stats = _statistics(prob, sol, use_obs, pt_used, weight_factor, alpha)
+                        n_full += 1
+                        blocked_pt[:] = False
+                        blocked_cam[:] = False
+                        stale = False
+                        continue
+                    break
+                n_rounds += 1
+                for kind, idx, ax, wv in picks:
+                    if kind == "image":
+                        i = idx
+                        removed.append({"photo": ids_c[obs.photo_index[i]], "point": ids_p[obs.point_index[i]],
+                                        "axis": "xy"[ax], test_name: float(wv), "w": float(wv),
+                                        "v_um": float(sol["v"][i, ax] * 1e3), "round": n_rounds, "by": "data snooping"})
+                        flagged_axes.append((int(i), int(ax)))
+                        used[i] = False
+                        blunder[i] = True
+                        log.info("data snooping: removing %s on photo %s (%s = %.2f)", removed[-1]["point"],
+                                 removed[-1]["photo"], test_name, wv)
+                    else:
+                        j = idx
+                        removed.append({"control": ids_p[j], "photo": "", "point": ids_p[j], "axis": "XYZ"[ax], test_name: float(wv),
+                                        "w": float(wv), "v_m": float(sol["pv"][j, ax]), "round": n_rounds,
+                                        "by": "data snooping"})
+                        prob.ctrl_weight[j, ax] = 0.0
+                        ctrl_any[j, ax] = False
+                        ctrl_flagged[j, ax] = True
+                        ctrl_removed_w[j, ax] = wv
+                        log.info("data snooping: removing control %s %s (%s = %.2f)", ids_p[j], "XYZ"[ax], test_name, wv)
+                before = pt_used.copy()
+                pt_used = point_mask(used)
+                lost = before & ~pt_used
+                if lost.any():
+                    warnings.append("after removing blunders, point(s) " + ", ".join(ids_p[j] for j in np.flatnonzero(lost))
+                                    + " are no longer determined and were left out")
+                round_ctrl = [(idx, ax, wv) for kind, idx, ax, wv in picks if kind == "control"]
+                if round_ctrl:
+                    try:
+                        _check_datum(prob, used & pt_used[obs.point_index], pt_used, [])
+                    except SolveError as exc:  # keep the control the datum needs; say so, and test it no more
+                        for j, ax, wv in round_ctrl:
+                            prob.ctrl_weight[j, ax] = 1.0 / control.sigma[j, ax] ** 2
+                            ctrl_any[j, ax] = True
+                            ctrl_flagged[j, ax] = False
+                            ctrl_removed_w[j, ax] = np.nan
+                            protected[j, ax] = True
+                            warnings.append(f"control {ids_p[j]} {'XYZ'[ax]} fails data snooping ({test_name} = {wv:.1f}) "
+                                            f"but is kept: without it {exc}")
+                        removed[:] = [d for d in removed if not ("control" in d and protected[
+                            ids_p.index(d["control"]), "XYZ".index(d["axis"])])]
+                        pt_used = point_mask(used)
+                if progress:
+                    progress(min(0.9, 0.1 + 0.8 * len(removed) / cap), f"bundle: data snooping, {len(removed)} removed")
+                sol = adjust(f"snooping {n_rounds}")
+                stale = True
+            state.update(stale=stale, rounds=n_rounds, full=n_full, cap_reached=state["cap_reached"] or cap_reached)
+            return len(removed) - n_before
+
+        if cfg.snooping_test == "auto" and gt0 is not None and not gt0.passed:
+            # the global test rejects: gross errors or a wrong a-priori sigma? Pope's tau-test (sigma0 estimated)
+            # first; if the global test then accepts the a-priori sigma, Baarda's w-test for what remains
+            n_tau = snoop("tau")
+            stats_now = stats if not state["stale"] else _statistics(prob, sol, used & pt_used[obs.point_index],
+                                                                     pt_used, weight_factor, alpha)
+            if state["stale"]:
+                stats, state["stale"], state["full"] = stats_now, False, state["full"] + 1
+            gt1 = reliability.global_test(stats["sigma0"], stats["redundancy"], cfg.global_alpha, sigma_image_um)
+            if gt1 is not None and gt1.passed:
+                n_w = snoop("w")
+                test_name = "w"
+                snoop_info["reason"] = (
+                    f"the global test rejected the a-priori sigma before snooping (sigma0 {gt0.sigma0:.3f}); Pope's "
+                    f"tau-test with the estimated sigma0 removed {n_tau} observation(s), after which the global test "
+                    f"accepts it (sigma0 {gt1.sigma0:.3f}): the remaining rounds used Baarda's w-test with the "
+                    f"a-priori sigma ({n_w} removed)")
+            else:
+                test_name = "tau"
+                snoop_info["reason"] = (
+                    f"the global test rejects the a-priori sigma (sigma0 {gt0.sigma0:.3f} before snooping, "
+                    f"{gt1.sigma0 if gt1 else float('nan'):.3f} after {n_tau} removal(s)"
+                    + (f"; the data suggest an image sigma of {gt1.suggested_sigma_image_um:.2f} um" if gt1 and
+                       gt1.suggested_sigma_image_um else "") + "): Pope's tau-test with the estimated sigma0, so "
+                    "that observations are judged by the precision the data show, not by an a-priori sigma the "
+                    "global test does not confirm")
+            snoop_info["test"] = test_name
         else:
-            warnings.append(f"data snooping stopped after {cfg.max_snooping_rounds} removals")
+            snoop(test_name)
+        stale, n_rounds, n_full, cap_reached = state["stale"], state["rounds"], state["full"], state["cap_reached"]
+        if stale:
+            stats = _statistics(prob, sol, used & pt_used[obs.point_index], pt_used, weight_factor, alpha)
+            n_full += 1
+        if cap_reached:
+            use_obs = used & pt_used[obs.point_index]
+            w_img, w_ctl = _test_values(prob, sol, stats, use_obs, pt_used, test_name, stats["sigma0"])
+            crit = _critical(test_name, alpha, stats["redundancy"])
+            left = int(np.count_nonzero(np.nan_to_num(np.abs(w_img)).max(axis=1) > crit)) \
+                + int(np.count_nonzero(np.nan_to_num(np.abs(w_ctl)) > crit))
+            warnings.append(f"data snooping stopped at its cap: {len(removed)} observations removed (at most "
+                            f"{cfg.max_snooping_fraction:.0%} of {n_observations} observations, or "
+                            f"{cfg.max_snooping_rounds} rounds); {left} still exceed the critical value -- check "
+                            "the a-priori sigmas (global test) and the measurements")
+        snoop_info.update({"removed": len(removed), "rounds": n_rounds, "statistics_computed": n_full + 1,
+                           "cap": cap, "cap_reached": cap_reached})
+    if cfg.statistics:
+        snoop_info["critical"] = _critical(test_name, alpha, stats["redundancy"])
 
     # -- final figures ------------------------------------------------------------
     use_obs = used & pt_used[obs.point_index]
@@ -422,12 +565,21 @@ def bundle_adjust(obs: ImageObservations, initial_eo: Optional[np.ndarray] = Non
     pv = sol["pv"]
     n_unknown, n_observation = _counts(prob, use_obs, pt_used)
     redundancy = n_observation - n_unknown
+    control_w = control_mdb = global_test = None
     if stats is not None:
         sigma0 = stats["sigma0"]
-        r, w, mdb = stats["r"], stats["w_apriori"], stats["mdb"]
+        r, mdb = stats["r"], stats["mdb"]
+        w, control_w = _test_values(prob, sol, stats, use_obs, pt_used, test_name, sigma0)
+        control_w = np.where(ctrl_flagged, ctrl_removed_w, control_w)
         cam_cov = stats["Qcc"] * sigma0 ** 2
         point_cov = stats["Qpp"] * sigma0 ** 2
         control_r = stats["control_r"]
+        control_mdb = reliability.minimal_detectable_blunder(np.nan_to_num(ctrl_sigma), np.nan_to_num(control_r),
+                                                             alpha)
+        control_mdb[~np.isfinite(control_r)] = np.nan
+        global_test = reliability.global_test(sigma0, int(redundancy), cfg.global_alpha, sigma_image_um)
+        if global_test is not None and not global_test.passed:
+            warnings.append(global_test.line())
     else:
         vtpv = sol["cost"]  # v'Pv at the solution (no robust factors without statistics)
         sigma0 = math.sqrt(vtpv / redundancy) if redundancy > 0 else float("nan")
@@ -454,7 +606,103 @@ def bundle_adjust(obs: ImageObservations, initial_eo: Optional[np.ndarray] = Non
     return BundleResult(eo_out, X_out, pt_used, float(sigma0), int(redundancy), total_it, converged,
                         message or ("converged" if converged else "not converged"), v, r, w, mdb, use_obs, blunder,
                         flagged_axes, removed, cam_cov, point_cov, control_v, control_r, counts, history, warnings,
-                        time.perf_counter() - t0, weight_factor if cfg.robust else None)
+                        time.perf_counter() - t0, weight_factor if cfg.robust else None, ctrl_sigma, control_w,
+                        control_mdb, ctrl_flagged, global_test, snoop_info)
+
+
+def _choose_test(requested: str, gt) -> tuple[str, str]:
+    """The snooping test ("w" or "tau") and why: the config's choice, or ("auto") by the global test.
+
+    "auto" with a rejecting global test starts with the tau-test; ``bundle_adjust`` then looks at the
+    global test again once the gross errors are out (a few blunders alone make it reject).
+    """
+    if gt is None:
+        return ("tau" if requested == "tau" else "w"), "no redundancy for a global test"
+    state = (f"the global test {'accepts' if gt.passed else 'rejects'} the a-priori sigma (sigma0 {gt.sigma0:.3f}"
+             + (f", the data suggest an image sigma of {gt.suggested_sigma_image_um:.2f} um" if not gt.passed
+                and gt.suggested_sigma_image_um else "") + ")")
+    if requested == "w":
+        extra = "" if gt.passed else ("; with a wrong a-priori sigma the w-test removes sound observations (or "
+                                      "misses blunders)")
+        return "w", f"Baarda's w-test with the a-priori sigma, as requested; {state}{extra}"
+    if requested == "tau":
+        return "tau", f"Pope's tau-test with the estimated sigma0, as requested; {state}"
+    if gt.passed:
+        return "w", f"{state}: Baarda's w-test with the a-priori sigma"
+    return "tau", f"{state}: Pope's tau-test with the estimated sigma0"
+
+
+def _critical(test: str, alpha: float, redundancy: int) -> float:
+    return reliability.tau_critical_value(alpha, redundancy) if test == "tau" else reliability.critical_value(alpha)
+
+
+def _test_values(prob: "_Problem", sol: dict, stats: dict, use_obs, pt_used, test: str, sigma0: float):
+    """Test statistics of the image coordinates (n, 2) and of the weighted control coordinates (n_pt, 3).
+
+    The residuals are the solution's, the redundancy numbers those of the last statistics (during
+    snooping they may predate the last removals; they are used only away from them). w = v / (sigma
+    sqrt(r)) with the a-priori sigma; tau = w / sigma0.
+    """
+    weight = sol["weight"]
+    sig_eff = np.where(weight > 0, 1.0 / np.sqrt(np.where(weight > 0, weight, 1.0)), np.nan)
+    w_img = reliability.standardised_residuals(sol["v"], sig_eff, np.nan_to_num(stats["r"]))
+    w_img[~use_obs] = np.nan
+    weighted = (prob.ctrl_weight > 0) & pt_used[:, None]
+    sig_c = np.where(weighted, prob.control.sigma, 1.0)
+    w_ctl = reliability.standardised_residuals(np.where(weighted, sol["pv"], 0.0), sig_c,
+                                               np.nan_to_num(np.where(weighted, stats["control_r"], 0.0)))
+    w_ctl[~weighted] = np.nan
+    if test == "tau":
+        w_img, w_ctl = w_img / sigma0, w_ctl / sigma0
+    return w_img, w_ctl
+
+
+def _photo_neighbourhoods(prob: "_Problem"):
+    """(n_cam, n_cam) CSR: photo l is in the neighbourhood of photo k when they share a point (k with itself)."""
+    st = prob.st
+    return sp.csr_array((np.ones(len(st.block_row)), (st.block_row, st.block_col)), shape=(prob.n_cam, prob.n_cam))
+
+
+def _independent_outliers(prob: "_Problem", w_img, w_ctl, critical, use_obs, pt_used, blocked_pt, blocked_cam,
+                          neighbours) -> list[tuple[str, int, int, float]]:
+    """The outliers of one snooping round: image points and control coordinates above ``critical``, the
+    largest first, each taken only if it shares no point and no photo's neighbourhood with one taken before
+    (in this round or since the redundancy numbers were computed: ``blocked_pt``/``blocked_cam``, updated).
+
+    Image point and control coordinate compete on equal terms: of a point's observations only the
+    largest statistic is removed. Returns (kind "image"|"control", index, axis, statistic).
+    """
+    a_img = np.abs(np.nan_to_num(w_img))
+    ax_img = np.argmax(a_img, axis=1)
+    s_img = a_img[np.arange(len(a_img)), ax_img] if len(a_img) else np.zeros(0)
+    cand_i = np.flatnonzero((s_img > critical) & use_obs)
+    a_ctl = np.abs(np.nan_to_num(w_ctl))
+    cand_c = np.argwhere(a_ctl > critical)
+    if not len(cand_i) and not len(cand_c):
+        return []
+    kinds = np.concatenate([np.zeros(len(cand_i), int), np.ones(len(cand_c), int)])
+    scores = np.concatenate([s_img[cand_i], a_ctl[cand_c[:, 0], cand_c[:, 1]] if len(cand_c) else np.zeros(0)])
+    order = np.argsort(-scores, kind="stable")
+    indptr, indices = neighbours.indptr, neighbours.indices
+    picks = []
+    for o in order:
+        if kinds[o] == 0:
+            i = int(cand_i[o])
+            j, k = int(prob.pt[i]), int(prob.cam[i])
+            if blocked_pt[j] or blocked_cam[k]:
+                continue
+            photos = [k]
+            picks.append(("image", i, int(ax_img[i]), float(w_img[i, ax_img[i]])))
+        else:
+            j, a = (int(x) for x in cand_c[o - len(cand_i)])
+            photos = np.unique(prob.cam[(prob.pt == j) & use_obs]).tolist()
+            if blocked_pt[j] or blocked_cam[photos].any():
+                continue
+            picks.append(("control", j, a, float(w_ctl[j, a])))
+        blocked_pt[j] = True
+        for k in photos:
+            blocked_cam[indices[indptr[k]:indptr[k + 1]]] = True
+    return picks
 
 
 def _counts(prob: _Problem, use_obs: np.ndarray, pt_used: np.ndarray) -> tuple[int, int]:
@@ -801,6 +1049,8 @@ def run(project: Project, config: Optional[BundleConfig] = None, method: str = "
     is_check = np.array([project.point_role(p) == "check" and project.points[p].has_xyz()
                          for p in all_obs.point_ids], bool)
     obs_check = is_check[all_obs.point_index] if all_obs.n else np.zeros(0, bool)
+    if cfg.image_sigma_um is not None:
+        all_obs.sigma_mm = np.full(all_obs.n, cfg.image_sigma_um * 1e-3)
     obs = all_obs if cfg.check_points_as_ties else all_obs.select(~obs_check)
     control = control_from_project(project, obs.point_ids, cfg)
     eo0, pts0, source = _initial_values(project, obs, cfg)
@@ -903,9 +1153,18 @@ def _report(project, method, cfg, obs, res: BundleResult, control, check_res, wa
     for pid, c in details.get("correlations", {}).items():
         for a, b, rho in c:
             warnings.append(f"photo {pid}: correlation {a}-{b} {rho * 100:.1f} %")
+    control_tests = []
+    if res.control_w is not None:
+        for j, a in np.argwhere(np.isfinite(res.control_sigma) & res.point_used[:, None]):
+            control_tests.append(ControlTest(
+                ids_p[j], "XYZ"[a], float(control.xyz[j, a] - res.points[j, a]), float(res.control_sigma[j, a]),
+                float(res.control_r[j, a]), float(res.control_w[j, a]), float(res.control_mdb[j, a]),
+                bool(res.control_flagged[j, a])))
+        details["critical_value"] = res.snooping.get("critical")
     usable = res.converged and np.isfinite(res.sigma0)
     return SolveReport(
         method=method, usable=bool(usable), message=res.message, sigma0=res.sigma0, iterations=res.iterations,
         converged=res.converged, redundancy=res.redundancy, solve_seconds=res.seconds, photos=photos, points=points,
         point_roles=roles, residuals=resid, control_residuals=control_res, check_residuals=check_res,
-        photo_sigmas=photo_sigmas, point_sigmas=point_sigmas, counts=res.counts, details=details, warnings=warnings)
+        photo_sigmas=photo_sigmas, point_sigmas=point_sigmas, counts=res.counts, details=details, warnings=warnings,
+        global_test=res.global_test, control_tests=control_tests, snooping=res.snooping)

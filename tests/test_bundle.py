@@ -70,12 +70,15 @@ def parse_dbat(path: Path):
 @pytest.mark.parametrize("marks", ["op0", "op1"])
 def test_strasbourg_matches_dbat(marks):
     sigma0, redundancy, n_params, ref, ref_control = parse_dbat(REFERENCE / f"weighted-{marks}-dbatreport.txt")
-    report = solve_project(strasbourg_project(marks, "weighted"), "bundle")
+    # DBAT does no data snooping (our snooping tests the control too and takes out 410 Y, w 3.7: see
+    # tests/test_bundle_scale.py), so the same model as DBAT's is the adjustment without it
+    report = solve_project(strasbourg_project(marks, "weighted"), "bundle", BundleConfig(snooping=False))
     assert report.converged and report.usable
     assert report.redundancy == redundancy
     assert report.sigma0 == pytest.approx(sigma0, abs=3e-6)
     assert report.counts["unknowns"] == n_params
     assert not report.details["removed"]  # DBAT rejects nothing either
+    assert report.global_test.passed and report.global_test.redundancy == redundancy
     for pid in PHOTOS:
         value, dev = ref[pid]
         ours = np.array(report.photos[pid].as_tuple())
@@ -106,7 +109,7 @@ def test_strasbourg_z_offset_is_the_printed_camera_constant(marks):
     _, _, _, ref, _ = parse_dbat(REFERENCE / f"weighted-{marks}-dbatreport.txt")
     project = strasbourg_project(marks, "weighted")
     project.cameras["sxb"].focal_mm = DBAT_CAMERA_CONSTANT_MM
-    report = solve_project(project, "bundle", BundleConfig(tolerance=1e-14))
+    report = solve_project(project, "bundle", BundleConfig(tolerance=1e-14, snooping=False))  # DBAT: no snooping
     for pid in PHOTOS:
         ours = np.array(report.photos[pid].as_tuple())
         ours[:3] -= SHIFT
