@@ -21,6 +21,7 @@ coordinates and sigmas in mm; residuals reported in um. Angles of reports in deg
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 import math
@@ -72,6 +73,8 @@ class BundleConfig:
     max_snooping_rounds: int = 50  # rounds of removals (each round removes every independent outlier at once)
     max_snooping_fraction: float = 0.05  # at most this fraction of the observations is removed (then a warning)
     image_sigma_um: Optional[float] = None  # a-priori sigma of every image coordinate (None: the measurements')
+    blas_threads: Optional[int] = 1  # BLAS threads during the adjustment (None: as inherited). One: the small
+    #                                  dense products of the bundle run 1.4-7x slower spread over two threads
     robust: Optional[str] = None  # None, "huber" or "danish": iterative down-weighting before snooping
     robust_k: float = 2.5  # the robust function's threshold on the standardised residual
     robust_reject: float = 0.05  # weight factor below which the robust method removes an observation
@@ -286,9 +289,16 @@ def bundle_adjust(obs: ImageObservations, initial_eo: Optional[np.ndarray] = Non
     config leaves it None. Raises SolveError with the reason when the problem has a
     datum defect, a photo cannot be started, or the adjustment diverges.
     """
-    t0 = time.perf_counter()
     cfg = config or BundleConfig()
     cfg.check()
+    with blas_threads(cfg.blas_threads):
+        return _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixed_photos, alpha, progress,
+                              cancelled)
+
+
+def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixed_photos, alpha, progress,
+                   cancelled) -> BundleResult:
+    t0 = time.perf_counter()
     alpha = cfg.snooping_alpha if cfg.snooping_alpha is not None else alpha
     max_it = cfg.max_iterations or 30
     tol = cfg.tolerance if cfg.tolerance is not None else 1e-10
@@ -373,9 +383,11 @@ def bundle_adjust(obs: ImageObservations, initial_eo: Optional[np.ndarray] = Non
         sol = _gauss_newton(prob, eo, X, use_obs, pt_used, weight_factor, max_it, tol, history, label, cancelled)
         eo, X = sol["eo"], sol["X"]
         total_it += sol["iterations"]
-        if not sol["converged"]:
-            converged = False
-            message = sol["message"]
+        # the solution is the last adjustment's: an earlier one that did not converge (e.g. pulled by a gross
+        # error that snooping then removed) is a warning
+        if not converged and message:
+            warnings.append(message + " (a later adjustment followed)")
+        converged, message = sol["converged"], ("" if sol["converged"] else sol["message"])
         return sol
 
     if progress:
@@ -1031,6 +1043,21 @@ def _initial_values(project: Project, obs: ImageObservations, cfg: BundleConfig)
     return eo, pts, source
 
 
+@contextlib.contextmanager
+def blas_threads(n: Optional[int]):
+    """Limit the BLAS threads to ``n`` inside the block (None: leave them as they are)."""
+    if n is None:
+        yield
+        return
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # not installed: the inherited threads
+        yield
+        return
+    with threadpool_limits(limits=int(n), user_api="blas"):
+        yield
+
+
 @register("bundle")
 def run(project: Project, config: Optional[BundleConfig] = None, method: str = "bundle",
         progress: Optional[Callable[[float, str], None]] = None,
@@ -1038,6 +1065,11 @@ def run(project: Project, config: Optional[BundleConfig] = None, method: str = "
     """The grand adjustment of a project: its stage in ``core.solve``."""
     cfg = config or BundleConfig()
     cfg.check()
+    with blas_threads(cfg.blas_threads):
+        return _run(project, cfg, method, progress, cancelled)
+
+
+def _run(project: Project, cfg: BundleConfig, method: str, progress, cancelled) -> SolveReport:
     settings = project.settings
     if cfg.max_iterations is None:
         cfg = _replace(cfg, max_iterations=settings.max_iterations)

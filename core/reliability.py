@@ -62,14 +62,12 @@ def global_test(sigma0: float, redundancy: int, alpha: float = 0.05, sigma_image
     Two-sided at ``alpha``; returns a :class:`core.report.GlobalTest` (None without redundancy).
     ``sigma_image_um``: the a-priori image sigma, to suggest the one the data support.
     """
-    from scipy.stats import chi2
-
     from .report import GlobalTest
 
     if redundancy <= 0 or not np.isfinite(sigma0):
         return None
     stat = float(sigma0) ** 2 * redundancy
-    lower, upper = (float(chi2.ppf(alpha / 2.0, redundancy)), float(chi2.ppf(1.0 - alpha / 2.0, redundancy)))
+    lower, upper = chi2_quantile(alpha / 2.0, redundancy), chi2_quantile(1.0 - alpha / 2.0, redundancy)
     suggested = float(sigma_image_um * sigma0) if sigma_image_um else None
     return GlobalTest(stat, int(redundancy), lower, upper, float(alpha), bool(lower <= stat <= upper),
                       float(sigma0), suggested)
@@ -81,10 +79,20 @@ def tau_critical_value(alpha: float, redundancy: int) -> float:
     tau^2 (f - 1) / (f - tau^2) is Fisher-distributed; equivalently
     tau_c = sqrt(f) t / sqrt(f - 1 + t^2) with t Student's t quantile (1 - alpha/2, f - 1).
     """
-    from scipy.stats import t as student_t
+    from scipy.special import stdtrit
 
     f = int(redundancy)
     if f <= 1:
         return float("inf")
-    tq = float(student_t.ppf(1.0 - alpha / 2.0, f - 1))
+    tq = float(stdtrit(f - 1, 1.0 - alpha / 2.0))
     return float(np.sqrt(f) * tq / np.sqrt(f - 1 + tq * tq))
+
+
+def chi2_quantile(p: float, dof: int) -> float:
+    """The p-quantile of the chi-square distribution with ``dof`` degrees of freedom.
+
+    Through ``scipy.special`` (chi2 = 2 Gamma(dof / 2)): importing ``scipy.stats`` costs a second.
+    """
+    from scipy.special import gammaincinv
+
+    return float(2.0 * gammaincinv(dof / 2.0, p))
