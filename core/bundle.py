@@ -315,8 +315,9 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
     if initial_eo is None:
         known = np.where(np.isfinite(control.sigma), control.xyz, np.nan)
         sel = active0
+        refine = _wave_refiner(obs.select(sel), control) if n_cam > WAVE_REFINE_MIN_PHOTOS else None
         eo0, pts0 = automatic_start(obs.xy_mm[sel], obs.photo_index[sel], obs.point_index[sel], n_cam, n_pt,
-                                    obs.focal_mm, known, ids_c)
+                                    obs.focal_mm, known, ids_c, refine=refine)
     else:
         eo0 = np.array(initial_eo, float)
         if eo0.shape != (n_cam, 6) or not np.isfinite(eo0).all():
@@ -717,6 +718,47 @@ def _independent_outliers(prob: "_Problem", w_img, w_ctl, critical, use_obs, pt_
     return picks
 
 
+WAVE_REFINE_MIN_PHOTOS = 12  # automatic start: more photos than this are adjusted together after each wave
+WAVE_REFINE_ITERATIONS = 3
+
+
+def _wave_refiner(obs: ImageObservations, control: ControlObservations):
+    """``refine(started, eo, pts)`` for ``automatic_start``: a few Gauss-Newton iterations of the bundle
+    of the photos started so far and the points they determine (statistics off), in place; where that
+    sub-problem cannot be adjusted yet (datum, points behind photos) the wave's values stay."""
+    cam, pt = obs.photo_index, obs.point_index
+    ctrl_any = np.isfinite(control.sigma)
+    cfg = BundleConfig(statistics=False, snooping=False, max_iterations=WAVE_REFINE_ITERATIONS, tolerance=1e-6,
+                       blas_threads=None)
+
+    def refine(started: np.ndarray, eo: np.ndarray, pts: np.ndarray) -> None:
+        m = started[cam] & np.isfinite(pts[pt]).all(axis=1)
+        rays = np.bincount(pt[m], minlength=len(pts))
+        m &= _point_determined(rays, ctrl_any)[pt]
+        photos = np.flatnonzero(np.bincount(cam[m], minlength=len(eo)) > 0)
+        points = np.flatnonzero(np.bincount(pt[m], minlength=len(pts)) > 0)
+        if len(photos) < 2:
+            return
+        cmap = np.full(len(eo), -1)
+        cmap[photos] = np.arange(len(photos))
+        pmap = np.full(len(pts), -1)
+        pmap[points] = np.arange(len(points))
+        sub = ImageObservations([obs.photo_ids[k] for k in photos], [obs.point_ids[j] for j in points],
+                                cmap[cam[m]], pmap[pt[m]], obs.xy_mm[m], obs.sigma_mm[m], np.ones(int(m.sum()), bool),
+                                obs.focal_mm[photos])
+        sub_control = ControlObservations(control.xyz[points], control.sigma[points])
+        try:
+            res = _bundle_adjust(sub, eo[photos], pts[points], sub_control, cfg, None, None, 0.001, None, None)
+        except (SolveError, SingularSystem, np.linalg.LinAlgError) as exc:
+            log.debug("automatic start: wave not refined (%s)", exc)
+            return
+        eo[photos] = res.eo
+        ok = np.isfinite(res.points).all(axis=1)
+        pts[points[ok]] = res.points[ok]
+
+    return refine
+
+
 def _counts(prob: _Problem, use_obs: np.ndarray, pt_used: np.ndarray) -> tuple[int, int]:
     n_unknown = prob.cam_fixed.size - np.count_nonzero(prob.cam_fixed) + 3 * np.count_nonzero(pt_used) \
         - np.count_nonzero(prob.ctrl_fixed[pt_used])
@@ -1102,7 +1144,12 @@ def _run(project: Project, cfg: BundleConfig, method: str, progress, cancelled) 
             eo0 = values
     if fixed.any() and eo0 is None:
         raise SolveError("bundle: fixed photos need initial orientations (approx_eo or initial_eo)")
-    res = bundle_adjust(obs, eo0, pts0, control, cfg, prior, fixed, settings.snooping_alpha, progress, cancelled)
+    try:
+        res = bundle_adjust(obs, eo0, pts0, control, cfg, prior, fixed, settings.snooping_alpha, progress, cancelled)
+    except SolveError as exc:
+        if "behind photo" not in str(exc):
+            raise
+        raise SolveError(f"{exc}: {_behind_cause(project, source, exc.photos)}", exc.photos) from None
 
     # -- check points: adjusted as ties, or intersected from the adjusted photos; minus the given XYZ
     check_res: list[PointResidual] = []
@@ -1129,6 +1176,27 @@ def _run(project: Project, cfg: BundleConfig, method: str, progress, cancelled) 
             check_res.append(PointResidual(pid, "check", float(Xc[j, 0] - g.X), float(Xc[j, 1] - g.Y),
                                            float(Xc[j, 2] - g.Z), int(rays[j])))
     return _report(project, method, cfg, obs, res, control, check_res, warnings, source)
+
+
+def _behind_cause(project: Project, source: str, photos: list[str]) -> str:
+    """The probable cause of a start that puts points behind ``photos``, by where the start came from."""
+    strips = sorted({p.strip for p in project.photos if p.id in set(photos)}) if photos else []
+    where = f" (strip(s) {', '.join(map(str, strips))})" if strips and len(project.strips()) > 1 else ""
+    missing = [p.id for p in project.photos if p.approx_eo is None]
+    if source == "triplet strip solution":
+        return (f"the triplet strip solution is wrong there{where}: check the flight order of the photos in their "
+                "strip (consecutive photos must overlap) and the strip assignment, or give approximate orientations")
+    if source == "approximate orientation of the photos":
+        return (f"their approximate orientation (approx_eo) is wrong{where}: check heading/kappa, flying height and "
+                "units, and the order of omega, phi, kappa")
+    if source == "given":
+        return f"the given initial orientation does not fit the measurements there{where}"
+    cause = (f"the automatic start from the control could not carry the orientation that far{where}: "
+             "too little control near these photos, or photos out of flight order")
+    if missing:
+        cause += (f"; {len(missing)} photo(s) have no approximate orientation (approx_eo): with it (GNSS/INS or "
+                  "from the flight plan) the start does not depend on the control")
+    return cause
 
 
 def _replace(cfg: BundleConfig, **kw) -> BundleConfig:

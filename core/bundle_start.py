@@ -99,10 +99,51 @@ def _monoplot(xy_mm, cam, pt, n_pt, eo, started, focal_mm, pts, have_xy) -> np.n
     return placed
 
 
+REFINE_EVERY_WAVES = 2  # the errors of chained resections grow ~1.4x a wave: refined every second wave
+RESECTION_MIN_POINTS = 4  # a photo is resected (all six elements) from at least this many known points
+RESECTION_MAX_RMS_MM = 0.2  # a resection with a larger residual RMS keeps the similarity start
+
+
+def _refine_by_resection(photos: np.ndarray, xy_mm, cam, pt, pts, have_xyz, focal_mm, eo) -> None:
+    """Resect ``photos`` (their EO started by the similarity, in ``eo``) from their points of known XYZ.
+
+    The similarity assumes a vertical photo (omega = phi = 0, Z0 from the scale): chained from photo
+    to photo along a strip its errors grow until points land behind the photos. The resection takes
+    omega, phi and Z0 from the points. A photo whose resection does not converge, or fits badly
+    (RMS > RESECTION_MAX_RMS_MM), keeps its similarity start.
+    """
+    from .resection import resect
+
+    local = np.full(len(eo), -1)
+    local[photos] = np.arange(len(photos))
+    sel = (local[cam] >= 0) & have_xyz[pt]
+    counts = np.bincount(local[cam[sel]], minlength=len(photos))
+    ok_photo = counts >= RESECTION_MIN_POINTS
+    if not ok_photo.any():
+        return
+    sel &= ok_photo[np.maximum(local[cam], 0)]
+    sub = local[cam[sel]]
+    keep = np.flatnonzero(ok_photo)
+    remap = np.full(len(photos), -1)
+    remap[keep] = np.arange(len(keep))
+    with np.errstate(all="ignore"):
+        res = resect(remap[sub], xy_mm[sel], pts[pt[sel]], focal_mm[photos[keep]], eo[photos[keep]], max_iterations=15)
+    rms = np.sqrt(np.bincount(remap[sub], weights=(res.v_mm ** 2).sum(axis=1), minlength=len(keep))
+                  / np.maximum(2 * np.bincount(remap[sub], minlength=len(keep)), 1))
+    good = res.converged & np.isfinite(res.eo).all(axis=1) & (rms < RESECTION_MAX_RMS_MM)
+    eo[photos[keep[good]]] = res.eo[good]
+
+
 def automatic_start(xy_mm: np.ndarray, cam: np.ndarray, pt: np.ndarray, n_cam: int, n_pt: int,
                     focal_mm: np.ndarray, known: np.ndarray, photo_ids: Optional[list[str]] = None,
-                    fixed_eo: Optional[np.ndarray] = None):
+                    fixed_eo: Optional[np.ndarray] = None, refine=None):
     """EO (n_cam, 6) and points (n_pt, 3) for a near-vertical block from control alone.
+
+    Photos are started in waves outward from the control: resected from >= 4 known points
+    (similarity first), or by the similarity alone from 2-3 when nothing else moves; the points
+    they see are intersected. ``refine(started, eo, pts)``, if given, adjusts what is started so
+    far after each wave (in place): chained resections alone amplify their errors from photo to
+    photo (cantilever) and put points behind photos in the middle of long strips and blocks.
 
     ``known (n_pt, 3)``: given coordinates (nan where not given). ``fixed_eo``
     (n_cam, 6) with nan rows: photos whose orientation is already known. Raises
@@ -115,10 +156,19 @@ def automatic_start(xy_mm: np.ndarray, cam: np.ndarray, pt: np.ndarray, n_cam: i
     started = np.isfinite(eo).all(axis=1)
     pts = np.array(known, float)
     have_xy = np.isfinite(pts[:, :2]).all(axis=1)
+    waves = 0
     for _ in range(4 * n_cam + 10):
         progress = False
         n_known = np.bincount(cam[have_xy[pt]], minlength=n_cam)
-        for k in np.flatnonzero(~started & (n_known >= 2)):
+        have_xyz = have_xy & np.isfinite(pts[:, 2])
+        n_known3 = np.bincount(cam[have_xyz[pt]], minlength=n_cam)
+        # photos that see enough known points start first (resected); the others wait for intersections,
+        # and only when nothing else moves are photos started from two or three points by the similarity
+        ready = ~started & (n_known3 >= RESECTION_MIN_POINTS)
+        if not ready.any():
+            ready = ~started & (n_known >= 2)
+        new_photos = []
+        for k in np.flatnonzero(ready):
             sel = (cam == k) & have_xy[pt]
             g = pts[pt[sel]]
             if np.ptp(g[:, 0]) + np.ptp(g[:, 1]) <= 0:
@@ -126,6 +176,9 @@ def automatic_start(xy_mm: np.ndarray, cam: np.ndarray, pt: np.ndarray, n_cam: i
             eo[k] = similarity_start(xy_mm[sel], g, float(focal_mm[k]))
             started[k] = True
             progress = True
+            new_photos.append(k)
+        if new_photos:
+            _refine_by_resection(np.array(new_photos), xy_mm, cam, pt, pts, have_xyz, focal_mm, eo)
         # intersect what the started photos see
         sel = started[cam]
         X, _ = intersect(xy_mm[sel], cam[sel], pt[sel], n_pt, np.nan_to_num(eo), focal_mm)
@@ -137,6 +190,10 @@ def automatic_start(xy_mm: np.ndarray, cam: np.ndarray, pt: np.ndarray, n_cam: i
         pts[zfill, 2] = X[zfill, 2]
         if fill.any():
             progress = True
+        if refine is not None and new_photos:
+            waves += 1
+            if waves % REFINE_EVERY_WAVES == 0 or started.all():
+                refine(started, eo, pts)
         have_xy = np.isfinite(pts[:, :2]).all(axis=1)
         if started.all() and not fill.any():
             break

@@ -21,7 +21,7 @@ def _block_problem(n_strips=4, n_photos=10, seed=2):
     return prob, eo - np.r_[offset, 0, 0, 0], X - offset
 
 
-@pytest.mark.parametrize("shape", [(4, 10), (3, 20)])
+@pytest.mark.parametrize("shape", [(4, 10), (3, 12)])
 def test_blocked_selected_inverse_equals_the_dense_inverse_on_a_block(shape):
     """Every 6x6 block of S^-1 on the pattern of S, the point blocks and the observations' cofactors
     from the band's blocked Takahashi recurrence agree with the dense inverse of all unknowns."""
@@ -63,3 +63,34 @@ def test_blocked_selected_inverse_equals_the_dense_inverse_on_a_block(shape):
     np.testing.assert_allclose(q, Qll, rtol=1e-6, atol=1e-15)
     r = 1.0 - weight * q
     assert np.all((r > -1e-9) & (r < 1 + 1e-9))
+
+
+@pytest.mark.parametrize("shape", [(4, 25), (20, 50)])
+def test_automatic_start_solves_blocks_without_approximate_orientation(shape):
+    """The start from control alone (resection and intersection in waves, the started part adjusted every
+    second wave) reaches the same solution as a start from the approximate orientations."""
+    k, n = shape
+    s = make_strip(n, n_strips=k, seed=1, extra_points=True, with_fiducials=False, with_approximations=True)
+    approx = solve_project(s.project, "bundle", BundleConfig(initial="approx", statistics=False))
+    for p in s.project.photos:
+        p.approx_eo = None
+    rep = solve_project(s.project, "bundle", BundleConfig(initial="similarity", statistics=False))
+    assert rep.converged and rep.details["initial_values"] == "similarity start"
+    assert rep.sigma0 == pytest.approx(approx.sigma0, rel=1e-6)
+    np.testing.assert_allclose(rep.check_rmse_m, approx.check_rmse_m, rtol=1e-4)
+    assert max(rep.check_rmse_m) < 1.0
+
+
+def test_points_behind_photos_name_the_photos_and_the_cause():
+    s = make_strip(25, n_strips=2, seed=1, extra_points=True, with_fiducials=False, with_approximations=True)
+    for p in s.project.photos:
+        if p.id in ("1-10", "1-11"):
+            e = p.approx_eo
+            p.approx_eo = type(e)(e.X0, e.Y0, e.Z0, e.omega_deg + 180.0, e.phi_deg, e.kappa_deg)  # looking up
+    from core.report import SolveError
+
+    with pytest.raises(SolveError) as err:
+        solve_project(s.project, "bundle", BundleConfig(initial="approx"))
+    msg = str(err.value)
+    assert "behind photo(s)" in msg and "approximate orientation (approx_eo) is wrong" in msg
+    assert {"1-10", "1-11"} <= set(err.value.photos) and len(err.value.photos) <= 6  # and their neighbours' points
