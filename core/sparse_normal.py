@@ -39,6 +39,7 @@ CAM = 6  # unknowns per photo
 PT = 3  # unknowns per point
 BAND_STORAGE_FACTOR = 6.0  # use the band solver while its storage <= this x the nonzeros of S (+ a floor)
 BAND_INVERSE_MIN_BLOCK = 48  # the band's selected inverse works on dense blocks of at least this size
+BAND_INVERSE_BLOCK = 96  # ... and about this size when the band is wider (several blocks below the diagonal)
 PIVOT_RATIO = 1e-11  # a Cholesky pivot below this fraction of its diagonal: parameter not determined
 
 
@@ -260,55 +261,56 @@ class Factor:
     def _band_inverse_blocks(self) -> np.ndarray:
         """Selected inverse Z = S^-1 within the band, by Takahashi's recurrence on dense blocks.
 
-        With the band factor L (half-bandwidth kd) partitioned into blocks of b >= kd scalars, L is
-        block lower bidiagonal (L_JJ lower triangular, L_{J+1,J}); from Z L = L^-T, for J = last .. 0:
-            Z_{J+1,J} = -Z_{J+1,J+1} L_{J+1,J} L_JJ^-1
-            Z_JJ      = (L_JJ^-T - Z_{J+1,J}^T L_{J+1,J}) L_JJ^-1
-        -- the exact inverse on the block-tridiagonal pattern, which holds the band and so every block
-        of S. About 4 N b^2 flops in BLAS-3 products and N / b Python steps (nothing N x N).
+        The band factor L (half-bandwidth kd) is partitioned into blocks of b scalars, m = ceil(kd / b)
+        of them below each diagonal block. From Z L = L^-T, for J = last .. 0, with Y_e = L_{J+e,J} L_JJ^-1:
+            Z_{J+d,J} = -sum_{e=1..m} Z_{J+d,J+e} Y_e      (d = 1..m; one product with the known m x m blocks)
+            Z_JJ      = L_JJ^-T L_JJ^-1 - sum_e Z_{J+e,J}^T Y_e
+        -- the exact inverse on the band of blocks, which holds the band and so every block of S.
+        About 2 N kd^2 (1 + 2/m) flops in BLAS-3 products, N / b Python steps, nothing N x N.
         """
         st = self.st
         N = self.N
         cb = self.cb
         kd = cb.shape[0] - 1
-        b = min(N, max(kd, BAND_INVERSE_MIN_BLOCK))
+        m = max(1, -(-kd // BAND_INVERSE_BLOCK))
+        b = min(N, max(-(-kd // m), BAND_INVERSE_MIN_BLOCK))
+        m = max(1, -(-kd // b))
         nblk = -(-N // b)
-        Np = nblk * b  # padded: identity beyond N (its inverse there is the identity and decoupled)
-        band = np.zeros((kd + 1, Np + b))
+        Np = nblk * b  # padded: identity beyond N (decoupled, its inverse the identity)
+        band = np.zeros((kd + 1, Np))
         band[:, :N] = cb
         band[0, N:Np] = 1.0
-        valid = (np.arange(kd + 1)[:, None] + np.arange(Np + b)[None, :]) < Np
-        band *= valid
-        # dense block column J (2b x b): rows J*b .. J*b+2b of columns J*b .. J*b+b, from L[j + d, j] = band[d, j]
+        band *= (np.arange(kd + 1)[:, None] + np.arange(Np)[None, :]) < Np
+        # block column J: rows J*b .. J*b + (m+1)*b of columns J*b .. J*b + b, from L[j + d, j] = band[d, j]
         d_idx, c_idx = np.meshgrid(np.arange(kd + 1), np.arange(b), indexing="ij")
         r_idx = c_idx + d_idx
-        Zd = np.empty((nblk, b, b))  # Z_JJ
-        Zs = np.empty((max(nblk - 1, 0), b, b))  # Z_{J+1,J}
-        ident = np.eye(b)
+        Zb = np.zeros((nblk + m, m + 1, b, b))  # Zb[J, d] = Z_{J+d, J}; zero blocks past the end
+        ZZ = np.empty((m * b, m * b))
+        col = np.zeros(((m + 1) * b, b))
         for J in range(nblk - 1, -1, -1):
-            col = np.zeros((2 * b, b))
+            col[:] = 0.0
             col[r_idx, c_idx] = band[:, J * b:(J + 1) * b]
-            Ljj, Lsub = col[:b], col[b:]
-            Linv = _trtri(Ljj, lower=1)[0]  # L_JJ^-1 (lower)
-            if J == nblk - 1:
-                Zjj = Linv.T @ Linv
-            else:
-                Zsub = -(Zd[J + 1] @ Lsub) @ Linv
-                Zs[J] = Zsub
-                Zjj = (Linv.T - Zsub.T @ Lsub) @ Linv
-            Zd[J] = 0.5 * (Zjj + Zjj.T)
-        del ident
+            Linv = _trtri(col[:b], lower=1)[0]  # L_JJ^-1 (lower)
+            Zjj = Linv.T @ Linv
+            mm = min(m, nblk - 1 - J)  # blocks below J inside the matrix
+            if mm:
+                Y = col[b:(mm + 1) * b] @ Linv  # Y_e stacked, (mm b, b)
+                # ZZ = Z[J+1 .. J+mm, J+1 .. J+mm] from the stored lower blocks (d >= e: Zb[J+e, d-e])
+                for e in range(mm):
+                    for d in range(e, mm):
+                        blk = Zb[J + 1 + e, d - e]
+                        ZZ[d * b:(d + 1) * b, e * b:(e + 1) * b] = blk
+                        if d != e:
+                            ZZ[e * b:(e + 1) * b, d * b:(d + 1) * b] = blk.T
+                Zcol = -(ZZ[:mm * b, :mm * b] @ Y)  # Z_{J+d, J}, d = 1..mm, stacked
+                Zjj -= Zcol.T @ Y
+                Zb[J, 1:mm + 1] = Zcol.reshape(mm, b, b)
+            Zb[J, 0] = 0.5 * (Zjj + Zjj.T)
         a6, b6 = np.meshgrid(np.arange(CAM), np.arange(CAM), indexing="ij")
         gi = (st.perm[st.block_row] * CAM)[:, None, None] + a6[None]
         gj = (st.perm[st.block_col] * CAM)[:, None, None] + b6[None]
         hi, lo = np.maximum(gi, gj), np.minimum(gi, gj)
-        Bh, Bl = hi // b, lo // b
-        same = Bh == Bl
-        out = np.empty(gi.shape)
-        out[same] = Zd[Bh[same], hi[same] % b, lo[same] % b]
-        nb_ = ~same
-        out[nb_] = Zs[Bl[nb_], hi[nb_] % b, lo[nb_] % b]
-        return out
+        return Zb[lo // b, hi // b - lo // b, hi % b, lo % b]
 
 
 @dataclass

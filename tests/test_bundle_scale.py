@@ -21,10 +21,16 @@ def _block_problem(n_strips=4, n_photos=10, seed=2):
     return prob, eo - np.r_[offset, 0, 0, 0], X - offset
 
 
-@pytest.mark.parametrize("shape", [(4, 10), (3, 12)])
-def test_blocked_selected_inverse_equals_the_dense_inverse_on_a_block(shape):
+@pytest.mark.parametrize("shape, block", [((4, 10), None), ((3, 12), None), ((4, 10), 16)])
+def test_blocked_selected_inverse_equals_the_dense_inverse_on_a_block(shape, block, monkeypatch):
     """Every 6x6 block of S^-1 on the pattern of S, the point blocks and the observations' cofactors
-    from the band's blocked Takahashi recurrence agree with the dense inverse of all unknowns."""
+    from the band's blocked Takahashi recurrence agree with the dense inverse of all unknowns
+    (``block``: small blocks, several below the diagonal)."""
+    import core.sparse_normal as sn
+
+    if block:
+        monkeypatch.setattr(sn, "BAND_INVERSE_BLOCK", block)
+        monkeypatch.setattr(sn, "BAND_INVERSE_MIN_BLOCK", block // 2)
     prob, eo, X = _block_problem(*shape)
     st = prob.st
     v, A_c, A_p, _ = prob.linearise(eo, X)
