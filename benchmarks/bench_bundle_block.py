@@ -2,7 +2,7 @@
 
 For each case (k strips x n photos, 60 % forward / 30 % side overlap, alternating flight
 directions, the 9-point layout plus extra ties, 5 um noise, approximate orientations as from
-GNSS/INS; control: full control on the block's perimeter every ~``--every`` photos and height
+GNSS/INS; control with N(0, sigma) survey noise: full control on the block's perimeter every ~``--every`` photos and height
 control inside, or on a long strip full control every ~``--every`` photos) it prints:
 
 - ``cli s``: wall time of ``python -m app.cli solve P --method bundle`` (statistics and snooping,
@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import resource
 import subprocess
 import sys
 import tempfile
@@ -29,6 +28,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
 
 from core.bundle import BundleConfig  # noqa: E402
 from core.project_file import save_project  # noqa: E402
@@ -41,13 +42,14 @@ CASES = {"4x25": (4, 25), "10x50": (10, 50), "20x50": (20, 50), "strip300": (1, 
 def make_case(n_strips: int, n_photos: int, every: int = 10, seed: int = 1, approximations: bool = True):
     """A synthetic block/strip with control on the perimeter (full) and inside (height), see the module doc."""
     s = make_strip(n_photos, n_strips=n_strips, seed=seed, extra_points=True, with_fiducials=False,
-                   with_approximations=approximations)
+                   with_approximations=approximations, control_noise=True)
+    rng = np.random.default_rng(seed + 100)
     width = len(str(n_photos))
     for q, g in s.project.points.items():
         strip, rest = q.split("-", 1)
         column, slot = int(rest[:width]), rest[width:]
         strip = int(strip)
-        x, y, z = s.truth_points[q]
+        x, y, z = s.truth_points[q] + rng.normal(0.0, CONTROL_SIGMA_M)  # surveyed: noise at the control sigma
         if slot not in ("U", "C", "L") or column % every != every // 2 or g.role == "control":
             continue
         perimeter = strip in (1, n_strips) and (slot == ("L" if strip == 1 else "U") or n_strips == 1)
@@ -69,18 +71,27 @@ def timed(func, repeat: int = 1):
     return best, out
 
 
+_CLI_WITH_PEAK = (
+    "import resource, runpy, sys\n"
+    "sys.argv = ['app.cli'] + sys.argv[1:]\n"
+    "try:\n"
+    "    runpy.run_module('app.cli', run_name='__main__')\n"
+    "finally:\n"
+    "    print('PEAK_KB', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)\n")
+
+
 def cli_run(path: Path) -> tuple[float, float, str]:
-    """Wall time (s) and peak memory (MB) of the CLI solve in a fresh process, and its last output line."""
+    """Wall time (s) and peak memory (MB, max RSS of that process) of the CLI solve in a fresh process,
+    and its first output line."""
     env = dict(os.environ, QT_QPA_PLATFORM="offscreen")
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     t = time.perf_counter()
-    p = subprocess.run([sys.executable, "-m", "app.cli", "solve", str(path), "--method", "bundle"], cwd=ROOT,
+    p = subprocess.run([sys.executable, "-c", _CLI_WITH_PEAK, "solve", str(path), "--method", "bundle"], cwd=ROOT,
                        env=env, capture_output=True, text=True)
     dt = time.perf_counter() - t
-    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    lines = (p.stdout + p.stderr).strip().splitlines()
-    status = lines[0] if p.returncode == 0 and lines else f"exit {p.returncode}: {lines[-1] if lines else ''}"
-    return dt, max(peak, before) / 1024.0, status
+    peak = [int(x.split()[1]) for x in p.stderr.splitlines() if x.startswith("PEAK_KB")]
+    lines = p.stdout.strip().splitlines()
+    status = lines[0] if p.returncode == 0 and lines else f"exit {p.returncode}: {p.stderr.strip()[-300:]}"
+    return dt, (peak[0] / 1024.0 if peak else float("nan")), status
 
 
 def rmse_text(rep) -> str:
@@ -113,12 +124,15 @@ def run_case(name: str, every: int, repeat: int, threads: bool, cli: bool):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("cases", nargs="*", default=list(CASES), choices=list(CASES))
+    ap.add_argument("cases", nargs="*", default=list(CASES), help=f"any of {', '.join(CASES)}")
     ap.add_argument("--every", type=int, default=10, help="control every ~N photos along the perimeter / strip")
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--no-threads", action="store_true", help="skip the two-thread run")
     ap.add_argument("--no-cli", action="store_true", help="skip the CLI run (in-process times only)")
     args = ap.parse_args()
+    unknown = [c for c in args.cases if c not in CASES]
+    if unknown:
+        ap.error(f"unknown case(s) {', '.join(unknown)} (one of {', '.join(CASES)})")
     print("times in s; cli: python -m app.cli solve --method bundle (statistics + snooping), MB: its peak RSS;")
     print("adj: adjustment only, stat: + statistics, full: + snooping; 2thr: full with two BLAS threads")
     print(f"{'case':>9} {'photo':>5} {'cli':>7} {'MB':>7} {'adj':>7} {'stat':>7} {'full':>7} {'st/adj':>6} "

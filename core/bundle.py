@@ -988,14 +988,12 @@ def correlations(cov: np.ndarray, names: tuple[str, ...], limit: float = CORRELA
     d = np.sqrt(np.maximum(np.einsum("kii->ki", cov), 0.0))
     with np.errstate(divide="ignore", invalid="ignore"):
         rho = cov / (d[:, :, None] * d[:, None, :])
-    out = []
-    for k in range(len(cov)):
-        pairs = []
-        for a in range(len(names)):
-            for b in range(a + 1, len(names)):
-                if np.isfinite(rho[k, a, b]) and abs(rho[k, a, b]) > limit:
-                    pairs.append((names[a], names[b], float(rho[k, a, b])))
-        out.append(pairs)
+    a_idx, b_idx = np.triu_indices(len(names), 1)
+    upper = rho[:, a_idx, b_idx]
+    hits = np.argwhere(np.isfinite(upper) & (np.abs(upper) > limit))
+    out: list[list] = [[] for _ in range(len(cov))]
+    for k, t in hits:
+        out[k].append((names[a_idx[t]], names[b_idx[t]], float(upper[k, t])))
     return out
 
 
@@ -1209,20 +1207,21 @@ def _report(project, method, cfg, obs, res: BundleResult, control, check_res, wa
     ids_c, ids_p = obs.photo_ids, obs.point_ids
     photos = {}
     photo_sigmas = {}
+    eo_deg = np.concatenate([res.eo[:, :3], np.degrees(res.eo[:, 3:])], axis=1).tolist()
     for k, pid in enumerate(ids_c):
-        e = res.eo[k]
-        photos[pid] = ExteriorOrientation(float(e[0]), float(e[1]), float(e[2]), *(math.degrees(a) for a in e[3:]))
-        if res.cam_cov is not None:
-            s = np.sqrt(np.maximum(np.diag(res.cam_cov[k]), 0.0))
-            photo_sigmas[pid] = np.concatenate([s[:3], np.degrees(s[3:])])
+        photos[pid] = ExteriorOrientation(*eo_deg[k])
+    if res.cam_cov is not None:
+        sc = np.sqrt(np.maximum(np.einsum("kii->ki", res.cam_cov), 0.0))
+        sc[:, 3:] = np.degrees(sc[:, 3:])
+        photo_sigmas = dict(zip(ids_c, sc))
     points, roles, point_sigmas = {}, {}, {}
-    for j, pid in enumerate(ids_p):
-        if not res.point_used[j]:
-            continue
+    sp_ = np.sqrt(np.maximum(np.einsum("kii->ki", res.point_cov), 0.0)) if res.point_cov is not None else None
+    for j in np.flatnonzero(res.point_used):
+        pid = ids_p[j]
         points[pid] = res.points[j].copy()
         roles[pid] = project.point_role(pid)
-        if res.point_cov is not None:
-            point_sigmas[pid] = np.sqrt(np.maximum(np.diag(res.point_cov[j]), 0.0))
+        if sp_ is not None:
+            point_sigmas[pid] = sp_[j]
     rays = np.bincount(obs.point_index[res.used], minlength=len(ids_p))
     control_res = []
     for j, pid in enumerate(ids_p):
@@ -1230,9 +1229,7 @@ def _report(project, method, cfg, obs, res: BundleResult, control, check_res, wa
             d = res.points[j] - control.xyz[j]  # adjusted minus given (nan on free axes)
             control_res.append(PointResidual(pid, project.point_role(pid), float(d[0]), float(d[1]), float(d[2]),
                                              int(rays[j])))
-    flags = []
-    for i in range(obs.n):
-        flags.append(FLAG_BLUNDER if res.blunder[i] else ("" if res.used[i] else FLAG_INACTIVE))
+    flags = np.where(res.blunder, FLAG_BLUNDER, np.where(res.used, "", FLAG_INACTIVE)).tolist()
     flagged = [(ids_c[obs.photo_index[i]], ids_p[obs.point_index[i]], "xy"[a]) for i, a in res.flagged_axes]
     resid = ObservationResiduals(
         photo_ids=[ids_c[k] for k in obs.photo_index], point_ids=[ids_p[j] for j in obs.point_index],
