@@ -77,12 +77,13 @@ _CLI_WITH_PEAK = (
     "try:\n"
     "    runpy.run_module('app.cli', run_name='__main__')\n"
     "finally:\n"
-    "    print('PEAK_KB', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)\n")
+    "    hwm = [l.split()[1] for l in open('/proc/self/status') if l.startswith('VmHWM')]\n"
+    "    print('PEAK_KB', hwm[0] if hwm else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)\n")
 
 
 def cli_run(path: Path) -> tuple[float, float, str]:
-    """Wall time (s) and peak memory (MB, max RSS of that process) of the CLI solve in a fresh process,
-    and its first output line."""
+    """Wall time (s) and peak memory (MB: VmHWM of that process; ru_maxrss would carry the parent's over the
+    exec) of the CLI solve in a fresh process, and its first output line."""
     env = dict(os.environ, QT_QPA_PLATFORM="offscreen")
     t = time.perf_counter()
     p = subprocess.run([sys.executable, "-c", _CLI_WITH_PEAK, "solve", str(path), "--method", "bundle"], cwd=ROOT,

@@ -71,6 +71,7 @@ class BundleConfig:
     #                              "auto": w while the global test accepts the a-priori sigma, tau when it rejects it
     global_alpha: float = 0.05  # significance level of the global (chi-square) test of sigma0
     max_snooping_rounds: int = 50  # rounds of removals (each round removes every independent outlier at once)
+    snoop_control: bool = True  # control coordinates may be removed by snooping (False: tested and reported only)
     max_snooping_fraction: float = 0.05  # at most this fraction of the observations is removed (then a warning)
     image_sigma_um: Optional[float] = None  # a-priori sigma of every image coordinate (None: the measurements')
     blas_threads: Optional[int] = 1  # BLAS threads during the adjustment (None: as inherited). One: the small
@@ -458,6 +459,8 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
                 crit = _critical(test_name, alpha, redundancy_now)
                 w_img, w_ctl = _test_values(prob, sol, stats, use_obs, pt_used, test_name, sigma0_now)
                 w_ctl[protected] = np.nan
+                if not cfg.snoop_control:
+                    w_ctl[:] = np.nan
                 picks = _independent_outliers(prob, w_img, w_ctl, crit, use_obs, pt_used, blocked_pt, blocked_cam,
                                               neighbours)
                 if picks and (len(removed) >= cap or n_rounds >= cfg.max_snooping_rounds):

@@ -69,6 +69,7 @@ def export_solution(project: Project, report: SolveReport, folder) -> list[Path]
     s = report.summary()
     summary = {k: s[k] for k in ("method", "sigma0", "iterations", "solve_seconds", "check_rmse_m", "flagged")}
     summary.update({k: s[k] for k in ("converged", "redundancy", "control_rmse_m", "counts", "solved_at")})
+    summary.update({k: s[k] for k in ("flagged_control", "global_test", "snooping") if k in s})
     path = folder / "summary.json"
     _write_atomic(path, json.dumps(summary, indent=1) + "\n")
     out.append(path)

@@ -110,3 +110,11 @@ def test_snooping_cap_is_relative_and_reaching_it_is_a_warning():
     n = len(rep.details["removed"])
     assert n == rep.snooping["cap"]
     assert any(f"stopped at its cap: {n} observations removed" in w for w in rep.warnings)
+
+
+def test_control_tested_but_kept_when_its_snooping_is_off():
+    rep = solve_project(strasbourg_project("op0", "weighted"), "bundle", BundleConfig(snoop_control=False))
+    assert rep.flagged_control == [] and not rep.details["removed"]
+    assert rep.sigma0 == pytest.approx(0.984904, abs=3e-6)
+    worst = max(rep.control_tests, key=lambda c: abs(c.w) if np.isfinite(c.w) else 0)
+    assert (worst.point_id, worst.axis) == ("410", "Y") and worst.w == pytest.approx(3.69, abs=0.01)

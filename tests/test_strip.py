@@ -237,12 +237,17 @@ def test_bundle_through_the_cli_export_contract(tmp_path):
 
     assert main(["solve", str(STRASBOURG_PROJECT), "--method", "bundle", "--export", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["method"] == "bundle" and summary["sigma0"] == pytest.approx(0.984904, abs=2e-5)
+    # DBAT's sigma0 is the adjustment's before snooping; the snooping tests the control too and takes out
+    # 410 Y (w 3.69 > 3.29), which DBAT does not test
+    assert summary["method"] == "bundle"
+    assert summary["snooping"]["global_test_before"]["sigma0"] == pytest.approx(0.984904, abs=2e-5)
+    assert summary["flagged_control"] == [["410", "Y"]]
     photos = list(csv.DictReader(open(out / "photos.csv")))
     assert [r["photo"] for r in photos] == ["8811", "8936", "8937", "8938", "9111"]
     ref = DBAT["8937"][0]
     r = photos[2]
-    assert float(r["X0"]) - DBAT_SHIFT[0] == pytest.approx(ref[0], abs=0.01)
+    # without 410 Y the centre moves 1.7 cm (DBAT's sigma of X0: 0.78 m)
+    assert float(r["X0"]) - DBAT_SHIFT[0] == pytest.approx(ref[0], abs=0.03)
     assert float(r["kappa_deg"]) == pytest.approx(ref[5], abs=1e-4)
     rows = list(csv.DictReader(open(out / "residuals.csv")))
     assert len(rows) == 47 and all(r["flag"] == "" for r in rows)
