@@ -1145,16 +1145,29 @@ def _run(project: Project, cfg: BundleConfig, method: str, progress, cancelled) 
             eo0 = values
     if fixed.any() and eo0 is None:
         raise SolveError("bundle: fixed photos need initial orientations (approx_eo or initial_eo)")
+    fallback_note = None
     try:
         res = bundle_adjust(obs, eo0, pts0, control, cfg, prior, fixed, settings.snooping_alpha, progress, cancelled)
     except SolveError as exc:
         if "behind photo" not in str(exc):
             raise
-        raise SolveError(f"{exc}: {_behind_cause(project, source, exc.photos)}", exc.photos) from None
+        cause = _behind_cause(project, source, exc.photos)
+        if not (cfg.initial == "auto" and source == "triplet strip solution" and prior is None and not fixed.any()):
+            raise SolveError(f"{exc}: {cause}", exc.photos) from None
+        # the automatic choice of the triplet start failed: start from the control instead, and say so
+        fallback_note = f"the triplet start put points behind photo(s) {', '.join(exc.photos)} ({cause}); " \
+                        "started from the control instead"
+        log.info("bundle: %s", fallback_note)
+        source = "similarity start"
+        try:
+            res = bundle_adjust(obs, None, None, control, cfg, prior, fixed, settings.snooping_alpha, progress,
+                                cancelled)
+        except SolveError as exc2:
+            raise SolveError(f"{exc2} (after {fallback_note})", exc2.photos or exc.photos) from None
 
     # -- check points: adjusted as ties, or intersected from the adjusted photos; minus the given XYZ
     check_res: list[PointResidual] = []
-    warnings = list(res.warnings)
+    warnings = list(res.warnings) + ([fallback_note] if fallback_note else [])
     if cfg.check_points_as_ties:
         rays = np.bincount(obs.point_index[res.used], minlength=len(obs.point_ids))
         for j in np.flatnonzero(is_check):

@@ -100,3 +100,30 @@ def test_points_behind_photos_name_the_photos_and_the_cause():
     msg = str(err.value)
     assert "behind photo(s)" in msg and "approximate orientation (approx_eo) is wrong" in msg
     assert {"1-10", "1-11"} <= set(err.value.photos) and len(err.value.photos) <= 6  # and their neighbours' points
+
+
+def test_auto_start_falls_back_to_the_control_when_the_triplet_start_is_wrong(monkeypatch):
+    """A triplet start that puts points behind photos (here: two photos turned upside down) is replaced
+    by the start from the control, with a warning that names the photos."""
+    import dataclasses
+
+    import core.bundle as bundle
+
+    s = make_strip(25, n_strips=4, seed=1, extra_points=True, with_fiducials=False)
+    good = solve_project(s.project, "bundle", BundleConfig(initial="similarity", statistics=False))
+    real = bundle._triplet_stage
+
+    def broken(project):
+        rep = real(project)
+        photos = dict(rep.photos)
+        for pid in ("2-10", "2-11"):
+            e = photos[pid]
+            photos[pid] = dataclasses.replace(e, omega_deg=e.omega_deg + 180.0)
+        return dataclasses.replace(rep, photos=photos)
+
+    monkeypatch.setattr(bundle, "_triplet_stage", broken)
+    rep = solve_project(s.project, "bundle", BundleConfig(statistics=False))
+    assert rep.converged and rep.details["initial_values"] == "similarity start"
+    note = [w for w in rep.warnings if w.startswith("the triplet start put points behind photo(s)")]
+    assert note and "2-10" in note[0] and "started from the control instead" in note[0]
+    assert rep.sigma0 == pytest.approx(good.sigma0, rel=1e-6)
