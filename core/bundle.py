@@ -1243,6 +1243,8 @@ def _report(project, method, cfg, obs, res: BundleResult, control, check_res, wa
     for j, pid in enumerate(ids_p):
         if res.point_used[j] and np.isfinite(control.sigma[j]).any():
             d = res.points[j] - control.xyz[j]  # adjusted minus given (nan on free axes)
+            if res.control_flagged is not None:
+                d = np.where(res.control_flagged[j], np.nan, d)  # removed by snooping: in flagged_control
             control_res.append(PointResidual(pid, project.point_role(pid), float(d[0]), float(d[1]), float(d[2]),
                                              int(rays[j])))
     flags = np.where(res.blunder, FLAG_BLUNDER, np.where(res.used, "", FLAG_INACTIVE)).tolist()

@@ -179,6 +179,11 @@ class SolveReport:
         if self.flagged_control:
             shown = ", ".join(f"{p}/{a}" for p, a in self.flagged_control[:8])
             lines.append(f"  flagged control {len(self.flagged_control)}: {shown}")
+        if self.snooping.get("test") and (self.snooping.get("removed") or not (self.global_test is None
+                                                                               or self.global_test.passed)):
+            s = self.snooping
+            crit = f", critical {s['critical']:.2f}" if isinstance(s.get("critical"), (int, float)) else ""
+            lines.append(f"  data snooping: {s['test']}-test{crit}, {s.get('removed', 0)} removed: {s.get('reason', '')}")
         for w in self.warnings[:10]:
             lines.append(f"  warning: {w}")
         return "\n".join(lines)
