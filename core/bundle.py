@@ -38,7 +38,8 @@ from .bundle_start import automatic_start, intersect
 from .geometry import collinearity_jacobian, collinearity_staged
 from .model import CONTROL_ROLES, ExteriorOrientation, Project
 from .observations import ImageObservations, collect
-from .report import FLAG_BLUNDER, FLAG_INACTIVE, ControlTest, ObservationResiduals, PointResidual, SolveError, SolveReport
+from .report import (FLAG_BLUNDER, FLAG_INACTIVE, ControlTest, ObservationResiduals, PointResidual, SolveError,
+                     SolveReport)
 from .solve import register
 from . import sparse_normal
 from .sparse_normal import (SingularSystem, SmallSystem, SparseSystem, Structure, build_structure, covariance_blocks,
@@ -490,19 +491,22 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
                                  removed[-1]["photo"], test_name, wv)
                     else:
                         j = idx
-                        removed.append({"control": ids_p[j], "photo": "", "point": ids_p[j], "axis": "XYZ"[ax], test_name: float(wv),
+                        removed.append({"control": ids_p[j], "photo": "", "point": ids_p[j], "axis": "XYZ"[ax],
+                                        test_name: float(wv),
                                         "w": float(wv), "v_m": float(sol["pv"][j, ax]), "round": n_rounds,
                                         "by": "data snooping"})
                         prob.ctrl_weight[j, ax] = 0.0
                         ctrl_any[j, ax] = False
                         ctrl_flagged[j, ax] = True
                         ctrl_removed_w[j, ax] = wv
-                        log.info("data snooping: removing control %s %s (%s = %.2f)", ids_p[j], "XYZ"[ax], test_name, wv)
+                        log.info("data snooping: removing control %s %s (%s = %.2f)", ids_p[j], "XYZ"[ax], test_name,
+                                 wv)
                 before = pt_used.copy()
                 pt_used = point_mask(used)
                 lost = before & ~pt_used
                 if lost.any():
-                    warnings.append("after removing blunders, point(s) " + ", ".join(ids_p[j] for j in np.flatnonzero(lost))
+                    warnings.append("after removing blunders, point(s) "
+                                    + ", ".join(ids_p[j] for j in np.flatnonzero(lost))
                                     + " are no longer determined and were left out")
                 round_ctrl = [(idx, ax, wv) for kind, idx, ax, wv in picks if kind == "control"]
                 if round_ctrl:
@@ -515,7 +519,8 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
                             ctrl_flagged[j, ax] = False
                             ctrl_removed_w[j, ax] = np.nan
                             protected[j, ax] = True
-                            warnings.append(f"control {ids_p[j]} {'XYZ'[ax]} fails data snooping ({test_name} = {wv:.1f}) "
+                            warnings.append(f"control {ids_p[j]} {'XYZ'[ax]} fails data snooping "
+                                            f"({test_name} = {wv:.1f}) "
                                             f"but is kept: without it {exc}")
                         removed[:] = [d for d in removed if not ("control" in d and protected[
                             ids_p.index(d["control"]), "XYZ".index(d["axis"])])]

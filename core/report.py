@@ -183,7 +183,8 @@ class SolveReport:
                                                                                or self.global_test.passed)):
             s = self.snooping
             crit = f", critical {s['critical']:.2f}" if isinstance(s.get("critical"), (int, float)) else ""
-            lines.append(f"  data snooping: {s['test']}-test{crit}, {s.get('removed', 0)} removed: {s.get('reason', '')}")
+            lines.append(f"  data snooping: {s['test']}-test{crit}, {s.get('removed', 0)} removed: "
+                         f"{s.get('reason', '')}")
         for w in self.warnings[:10]:
             lines.append(f"  warning: {w}")
         return "\n".join(lines)

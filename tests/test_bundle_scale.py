@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from core.bundle import BundleConfig, ControlObservations, _Problem, control_from_project
+from core.bundle import BundleConfig, _Problem, control_from_project
 from core.observations import collect
 from core.solve import solve_project
 from core.sparse_normal import Factor, covariance_blocks, normal_blocks, observation_cofactor, reduced_system
