@@ -21,6 +21,8 @@ coordinates and sigmas in mm; residuals reported in um. Angles of reports in deg
 """
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import logging
 import math
 import time
@@ -36,7 +38,8 @@ from .bundle_start import automatic_start, intersect
 from .geometry import collinearity_jacobian, collinearity_staged
 from .model import CONTROL_ROLES, ExteriorOrientation, Project
 from .observations import ImageObservations, collect
-from .report import FLAG_BLUNDER, FLAG_INACTIVE, ObservationResiduals, PointResidual, SolveError, SolveReport
+from .report import (FLAG_BLUNDER, FLAG_INACTIVE, ControlTest, ObservationResiduals, PointResidual, SolveError,
+                     SolveReport)
 from .solve import register
 from . import sparse_normal
 from .sparse_normal import (SingularSystem, SmallSystem, SparseSystem, Structure, build_structure, covariance_blocks,
@@ -46,7 +49,8 @@ log = logging.getLogger(__name__)
 
 EO_NAMES = ("X0", "Y0", "Z0", "omega", "phi", "kappa")
 ROBUST_METHODS = (None, "huber", "danish")
-INITIAL_SOURCES = ("auto", "given", "approx", "similarity", "triplets")
+INITIAL_SOURCES = ("auto", "given", "approx", "similarity", "triplets")  # "approximate" is read as "approx"
+SNOOPING_TESTS = ("auto", "w", "tau")
 CORRELATION_LIMIT = 0.95
 NEXT_STEP_MARGIN = 1e-3  # stop when the extrapolated next decrease of v'Pv is below this x the tolerance
 
@@ -62,9 +66,17 @@ class BundleConfig:
     interior: str = "fixed"  # interior orientation: only "fixed" (self-calibration would add camera blocks)
     max_iterations: Optional[int] = None  # Gauss-Newton iterations per adjustment
     tolerance: Optional[float] = None  # converged when the relative change of v'Pv falls below this
-    snooping: bool = True  # Baarda data snooping, iterative
-    snooping_alpha: Optional[float] = None  # significance level (default project.settings.snooping_alpha)
-    max_snooping_rounds: int = 50  # image points removed at most
+    snooping: bool = True  # data snooping of image points and control coordinates together, iterative
+    snooping_alpha: Optional[float] = None  # significance level of one test (default project.settings.snooping_alpha)
+    snooping_test: str = "auto"  # "w": Baarda's w (a-priori sigma), "tau": Pope's tau (sigma0 a posteriori),
+    #                              "auto": w while the global test accepts the a-priori sigma, tau when it rejects it
+    global_alpha: float = 0.05  # significance level of the global (chi-square) test of sigma0
+    max_snooping_rounds: int = 50  # rounds of removals (each round removes every independent outlier at once)
+    snoop_control: bool = True  # control coordinates may be removed by snooping (False: tested and reported only)
+    max_snooping_fraction: float = 0.05  # at most this fraction of the observations is removed (then a warning)
+    image_sigma_um: Optional[float] = None  # a-priori sigma of every image coordinate (None: the measurements')
+    blas_threads: Optional[int] = 1  # BLAS threads during the adjustment (None: as inherited). One: the small
+    #                                  dense products of the bundle run 1.4-7x slower spread over two threads
     robust: Optional[str] = None  # None, "huber" or "danish": iterative down-weighting before snooping
     robust_k: float = 2.5  # the robust function's threshold on the standardised residual
     robust_reject: float = 0.05  # weight factor below which the robust method removes an observation
@@ -80,6 +92,15 @@ class BundleConfig:
             raise SolveError(f"bundle: interior orientation {self.interior!r} is not supported (only 'fixed')")
         if self.robust not in ROBUST_METHODS:
             raise SolveError(f"bundle: robust must be one of None, 'huber', 'danish' (got {self.robust!r})")
+        if self.initial == "approximate":
+            self.initial = "approx"
+        if self.snooping_test not in SNOOPING_TESTS:
+            raise SolveError(f"bundle: snooping_test must be one of {', '.join(SNOOPING_TESTS)} "
+                             f"(got {self.snooping_test!r})")
+        if self.image_sigma_um is not None and not self.image_sigma_um > 0:
+            raise SolveError(f"bundle: image_sigma_um must be positive (got {self.image_sigma_um!r})")
+        if not 0 < self.global_alpha < 1 or not 0 < self.max_snooping_fraction <= 1:
+            raise SolveError("bundle: global_alpha and max_snooping_fraction must lie between 0 and 1")
         if self.initial not in INITIAL_SOURCES:
             raise SolveError(f"bundle: initial must be one of {', '.join(INITIAL_SOURCES)} (got {self.initial!r})")
 
@@ -141,6 +162,12 @@ class BundleResult:
     warnings: list[str]
     seconds: float
     weight_factor: Optional[np.ndarray] = None  # (n, 2) robust factors
+    control_sigma: Optional[np.ndarray] = None  # (n_pt, 3) a-priori sigmas of the weighted control (nan: none)
+    control_w: Optional[np.ndarray] = None  # (n_pt, 3) test statistic (w or tau) of each weighted control coordinate
+    control_mdb: Optional[np.ndarray] = None  # (n_pt, 3) minimal detectable blunder (m)
+    control_flagged: Optional[np.ndarray] = None  # (n_pt, 3) bool: removed by data snooping
+    global_test: Optional[object] = None  # core.report.GlobalTest of the final adjustment
+    snooping: dict = dataclasses.field(default_factory=dict)  # test, alpha, critical, removed, reason, ...
 
 
 class _Problem:
@@ -264,9 +291,16 @@ def bundle_adjust(obs: ImageObservations, initial_eo: Optional[np.ndarray] = Non
     config leaves it None. Raises SolveError with the reason when the problem has a
     datum defect, a photo cannot be started, or the adjustment diverges.
     """
-    t0 = time.perf_counter()
     cfg = config or BundleConfig()
     cfg.check()
+    with blas_threads(cfg.blas_threads):
+        return _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixed_photos, alpha, progress,
+                              cancelled)
+
+
+def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixed_photos, alpha, progress,
+                   cancelled) -> BundleResult:
+    t0 = time.perf_counter()
     alpha = cfg.snooping_alpha if cfg.snooping_alpha is not None else alpha
     max_it = cfg.max_iterations or 30
     tol = cfg.tolerance if cfg.tolerance is not None else 1e-10
@@ -283,8 +317,9 @@ def bundle_adjust(obs: ImageObservations, initial_eo: Optional[np.ndarray] = Non
     if initial_eo is None:
         known = np.where(np.isfinite(control.sigma), control.xyz, np.nan)
         sel = active0
+        refine = _wave_refiner(obs.select(sel), control) if n_cam > WAVE_REFINE_MIN_PHOTOS else None
         eo0, pts0 = automatic_start(obs.xy_mm[sel], obs.photo_index[sel], obs.point_index[sel], n_cam, n_pt,
-                                    obs.focal_mm, known, ids_c)
+                                    obs.focal_mm, known, ids_c, refine=refine)
     else:
         eo0 = np.array(initial_eo, float)
         if eo0.shape != (n_cam, 6) or not np.isfinite(eo0).all():
@@ -351,9 +386,11 @@ def bundle_adjust(obs: ImageObservations, initial_eo: Optional[np.ndarray] = Non
         sol = _gauss_newton(prob, eo, X, use_obs, pt_used, weight_factor, max_it, tol, history, label, cancelled)
         eo, X = sol["eo"], sol["X"]
         total_it += sol["iterations"]
-        if not sol["converged"]:
-            converged = False
-            message = sol["message"]
+        # the solution is the last adjustment's: an earlier one that did not converge (e.g. pulled by a gross
+        # error that snooping then removed) is a warning
+        if not converged and message:
+            warnings.append(message + " (a later adjustment followed)")
+        converged, message = sol["converged"], ("" if sol["converged"] else sol["message"])
         return sol
 
     if progress:
@@ -385,36 +422,163 @@ def bundle_adjust(obs: ImageObservations, initial_eo: Optional[np.ndarray] = Non
         sol = adjust("after robust")
         stats = _statistics(prob, sol, used & pt_used[obs.point_index], pt_used, weight_factor, alpha)
 
+    ctrl_sigma = np.where(prob.ctrl_weight > 0, control.sigma, np.nan)
+    ctrl_flagged = np.zeros((n_pt, 3), bool)
+    ctrl_removed_w = np.full((n_pt, 3), np.nan)
+    sigma_image_um = float(np.median(obs.sigma_mm)) * 1e3 if obs.n else None
+    snoop_info: dict = {}
+    test_name = "w"
+    gt0 = None
+    if cfg.statistics:
+        gt0 = reliability.global_test(stats["sigma0"], stats["redundancy"], cfg.global_alpha, sigma_image_um)
+        test_name, reason = _choose_test(cfg.snooping_test, gt0)
+        snoop_info = {"test": test_name, "alpha": alpha, "reason": reason, "removed": 0,
+                      "global_test_before": gt0.as_json() if gt0 else None}
     if cfg.statistics and cfg.snooping:
-        for rnd in range(cfg.max_snooping_rounds):
-            if cancelled and cancelled():
-                raise SolveError("bundle: cancelled")
-            use_obs = used & pt_used[obs.point_index]
-            eligible = np.repeat(use_obs[:, None], 2, axis=1)
-            worst = reliability.worst_outlier(stats["w_apriori"], alpha, eligible)
-            if worst is None:
-                break
-            i, ax = divmod(worst, 2)
-            removed.append({"photo": ids_c[obs.photo_index[i]], "point": ids_p[obs.point_index[i]], "axis": "xy"[ax],
-                            "w": float(stats["w_apriori"][i, ax]), "v_um": float(sol["v"][i, ax] * 1e3),
-                            "round": rnd + 1, "by": "data snooping"})
-            flagged_axes.append((int(i), int(ax)))
-            log.info("data snooping: removing %s on photo %s (w = %.2f)", removed[-1]["point"], removed[-1]["photo"],
-                     removed[-1]["w"])
-            used[i] = False
-            blunder[i] = True
-            before = pt_used.copy()
-            pt_used = point_mask(used)
-            lost = before & ~pt_used
-            if lost.any():
-                warnings.append("after removing blunders, point(s) " + ", ".join(ids_p[j] for j in np.flatnonzero(lost))
-                                + " are no longer determined and were left out")
-            if progress:
-                progress(min(0.9, 0.1 + 0.8 * (rnd + 1) / cfg.max_snooping_rounds), f"bundle: data snooping {rnd + 1}")
-            sol = adjust(f"snooping {rnd + 1}")
-            stats = _statistics(prob, sol, used & pt_used[obs.point_index], pt_used, weight_factor, alpha)
+        n_observations = 2 * int(np.count_nonzero(used & pt_used[obs.point_index])) \
+            + int(np.count_nonzero(prob.ctrl_weight[pt_used] > 0))
+        cap = max(1, int(math.ceil(cfg.max_snooping_fraction * n_observations)))
+        neighbours = _photo_neighbourhoods(prob)
+        protected = np.zeros((n_pt, 3), bool)  # control coordinates the datum needs
+        blocked_pt = np.zeros(n_pt, bool)  # near a removal since the redundancy numbers were computed
+        blocked_cam = np.zeros(n_cam, bool)
+        state = {"stale": False, "rounds": 0, "full": 0, "cap_reached": False}
+
+        def snoop(test_name: str) -> int:
+            """Rounds of removals with one test until no independent outlier is left; the count removed."""
+            nonlocal stats, sol, pt_used
+            n_before = len(removed)
+            stale = state["stale"]  # redundancy numbers from before the last removals (valid away from them)
+            n_rounds, n_full, cap_reached = state["rounds"], state["full"], False
+            while True:
+                if cancelled and cancelled():
+                    raise SolveError("bundle: cancelled")
+                use_obs = used & pt_used[obs.point_index]
+                redundancy_now = _counts(prob, use_obs, pt_used)
+                redundancy_now = redundancy_now[1] - redundancy_now[0]
+                sigma0_now = math.sqrt(max(sol["cost"], 0.0) / redundancy_now) if redundancy_now > 0 else float("nan")
+                crit = _critical(test_name, alpha, redundancy_now)
+                w_img, w_ctl = _test_values(prob, sol, stats, use_obs, pt_used, test_name, sigma0_now)
+                w_ctl[protected] = np.nan
+                if not cfg.snoop_control:
+                    w_ctl[:] = np.nan
+                picks = _independent_outliers(prob, w_img, w_ctl, crit, use_obs, pt_used, blocked_pt, blocked_cam,
+                                              neighbours)
+                if picks and (len(removed) >= cap or n_rounds >= cfg.max_snooping_rounds):
+                    cap_reached = True
+                    break
+                picks = picks[:cap - len(removed)]
+                if not picks:
+                    if stale:  # nothing left away from the removals: fresh redundancy numbers, look again
+                        stats = _statistics(prob, sol, use_obs, pt_used, weight_factor, alpha)
+                        n_full += 1
+                        blocked_pt[:] = False
+                        blocked_cam[:] = False
+                        stale = False
+                        continue
+                    break
+                n_rounds += 1
+                for kind, idx, ax, wv in picks:
+                    if kind == "image":
+                        i = idx
+                        removed.append({"photo": ids_c[obs.photo_index[i]], "point": ids_p[obs.point_index[i]],
+                                        "axis": "xy"[ax], test_name: float(wv), "w": float(wv),
+                                        "v_um": float(sol["v"][i, ax] * 1e3), "round": n_rounds, "by": "data snooping"})
+                        flagged_axes.append((int(i), int(ax)))
+                        used[i] = False
+                        blunder[i] = True
+                        log.info("data snooping: removing %s on photo %s (%s = %.2f)", removed[-1]["point"],
+                                 removed[-1]["photo"], test_name, wv)
+                    else:
+                        j = idx
+                        removed.append({"control": ids_p[j], "photo": "", "point": ids_p[j], "axis": "XYZ"[ax],
+                                        test_name: float(wv),
+                                        "w": float(wv), "v_m": float(sol["pv"][j, ax]), "round": n_rounds,
+                                        "by": "data snooping"})
+                        prob.ctrl_weight[j, ax] = 0.0
+                        ctrl_any[j, ax] = False
+                        ctrl_flagged[j, ax] = True
+                        ctrl_removed_w[j, ax] = wv
+                        log.info("data snooping: removing control %s %s (%s = %.2f)", ids_p[j], "XYZ"[ax], test_name,
+                                 wv)
+                before = pt_used.copy()
+                pt_used = point_mask(used)
+                lost = before & ~pt_used
+                if lost.any():
+                    warnings.append("after removing blunders, point(s) "
+                                    + ", ".join(ids_p[j] for j in np.flatnonzero(lost))
+                                    + " are no longer determined and were left out")
+                round_ctrl = [(idx, ax, wv) for kind, idx, ax, wv in picks if kind == "control"]
+                if round_ctrl:
+                    try:
+                        _check_datum(prob, used & pt_used[obs.point_index], pt_used, [])
+                    except SolveError as exc:  # keep the control the datum needs; say so, and test it no more
+                        for j, ax, wv in round_ctrl:
+                            prob.ctrl_weight[j, ax] = 1.0 / control.sigma[j, ax] ** 2
+                            ctrl_any[j, ax] = True
+                            ctrl_flagged[j, ax] = False
+                            ctrl_removed_w[j, ax] = np.nan
+                            protected[j, ax] = True
+                            warnings.append(f"control {ids_p[j]} {'XYZ'[ax]} fails data snooping "
+                                            f"({test_name} = {wv:.1f}) "
+                                            f"but is kept: without it {exc}")
+                        removed[:] = [d for d in removed if not ("control" in d and protected[
+                            ids_p.index(d["control"]), "XYZ".index(d["axis"])])]
+                        pt_used = point_mask(used)
+                if progress:
+                    progress(min(0.9, 0.1 + 0.8 * len(removed) / cap), f"bundle: data snooping, {len(removed)} removed")
+                sol = adjust(f"snooping {n_rounds}")
+                stale = True
+            state.update(stale=stale, rounds=n_rounds, full=n_full, cap_reached=state["cap_reached"] or cap_reached)
+            return len(removed) - n_before
+
+        if cfg.snooping_test == "auto" and gt0 is not None and not gt0.passed and gt0.statistic > gt0.upper:
+            # the global test rejects: gross errors or a wrong a-priori sigma? Pope's tau-test (sigma0 estimated)
+            # first; if the global test then accepts the a-priori sigma, Baarda's w-test for what remains
+            n_tau = snoop("tau")
+            stats_now = stats if not state["stale"] else _statistics(prob, sol, used & pt_used[obs.point_index],
+                                                                     pt_used, weight_factor, alpha)
+            if state["stale"]:
+                stats, state["stale"], state["full"] = stats_now, False, state["full"] + 1
+            gt1 = reliability.global_test(stats["sigma0"], stats["redundancy"], cfg.global_alpha, sigma_image_um)
+            if gt1 is not None and gt1.passed:
+                n_w = snoop("w")
+                test_name = "w"
+                snoop_info["reason"] = (
+                    f"the global test rejected the a-priori sigma before snooping (sigma0 {gt0.sigma0:.3f}); Pope's "
+                    f"tau-test with the estimated sigma0 removed {n_tau} observation(s), after which the global test "
+                    f"accepts it (sigma0 {gt1.sigma0:.3f}): the remaining rounds used Baarda's w-test with the "
+                    f"a-priori sigma ({n_w} removed)")
+            else:
+                test_name = "tau"
+                snoop_info["reason"] = (
+                    f"the global test rejects the a-priori sigma (sigma0 {gt0.sigma0:.3f} before snooping, "
+                    f"{gt1.sigma0 if gt1 else float('nan'):.3f} after {n_tau} removal(s)"
+                    + (f"; the data suggest an image sigma of {gt1.suggested_sigma_image_um:.2f} um" if gt1 and
+                       gt1.suggested_sigma_image_um else "") + "): Pope's tau-test with the estimated sigma0, so "
+                    "that observations are judged by the precision the data show, not by an a-priori sigma the "
+                    "global test does not confirm")
+            snoop_info["test"] = test_name
         else:
-            warnings.append(f"data snooping stopped after {cfg.max_snooping_rounds} removals")
+            snoop(test_name)
+        stale, n_rounds, n_full, cap_reached = state["stale"], state["rounds"], state["full"], state["cap_reached"]
+        if stale:
+            stats = _statistics(prob, sol, used & pt_used[obs.point_index], pt_used, weight_factor, alpha)
+            n_full += 1
+        if cap_reached:
+            use_obs = used & pt_used[obs.point_index]
+            w_img, w_ctl = _test_values(prob, sol, stats, use_obs, pt_used, test_name, stats["sigma0"])
+            crit = _critical(test_name, alpha, stats["redundancy"])
+            left = int(np.count_nonzero(np.nan_to_num(np.abs(w_img)).max(axis=1) > crit)) \
+                + int(np.count_nonzero(np.nan_to_num(np.abs(w_ctl)) > crit))
+            warnings.append(f"data snooping stopped at its cap: {len(removed)} observations removed (at most "
+                            f"{cfg.max_snooping_fraction:.0%} of {n_observations} observations, or "
+                            f"{cfg.max_snooping_rounds} rounds); {left} still exceed the critical value -- check "
+                            "the a-priori sigmas (global test) and the measurements")
+        snoop_info.update({"removed": len(removed), "rounds": n_rounds, "statistics_computed": n_full + 1,
+                           "cap": cap, "cap_reached": cap_reached})
+    if cfg.statistics:
+        snoop_info["critical"] = _critical(test_name, alpha, stats["redundancy"])
 
     # -- final figures ------------------------------------------------------------
     use_obs = used & pt_used[obs.point_index]
@@ -422,12 +586,21 @@ def bundle_adjust(obs: ImageObservations, initial_eo: Optional[np.ndarray] = Non
     pv = sol["pv"]
     n_unknown, n_observation = _counts(prob, use_obs, pt_used)
     redundancy = n_observation - n_unknown
+    control_w = control_mdb = global_test = None
     if stats is not None:
         sigma0 = stats["sigma0"]
-        r, w, mdb = stats["r"], stats["w_apriori"], stats["mdb"]
+        r, mdb = stats["r"], stats["mdb"]
+        w, control_w = _test_values(prob, sol, stats, use_obs, pt_used, test_name, sigma0)
+        control_w = np.where(ctrl_flagged, ctrl_removed_w, control_w)
         cam_cov = stats["Qcc"] * sigma0 ** 2
         point_cov = stats["Qpp"] * sigma0 ** 2
         control_r = stats["control_r"]
+        control_mdb = reliability.minimal_detectable_blunder(np.nan_to_num(ctrl_sigma), np.nan_to_num(control_r),
+                                                             alpha)
+        control_mdb[~np.isfinite(control_r)] = np.nan
+        global_test = reliability.global_test(sigma0, int(redundancy), cfg.global_alpha, sigma_image_um)
+        if global_test is not None and not global_test.passed:
+            warnings.append(global_test.line())
     else:
         vtpv = sol["cost"]  # v'Pv at the solution (no robust factors without statistics)
         sigma0 = math.sqrt(vtpv / redundancy) if redundancy > 0 else float("nan")
@@ -454,7 +627,147 @@ def bundle_adjust(obs: ImageObservations, initial_eo: Optional[np.ndarray] = Non
     return BundleResult(eo_out, X_out, pt_used, float(sigma0), int(redundancy), total_it, converged,
                         message or ("converged" if converged else "not converged"), v, r, w, mdb, use_obs, blunder,
                         flagged_axes, removed, cam_cov, point_cov, control_v, control_r, counts, history, warnings,
-                        time.perf_counter() - t0, weight_factor if cfg.robust else None)
+                        time.perf_counter() - t0, weight_factor if cfg.robust else None, ctrl_sigma, control_w,
+                        control_mdb, ctrl_flagged, global_test, snoop_info)
+
+
+def _choose_test(requested: str, gt) -> tuple[str, str]:
+    """The snooping test ("w" or "tau") and why: the config's choice, or ("auto") by the global test.
+
+    "auto" with a rejecting global test starts with the tau-test; ``bundle_adjust`` then looks at the
+    global test again once the gross errors are out (a few blunders alone make it reject).
+    """
+    if gt is None:
+        return ("tau" if requested == "tau" else "w"), "no redundancy for a global test"
+    state = (f"the global test {'accepts' if gt.passed else 'rejects'} the a-priori sigma (sigma0 {gt.sigma0:.3f}"
+             + (f", the data suggest an image sigma of {gt.suggested_sigma_image_um:.2f} um" if not gt.passed
+                and gt.suggested_sigma_image_um else "") + ")")
+    if requested == "w":
+        extra = "" if gt.passed else ("; with a wrong a-priori sigma the w-test removes sound observations (or "
+                                      "misses blunders)")
+        return "w", f"Baarda's w-test with the a-priori sigma, as requested; {state}{extra}"
+    if requested == "tau":
+        return "tau", f"Pope's tau-test with the estimated sigma0, as requested; {state}"
+    if gt.passed:
+        return "w", f"{state}: Baarda's w-test with the a-priori sigma"
+    if gt.statistic < gt.lower:  # sigma0 too small: the a-priori sigma is pessimistic, no sign of gross errors
+        return "w", (f"{state}: sigma0 is below the lower bound (the a-priori sigma is pessimistic), so Baarda's "
+                     "w-test with the a-priori sigma, which then removes less rather than more")
+    return "tau", f"{state}: Pope's tau-test with the estimated sigma0"
+
+
+def _critical(test: str, alpha: float, redundancy: int) -> float:
+    return reliability.tau_critical_value(alpha, redundancy) if test == "tau" else reliability.critical_value(alpha)
+
+
+def _test_values(prob: "_Problem", sol: dict, stats: dict, use_obs, pt_used, test: str, sigma0: float):
+    """Test statistics of the image coordinates (n, 2) and of the weighted control coordinates (n_pt, 3).
+
+    The residuals are the solution's, the redundancy numbers those of the last statistics (during
+    snooping they may predate the last removals; they are used only away from them). w = v / (sigma
+    sqrt(r)) with the a-priori sigma; tau = w / sigma0.
+    """
+    weight = sol["weight"]
+    sig_eff = np.where(weight > 0, 1.0 / np.sqrt(np.where(weight > 0, weight, 1.0)), np.nan)
+    w_img = reliability.standardised_residuals(sol["v"], sig_eff, np.nan_to_num(stats["r"]))
+    w_img[~use_obs] = np.nan
+    weighted = (prob.ctrl_weight > 0) & pt_used[:, None]
+    sig_c = np.where(weighted, prob.control.sigma, 1.0)
+    w_ctl = reliability.standardised_residuals(np.where(weighted, sol["pv"], 0.0), sig_c,
+                                               np.nan_to_num(np.where(weighted, stats["control_r"], 0.0)))
+    w_ctl[~weighted] = np.nan
+    if test == "tau":
+        w_img, w_ctl = w_img / sigma0, w_ctl / sigma0
+    return w_img, w_ctl
+
+
+def _photo_neighbourhoods(prob: "_Problem"):
+    """(n_cam, n_cam) CSR: photo l is in the neighbourhood of photo k when they share a point (k with itself)."""
+    st = prob.st
+    return sp.csr_array((np.ones(len(st.block_row)), (st.block_row, st.block_col)), shape=(prob.n_cam, prob.n_cam))
+
+
+def _independent_outliers(prob: "_Problem", w_img, w_ctl, critical, use_obs, pt_used, blocked_pt, blocked_cam,
+                          neighbours) -> list[tuple[str, int, int, float]]:
+    """The outliers of one snooping round: image points and control coordinates above ``critical``, the
+    largest first, each taken only if it shares no point and no photo's neighbourhood with one taken before
+    (in this round or since the redundancy numbers were computed: ``blocked_pt``/``blocked_cam``, updated).
+
+    Image point and control coordinate compete on equal terms: of a point's observations only the
+    largest statistic is removed. Returns (kind "image"|"control", index, axis, statistic).
+    """
+    a_img = np.abs(np.nan_to_num(w_img))
+    ax_img = np.argmax(a_img, axis=1)
+    s_img = a_img[np.arange(len(a_img)), ax_img] if len(a_img) else np.zeros(0)
+    cand_i = np.flatnonzero((s_img > critical) & use_obs)
+    a_ctl = np.abs(np.nan_to_num(w_ctl))
+    cand_c = np.argwhere(a_ctl > critical)
+    if not len(cand_i) and not len(cand_c):
+        return []
+    kinds = np.concatenate([np.zeros(len(cand_i), int), np.ones(len(cand_c), int)])
+    scores = np.concatenate([s_img[cand_i], a_ctl[cand_c[:, 0], cand_c[:, 1]] if len(cand_c) else np.zeros(0)])
+    order = np.argsort(-scores, kind="stable")
+    indptr, indices = neighbours.indptr, neighbours.indices
+    picks = []
+    for o in order:
+        if kinds[o] == 0:
+            i = int(cand_i[o])
+            j, k = int(prob.pt[i]), int(prob.cam[i])
+            if blocked_pt[j] or blocked_cam[k]:
+                continue
+            photos = [k]
+            picks.append(("image", i, int(ax_img[i]), float(w_img[i, ax_img[i]])))
+        else:
+            j, a = (int(x) for x in cand_c[o - len(cand_i)])
+            photos = np.unique(prob.cam[(prob.pt == j) & use_obs]).tolist()
+            if blocked_pt[j] or blocked_cam[photos].any():
+                continue
+            picks.append(("control", j, a, float(w_ctl[j, a])))
+        blocked_pt[j] = True
+        for k in photos:
+            blocked_cam[indices[indptr[k]:indptr[k + 1]]] = True
+    return picks
+
+
+WAVE_REFINE_MIN_PHOTOS = 12  # automatic start: more photos than this are adjusted together after each wave
+WAVE_REFINE_ITERATIONS = 3
+
+
+def _wave_refiner(obs: ImageObservations, control: ControlObservations):
+    """``refine(started, eo, pts)`` for ``automatic_start``: a few Gauss-Newton iterations of the bundle
+    of the photos started so far and the points they determine (statistics off), in place; where that
+    sub-problem cannot be adjusted yet (datum, points behind photos) the wave's values stay."""
+    cam, pt = obs.photo_index, obs.point_index
+    ctrl_any = np.isfinite(control.sigma)
+    cfg = BundleConfig(statistics=False, snooping=False, max_iterations=WAVE_REFINE_ITERATIONS, tolerance=1e-6,
+                       blas_threads=None)
+
+    def refine(started: np.ndarray, eo: np.ndarray, pts: np.ndarray) -> None:
+        m = started[cam] & np.isfinite(pts[pt]).all(axis=1)
+        rays = np.bincount(pt[m], minlength=len(pts))
+        m &= _point_determined(rays, ctrl_any)[pt]
+        photos = np.flatnonzero(np.bincount(cam[m], minlength=len(eo)) > 0)
+        points = np.flatnonzero(np.bincount(pt[m], minlength=len(pts)) > 0)
+        if len(photos) < 2:
+            return
+        cmap = np.full(len(eo), -1)
+        cmap[photos] = np.arange(len(photos))
+        pmap = np.full(len(pts), -1)
+        pmap[points] = np.arange(len(points))
+        sub = ImageObservations([obs.photo_ids[k] for k in photos], [obs.point_ids[j] for j in points],
+                                cmap[cam[m]], pmap[pt[m]], obs.xy_mm[m], obs.sigma_mm[m], np.ones(int(m.sum()), bool),
+                                obs.focal_mm[photos])
+        sub_control = ControlObservations(control.xyz[points], control.sigma[points])
+        try:
+            res = _bundle_adjust(sub, eo[photos], pts[points], sub_control, cfg, None, None, 0.001, None, None)
+        except (SolveError, SingularSystem, np.linalg.LinAlgError) as exc:
+            log.debug("automatic start: wave not refined (%s)", exc)
+            return
+        eo[photos] = res.eo
+        ok = np.isfinite(res.points).all(axis=1)
+        pts[points[ok]] = res.points[ok]
+
+    return refine
 
 
 def _counts(prob: _Problem, use_obs: np.ndarray, pt_used: np.ndarray) -> tuple[int, int]:
@@ -686,14 +999,12 @@ def correlations(cov: np.ndarray, names: tuple[str, ...], limit: float = CORRELA
     d = np.sqrt(np.maximum(np.einsum("kii->ki", cov), 0.0))
     with np.errstate(divide="ignore", invalid="ignore"):
         rho = cov / (d[:, :, None] * d[:, None, :])
-    out = []
-    for k in range(len(cov)):
-        pairs = []
-        for a in range(len(names)):
-            for b in range(a + 1, len(names)):
-                if np.isfinite(rho[k, a, b]) and abs(rho[k, a, b]) > limit:
-                    pairs.append((names[a], names[b], float(rho[k, a, b])))
-        out.append(pairs)
+    a_idx, b_idx = np.triu_indices(len(names), 1)
+    upper = rho[:, a_idx, b_idx]
+    hits = np.argwhere(np.isfinite(upper) & (np.abs(upper) > limit))
+    out: list[list] = [[] for _ in range(len(cov))]
+    for k, t in hits:
+        out[k].append((names[a_idx[t]], names[b_idx[t]], float(upper[k, t])))
     return out
 
 
@@ -729,6 +1040,18 @@ def _eo_array(eos: dict[str, ExteriorOrientation], ids: list[str]) -> np.ndarray
     return out
 
 
+def _triplet_stage(project: Project) -> SolveReport:
+    """The triplet strip solution (steps 6-9) of ``project`` as it is given to this stage.
+
+    A stage calls the other stage directly, never the dispatcher ``core.solve.solve_project``: inside
+    a solve in a control CRS the project is already in the local frame, and the dispatcher would read
+    its local metres as CRS coordinates a second time.
+    """
+    from . import strip
+
+    return strip.run(project, method="triplets")
+
+
 def _initial_values(project: Project, obs: ImageObservations, cfg: BundleConfig):
     """(initial_eo or None for the automatic start, initial_points or None) and the source's name."""
     ids = obs.photo_ids
@@ -738,9 +1061,7 @@ def _initial_values(project: Project, obs: ImageObservations, cfg: BundleConfig)
     elif cfg.initial == "given":
         raise SolveError("bundle: initial='given' but no initial_eo in the config")
     elif cfg.initial == "triplets":
-        from .solve import solve_project
-
-        strip = solve_project(project, "triplets")
+        strip = _triplet_stage(project)
         eo_dict, pts_dict, source = strip.photos, strip.points, "triplet strip solution"
     elif cfg.initial in ("auto", "approx"):
         approx = {p.id: p.approx_eo for p in project.photos if p.approx_eo is not None}
@@ -751,10 +1072,8 @@ def _initial_values(project: Project, obs: ImageObservations, cfg: BundleConfig)
             raise SolveError("bundle: no approximate orientation for photo(s) " + ", ".join(missing), missing)
         elif all(len(s) >= 3 for s in project.strips()):
             # the paper's order: the triplet strip solution (steps 6-9) starts the grand adjustment
-            from .solve import solve_project
-
             try:
-                strip = solve_project(project, "triplets")
+                strip = _triplet_stage(project)
             except SolveError as exc:
                 log.info("bundle: no triplet start (%s); similarity start", exc)
             else:
@@ -775,6 +1094,21 @@ def _initial_values(project: Project, obs: ImageObservations, cfg: BundleConfig)
     return eo, pts, source
 
 
+@contextlib.contextmanager
+def blas_threads(n: Optional[int]):
+    """Limit the BLAS threads to ``n`` inside the block (None: leave them as they are)."""
+    if n is None:
+        yield
+        return
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # not installed: the inherited threads
+        yield
+        return
+    with threadpool_limits(limits=int(n), user_api="blas"):
+        yield
+
+
 @register("bundle")
 def run(project: Project, config: Optional[BundleConfig] = None, method: str = "bundle",
         progress: Optional[Callable[[float, str], None]] = None,
@@ -782,6 +1116,11 @@ def run(project: Project, config: Optional[BundleConfig] = None, method: str = "
     """The grand adjustment of a project: its stage in ``core.solve``."""
     cfg = config or BundleConfig()
     cfg.check()
+    with blas_threads(cfg.blas_threads):
+        return _run(project, cfg, method, progress, cancelled)
+
+
+def _run(project: Project, cfg: BundleConfig, method: str, progress, cancelled) -> SolveReport:
     settings = project.settings
     if cfg.max_iterations is None:
         cfg = _replace(cfg, max_iterations=settings.max_iterations)
@@ -793,6 +1132,8 @@ def run(project: Project, config: Optional[BundleConfig] = None, method: str = "
     is_check = np.array([project.point_role(p) == "check" and project.points[p].has_xyz()
                          for p in all_obs.point_ids], bool)
     obs_check = is_check[all_obs.point_index] if all_obs.n else np.zeros(0, bool)
+    if cfg.image_sigma_um is not None:
+        all_obs.sigma_mm = np.full(all_obs.n, cfg.image_sigma_um * 1e-3)
     obs = all_obs if cfg.check_points_as_ties else all_obs.select(~obs_check)
     control = control_from_project(project, obs.point_ids, cfg)
     eo0, pts0, source = _initial_values(project, obs, cfg)
@@ -812,11 +1153,29 @@ def run(project: Project, config: Optional[BundleConfig] = None, method: str = "
             eo0 = values
     if fixed.any() and eo0 is None:
         raise SolveError("bundle: fixed photos need initial orientations (approx_eo or initial_eo)")
-    res = bundle_adjust(obs, eo0, pts0, control, cfg, prior, fixed, settings.snooping_alpha, progress, cancelled)
+    fallback_note = None
+    try:
+        res = bundle_adjust(obs, eo0, pts0, control, cfg, prior, fixed, settings.snooping_alpha, progress, cancelled)
+    except SolveError as exc:
+        if "behind photo" not in str(exc):
+            raise
+        cause = _behind_cause(project, source, exc.photos)
+        if not (cfg.initial == "auto" and source == "triplet strip solution" and prior is None and not fixed.any()):
+            raise SolveError(f"{exc}: {cause}", exc.photos) from None
+        # the automatic choice of the triplet start failed: start from the control instead, and say so
+        fallback_note = f"the triplet start put points behind photo(s) {', '.join(exc.photos)} ({cause}); " \
+                        "started from the control instead"
+        log.info("bundle: %s", fallback_note)
+        source = "similarity start"
+        try:
+            res = bundle_adjust(obs, None, None, control, cfg, prior, fixed, settings.snooping_alpha, progress,
+                                cancelled)
+        except SolveError as exc2:
+            raise SolveError(f"{exc2} (after {fallback_note})", exc2.photos or exc.photos) from None
 
     # -- check points: adjusted as ties, or intersected from the adjusted photos; minus the given XYZ
     check_res: list[PointResidual] = []
-    warnings = list(res.warnings)
+    warnings = list(res.warnings) + ([fallback_note] if fallback_note else [])
     if cfg.check_points_as_ties:
         rays = np.bincount(obs.point_index[res.used], minlength=len(obs.point_ids))
         for j in np.flatnonzero(is_check):
@@ -841,6 +1200,27 @@ def run(project: Project, config: Optional[BundleConfig] = None, method: str = "
     return _report(project, method, cfg, obs, res, control, check_res, warnings, source)
 
 
+def _behind_cause(project: Project, source: str, photos: list[str]) -> str:
+    """The probable cause of a start that puts points behind ``photos``, by where the start came from."""
+    strips = sorted({p.strip for p in project.photos if p.id in set(photos)}) if photos else []
+    where = f" (strip(s) {', '.join(map(str, strips))})" if strips and len(project.strips()) > 1 else ""
+    missing = [p.id for p in project.photos if p.approx_eo is None]
+    if source == "triplet strip solution":
+        return (f"the triplet strip solution is wrong there{where}: check the flight order of the photos in their "
+                "strip (consecutive photos must overlap) and the strip assignment, or give approximate orientations")
+    if source == "approximate orientation of the photos":
+        return (f"their approximate orientation (approx_eo) is wrong{where}: check heading/kappa, flying height and "
+                "units, and the order of omega, phi, kappa")
+    if source == "given":
+        return f"the given initial orientation does not fit the measurements there{where}"
+    cause = (f"the automatic start from the control could not carry the orientation that far{where}: "
+             "too little control near these photos, or photos out of flight order")
+    if missing:
+        cause += (f"; {len(missing)} photo(s) have no approximate orientation (approx_eo): with it (GNSS/INS or "
+                  "from the flight plan) the start does not depend on the control")
+    return cause
+
+
 def _replace(cfg: BundleConfig, **kw) -> BundleConfig:
     import dataclasses
 
@@ -851,30 +1231,31 @@ def _report(project, method, cfg, obs, res: BundleResult, control, check_res, wa
     ids_c, ids_p = obs.photo_ids, obs.point_ids
     photos = {}
     photo_sigmas = {}
+    eo_deg = np.concatenate([res.eo[:, :3], np.degrees(res.eo[:, 3:])], axis=1).tolist()
     for k, pid in enumerate(ids_c):
-        e = res.eo[k]
-        photos[pid] = ExteriorOrientation(float(e[0]), float(e[1]), float(e[2]), *(math.degrees(a) for a in e[3:]))
-        if res.cam_cov is not None:
-            s = np.sqrt(np.maximum(np.diag(res.cam_cov[k]), 0.0))
-            photo_sigmas[pid] = np.concatenate([s[:3], np.degrees(s[3:])])
+        photos[pid] = ExteriorOrientation(*eo_deg[k])
+    if res.cam_cov is not None:
+        sc = np.sqrt(np.maximum(np.einsum("kii->ki", res.cam_cov), 0.0))
+        sc[:, 3:] = np.degrees(sc[:, 3:])
+        photo_sigmas = dict(zip(ids_c, sc))
     points, roles, point_sigmas = {}, {}, {}
-    for j, pid in enumerate(ids_p):
-        if not res.point_used[j]:
-            continue
+    sp_ = np.sqrt(np.maximum(np.einsum("kii->ki", res.point_cov), 0.0)) if res.point_cov is not None else None
+    for j in np.flatnonzero(res.point_used):
+        pid = ids_p[j]
         points[pid] = res.points[j].copy()
         roles[pid] = project.point_role(pid)
-        if res.point_cov is not None:
-            point_sigmas[pid] = np.sqrt(np.maximum(np.diag(res.point_cov[j]), 0.0))
+        if sp_ is not None:
+            point_sigmas[pid] = sp_[j]
     rays = np.bincount(obs.point_index[res.used], minlength=len(ids_p))
     control_res = []
     for j, pid in enumerate(ids_p):
         if res.point_used[j] and np.isfinite(control.sigma[j]).any():
             d = res.points[j] - control.xyz[j]  # adjusted minus given (nan on free axes)
+            if res.control_flagged is not None:
+                d = np.where(res.control_flagged[j], np.nan, d)  # removed by snooping: in flagged_control
             control_res.append(PointResidual(pid, project.point_role(pid), float(d[0]), float(d[1]), float(d[2]),
                                              int(rays[j])))
-    flags = []
-    for i in range(obs.n):
-        flags.append(FLAG_BLUNDER if res.blunder[i] else ("" if res.used[i] else FLAG_INACTIVE))
+    flags = np.where(res.blunder, FLAG_BLUNDER, np.where(res.used, "", FLAG_INACTIVE)).tolist()
     flagged = [(ids_c[obs.photo_index[i]], ids_p[obs.point_index[i]], "xy"[a]) for i, a in res.flagged_axes]
     resid = ObservationResiduals(
         photo_ids=[ids_c[k] for k in obs.photo_index], point_ids=[ids_p[j] for j in obs.point_index],
@@ -895,9 +1276,18 @@ def _report(project, method, cfg, obs, res: BundleResult, control, check_res, wa
     for pid, c in details.get("correlations", {}).items():
         for a, b, rho in c:
             warnings.append(f"photo {pid}: correlation {a}-{b} {rho * 100:.1f} %")
+    control_tests = []
+    if res.control_w is not None:
+        for j, a in np.argwhere(np.isfinite(res.control_sigma) & res.point_used[:, None]):
+            control_tests.append(ControlTest(
+                ids_p[j], "XYZ"[a], float(control.xyz[j, a] - res.points[j, a]), float(res.control_sigma[j, a]),
+                float(res.control_r[j, a]), float(res.control_w[j, a]), float(res.control_mdb[j, a]),
+                bool(res.control_flagged[j, a])))
+        details["critical_value"] = res.snooping.get("critical")
     usable = res.converged and np.isfinite(res.sigma0)
     return SolveReport(
         method=method, usable=bool(usable), message=res.message, sigma0=res.sigma0, iterations=res.iterations,
         converged=res.converged, redundancy=res.redundancy, solve_seconds=res.seconds, photos=photos, points=points,
         point_roles=roles, residuals=resid, control_residuals=control_res, check_residuals=check_res,
-        photo_sigmas=photo_sigmas, point_sigmas=point_sigmas, counts=res.counts, details=details, warnings=warnings)
+        photo_sigmas=photo_sigmas, point_sigmas=point_sigmas, counts=res.counts, details=details, warnings=warnings,
+        global_test=res.global_test, control_tests=control_tests, snooping=res.snooping)

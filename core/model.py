@@ -154,7 +154,7 @@ class GroundPoint:
         return self.X is not None and self.Y is not None and self.Z is not None
 
 
-SnoopingTest = Literal["w", "tau"]
+SnoopingTest = Literal["auto", "w", "tau"]
 RobustMethod = Literal["none", "huber", "danish"]
 StartMethod = Literal["auto", "triplets", "similarity", "approximate"]
 CheckPointUse = Literal["ties", "independent"]
@@ -174,7 +174,9 @@ class Settings:
     io_warning_um: float = 15.0  # warn when a fiducial residual exceeds this
     snooping_alpha: float = 0.001  # significance level of Baarda's data snooping
     snooping: bool = True  # data snooping (iterative removal of the worst observation above the critical value)
-    snooping_test: SnoopingTest = "w"  # "w": Baarda's w-test with the a-priori sigma; "tau": Pope's tau-test with sigma0
+    snooping_test: SnoopingTest = "auto"  # "w": Baarda's w-test with the a-priori sigma; "tau": Pope's tau-test with
+    #                                       sigma0; "auto": w while the global test accepts the a-priori sigma, else tau
+    #                                       (the bundle chooses after its global test; the strip windows use w)
     global_test_alpha: float = 0.05  # significance level of the chi-square global test of sigma0
     robust: RobustMethod = "none"  # bundle: "none", "huber" or "danish" down-weighting before the snooping
     start: StartMethod = "auto"  # bundle initial values: "auto", "triplets", "similarity" or "approximate"

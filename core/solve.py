@@ -66,7 +66,7 @@ def config_from_settings(project: Project, method: str):
               "check_points_as_ties": getattr(s, "check_points", "ties") != "independent"}
         for name in ("snooping_test", "test"):  # the w/tau choice, where the bundle offers it
             if name in fields:
-                kw[name] = getattr(s, "snooping_test", "w")
+                kw[name] = getattr(s, "snooping_test", "auto")
         return BundleConfig(**{k: v for k, v in kw.items() if k in fields})
     from .strip import METHOD_K, StripConfig
 

@@ -38,10 +38,13 @@ log = logging.getLogger(__name__)
 CAM = 6  # unknowns per photo
 PT = 3  # unknowns per point
 BAND_STORAGE_FACTOR = 6.0  # use the band solver while its storage <= this x the nonzeros of S (+ a floor)
+BAND_INVERSE_MIN_BLOCK = 48  # the band's selected inverse works on dense blocks of at least this size
+BAND_INVERSE_BLOCK = 96  # ... and about this size when the band is wider (several blocks below the diagonal)
 PIVOT_RATIO = 1e-11  # a Cholesky pivot below this fraction of its diagonal: parameter not determined
 
 
 _pbtrf = lapack.dpbtrf
+_trtri = lapack.dtrtri
 _pbtrs = lapack.dpbtrs
 _I6, _I3 = np.arange(6), np.arange(3)
 _A6, _B6 = np.meshgrid(np.arange(6), np.arange(6), indexing="ij")  # row / column within a 6x6 block
@@ -256,38 +259,58 @@ class Factor:
 
 
     def _band_inverse_blocks(self) -> np.ndarray:
-        """Selected inverse Z = S^-1 within the band: for i = N-1 .. 0, with l = L[i+1:i+kd+1, i],
-        Z[i, j] = -(Z[j, i+1:] . l) / L_ii for j > i and Z_ii = 1 / L_ii^2 - (Z[i, i+1:] . l) / L_ii."""
+        """Selected inverse Z = S^-1 within the band, by Takahashi's recurrence on dense blocks.
+
+        The band factor L (half-bandwidth kd) is partitioned into blocks of b scalars, m = ceil(kd / b)
+        of them below each diagonal block. From Z L = L^-T, for J = last .. 0, with Y_e = L_{J+e,J} L_JJ^-1:
+            Z_{J+d,J} = -sum_{e=1..m} Z_{J+d,J+e} Y_e      (d = 1..m; one product with the known m x m blocks)
+            Z_JJ      = L_JJ^-T L_JJ^-1 - sum_e Z_{J+e,J}^T Y_e
+        -- the exact inverse on the band of blocks, which holds the band and so every block of S.
+        About 2 N kd^2 (1 + 2/m) flops in BLAS-3 products, N / b Python steps, nothing N x N.
+        """
         st = self.st
         N = self.N
-        kd = self.cb.shape[0] - 1
         cb = self.cb
-        # Zr[i, t] = Z[i, i + t], t = 0..kd, padded with zero rows beyond N
-        Zr = np.zeros((N + kd + 1, kd + 1))
-        a, b = np.meshgrid(np.arange(kd), np.arange(kd), indexing="ij")
-        off_r = np.minimum(a, b)
-        off_c = np.abs(a - b)
-        Lcol = np.zeros((kd, N))
-        if kd:
-            Lcol[:, :] = cb[1:, :]
-            # entries past the end of the matrix are not part of the factor
-            valid = (np.arange(1, kd + 1)[:, None] + np.arange(N)[None, :]) < N
-            Lcol *= valid
-        diag = cb[0]
-        for i in range(N - 1, -1, -1):
-            lii = diag[i]
-            if kd:
-                l = Lcol[:, i]
-                win = Zr[i + 1 + off_r, off_c]  # Z[i+1:i+1+kd, i+1:i+1+kd]
-                y = win @ l
-                Zr[i, 1:] = -y / lii
-                Zr[i, 0] = 1.0 / (lii * lii) - (Zr[i, 1:] @ l) / lii
-            else:
-                Zr[i, 0] = 1.0 / (lii * lii)
+        kd = cb.shape[0] - 1
+        m = max(1, -(-kd // BAND_INVERSE_BLOCK))
+        b = min(N, max(-(-kd // m), BAND_INVERSE_MIN_BLOCK))
+        m = max(1, -(-kd // b))
+        nblk = -(-N // b)
+        Np = nblk * b  # padded: identity beyond N (decoupled, its inverse the identity)
+        band = np.zeros((kd + 1, Np))
+        band[:, :N] = cb
+        band[0, N:Np] = 1.0
+        band *= (np.arange(kd + 1)[:, None] + np.arange(Np)[None, :]) < Np
+        # block column J: rows J*b .. J*b + (m+1)*b of columns J*b .. J*b + b, from L[j + d, j] = band[d, j]
+        d_idx, c_idx = np.meshgrid(np.arange(kd + 1), np.arange(b), indexing="ij")
+        r_idx = c_idx + d_idx
+        Zb = np.zeros((nblk + m, m + 1, b, b))  # Zb[J, d] = Z_{J+d, J}; zero blocks past the end
+        ZZ = np.empty((m * b, m * b))
+        col = np.zeros(((m + 1) * b, b))
+        for J in range(nblk - 1, -1, -1):
+            col[:] = 0.0
+            col[r_idx, c_idx] = band[:, J * b:(J + 1) * b]
+            Linv = _trtri(col[:b], lower=1)[0]  # L_JJ^-1 (lower)
+            Zjj = Linv.T @ Linv
+            mm = min(m, nblk - 1 - J)  # blocks below J inside the matrix
+            if mm:
+                Y = col[b:(mm + 1) * b] @ Linv  # Y_e stacked, (mm b, b)
+                # ZZ = Z[J+1 .. J+mm, J+1 .. J+mm] from the stored lower blocks (d >= e: Zb[J+e, d-e])
+                for e in range(mm):
+                    for d in range(e, mm):
+                        blk = Zb[J + 1 + e, d - e]
+                        ZZ[d * b:(d + 1) * b, e * b:(e + 1) * b] = blk
+                        if d != e:
+                            ZZ[e * b:(e + 1) * b, d * b:(d + 1) * b] = blk.T
+                Zcol = -(ZZ[:mm * b, :mm * b] @ Y)  # Z_{J+d, J}, d = 1..mm, stacked
+                Zjj -= Zcol.T @ Y
+                Zb[J, 1:mm + 1] = Zcol.reshape(mm, b, b)
+            Zb[J, 0] = 0.5 * (Zjj + Zjj.T)
         a6, b6 = np.meshgrid(np.arange(CAM), np.arange(CAM), indexing="ij")
         gi = (st.perm[st.block_row] * CAM)[:, None, None] + a6[None]
         gj = (st.perm[st.block_col] * CAM)[:, None, None] + b6[None]
-        return Zr[np.minimum(gi, gj), np.abs(gi - gj)]
+        hi, lo = np.maximum(gi, gj), np.minimum(gi, gj)
+        return Zb[lo // b, hi // b - lo // b, hi % b, lo % b]
 
 
 @dataclass

@@ -229,7 +229,7 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--image-sigma-um", type=float, metavar="S",
                    help="a-priori sigma of an image coordinate without its own sigma (um)")
     x.add_argument("--alpha", type=float, metavar="A", help="significance level of the data snooping (e.g. 0.001)")
-    x.add_argument("--test", choices=["w", "tau"], help="data snooping by Baarda's w-test (a-priori sigma) or "
+    x.add_argument("--test", choices=["auto", "w", "tau"], help="auto (default): w while the global test accepts the a-priori sigma, else tau; data snooping by Baarda's w-test (a-priori sigma) or "
                    "Pope's tau-test (estimated sigma0)")
     x.add_argument("--no-snooping", action="store_true", help="no data snooping: the statistics only")
     x.add_argument("--robust", choices=["huber", "danish"], help="bundle: robust down-weighting before the snooping")
