@@ -38,6 +38,8 @@ class StripConfig:
     window: WindowConfig = field(default_factory=WindowConfig)
     polynomial_degree: int = 3  # strip correction after the similarity: 0 (none), 2 or 3 (lowered to what
     #                             the control along the strip determines)
+    fit: str = "models"  # models -> ground: "models" (all models adjusted together, core.model_adjustment)
+    #                      or "cantilever" (the paper's C&GS chain, 7-parameter fit and polynomial per strip)
 
     @staticmethod
     def from_project(project: Project, k: int) -> "StripConfig":
@@ -407,6 +409,10 @@ def run(project: Project, config: Optional[StripConfig] = None, method: str = "t
         if len(failed) > 1 and common:
             hint = f"; photo(s) {', '.join(sorted(common))} in every failing {WINDOW_NAMES[k]}: check their measurements"
         raise SolveError("; ".join(w.message for w in failed[:5]) + hint, photos)
+    if config.fit == "models":
+        from .model_adjustment import solve_models
+        groups = [[i for i, s in enumerate(strip_of_window) if s == si] for si in range(len(strips))]
+        return solve_models(project, obs, wrun, groups, method, config, t0, warnings, step)
     step(0.5, "cantilever extension")
     models = []
     for si in range(len(strips)):

@@ -1,0 +1,818 @@
+"""Block adjustment by independent models (the PAT-M tradition) applied to the windows of the
+strip methods: pairs, Mikhail's triplets and quadruplets, all strips of a block at once.
+
+Every window's model -- its oriented rays intersected into model points, plus its projection
+centres, in the model system of ``core.window`` (base = 1) -- gets a 7-parameter similarity to
+the ground, ``X = s R (x - c) + t`` (``c`` the model's centroid, which keeps the unknowns well
+conditioned). All models of all strips, their common points (tie points shared by models of a
+strip and of neighbouring strips), the projection centres (shared by consecutive overlapping
+models) and the control (weighted or fixed, per axis; height-only control) are adjusted at
+once by least squares: Gauss-Newton, the rotation corrected by small angles
+(``R <- (I + [d theta]x) R`` re-orthogonalised), the scale as ``ln s``. Unknowns: 7 per model and
+3 per ground point (points and projection centres). The observations are the model coordinates,
+expressed in the ground system (``v = X - (s R (x - c) + t)``, metres), and the control
+coordinates (``v = X - X_given``).
+
+Weights (a simple realistic model, documented because it decides sigma0): the model coordinates
+of a point with ``n`` rays at depth ``d`` below the window's centres (model units) and photo scale
+``m = d / c`` have the a-priori sigmas
+``sigma_XY = m sigma_image / sqrt(n)`` and ``sigma_Z = (d / b) m sigma_image sqrt(12 (n-1) / (n (n+1)))``
+with ``b = n - 1`` bases the span of the rays (two rays: the normal case's
+``sigma_Z = (d / B) m sqrt(2) sigma_image``; n rays: the slope of a line fitted to n parallaxes).
+A projection centre has ``m sigma_image`` on each axis. They are multiplied by the model's scale
+(start value) to metres; as the models are near-vertical and isotropic in plan, the weights are
+diagonal in the ground system. Correlations within a model (its relative orientation) and
+between overlapping models (they share images) are neglected, as in the classic method: sigma0
+estimates how much that matters and the global test says so.
+
+The point unknowns are eliminated (their normal blocks are 3 x 3 diagonal); the reduced model
+system (one 7 x 7 block for every pair of models sharing a point) is ordered in breadth-first
+levels from one end of the block -- every pair of coupled models lies in the same or adjacent
+levels -- and solved as a block-tridiagonal system, dense per level. The same factorisation gives
+the selected inverse on the levels (Rauch-Tung-Striebel recursion), from which the cofactors of
+every observation follow exactly: redundancy numbers, standardised residuals (Baarda's w),
+minimal detectable blunders, point sigmas. Data snooping removes several observations a round
+where they are independent (no shared model or point), then re-adjusts from the current solution.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.linalg import solve_triangular
+
+from .geometry import angles_from_matrix, rotation_matrix
+from .reliability import R_UNCHECKED, critical_value, global_test, minimal_detectable_blunder
+from .report import ControlTest, SolveError
+from .transform import similarity_closed_form_batched
+
+log = logging.getLogger(__name__)
+
+NP = 7  # unknowns per model: ln s, three small angles, three translations
+CENTRE_PREFIX = "C:"  # ground-point name of a projection centre (photo id after it)
+
+
+@dataclass
+class ModelAdjustmentConfig:
+    """Options of the simultaneous model adjustment."""
+
+    max_iterations: int = 15  # Gauss-Newton iterations (each adjustment round)
+    tolerance_m: float = 1e-5  # converged when the largest ground correction is below this (m)
+    snooping: bool = True  # Baarda data snooping on model points and control coordinates
+    alpha: float = 0.001  # its significance level
+    max_snooping_rounds: int = 10  # rounds (each removes every independent observation above the critical value)
+    variance_components: int = 2  # iterations of the variance-component estimation of the model-row groups (0: off)
+    start_tie_sigma_m: float = 0.5  # start: weight of points placed by another strip when fitting a strip
+    polynomial_degree: int = 3  # start: polynomial strip correction of the cantilever chain (lowered as needed)
+
+
+DEFAULTS = ModelAdjustmentConfig()  # the options the strip methods use (alpha and degree from the project)
+
+
+@dataclass
+class ModelProblem:
+    """The adjustment problem: observations, weights and start values (all arrays, ground metres).
+
+    Model rows ``o``: model ``mw[o]`` observes ground point ``mg[o]`` at model coordinates
+    ``mx[o]`` (relative to the model's centroid), weights ``mp[o]`` (3,) per ground axis.
+    Control rows ``c``: ground point ``cg[c]`` given at ``cx[c]`` with weights ``cp[c]`` (3,)
+    (0 where the axis is not controlled). Ground coordinates are relative to ``offset``.
+    """
+
+    n_models: int
+    ground_ids: list[str]
+    mw: np.ndarray
+    mg: np.ndarray
+    mx: np.ndarray
+    mp: np.ndarray
+    cg: np.ndarray
+    cx: np.ndarray
+    cp: np.ndarray
+    offset: np.ndarray
+    scale: np.ndarray  # (M,) start
+    rotation: np.ndarray  # (M, 3, 3) start
+    translation: np.ndarray  # (M, 3) start (= the centroid's ground position)
+    points: np.ndarray  # (G, 3) start
+    model_names: list[str] = field(default_factory=list)
+    msigma: Optional[np.ndarray] = None  # (n, 3) the a-priori sigmas of the model rows (m)
+    mgroup: Optional[np.ndarray] = None  # (n, 3) variance-component group of every model coordinate
+    group_names: list[str] = field(default_factory=list)
+    csigma: Optional[np.ndarray] = None  # (c, 3) of the control rows (m, nan: not controlled)
+
+
+@dataclass
+class ModelSolution:
+    """The adjusted models and points with their statistics."""
+
+    scale: np.ndarray
+    rotation: np.ndarray
+    translation: np.ndarray
+    points: np.ndarray  # (G, 3) ground (offset added back)
+    determined: np.ndarray  # (G,) bool
+    sigma0: float
+    redundancy: int
+    iterations: int
+    converged: bool
+    last_change_m: float
+    v_model: np.ndarray  # (n, 3) residuals of the model coordinates, ground axes (m)
+    r_model: np.ndarray  # (n, 3) redundancy numbers
+    w_model: np.ndarray  # (n, 3) standardised residuals (nan: not tested)
+    mdb_model: np.ndarray  # (n, 3) m
+    v_control: np.ndarray  # (c, 3) given minus adjusted (m)
+    r_control: np.ndarray
+    w_control: np.ndarray
+    mdb_control: np.ndarray
+    model_used: np.ndarray  # (n,) bool: in the final adjustment
+    control_used: np.ndarray  # (c, 3) bool
+    point_cofactor: np.ndarray  # (G, 3, 3) Q (sigma0 = 1)
+    rejected: list[dict] = field(default_factory=list)  # snooping removals in order
+    rounds: int = 0
+    seconds: float = 0.0
+    sigma0_apriori: float = float("nan")  # sigma0 with the a-priori weights (before the variance components)
+    variance_factors: dict = field(default_factory=dict)  # group -> factor on its a-priori sigma
+    levels: int = 0
+    largest_level: int = 0
+
+
+# ----------------------------------------------------------------------------- linear algebra
+class LevelSystem:
+    """A symmetric system with 7 x 7 blocks between models, in breadth-first levels: block tridiagonal.
+
+    ``pairs`` (a, b) are the coupled models (both orders, and (a, a)); levels are found by a
+    breadth-first search from the models at one end of the block (``position``: a coordinate per
+    model along the block's long axis), so coupled models are at most one level apart.
+    """
+
+    def __init__(self, n_models: int, pair_a: np.ndarray, pair_b: np.ndarray, position: np.ndarray):
+        M = n_models
+        adj = sp.csr_matrix((np.ones(len(pair_a)), (pair_a, pair_b)), shape=(M, M))
+        self.level = _bfs_levels(adj, position)
+        L = int(self.level.max()) + 1 if M else 0
+        self.n_levels = L
+        order = np.argsort(self.level, kind="stable")
+        self.order = order
+        sizes = np.bincount(self.level, minlength=L)
+        self.sizes = sizes
+        starts = np.r_[0, np.cumsum(sizes)[:-1]]
+        local = np.empty(M, np.intp)
+        local[order] = np.arange(M) - np.repeat(starts, sizes)
+        self.local = local
+        n = NP * sizes
+        self.n = n
+        self.vstart = NP * starts
+        d_len = n * n
+        o_len = np.r_[n[:-1] * n[1:], 0] if L else np.zeros(0, int)
+        self.d_off = np.r_[0, np.cumsum(d_len)[:-1]] if L else np.zeros(0, int)
+        self.o_off = int(d_len.sum()) + (np.r_[0, np.cumsum(o_len)[:-1]] if L else np.zeros(0, int))
+        self.size = int(d_len.sum() + o_len.sum())
+
+    def flat_index(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Flat buffer indices (k, 7, 7) of the blocks (a, b), and a mask of the pairs stored
+        (level(a) == level(b), or level(b) == level(a) + 1; the others are the transposes)."""
+        la, lb = self.level[a], self.level[b]
+        keep = (la == lb) | (lb == la + 1)
+        a, b, la, lb = a[keep], b[keep], la[keep], lb[keep]
+        r = NP * self.local[a][:, None, None] + np.arange(NP)[None, :, None]
+        c = NP * self.local[b][:, None, None] + np.arange(NP)[None, None, :]
+        same = (la == lb)[:, None, None]
+        base = np.where(same[:, 0, 0], self.d_off[la], self.o_off[la])
+        width = np.where(same[:, 0, 0], self.n[la], self.n[np.minimum(lb, self.n_levels - 1)])
+        return base[:, None, None] + r * width[:, None, None] + c, keep
+
+    def blocks(self, buf: np.ndarray):
+        L = self.n_levels
+        D = [buf[self.d_off[i]:self.d_off[i] + self.n[i] ** 2].reshape(self.n[i], self.n[i]) for i in range(L)]
+        B = [buf[self.o_off[i]:self.o_off[i] + self.n[i] * self.n[i + 1]].reshape(self.n[i], self.n[i + 1])
+             for i in range(L - 1)]
+        return D, B
+
+    def factor(self, buf: np.ndarray, names=None):
+        """Block LDL^T: D~_0 = D_0, G_i = D~_i^-1 B_i, D~_{i+1} = D_{i+1} - B_i^T G_i."""
+        D, B = self.blocks(buf)
+        L = self.n_levels
+        Dinv, G = [None] * L, [None] * max(L - 1, 0)
+        Dt = D[0].copy() if L else None
+        for i in range(L):
+            # Jacobi scaling keeps the Cholesky test meaningful across the parameters' units
+            d = np.sqrt(np.abs(np.diagonal(Dt)))
+            d[d == 0] = 1.0
+            try:
+                C = np.linalg.cholesky(Dt / d[:, None] / d[None, :])
+                if np.diagonal(C).min() < 1e-7:
+                    raise np.linalg.LinAlgError
+            except np.linalg.LinAlgError:
+                models = self.order[self.vstart[i] // NP: self.vstart[i] // NP + self.sizes[i]]
+                shown = ", ".join(str(names[m]) if names is not None else str(m) for m in models[:6])
+                raise SolveError("model adjustment: the similarities of the models are not determined near "
+                                 f"{shown}: too little control (a block needs 3 full control points, or 2 with "
+                                 "X and Y and 3 heights) or a model with too few points common with its "
+                                 "neighbours") from None
+            Ci = solve_triangular(C, np.eye(len(d)), lower=True, check_finite=False)
+            Dinv[i] = (Ci.T @ Ci) / d[:, None] / d[None, :]
+            if i < L - 1:
+                G[i] = Dinv[i] @ B[i]
+                Dt = D[i + 1] - B[i].T @ G[i]
+        return Dinv, G
+
+    def solve(self, fac, rhs: np.ndarray) -> np.ndarray:
+        """x for S x = rhs, rhs (M * 7,) in model order."""
+        Dinv, G = fac
+        y = rhs.reshape(-1, NP)[self.order].ravel()
+        L = self.n_levels
+        seg = [slice(self.vstart[i], self.vstart[i] + self.n[i]) for i in range(L)]
+        y = y.copy()
+        for i in range(L - 1):
+            y[seg[i + 1]] -= G[i].T @ y[seg[i]]
+        x = np.empty_like(y)
+        x[seg[L - 1]] = Dinv[L - 1] @ y[seg[L - 1]]
+        for i in range(L - 2, -1, -1):
+            x[seg[i]] = Dinv[i] @ y[seg[i]] - G[i] @ x[seg[i + 1]]
+        out = np.empty_like(x)
+        out.reshape(-1, NP)[self.order] = x.reshape(-1, NP)
+        return out
+
+    def selected_inverse(self, fac) -> np.ndarray:
+        """The inverse on the level blocks (diagonal and first off-diagonal), same buffer layout:
+        Z_LL = D~_L^-1, Z_i,i+1 = -G_i Z_i+1,i+1, Z_ii = D~_i^-1 + G_i Z_i+1,i+1 G_i^T."""
+        Dinv, G = fac
+        L = self.n_levels
+        Z = np.zeros(self.size)
+        zd, zo = self.blocks(Z)
+        zd[L - 1][:] = Dinv[L - 1]
+        for i in range(L - 2, -1, -1):
+            GZ = G[i] @ zd[i + 1]
+            zo[i][:] = -GZ
+            zd[i][:] = Dinv[i] + GZ @ G[i].T
+        return Z
+
+
+def _bfs_levels(adj: sp.csr_matrix, position: np.ndarray) -> np.ndarray:
+    """Breadth-first levels from the models at the low end of ``position`` (one level wide), per
+    connected component; coupled models end up in the same or adjacent levels."""
+    M = adj.shape[0]
+    level = np.full(M, -1, np.intp)
+    base = 0
+    while (level < 0).any():
+        free = np.flatnonzero(level < 0)
+        p = position[free]
+        frontier = np.zeros(M, bool)
+        frontier[free[p <= p.min() + 1e-9 + 0.5 * _spacing(p)]] = True
+        lv = base
+        while frontier.any():
+            level[frontier] = lv
+            reach = adj @ frontier.astype(float)
+            frontier = (reach > 0) & (level < 0)
+            lv += 1
+        base = lv
+    return level
+
+
+def _spacing(p: np.ndarray) -> float:
+    u = np.unique(np.round(p, 6))
+    return float(np.median(np.diff(u))) if len(u) > 1 else 0.0
+
+
+# ----------------------------------------------------------------------------- the adjustment
+def _skew(y: np.ndarray) -> np.ndarray:
+    S = np.zeros(y.shape[:-1] + (3, 3))
+    S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -y[..., 2], y[..., 1], -y[..., 0]
+    S[..., 1, 0], S[..., 2, 0], S[..., 2, 1] = y[..., 2], -y[..., 1], y[..., 0]
+    return S
+
+
+def _pairs(mg: np.ndarray, G: int):
+    """All ordered pairs (o_a, o_b) of model rows on the same ground point (including o_a == o_b)."""
+    order = np.argsort(mg, kind="stable")
+    cnt = np.bincount(mg, minlength=G)
+    start = np.r_[0, np.cumsum(cnt)[:-1]]
+    rows = order
+    n_of = cnt[mg[rows]]
+    a = np.repeat(rows, n_of)
+    within = np.arange(len(a)) - np.repeat(np.cumsum(n_of) - n_of, n_of)
+    b = order[start[mg[a]] + within]
+    return a, b
+
+
+class _Adjuster:
+    def __init__(self, prob: ModelProblem):
+        self.prob = prob
+        M, G = prob.n_models, len(prob.ground_ids)
+        self.M, self.G = M, G
+        self.pa, self.pb = _pairs(prob.mg, G)
+        wa, wb = prob.mw[self.pa], prob.mw[self.pb]
+        position = self._positions()
+        self.levels = LevelSystem(M, wa, wb, position)
+        self.flat, self.keep = self.levels.flat_index(wa, wb)
+        ii = np.arange(M)
+        self.flat_diag, _ = self.levels.flat_index(ii, ii)
+
+    def _positions(self) -> np.ndarray:
+        """Every model's position along the long axis of the block (start values)."""
+        t = self.prob.translation
+        if len(t) < 2:
+            return np.zeros(len(t))
+        d = t[:, :2] - t[:, :2].mean(axis=0)
+        _, _, vt = np.linalg.svd(d, full_matrices=False)
+        # start from the end whose levels are smallest: try both principal axes, keep the cheaper
+        best, cost = None, np.inf
+        for axis in vt:
+            pos = d @ axis
+            adj = sp.csr_matrix((np.ones(len(self.pa)), (self.prob.mw[self.pa], self.prob.mw[self.pb])),
+                                shape=(len(t), len(t)))
+            lv = _bfs_levels(adj, pos)
+            c = float((np.bincount(lv).astype(float) ** 3).sum())
+            if c < cost:
+                best, cost = pos, c
+        return best
+
+    def linearise(self, s, R, t, X, mwt, cwt):
+        p = self.prob
+        y = s[p.mw, None] * (R[p.mw] @ p.mx[..., None])[..., 0]  # s R x
+        e = y + t[p.mw] - X[p.mg]  # computed minus "observed" ground position: e = -v
+        J = np.empty((len(e), 3, NP))
+        J[:, :, 0] = y
+        J[:, :, 1:4] = -_skew(y)
+        J[:, :, 4:] = np.eye(3)
+        ec = np.where(p.cp > 0, X[p.cg] - p.cx, 0.0)
+        return e, J, ec
+
+    def normals(self, e, J, ec, mwt, cwt):
+        p = self.prob
+        M, G = self.M, self.G
+        JtP = np.transpose(J, (0, 2, 1)) * mwt[:, None, :]  # (n, 7, 3)
+        U = JtP @ J  # (n, 7, 7)
+        bw = -(JtP @ e[..., None])[..., 0]
+        V = np.zeros((G, 3))
+        np.add.at(V, p.mg, mwt)
+        np.add.at(V, p.cg, cwt)
+        bg = np.zeros((G, 3))
+        np.add.at(bg, p.mg, mwt * e)
+        np.add.at(bg, p.cg, -cwt * ec)
+        determined = V > 0
+        Vinv = np.where(determined, 1.0 / np.where(determined, V, 1.0), 0.0)
+        Wm = -JtP  # (n, 7, 3): the block of (model, point)
+        # reduced system S = U - sum W V^-1 W^T over pairs on a point; rhs = b_w - sum W V^-1 b_g
+        WV = Wm * Vinv[p.mg][:, None, :]
+        buf = np.zeros(self.levels.size)
+        buf += np.bincount(self.flat_diag.ravel(), weights=_sum_by(U, p.mw, M).ravel(), minlength=self.levels.size)
+        blocks = -(WV[self.pa[self.keep]] @ np.transpose(Wm[self.pb[self.keep]], (0, 2, 1)))
+        buf += np.bincount(self.flat.ravel(), weights=blocks.ravel(), minlength=self.levels.size)
+        rhs = _sum_by(bw, p.mw, M) - _sum_by((WV @ bg[p.mg][..., None])[..., 0], p.mw, M)
+        return dict(buf=buf, rhs=rhs.ravel(), Vinv=Vinv, bg=bg, Wm=Wm, WV=WV, determined=determined)
+
+    def step(self, ne, fac):
+        p = self.prob
+        d = self.levels.solve(fac, ne["rhs"]).reshape(-1, NP)
+        WtD = (np.transpose(ne["Wm"], (0, 2, 1)) @ d[p.mw][..., None])[..., 0]
+        dX = ne["Vinv"] * (ne["bg"] - _sum_by(WtD, p.mg, self.G))
+        return d, dX
+
+
+def _sum_by(values, index, n):
+    out = np.zeros((n,) + values.shape[1:])
+    np.add.at(out, index, values)
+    return out
+
+
+def _update(s, R, t, X, d, dX):
+    s = s * np.exp(d[:, 0])
+    R = (np.eye(3) + _skew(d[:, 1:4])) @ R
+    U, _, Vt = np.linalg.svd(R)  # back to a rotation
+    R = U @ Vt
+    return s, R, t + d[:, 4:], X + dX
+
+
+def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -> ModelSolution:
+    """The simultaneous adjustment of all models with statistics and data snooping."""
+    t0 = time.perf_counter()
+    cfg = config or ModelAdjustmentConfig()
+    A = _Adjuster(prob)
+    s, R, t, X = prob.scale.copy(), prob.rotation.copy(), prob.translation.copy(), prob.points.copy()
+    mwt = prob.mp.copy()
+    cwt = prob.cp.copy()
+    model_used = np.ones(len(prob.mw), bool)
+    control_used = cwt > 0
+    rejected: list[dict] = []
+    crit = critical_value(cfg.alpha)
+    total_it, rounds = 0, 0
+    converged, change = False, np.inf
+    sigma0_apriori = float("nan")
+    factors = np.ones(int(prob.mgroup.max()) + 1 if prob.mgroup is not None and prob.mgroup.size else 0)
+
+    def gauss_newton(s, R, t, X):
+        nonlocal total_it
+        change = np.inf
+        for it in range(cfg.max_iterations):
+            total_it += 1
+            e, J, ec = A.linearise(s, R, t, X, mwt, cwt)
+            ne = A.normals(e, J, ec, mwt, cwt)
+            fac = A.levels.factor(ne["buf"], prob.model_names or None)
+            d, dX = A.step(ne, fac)
+            s, R, t, X = _update(s, R, t, X, d, dX)
+            change = float(max(np.abs(dX).max(initial=0.0), np.abs(d[:, 4:]).max(initial=0.0)))
+            if change < cfg.tolerance_m:
+                return s, R, t, X, True, change
+        return s, R, t, X, False, change
+
+    for round_ in range(cfg.max_snooping_rounds + 1 if cfg.snooping else 1):
+        rounds = round_
+        s, R, t, X, converged, change = gauss_newton(s, R, t, X)
+        stats = _statistics(A, s, R, t, X, mwt, cwt, cfg.alpha)
+        if round_ == 0:
+            sigma0_apriori = stats["sigma0"]
+            # Foerstner's variance components of the model-row groups: sigma_j^2 = v'Pv_j / r_j
+            for _ in range(cfg.variance_components if prob.mgroup is not None else 0):
+                f = _variance_components(prob.mgroup, stats, mwt, len(factors))
+                factors *= f
+                mwt /= f[prob.mgroup]
+                s, R, t, X, converged, change = gauss_newton(s, R, t, X)
+                stats = _statistics(A, s, R, t, X, mwt, cwt, cfg.alpha)
+        if not cfg.snooping or round_ == cfg.max_snooping_rounds:
+            break
+        removed = _snoop(prob, stats, mwt, cwt, model_used, control_used, crit, round_ + 1)
+        if not removed:
+            break
+        rejected += removed
+    st = stats
+    return ModelSolution(scale=s, rotation=R, translation=t, points=X + prob.offset, determined=st["determined"],
+                         sigma0=st["sigma0"], redundancy=st["redundancy"], iterations=total_it, converged=converged,
+                         last_change_m=change, v_model=st["v_model"], r_model=st["r_model"], w_model=st["w_model"],
+                         mdb_model=st["mdb_model"], v_control=st["v_control"], r_control=st["r_control"],
+                         w_control=st["w_control"], mdb_control=st["mdb_control"], model_used=model_used,
+                         control_used=control_used, point_cofactor=st["Qgg"], rejected=rejected, rounds=rounds,
+                         seconds=time.perf_counter() - t0, levels=A.levels.n_levels,
+                         largest_level=int(A.levels.sizes.max()) if A.levels.n_levels else 0,
+                         sigma0_apriori=sigma0_apriori,
+                         variance_factors={(prob.group_names[j] if j < len(prob.group_names) else str(j)):
+                                           float(np.sqrt(factors[j])) for j in range(len(factors))})
+
+
+MIN_GROUP_REDUNDANCY = 10.0  # a variance component is estimated only from a group with this much redundancy
+
+
+def _variance_components(group: np.ndarray, st: dict, mwt: np.ndarray, n_groups: int) -> np.ndarray:
+    """Factors on the variances of every group: v'Pv of the group over its redundancy (sum of r)."""
+    use = mwt > 0
+    vpv = np.bincount(group[use], weights=(mwt * st["v_model"] ** 2)[use], minlength=n_groups)
+    red = np.bincount(group[use], weights=st["r_model"][use], minlength=n_groups)
+    with np.errstate(all="ignore"):
+        f = np.where(red >= MIN_GROUP_REDUNDANCY, vpv / red, 1.0)
+    return np.where(np.isfinite(f) & (f > 0), f, 1.0)
+
+
+def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha) -> dict:
+    """Residuals, sigma0, redundancy numbers, w and MDB from the selected inverse."""
+    p = A.prob
+    e, J, ec = A.linearise(s, R, t, X, mwt, cwt)
+    ne = A.normals(e, J, ec, mwt, cwt)
+    fac = A.levels.factor(ne["buf"], p.model_names or None)
+    Z = A.levels.selected_inverse(fac)
+    Vinv, Wm = ne["Vinv"], ne["Wm"]
+    # Z blocks of the stored pairs (a, b); pairs not stored are transposes of stored ones
+    keep = A.keep
+    pa, pb = A.pa[keep], A.pb[keep]
+    Zab = Z[A.flat]  # (k, 7, 7)
+    # add the transposed pairs (b, a) for level(a) != level(b)
+    other = A.levels.level[p.mw[pa]] != A.levels.level[p.mw[pb]]
+    pa_all = np.r_[pa, pb[other]]
+    pb_all = np.r_[pb, pa[other]]
+    Z_all = np.concatenate([Zab, np.transpose(Zab[other], (0, 2, 1))])
+    g = p.mg[pa_all]
+    Wb = Wm[pb_all] * Vinv[g][:, None, :]  # W_b V^-1 (7 x 3)
+    ZW = Z_all @ Wb  # (k, 7, 3): Z_ab W_bg V^-1
+    # Q_gg = V^-1 + V^-1 sum_ab W_ag^T Z_ab W_bg V^-1
+    Qgg = np.zeros((A.G, 3, 3))
+    np.add.at(Qgg, g, np.transpose(Wm[pa_all] * Vinv[g][:, None, :], (0, 2, 1)) @ ZW)
+    Qgg[:, [0, 1, 2], [0, 1, 2]] += Vinv
+    # Q_ag = -sum_b Z_ab W_bg V^-1 (model row o_a = (a, g))
+    Qwg = np.zeros((len(p.mw), NP, 3))
+    np.add.at(Qwg, pa_all, -ZW)
+    Qww = Z[A.flat_diag]  # (M, 7, 7)
+    Jq = J @ Qwg  # (n, 3, 3)
+    q = J @ Qww[p.mw] @ np.transpose(J, (0, 2, 1)) - Jq - np.transpose(Jq, (0, 2, 1)) + Qgg[p.mg]
+    q_d = np.diagonal(q, axis1=1, axis2=2)
+    r_model = np.where(mwt > 0, np.clip(1.0 - q_d * mwt, 0.0, 1.0), 0.0)
+    qc = np.diagonal(Qgg[p.cg], axis1=1, axis2=2) if len(p.cg) else np.zeros((0, 3))
+    r_control = np.where(cwt > 0, np.clip(1.0 - qc * cwt, 0.0, 1.0), 0.0)
+    v_model = -e
+    v_control = -ec
+    vpv = float((mwt * v_model ** 2).sum() + (cwt * v_control ** 2).sum())
+    n_obs = int((mwt > 0).sum() + (cwt > 0).sum())
+    determined = ne["determined"].all(axis=1)
+    n_unk = NP * A.M + int(ne["determined"].sum())
+    redundancy = n_obs - n_unk
+    sigma0 = float(np.sqrt(vpv / redundancy)) if redundancy > 0 else float("nan")
+    with np.errstate(all="ignore"):
+        sig_m = np.where(mwt > 0, 1.0 / np.sqrt(mwt), np.nan)
+        sig_c = np.where(cwt > 0, 1.0 / np.sqrt(cwt), np.nan)
+        ok_m = (r_model > R_UNCHECKED) & (mwt > 0)
+        ok_c = (r_control > R_UNCHECKED) & (cwt > 0)
+        w_model = np.where(ok_m, v_model / (sig_m * np.sqrt(r_model)), np.nan)
+        w_control = np.where(ok_c, v_control / (sig_c * np.sqrt(r_control)), np.nan)
+    return dict(v_model=v_model, r_model=r_model, w_model=w_model,
+                mdb_model=minimal_detectable_blunder(np.nan_to_num(sig_m), r_model, alpha),
+                v_control=v_control, r_control=r_control, w_control=w_control,
+                mdb_control=minimal_detectable_blunder(np.nan_to_num(sig_c), r_control, alpha),
+                sigma0=sigma0, redundancy=redundancy, Qgg=Qgg, determined=determined, vpv=vpv)
+
+
+def _snoop(prob: ModelProblem, st: dict, mwt, cwt, model_used, control_used, crit, round_) -> list[dict]:
+    """One round of data snooping: every observation with |w| above the critical value whose model
+    and point are not touched by a larger one of this round is removed (a model point with all
+    three coordinates, a control point on its axis)."""
+    am = np.where(np.isfinite(st["w_model"]), np.abs(st["w_model"]), 0.0)
+    ac = np.where(np.isfinite(st["w_control"]), np.abs(st["w_control"]), 0.0)
+    cand = [(float(am[o].max()), "m", int(o), int(np.argmax(am[o]))) for o in np.flatnonzero(am.max(axis=1) > crit)]
+    cand += [(float(ac[c, a]), "c", int(c), int(a)) for c, a in zip(*np.nonzero(ac > crit))]
+    if not cand:
+        return []
+    cand.sort(key=lambda x: -x[0])
+    models_of_point: dict[int, set] = {}
+    for o, (w, g) in enumerate(zip(prob.mw, prob.mg)):
+        if mwt[o, 0] > 0 or mwt[o, 2] > 0:
+            models_of_point.setdefault(int(g), set()).add(int(w))
+    touched_models: set = set()
+    touched_points: set = set()
+    out = []
+    for w_abs, kind, i, axis in cand:
+        g = int(prob.mg[i] if kind == "m" else prob.cg[i])
+        near = models_of_point.get(g, set())
+        mods = {int(prob.mw[i])} if kind == "m" else set()
+        if g in touched_points or (mods | near) & touched_models:
+            continue
+        touched_points.add(g)
+        touched_models |= mods | near
+        if kind == "m":
+            mwt[i] = 0.0
+            model_used[i] = False
+            out.append({"kind": "model", "row": i, "model": int(prob.mw[i]), "point": prob.ground_ids[g],
+                        "axis": "XYZ"[axis], "w": float(st["w_model"][i, axis]), "v_m": float(st["v_model"][i, axis]),
+                        "round": round_})
+        else:
+            cwt[i, axis] = 0.0
+            control_used[i, axis] = False
+            out.append({"kind": "control", "row": i, "point": prob.ground_ids[g], "axis": "XYZ"[axis],
+                        "w": float(st["w_control"][i, axis]), "v_m": float(st["v_control"][i, axis]),
+                        "round": round_})
+    return out
+
+
+# ----------------------------------------------------------------------------- from windows to a problem
+def model_sigmas(points: np.ndarray, rays: np.ndarray, centres: np.ndarray, focal_mm: float,
+                 sigma_image_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """A-priori sigmas (model units) of a window's model points (P, 3) and centres (k, 3): see the
+    module docstring (image sigma x photo scale, depth-dependent in Z)."""
+    zc = centres[:, 2].mean()
+    depth = np.maximum(zc - points[:, 2], 1e-6)
+    m = depth / focal_mm  # model units per mm of image
+    n = np.maximum(rays, 2).astype(float)
+    s_xy = m * sigma_image_mm / np.sqrt(n)
+    s_z = (depth / (n - 1)) * m * sigma_image_mm * np.sqrt(12.0 * (n - 1) / (n * (n + 1)))
+    pts = np.column_stack([s_xy, s_xy, s_z])
+    mc = float(np.median(depth)) / focal_mm if len(depth) else 1.0
+    cen = np.full((len(centres), 3), mc * sigma_image_mm)
+    return pts, cen
+
+
+def build_problem(project, obs, wrun, strips_windows: list[list[int]], config: ModelAdjustmentConfig,
+                  warnings: list[str]) -> ModelProblem:
+    """The models of the oriented windows (``strips_windows``: the window indices of every strip),
+    the control of the project and start values (cantilever chain of every strip fitted to the
+    control and to the strips already placed, then a closed-form similarity of every model)."""
+    from .strip import control_weights
+
+    wins = wrun.windows
+    M = len(wins)
+    focal = {p: f for p, f in zip(obs.photo_ids, obs.focal_mm)}
+    sigma_img = float(np.median(obs.sigma_mm)) if obs.n else 0.005
+    # ground points: model points and projection centres
+    gid: dict[str, int] = {}
+    rows_w, rows_g, rows_x, rows_s, rows_k = [], [], [], [], []
+    centroid = np.zeros((M, 3))
+    for wi, w in enumerate(wins):
+        cen = w.eo[:, :3]
+        ps, cs = model_sigmas(w.points, w.point_rays, cen, float(np.median([focal[p] for p in w.photo_ids])),
+                              sigma_img)
+        xyz = np.concatenate([w.points, cen])
+        names = list(w.point_ids) + [CENTRE_PREFIX + p for p in w.photo_ids]
+        centroid[wi] = xyz.mean(axis=0)
+        for q in names:
+            if q not in gid:
+                gid[q] = len(gid)
+        rows_w.append(np.full(len(names), wi))
+        rows_g.append(np.array([gid[q] for q in names]))
+        rows_x.append(xyz - centroid[wi])
+        rows_s.append(np.concatenate([ps, cs]))
+        # variance-component groups: points with 2 / 3 / 4+ rays, centres; plan / height
+        kind = np.r_[np.clip(np.asarray(w.point_rays), 2, 4) - 2, np.full(len(cen), 3)]
+        rows_k.append(2 * kind[:, None] + np.array([0, 0, 1])[None, :])
+    mw = np.concatenate(rows_w)
+    mg = np.concatenate(rows_g)
+    mx = np.concatenate(rows_x)
+    msig = np.concatenate(rows_s)
+    mgroup = np.concatenate(rows_k).astype(np.intp)
+    group_names = [f"{what} {axis}" for what in ("points 2 rays", "points 3 rays", "points 4+ rays", "centres")
+                   for axis in ("XY", "Z")]
+    ground_ids = list(gid)
+    G = len(ground_ids)
+    # control
+    ctrl = [q for q in ground_ids if not q.startswith(CENTRE_PREFIX) and q in project.points
+            and project.point_role(q) in ("control", "horizontal", "vertical")]
+    cxyz, cW = control_weights(project, ctrl)
+    keep = (cW > 0).any(axis=1)
+    ctrl = [q for q, k in zip(ctrl, keep) if k]
+    cxyz, cW = cxyz[keep], cW[keep]
+    cg = np.array([gid[q] for q in ctrl], np.intp)
+    given = cW > 0
+    offset = np.nanmean(np.where(given, cxyz, np.nan), axis=0) if len(ctrl) else np.zeros(3)
+    offset = np.where(np.isfinite(offset), offset, 0.0)
+    cx = np.where(given, cxyz - offset, 0.0)
+    # start values
+    X0 = _start_points(project, wrun, strips_windows, ctrl, cxyz, cW, config, warnings)
+    X0.values = X0.values - offset
+    Xg = np.full((G, 3), np.nan)
+    for q, i in gid.items():
+        if q in X0.index:
+            Xg[i] = X0.values[X0.index[q]]
+    src_rows = np.isfinite(Xg[mg]).all(axis=1)
+    sc, Rm, tm, cnt = similarity_closed_form_batched(mx[src_rows], Xg[mg[src_rows]], mw[src_rows], M)
+    if (cnt < 3).any():
+        bad = int(np.flatnonzero(cnt < 3)[0])
+        raise SolveError(f"model adjustment: model {'-'.join(wins[bad].photo_ids)} has no start", wins[bad].photo_ids)
+    # points without a start position: from their first model
+    miss = ~np.isfinite(Xg).all(axis=1)
+    if miss.any():
+        first = np.full(G, -1)
+        first[mg[::-1]] = np.arange(len(mg))[::-1]
+        o = first[miss]
+        Xg[miss] = sc[mw[o], None] * (Rm[mw[o]] @ mx[o][..., None])[..., 0] + tm[mw[o]]
+    msig_g = msig * sc[mw, None]  # model units -> metres with the start scale
+    with np.errstate(divide="ignore"):
+        csig = np.where(given, 1.0 / np.sqrt(np.where(given, cW, 1.0)), np.nan)
+    return ModelProblem(n_models=M, ground_ids=ground_ids, mw=mw, mg=mg, mx=mx, mp=1.0 / msig_g ** 2,
+                        cg=cg, cx=cx, cp=cW, offset=offset, scale=sc, rotation=Rm, translation=tm, points=Xg,
+                        model_names=['-'.join(w.photo_ids) for w in wins], msigma=msig_g, csigma=csig,
+                        mgroup=mgroup, group_names=group_names)
+
+
+@dataclass
+class _Positions:
+    index: dict
+    values: np.ndarray
+
+
+def _start_points(project, wrun, strips_windows, ctrl, cxyz, cW, config, warnings) -> _Positions:
+    """Ground start positions of every point and centre: each strip's cantilever chain fitted
+    (similarity + polynomial) to its control and to the points of strips already placed, the
+    strips taken in the order of how much they see of what is known."""
+    from .strip import apply_fit, chain_windows, fit_to_control
+
+    models = [chain_windows(wrun, ids) for ids in strips_windows if ids]
+    known: dict[str, list[np.ndarray]] = {}
+    cindex = {q: i for i, q in enumerate(ctrl)}
+    placed = [False] * len(models)
+    tie_w = 1.0 / config.start_tie_sigma_m ** 2
+    for _ in range(len(models)):
+        def score(i):
+            m = models[i]
+            return sum(1 for q in m.points if q in cindex) * 10 + sum(1 for q in m.points if q in known)
+        cand = [i for i in range(len(models)) if not placed[i]]
+        si = max(cand, key=score)
+        m = models[si]
+        src, dst, Ws = [], [], []
+        n_ctrl = 0
+        for q, x in m.points.items():
+            if q in cindex:
+                src.append(x)
+                dst.append(cxyz[cindex[q]])
+                Ws.append(cW[cindex[q]])
+                n_ctrl += 1
+            elif q in known:
+                src.append(x)
+                dst.append(np.mean(known[q], axis=0))
+                Ws.append(np.full(3, tie_w))
+        centres = {CENTRE_PREFIX + p: c for p, c in m.centres.items()}
+        for q, x in centres.items():
+            if q in known:
+                src.append(x)
+                dst.append(np.mean(known[q], axis=0))
+                Ws.append(np.full(3, tie_w))
+        if len(src) < 3:
+            raise SolveError(f"strip of photos {m.photo_ids[0]}..{m.photo_ids[-1]} has neither control nor enough "
+                             f"points common with other strips ({len(src)}) to be placed", m.photo_ids)
+        try:
+            fit = fit_to_control(np.array(src), np.array(dst), np.array(Ws),
+                                 np.array([m.centres[p] for p in m.photo_ids]),
+                                 config.polynomial_degree if n_ctrl else 0)
+        except SolveError as exc:
+            raise SolveError(f"strip of photos {m.photo_ids[0]}..{m.photo_ids[-1]}: {exc}", m.photo_ids) from None
+        ids = list(m.points) + list(centres)
+        g = apply_fit(fit, np.array([m.points[q] for q in m.points] + list(centres.values())))
+        for q, x in zip(ids, g):
+            known.setdefault(q, []).append(x)
+        placed[si] = True
+    names = list(known)
+    return _Positions({q: i for i, q in enumerate(names)}, np.array([np.mean(known[q], axis=0) for q in names]))
+
+
+# ----------------------------------------------------------------------------- the stage
+def solve_models(project, obs, wrun, strips_windows, method, strip_config, t0, warnings, step=None):
+    """Models -> ground by the simultaneous adjustment, then resection and the report (the
+    default path of ``core.strip.run``)."""
+    from .strip import _report, _resect_all
+
+    import dataclasses
+
+    cfg = dataclasses.replace(DEFAULTS, alpha=strip_config.window.alpha,
+                              polynomial_degree=max(strip_config.polynomial_degree, 0))
+    if step:
+        step(0.5, "adjusting the models together")
+    prob = build_problem(project, obs, wrun, strips_windows, cfg, warnings)
+    sol = adjust(prob, cfg)
+    if not sol.converged:
+        warnings.append(f"model adjustment: not converged in {cfg.max_iterations} iterations "
+                        f"(last change {sol.last_change_m * 1e3:.1f} mm)")
+    ground, centres_g, rot_g = {}, {}, {}
+    wins = wrun.windows
+    for i, q in enumerate(prob.ground_ids):
+        if not sol.determined[i]:
+            continue
+        if q.startswith(CENTRE_PREFIX):
+            centres_g[q[len(CENTRE_PREFIX):]] = sol.points[i]
+        else:
+            ground[q] = sol.points[i]
+    for wi, w in enumerate(wins):
+        M = rotation_matrix(w.eo[:, 3:])
+        for s_, p in enumerate(w.photo_ids):
+            if p not in rot_g or s_ == (0 if wrun.k == 2 else 1):  # the window's reference photo preferred
+                rot_g[p] = M[s_] @ sol.rotation[wi].T
+    if step:
+        step(0.85, "resection")
+    eo_ground, res_info = _resect_all(project, obs, ground, centres_g, rot_g, warnings)
+    report = _report(project, obs, wrun, [], [], ground, eo_ground, res_info, method, strip_config,
+                     time.perf_counter() - t0, warnings)
+    _add_statistics(report, prob, sol, cfg, wrun)
+    return report
+
+
+def _add_statistics(report, prob: ModelProblem, sol: ModelSolution, cfg: ModelAdjustmentConfig, wrun):
+    crit = critical_value(cfg.alpha)
+    window_sigma0 = report.sigma0
+    report.sigma0 = sol.sigma0
+    report.redundancy = sol.redundancy
+    report.converged = report.converged and sol.converged
+    report.iterations = max(report.iterations, sol.iterations)
+    report.global_test = global_test(sol.sigma0, sol.redundancy, 0.05)
+    tests = []
+    for c, g in enumerate(prob.cg):
+        for a in range(3):
+            if prob.cp[c, a] <= 0:
+                continue
+            tests.append(ControlTest(prob.ground_ids[g], "XYZ"[a], float(sol.v_control[c, a]),
+                                     float(prob.csigma[c, a]), float(sol.r_control[c, a]),
+                                     float(sol.w_control[c, a]), float(sol.mdb_control[c, a]),
+                                     flagged=not bool(sol.control_used[c, a])))
+    report.control_tests = tests
+    report.snooping = {"test": "w", "alpha": cfg.alpha, "critical": crit, "removed": len(sol.rejected),
+                       "reason": "Baarda's w with the a-priori sigmas of the model coordinates (image sigma x photo "
+                                 "scale) and of the control",
+                       "rounds": sol.rounds}
+    sig = {}
+    for i, q in enumerate(prob.ground_ids):
+        if sol.determined[i] and not q.startswith(CENTRE_PREFIX):
+            sig[q] = sol.sigma0 * np.sqrt(np.diagonal(sol.point_cofactor[i]))
+    report.point_sigmas = sig
+    for rj in sol.rejected:
+        if rj["kind"] == "control":
+            report.warnings.append(f"control {rj['point']} {rj['axis']}: {rj['v_m']:+.3f} m from the adjusted "
+                                   f"position (|w| {abs(rj['w']):.1f} > {crit:.2f}), rejected: check its coordinates")
+        else:
+            report.warnings.append(f"model point {rj['point']} in model {prob.model_names[rj['model']]}: "
+                                   f"{rj['axis']} {rj['v_m']:+.3f} m (|w| {abs(rj['w']):.1f}), rejected")
+    if report.global_test is not None and not report.global_test.passed and sol.sigma0 > 1:
+        report.warnings.append(f"model adjustment: sigma0 {sol.sigma0:.2f} -- the models agree worse than the "
+                               "image sigma predicts (" + report.global_test.line() + ")")
+    used = sol.model_used
+    report.message = (f"{len(wrun.windows)} {_kind(wrun.k)} models adjusted together (7 unknowns each, "
+                      f"{len(prob.ground_ids)} points and centres), sigma0 {sol.sigma0:.3f}, redundancy "
+                      f"{sol.redundancy}; windows' sigma0 {window_sigma0:.3f}; " + report.message.split("; ", 1)[-1])
+    report.details["model_adjustment"] = {
+        "models": prob.n_models, "ground_points": len(prob.ground_ids), "model_rows": int(len(prob.mw)),
+        "control_coordinates": int((prob.cp > 0).sum()), "sigma0": sol.sigma0, "redundancy": sol.redundancy,
+        "iterations": sol.iterations, "converged": sol.converged, "last_change_m": sol.last_change_m,
+        "snooping_rounds": sol.rounds, "sigma0_apriori_weights": sol.sigma0_apriori,
+        "variance_factors": sol.variance_factors, "rejected": sol.rejected, "seconds": sol.seconds,
+        "levels": sol.levels, "largest_level_models": sol.largest_level,
+        "rms_model_residual_m": np.sqrt(np.mean(sol.v_model[used] ** 2, axis=0)).tolist() if used.any() else None,
+    }
+    report.details["window_sigma0"] = window_sigma0
+
+
+def _kind(k):
+    from .window import WINDOW_NAMES
+
+    return WINDOW_NAMES.get(k, f"{k}-photo")
