@@ -48,6 +48,8 @@ from scipy.linalg import solve_triangular
 from .geometry import angles_from_matrix, rotation_matrix
 from .reliability import R_UNCHECKED, critical_value, global_test, minimal_detectable_blunder
 from .report import ControlTest, SolveError
+from .batched import inv3, sum_by
+from .reliability import non_centrality
 from .transform import similarity_closed_form_batched
 
 log = logging.getLogger(__name__)
@@ -63,11 +65,15 @@ class ModelAdjustmentConfig:
     max_iterations: int = 15  # Gauss-Newton iterations (each adjustment round)
     tolerance_m: float = 1e-5  # converged when the largest ground correction is below this (m)
     snooping: bool = True  # Baarda data snooping on model points and control coordinates
-    alpha: float = 0.001  # its significance level
+    alpha: float = 1e-5  # its significance level: stricter than the windows' (0.001), because the models'
+    #                      w are approximate (the correlation of overlapping models, which share images, is
+    #                      neglected); at 0.001 true control was rejected on 3 of 6 simulated blocks and strips
     max_snooping_rounds: int = 10  # rounds (each removes every independent observation above the critical value)
-    variance_components: int = 2  # iterations of the variance-component estimation of the model-row groups (0: off)
+    variance_components: int = 0  # iterations of the variance-component estimation of the model-row groups (0: off)
     start_tie_sigma_m: float = 0.5  # start: weight of points placed by another strip when fitting a strip
     polynomial_degree: int = 3  # start: polynomial strip correction of the cantilever chain (lowered as needed)
+    weights: str = "window"  # model-coordinate weights: "window" (each window's own covariance, inner datum)
+    #                          or "simple" (image sigma x photo scale, depth-dependent in Z; see the module text)
 
 
 DEFAULTS = ModelAdjustmentConfig()  # the options the strip methods use (alpha and degree from the project)
@@ -78,7 +84,7 @@ class ModelProblem:
     """The adjustment problem: observations, weights and start values (all arrays, ground metres).
 
     Model rows ``o``: model ``mw[o]`` observes ground point ``mg[o]`` at model coordinates
-    ``mx[o]`` (relative to the model's centroid), weights ``mp[o]`` (3,) per ground axis.
+    ``mx[o]`` (relative to the model's centroid), weight matrix ``mp[o]`` (3, 3) in the ground axes.
     Control rows ``c``: ground point ``cg[c]`` given at ``cx[c]`` with weights ``cp[c]`` (3,)
     (0 where the axis is not controlled). Ground coordinates are relative to ``offset``.
     """
@@ -99,7 +105,7 @@ class ModelProblem:
     points: np.ndarray  # (G, 3) start
     model_names: list[str] = field(default_factory=list)
     msigma: Optional[np.ndarray] = None  # (n, 3) the a-priori sigmas of the model rows (m)
-    mgroup: Optional[np.ndarray] = None  # (n, 3) variance-component group of every model coordinate
+    mgroup: Optional[np.ndarray] = None  # (n,) variance-component group of every model row
     group_names: list[str] = field(default_factory=list)
     csigma: Optional[np.ndarray] = None  # (c, 3) of the control rows (m, nan: not controlled)
 
@@ -343,39 +349,31 @@ class _Adjuster:
     def normals(self, e, J, ec, mwt, cwt):
         p = self.prob
         M, G = self.M, self.G
-        JtP = np.transpose(J, (0, 2, 1)) * mwt[:, None, :]  # (n, 7, 3)
+        JtP = np.transpose(J, (0, 2, 1)) @ mwt  # (n, 7, 3)
         U = JtP @ J  # (n, 7, 7)
         bw = -(JtP @ e[..., None])[..., 0]
-        V = np.zeros((G, 3))
-        np.add.at(V, p.mg, mwt)
-        np.add.at(V, p.cg, cwt)
-        bg = np.zeros((G, 3))
-        np.add.at(bg, p.mg, mwt * e)
-        np.add.at(bg, p.cg, -cwt * ec)
-        determined = V > 0
-        Vinv = np.where(determined, 1.0 / np.where(determined, V, 1.0), 0.0)
+        Pe = (mwt @ e[..., None])[..., 0]
+        V = sum_by(mwt, p.mg, G)
+        V[:, [0, 1, 2], [0, 1, 2]] += sum_by(cwt, p.cg, G)
+        bg = sum_by(Pe, p.mg, G) - sum_by(cwt * ec, p.cg, G)
+        Vinv = inv3(V)
+        determined = np.diagonal(Vinv, axis1=1, axis2=2) > 0
         Wm = -JtP  # (n, 7, 3): the block of (model, point)
         # reduced system S = U - sum W V^-1 W^T over pairs on a point; rhs = b_w - sum W V^-1 b_g
-        WV = Wm * Vinv[p.mg][:, None, :]
+        WV = Wm @ Vinv[p.mg]
         buf = np.zeros(self.levels.size)
-        buf += np.bincount(self.flat_diag.ravel(), weights=_sum_by(U, p.mw, M).ravel(), minlength=self.levels.size)
+        buf += np.bincount(self.flat_diag.ravel(), weights=sum_by(U, p.mw, M).ravel(), minlength=self.levels.size)
         blocks = -(WV[self.pa[self.keep]] @ np.transpose(Wm[self.pb[self.keep]], (0, 2, 1)))
         buf += np.bincount(self.flat.ravel(), weights=blocks.ravel(), minlength=self.levels.size)
-        rhs = _sum_by(bw, p.mw, M) - _sum_by((WV @ bg[p.mg][..., None])[..., 0], p.mw, M)
+        rhs = sum_by(bw, p.mw, M) - sum_by((WV @ bg[p.mg][..., None])[..., 0], p.mw, M)
         return dict(buf=buf, rhs=rhs.ravel(), Vinv=Vinv, bg=bg, Wm=Wm, WV=WV, determined=determined)
 
     def step(self, ne, fac):
         p = self.prob
         d = self.levels.solve(fac, ne["rhs"]).reshape(-1, NP)
         WtD = (np.transpose(ne["Wm"], (0, 2, 1)) @ d[p.mw][..., None])[..., 0]
-        dX = ne["Vinv"] * (ne["bg"] - _sum_by(WtD, p.mg, self.G))
+        dX = (ne["Vinv"] @ (ne["bg"] - sum_by(WtD, p.mg, self.G))[..., None])[..., 0]
         return d, dX
-
-
-def _sum_by(values, index, n):
-    out = np.zeros((n,) + values.shape[1:])
-    np.add.at(out, index, values)
-    return out
 
 
 def _update(s, R, t, X, d, dX):
@@ -428,7 +426,7 @@ def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -
             for _ in range(cfg.variance_components if prob.mgroup is not None else 0):
                 f = _variance_components(prob.mgroup, stats, mwt, len(factors))
                 factors *= f
-                mwt /= f[prob.mgroup]
+                mwt /= f[prob.mgroup][:, None, None]
                 s, R, t, X, converged, change = gauss_newton(s, R, t, X)
                 stats = _statistics(A, s, R, t, X, mwt, cwt, cfg.alpha)
         if not cfg.snooping or round_ == cfg.max_snooping_rounds:
@@ -456,9 +454,9 @@ MIN_GROUP_REDUNDANCY = 10.0  # a variance component is estimated only from a gro
 
 def _variance_components(group: np.ndarray, st: dict, mwt: np.ndarray, n_groups: int) -> np.ndarray:
     """Factors on the variances of every group: v'Pv of the group over its redundancy (sum of r)."""
-    use = mwt > 0
-    vpv = np.bincount(group[use], weights=(mwt * st["v_model"] ** 2)[use], minlength=n_groups)
-    red = np.bincount(group[use], weights=st["r_model"][use], minlength=n_groups)
+    use = st["row_used"]
+    vpv = np.bincount(group[use], weights=st["vpv_rows"][use], minlength=n_groups)
+    red = np.bincount(group[use], weights=st["r_model"][use].sum(axis=1), minlength=n_groups)
     with np.errstate(all="ignore"):
         f = np.where(red >= MIN_GROUP_REDUNDANCY, vpv / red, 1.0)
     return np.where(np.isfinite(f) & (f > 0), f, 1.0)
@@ -482,42 +480,46 @@ def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha) -> dict:
     pb_all = np.r_[pb, pa[other]]
     Z_all = np.concatenate([Zab, np.transpose(Zab[other], (0, 2, 1))])
     g = p.mg[pa_all]
-    Wb = Wm[pb_all] * Vinv[g][:, None, :]  # W_b V^-1 (7 x 3)
-    ZW = Z_all @ Wb  # (k, 7, 3): Z_ab W_bg V^-1
+    WVn = Wm @ Vinv[p.mg]  # (n, 7, 3): W_og V_g^-1 for every model row
+    ZW = Z_all @ WVn[pb_all]  # (k, 7, 3): Z_ab W_bg V^-1
     # Q_gg = V^-1 + V^-1 sum_ab W_ag^T Z_ab W_bg V^-1
-    Qgg = np.zeros((A.G, 3, 3))
-    np.add.at(Qgg, g, np.transpose(Wm[pa_all] * Vinv[g][:, None, :], (0, 2, 1)) @ ZW)
-    Qgg[:, [0, 1, 2], [0, 1, 2]] += Vinv
+    Qgg = sum_by(np.transpose(WVn[pa_all], (0, 2, 1)) @ ZW, g, A.G) + Vinv
     # Q_ag = -sum_b Z_ab W_bg V^-1 (model row o_a = (a, g))
-    Qwg = np.zeros((len(p.mw), NP, 3))
-    np.add.at(Qwg, pa_all, -ZW)
+    Qwg = -sum_by(ZW, pa_all, len(p.mw))
     Qww = Z[A.flat_diag]  # (M, 7, 7)
     Jq = J @ Qwg  # (n, 3, 3)
     q = J @ Qww[p.mw] @ np.transpose(J, (0, 2, 1)) - Jq - np.transpose(Jq, (0, 2, 1)) + Qgg[p.mg]
-    q_d = np.diagonal(q, axis1=1, axis2=2)
-    r_model = np.where(mwt > 0, np.clip(1.0 - q_d * mwt, 0.0, 1.0), 0.0)
+    row_used = np.abs(mwt).reshape(len(mwt), -1).max(axis=1) > 0 if len(mwt) else np.zeros(0, bool)
+    Qll = inv3(mwt)  # the cofactors of the model coordinates (P^-1; 0 for a removed row)
+    Qvv = np.where(row_used[:, None, None], Qll - q, 0.0)
+    r_model = np.where(row_used[:, None], np.clip(np.diagonal(Qvv @ mwt, axis1=1, axis2=2), 0.0, 1.0), 0.0)
+    PQP = np.diagonal(mwt @ Qvv @ mwt, axis1=1, axis2=2)
     qc = np.diagonal(Qgg[p.cg], axis1=1, axis2=2) if len(p.cg) else np.zeros((0, 3))
     r_control = np.where(cwt > 0, np.clip(1.0 - qc * cwt, 0.0, 1.0), 0.0)
     v_model = -e
     v_control = -ec
-    vpv = float((mwt * v_model ** 2).sum() + (cwt * v_control ** 2).sum())
-    n_obs = int((mwt > 0).sum() + (cwt > 0).sum())
+    Pv = (mwt @ v_model[..., None])[..., 0]
+    vpv_rows = (v_model * Pv).sum(axis=1)
+    vpv = float(vpv_rows.sum() + (cwt * v_control ** 2).sum())
+    n_obs = int(3 * row_used.sum() + (cwt > 0).sum())
     determined = ne["determined"].all(axis=1)
     n_unk = NP * A.M + int(ne["determined"].sum())
     redundancy = n_obs - n_unk
     sigma0 = float(np.sqrt(vpv / redundancy)) if redundancy > 0 else float("nan")
+    d0 = non_centrality(alpha)
     with np.errstate(all="ignore"):
-        sig_m = np.where(mwt > 0, 1.0 / np.sqrt(mwt), np.nan)
         sig_c = np.where(cwt > 0, 1.0 / np.sqrt(cwt), np.nan)
-        ok_m = (r_model > R_UNCHECKED) & (mwt > 0)
+        ok_m = (r_model > R_UNCHECKED) & row_used[:, None] & (PQP > 0)
         ok_c = (r_control > R_UNCHECKED) & (cwt > 0)
-        w_model = np.where(ok_m, v_model / (sig_m * np.sqrt(r_model)), np.nan)
+        # correlated coordinates: w_i = (P v)_i / sqrt((P Qvv P)_ii), MDB_i = delta0 / sqrt((P Qvv P)_ii)
+        w_model = np.where(ok_m, Pv / np.sqrt(PQP), np.nan)
+        mdb_model = np.where(ok_m, d0 / np.sqrt(PQP), np.nan)
         w_control = np.where(ok_c, v_control / (sig_c * np.sqrt(r_control)), np.nan)
-    return dict(v_model=v_model, r_model=r_model, w_model=w_model,
-                mdb_model=minimal_detectable_blunder(np.nan_to_num(sig_m), r_model, alpha),
+    return dict(v_model=v_model, r_model=r_model, w_model=w_model, mdb_model=mdb_model,
                 v_control=v_control, r_control=r_control, w_control=w_control,
                 mdb_control=minimal_detectable_blunder(np.nan_to_num(sig_c), r_control, alpha),
-                sigma0=sigma0, redundancy=redundancy, Qgg=Qgg, determined=determined, vpv=vpv)
+                sigma0=sigma0, redundancy=redundancy, Qgg=Qgg, determined=determined, vpv=vpv,
+                vpv_rows=vpv_rows, row_used=row_used)
 
 
 def _snoop(prob: ModelProblem, st: dict, mwt, cwt, model_used, control_used, crit, round_) -> list[dict]:
@@ -533,7 +535,7 @@ def _snoop(prob: ModelProblem, st: dict, mwt, cwt, model_used, control_used, cri
     cand.sort(key=lambda x: -x[0])
     models_of_point: dict[int, set] = {}
     for o, (w, g) in enumerate(zip(prob.mw, prob.mg)):
-        if mwt[o, 0] > 0 or mwt[o, 2] > 0:
+        if st["row_used"][o]:
             models_of_point.setdefault(int(g), set()).add(int(w))
     touched_models: set = set()
     touched_points: set = set()
@@ -562,6 +564,81 @@ def _snoop(prob: ModelProblem, st: dict, mwt, cwt, model_used, control_used, cri
 
 
 # ----------------------------------------------------------------------------- from windows to a problem
+def window_covariances(obs, wrun) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The covariance (model units^2, a-priori sigma0 = 1) of every window's model points (P, 3, 3)
+    and projection centres (k, 3, 3), from the window's own least squares: all collinearity
+    equations linearised at the window's solution, the normal matrix of orientation and points
+    (with the window's datum) inverted, then S-transformed to the model's inner datum (the
+    minimum-trace solution over its points and centres: the 7 similarity parameters, which the
+    model adjustment estimates, removed). All windows at once, padded to the largest."""
+    from .geometry import collinearity, rotation_matrix_derivatives
+    from .window import datum_mask
+
+    k = wrun.k
+    wins = wrun.windows
+    W = len(wins)
+    if W == 0:
+        return []
+    n_pt = np.array([len(w.point_ids) for w in wins])
+    Pm = int(n_pt.max())
+    u = 6 * k + 3 * Pm
+    pid = {q: i for i, q in enumerate(obs.point_ids)}
+    phid = {p: i for i, p in enumerate(obs.photo_ids)}
+    photos = np.array([[phid[p] for p in w.photo_ids] for w in wins])  # (W, k)
+    # the model point of every window row
+    keys = np.concatenate([wi * len(obs.point_ids) + np.array([pid[q] for q in w.point_ids], np.int64)
+                           for wi, w in enumerate(wins)])
+    local = np.concatenate([np.arange(len(w.point_ids)) for w in wins])
+    order = np.argsort(keys)
+    win, oi = wrun.win, wrun.obs_index
+    rk = win.astype(np.int64) * len(obs.point_ids) + obs.point_index[oi]
+    pos = np.minimum(np.searchsorted(keys[order], rk), len(keys) - 1)
+    hit = keys[order][pos] == rk
+    use = hit & ~wrun.rejected & ~wrun.inactive
+    win, oi, pl = win[use], oi[use], local[order[pos[use]]]
+    slot = np.argmax(photos[win] == obs.photo_index[oi][:, None], axis=1)
+    eo = np.stack([w.eo for w in wins])  # (W, k, 6)
+    pts = np.zeros((W, Pm, 3))
+    for wi, w in enumerate(wins):
+        pts[wi, :len(w.point_ids)] = w.points
+    ang = eo[win, slot, 3:]
+    _, d_ang, d_cen, d_pt, _ = collinearity(pts[win, pl], eo[win, slot, :3], ang, obs.focal_mm[obs.photo_index[oi]],
+                                            rotation=rotation_matrix(ang),
+                                            rotation_derivatives=rotation_matrix_derivatives(ang))
+    J = np.concatenate([d_cen, d_ang, d_pt], axis=2)  # (n, 2, 9): X0 Y0 Z0 omega phi kappa | X Y Z
+    wgt = 1.0 / obs.sigma_mm[oi] ** 2
+    JtJ = np.einsum("nai,naj->nij", J, J) * wgt[:, None, None]  # (n, 9, 9)
+    cols = np.concatenate([6 * slot[:, None] + np.arange(6), 6 * k + 3 * pl[:, None] + np.arange(3)], axis=1)
+    flat = (win[:, None, None] * u + cols[:, :, None]) * u + cols[:, None, :]
+    N = np.bincount(flat.ravel(), weights=JtJ.ravel(), minlength=W * u * u).reshape(W, u, u)
+    fixed = np.zeros((W, u), bool)
+    fixed[:, :6 * k] = datum_mask(k).ravel()
+    fixed[:, 6 * k:] = (np.arange(Pm)[None, :] >= n_pt[:, None]).repeat(3, axis=1)
+    N = np.where(fixed[:, :, None] | fixed[:, None, :], 0.0, N)
+    idx = np.arange(u)
+    N[:, idx, idx] = np.where(fixed, 1.0, N[:, idx, idx])
+    Q = np.linalg.inv(N)
+    Q = np.where(fixed[:, :, None] | fixed[:, None, :], 0.0, Q)
+    # the coordinates: points, then centres
+    ci = np.concatenate([6 * k + np.arange(3 * Pm), (6 * np.arange(k)[:, None] + np.arange(3)).ravel()])
+    C = Q[:, ci[:, None], ci[None, :]]  # (W, 3 (Pm + k), 3 (Pm + k))
+    xyz = np.concatenate([pts, eo[:, :, :3]], axis=1)  # (W, Pm + k, 3)
+    valid = np.concatenate([np.arange(Pm)[None, :] < n_pt[:, None], np.ones((W, k), bool)], axis=1)
+    cen = (xyz * valid[..., None]).sum(axis=1) / valid.sum(axis=1)[:, None]
+    x = (xyz - cen[:, None, :]) * valid[..., None]
+    H = np.zeros((W, Pm + k, 3, NP))
+    H[..., 0] = x
+    H[..., 1:4] = -_skew(x)
+    H[..., 4:] = np.eye(3) * valid[..., None, None]
+    H = H.reshape(W, 3 * (Pm + k), NP)
+    HtH = np.transpose(H, (0, 2, 1)) @ H
+    S = np.eye(3 * (Pm + k))[None] - H @ np.linalg.solve(HtH, np.transpose(H, (0, 2, 1)))
+    C = S @ C @ np.transpose(S, (0, 2, 1))
+    blocks = C.reshape(W, Pm + k, 3, Pm + k, 3)
+    diag = blocks[:, np.arange(Pm + k), :, np.arange(Pm + k), :].transpose(1, 0, 2, 3)  # (W, Pm + k, 3, 3)
+    return [(diag[wi, :n_pt[wi]], diag[wi, Pm:]) for wi in range(W)]
+
+
 def model_sigmas(points: np.ndarray, rays: np.ndarray, centres: np.ndarray, focal_mm: float,
                  sigma_image_mm: float) -> tuple[np.ndarray, np.ndarray]:
     """A-priori sigmas (model units) of a window's model points (P, 3) and centres (k, 3): see the
@@ -608,15 +685,13 @@ def build_problem(project, obs, wrun, strips_windows: list[list[int]], config: M
         rows_x.append(xyz - centroid[wi])
         rows_s.append(np.concatenate([ps, cs]))
         # variance-component groups: points with 2 / 3 / 4+ rays, centres; plan / height
-        kind = np.r_[np.clip(np.asarray(w.point_rays), 2, 4) - 2, np.full(len(cen), 3)]
-        rows_k.append(2 * kind[:, None] + np.array([0, 0, 1])[None, :])
+        rows_k.append(np.r_[np.clip(np.asarray(w.point_rays), 2, 4) - 2, np.full(len(cen), 3)])
     mw = np.concatenate(rows_w)
     mg = np.concatenate(rows_g)
     mx = np.concatenate(rows_x)
     msig = np.concatenate(rows_s)
     mgroup = np.concatenate(rows_k).astype(np.intp)
-    group_names = [f"{what} {axis}" for what in ("points 2 rays", "points 3 rays", "points 4+ rays", "centres")
-                   for axis in ("XY", "Z")]
+    group_names = ["points 2 rays", "points 3 rays", "points 4+ rays", "centres"]
     ground_ids = list(gid)
     G = len(ground_ids)
     # control
@@ -650,10 +725,23 @@ def build_problem(project, obs, wrun, strips_windows: list[list[int]], config: M
         first[mg[::-1]] = np.arange(len(mg))[::-1]
         o = first[miss]
         Xg[miss] = sc[mw[o], None] * (Rm[mw[o]] @ mx[o][..., None])[..., 0] + tm[mw[o]]
-    msig_g = msig * sc[mw, None]  # model units -> metres with the start scale
+    # weights: the model covariance (model units) into the ground system with the start similarity
+    if config.weights == "window":
+        cov = window_covariances(obs, wrun)
+        Cm = np.concatenate([np.concatenate([c_p, c_c]) for c_p, c_c in cov])
+    elif config.weights == "simple":
+        Cm = np.zeros((len(msig), 3, 3))
+        Cm[:, [0, 1, 2], [0, 1, 2]] = msig ** 2
+    else:
+        raise SolveError(f"model adjustment: weights must be 'window' or 'simple' (got {config.weights!r})")
+    Cm = Cm + np.eye(3) * ((0.05 * msig.min(axis=1)) ** 2)[:, None, None]  # a floor: never an infinite weight
+    Rw = Rm[mw]
+    Cg = (sc[mw] ** 2)[:, None, None] * (Rw @ Cm @ np.transpose(Rw, (0, 2, 1)))
+    P = inv3(Cg)
+    msig_g = np.sqrt(np.diagonal(Cg, axis1=1, axis2=2))
     with np.errstate(divide="ignore"):
         csig = np.where(given, 1.0 / np.sqrt(np.where(given, cW, 1.0)), np.nan)
-    return ModelProblem(n_models=M, ground_ids=ground_ids, mw=mw, mg=mg, mx=mx, mp=1.0 / msig_g ** 2,
+    return ModelProblem(n_models=M, ground_ids=ground_ids, mw=mw, mg=mg, mx=mx, mp=P,
                         cg=cg, cx=cx, cp=cW, offset=offset, scale=sc, rotation=Rm, translation=tm, points=Xg,
                         model_names=['-'.join(w.photo_ids) for w in wins], msigma=msig_g, csigma=csig,
                         mgroup=mgroup, group_names=group_names)
@@ -727,8 +815,7 @@ def solve_models(project, obs, wrun, strips_windows, method, strip_config, t0, w
 
     import dataclasses
 
-    cfg = dataclasses.replace(DEFAULTS, alpha=strip_config.window.alpha,
-                              polynomial_degree=max(strip_config.polynomial_degree, 0))
+    cfg = dataclasses.replace(DEFAULTS, polynomial_degree=max(strip_config.polynomial_degree, 0))
     if step:
         step(0.5, "adjusting the models together")
     prob = build_problem(project, obs, wrun, strips_windows, cfg, warnings)
@@ -778,8 +865,9 @@ def _add_statistics(report, prob: ModelProblem, sol: ModelSolution, cfg: ModelAd
                                      flagged=not bool(sol.control_used[c, a])))
     report.control_tests = tests
     report.snooping = {"test": "w", "alpha": cfg.alpha, "critical": crit, "removed": len(sol.rejected),
-                       "reason": "Baarda's w with the a-priori sigmas of the model coordinates (image sigma x photo "
-                                 "scale) and of the control",
+                       "reason": "Baarda's w with the a-priori covariances of the model coordinates (each window's "
+                                 "own) and the sigmas of the control; alpha stricter than the windows' because the "
+                                 "correlation between overlapping models is neglected",
                        "rounds": sol.rounds}
     sig = {}
     for i, q in enumerate(prob.ground_ids):
@@ -793,9 +881,14 @@ def _add_statistics(report, prob: ModelProblem, sol: ModelSolution, cfg: ModelAd
         else:
             report.warnings.append(f"model point {rj['point']} in model {prob.model_names[rj['model']]}: "
                                    f"{rj['axis']} {rj['v_m']:+.3f} m (|w| {abs(rj['w']):.1f}), rejected")
-    if report.global_test is not None and not report.global_test.passed and sol.sigma0 > 1:
-        report.warnings.append(f"model adjustment: sigma0 {sol.sigma0:.2f} -- the models agree worse than the "
-                               "image sigma predicts (" + report.global_test.line() + ")")
+    if report.global_test is not None and not report.global_test.passed:
+        if sol.sigma0 > 1:
+            report.warnings.append(f"model adjustment: sigma0 {sol.sigma0:.2f} -- the models agree worse than "
+                                   "their own covariances predict (" + report.global_test.line() + ")")
+        else:
+            report.warnings.append(f"model adjustment: sigma0 {sol.sigma0:.2f} -- the models agree better than "
+                                   "their own covariances predict: overlapping models share images, and that "
+                                   "correlation is neglected (" + report.global_test.line() + ")")
     used = sol.model_used
     report.message = (f"{len(wrun.windows)} {_kind(wrun.k)} models adjusted together (7 unknowns each, "
                       f"{len(prob.ground_ids)} points and centres), sigma0 {sol.sigma0:.3f}, redundancy "
