@@ -107,6 +107,7 @@ class ModelProblem:
     msigma: Optional[np.ndarray] = None  # (n, 3) the a-priori sigmas of the model rows (m)
     mgroup: Optional[np.ndarray] = None  # (n,) variance-component group of every model row
     group_names: list[str] = field(default_factory=list)
+    start: Optional[object] = None  # how the start was made (the strips' chains and fits), for the report
     csigma: Optional[np.ndarray] = None  # (c, 3) of the control rows (m, nan: not controlled)
 
 
@@ -708,6 +709,7 @@ def build_problem(project, obs, wrun, strips_windows: list[list[int]], config: M
     cx = np.where(given, cxyz - offset, 0.0)
     # start values
     X0 = _start_points(project, wrun, strips_windows, ctrl, cxyz, cW, config, warnings)
+    start_info = X0
     X0.values = X0.values - offset
     Xg = np.full((G, 3), np.nan)
     for q, i in gid.items():
@@ -744,13 +746,16 @@ def build_problem(project, obs, wrun, strips_windows: list[list[int]], config: M
     return ModelProblem(n_models=M, ground_ids=ground_ids, mw=mw, mg=mg, mx=mx, mp=P,
                         cg=cg, cx=cx, cp=cW, offset=offset, scale=sc, rotation=Rm, translation=tm, points=Xg,
                         model_names=['-'.join(w.photo_ids) for w in wins], msigma=msig_g, csigma=csig,
-                        mgroup=mgroup, group_names=group_names)
+                        mgroup=mgroup, group_names=group_names, start=start_info)
 
 
 @dataclass
 class _Positions:
     index: dict
     values: np.ndarray
+    models: list = field(default_factory=list)  # the strips' cantilever chains (core.strip.StripModel)
+    fits: list = field(default_factory=list)  # their fits to control and placed points (core.strip.ControlFit)
+    ties: Optional[dict] = None  # how the placed strips agreed at their shared points (before the adjustment)
 
 
 def _start_points(project, wrun, strips_windows, ctrl, cxyz, cW, config, warnings) -> _Positions:
@@ -763,6 +768,7 @@ def _start_points(project, wrun, strips_windows, ctrl, cxyz, cW, config, warning
     known: dict[str, list[np.ndarray]] = {}
     cindex = {q: i for i, q in enumerate(ctrl)}
     placed = [False] * len(models)
+    fits = [None] * len(models)
     tie_w = 1.0 / config.start_tie_sigma_m ** 2
     for _ in range(len(models)):
         def score(i):
@@ -790,21 +796,33 @@ def _start_points(project, wrun, strips_windows, ctrl, cxyz, cW, config, warning
                 dst.append(np.mean(known[q], axis=0))
                 Ws.append(np.full(3, tie_w))
         if len(src) < 3:
-            raise SolveError(f"strip of photos {m.photo_ids[0]}..{m.photo_ids[-1]} has neither control nor enough "
-                             f"points common with other strips ({len(src)}) to be placed", m.photo_ids)
+            raise SolveError(f"too little control to place the strip {m.photo_ids[0]}..{m.photo_ids[-1]}: it sees "
+                             f"{n_ctrl} control point(s) (a 3D similarity needs 3 with X, Y and Z, or 2 with X and Y "
+                             f"and 3 with Z) and {len(src) - n_ctrl} point(s) of strips already placed", m.photo_ids)
         try:
             fit = fit_to_control(np.array(src), np.array(dst), np.array(Ws),
                                  np.array([m.centres[p] for p in m.photo_ids]),
                                  config.polynomial_degree if n_ctrl else 0)
         except SolveError as exc:
             raise SolveError(f"strip of photos {m.photo_ids[0]}..{m.photo_ids[-1]}: {exc}", m.photo_ids) from None
+        fits[si] = fit
         ids = list(m.points) + list(centres)
         g = apply_fit(fit, np.array([m.points[q] for q in m.points] + list(centres.values())))
         for q, x in zip(ids, g):
             known.setdefault(q, []).append(x)
         placed[si] = True
     names = list(known)
-    return _Positions({q: i for i, q in enumerate(names)}, np.array([np.mean(known[q], axis=0) for q in names]))
+    ties = None
+    multi = {q: np.array(v) for q, v in known.items() if len(v) > 1 and q not in cindex
+             and not q.startswith(CENTRE_PREFIX)}
+    if multi:
+        dev = np.concatenate([v - v.mean(axis=0) for v in multi.values()])
+        worst = max(multi, key=lambda q: float(np.ptp(multi[q], axis=0).max()))
+        ties = {"points": len(multi), "rms_m": (np.sqrt((dev ** 2).mean(axis=0)) * np.sqrt(2)).tolist(),
+                "worst": worst, "worst_m": float(np.ptp(multi[worst], axis=0).max()),
+                "sigma_m": [config.start_tie_sigma_m] * 3, "stage": "start (before the model adjustment)"}
+    return _Positions({q: i for i, q in enumerate(names)}, np.array([np.mean(known[q], axis=0) for q in names]),
+                      models, fits, ties)
 
 
 # ----------------------------------------------------------------------------- the stage
@@ -840,8 +858,12 @@ def solve_models(project, obs, wrun, strips_windows, method, strip_config, t0, w
     if step:
         step(0.85, "resection")
     eo_ground, res_info = _resect_all(project, obs, ground, centres_g, rot_g, warnings)
-    report = _report(project, obs, wrun, [], [], ground, eo_ground, res_info, method, strip_config,
+    st = prob.start
+    report = _report(project, obs, wrun, st.models, st.fits, ground, eo_ground, res_info, method, strip_config,
                      time.perf_counter() - t0, warnings)
+    report.details["strip_ties"] = st.ties
+    report.details["start"] = "cantilever chain of every strip fitted to its control and to the strips placed before"
+    report.solve_seconds = time.perf_counter() - t0
     _add_statistics(report, prob, sol, cfg, wrun)
     return report
 
