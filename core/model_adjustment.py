@@ -523,6 +523,9 @@ def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha) -> dict:
                 vpv_rows=vpv_rows, row_used=row_used)
 
 
+SNOOP_RATIO = 0.5  # a round removes only observations with |w| >= this x the round's largest
+
+
 def _snoop(prob: ModelProblem, st: dict, mwt, cwt, model_used, control_used, crit, round_) -> list[dict]:
     """One round of data snooping: every observation with |w| above the critical value whose model
     and point are not touched by a larger one of this round is removed (a model point with all
@@ -534,6 +537,9 @@ def _snoop(prob: ModelProblem, st: dict, mwt, cwt, model_used, control_used, cri
     if not cand:
         return []
     cand.sort(key=lambda x: -x[0])
+    # a large blunder inflates every w around it (in a small block: everywhere): in one round only those
+    # within SNOOP_RATIO of the largest are taken, the smaller ones wait for the next round
+    cand = [c for c in cand if c[0] >= SNOOP_RATIO * cand[0][0]]
     models_of_point: dict[int, set] = {}
     for o, (w, g) in enumerate(zip(prob.mw, prob.mg)):
         if st["row_used"][o]:

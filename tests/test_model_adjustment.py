@@ -1,0 +1,241 @@
+"""The simultaneous adjustment of the window models (core.model_adjustment): exact against a dense
+least-squares solve, statistics with known sigmas, blunders in control, and the whole strip stage
+on blocks and strips with known truth."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+from scipy.stats import chi2
+
+from core.model_adjustment import LevelSystem, ModelAdjustmentConfig, ModelProblem, adjust
+from core.report import SolveError
+from core.solve import solve_project
+from core.strip import StripConfig
+from core.synthetic_block import make_block
+
+
+# ----------------------------------------------------------------------------- a problem with known truth
+def _problem(n_models=6, seed=0, noise=True, control_error=None):
+    """Models along a strip: model m sees the 3-point columns m, m+1, m+2 (and the next two columns'
+    upper points), each with its own similarity (model units ~ 1/1000 of the ground), full 3x3
+    covariances of about 3-8 cm; full control at the four corners, heights in the middle."""
+    rng = np.random.default_rng(seed)
+    cols = n_models + 2
+    X = np.array([[100.0 * c, 100.0 * y, rng.normal(0, 10)] for c in range(cols) for y in (-1, 0, 1)])
+    ids = [f"P{c}{'LCU'[y + 1]}" for c in range(cols) for y in (-1, 0, 1)]
+    G = len(X)
+    mw, mg = [], []
+    for m in range(n_models):
+        for c in range(m, m + 3):
+            for j in range(3):
+                mw.append(m)
+                mg.append(3 * c + j)
+    mw, mg = np.array(mw), np.array(mg)
+    n = len(mw)
+    s_true = 1e3 * (1 + 0.01 * rng.normal(size=n_models))
+    R_true = Rotation.from_rotvec(rng.normal(0, [0.02, 0.02, 1.0], (n_models, 3))).as_matrix()
+    t_true = np.array([[100.0 * (m + 1), 0.0, 0.0] for m in range(n_models)]) + rng.normal(0, 5, (n_models, 3))
+    A = np.array([np.diag([0.03, 0.04, 0.08]) @ Rotation.from_rotvec(rng.normal(0, 0.3, 3)).as_matrix()
+                  for _ in range(n)])
+    C = A @ np.transpose(A, (0, 2, 1))
+    P = np.linalg.inv(C)
+    e = np.array([rng.multivariate_normal(np.zeros(3), c) for c in C]) if noise else np.zeros((n, 3))
+    # model coordinates that the similarity maps onto truth + noise: x = R^T (X + e - t) / s
+    mx = np.einsum("nji,nj->ni", R_true[mw], X[mg] + e - t_true[mw]) / s_true[mw, None]
+    ctrl = [0, 2, 3 * (cols - 1), 3 * (cols - 1) + 2]
+    heights = [3 * (cols // 2) + 1, 3 * (cols // 2 - 1) + 1]
+    cg = np.array(ctrl + heights)
+    sig = np.array([[0.05, 0.05, 0.1]] * len(ctrl) + [[np.nan, np.nan, 0.1]] * len(heights))
+    cp = np.where(np.isfinite(sig), 1.0 / np.nan_to_num(sig, nan=1.0) ** 2, 0.0)
+    cx = X[cg] + (rng.normal(0, 1, (len(cg), 3)) * np.nan_to_num(sig) if noise else 0.0)
+    if control_error is not None:
+        cx[control_error[0], control_error[1]] += control_error[2]
+    cx = np.where(cp > 0, cx, 0.0)
+    start_R = Rotation.from_rotvec(rng.normal(0, 2e-3, (n_models, 3))).as_matrix() @ R_true
+    prob = ModelProblem(n_models=n_models, ground_ids=ids, mw=mw, mg=mg, mx=mx, mp=P, cg=cg, cx=cx, cp=cp,
+                        offset=np.zeros(3), scale=s_true * (1 + 1e-3), rotation=start_R,
+                        translation=t_true + 0.5, points=X + rng.normal(0, 0.5, X.shape),
+                        model_names=[f"M{m}" for m in range(n_models)], csigma=sig)
+    return prob, dict(X=X, s=s_true, R=R_true, t=t_true, C=C)
+
+
+def _residuals(prob, s, R, t, X):
+    e = s[prob.mw, None] * np.einsum("nij,nj->ni", R[prob.mw], prob.mx) + t[prob.mw] - X[prob.mg]
+    ec = np.where(prob.cp > 0, X[prob.cg] - prob.cx, 0.0)
+    return e, ec
+
+
+def _dense(prob):
+    """The same least-squares problem solved independently: scipy's least_squares on the whitened
+    residuals, parameters (ln s, rotation vector, t) per model and X per point."""
+    M, G = prob.n_models, len(prob.ground_ids)
+    L = np.linalg.cholesky(prob.mp)  # P = L L^T: whitened residual L^T e
+    R0 = prob.rotation
+
+    def unpack(x):
+        m = x[:7 * M].reshape(M, 7)
+        s = np.exp(m[:, 0])
+        R = Rotation.from_rotvec(m[:, 1:4]).as_matrix() @ R0
+        return s, R, m[:, 4:], x[7 * M:].reshape(G, 3)
+
+    def fun(x):
+        s, R, t, X = unpack(x)
+        e, ec = _residuals(prob, s, R, t, X)
+        return np.concatenate([np.einsum("nji,nj->ni", L, e).ravel(), (np.sqrt(prob.cp) * ec).ravel()])
+
+    x0 = np.concatenate([np.column_stack([np.log(prob.scale), np.zeros((M, 3)), prob.translation]).ravel(),
+                         prob.points.ravel()])
+    sol = least_squares(fun, x0, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=2000)
+    s, R, t, X = unpack(sol.x)
+    # redundancy numbers of the unwhitened residuals: diag(I - J (J^T P J)^-1 J^T P)
+    Jw = sol.jac
+    n = 3 * len(prob.mw)
+    Lb = np.zeros((n, n))
+    for o in range(len(prob.mw)):
+        Lb[3 * o:3 * o + 3, 3 * o:3 * o + 3] = L[o].T
+    J = np.linalg.solve(Lb, Jw[:n])  # the model rows' Jacobian of e
+    Pb = Lb.T @ Lb
+    Q = np.linalg.inv(Jw.T @ Jw)
+    r_model = np.diagonal(np.eye(n) - J @ Q @ J.T @ Pb).reshape(-1, 3)
+    Jc = Jw[n:] / np.where(np.sqrt(prob.cp).ravel() > 0, np.sqrt(prob.cp).ravel(), 1.0)[:, None]
+    r_control = (1.0 - np.einsum("ij,jk,ik->i", Jc, Q, Jc) * prob.cp.ravel()).reshape(-1, 3)
+    r_control = np.where(prob.cp > 0, r_control, 0.0)
+    vpv = float(sol.fun @ sol.fun)
+    red = n + int((prob.cp > 0).sum()) - 7 * M - 3 * G
+    return dict(s=s, R=R, t=t, X=X, sigma0=np.sqrt(vpv / red), redundancy=red, r_model=r_model, r_control=r_control)
+
+
+def test_identical_to_a_dense_least_squares_solve():
+    prob, _ = _problem(5, seed=1)
+    sol = adjust(prob, ModelAdjustmentConfig(snooping=False, tolerance_m=1e-9))
+    ref = _dense(prob)
+    assert sol.converged and sol.redundancy == ref["redundancy"]
+    assert np.abs(sol.points - ref["X"]).max() < 1e-7
+    assert np.abs(sol.scale / ref["s"] - 1).max() < 1e-10
+    assert np.abs(sol.rotation - ref["R"]).max() < 1e-9 and np.abs(sol.translation - ref["t"]).max() < 1e-7
+    assert abs(sol.sigma0 - ref["sigma0"]) < 1e-9 * ref["sigma0"]
+    assert np.abs(sol.r_model - ref["r_model"]).max() < 1e-6  # the reference Jacobian is by finite differences
+    assert np.abs(sol.r_control - ref["r_control"]).max() < 1e-6
+
+
+def test_redundancy_numbers_sum_to_the_redundancy():
+    prob, _ = _problem(12, seed=2)
+    sol = adjust(prob, ModelAdjustmentConfig(snooping=False))
+    total = sol.r_model.sum() + sol.r_control.sum()
+    assert sol.redundancy > 50 and abs(total - sol.redundancy) < 1e-6 * sol.redundancy
+    assert (sol.r_model >= 0).all() and (sol.r_model <= 1).all()
+
+
+def test_sigma0_and_point_sigmas_match_the_noise():
+    """Noise drawn from the weights' own covariances: sigma0 passes the chi-square test and the point
+    errors agree with their cofactors (mean of e' Q^-1 e / 3 near 1) over several seeds."""
+    ratios, s0 = [], []
+    for seed in range(4):
+        prob, truth = _problem(30, seed=10 + seed)
+        sol = adjust(prob, ModelAdjustmentConfig(snooping=False))
+        lo, hi = chi2.ppf([0.0005, 0.9995], sol.redundancy)
+        assert lo <= sol.sigma0 ** 2 * sol.redundancy <= hi, sol.sigma0
+        d = sol.points - truth["X"]
+        ratios += list(np.einsum("ni,nij,nj->n", d, np.linalg.inv(sol.point_cofactor), d) / 3)
+        s0.append(sol.sigma0)
+    assert 0.7 < np.mean(ratios) < 1.3, np.mean(ratios)
+    assert 0.9 < np.mean(s0) < 1.1
+
+
+def test_a_control_coordinate_1000_m_off_is_flagged_by_point_and_axis():
+    prob, truth = _problem(12, seed=3, control_error=(2, 0, 1000.0))
+    sol = adjust(prob, ModelAdjustmentConfig())
+    bad = [r for r in sol.rejected if r["kind"] == "control"]
+    assert [(r["point"], r["axis"]) for r in bad] == [(prob.ground_ids[prob.cg[2]], "X")]
+    assert not sol.control_used[2, 0] and sol.control_used[2, 1:].all()
+    assert np.abs(sol.points - truth["X"]).max() < 1.0  # the rest of the control holds the block
+
+
+def test_level_system_solves_and_inverts_a_block_tridiagonal_system():
+    """The breadth-first levels and the selected inverse against numpy on a random coupled system."""
+    rng = np.random.default_rng(5)
+    M = 9
+    pairs = [(a, b) for a in range(M) for b in range(M) if abs(a - b) <= 2]
+    pa, pb = np.array(pairs).T
+    ls = LevelSystem(M, pa, pb, np.arange(M, dtype=float))
+    assert ls.n_levels >= 4 and (np.abs(ls.level[pa] - ls.level[pb]) <= 1).all()
+    B = rng.normal(size=(7 * M, 7 * M))
+    mask = np.kron((np.abs(np.subtract.outer(np.arange(M), np.arange(M))) <= 2).astype(float), np.ones((7, 7)))
+    S = (B @ B.T + 7 * M * np.eye(7 * M)) * mask
+    S = 0.5 * (S + S.T)
+    flat, keep = ls.flat_index(pa, pb)
+    blocks = np.array([S[7 * a:7 * a + 7, 7 * b:7 * b + 7] for a, b in zip(pa[keep], pb[keep])])
+    buf = np.bincount(flat.ravel(), weights=blocks.ravel(), minlength=ls.size)
+    fac = ls.factor(buf)
+    rhs = rng.normal(size=7 * M)
+    assert np.allclose(ls.solve(fac, rhs), np.linalg.solve(S, rhs), atol=1e-12)
+    Z = ls.selected_inverse(fac)[flat]
+    Sinv = np.linalg.inv(S)
+    ref = np.array([Sinv[7 * a:7 * a + 7, 7 * b:7 * b + 7] for a, b in zip(pa[keep], pb[keep])])
+    assert np.abs(Z - ref).max() < 1e-12 * np.abs(Sinv).max() * 1e3
+
+
+def test_singular_system_is_a_clear_error():
+    prob, _ = _problem(4, seed=6)
+    prob.cp[:] = 0.0  # no control: the datum is missing
+    with pytest.raises(SolveError, match="not determined"):
+        adjust(prob, ModelAdjustmentConfig(snooping=False))
+
+
+# ----------------------------------------------------------------------------- the strip stage
+@pytest.fixture(scope="module")
+def block():
+    return make_block(3, 10, seed=3)
+
+
+def test_block_recovers_the_truth_all_models_at_once(block):
+    s, layout = block
+    rep = solve_project(s.project, "triplets")
+    ma = rep.details["model_adjustment"]
+    # one adjustment of every model of every strip (8 triplets a strip), no rounds strip by strip
+    assert ma["models"] == 3 * 8 and ma["converged"] and rep.converged
+    assert ma["iterations"] <= 10
+    assert rep.global_test is not None and rep.redundancy == ma["redundancy"]
+    rmse = rep.check_rmse_m
+    assert max(rmse[:2]) < 0.12 and rmse[2] < 0.25, rmse
+    assert len(rep.check_residuals) > 20
+    # point sigmas reported for the adjusted points; control tested coordinate by coordinate
+    assert set(rep.point_sigmas) >= {c.point_id for c in rep.check_residuals}
+    axes = {(c.point_id, c.axis) for c in rep.control_tests}
+    assert len(axes) == 3 * layout.full_control + layout.height_control
+    assert all(np.isfinite(c.r) and 0 <= c.r <= 1 for c in rep.control_tests)
+
+
+def test_long_strip_models_better_than_the_cantilever_chain():
+    """Control every 10 photos along 40: the chain's one polynomial cannot follow it, the models can."""
+    s, _ = make_block(1, 40, seed=5, perimeter_every=10, height_every=10)
+    cfg = StripConfig.from_project(s.project, 3)
+    cfg.fit = "cantilever"
+    chain = solve_project(s.project, "triplets", cfg)
+    models = solve_project(s.project, "triplets")
+    assert "model_adjustment" not in chain.details
+    assert np.mean(models.check_rmse_m) < 0.5 * np.mean(chain.check_rmse_m), (models.check_rmse_m,
+                                                                              chain.check_rmse_m)
+
+
+def test_block_control_blunder_flagged(block):
+    s, _ = block
+    proj = s.project.copy()
+    g = next(g for g in proj.points.values() if g.role == "control")
+    g.X += 1000.0
+    rep = solve_project(proj, "triplets")
+    assert (g.id, "X") in rep.flagged_control
+    assert any(g.id in w and "control" in w for w in rep.warnings)
+    assert max(rep.check_rmse_m) < 0.3
+
+
+@pytest.mark.parametrize("method", ["pairs", "quads"])
+def test_pairs_and_quads_through_the_same_machinery(method):
+    s, _ = make_block(1, 12, seed=4, perimeter_every=4)
+    rep = solve_project(s.project, method)
+    ma = rep.details["model_adjustment"]
+    k = {"pairs": 2, "quads": 4}[method]
+    assert ma["models"] == 12 - k + 1 and rep.converged
+    assert max(rep.check_rmse_m[:2]) < 0.2 and rep.check_rmse_m[2] < 0.4, rep.check_rmse_m
