@@ -198,7 +198,8 @@ class LevelSystem:
         return D, B
 
     def factor(self, buf: np.ndarray, names=None):
-        """Block LDL^T: D~_0 = D_0, G_i = D~_i^-1 B_i, D~_{i+1} = D_{i+1} - B_i^T G_i."""
+        """Block LDL^T: D~_0 = D_0, G_i = D~_i^-1 B_i, D~_{i+1} = D_{i+1} - B_i^T G_i; every D~_i kept as
+        the Cholesky factor of its Jacobi-scaled form (C_i, d_i)."""
         D, B = self.blocks(buf)
         L = self.n_levels
         Dinv, G = [None] * L, [None] * max(L - 1, 0)
@@ -218,10 +219,9 @@ class LevelSystem:
                                  f"{shown}: too little control (a block needs 3 full control points, or 2 with "
                                  "X and Y and 3 heights) or a model with too few points common with its "
                                  "neighbours") from None
-            Ci = solve_triangular(C, np.eye(len(d)), lower=True, check_finite=False)
-            Dinv[i] = (Ci.T @ Ci) / d[:, None] / d[None, :]
+            Dinv[i] = (C, d)
             if i < L - 1:
-                G[i] = Dinv[i] @ B[i]
+                G[i] = _cho_apply(C, d, B[i])
                 Dt = D[i + 1] - B[i].T @ G[i]
         return Dinv, G
 
@@ -235,9 +235,9 @@ class LevelSystem:
         for i in range(L - 1):
             y[seg[i + 1]] -= G[i].T @ y[seg[i]]
         x = np.empty_like(y)
-        x[seg[L - 1]] = Dinv[L - 1] @ y[seg[L - 1]]
+        x[seg[L - 1]] = _cho_apply(*Dinv[L - 1], y[seg[L - 1]])
         for i in range(L - 2, -1, -1):
-            x[seg[i]] = Dinv[i] @ y[seg[i]] - G[i] @ x[seg[i + 1]]
+            x[seg[i]] = _cho_apply(*Dinv[i], y[seg[i]]) - G[i] @ x[seg[i + 1]]
         out = np.empty_like(x)
         out.reshape(-1, NP)[self.order] = x.reshape(-1, NP)
         return out
@@ -249,12 +249,23 @@ class LevelSystem:
         L = self.n_levels
         Z = np.zeros(self.size)
         zd, zo = self.blocks(Z)
-        zd[L - 1][:] = Dinv[L - 1]
+        zd[L - 1][:] = _cho_apply(*Dinv[L - 1], np.eye(self.n[L - 1]))
         for i in range(L - 2, -1, -1):
             GZ = G[i] @ zd[i + 1]
             zo[i][:] = -GZ
-            zd[i][:] = Dinv[i] + GZ @ G[i].T
+            zd[i][:] = _cho_apply(*Dinv[i], np.eye(self.n[i])) + GZ @ G[i].T
         return Z
+
+
+CHORD_LIMIT_M = 1.0  # the normal matrix is kept for the next iteration only after a step below this (m)
+
+
+def _cho_apply(C, d, X):
+    """D~^-1 X for D~ = diag(d) C C^T diag(d)."""
+    Y = X / (d[:, None] if X.ndim == 2 else d)
+    Y = solve_triangular(C, Y, lower=True, check_finite=False)
+    Y = solve_triangular(C, Y, lower=True, trans="T", check_finite=False)
+    return Y / (d[:, None] if X.ndim == 2 else d)
 
 
 def _bfs_levels(adj: sp.csr_matrix, position: np.ndarray) -> np.ndarray:
@@ -347,12 +358,19 @@ class _Adjuster:
         ec = np.where(p.cp > 0, X[p.cg] - p.cx, 0.0)
         return e, J, ec
 
-    def normals(self, e, J, ec, mwt, cwt):
+    def normals(self, e, J, ec, mwt, cwt, matrix=None):
+        """The reduced normal equations at (e, J); with ``matrix`` (an earlier result) only the new
+        right-hand side, reduced with that matrix's blocks (for the chord iterations)."""
         p = self.prob
         M, G = self.M, self.G
         JtP = np.transpose(J, (0, 2, 1)) @ mwt  # (n, 7, 3)
-        U = JtP @ J  # (n, 7, 7)
         bw = -(JtP @ e[..., None])[..., 0]
+        if matrix is not None:
+            Pe = (mwt @ e[..., None])[..., 0]
+            bg = sum_by(Pe, p.mg, G) - sum_by(cwt * ec, p.cg, G)
+            rhs = sum_by(bw, p.mw, M) - sum_by((matrix["WV"] @ bg[p.mg][..., None])[..., 0], p.mw, M)
+            return dict(matrix, rhs=rhs.ravel(), bg=bg)
+        U = JtP @ J  # (n, 7, 7)
         Pe = (mwt @ e[..., None])[..., 0]
         V = sum_by(mwt, p.mg, G)
         V[:, [0, 1, 2], [0, 1, 2]] += sum_by(cwt, p.cg, G)
@@ -403,18 +421,31 @@ def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -
     factors = np.ones(int(prob.mgroup.max()) + 1 if prob.mgroup is not None and prob.mgroup.size else 0)
 
     def gauss_newton(s, R, t, X):
+        """Gauss-Newton with the normal matrix of the first linearisation kept while it contracts well
+        (the chord method: the problem is nearly linear once the rotations are close), refactored when
+        a step does not shrink the change at least by half."""
         nonlocal total_it
-        change = np.inf
+        change, previous, fixed = np.inf, np.inf, None
         for it in range(cfg.max_iterations):
             total_it += 1
             e, J, ec = A.linearise(s, R, t, X, mwt, cwt)
-            ne = A.normals(e, J, ec, mwt, cwt)
-            fac = A.levels.factor(ne["buf"], prob.model_names or None)
-            d, dX = A.step(ne, fac)
+            if fixed is None:
+                ne = A.normals(e, J, ec, mwt, cwt)
+                fixed = (ne, A.levels.factor(ne["buf"], prob.model_names or None))
+            else:
+                ne = A.normals(e, J, ec, mwt, cwt, matrix=fixed[0])
+            d, dX = A.step(ne, fixed[1])
             s, R, t, X = _update(s, R, t, X, d, dX)
             change = float(max(np.abs(dX).max(initial=0.0), np.abs(d[:, 4:]).max(initial=0.0)))
+            if not np.isfinite(change) or change > 1e7:
+                raise SolveError("model adjustment: the solution diverged (too little control to fix the block's "
+                                 "datum, or models that do not fit together: check the control and the strips' "
+                                 "common points)")
             if change < cfg.tolerance_m:
                 return s, R, t, X, True, change
+            if change > 0.5 * previous or change > CHORD_LIMIT_M:
+                fixed = None  # still far from the solution, or not contracting: a fresh linearisation
+            previous = change
         return s, R, t, X, False, change
 
     for round_ in range(cfg.max_snooping_rounds + 1 if cfg.snooping else 1):
@@ -571,7 +602,106 @@ def _snoop(prob: ModelProblem, st: dict, mwt, cwt, model_used, control_used, cri
 
 
 # ----------------------------------------------------------------------------- from windows to a problem
+def _window_rows(obs, wrun):
+    """The window rows that take part, with their window, slot and model point (internal)."""
+    wins = wrun.windows
+    W = len(wins)
+    n_pt = np.array([len(w.point_ids) for w in wins])
+    Pm = int(n_pt.max())
+    pid = {q: i for i, q in enumerate(obs.point_ids)}
+    phid = {p: i for i, p in enumerate(obs.photo_ids)}
+    photos = np.array([[phid[p] for p in w.photo_ids] for w in wins])  # (W, k)
+    keys = np.concatenate([wi * len(obs.point_ids) + np.array([pid[q] for q in w.point_ids], np.int64)
+                           for wi, w in enumerate(wins)])
+    local = np.concatenate([np.arange(len(w.point_ids)) for w in wins])
+    order = np.argsort(keys)
+    win, oi = wrun.win, wrun.obs_index
+    rk = win.astype(np.int64) * len(obs.point_ids) + obs.point_index[oi]
+    pos = np.minimum(np.searchsorted(keys[order], rk), len(keys) - 1)
+    hit = keys[order][pos] == rk
+    use = hit & ~wrun.rejected & ~wrun.inactive
+    win, oi, pl = win[use], oi[use], local[order[pos[use]]]
+    slot = np.argmax(photos[win] == obs.photo_index[oi][:, None], axis=1)
+    eo = np.stack([w.eo for w in wins])  # (W, k, 6)
+    pts = np.zeros((W, Pm, 3))
+    for wi, w in enumerate(wins):
+        pts[wi, :len(w.point_ids)] = w.points
+    return W, n_pt, Pm, win, oi, pl, slot, eo, pts
+
+
 def window_covariances(obs, wrun) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The covariance (model units^2, a-priori sigma0 = 1) of every window's model points (P, 3, 3)
+    and projection centres (k, 3, 3), from the window's own least squares, S-transformed to the
+    model's inner datum (as :func:`window_covariances_dense`, which it equals), without the window's
+    full inverse: the points are eliminated (3 x 3 blocks), the reduced orientation system inverted
+    (Q, 6k x 6k), and the coordinates' covariance is C = D + F Q F^T (D the points' own blocks, F their
+    and the centres' couplings to the orientation); the S-transformation S C S^T needs only H^T C
+    (7 x n), so only the 3 x 3 diagonal blocks are ever formed."""
+    from .geometry import collinearity, rotation_matrix_derivatives
+    from .window import datum_mask
+
+    k = wrun.k
+    if not wrun.windows:
+        return []
+    W, n_pt, Pm, win, oi, pl, slot, eo, pts = _window_rows(obs, wrun)
+    K6 = 6 * k
+    ang = eo[win, slot, 3:]
+    _, d_ang, d_cen, d_pt, _ = collinearity(pts[win, pl], eo[win, slot, :3], ang, obs.focal_mm[obs.photo_index[oi]],
+                                            rotation=rotation_matrix(ang),
+                                            rotation_derivatives=rotation_matrix_derivatives(ang))
+    Jo = np.concatenate([d_cen, d_ang], axis=2)  # (n, 2, 6)
+    wgt = 1.0 / obs.sigma_mm[oi] ** 2
+    JoT = np.transpose(Jo, (0, 2, 1)) * wgt[:, None, None]
+    oo = JoT @ Jo  # (n, 6, 6)
+    op = JoT @ d_pt  # (n, 6, 3)
+    pp = np.einsum("nai,naj->nij", d_pt, d_pt) * wgt[:, None, None]
+    r6 = 6 * slot[:, None] + np.arange(6)
+    flat = (win[:, None, None] * K6 + r6[:, :, None]) * K6 + r6[:, None, :]
+    N_oo = np.bincount(flat.ravel(), weights=oo.ravel(), minlength=W * K6 * K6).reshape(W, K6, K6)
+    wp = win * Pm + pl
+    flat = ((wp[:, None, None] * K6 + r6[:, :, None]) * 3 + np.arange(3)[None, None, :])
+    N_op = np.bincount(flat.ravel(), weights=op.ravel(), minlength=W * Pm * K6 * 3).reshape(W, Pm, K6, 3)
+    N_pp = sum_by(pp, wp, W * Pm)
+    valid_p = np.arange(Pm)[None, :] < n_pt[:, None]
+    N_pp[~valid_p.ravel()] = np.eye(3)
+    Qp = inv3(N_pp).reshape(W, Pm, 3, 3) * valid_p[..., None, None]
+    NQ = N_op @ Qp  # (W, Pm, 6k, 3)
+    N_red = N_oo - np.einsum("wpai,wpbi->wab", NQ, N_op)
+    fixed = np.broadcast_to(datum_mask(k).ravel(), (W, K6))
+    N_red = np.where(fixed[:, :, None] | fixed[:, None, :], 0.0, N_red)
+    idx = np.arange(K6)
+    N_red[:, idx, idx] = np.where(fixed, 1.0, N_red[:, idx, idx])
+    Q = np.linalg.inv(N_red)
+    Q = np.where(fixed[:, :, None] | fixed[:, None, :], 0.0, Q)
+    Nn = Pm + k
+    F = np.zeros((W, Nn, 3, K6))
+    F[:, :Pm] = np.transpose(NQ, (0, 1, 3, 2))  # A_p = Qp N_po
+    for s_ in range(k):
+        F[:, Pm + s_, :, 6 * s_:6 * s_ + 3] = -np.eye(3)
+    D = np.zeros((W, Nn, 3, 3))
+    D[:, :Pm] = Qp
+    xyz = np.concatenate([pts, eo[:, :, :3]], axis=1)  # (W, Nn, 3)
+    valid = np.concatenate([valid_p, np.ones((W, k), bool)], axis=1)
+    cen = (xyz * valid[..., None]).sum(axis=1) / valid.sum(axis=1)[:, None]
+    x = (xyz - cen[:, None, :]) * valid[..., None]
+    H = np.zeros((W, Nn, 3, NP))
+    H[..., 0] = x
+    H[..., 1:4] = -_skew(x)
+    H[..., 4:] = np.eye(3) * valid[..., None, None]
+    Ht = np.transpose(H, (0, 1, 3, 2))  # (W, Nn, 7, 3)
+    FQ = F @ Q[:, None]  # (W, Nn, 3, 6k)
+    Cii = D + FQ @ np.transpose(F, (0, 1, 3, 2))
+    HF = np.einsum("wnai,wnaj->wij", H, F)  # (W, 7, 6k)
+    K = Ht @ D + np.einsum("wij,wnaj->wnia", HF @ Q, F)  # (W, Nn, 7, 3): the blocks of H^T C
+    T = np.einsum("wnia,wnaj->wij", K, H)  # H^T C H
+    Minv = np.linalg.inv(np.einsum("wnai,wnaj->wij", H, H))
+    HM = H @ Minv[:, None]  # (W, Nn, 3, 7)
+    HMK = HM @ K
+    CS = Cii - HMK - np.transpose(HMK, (0, 1, 3, 2)) + HM @ T[:, None] @ np.transpose(HM, (0, 1, 3, 2))
+    return [(CS[wi, :n_pt[wi]], CS[wi, Pm:]) for wi in range(W)]
+
+
+def window_covariances_dense(obs, wrun) -> list[tuple[np.ndarray, np.ndarray]]:
     """The covariance (model units^2, a-priori sigma0 = 1) of every window's model points (P, 3, 3)
     and projection centres (k, 3, 3), from the window's own least squares: all collinearity
     equations linearised at the window's solution, the normal matrix of orientation and points

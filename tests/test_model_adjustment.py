@@ -239,3 +239,21 @@ def test_pairs_and_quads_through_the_same_machinery(method):
     k = {"pairs": 2, "quads": 4}[method]
     assert ma["models"] == 12 - k + 1 and rep.converged
     assert max(rep.check_rmse_m[:2]) < 0.2 and rep.check_rmse_m[2] < 0.4, rep.check_rmse_m
+
+
+@pytest.mark.parametrize("k", [2, 3, 4])
+def test_window_covariances_equal_the_dense_inverse(k):
+    """The models' covariances by point elimination equal those from each window's full inverse."""
+    from core.model_adjustment import window_covariances, window_covariances_dense
+    from core.observations import collect
+    from core.window import WindowConfig, orient_windows, strip_windows
+
+    s, _ = make_block(2, 7, seed=9)
+    obs = collect(s.project)
+    wins = [w for st in s.project.strips() for w in strip_windows([obs.photo_ids.index(p.id) for p in st], k)]
+    run = orient_windows(obs, wins, WindowConfig(k=k))
+    fast, dense = window_covariances(obs, run), window_covariances_dense(obs, run)
+    for (fp, fc), (dp, dc) in zip(fast, dense):
+        assert np.abs(fp - dp).max() < 1e-9 * np.abs(dp).max() and np.abs(fc - dc).max() < 1e-9 * np.abs(dc).max()
+        # inner datum: the similarity's seven directions carry no variance
+        assert np.all(np.linalg.eigvalsh(fp) > -1e-12 * np.abs(fp).max())
