@@ -257,6 +257,7 @@ class LevelSystem:
         return Z
 
 
+FINAL_LINEARISATION_M = 1e-3  # below this change (m) the normal matrix is renewed for the last steps
 CHORD_LIMIT_M = 1.0  # the normal matrix is kept for the next iteration only after a step below this (m)
 
 
@@ -268,17 +269,20 @@ def _cho_apply(C, d, X):
     return Y / (d[:, None] if X.ndim == 2 else d)
 
 
-def _bfs_levels(adj: sp.csr_matrix, position: np.ndarray) -> np.ndarray:
-    """Breadth-first levels from the models at the low end of ``position`` (one level wide), per
-    connected component; coupled models end up in the same or adjacent levels."""
+def _bfs_levels(adj: sp.csr_matrix, position: np.ndarray, width: Optional[float] = None) -> np.ndarray:
+    """Breadth-first levels from the models at the low end of ``position`` (the first ``width``),
+    per connected component; coupled models end up in the same or adjacent levels."""
     M = adj.shape[0]
     level = np.full(M, -1, np.intp)
     base = 0
+    if width is None:
+        coo = adj.tocoo()
+        width = 0.5 * float(np.abs(position[coo.row] - position[coo.col]).max(initial=0.0))
     while (level < 0).any():
         free = np.flatnonzero(level < 0)
         p = position[free]
         frontier = np.zeros(M, bool)
-        frontier[free[p <= p.min() + 1e-9 + 0.5 * _spacing(p)]] = True
+        frontier[free[p <= p.min() + 1e-9 + width]] = True
         lv = base
         while frontier.any():
             level[frontier] = lv
@@ -287,11 +291,6 @@ def _bfs_levels(adj: sp.csr_matrix, position: np.ndarray) -> np.ndarray:
             lv += 1
         base = lv
     return level
-
-
-def _spacing(p: np.ndarray) -> float:
-    u = np.unique(np.round(p, 6))
-    return float(np.median(np.diff(u))) if len(u) > 1 else 0.0
 
 
 # ----------------------------------------------------------------------------- the adjustment
@@ -424,12 +423,13 @@ def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -
         """Gauss-Newton with the normal matrix of the first linearisation kept while it contracts well
         (the chord method: the problem is nearly linear once the rotations are close), refactored when
         a step does not shrink the change at least by half."""
-        nonlocal total_it
-        change, previous, fixed = np.inf, np.inf, None
+        nonlocal total_it, final
+        change, previous, fixed, fresh = np.inf, np.inf, None, False
         for it in range(cfg.max_iterations):
             total_it += 1
             e, J, ec = A.linearise(s, R, t, X, mwt, cwt)
-            if fixed is None:
+            fresh = fixed is None
+            if fresh:
                 ne = A.normals(e, J, ec, mwt, cwt)
                 fixed = (ne, A.levels.factor(ne["buf"], prob.model_names or None))
             else:
@@ -442,16 +442,21 @@ def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -
                                  "datum, or models that do not fit together: check the control and the strips' "
                                  "common points)")
             if change < cfg.tolerance_m:
+                # the statistics reuse a factorisation made within a tolerance of the solution
+                final = fixed if fresh else None
                 return s, R, t, X, True, change
-            if change > 0.5 * previous or change > CHORD_LIMIT_M:
+            if change < FINAL_LINEARISATION_M and not fresh:
+                fixed = None  # the last steps with a fresh matrix, which the statistics then reuse
+            elif change > 0.5 * previous or change > CHORD_LIMIT_M:
                 fixed = None  # still far from the solution, or not contracting: a fresh linearisation
             previous = change
         return s, R, t, X, False, change
 
+    final = None
     for round_ in range(cfg.max_snooping_rounds + 1 if cfg.snooping else 1):
         rounds = round_
         s, R, t, X, converged, change = gauss_newton(s, R, t, X)
-        stats = _statistics(A, s, R, t, X, mwt, cwt, cfg.alpha)
+        stats = _statistics(A, s, R, t, X, mwt, cwt, cfg.alpha, final)
         if round_ == 0:
             sigma0_apriori = stats["sigma0"]
             # Foerstner's variance components of the model-row groups: sigma_j^2 = v'Pv_j / r_j
@@ -460,7 +465,7 @@ def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -
                 factors *= f
                 mwt /= f[prob.mgroup][:, None, None]
                 s, R, t, X, converged, change = gauss_newton(s, R, t, X)
-                stats = _statistics(A, s, R, t, X, mwt, cwt, cfg.alpha)
+                stats = _statistics(A, s, R, t, X, mwt, cwt, cfg.alpha, final)
         if not cfg.snooping or round_ == cfg.max_snooping_rounds:
             break
         removed = _snoop(prob, stats, mwt, cwt, model_used, control_used, crit, round_ + 1)
@@ -494,12 +499,16 @@ def _variance_components(group: np.ndarray, st: dict, mwt: np.ndarray, n_groups:
     return np.where(np.isfinite(f) & (f > 0), f, 1.0)
 
 
-def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha) -> dict:
-    """Residuals, sigma0, redundancy numbers, w and MDB from the selected inverse."""
+def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha, linearised=None) -> dict:
+    """Residuals, sigma0, redundancy numbers, w and MDB from the selected inverse (of ``linearised``,
+    the normal equations and their factorisation made within the tolerance of the solution, when given)."""
     p = A.prob
     e, J, ec = A.linearise(s, R, t, X, mwt, cwt)
-    ne = A.normals(e, J, ec, mwt, cwt)
-    fac = A.levels.factor(ne["buf"], p.model_names or None)
+    if linearised is not None:
+        ne, fac = linearised
+    else:
+        ne = A.normals(e, J, ec, mwt, cwt)
+        fac = A.levels.factor(ne["buf"], p.model_names or None)
     Z = A.levels.selected_inverse(fac)
     Vinv, Wm = ne["Vinv"], ne["Wm"]
     # Z blocks of the stored pairs (a, b); pairs not stored are transposes of stored ones
