@@ -14,10 +14,12 @@ alternating flight directions (``--same-direction`` to fly all strips the same w
 
 For every case and method (pairs, triplets, quads) with ``fit`` = models (the simultaneous
 adjustment, the default) and cantilever (the C&GS chain + polynomial, ``--cantilever``): the time
-of the whole stage (refinement, windows, models -> ground, resection, report), sigma0, the check
+of the whole stage (refinement, windows, models -> ground, resection, report; wall clock and the
+process's CPU time, the fairer figure on a shared machine), sigma0, the check
 RMSE X/Y/Z and its ratio to the bundle's; ``--memory`` repeats each run under tracemalloc for the
-peak. The bundle (``core.bundle``, no snooping, no statistics) starts from the triplet solution;
-Ceres (pycolmap) is timed when importable (it is optional).
+peak. The bundle (``core.bundle``, no snooping, no statistics) starts from the triplet solution.
+Ceres is not run here (``benchmarks/bench_bundle.py`` compares the bundle with it on strips).
+``--blunders N`` plants N gross errors in image x (the x-parallax) on tie and check images.
 """
 from __future__ import annotations
 
@@ -55,6 +57,8 @@ def main():
     ap.add_argument("--same-direction", action="store_true")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--blunders", type=int, default=0, help="plant this many gross errors in image x (along the flight)")
+    ap.add_argument("--blunder-um", type=float, default=40.0)
     args = ap.parse_args()
     _limit_threads(args.threads)
     import numpy as np  # noqa: F401  (after the thread limit)
@@ -68,9 +72,9 @@ def main():
     methods = [m for m in args.methods.split(",") if m]
     fits = ["models"] + (["cantilever"] if args.cantilever else [])
     _warm_up()
-    print(f"threads {args.threads}; sidelap {args.sidelap}; "
+    print(f"threads {args.threads}; sidelap {args.sidelap}; {args.blunders} x-blunders of {args.blunder_um:g} um; "
           f"{'same direction' if args.same_direction else 'alternating directions'}; seed {args.seed}")
-    head = (f"{'case':<12s} {'method':<9s} {'fit':<10s} {'s':>7s} {'MB':>7s} {'sigma0':>7s} "
+    head = (f"{'case':<12s} {'method':<9s} {'fit':<10s} {'s':>7s} {'cpu s':>7s} {'MB':>7s} {'sigma0':>7s} "
             f"{'check RMSE X/Y/Z (m)':>22s} {'/ bundle X/Y/Z':>17s}  note")
     for name, kw in cases:
         block, layout = _block(kw, args)
@@ -87,9 +91,6 @@ def main():
         if not args.no_bundle:
             bundle = _run_bundle(block.project, start, args.memory)
             rows.append(("bundle", "-", bundle))
-        ceres = _run_ceres(block, start)
-        if ceres:
-            rows.append(("ceres", "-", ceres))
         for m, fit, r in rows:
             print(_line(name, m, fit, r, bundle))
     if args.memory_strip:
@@ -101,9 +102,20 @@ def main():
 
 
 def _block(kw, args):
+    import numpy as np
+
     from core.synthetic_block import make_block
 
-    return make_block(seed=args.seed, sidelap=args.sidelap, alternate_directions=not args.same_direction, **kw)
+    block, layout = make_block(seed=args.seed, sidelap=args.sidelap, alternate_directions=not args.same_direction, **kw)
+    if args.blunders:  # x-parallax errors: along the flight (photo x), on random tie/check images
+        rng = np.random.default_rng(1000 + args.seed)
+        photos = block.project.photos
+        for ph in rng.choice(photos, args.blunders, replace=False):
+            meas = [m for m in ph.points() if block.project.point_role(m.point_id) in ("tie", "check")]
+            m = meas[rng.integers(len(meas))]
+            m.x += args.blunder_um * 1e-3 * rng.choice([-1, 1])
+            block.blunders.append((ph.id, m.point_id, "x", args.blunder_um))
+    return block, layout
 
 
 def _warm_up():
@@ -123,9 +135,10 @@ def _measure(func, memory: bool):
     import gc
 
     gc.collect()
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     out = func()
     seconds = time.perf_counter() - t
+    cpu = time.process_time() - c
     peak = None
     if memory:
         gc.collect()
@@ -133,18 +146,18 @@ def _measure(func, memory: bool):
         func()
         peak = tracemalloc.get_traced_memory()[1] / 1e6
         tracemalloc.stop()
-    return out, seconds, peak
+    return out, seconds, peak, cpu
 
 
 def _run_strip(project, method, fit, memory):
     from core.report import SolveError
     from core.solve import solve_project
-    from core.strip import StripConfig, METHOD_K
+    from core.strip import METHOD_K, StripConfig
 
     cfg = StripConfig.from_project(project, METHOD_K[method])
     cfg.fit = fit
     try:
-        rep, sec, peak = _measure(lambda: solve_project(project, method, cfg), memory)
+        rep, sec, peak, cpu = _measure(lambda: solve_project(project, method, cfg), memory)
     except SolveError as exc:
         return {"error": str(exc)[:80]}
     note = ""
@@ -152,7 +165,7 @@ def _run_strip(project, method, fit, memory):
     if ma:
         note = (f"{ma['models']} models, adjustment {ma['seconds']:.2f} s, {ma['levels']} levels "
                 f"(<= {ma['largest_level_models']} models), {len(ma['rejected'])} rejected")
-    return {"report": rep, "seconds": sec, "peak": peak, "sigma0": rep.sigma0, "rmse": rep.check_rmse_m,
+    return {"report": rep, "seconds": sec, "cpu": cpu, "peak": peak, "sigma0": rep.sigma0, "rmse": rep.check_rmse_m,
             "note": note}
 
 
@@ -166,19 +179,11 @@ def _run_bundle(project, start, memory):
         cfg.initial_eo = dict(start.photos)
         cfg.initial_points = dict(start.points)
     try:
-        rep, sec, peak = _measure(lambda: solve_project(project, "bundle", cfg), memory)
+        rep, sec, peak, cpu = _measure(lambda: solve_project(project, "bundle", cfg), memory)
     except SolveError as exc:
         return {"error": str(exc)[:80]}
-    return {"report": rep, "seconds": sec, "peak": peak, "sigma0": rep.sigma0, "rmse": rep.check_rmse_m,
+    return {"report": rep, "seconds": sec, "cpu": cpu, "peak": peak, "sigma0": rep.sigma0, "rmse": rep.check_rmse_m,
             "note": f"{rep.iterations} iterations from the triplet solution, no statistics"}
-
-
-def _run_ceres(block, start):
-    try:
-        import pycolmap  # noqa: F401
-    except ImportError:
-        return None
-    return {"error": "pycolmap importable, but its set-up from a project is not written yet"}
 
 
 def _line(name, method, fit, r, bundle):
@@ -188,7 +193,7 @@ def _line(name, method, fit, r, bundle):
     ratio = "" if bundle is None or "rmse" not in bundle or method == "bundle" else \
         "/".join(f"{a / b:.2f}" for a, b in zip(rm, bundle["rmse"]))
     peak = f"{r['peak']:7.0f}" if r.get("peak") is not None else f"{'-':>7s}"
-    return (f"{name:<12s} {method:<9s} {fit:<10s} {r['seconds']:7.2f} {peak} {r['sigma0']:7.3f} "
+    return (f"{name:<12s} {method:<9s} {fit:<10s} {r['seconds']:7.2f} {r['cpu']:7.2f} {peak} {r['sigma0']:7.3f} "
             f"{rm[0]:7.3f}/{rm[1]:6.3f}/{rm[2]:6.3f} {ratio:>17s}  {r['note']}")
 
 

@@ -45,11 +45,16 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.linalg import solve_triangular
 
-from .geometry import angles_from_matrix, rotation_matrix
-from .reliability import R_UNCHECKED, critical_value, global_test, minimal_detectable_blunder
-from .report import ControlTest, SolveError
 from .batched import inv3, sum_by
-from .reliability import non_centrality
+from .geometry import rotation_matrix
+from .reliability import (
+    R_UNCHECKED,
+    critical_value,
+    global_test,
+    minimal_detectable_blunder,
+    non_centrality,
+)
+from .report import ControlTest, SolveError
 from .transform import similarity_closed_form_batched
 
 log = logging.getLogger(__name__)
@@ -974,9 +979,9 @@ def _start_points(project, wrun, strips_windows, ctrl, cxyz, cW, config, warning
 def solve_models(project, obs, wrun, strips_windows, method, strip_config, t0, warnings, step=None):
     """Models -> ground by the simultaneous adjustment, then resection and the report (the
     default path of ``core.strip.run``)."""
-    from .strip import _report, _resect_all
-
     import dataclasses
+
+    from .strip import _report, _resect_all
 
     cfg = dataclasses.replace(DEFAULTS, polynomial_degree=max(strip_config.polynomial_degree, 0))
     if step:

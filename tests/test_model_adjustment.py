@@ -9,7 +9,12 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
-from core.model_adjustment import LevelSystem, ModelAdjustmentConfig, ModelProblem, adjust
+from core.model_adjustment import (
+    LevelSystem,
+    ModelAdjustmentConfig,
+    ModelProblem,
+    adjust,
+)
 from core.report import SolveError
 from core.solve import solve_project
 from core.strip import StripConfig
@@ -25,7 +30,6 @@ def _problem(n_models=6, seed=0, noise=True, control_error=None):
     cols = n_models + 2
     X = np.array([[100.0 * c, 100.0 * y, rng.normal(0, 10)] for c in range(cols) for y in (-1, 0, 1)])
     ids = [f"P{c}{'LCU'[y + 1]}" for c in range(cols) for y in (-1, 0, 1)]
-    G = len(X)
     mw, mg = [], []
     for m in range(n_models):
         for c in range(m, m + 3):

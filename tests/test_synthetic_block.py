@@ -37,7 +37,7 @@ def test_block_layout_roles_and_truth():
     ctrl = np.array([s.truth_points[q][:2] for q, g in proj.points.items() if g.role == "control"])
     hgt = np.array([s.truth_points[q][:2] for q, g in proj.points.items() if g.role == "vertical"])
     lo, hi = xy.min(axis=0), xy.max(axis=0)
-    edge = lambda p: np.minimum(np.abs(p - lo), np.abs(p - hi)).min(axis=1)  # noqa: E731
+    edge = lambda p: np.minimum(np.abs(p - lo), np.abs(p - hi)).min(axis=1)
     assert (edge(ctrl) < 0.3 * s.base_m).all()
     assert (edge(hgt) > 0.5 * s.base_m).all()
     # neighbouring strips share points, alternate strips fly the other way
@@ -49,7 +49,7 @@ def test_block_layout_roles_and_truth():
 
 
 def test_long_strip_control_every_n_photos_and_options():
-    s, layout = make_block(1, 40, seed=8, perimeter_every=10, height_every=10)
+    _, layout = make_block(1, 40, seed=8, perimeter_every=10, height_every=10)
     assert layout.full_control == 2 * 3 + 3 * 2  # both end columns (3 points) and stations 10, 20, 30 (2 edges)
     assert layout.height_control == 4 and layout.check > 50  # stations 5, 15, 25, 35 on the centre line
     same, _ = make_block(2, 6, seed=8, alternate_directions=False, sidelap=0.2)
