@@ -13,26 +13,33 @@ once by least squares: Gauss-Newton, the rotation corrected by small angles
 expressed in the ground system (``v = X - (s R (x - c) + t)``, metres), and the control
 coordinates (``v = X - X_given``).
 
-Weights (a simple realistic model, documented because it decides sigma0): the model coordinates
-of a point with ``n`` rays at depth ``d`` below the window's centres (model units) and photo scale
-``m = d / c`` have the a-priori sigmas
-``sigma_XY = m sigma_image / sqrt(n)`` and ``sigma_Z = (d / b) m sigma_image sqrt(12 (n-1) / (n (n+1)))``
-with ``b = n - 1`` bases the span of the rays (two rays: the normal case's
-``sigma_Z = (d / B) m sqrt(2) sigma_image``; n rays: the slope of a line fitted to n parallaxes).
-A projection centre has ``m sigma_image`` on each axis. They are multiplied by the model's scale
-(start value) to metres; as the models are near-vertical and isotropic in plan, the weights are
-diagonal in the ground system. Correlations within a model (its relative orientation) and
-between overlapping models (they share images) are neglected, as in the classic method: sigma0
-estimates how much that matters and the global test says so.
+Weights (they decide sigma0, so the choice is documented): by default (``weights="window"``) each
+window's own covariance of its model points and centres -- all its collinearity equations with the
+image sigmas, linearised at its solution, the points eliminated, the orientation system inverted --
+S-transformed to the model's inner datum (the seven similarity directions, which this adjustment
+estimates, removed), a full 3 x 3 block per point, turned into the ground system by the model's
+start similarity. The alternative ``weights="simple"``: image sigma x photo scale ``m = d / c``
+(``d`` the depth below the window's centres), ``sigma_XY = m sigma_image / sqrt(n)`` for ``n`` rays
+and ``sigma_Z = (d / b) m sigma_image sqrt(12 (n-1) / (n (n+1)))`` with ``b = n - 1`` bases (two
+rays: the normal case's ``(d / B) m sqrt(2) sigma_image``), centres ``m sigma_image``; it gave check
+points 20-50 % worse than the window covariances on the simulated blocks. Correlations between
+models are neglected, as in the classic method, with one correction: every image of a strip is
+used by k windows, so each model's covariance is multiplied by k (``shared_images``) and the models
+together count every image once. Measured on simulated strips and blocks this brings the check
+points to within 2-25 % of the bundle's and stops false alarms on control; the price is a sigma0
+well below 1 (about 0.7 for pairs, 0.3-0.45 for triplets and quads): overlapping models agree
+better than independent ones would, because they share images, so sigma0 and the global test
+measure the models' agreement, not the image sigma (the windows' sigma0, in the details, does).
 
-The point unknowns are eliminated (their normal blocks are 3 x 3 diagonal); the reduced model
+The point unknowns are eliminated (a 3 x 3 normal block each); the reduced model
 system (one 7 x 7 block for every pair of models sharing a point) is ordered in breadth-first
 levels from one end of the block -- every pair of coupled models lies in the same or adjacent
 levels -- and solved as a block-tridiagonal system, dense per level. The same factorisation gives
 the selected inverse on the levels (Rauch-Tung-Striebel recursion), from which the cofactors of
 every observation follow exactly: redundancy numbers, standardised residuals (Baarda's w),
 minimal detectable blunders, point sigmas. Data snooping removes several observations a round
-where they are independent (no shared model or point), then re-adjusts from the current solution.
+where they are independent (no shared model or point, and |w| within half of the round's largest),
+then re-adjusts from the current solution.
 """
 from __future__ import annotations
 
@@ -72,11 +79,15 @@ class ModelAdjustmentConfig:
     snooping: bool = True  # Baarda data snooping on model points and control coordinates
     alpha: float = 1e-5  # its significance level: stricter than the windows' (0.001), because the models'
     #                      w are approximate (the correlation of overlapping models, which share images, is
-    #                      neglected); at 0.001 true control was rejected on 3 of 6 simulated blocks and strips
+    #                      neglected); at 0.001 a true control point or model point was rejected in 6 of 18
+    #                      simulated runs (strip of 300, blocks 4 x 25 and 6 x 20, pairs/triplets/quads)
     max_snooping_rounds: int = 10  # rounds (each removes every independent observation above the critical value)
     variance_components: int = 0  # iterations of the variance-component estimation of the model-row groups (0: off)
     start_tie_sigma_m: float = 0.5  # start: weight of points placed by another strip when fitting a strip
     polynomial_degree: int = 3  # start: polynomial strip correction of the cantilever chain (lowered as needed)
+    shared_images: float = 1.0  # the models' covariances x (1 + this x (k - 1)): every image of a strip is in k
+    #                             windows, so the models together hold it k times; 1 counts it once (0: as if
+    #                             the models were independent -- worse check points and false alarms on control)
     weights: str = "window"  # model-coordinate weights: "window" (each window's own covariance, inner datum)
     #                          or "simple" (image sigma x photo scale, depth-dependent in Z; see the module text)
 
@@ -889,6 +900,7 @@ def build_problem(project, obs, wrun, strips_windows: list[list[int]], config: M
     Cm = Cm + np.eye(3) * ((0.05 * msig.min(axis=1)) ** 2)[:, None, None]  # a floor: never an infinite weight
     Rw = Rm[mw]
     Cg = (sc[mw] ** 2)[:, None, None] * (Rw @ Cm @ np.transpose(Rw, (0, 2, 1)))
+    Cg = Cg * (1.0 + config.shared_images * (wrun.k - 1))
     P = inv3(Cg)
     msig_g = np.sqrt(np.diagonal(Cg, axis1=1, axis2=2))
     with np.errstate(divide="ignore"):
