@@ -1085,8 +1085,25 @@ def _add_statistics(report, prob: ModelProblem, sol: ModelSolution, cfg: ModelAd
         "variance_factors": sol.variance_factors, "rejected": sol.rejected, "seconds": sol.seconds,
         "levels": sol.levels, "largest_level_models": sol.largest_level,
         "rms_model_residual_m": np.sqrt(np.mean(sol.v_model[used] ** 2, axis=0)).tolist() if used.any() else None,
+        "redundancy_numbers_model": float(sol.r_model.sum()), "redundancy_numbers_control": float(sol.r_control.sum()),
+        "largest_w": _largest_w(prob, sol),
     }
     report.details["window_sigma0"] = window_sigma0
+
+
+def _largest_w(prob: ModelProblem, sol: ModelSolution, n: int = 20) -> list[dict]:
+    """The model coordinates with the largest |w| (point, model, axis, v m, r, w, MDB m), for the operator."""
+    aw = np.where(np.isfinite(sol.w_model), np.abs(sol.w_model), -1.0)
+    flat = np.argsort(-aw, axis=None)[:n]
+    out = []
+    for f in flat:
+        o, a = divmod(int(f), 3)
+        if aw[o, a] < 0:
+            break
+        out.append({"point": prob.ground_ids[prob.mg[o]], "model": prob.model_names[prob.mw[o]] if prob.model_names
+                    else int(prob.mw[o]), "axis": "XYZ"[a], "v_m": float(sol.v_model[o, a]),
+                    "r": float(sol.r_model[o, a]), "w": float(sol.w_model[o, a]), "mdb_m": float(sol.mdb_model[o, a])})
+    return out
 
 
 def _kind(k):
