@@ -92,7 +92,8 @@ def test_colour_by_residual_and_ellipsoids(strip, report):
     assert half == pytest.approx(2000.0 * np.asarray(sig), rel=0.02)
     centre = one.item("ellipsoids").mesh.points.mean(axis=0)
     assert np.linalg.norm(centre - one.point_xyz[one.point_ids.index(q)]) < 0.05 * half.max()
-    assert build_scene(strip.project, report, ellipsoid_scale=2000.0).item("ellipsoids") is None  # no sigmas
+    # a report without point sigmas draws no ellipsoids
+    assert build_scene(strip.project, replace(report, point_sigmas={}), ellipsoid_scale=2000.0).item("ellipsoids") is None
     with pytest.raises(ValueError, match="colour_by"):
         build_scene(strip.project, report, colour_by="height")
 
