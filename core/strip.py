@@ -42,6 +42,8 @@ class StripConfig:
     max_control_rejected_fraction: float = 0.25  # snooping removes at most this share of the control coordinates
     check_points_as_ties: bool = True  # check points' images tie the windows; False: left out of the windows
     #                                    and intersected from the resected photos afterwards (independent check)
+    fit: str = "models"  # models -> ground: "models" (all models adjusted together, core.model_adjustment)
+    #                      or "cantilever" (the paper's C&GS chain, 7-parameter fit and polynomial per strip)
 
     @staticmethod
     def from_project(project: Project, k: int) -> "StripConfig":
@@ -441,6 +443,10 @@ def run(project: Project, config: Optional[StripConfig] = None, method: str = "t
         if len(failed) > 1 and common:
             hint = f"; photo(s) {', '.join(sorted(common))} in every failing {WINDOW_NAMES[k]}: check their measurements"
         raise SolveError("; ".join(w.message for w in failed[:5]) + hint, photos)
+    if config.fit == "models":
+        from .model_adjustment import solve_models
+        groups = [[i for i, s in enumerate(strip_of_window) if s == si] for si in range(len(strips))]
+        return solve_models(project, obs, wrun, groups, method, config, t0, warnings, step, all_obs, obs_check)
     step(0.5, "cantilever extension")
     models = []
     for si in range(len(strips)):
@@ -459,6 +465,33 @@ def run(project: Project, config: Optional[StripConfig] = None, method: str = "t
     _add_tests(project, report, wrun, models, fits, fit_stats, control_tests, n_control_removed, config)
     step(1.0, "done")
     return report
+
+
+def snooping_reason(project, report: SolveReport, wcfg, wrun: WindowRun, sigma0: float):
+    """The windows' snooping test's critical value and the reason for it, with what the global test says
+    of the a-priori sigma (shared by the cantilever fit and the model adjustment)."""
+    if wcfg.test == "tau":
+        crit = float(np.median(wrun.critical_values)) if wrun.critical_values is not None and len(wrun.critical_values) else None
+        reason = ("Pope's tau-test: every residual standardised with the estimated sigma0 of its window (and of "
+                  "the strip fit for control), so the a-priori image sigma does not decide what is removed")
+        if report.global_test is not None and not report.global_test.passed:
+            reason += f"; the global test rejects the a-priori sigma (sigma0 {sigma0:.2f}), which the tau-test does not use"
+    else:
+        from .reliability import critical_value
+
+        crit = critical_value(wcfg.alpha)
+        reason = f"Baarda's w-test with the a-priori image sigma ({project.settings.image_sigma_um:g} um)"
+        gt = report.global_test
+        if gt is not None and gt.passed:
+            reason += ", which the global test accepts"
+        elif gt is not None:
+            effect = ("removes observations that a test with the estimated sigma0 would keep" if sigma0 > 1
+                      else "misses blunders that a test with the estimated sigma0 would find")
+            reason += (f", as set; the global test rejects that sigma (sigma0 {sigma0:.2f}), so the w-test {effect}: "
+                       f"use the tau-test (--test tau) or an image sigma of {gt.suggested_sigma_image_um:.2f} um")
+    if not wcfg.snooping:
+        reason = "data snooping is off (as set): nothing was removed"
+    return crit, reason
 
 
 def _add_tests(project, report: SolveReport, wrun: WindowRun, models, fits, fit_stats, control_tests,
@@ -496,27 +529,7 @@ def _add_tests(project, report: SolveReport, wrun: WindowRun, models, fits, fit_
                         "sigma0": float(np.sqrt(vv_f / red_f)) if red_f > 0 else None}}
     wcfg = config.window
     n_img = len(report.residuals.flagged_axes)
-    if wcfg.test == "tau":
-        crit = float(np.median(wrun.critical_values)) if wrun.critical_values is not None and len(wrun.critical_values) else None
-        reason = ("Pope's tau-test: every residual standardised with the estimated sigma0 of its window (and of "
-                  "the strip fit for control), so the a-priori image sigma does not decide what is removed")
-        if report.global_test is not None and not report.global_test.passed:
-            reason += f"; the global test rejects the a-priori sigma (sigma0 {sigma0:.2f}), which the tau-test does not use"
-    else:
-        from .reliability import critical_value
-
-        crit = critical_value(wcfg.alpha)
-        reason = f"Baarda's w-test with the a-priori image sigma ({project.settings.image_sigma_um:g} um)"
-        gt = report.global_test
-        if gt is not None and gt.passed:
-            reason += ", which the global test accepts"
-        elif gt is not None:
-            effect = ("removes observations that a test with the estimated sigma0 would keep" if sigma0 > 1
-                      else "misses blunders that a test with the estimated sigma0 would find")
-            reason += (f", as set; the global test rejects that sigma (sigma0 {sigma0:.2f}), so the w-test {effect}: "
-                       f"use the tau-test (--test tau) or an image sigma of {gt.suggested_sigma_image_um:.2f} um")
-    if not wcfg.snooping:
-        reason = "data snooping is off (as set): nothing was removed"
+    crit, reason = snooping_reason(project, report, wcfg, wrun, sigma0)
     report.snooping = {"test": wcfg.test, "alpha": wcfg.alpha, "critical": crit, "removed": n_img + n_control_removed,
                        "removed_images": n_img, "removed_control": n_control_removed, "reason": reason,
                        "enabled": bool(wcfg.snooping)}

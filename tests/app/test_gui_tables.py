@@ -157,7 +157,9 @@ def test_ground_point_table_shows_the_control_tests(window, qtbot):
     model = window.ground.model
     qtbot.waitUntil(lambda: model.tests.get(q, "").endswith("rejected Z"))
     text = model.data(model.index(model.ids.index(q), 9))
-    assert text.startswith("w X ") and " Z 4" in text and text.endswith("rejected Z")
+    import re
+
+    assert text.startswith("w X ") and re.search(r" Z [1-9][0-9]{3,}\.", text) and text.endswith("rejected Z")
     other = next(g for g in c.project.points.values() if g.role == "control" and g.id != q).id
     assert "rejected" not in model.data(model.index(model.ids.index(other), 9))
     assert model.data(model.index(model.ids.index(next(p for p, g in c.project.points.items() if g.role == "tie")), 9)) == ""

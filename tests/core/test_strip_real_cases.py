@@ -80,10 +80,14 @@ def test_control_blunder_of_1000_m_is_named(method, axis, which):
 
 
 def test_control_tests_cover_every_control_coordinate():
+    """The paper's C&GS path (cantilever chain, 7-parameter and polynomial fit): the control fit's
+    redundancy numbers and v'Pv add up with the windows' to the strip solution's."""
     from triplet_at.core.synthetic import make_strip
 
     s = make_strip(10, seed=23)
-    rep = solve_project(s.project, "triplets")
+    cfg = StripConfig.from_project(s.project, 3)
+    cfg.fit = "cantilever"
+    rep = solve_project(s.project, "triplets", cfg)
     n_ctrl = sum(1 for g in s.project.points.values() if g.role == "control")
     assert len(rep.control_tests) == 3 * n_ctrl and not rep.flagged_control
     r = np.array([c.r for c in rep.control_tests])
@@ -215,8 +219,8 @@ def test_dense_strip_with_tau_snooping_does_not_depend_on_the_a_priori_sigma(den
     for sigma, rep in out.items():
         assert rep.residuals.flagged_axes == ref.residuals.flagged_axes and rep.flagged_control == ref.flagged_control
         assert rep.snooping["test"] == "tau"
-        for q, x in ref.points.items():
-            np.testing.assert_allclose(rep.points[q], x, atol=1e-6)
+        for q, x in ref.points.items():  # the model stage converges to 10 um (ModelAdjustmentConfig.tolerance_m)
+            np.testing.assert_allclose(rep.points[q], x, atol=1e-4)
 
 
 def test_control_blunder_in_a_block_is_named_alone():
