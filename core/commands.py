@@ -11,7 +11,7 @@ import copy
 from dataclasses import dataclass, field, replace
 from typing import Any, Optional
 
-from .model import Change, GroundPoint, Measurement, Photo, Project
+from .model import Camera, Change, GroundPoint, Measurement, Photo, Project
 
 
 class CommandError(Exception):
@@ -301,6 +301,193 @@ class SetResults(Command):
         else:
             project.results.pop(self.method, None)
         project.events.emit(Change("results_changed"))
+
+
+# --------------------------------------------------------------------------- set-up of a project
+STRUCTURE_CHANGES = ("photos_changed", "cameras_changed", "content_replaced")  # views rebuild on these
+
+
+@dataclass
+class AddPhotos(Command):
+    """Add photos (each with a camera id the project has, or one of ``cameras``, added with them)."""
+
+    photos: list[Photo]
+    cameras: list[Camera] = field(default_factory=list)
+    _added_cameras: list[str] = field(default_factory=list, repr=False)
+
+    @property
+    def text(self):
+        return f"add {len(self.photos)} photo(s)" if len(self.photos) != 1 else f"add photo {self.photos[0].id}"
+
+    def do(self, project):
+        have = set(project.photo_ids())
+        new_cams = {c.id: c for c in self.cameras if c.id not in project.cameras}
+        for p in self.photos:
+            if not p.id.strip():
+                raise CommandError("a photo id cannot be empty")
+            if p.id in have:
+                raise CommandError(f"photo {p.id} is already in the project")
+            if p.camera_id not in project.cameras and p.camera_id not in new_cams:
+                raise CommandError(f"photo {p.id}: no camera {p.camera_id!r}")
+            have.add(p.id)
+        self._added_cameras = list(new_cams)
+        for c in new_cams.values():
+            project.cameras[c.id] = copy.deepcopy(c)
+        project.photos.extend(copy.deepcopy(p) for p in self.photos)
+        project.sort_photos()
+        project.events.emit(Change("photos_changed"))
+
+    def undo(self, project):
+        ids = {p.id for p in self.photos}
+        project.photos[:] = [p for p in project.photos if p.id not in ids]
+        for cid in self._added_cameras:
+            project.cameras.pop(cid, None)
+        project.events.emit(Change("photos_changed"))
+
+
+@dataclass
+class RemovePhotos(Command):
+    """Remove photos (with their measurements)."""
+
+    photo_ids: list[str]
+    _removed: list[tuple[int, Photo]] = field(default_factory=list, repr=False)
+
+    @property
+    def text(self):
+        return f"remove {len(self.photo_ids)} photo(s)" if len(self.photo_ids) != 1 else f"remove photo {self.photo_ids[0]}"
+
+    def do(self, project):
+        for pid in self.photo_ids:
+            project.photo(pid)  # KeyError names the photo
+        ids = set(self.photo_ids)
+        self._removed = [(i, p) for i, p in enumerate(project.photos) if p.id in ids]
+        project.photos[:] = [p for p in project.photos if p.id not in ids]
+        project.events.emit(Change("photos_changed"))
+
+    def undo(self, project):
+        for i, p in self._removed:
+            project.photos.insert(i, p)
+        project.events.emit(Change("photos_changed"))
+
+
+@dataclass
+class SetCamera(Command):
+    """Add, replace (``camera`` with an existing id) or remove (``camera=None``) a camera.
+
+    A camera still used by a photo cannot be removed; a camera's id is its key, so a
+    renamed id is a new camera (``replaces`` moves the photos of the old id over to it)."""
+
+    camera_id: str
+    camera: Optional[Camera]
+    replaces: Optional[str] = None  # an old id whose photos now use ``camera_id`` (a renamed camera)
+    _old: dict = field(default_factory=dict, repr=False)
+    _moved: list[str] = field(default_factory=list, repr=False)
+
+    @property
+    def text(self):
+        if self.camera is None:
+            return f"remove camera {self.camera_id}"
+        return f"{'edit' if self.replaces or self._old.get(self.camera_id) else 'set'} camera {self.camera_id}"
+
+    def do(self, project):
+        if self.camera is None:
+            users = [p.id for p in project.photos if p.camera_id == self.camera_id]
+            if users:
+                raise CommandError(f"camera {self.camera_id} is used by photo(s) {', '.join(users[:5])}")
+            if self.camera_id not in project.cameras:
+                raise CommandError(f"no camera {self.camera_id!r}")
+        if not self.camera_id.strip():
+            raise CommandError("a camera id cannot be empty")
+        if self.replaces and self.replaces != self.camera_id and self.camera_id in project.cameras:
+            raise CommandError(f"camera {self.camera_id} already exists")
+        self._old = {k: project.cameras.get(k) for k in {self.camera_id, self.replaces} - {None}}
+        if self.camera is None:
+            del project.cameras[self.camera_id]
+        else:
+            if self.replaces and self.replaces != self.camera_id:
+                project.cameras.pop(self.replaces, None)
+                self._moved = [p.id for p in project.photos if p.camera_id == self.replaces]
+                for p in project.photos:
+                    if p.camera_id == self.replaces:
+                        p.camera_id = self.camera_id
+            project.cameras[self.camera_id] = replace(copy.deepcopy(self.camera), id=self.camera_id)
+        project.events.emit(Change("cameras_changed"))
+
+    def undo(self, project):
+        for k, v in self._old.items():
+            if v is None:
+                project.cameras.pop(k, None)
+            else:
+                project.cameras[k] = v
+        for pid in self._moved:
+            project.photo(pid).camera_id = self.replaces
+        self._moved = []
+        project.events.emit(Change("cameras_changed"))
+
+
+@dataclass
+class SetStripOrder(Command):
+    """The flight order: ``strips`` lists the photo ids of each strip in order (every photo once)."""
+
+    strips: list[list[str]]
+    _old: dict = field(default_factory=dict, repr=False)
+
+    text = "change the strip order"
+
+    def do(self, project):
+        given = [pid for s in self.strips for pid in s]
+        have = set(project.photo_ids())
+        from .model import unique_ids
+
+        dup = unique_ids(given)
+        if dup:
+            raise CommandError(f"photo(s) {', '.join(dup)} given twice in the strip order")
+        unknown = [pid for pid in given if pid not in have]
+        if unknown:
+            raise CommandError(f"no photo(s) {', '.join(unknown)}")
+        left = [pid for pid in project.photo_ids() if pid not in set(given)]
+        if left:
+            raise CommandError(f"photo(s) {', '.join(left)} are in no strip")
+        self._old = {p.id: (p.strip, p.position) for p in project.photos}
+        for k, strip in enumerate(s for s in self.strips if s):
+            for j, pid in enumerate(strip):
+                photo = project.photo(pid)
+                photo.strip, photo.position = k, j
+        project.sort_photos()
+        project.events.emit(Change("photos_changed"))
+
+    def undo(self, project):
+        for p in project.photos:
+            p.strip, p.position = self._old[p.id]
+        project.sort_photos()
+        project.events.emit(Change("photos_changed"))
+
+
+CONTENT_FIELDS = ("control_crs", "cameras", "photos", "points", "settings", "results")
+
+
+@dataclass
+class ReplaceContent(Command):
+    """Make the document's content that of ``new`` (an import's merged copy): one undo step."""
+
+    new: Project
+    label: str = "import"
+    _old: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def text(self):
+        return self.label
+
+    def do(self, project):
+        self._old = {k: getattr(project, k) for k in CONTENT_FIELDS}
+        for k in CONTENT_FIELDS:
+            setattr(project, k, copy.deepcopy(getattr(self.new, k)))
+        project.events.emit(Change("content_replaced"))
+
+    def undo(self, project):
+        for k, v in self._old.items():
+            setattr(project, k, v)
+        project.events.emit(Change("content_replaced"))
 
 
 @dataclass

@@ -1,9 +1,10 @@
 """Every undo command: do -> undo -> redo returns to equal states, and emits events."""
 import pytest
 
-from core.commands import (AddMeasurement, CommandError, CommandStack, Macro, MoveMeasurement, RemoveMeasurement,
-                           RenamePoint, SetAttributes, SetGroundPoint, SetMeasurementActive, SetResults)
-from core.model import GroundPoint, Measurement
+from core.commands import (AddMeasurement, AddPhotos, CommandError, CommandStack, Macro, MoveMeasurement,
+                           RemoveMeasurement, RemovePhotos, RenamePoint, ReplaceContent, SetAttributes, SetCamera,
+                           SetGroundPoint, SetMeasurementActive, SetResults, SetStripOrder)
+from core.model import Camera, GroundPoint, Measurement, Photo
 from core.samples import strasbourg_project
 
 
@@ -24,7 +25,22 @@ def commands():
         SetAttributes("photo:8811", {"strip": 5, "image": "elsewhere/8811.jpg"}),
         SetResults("bundle", {"sigma0": 0.98}),
         Macro([RemoveMeasurement("8937", "333"), AddMeasurement("8937", Measurement("333", 1.0, 1.0))], "re-measure"),
+        AddPhotos([Photo("n1", "sxb", image="n1.tif", strip=1, position=3), Photo("n2", "cam2", strip=3)],
+                  [Camera("cam2", 100.0)]),
+        RemovePhotos(["8936", "9111"]),
+        SetCamera("cam2", Camera("cam2", 35.0, pixel_size_mm=0.005)),
+        SetCamera("sxb", Camera("sxb", 125.0, (0.1, 0.2))),
+        SetCamera("sxb2", Camera("x", 125.0), replaces="sxb"),
+        SetStripOrder([["9111", "8938"], ["8937", "8936", "8811"]]),
+        ReplaceContent(_imported()),
     ]
+
+
+def _imported():
+    p = strasbourg_project()
+    p.control_crs = "EPSG:2056"
+    p.points["new"] = GroundPoint("new", 1.0, 2.0, 3.0, (0.0, 0.0, 0.0), "control")
+    return p
 
 
 @pytest.mark.parametrize("cmd", commands(), ids=lambda c: type(c).__name__ + ":" + c.text)
@@ -82,3 +98,25 @@ def test_bad_commands_raise_and_leave_the_document_alone():
     with pytest.raises(CommandError):
         RenamePoint("317", " ").do(project)
     assert project == before
+
+
+def test_set_up_commands_refuse_what_breaks_the_document():
+    project = strasbourg_project()
+    before = project.copy()
+    with pytest.raises(CommandError, match="already in the project"):
+        AddPhotos([Photo("8811", "sxb")]).do(project)
+    with pytest.raises(CommandError, match="no camera"):
+        AddPhotos([Photo("n1", "nope")]).do(project)
+    with pytest.raises(CommandError, match="used by photo"):
+        SetCamera("sxb", None).do(project)
+    with pytest.raises(CommandError, match="in no strip"):
+        SetStripOrder([["8811", "8936"]]).do(project)
+    with pytest.raises(CommandError, match="twice"):
+        SetStripOrder([["8811", "8936", "8937", "8938", "9111", "8811"]]).do(project)
+    assert project == before
+
+
+def test_strip_order_is_what_the_strips_show():
+    project = strasbourg_project()
+    SetStripOrder([["9111", "8938", "8937"], ["8936", "8811"]]).do(project)
+    assert [[p.id for p in s] for s in project.strips()] == [["9111", "8938", "8937"], ["8936", "8811"]]
