@@ -28,6 +28,7 @@ from core.commands import (
     RenamePoint,
     SetAttributes,
     SetResults,
+    STRUCTURE_CHANGES,
 )
 from core.model import Change, Measurement, Photo, Project
 from core.project_file import ProjectFileError, load_project, save_project
@@ -63,6 +64,7 @@ class ProjectController(QObject):
         self.current_point_id: str = ""
         self.mode = "navigate"
         self._drag_serial = 0
+        self.last_refusal = ""  # why the last refused command was refused (dialogs show it next to their fields)
         self._recovered = False  # the document came from a recovery file: unsaved although the stack is clean
         # Asked before a destructive step; the window installs a dialog, tests a stub.
         self.confirm: Callable[[str], bool] = lambda question: True
@@ -74,6 +76,11 @@ class ProjectController(QObject):
 
     def _on_change(self, change: Change) -> None:
         self.document_changed.emit(change)
+        if change.what in STRUCTURE_CHANGES:  # photos, cameras or the whole content: the views rebuild
+            if self.current_photo_id not in self.project.photo_ids():
+                self.current_photo_id = self.project.photos[0].id if self.project.photos else ""
+                self.current_photo_changed.emit(self.current_photo_id)
+            self.project_replaced.emit()
 
     def replace_project(self, project: Project, path: Optional[Path], recovered: bool = False) -> None:
         """Make ``project`` the document (a fresh undo stack)."""
@@ -172,7 +179,8 @@ class ProjectController(QObject):
             command.do(self.project)
         except (CommandError, KeyError, ValueError) as exc:
             text = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
-            self.message.emit("warning", f"{command.text}: {text}")
+            self.last_refusal = f"{command.text}: {text}"
+            self.message.emit("warning", self.last_refusal)
             log.warning("%s refused: %s", command.text, text)
             return False
         self.stack.push(CoreUndoCommand(self.project, command))

@@ -80,6 +80,7 @@ class MainWindow(QMainWindow):
         self.results.state_changed.connect(lambda s: self.solve_label.setText(s))
         self.results.solved.connect(lambda _report: self._on_solved())
         self.measure.cursor_moved.connect(self._on_cursor)
+        self.setAcceptDrops(True)
         self.resize(1500, 950)
         self._default_state = self.saveState()
         if restore_layout:
@@ -131,6 +132,7 @@ class MainWindow(QMainWindow):
         self.points = PointTablePanel(c)
         self.ground = GroundPointsPanel(c)
         self.camera = CameraPanel(c)
+        self.camera.edit_requested.connect(lambda cid: self.edit_cameras(cid))
         self.interior = InteriorPanel(c)
         self.results = ResultsPanel(c)
         self.results.ask = lambda title, text: self.show_message("error", f"{title}: {text}")
@@ -177,7 +179,8 @@ class MainWindow(QMainWindow):
     def _build_actions(self) -> None:
         c = self.controller
         K = QKeySequence.StandardKey
-        self.act_new = self._action("&New", self.new_project, K.New, "A new, empty project")
+        self.act_new = self._action("&New project…", self.new_project, K.New,
+                                    "A new project: cameras, photos, strips, settings and control, step by step")
         self.act_open = self._action("&Open…", self.open_dialog, K.Open, "Open a project")
         self.act_save = self._action("&Save", self.save, K.Save, "Save the project")
         self.act_save_as = self._action("Save &As…", self.save_as, "Ctrl+Shift+S", "Save under a new name")
@@ -223,6 +226,15 @@ class MainWindow(QMainWindow):
                                       "Solve with the chosen method")
         self.act_cancel = self._action("&Cancel solve", self.results.cancel, "Shift+F5", "Stop the running solve")
         self.act_reset_layout = self._action("Reset &layout", self.reset_layout, None, "The default dock layout")
+        self.act_cameras = self._action("&Cameras…", self.edit_cameras, None, "Edit the cameras (calibration)")
+        self.act_add_photos = self._action("Add &photos…", self.add_photos, "Ctrl+Shift+P", "Add image files as photos")
+        self.act_strips = self._action("&Strips and order…", self.edit_strips, None, "Order the photos into strips")
+        self.act_settings = self._action("S&ettings…", self.edit_settings, None, "The project's solve settings")
+        self.act_import_control = self._action("Import &control…", self.import_control, None,
+                                               "Control points from a CSV, with their CRS")
+        self.act_import_opk = self._action("Import approximate &orientation…", self.import_orientation, None,
+                                           "Omega-phi-kappa file (GNSS/INS) as approximate orientation")
+        self.act_shortcuts = self._action("&Keyboard shortcuts", self.show_shortcuts, "F1", "The list of shortcuts")
 
     def _build_menus(self) -> None:
         mb = self.menuBar()
@@ -259,9 +271,18 @@ class MainWindow(QMainWindow):
             v.addAction(dock.toggleViewAction())
         v.addSeparator()
         v.addAction(self.act_reset_layout)
+        pm = mb.addMenu("&Project")
+        for a in (self.act_cameras, self.act_add_photos, self.act_strips, self.act_settings, None,
+                  self.act_import_control, self.act_import_opk):
+            pm.addAction(a) if a is not None else pm.addSeparator()
         s = mb.addMenu("&Solve")
         s.addAction(self.act_solve)
         s.addAction(self.act_cancel)
+        from .export_menu import build_export_menu
+
+        self.export_menu = build_export_menu(self, mb.addMenu("E&xport"))
+        h = mb.addMenu("&Help")
+        h.addAction(self.act_shortcuts)
         self._update_recent_menu()
 
     def _build_toolbar(self) -> None:
@@ -369,10 +390,101 @@ class MainWindow(QMainWindow):
             return self.save()
         return answer == "discard"
 
-    def new_project(self) -> None:
-        if self.maybe_save():
-            self.autosaver.discard()
-            self.controller.new_project()
+    def new_project(self, wizard: bool = True):
+        """A new, empty project and the set-up wizard (returned, shown non-modal); None if cancelled."""
+        if not self.maybe_save():
+            return None
+        self.autosaver.discard()
+        self.controller.new_project()
+        if not wizard:
+            return None
+        from .setup_wizard import SetupWizard
+
+        self.setup_wizard = SetupWizard(self.controller, self, save=lambda path: self.save_as(str(path)))
+        self.setup_wizard.setModal(False)
+        self.setup_wizard.show()
+        return self.setup_wizard
+
+    # ------------------------------------------------------------------ project set-up dialogs
+    def _show_dialog(self, dialog):
+        """Show a set-up dialog window-modal without blocking (tests drive it); returned."""
+        self.active_dialog = dialog
+        dialog.setWindowModality(Qt.WindowModality.WindowModal)
+        dialog.show()
+        return dialog
+
+    def edit_cameras(self, select: str = ""):
+        from .camera_editor import CameraDialog
+
+        return self._show_dialog(CameraDialog(self.controller, self, select))
+
+    def add_photos(self, files=None):
+        if not self.controller.project.cameras:
+            self.show_message("warning", "Add a camera first (Project → Cameras…)")
+            return self.edit_cameras()
+        from .photo_list import PhotosDialog
+
+        return self._show_dialog(PhotosDialog(self.controller, self, files))
+
+    def edit_strips(self):
+        from .strip_order import StripOrderDialog
+
+        return self._show_dialog(StripOrderDialog(self.controller, self))
+
+    def edit_settings(self):
+        from .settings_dialog import SettingsDialog
+
+        return self._show_dialog(SettingsDialog(self.controller, self))
+
+    def import_control(self, path: str = ""):
+        from .import_dialogs import ControlImportDialog
+
+        return self._show_dialog(ControlImportDialog(self.controller, self, path))
+
+    def import_orientation(self, path=None) -> bool:
+        from core.formats.registry import importer
+
+        from .import_dialogs import import_opk
+
+        if path is None:
+            path, _ = QFileDialog.getOpenFileName(self, "Approximate orientation (omega, phi, kappa)",
+                                                  str(self._last_folder()),
+                                                  importer("opk").file_filter + ";;All files (*)")
+            if not path:
+                return False
+        ok, text = import_opk(self.controller, path)
+        self.show_message("info" if ok else "error", text)
+        return ok
+
+    def show_shortcuts(self):
+        from .help_dialog import ShortcutsDialog
+
+        return self._show_dialog(ShortcutsDialog(self))
+
+    # ------------------------------------------------------------------ drag and drop
+    def dragEnterEvent(self, event) -> None:  # noqa: N802
+        if event.mimeData().hasUrls():
+            event.acceptProposedAction()
+
+    def dropEvent(self, event) -> None:  # noqa: N802
+        """Image files dropped on the window are added as photos; a project file is opened."""
+        from .photo_list import image_files
+
+        paths = [u.toLocalFile() for u in event.mimeData().urls() if u.isLocalFile()]
+        event.acceptProposedAction()
+        projects = [p for p in paths if Path(p).suffix.lower() in (".tat", ".json")]
+        if projects:
+            self.open_path(projects[0])
+            return
+        images = image_files(paths)
+        if not images:
+            self.show_message("warning", "none of the dropped files is an image (JPEG, PNG, TIFF)")
+            return
+        wiz = getattr(self, "setup_wizard", None)
+        if wiz is not None and wiz.isVisible():
+            wiz.photos_page.editor.add_files(images)
+            return
+        self.add_photos(images)
 
     def open_dialog(self) -> None:
         path, _ = QFileDialog.getOpenFileName(self, "Open project", str(self._last_folder()), PROJECT_FILTER)

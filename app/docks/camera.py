@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from PySide6.QtCore import QTimer
+from PySide6.QtCore import QTimer, Signal
 from PySide6.QtWidgets import (
     QAbstractItemView,
     QComboBox,
@@ -43,9 +43,14 @@ _FIELDS = [
 
 
 class CameraPanel(QWidget):
+    edit_requested = Signal(str)  # the camera editor (app.camera_editor) for this camera id
+
     def __init__(self, controller, parent=None):
         super().__init__(parent)
         self.controller = controller
+        self.edit_button = QPushButton("Edit cameras…")
+        self.edit_button.setToolTip("all values of the certificate, new cameras, distortion table")
+        self.edit_button.clicked.connect(lambda: self.edit_requested.emit(self.camera_box.currentData() or ""))
         self.camera_box = QComboBox()
         self.camera_box.currentIndexChanged.connect(lambda _i: self.refresh())
         self.edits: dict[str, QLineEdit] = {}
@@ -73,7 +78,7 @@ class CameraPanel(QWidget):
         lay.addLayout(form)
         lay.addWidget(QLabel("Calibrated fiducials"))
         lay.addWidget(self.fiducials, 1)
-        lay.addLayout(button_row(self.add_fid, self.del_fid))
+        lay.addLayout(button_row(self.add_fid, self.del_fid, self.edit_button))
         lay.addWidget(self.status)
         self._filling = False
         self._refresh_later = RefreshLater(self.refresh, self)
@@ -95,7 +100,9 @@ class CameraPanel(QWidget):
         self.refresh()
 
     def _on_change(self, change) -> None:
-        if change.what == "camera_changed":
+        if change.what == "cameras_changed":
+            self.reload_cameras()
+        elif change.what == "camera_changed":
             self._refresh_later()
 
     def refresh(self) -> None:
