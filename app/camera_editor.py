@@ -166,6 +166,8 @@ class CameraEditor(QWidget):
         self.radial_mode.addItem("K-coefficients", "k")
         self.radial_mode.addItem("Certificate table (r, Δr)", "table")
         self.radial_stack = QStackedWidget()
+        self.radial_stack.setSizePolicy(self.radial_stack.sizePolicy().horizontalPolicy(),
+                                        self.radial_stack.sizePolicy().verticalPolicy().Maximum)
         kw = QWidget()
         kf = QFormLayout(kw)
         kf.setContentsMargins(0, 0, 0, 0)
@@ -201,6 +203,7 @@ class CameraEditor(QWidget):
         pf.addRow("Decentering P1", self.p[0])
         pf.addRow("Decentering P2", self.p[1])
         dl.addLayout(pf)
+        dl.addStretch(1)
 
         lay = QHBoxLayout(self)
         lay.setContentsMargins(0, 0, 0, 0)

@@ -72,7 +72,7 @@ class CrsPicker(QWidget):
         self.search.setPlaceholderText("EPSG code (2056, 32632, 2056+5728) or words of the name (CH1903+ LV95)")
         self.list = QListWidget()
         self.list.setObjectName("crsMatches")
-        self.list.setMaximumHeight(150)
+        self.list.setMaximumHeight(90)
         self.chosen = QLabel()
         self.problem = problem_label()
         self._crs = ""

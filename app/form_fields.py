@@ -15,6 +15,8 @@ from PySide6.QtWidgets import QHBoxLayout, QLabel, QLineEdit, QWidget
 from .numeric_entry import EntryError, parse_number
 from .widgets import PROBLEM_COLOUR
 
+EDIT_WIDTH_PX = 170  # every entry alike; the problem, when there is one, takes the rest of the row
+
 
 class EntryField(QWidget):
     """A line edit with a unit label and a problem label; ``parse(text)`` gives the value."""
@@ -25,7 +27,7 @@ class EntryField(QWidget):
         self.name = name
         self.edit = QLineEdit()
         self.edit.setObjectName(f"field_{name}")
-        self.edit.setMinimumWidth(90)
+        self.edit.setFixedWidth(EDIT_WIDTH_PX)
         self.unit = QLabel(unit)
         self.unit.setMinimumWidth(34)
         self.problem = QLabel()
@@ -38,9 +40,9 @@ class EntryField(QWidget):
         self._parse = parse or (lambda t: t.strip())
         row = QHBoxLayout(self)
         row.setContentsMargins(0, 0, 0, 0)
-        row.addWidget(self.edit, 2)
+        row.addWidget(self.edit)
         row.addWidget(self.unit)
-        row.addWidget(self.problem, 3)
+        row.addWidget(self.problem, 1)
         self.edit.textEdited.connect(lambda _t: self.clear_problem())
 
     def text(self) -> str:

@@ -13,7 +13,7 @@ action. Screenshots of every dialog are written to resources/setup/ (the README 
 from __future__ import annotations
 
 import json
-import os
+import struct
 import time
 from pathlib import Path
 
@@ -251,12 +251,76 @@ def test_a_project_from_image_files_to_a_triplets_solve(window, qtbot, tmp_path)
           f"everything {total_seconds:.1f} s in the test (3 photos, 24 fiducials, {sum(map(len, seen.values()))} points)")
 
 
-def test_sixteen_bit_and_tiled_tiff_scans_are_added(window, qtbot, tmp_path):
-    arr = (np.arange(300 * 200, dtype=np.uint32).reshape(200, 300) % 65535).astype(np.uint16)
+def write_tiled_tiff(path, arr, tile=64, bigtiff=False):
+    """A minimal uncompressed, tiled, 16-bit greyscale (Big)TIFF, written by hand (Pillow cannot write tiles)."""
+    h, w = arr.shape
+    tiles = []
+    for ty in range(0, h, tile):
+        for tx in range(0, w, tile):
+            t = np.zeros((tile, tile), np.uint16)
+            part = arr[ty:ty + tile, tx:tx + tile]
+            t[:part.shape[0], :part.shape[1]] = part
+            tiles.append(t.astype("<u2").tobytes())
+    head = 16 if bigtiff else 8
+    data_start = head
+    offsets = []
+    pos = data_start
+    for t in tiles:
+        offsets.append(pos)
+        pos += len(t)
+    n_t = len(tiles)
+    # arrays stored after the tile data
+    off_arr_pos = pos
+    off_item = 8 if bigtiff else 4
+    pos += n_t * off_item
+    cnt_arr_pos = pos
+    pos += n_t * off_item
+    ifd_pos = pos
+    SHORT, LONG, LONG8 = 3, 4, 16
+    big = LONG8 if bigtiff else LONG
+    entries = [(256, SHORT, 1, w), (257, SHORT, 1, h), (258, SHORT, 1, 16), (259, SHORT, 1, 1), (262, SHORT, 1, 1),
+               (277, SHORT, 1, 1), (284, SHORT, 1, 1), (322, SHORT, 1, tile), (323, SHORT, 1, tile),
+               (324, big, n_t, off_arr_pos), (325, big, n_t, cnt_arr_pos), (339, SHORT, 1, 1)]
+    out = bytearray()
+    out += b"II+\x00" + struct.pack("<HHQ", 8, 0, ifd_pos) if bigtiff else b"II*\x00" + struct.pack("<I", ifd_pos)
+    for t in tiles:
+        out += t
+    fmt = "<Q" if bigtiff else "<I"
+    for o in offsets:
+        out += struct.pack(fmt, o)
+    for t in tiles:
+        out += struct.pack(fmt, len(t))
+    assert len(out) == ifd_pos
+    if bigtiff:
+        out += struct.pack("<Q", len(entries))
+        for tag, typ, count, value in entries:
+            if count == 1 and typ == SHORT:
+                out += struct.pack("<HHQHxxxxxx", tag, typ, count, value)
+            else:
+                out += struct.pack("<HHQQ", tag, typ, count, value)
+        out += struct.pack("<Q", 0)
+    else:
+        out += struct.pack("<H", len(entries))
+        for tag, typ, count, value in entries:
+            if count == 1 and typ == SHORT:
+                out += struct.pack("<HHIHxx", tag, typ, count, value)
+            else:
+                out += struct.pack("<HHII", tag, typ, count, value)
+        out += struct.pack("<I", 0)
+    with open(path, "wb") as fh:
+        fh.write(out)
+
+
+def test_sixteen_bit_tiled_and_bigtiff_scans_are_added(window, qtbot, tmp_path):
+    arr = (np.arange(300 * 200, dtype=np.uint32).reshape(200, 300) * 7 % 65535).astype(np.uint16)
     plain = tmp_path / "scan16.tif"
     Image.fromarray(arr).save(plain)
     tiled = tmp_path / "tiled16.tif"
-    Image.fromarray(arr).save(tiled, tiffinfo={322: 64, 323: 64}, compression="tiff_deflate")  # TileWidth/Length
+    write_tiled_tiff(tiled, arr)
+    big = tmp_path / "big16.tif"
+    write_tiled_tiff(big, arr, bigtiff=True)
+    with Image.open(big) as im:
+        assert im.tag_v2.get(322) == 64 and np.array_equal(np.asarray(im), arr)
     broken = tmp_path / "broken.tif"
     broken.write_bytes(b"II*\x00 not really a tiff")
     window.controller.new_project()
@@ -264,15 +328,17 @@ def test_sixteen_bit_and_tiled_tiff_scans_are_added(window, qtbot, tmp_path):
     from core.model import Camera
 
     window.controller.push(SetCamera("c", Camera("c", 152.0)))
-    dlg = window.add_photos([plain, tiled, broken])
+    dlg = window.add_photos([plain, tiled, big, broken])
     ed = dlg.editor
-    assert ed.row_count() == 2 and ed.sizes() == [(300, 200), (300, 200)]
+    assert ed.row_count() == 3 and ed.sizes() == [(300, 200)] * 3
     assert "broken.tif" in ed.problem.text()
     _shot(dlg, "photos-dialog")
     dlg._ok()
-    assert window.controller.project.photo_ids() == ["scan16", "tiled16"]
-    window.controller.set_current_photo("scan16")
-    view = window.measure.view_for("scan16")
-    qtbot.waitUntil(lambda: view.pyramid is not None and view.pyramid.finest_available is not None, timeout=10000)
+    assert window.controller.project.photo_ids() == ["scan16", "tiled16", "big16"]
+    for pid in ("tiled16", "big16"):  # the photo view shows them (the pyramid reads the tiles)
+        window.controller.set_current_photo(pid)
+        view = window.measure.view_for(pid)
+        qtbot.waitUntil(lambda v=view: v.pyramid is not None and v.pyramid.finest_available is not None,
+                        timeout=10000)
     window.controller.stack.undo()
     assert window.controller.project.photos == []
