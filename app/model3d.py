@@ -368,7 +368,9 @@ def make_view_class():
                 try:
                     from pyvistaqt import QtInteractor
 
-                    self.interactor = QtInteractor(holder)
+                    # no periodic re-render (pyvistaqt's default is 5 per second, ~10 % of a core at
+                    # idle): the scene is rendered when it changes (render() below) and on paint
+                    self.interactor = QtInteractor(holder, auto_update=False)
                     self.interactor.set_background(tuple(c / 255 for c in BACKGROUND_RGB))
                 except Exception as exc:  # noqa: BLE001 - no OpenGL: static pictures instead
                     log.debug("no 3D interactor", exc_info=True)
