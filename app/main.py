@@ -68,7 +68,23 @@ def run_gui(project_path: Optional[str], screenshot: Optional[str] = None, solve
         from PySide6.QtCore import QTimer
 
         QTimer.singleShot(0, lambda: window.results.solve(solve))
-    return app.exec()
+    code = app.exec()
+    _leave_quickly(code)
+    return code  # (not reached)
+
+
+def _leave_quickly(code: int) -> None:
+    """End the process once the window has closed: its work is saved (closeEvent), so what remains is
+    the interpreter tearing down Qt, VTK and numpy objects one by one, which took 1-3 s. Settings,
+    logs and output are flushed first; nothing else is pending (the project file and the recovery
+    copy are written with fsync when they are written)."""
+    from PySide6.QtCore import QSettings
+
+    QSettings().sync()
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 def wait_until_displayed(app, window, timeout_s: float = 20.0) -> bool:
