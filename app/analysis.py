@@ -23,14 +23,17 @@ from .solve_worker import SolveRunner
 log = logging.getLogger(__name__)
 
 RESOLVE_CHANGES = ("measurement_state", "measurement_moved", "measurement_added", "measurement_removed",
-                   "measurement_renamed", "point_changed", "settings_changed", "camera_changed", "photo_changed")
+                   "measurement_renamed", "point_changed", "settings_changed", "camera_changed", "photo_changed",
+                   "photos_changed", "cameras_changed", "content_replaced")
 
 
 class AutoResolver(QObject):
     """Re-solve in the background, debounced, after the document changes -- once there is a
     report to update. The new report replaces ``controller.report`` (the solve of the
-    current document state); it is not stored in the document, so that the undo stack holds
-    the operator's edits only (Solve, F5, stores results as before)."""
+    current document state) and its summary replaces the stored one (``controller.store_quietly``:
+    not an undo step, so that the undo stack holds the operator's edits only), so that what is
+    saved is what is shown. A project opened with a stored solve is solved once more in the
+    background with that method (``restore``), so that its residual tables come back."""
 
     state_changed = Signal(str)  # "re-solving triplets", "triplets: sigma0 0.85 in 14 ms", "failed: ..."
     resolved = Signal(object)  # the new report
@@ -58,6 +61,21 @@ class AutoResolver(QObject):
     def _on_replaced(self) -> None:
         self.timer.stop()
         self._again = False
+        if self.controller.report is None and self.stored_method():
+            QTimer.singleShot(0, self.restore)
+
+    def stored_method(self) -> str:
+        from core.report import stored_solution
+
+        method, _photos, _points = stored_solution(self.controller.project.results)
+        return method or ""
+
+    def restore(self) -> bool:
+        """Solve with the stored method to rebuild the report (the residual tables) of an opened project."""
+        method = self.stored_method()
+        if not self.enabled or not method or self.controller.report is not None or self.is_running():
+            return False
+        return self._run(method, restoring=True)
 
     def is_running(self) -> bool:
         return self.runner is not None and self.runner.running
@@ -71,11 +89,15 @@ class AutoResolver(QObject):
             self._again = True
             return False
         self._again = False
-        self.runner = SolveRunner(self.controller.project, rep.method, self.solve, self)
+        return self._run(rep.method, restoring=False)
+
+    def _run(self, method: str, restoring: bool) -> bool:
+        self._restoring = restoring
+        self.runner = SolveRunner(self.controller.project, method, self.solve, self)
         self.runner.succeeded.connect(self._on_success)
         self.runner.failed.connect(self._on_failed)
         self.runner.done.connect(self._on_done)
-        self.state_changed.emit(f"re-solving {rep.method}")
+        self.state_changed.emit(f"{'restoring' if restoring else 're-solving'} {method}")
         self.runner.start()
         return True
 
@@ -85,6 +107,8 @@ class AutoResolver(QObject):
         if self._again:  # the document changed meanwhile: this report is already stale
             return
         self.controller.report = report
+        if not getattr(self, "_restoring", False):
+            self.controller.store_quietly(method, report)  # the stored result is the shown one
         self.controller.report_changed.emit()
         self.state_changed.emit(f"{method}: σ0 {report.sigma0:.3f}, {len(report.residuals.flagged_axes)} flagged, "
                                 f"{report.solve_seconds * 1e3:.0f} ms")

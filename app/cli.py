@@ -46,7 +46,10 @@ def _cmd_info(args) -> int:
 
     project = load_project(args.project)
     c = project.counts()
+    from core.solve_state import describe, result_states
+
     if args.json:
+        c["stored_results_stale"] = result_states(project)  # method -> true (stale), false, null (unknown)
         print(json.dumps(c, indent=1))
         return 0
     print(f"project: {project.name}")
@@ -54,6 +57,8 @@ def _cmd_info(args) -> int:
     print(f"points: {c['points']}  (control {c['control']}, check {c['check']})")
     print(f"image measurements: {c['measurements']}  (fiducials {c['fiducial_measurements']})")
     print(f"control CRS: {project.control_crs or 'local'}")
+    for line in describe(project):
+        print(f"stored solve {line}")
     print("measurements per photo:")
     for strip in project.strips():
         for p in strip:

@@ -64,6 +64,7 @@ class ProjectController(QObject):
         self.current_point_id: str = ""
         self.mode = "navigate"
         self._drag_serial = 0
+        self._results_unsaved = False  # an automatic re-solve stored its results after the last save
         self.last_refusal = ""  # why the last refused command was refused (dialogs show it next to their fields)
         self._recovered = False  # the document came from a recovery file: unsaved although the stack is clean
         # Asked before a destructive step; the window installs a dialog, tests a stub.
@@ -93,6 +94,7 @@ class ProjectController(QObject):
         self.path = Path(path) if path else None
         self.report = None
         self._recovered = recovered
+        self._results_unsaved = False
         self._attach(project)
         self.current_photo_id = project.photos[0].id if project.photos else ""
         self.current_point_id = ""
@@ -109,7 +111,7 @@ class ProjectController(QObject):
             pass
 
     def is_modified(self) -> bool:
-        return self._recovered or not self.stack.isClean()
+        return self._recovered or self._results_unsaved or not self.stack.isClean()
 
     def new_project(self) -> None:
         self.replace_project(Project(), None)
@@ -157,6 +159,7 @@ class ProjectController(QObject):
             self.project_replaced.emit()
         self.path = target
         self._recovered = False
+        self._results_unsaved = False
         self.stack.setClean()
         self.modified_changed.emit(False)
         self.path_changed.emit(str(target))
@@ -385,7 +388,28 @@ class ProjectController(QObject):
 
     # ------------------------------------------------------------------ solve results
     def store_report(self, method: str, report) -> None:
-        """Keep the report (EO for predictions) and store its summary in the document, undoably."""
+        """Keep the report (EO for predictions) and store its summary in the document, undoably.
+
+        The summary carries the document's input digest (``core.solve_state``), so that a later
+        edit marks it stale."""
+        from core.solve_state import stamp
+
         self.report = report
-        self.push(SetResults(method, report.summary()))
+        self.push(SetResults(method, stamp(self.project, report.summary())))
         self.report_changed.emit()
+
+    def store_quietly(self, method: str, report) -> None:
+        """Store an automatic re-solve's summary in the document, not as an undo step (it follows
+        from the edit that is on the stack); the document counts as modified."""
+        from core.solve_state import stamp
+
+        self.project.results[method] = stamp(self.project, report.summary())
+        self._results_unsaved = True
+        self.project.events.emit(Change("results_changed"))
+        self.modified_changed.emit(self.is_modified())
+
+    def result_states(self) -> dict:
+        """{method: stale True/False/None} of the stored results (``core.solve_state``)."""
+        from core.solve_state import result_states
+
+        return result_states(self.project)

@@ -11,7 +11,7 @@ import logging
 from pathlib import Path
 from typing import Callable
 
-from PySide6.QtCore import QSettings, Qt
+from PySide6.QtCore import QSettings, Qt, QTimer
 from PySide6.QtGui import QAction, QActionGroup, QCloseEvent, QKeySequence
 from PySide6.QtWidgets import (
     QDockWidget,
@@ -48,6 +48,8 @@ MAX_RECENT = 8
 LAYOUT_VERSION = 2  # a saved dock layout of another version is not restored (the docks changed)
 BOTTOM_HEIGHT_PX = 250  # the bottom docks while measuring
 SOLVED_BOTTOM_FRACTION = 0.42  # ... and after a solve: the residual tables come forward with room
+AUTOSAVE_DEBOUNCE_MS = 1500  # the recovery copy is written this long after the last change at the latest
+AUTOSAVE_AT_ONCE_S = 0.05  # ... and at once after each edit while writing it takes less than this
 
 
 class MainWindow(QMainWindow):
@@ -57,6 +59,19 @@ class MainWindow(QMainWindow):
         self.controller = c = ProjectController(self)
         c.confirm = lambda q: self.ask("triplet-at", q)
         self.autosaver = Autosaver(c, interval_s=autosave_interval_s, parent=self)
+        self._autosave_timer = QTimer(self)
+        self._autosave_timer.setSingleShot(True)
+        self._autosave_timer.setInterval(AUTOSAVE_DEBOUNCE_MS)
+        self._autosave_timer.timeout.connect(self._autosave_now)
+        self._autosave_seconds = 0.0  # how long the last recovery write took
+        c.stack.indexChanged.connect(lambda _i: self._autosave_soon(edit=True))
+        c.document_changed.connect(lambda _change: self._autosave_soon(edit=False))
+        self._stale_timer = QTimer(self)
+        self._stale_timer.setSingleShot(True)
+        self._stale_timer.setInterval(300)
+        self._stale_timer.timeout.connect(self._update_stale)
+        c.document_changed.connect(lambda _change: self._stale_timer.start())
+        c.project_replaced.connect(self._stale_timer.start)
         self.last_message: tuple[str, str] = ("", "")
         self._vector_scale = 0.0  # residual vectors, screen px per µm (0: the default)
         self.bottom_height_px = BOTTOM_HEIGHT_PX  # app.analysis lays out the bottom docks at this height
@@ -309,7 +324,9 @@ class MainWindow(QMainWindow):
         self.mm_label = QLabel("")
         self.point_label = QLabel("")
         self.solve_label = QLabel("idle")
-        for w in (self.cursor_label, self.mm_label, self.point_label, self.solve_label):
+        self.stale_label = QLabel("")
+        self.stale_label.setObjectName("staleLabel")
+        for w in (self.cursor_label, self.mm_label, self.point_label, self.solve_label, self.stale_label):
             w.setMinimumWidth(120)
             sb.addPermanentWidget(w)
 
@@ -630,6 +647,45 @@ class MainWindow(QMainWindow):
 
         bring_results_forward(self, SOLVED_BOTTOM_FRACTION)
 
+    # ------------------------------------------------------------------ autosave and stale results
+    def _autosave_soon(self, edit: bool) -> None:
+        """After an edit the recovery copy is written at once (while that is quick), else debounced:
+        a crash (kill -9) right after an edit loses nothing the recovery offer cannot bring back."""
+        try:
+            if not self.controller.is_modified():
+                return
+        except RuntimeError:  # the stack emits while it is destroyed with the window
+            return
+        if edit and self._autosave_seconds < AUTOSAVE_AT_ONCE_S:
+            self._autosave_now()
+        else:
+            self._autosave_timer.start()  # (re)started: the last of a burst of changes is written
+
+    def _autosave_now(self) -> None:
+        import time
+
+        self._autosave_timer.stop()
+        t0 = time.perf_counter()
+        if self.autosaver.autosave() is not None:
+            self._autosave_seconds = time.perf_counter() - t0
+
+    def _update_stale(self) -> None:
+        """The status bar says whether the stored solve is the document's (core.solve_state)."""
+        states = self.controller.result_states()
+        stale = [m for m, st in states.items() if st]
+        if stale:
+            self.stale_label.setText(f"stored {', '.join(stale)}: STALE")
+            self.stale_label.setStyleSheet("color: #c0392b;")
+            self.stale_label.setToolTip("The document changed after the stored solve; Solve (F5) updates it")
+        elif states:
+            self.stale_label.setText("stored solve: current" if any(v is False for v in states.values())
+                                     else "stored solve: state unknown")
+            self.stale_label.setStyleSheet("")
+            self.stale_label.setToolTip("")
+        else:
+            self.stale_label.setText("")
+        self.results.show_results()
+
     # ------------------------------------------------------------------ closing
     def closeEvent(self, event: QCloseEvent) -> None:  # noqa: N802
         if not self.maybe_save():
@@ -637,6 +693,7 @@ class MainWindow(QMainWindow):
             return
         self.results.shutdown()
         self.autosaver.stop()
+        self._autosave_timer.stop()
         self.autosaver.discard()
         self.save_layout()
         self.log_panel.detach()

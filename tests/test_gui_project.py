@@ -114,23 +114,37 @@ def test_recovery_declined_opens_the_file_as_saved(window, qtbot, strasbourg_fil
     assert pending_recovery(strasbourg_file) is None
 
 
-def test_autosave_after_n_edits(window, qtbot, strasbourg_file):
+def test_autosave_right_after_each_edit(window, qtbot, strasbourg_file):
+    """The recovery copy is written at once after an edit (issue 10: no longer after 20 edits or 60 s)."""
     window.open_path(strasbourg_file)
-    window.autosaver.every_edits = 3
     c = window.controller
     c.set_mode("measure")
     rec = recovery_path_for(strasbourg_file)
-    for k in range(2):
+    assert not rec.exists()
+    for k in range(3):
         c.set_current_point(f"88{k}")
         c.place("8811", 50.0 + k, 60.0)
-    assert not rec.exists()
-    c.set_current_point("882")
-    c.place("8811", 70.0, 60.0)
-    assert rec.exists()
-    assert load_project(rec).photo("8811").find("882") is not None
+        assert rec.exists() and load_project(rec).photo("8811").find(f"88{k}") is not None
     for _ in range(3):
         c.stack.undo()
     assert not rec.exists(), "back at the saved state: nothing to recover"
+
+
+def test_a_slow_autosave_is_debounced(window, qtbot, strasbourg_file, monkeypatch):
+    """Where writing the copy is slow (a big project), it is written once after the burst of edits."""
+    import app.main_window as mw
+
+    window.open_path(strasbourg_file)
+    window._autosave_seconds = 10 * mw.AUTOSAVE_AT_ONCE_S  # as if the last write had been slow
+    c = window.controller
+    c.set_mode("measure")
+    rec = recovery_path_for(strasbourg_file)
+    for k in range(3):
+        c.set_current_point(f"88{k}")
+        c.place("8811", 50.0 + k, 60.0)
+    assert not rec.exists() and window._autosave_timer.isActive()
+    qtbot.waitUntil(rec.exists, timeout=mw.AUTOSAVE_DEBOUNCE_MS + 2000)
+    assert load_project(rec).photo("8811").find("882") is not None
 
 
 def test_missing_images_are_reported_and_relocated_undoably(window, qtbot, tmp_path):

@@ -134,7 +134,10 @@ class ResultsPanel(QWidget):
         for m in METHODS:
             why = self._availability.get(m, "")
             self.method_box.addItem(m if not why else f"{m} (unavailable)", m)
-        default = self.controller.project.settings.method
+        from core.report import stored_solution
+
+        stored, _photos, _points = stored_solution(self.controller.project.results)
+        default = stored or self.controller.project.settings.method  # reopened: the method that was shown
         i = self.method_box.findData(default)
         self.method_box.setCurrentIndex(max(i, 0))
         self.show_results()
@@ -216,7 +219,13 @@ class ResultsPanel(QWidget):
     def show_results(self, report=None) -> None:
         """The stored summaries, one block per method, and the last report's brief."""
         results = self.controller.project.results
+        states = self.controller.result_states()
         html = []
+        stale = [m for m, st in states.items() if st]
+        if stale:
+            html.append(f"<p style='color:#c0392b'><b>Stored result{'s' if len(stale) > 1 else ''} of "
+                        f"{', '.join(stale)} out of date</b>: the document changed after that solve "
+                        f"(Solve, F5, brings it up to date).</p>")
         if report is None:
             report = self.controller.report
         if report is not None:
@@ -232,8 +241,9 @@ class ResultsPanel(QWidget):
             def fmt(v, digits=3):
                 return "—" if not isinstance(v, (int, float)) else f"{v:.{digits}f}"
 
+            mark = {True: " <span style=color:#c0392b>(stale)</span>", None: " (state unknown)"}.get(states.get(method), "")
             html.append(
-                f"<p><b>{method}</b>: {'usable' if s.get('usable') else '<span style=color:#c0392b>not usable</span>'}, "
+                f"<p><b>{method}</b>{mark}: {'usable' if s.get('usable') else '<span style=color:#c0392b>not usable</span>'}, "
                 f"σ0 {fmt(s.get('sigma0'), 4)}, {s.get('iterations', '?')} iterations, "
                 f"redundancy {s.get('redundancy', '?')}<br>"
                 + (f"check RMSE X {fmt(rm[0])} Y {fmt(rm[1])} Z {fmt(rm[2])} m; "

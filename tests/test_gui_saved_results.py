@@ -1,0 +1,83 @@
+"""What is saved is what is shown (issue 10, section 3): the automatic re-solve after a rejection
+is stored; an edit without a new solve marks the stored result stale in the GUI, the project
+file and `triplet-at info`; a reopened project gets its method and residual tables back."""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+from core.project_file import load_project, save_project
+from core.solve_state import is_stale
+from core.synthetic import make_strip
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _open_strip(window, qtbot, tmp_path, name="strip.tat"):
+    s = make_strip(5, seed=12)
+    path = tmp_path / name
+    save_project(s.project, path)
+    assert window.open_path(str(path), offer_recovery=False)
+    return s, path
+
+
+def _solve(window, qtbot, method):
+    i = window.results.method_box.findData(method)
+    window.results.method_box.setCurrentIndex(i)
+    assert window.results.solve()
+    qtbot.waitUntil(lambda: not window.results.is_running() and window.controller.report is not None, timeout=30000)
+    return window.controller.report
+
+
+def test_the_re_solve_after_a_rejection_is_what_is_saved(window, qtbot, tmp_path):
+    _s, path = _open_strip(window, qtbot, tmp_path)
+    c = window.controller
+    first = _solve(window, qtbot, "quads")
+    assert is_stale(c.project, c.project.results["quads"]) is False
+    photo = c.project.photos[2]
+    point = photo.points()[0].point_id
+    c.push(__import__("core.commands", fromlist=["SetMeasurementActive"]).SetMeasurementActive([(photo.id, point)], False))
+    resolver = window.analysis.resolver
+    qtbot.waitUntil(lambda: c.report is not first and not resolver.is_running(), timeout=30000)
+    shown = c.report
+    assert c.project.results["quads"]["sigma0"] == shown.sigma0, "the stored result is the one shown"
+    assert is_stale(c.project, c.project.results["quads"]) is False
+    assert window.save()
+    saved = load_project(path)
+    assert saved.results["quads"]["sigma0"] == shown.sigma0 and is_stale(saved, saved.results["quads"]) is False
+
+
+def test_an_edit_without_a_solve_is_marked_stale_everywhere(window, qtbot, tmp_path):
+    _s, path = _open_strip(window, qtbot, tmp_path)
+    c = window.controller
+    _solve(window, qtbot, "triplets")
+    window.analysis.resolver.enabled = False  # no automatic re-solve: the stored result falls behind
+    photo = c.project.photos[1]
+    m = photo.points()[0]
+    assert c.move(photo.id, m.point_id, m.x + 3.0, m.y)
+    qtbot.waitUntil(lambda: "STALE" in window.stale_label.text(), timeout=3000)
+    assert "out of date" in window.results.text.toPlainText()
+    assert window.save()
+    out = subprocess.run([sys.executable, "-m", "app.cli", "info", str(path)], cwd=ROOT, capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0 and "stored solve triplets" in out.stdout and "STALE" in out.stdout, out.stdout
+    c.stack.undo()  # back to the solved state: current again
+    qtbot.waitUntil(lambda: window.stale_label.text() == "stored solve: current", timeout=3000)
+
+
+def test_reopening_restores_the_method_and_the_residual_tables(window, qtbot, tmp_path):
+    _s, path = _open_strip(window, qtbot, tmp_path)
+    c = window.controller
+    rep = _solve(window, qtbot, "pairs")
+    obs = window.analysis.residuals.models["observations"]
+    qtbot.waitUntil(lambda: obs.rowCount() > 0, timeout=5000)
+    n_rows = obs.rowCount()
+    assert window.save()
+    window.controller.new_project()
+    assert window.open_path(str(path), offer_recovery=False)
+    assert window.results.method_box.currentData() == "pairs", "the method box shows the stored method"
+    qtbot.waitUntil(lambda: c.report is not None, timeout=30000)
+    assert c.report.method == "pairs" and abs(c.report.sigma0 - rep.sigma0) < 1e-9
+    qtbot.waitUntil(lambda: window.analysis.residuals.models["observations"].rowCount() == n_rows, timeout=5000)
+    assert not window.isWindowModified(), "restoring the shown solve is not an edit"

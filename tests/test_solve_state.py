@@ -1,0 +1,43 @@
+"""A stored solve knows whether it belongs to the document: its input digest (core.solve_state)."""
+from core.commands import MoveMeasurement, SetAttributes, SetMeasurementActive, SetResults
+from core.project_file import dumps, loads
+from core.solve import solve_project
+from core.solve_state import describe, input_digest, is_stale, result_states, stamp
+from core.synthetic import make_strip
+
+
+def test_a_stamped_result_is_current_until_the_document_changes():
+    s = make_strip(4, seed=5)
+    p = s.project
+    rep = solve_project(p, "triplets")
+    SetResults("triplets", stamp(p, rep.summary())).do(p)
+    assert is_stale(p, p.results["triplets"]) is False
+    photo = p.photos[1]
+    m = photo.points()[0]
+    cmd = MoveMeasurement(photo.id, m.point_id, m.x + 0.5, m.y)
+    cmd.do(p)
+    assert is_stale(p, p.results["triplets"]) is True, "a re-measured point makes the stored solve stale"
+    cmd.undo(p)
+    assert is_stale(p, p.results["triplets"]) is False, "undo brings it back"
+    SetMeasurementActive([(photo.id, m.point_id)], False).do(p)
+    assert result_states(p) == {"triplets": True}
+    assert "STALE" in describe(p)[0]
+
+
+def test_what_does_not_change_a_solve_does_not_make_it_stale():
+    p = make_strip(3, seed=6).project
+    before = input_digest(p)
+    p.name = "renamed"
+    p.photos[0].image = "elsewhere.png"
+    SetAttributes("settings", {"method": "bundle"}).do(p)
+    assert input_digest(p) == before
+    SetAttributes("settings", {"image_sigma_um": 3.0}).do(p)
+    assert input_digest(p) != before
+
+
+def test_the_digest_survives_the_project_file_and_old_results_are_unknown():
+    p = make_strip(3, seed=7).project
+    p.results["triplets"] = stamp(p, {"sigma0": 1.0})
+    p.results["pairs"] = {"sigma0": 1.1}  # a file from before the digests
+    q = loads(dumps(p))
+    assert result_states(q) == {"triplets": False, "pairs": None}
