@@ -250,7 +250,13 @@ class ProjectController(QObject):
             return False
         photo = self.project.photo(photo_id)
         point_id = self.current_point_id
-        if not point_id or photo.find(point_id, "tie") is not None:
+        if point_id and photo.find(point_id, "tie") is not None:
+            # the photo holds the current point already: the click re-measures it (one undo step),
+            # never a new id behind the operator's back (Ctrl+I continues with the next free id)
+            self._drag_serial += 1
+            return self.push(MoveMeasurement(photo_id, point_id, float(x), float(y),
+                                             label=f"re-measure {point_id} on {photo_id}"))
+        if not point_id:
             point_id = self.next_free_point_id()
             self.set_current_point(point_id)
         role = self.project.point_role(point_id)
@@ -310,6 +316,20 @@ class ProjectController(QObject):
         return self.push(RemoveMeasurement(photo_id, point_id, fiducial=self._is_fiducial(photo_id, point_id)))
 
     def rename(self, photo_id: Optional[str], old_id: str, new_id: str) -> bool:
+        """Rename a point (on one photo, or everywhere), after asking: it says where the point is measured."""
+        on = [p.id for p in self.project.photos if p.find(old_id, "tie") is not None]
+        if photo_id is None and (on or old_id in self.project.points):
+            ground = " and is a ground point" if old_id in self.project.points else ""
+            question = (f"Rename point {old_id} to {new_id.strip()} everywhere?\n\nIt is measured on {len(on)} "
+                        f"photo(s){': ' + ', '.join(on[:8]) + (' …' if len(on) > 8 else '') if on else ''}{ground}.")
+        elif photo_id is not None:
+            question = (f"Rename point {old_id} to {new_id.strip()} on photo {photo_id} only?\n\n{old_id} is "
+                        f"measured on {len(on)} photo(s); the others keep the old id.")
+        else:
+            question = ""
+        if question and not self.confirm(question):
+            self.message.emit("info", f"rename of {old_id} cancelled")
+            return False
         ok = self.push(RenamePoint(old_id, new_id.strip(), photo_id))
         if ok and self.current_point_id == old_id:
             self.set_current_point(new_id.strip())

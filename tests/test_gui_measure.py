@@ -50,19 +50,27 @@ def test_click_places_a_measurement_and_undo_redo(window, qtbot, synthetic_photo
     assert m is not None and m.unit == "px" and m.kind == "tie"
     assert (m.x, m.y) == pytest.approx(expected, abs=1e-9)
     assert window.isWindowModified()
-    # a second click on the same photo continues with the next free id
+    # a second click on the same photo re-measures the current point (one step), no new id
     qtbot.mouseClick(view, Qt.MouseButton.LeftButton, pos=QPoint(260, 170))
-    new_id = c.current_point_id
-    assert new_id != "T1" and project.photo(photo_id).find(new_id) is not None
+    assert c.current_point_id == "T1"
+    moved = project.photo(photo_id).find("T1")
+    assert (moved.x, moved.y) == pytest.approx(view.widget_to_image(260.5, 170.5), abs=1e-9)
+    assert len([m for m in project.photo(photo_id).points() if m.point_id == "T1"]) == 1
     assert c.stack.count() == 2
     c.stack.undo()
-    assert project.photo(photo_id).find(new_id) is None
+    assert (project.photo(photo_id).find("T1").x, project.photo(photo_id).find("T1").y) == pytest.approx(expected)
     c.stack.undo()
     assert project.photo(photo_id).find("T1") is None
     assert not window.isWindowModified()
     c.stack.redo()
     m = project.photo(photo_id).find("T1")
     assert (m.x, m.y) == pytest.approx(expected, abs=1e-9)
+    # Ctrl+I continues with the next free id: the next click measures a new point
+    window.act_next_id.trigger()
+    assert c.current_point_id != "T1"
+    new_id = c.current_point_id
+    qtbot.mouseClick(view, Qt.MouseButton.LeftButton, pos=QPoint(300, 170))
+    assert project.photo(photo_id).find(new_id) is not None
     # the marks the view shows follow the document
     qtbot.waitUntil(lambda: view.find_mark("T1") is not None)
 

@@ -79,6 +79,11 @@ def test_ground_point_cells_are_validated_and_undoable(sxb, qtbot):
     assert c.project.points[pid].sigma_m[2] is None
     other = model.ids[1]
     assert not model.setData(model.index(row, 0), other), "an id already used is refused"
+    asked = []
+    w.ask = lambda title, question: asked.append(question) or False
+    assert not model.setData(model.index(row, 0), "X" + pid), "declined: nothing renamed"
+    assert "measured on" in asked[0] and pid in c.project.points
+    w.ask = lambda title, question: True
     assert model.setData(model.index(row, 0), "X" + pid)
     assert "X" + pid in c.project.points and pid not in c.project.points
     assert all(m.point_id != pid for _, m in c.project.iter_measurements())
