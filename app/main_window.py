@@ -228,6 +228,9 @@ class MainWindow(QMainWindow):
         self.act_triplet = self._action("&Triplet view", self.measure.set_triplet, "T",
                                         "Show the photo with its neighbours", checkable=True)
         self.act_fit = self._action("&Fit to window", self.measure.fit_all, "Ctrl+0", "Show the whole photo")
+        self.act_drive = self._action("&Drive to point", self.drive_to, "G",
+                                      "Centre every photo of the window on the current point (measured or "
+                                      "predicted), at one zoom")
         self.act_vectors = self._action("Residual &vectors", self._toggle_vectors, "V",
                                         "Draw the residuals of the last solve on the photos", checkable=True)
         self.act_vectors.setChecked(True)
@@ -276,7 +279,7 @@ class MainWindow(QMainWindow):
         m.addSeparator()
         m.addAction(self.act_snap)
         v = mb.addMenu("&View")
-        for a in (self.act_triplet, self.act_fit, self.act_next, self.act_prev):
+        for a in (self.act_triplet, self.act_fit, self.act_drive, self.act_next, self.act_prev):
             v.addAction(a)
         v.addSeparator()
         for a in (self.act_vectors, self.act_longer, self.act_shorter):
@@ -314,7 +317,7 @@ class MainWindow(QMainWindow):
         self.point_edit.setToolTip("The id the next click measures (empty: the next free id)")
         self.point_edit.editingFinished.connect(lambda: self.controller.set_current_point(self.point_edit.text()))
         tb.addWidget(self.point_edit)
-        for a in (self.act_snap, None, self.act_prev, self.act_next, self.act_triplet, self.act_fit, None,
+        for a in (self.act_snap, None, self.act_prev, self.act_next, self.act_triplet, self.act_fit, self.act_drive, None,
                   self.act_solve, self.act_cancel):
             tb.addAction(a) if a is not None else tb.addSeparator()
 
@@ -584,6 +587,18 @@ class MainWindow(QMainWindow):
         self.recent_menu.setEnabled(bool(files))
 
     # ------------------------------------------------------------------ measuring
+    def drive_to(self) -> dict:
+        """G: the panes centre on the current point; says so when it is nowhere to be seen."""
+        c = self.controller
+        if not c.current_point_id:
+            self.show_message("warning", "Drive to: no current point (type its id or click a mark)")
+            return {}
+        done = self.measure.drive_to(c.current_point_id)
+        if not done:
+            self.show_message("warning", f"Drive to: {c.current_point_id} is neither measured nor predicted on "
+                                         "these photos (orient the photos or give a terrain height)")
+        return done
+
     def delete_current_point(self) -> None:
         c = self.controller
         if c.current_photo_id and c.current_point_id:

@@ -25,6 +25,9 @@ log = logging.getLogger(__name__)
 RESIDUAL_PX_PER_UM = 5.0  # residual vectors on the photos: screen px per µm of residual (any zoom)
 
 
+DRIVE_MIN_ZOOM = 2.0  # Drive to shows the point at least this close (screen px per image px)
+
+
 class _PhotoPane(QWidget):
     """A PhotoView with a title line naming its photo."""
 
@@ -56,6 +59,8 @@ class MeasurePanel(QWidget):
         self.triplet = False
         self.snap = None  # callable(photo_id, x, y) -> (x, y) | None, installed by the window
         self.residual_px_per_um = RESIDUAL_PX_PER_UM  # 0: no residual vectors
+        self.sync_zoom = True  # the panes of the triplet keep one zoom
+        self._syncing = False
         self.splitter = QSplitter(Qt.Orientation.Horizontal, self)
         self.panes: list[_PhotoPane] = []
         for _ in range(3):
@@ -86,6 +91,7 @@ class MeasurePanel(QWidget):
         v.nudge_requested.connect(lambda pid, dx, dy, p=pane: p.photo_id and c.nudge(p.photo_id, pid, dx, dy))
         v.rename_requested.connect(lambda pid, p=pane: p.photo_id and self._rename(p.photo_id, pid))
         v.cursor_moved.connect(lambda x, y, p=pane: self.cursor_moved.emit(p.photo_id, x, y))
+        v.view_changed.connect(lambda p=pane: self._sync_zoom(p))
 
     def _place(self, photo_id: str, x: float, y: float) -> None:
         c = self.controller
@@ -323,6 +329,63 @@ class MeasurePanel(QWidget):
                     predicted = {}
             if pane.photo_id in predicted:
                 pane.view.centre_on(*predicted[pane.photo_id])
+
+    def _sync_zoom(self, source: _PhotoPane) -> None:
+        """A zoom in one pane of the triplet zooms the others to the same scale, about their centres."""
+        if self._syncing or not self.triplet or not self.sync_zoom:
+            return
+        scale = source.view.scale
+        if abs(scale - getattr(source, "_last_scale", scale)) < 1e-12:
+            source._last_scale = scale
+            return  # a pan: the others stay where they are
+        source._last_scale = scale
+        self._syncing = True
+        try:
+            for pane in self.panes:
+                if pane is source or pane.isHidden() or not pane.photo_id:
+                    continue
+                v = pane.view
+                cx, cy = v.widget_to_image(v.width() / 2, v.height() / 2)
+                v.centre_on(cx, cy, scale)
+                pane._last_scale = v.scale
+        finally:
+            self._syncing = False
+
+    def drive_to(self, point_id: str = "", zoom: Optional[float] = None) -> dict[str, tuple[float, float]]:
+        """Centre every visible pane on the point where it is measured, else predicted, all at one
+        zoom (``zoom``, else the current photo's, at least DRIVE_MIN_ZOOM); {photo: (x, y)} centred."""
+        c = self.controller
+        point_id = point_id or c.current_point_id
+        if not point_id:
+            return {}
+        if zoom is None:
+            current = self.view_for(c.current_photo_id)
+            zoom = max(DRIVE_MIN_ZOOM, current.scale if current is not None else DRIVE_MIN_ZOOM)
+        predicted = None
+        done = {}
+        self._syncing = True
+        try:
+            for pane in self.panes:
+                if not pane.photo_id or pane.isHidden():
+                    continue
+                m = c.project.photo(pane.photo_id).find(point_id, "tie")
+                xy = None
+                if m is not None and m.unit == "px":
+                    xy = (m.x, m.y)
+                else:
+                    if predicted is None:
+                        try:
+                            predicted = predict(c.project, point_id, c.report)
+                        except Exception:  # noqa: BLE001 - no prediction: that pane stays
+                            predicted = {}
+                    xy = predicted.get(pane.photo_id)
+                if xy is not None:
+                    pane.view.centre_on(xy[0], xy[1], zoom)
+                    pane._last_scale = pane.view.scale
+                    done[pane.photo_id] = (float(xy[0]), float(xy[1]))
+        finally:
+            self._syncing = False
+        return done
 
     def fit_all(self) -> None:
         for pane in self.panes:

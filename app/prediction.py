@@ -3,7 +3,8 @@
 Once exterior orientations exist (the last solve, else the photos' approximate EO),
 the predicted pixel position of point P on photo Q is the collinearity projection
 (``core.geometry.project``) of P's ground coordinates -- adjusted, given, or
-intersected from the photos where P is already measured -- mapped back from photo
+intersected from the photos where P is already measured; from one ray, the ray at the
+point's height (vertical control) or at the project's terrain height -- mapped back from photo
 coordinates to pixels by the inverse of the photo's pixel -> fiducial-frame mapping
 (interior orientation from fiducials, else the pixel size). Lens distortion is
 ignored: a prediction guides the operator, it is not an observation.
@@ -77,7 +78,40 @@ def ground_position(project: Project, point_id: str, orientations: dict[str, Ext
     gp = project.points.get(point_id)
     if gp is not None and gp.has_xyz():
         return np.array([gp.X, gp.Y, gp.Z], float)
-    return intersect(project, point_id, orientations)
+    two_rays = intersect(project, point_id, orientations)
+    if two_rays is not None:
+        return two_rays
+    # one ray (or none): a height makes it a point -- the point's own Z (vertical control), else
+    # the terrain height of the settings; given X, Y (horizontal control) take that height
+    height = gp.Z if gp is not None and gp.Z is not None else project.settings.terrain_height_m
+    if gp is not None and gp.X is not None and gp.Y is not None and height is not None:
+        return np.array([gp.X, gp.Y, height], float)
+    if height is None:
+        return None
+    return ray_at_height(project, point_id, orientations, float(height))
+
+
+def ray_at_height(project: Project, point_id: str, orientations: dict[str, ExteriorOrientation],
+                  height_m: float) -> Optional[np.ndarray]:
+    """Where the ray of the point's first measurement on an oriented photo meets Z = ``height_m``."""
+    for photo in project.photos:
+        m = photo.find(point_id, "tie")
+        eo = orientations.get(photo.id)
+        if m is None or eo is None:
+            continue
+        xy = photo_coordinates(project, photo, m)
+        if xy is None:
+            continue
+        cam = project.cameras[photo.camera_id]
+        rot = rotation_matrix(np.radians([eo.omega_deg, eo.phi_deg, eo.kappa_deg]))
+        d = rot.T @ np.array([xy[0], xy[1], -cam.focal_mm])
+        if abs(d[2]) < 1e-9 * np.linalg.norm(d):
+            continue  # a horizontal ray never reaches the height
+        t = (height_m - eo.Z0) / d[2]
+        if t <= 0:
+            continue  # the height is above the camera
+        return np.array([eo.X0, eo.Y0, eo.Z0]) + t * d
+    return None
 
 
 def intersect(project: Project, point_id: str, orientations: dict[str, ExteriorOrientation]) -> Optional[np.ndarray]:

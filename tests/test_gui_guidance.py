@@ -1,0 +1,71 @@
+"""Guidance while measuring (issue 10, section 2): drive-to at one zoom, zoom synchronised across the
+triplet, prediction from one ray and the terrain height on the other panes."""
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+from PySide6.QtCore import QPointF
+
+from core.samples import SYNTHETIC_PROJECT
+
+SAMPLE = Path(SYNTHETIC_PROJECT)
+
+
+@pytest.fixture
+def synthetic(window, tmp_path, qtbot):
+    folder = tmp_path / "synthetic"
+    shutil.copytree(SAMPLE.parent, folder, ignore=shutil.ignore_patterns("*.recovery"))
+    assert window.open_path(folder / SAMPLE.name, offer_recovery=False)
+    window.act_triplet.setChecked(True)
+    window.measure.set_triplet(True)
+    window.controller.set_current_photo("1-05")
+    qtbot.wait(30)
+    return window
+
+
+def _centre(view):
+    return view.widget_to_image(view.width() / 2, view.height() / 2)
+
+
+def test_drive_to_centres_every_pane_at_one_zoom_and_zoom_follows(synthetic, qtbot):
+    w, c = synthetic, synthetic.controller
+    ids = w.measure.visible_photo_ids()
+    assert ids == ["1-04", "1-05", "1-06"]
+    c.set_current_point("1-05C")  # on all three
+    w.measure.view_for("1-05").centre_on(100, 100, 3.0)
+    done = w.drive_to()
+    assert set(done) == set(ids)
+    for pid in ids:
+        v = w.measure.view_for(pid)
+        m = c.project.photo(pid).find("1-05C")
+        assert v.scale == pytest.approx(3.0)
+        assert _centre(v) == pytest.approx((m.x, m.y), abs=0.5)
+    # a zoom in one pane: the others take the same scale about their own centres
+    v = w.measure.view_for("1-04")
+    before = _centre(w.measure.view_for("1-06"))
+    v.zoom_at(QPointF(v.width() / 2, v.height() / 2), 2.0)
+    for pid in ids:
+        assert w.measure.view_for(pid).scale == pytest.approx(6.0)
+    assert _centre(w.measure.view_for("1-06")) == pytest.approx(before, abs=0.5)
+
+
+def test_a_point_on_one_photo_is_predicted_on_the_others_and_driven_to(synthetic, qtbot):
+    w, c = synthetic, synthetic.controller
+    assert w.results.solve("triplets")
+    qtbot.waitUntil(lambda: not w.results.is_running() and c.report is not None, timeout=30000)
+    c.project.settings.terrain_height_m = 200.0  # (the README's mean terrain)
+    c.set_mode("measure")
+    c.set_current_point("N1")
+    view = w.measure.view_for("1-05")
+    assert c.place("1-05", 1210.0, 1000.0)  # a new point near the photo's centre, one ray
+    w.measure.refresh()
+    predicted = [m for pid in ("1-04", "1-06") for m in w.measure.view_for(pid).marks()
+                 if m.point_id == "N1" and m.predicted]
+    assert len(predicted) == 2, "drawn on both neighbours"
+    done = w.drive_to()
+    assert set(done) == {"1-04", "1-05", "1-06"}
+    assert view.scale == pytest.approx(w.measure.view_for("1-06").scale)
+    c.set_current_point("nowhere")
+    assert w.drive_to() == {} and "neither measured nor predicted" in w.last_message[1]
