@@ -228,6 +228,10 @@ class MainWindow(QMainWindow):
         self.act_triplet = self._action("&Triplet view", self.measure.set_triplet, "T",
                                         "Show the photo with its neighbours", checkable=True)
         self.act_fit = self._action("&Fit to window", self.measure.fit_all, "Ctrl+0", "Show the whole photo")
+        self.act_next_flagged = self._action("Next &flagged observation", lambda: self.step_flagged(+1), "F3",
+                                             "The next observation the last solve flagged, centred in every pane")
+        self.act_prev_flagged = self._action("Previous flagged observation", lambda: self.step_flagged(-1),
+                                             "Shift+F3", "The previous flagged observation")
         self.act_drive = self._action("&Drive to point", self.drive_to, "G",
                                       "Centre every photo of the window on the current point (measured or "
                                       "predicted), at one zoom")
@@ -279,7 +283,8 @@ class MainWindow(QMainWindow):
         m.addSeparator()
         m.addAction(self.act_snap)
         v = mb.addMenu("&View")
-        for a in (self.act_triplet, self.act_fit, self.act_drive, self.act_next, self.act_prev):
+        for a in (self.act_triplet, self.act_fit, self.act_drive, self.act_next, self.act_prev,
+                  self.act_next_flagged, self.act_prev_flagged):
             v.addAction(a)
         v.addSeparator()
         for a in (self.act_vectors, self.act_longer, self.act_shorter):
@@ -587,6 +592,33 @@ class MainWindow(QMainWindow):
         self.recent_menu.setEnabled(bool(files))
 
     # ------------------------------------------------------------------ measuring
+    def flagged_observations(self) -> list[tuple[str, str]]:
+        """(photo, point) of the observations the last solve flagged, in flight order."""
+        rep = self.controller.report
+        if rep is None:
+            return []
+        order = {pid: i for i, pid in enumerate(p.id for strip in self.controller.project.strips() for p in strip)}
+        items = sorted({(ph, pt) for ph, pt, _axis in rep.residuals.flagged_axes},
+                       key=lambda k: (order.get(k[0], 1 << 30), k[1]))
+        return items
+
+    def step_flagged(self, delta: int):
+        """F3 / Shift+F3: make the next (previous) flagged observation current and drive to it."""
+        items = self.flagged_observations()
+        c = self.controller
+        if not items:
+            self.show_message("info", "no flagged observations" if c.report is not None else "no solve yet (F5)")
+            return None
+        key = (c.current_photo_id, c.current_point_id)
+        i = items.index(key) + delta if key in items else (0 if delta > 0 else len(items) - 1)
+        photo_id, point_id = items[i % len(items)]
+        c.set_current_photo(photo_id)
+        c.set_current_point(point_id)
+        self.measure.drive_to(point_id)
+        k = items.index((photo_id, point_id)) + 1
+        self.statusBar().showMessage(f"flagged {k} of {len(items)}: {point_id} on {photo_id}", 6000)
+        return photo_id, point_id
+
     def drive_to(self) -> dict:
         """G: the panes centre on the current point; says so when it is nowhere to be seen."""
         c = self.controller

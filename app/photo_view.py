@@ -534,6 +534,7 @@ class PhotoView(QWidget):
         W, H = self.width(), self.height()
         preview = self._drag_preview
         ordered = sorted(self._marks, key=lambda m: (m.selected, m.active, not m.predicted))
+        residuals_drawn = False
         for m in ordered:
             x, y = (preview[1], preview[2]) if preview and preview[0] == m.point_id and not m.predicted else (m.x, m.y)
             px, py = (x - ox) * s, (y - oy) * s
@@ -543,6 +544,10 @@ class PhotoView(QWidget):
             colour = KIND_COLOURS.get(m.kind, KIND_COLOURS["tie"]) if m.active else INACTIVE_COLOUR
             if m.residual_px is not None and self._residual_scale > 0 and not m.predicted:
                 self._paint_residual(painter, m, c, font if labels else None)
+                residuals_drawn = True
+                # where the solution puts the point: measured + residual, at true scale
+                a = QPointF(c.x() + m.residual_px[0] * s, c.y() + m.residual_px[1] * s)
+                _draw_cross(painter, a, m.residual_colour or RESIDUAL_COLOUR)
             r = 9.0 if m.selected else 7.0
             path = _mark_path(m.kind, c, r)
             if m.selected:
@@ -572,7 +577,20 @@ class PhotoView(QWidget):
                 painter.setPen(QPen(QColor(0, 0, 0, 230), 3.0))
                 painter.drawPath(tp)
                 painter.fillPath(tp, SELECTED_HALO if m.selected else colour)
+        if residuals_drawn and labels:
+            self._paint_legend(painter, font)
         painter.restore()
+
+    def _paint_legend(self, painter: QPainter, font: QFont) -> None:
+        """Which is which, at the bottom left: the measured mark, the adjusted position, the vector's scale."""
+        text = f"○ measured   × adjusted (true scale)   → residual × {self._residual_scale:.0f}"
+        painter.setFont(font)
+        fm = painter.fontMetrics()
+        w, h = fm.horizontalAdvance(text) + 12, fm.height() + 6
+        box = QRectF(6, self.height() - h - 6, w, h)
+        painter.fillRect(box, QColor(0, 0, 0, 160))
+        painter.setPen(QColor(235, 235, 235))
+        painter.drawText(box, int(Qt.AlignmentFlag.AlignCenter), text)
 
     def _paint_residual(self, painter: QPainter, m: PointMark, c: QPointF, font: Optional[QFont]) -> None:
         """The residual vector of a mark, ``residual_scale`` screen px per image px, cut at
@@ -645,6 +663,14 @@ def _mark_path(kind: str, c: QPointF, r: float) -> QPainterPath:
     else:
         path.addEllipse(c, r, r)
     return path
+
+
+def _draw_cross(painter: QPainter, c: QPointF, colour: QColor, r: float = 4.0) -> None:
+    """A small diagonal cross (the adjusted position), outlined in black."""
+    for col, width in ((QColor(0, 0, 0, 220), 3.0), (colour, 1.5)):
+        painter.setPen(QPen(col, width))
+        painter.drawLine(QPointF(c.x() - r, c.y() - r), QPointF(c.x() + r, c.y() + r))
+        painter.drawLine(QPointF(c.x() - r, c.y() + r), QPointF(c.x() + r, c.y() - r))
 
 
 def _draw_arrow(painter: QPainter, a: QPointF, b: QPointF, colour: QColor) -> None:

@@ -69,3 +69,29 @@ def test_a_point_on_one_photo_is_predicted_on_the_others_and_driven_to(synthetic
     assert view.scale == pytest.approx(w.measure.view_for("1-06").scale)
     c.set_current_point("nowhere")
     assert w.drive_to() == {} and "neither measured nor predicted" in w.last_message[1]
+
+
+def test_next_and_previous_flagged_and_the_adjusted_positions(synthetic, qtbot):
+    w, c = synthetic, synthetic.controller
+    assert w.step_flagged(+1) is None and "no solve" in w.last_message[1]
+    assert w.results.solve("triplets")
+    qtbot.waitUntil(lambda: not w.results.is_running() and c.report is not None, timeout=30000)
+    items = w.flagged_observations()
+    assert ("1-06", "1-06U") in items or ("1-08", "1-09C") in items, items  # the planted blunders
+    first = w.step_flagged(+1)
+    assert first == items[0] and (c.current_photo_id, c.current_point_id) == first
+    if len(items) > 1:
+        assert w.step_flagged(+1) == items[1]
+        assert w.step_flagged(-1) == items[0]
+    assert w.step_flagged(-1) == items[-1], "it wraps round"
+    # the photo shows the adjusted position and a legend: render and look for the legend's text box
+    view = w.measure.view_for(c.current_photo_id)
+    marks = [m for m in view.marks() if m.residual_px is not None]
+    assert marks, "residual vectors after the solve"
+    with_vectors = view.grab().toImage()
+    w.measure.set_residual_px_per_um(0.0)  # vectors off: no legend
+    without = view.grab().toImage()
+    h = with_vectors.height()
+    changed = sum(with_vectors.pixelColor(x, y) != without.pixelColor(x, y)
+                  for x in range(8, 300, 3) for y in range(h - 24, h - 8, 2))
+    assert changed > 100, "the legend (measured / adjusted / residual scale) is drawn at the bottom left"
