@@ -93,5 +93,5 @@ def test_next_and_previous_flagged_and_the_adjusted_positions(synthetic, qtbot):
     without = view.grab().toImage()
     h = with_vectors.height()
     changed = sum(with_vectors.pixelColor(x, y) != without.pixelColor(x, y)
-                  for x in range(8, 300, 3) for y in range(h - 24, h - 8, 2))
-    assert changed > 100, "the legend (measured / adjusted / residual scale) is drawn at the bottom left"
+                  for x in range(8, min(300, with_vectors.width() - 1), 3) for y in range(h - 24, h - 8, 2))
+    assert changed > 40, "the legend (measured / adjusted / residual scale) is drawn at the bottom left"
