@@ -337,6 +337,10 @@ class MainWindow(QMainWindow):
         for w in (self.cursor_label, self.mm_label, self.point_label, self.solve_label, self.stale_label):
             w.setMinimumWidth(120)
             sb.addPermanentWidget(w)
+        # the solve text ("triplets: σ0 0.872, 2 flagged, 14 ms", "solving 85% resection") is never cut
+        self.solve_label.setMinimumWidth(self.solve_label.fontMetrics().horizontalAdvance("M" * 30))
+        self.solve_label.setSizePolicy(self.solve_label.sizePolicy().horizontalPolicy().Expanding,
+                                       self.solve_label.sizePolicy().verticalPolicy())
 
     # ------------------------------------------------------------------ layout memory
     def _restore_layout(self) -> None:

@@ -91,7 +91,7 @@ class MeasurePanel(QWidget):
         v.nudge_requested.connect(lambda pid, dx, dy, p=pane: p.photo_id and c.nudge(p.photo_id, pid, dx, dy))
         v.rename_requested.connect(lambda pid, p=pane: p.photo_id and self._rename(p.photo_id, pid))
         v.cursor_moved.connect(lambda x, y, p=pane: self.cursor_moved.emit(p.photo_id, x, y))
-        v.view_changed.connect(lambda p=pane: self._sync_zoom(p))
+        v.zoomed.connect(lambda p=pane: self._sync_zoom(p))
 
     def _place(self, photo_id: str, x: float, y: float) -> None:
         c = self.controller
@@ -335,10 +335,6 @@ class MeasurePanel(QWidget):
         if self._syncing or not self.triplet or not self.sync_zoom:
             return
         scale = source.view.scale
-        if abs(scale - getattr(source, "_last_scale", scale)) < 1e-12:
-            source._last_scale = scale
-            return  # a pan: the others stay where they are
-        source._last_scale = scale
         self._syncing = True
         try:
             for pane in self.panes:
@@ -347,7 +343,6 @@ class MeasurePanel(QWidget):
                 v = pane.view
                 cx, cy = v.widget_to_image(v.width() / 2, v.height() / 2)
                 v.centre_on(cx, cy, scale)
-                pane._last_scale = v.scale
         finally:
             self._syncing = False
 
@@ -381,7 +376,6 @@ class MeasurePanel(QWidget):
                     xy = predicted.get(pane.photo_id)
                 if xy is not None:
                     pane.view.centre_on(xy[0], xy[1], zoom)
-                    pane._last_scale = pane.view.scale
                     done[pane.photo_id] = (float(xy[0]), float(xy[1]))
         finally:
             self._syncing = False

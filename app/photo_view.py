@@ -91,6 +91,7 @@ class PhotoView(QWidget):
     rename_requested = Signal(str)
     cursor_moved = Signal(float, float)
     view_changed = Signal()
+    zoomed = Signal()  # the operator zoomed (wheel, + / -, 1): a triplet keeps its panes at one zoom
     _pyramid_finished = Signal()  # from the pyramid's worker thread, queued to the GUI thread
 
     def __init__(self, parent: QWidget | None = None, *, cache_dir: str | None = None) -> None:
@@ -256,6 +257,7 @@ class PhotoView(QWidget):
         self._oy = y - wpos.y() / self._scale
         self._fit_pending = False
         self._view_moved()
+        self.zoomed.emit()
 
     def _hit(self, wpos: QPointF) -> Optional[PointMark]:
         best, best_d = None, HIT_RADIUS_PX
@@ -583,9 +585,11 @@ class PhotoView(QWidget):
 
     def _paint_legend(self, painter: QPainter, font: QFont) -> None:
         """Which is which, at the bottom left: the measured mark, the adjusted position, the vector's scale."""
-        text = f"○ measured   × adjusted (true scale)   → residual × {self._residual_scale:.0f}"
         painter.setFont(font)
         fm = painter.fontMetrics()
+        text = f"○ measured   × adjusted (true scale)   → residual × {self._residual_scale:.0f}"
+        if fm.horizontalAdvance(text) + 24 > self.width():  # a narrow pane of the triplet: the short form
+            text = f"○ meas.  × adj.  → v × {self._residual_scale:.0f}"
         w, h = fm.horizontalAdvance(text) + 12, fm.height() + 6
         box = QRectF(6, self.height() - h - 6, w, h)
         painter.fillRect(box, QColor(0, 0, 0, 160))

@@ -326,7 +326,7 @@ class ResidualsPanel(QWidget):
             view.setEditTriggers(QAbstractItemView.EditTrigger.NoEditTriggers)
             view.setAlternatingRowColors(False)
             compact_table(view, QHeaderView.ResizeMode.Interactive)
-            view.horizontalHeader().setStretchLastSection(True)
+            view.horizontalHeader().setStretchLastSection(False)  # the last column as wide as its content (issue 10)
             view.setContextMenuPolicy(Qt.ContextMenuPolicy.CustomContextMenu)
             view.customContextMenuRequested.connect(lambda pos, n=name: self._context_menu(n, pos))
             view.clicked.connect(lambda idx, n=name: self._activated(n, idx))
