@@ -45,7 +45,7 @@ log = logging.getLogger(__name__)
 APP_NAME = "triplet-at"
 PROJECT_FILTER = "triplet-at projects (*.tat *.json);;All files (*)"
 MAX_RECENT = 8
-LAYOUT_VERSION = 2  # a saved dock layout of another version is not restored (the docks changed)
+LAYOUT_VERSION = 3  # a saved dock layout of another version is not restored (the docks changed)
 BOTTOM_HEIGHT_PX = 250  # the bottom docks while measuring
 SOLVED_BOTTOM_FRACTION = 0.42  # ... and after a solve: the residual tables come forward with room
 AUTOSAVE_DEBOUNCE_MS = 1500  # the recovery copy is written this long after the last change at the latest
@@ -161,6 +161,10 @@ class MainWindow(QMainWindow):
         self._dock("interiorDock", "Interior orientation", self.interior, R, "Alt+5")
         self._dock("resultsDock", "Solve", self.results, B, "Alt+6")
         self._dock("logDock", "Log", self.log_panel, B, "Alt+7")
+        from .results_tables import SolutionTables
+
+        self.solution = SolutionTables(c)
+        self._dock("solutionDock", "Solution", self.solution, B, "Alt+9")
         self.tabifyDockWidget(self.docks["pointsDock"], self.docks["groundDock"])
         self.tabifyDockWidget(self.docks["groundDock"], self.docks["cameraDock"])
         self.docks["pointsDock"].raise_()
@@ -168,6 +172,8 @@ class MainWindow(QMainWindow):
         # a stray tab bar): the residual tables and plots on the wide left, the solve summary
         # with the log behind it (its warnings are in the summary too) on the right
         self.splitDockWidget(self.docks["resultsDock"], self.docks["logDock"], Qt.Orientation.Horizontal)
+        self.tabifyDockWidget(self.docks["logDock"], self.docks["solutionDock"])
+        self.docks["logDock"].raise_()
         self.resizeDocks([self.docks["stripDock"], self.docks["pointsDock"]], [300, 420], Qt.Orientation.Horizontal)
         self.resizeDocks([self.docks["resultsDock"]], [BOTTOM_HEIGHT_PX], Qt.Orientation.Vertical)
         self.resizeDocks([self.docks["stripDock"], self.docks["historyDock"]], [500, 200], Qt.Orientation.Vertical)

@@ -95,3 +95,25 @@ def test_next_and_previous_flagged_and_the_adjusted_positions(synthetic, qtbot):
     changed = sum(with_vectors.pixelColor(x, y) != without.pixelColor(x, y)
                   for x in range(8, min(300, with_vectors.width() - 1), 3) for y in range(h - 24, h - 8, 2))
     assert changed > 40, "the legend (measured / adjusted / residual scale) is drawn at the bottom left"
+
+
+def test_solution_tables_show_the_adjusted_points_and_orientations_with_sigmas(synthetic, qtbot):
+    w, c = synthetic, synthetic.controller
+    assert "No solution" in w.solution.note.text()
+    assert w.results.solve("bundle")
+    qtbot.waitUntil(lambda: not w.results.is_running() and c.report is not None, timeout=60000)
+    qtbot.waitUntil(lambda: w.solution.photos.rowCount() == 10, timeout=5000)
+    rep = c.report
+    pts = w.solution.points
+    assert pts.rowCount() == len(rep.points)
+    row = next(r for r in range(pts.rowCount()) if pts.item(r, 0).text() == "1-05C")
+    assert float(pts.item(row, 4).text()) == pytest.approx(rep.points["1-05C"][2], abs=1e-3)
+    assert rep.point_sigmas, "the bundle gives standard deviations"
+    if True:
+        assert float(pts.item(row, 7).text()) == pytest.approx(rep.point_sigmas["1-05C"][2], abs=1e-3)
+    ph = w.solution.photos
+    r0 = next(r for r in range(ph.rowCount()) if ph.item(r, 0).text() == "1-01")
+    assert float(ph.item(r0, 6).text()) == pytest.approx(rep.photos["1-01"].kappa_deg, abs=1e-5)
+    assert float(ph.item(r0, 7).text()) == pytest.approx(rep.photo_sigmas["1-01"][0], abs=1e-3)
+    ph.cellDoubleClicked.emit(r0, 0)
+    assert c.current_photo_id == "1-01"
