@@ -74,5 +74,5 @@ class Loupe:
         painter.drawEllipse(rect)
         painter.setPen(QColor(230, 230, 230))
         painter.drawText(QRectF(rect.left(), rect.bottom() - 22, rect.width(), 16),
-                         Qt.AlignmentFlag.AlignHCenter, f"x{scale:.3g}")
+                         Qt.AlignmentFlag.AlignHCenter, f"{scale:.3g}× magnified")
         painter.restore()

@@ -48,6 +48,7 @@ MAX_RECENT = 8
 LAYOUT_VERSION = 3  # a saved dock layout of another version is not restored (the docks changed)
 BOTTOM_HEIGHT_PX = 250  # the bottom docks while measuring
 SOLVED_BOTTOM_FRACTION = 0.42  # ... and after a solve: the residual tables come forward with room
+DEFAULT_EXAGGERATION = 3000.0  # the residual vectors' exaggeration the plots start at (photos: RESIDUAL_PX_PER_UM)
 AUTOSAVE_DEBOUNCE_MS = 1500  # the recovery copy is written this long after the last change at the latest
 AUTOSAVE_AT_ONCE_S = 0.05  # ... and at once after each edit while writing it takes less than this
 
@@ -181,6 +182,7 @@ class MainWindow(QMainWindow):
         from .analysis import install_analysis_docks  # residual tables, plots, 3D model, report
 
         install_analysis_docks(self, self.controller)
+        self.analysis.plots.exaggeration_changed.connect(self._on_exaggeration)
 
     def _action(self, text: str, slot: Callable, shortcut=None, tip: str = "", checkable: bool = False) -> QAction:
         a = QAction(text, self)
@@ -684,14 +686,24 @@ class MainWindow(QMainWindow):
 
         self.measure.set_residual_px_per_um((self._vector_scale or RESIDUAL_PX_PER_UM) if on else 0.0)
 
-    def _scale_vectors(self, factor: float) -> None:
+    def vector_exaggeration_box(self):
+        """The one control of the residual vectors' length: the Plots dock's exaggeration (× 3000
+        default), which the photos follow too ([ and ] halve and double it)."""
+        return self.analysis.plots.exaggeration
+
+    def _on_exaggeration(self, value: float) -> None:
         from .measure_panel import RESIDUAL_PX_PER_UM
 
-        scale = min(100.0, max(0.05, (self._vector_scale or RESIDUAL_PX_PER_UM) * factor))
-        self._vector_scale = scale
+        self._vector_scale = RESIDUAL_PX_PER_UM * value / DEFAULT_EXAGGERATION
+        if self.act_vectors.isChecked():
+            self.measure.set_residual_px_per_um(self._vector_scale)
+
+    def _scale_vectors(self, factor: float) -> None:
+        box = self.vector_exaggeration_box()
+        box.setValue(box.value() * factor)  # (clamped by the box's range); the photos follow
         self.act_vectors.setChecked(True)
-        self.measure.set_residual_px_per_um(scale)
-        self.statusBar().showMessage(f"residual vectors: {scale:g} screen px per µm", 4000)
+        self._on_exaggeration(box.value())
+        self.statusBar().showMessage(f"residual vectors × {box.value():g}", 4000)
 
     def _toggle_snap(self, on: bool) -> None:
         from .snapping import make_snapper

@@ -174,6 +174,7 @@ class MeasurePanel(QWidget):
             pane.view.fit()
         pixel_um = 1000.0 * cam.pixel_size_mm if cam is not None and cam.pixel_size_mm else 0.0
         pane.view.set_residual_scale(self.residual_px_per_um * pixel_um)
+        pane.view.legend_px_per_um = self.residual_px_per_um
         current = " (current)" if self.triplet and pane.photo_id == c.current_photo_id else ""
         missing = "" if exists else ("  — image missing: " + (photo.image or "none")) if photo.image else "  — no image"
         pane.title.setText(f"Photo {photo.id}  · strip {photo.strip} #{photo.position}{current}{missing}")

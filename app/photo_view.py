@@ -112,6 +112,7 @@ class PhotoView(QWidget):
         self._oy = 0.0
         self._fit_pending = True
         self._residual_scale = 50.0  # screen px per px of residual
+        self.legend_px_per_um = 0.0  # the vectors' scale the legend names (0: screen px per image px)
         self.loupe = Loupe()
         self._cursor: Optional[QPointF] = None  # widget position of the cursor (pixel centre)
         self._space_down = False
@@ -587,9 +588,11 @@ class PhotoView(QWidget):
         """Which is which, at the bottom left: the measured mark, the adjusted position, the vector's scale."""
         painter.setFont(font)
         fm = painter.fontMetrics()
-        text = f"○ measured   × adjusted (true scale)   → residual × {self._residual_scale:.0f}"
+        scale = (f"{self.legend_px_per_um:.3g} screen px per µm" if self.legend_px_per_um
+                 else f"× {self._residual_scale:.3g}")
+        text = f"○ measured   × adjusted (true scale)   → residual, {scale}"
         if fm.horizontalAdvance(text) + 24 > self.width():  # a narrow pane of the triplet: the short form
-            text = f"○ meas.  × adj.  → v × {self._residual_scale:.0f}"
+            text = f"○ meas.  × adj.  → v {scale.replace(' screen px per µm', ' px/µm')}"
         w, h = fm.horizontalAdvance(text) + 12, fm.height() + 6
         box = QRectF(6, self.height() - h - 6, w, h)
         painter.fillRect(box, QColor(0, 0, 0, 160))

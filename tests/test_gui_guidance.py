@@ -109,11 +109,24 @@ def test_solution_tables_show_the_adjusted_points_and_orientations_with_sigmas(s
     row = next(r for r in range(pts.rowCount()) if pts.item(r, 0).text() == "1-05C")
     assert float(pts.item(row, 4).text()) == pytest.approx(rep.points["1-05C"][2], abs=1e-3)
     assert rep.point_sigmas, "the bundle gives standard deviations"
-    if True:
-        assert float(pts.item(row, 7).text()) == pytest.approx(rep.point_sigmas["1-05C"][2], abs=1e-3)
+    assert float(pts.item(row, 7).text()) == pytest.approx(rep.point_sigmas["1-05C"][2], abs=1e-3)
     ph = w.solution.photos
     r0 = next(r for r in range(ph.rowCount()) if ph.item(r, 0).text() == "1-01")
     assert float(ph.item(r0, 6).text()) == pytest.approx(rep.photos["1-01"].kappa_deg, abs=1e-5)
     assert float(ph.item(r0, 7).text()) == pytest.approx(rep.photo_sigmas["1-01"][0], abs=1e-3)
     ph.cellDoubleClicked.emit(r0, 0)
     assert c.current_photo_id == "1-01"
+
+
+def test_one_vector_scale_control_for_the_plots_and_the_photos(synthetic, qtbot):
+    """] doubles the plots' exaggeration box and the photos' vectors follow it: one control."""
+    from app.measure_panel import RESIDUAL_PX_PER_UM
+
+    w = synthetic
+    box = w.vector_exaggeration_box()
+    assert box.value() == 3000.0 and w.measure.residual_px_per_um == RESIDUAL_PX_PER_UM
+    w.act_longer.trigger()
+    assert box.value() == 6000.0 and w.measure.residual_px_per_um == pytest.approx(2 * RESIDUAL_PX_PER_UM)
+    box.setValue(1500.0)  # typed in the box: the photos follow
+    assert w.measure.residual_px_per_um == pytest.approx(RESIDUAL_PX_PER_UM / 2)
+    assert w.analysis.plots.residuals.exaggeration == 1500.0
