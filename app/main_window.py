@@ -160,6 +160,10 @@ class MainWindow(QMainWindow):
         self._dock("groundDock", "Ground points", self.ground, R, "Alt+3")
         self._dock("cameraDock", "Camera", _scrolled(self.camera), R, "Alt+4")
         self._dock("interiorDock", "Interior orientation", self.interior, R, "Alt+5")
+        from .enhancement import EnhancementPanel
+
+        self.enhance = EnhancementPanel(c, self.measure)
+        self._dock("imageDock", "Image", self.enhance, R, "Alt+0")
         self._dock("resultsDock", "Solve", self.results, B, "Alt+6")
         self._dock("logDock", "Log", self.log_panel, B, "Alt+7")
         from .results_tables import SolutionTables
@@ -168,6 +172,7 @@ class MainWindow(QMainWindow):
         self._dock("solutionDock", "Solution", self.solution, B, "Alt+9")
         self.tabifyDockWidget(self.docks["pointsDock"], self.docks["groundDock"])
         self.tabifyDockWidget(self.docks["groundDock"], self.docks["cameraDock"])
+        self.tabifyDockWidget(self.docks["cameraDock"], self.docks["imageDock"])
         self.docks["pointsDock"].raise_()
         # app.analysis arranges the bottom area once the window is laid out (tabifying now leaves
         # a stray tab bar): the residual tables and plots on the wide left, the solve summary

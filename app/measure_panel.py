@@ -60,6 +60,7 @@ class MeasurePanel(QWidget):
         self.snap = None  # callable(photo_id, x, y) -> (x, y) | None, installed by the window
         self.residual_px_per_um = RESIDUAL_PX_PER_UM  # 0: no residual vectors
         self.sync_zoom = True  # the panes of the triplet keep one zoom
+        self.enhancements: dict = {}  # photo id -> app.enhancement.Enhancement (display only, this session)
         self._syncing = False
         self.splitter = QSplitter(Qt.Orientation.Horizontal, self)
         self.panes: list[_PhotoPane] = []
@@ -175,6 +176,7 @@ class MeasurePanel(QWidget):
         pixel_um = 1000.0 * cam.pixel_size_mm if cam is not None and cam.pixel_size_mm else 0.0
         pane.view.set_residual_scale(self.residual_px_per_um * pixel_um)
         pane.view.legend_px_per_um = self.residual_px_per_um
+        pane.view.set_enhancement(self.enhancements.get(pane.photo_id))
         current = " (current)" if self.triplet and pane.photo_id == c.current_photo_id else ""
         missing = "" if exists else ("  — image missing: " + (photo.image or "none")) if photo.image else "  — no image"
         pane.title.setText(f"Photo {photo.id}  · strip {photo.strip} #{photo.position}{current}{missing}")
@@ -346,6 +348,13 @@ class MeasurePanel(QWidget):
                 v.centre_on(cx, cy, scale)
         finally:
             self._syncing = False
+
+    def set_enhancement(self, photo_id: str, enhancement) -> None:
+        """Brightness/contrast/gamma of one photo's display, wherever it is shown."""
+        self.enhancements[photo_id] = enhancement
+        for pane in self.panes:
+            if pane.photo_id == photo_id:
+                pane.view.set_enhancement(enhancement)
 
     def drive_to(self, point_id: str = "", zoom: Optional[float] = None) -> dict[str, tuple[float, float]]:
         """Centre every visible pane on the point where it is measured, else predicted, all at one

@@ -112,6 +112,7 @@ class PhotoView(QWidget):
         self._oy = 0.0
         self._fit_pending = True
         self._residual_scale = 50.0  # screen px per px of residual
+        self.enhancement = None  # app.enhancement.Enhancement of the display, None: the pixels as they are
         self.legend_px_per_um = 0.0  # the vectors' scale the legend names (0: screen px per image px)
         self.loupe = Loupe()
         self._cursor: Optional[QPointF] = None  # widget position of the cursor (pixel centre)
@@ -184,6 +185,15 @@ class PhotoView(QWidget):
         self._ox = w / 2 - W / (2 * self._scale)
         self._oy = h / 2 - H / (2 * self._scale)
         self._view_moved()
+
+    def set_enhancement(self, enhancement) -> None:
+        """Brightness, contrast, gamma of the display (``app.enhancement.Enhancement``; None: none)."""
+        new = None if enhancement is None or enhancement.is_identity() else enhancement
+        if new == self.enhancement:
+            return
+        self.enhancement = new
+        self._bg_cache = None
+        self.update()
 
     def set_residual_scale(self, factor: float) -> None:
         """Residual vectors are drawn ``factor`` screen px long per pixel of residual."""
@@ -470,7 +480,7 @@ class PhotoView(QWidget):
         dpr = self.devicePixelRatioF() or 1.0
         pyr = self._pyramid
         key = (id(pyr), pyr.finest_available if pyr else None, self._ox, self._oy, self._scale,
-               self.width(), self.height(), dpr)
+               self.width(), self.height(), dpr, self.enhancement)
         if self._bg_cache is not None and self._bg_cache[0] == key:
             return self._bg_cache[1]
         img = QImage(max(1, round(self.width() * dpr)), max(1, round(self.height() * dpr)),
@@ -480,6 +490,8 @@ class PhotoView(QWidget):
         p = QPainter(img)
         self._paint_image(p, self._ox, self._oy, self._scale, QRectF(0, 0, self.width(), self.height()))
         p.end()
+        if self.enhancement is not None:
+            self.enhancement.apply(img)  # brightness, contrast, gamma: on screen only
         self._bg_cache = (key, img)
         return img
 

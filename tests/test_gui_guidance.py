@@ -130,3 +130,31 @@ def test_one_vector_scale_control_for_the_plots_and_the_photos(synthetic, qtbot)
     box.setValue(1500.0)  # typed in the box: the photos follow
     assert w.measure.residual_px_per_um == pytest.approx(RESIDUAL_PX_PER_UM / 2)
     assert w.analysis.plots.residuals.exaggeration == 1500.0
+
+
+def test_brightness_contrast_gamma_change_the_display_only(synthetic, qtbot):
+    import numpy as np
+
+    from app.enhancement import Enhancement
+    from core.project_file import dumps
+
+    lut = Enhancement(0.1, 2.0, 1.0).lut()
+    assert lut[128] == round(255 * min(1, (128 / 255 - 0.5) * 2 + 0.6)) and lut[0] == 0
+    assert np.array_equal(Enhancement().lut(), np.arange(256))
+    w, c = synthetic, synthetic.controller
+    view = w.measure.view_for("1-05")
+    qtbot.waitUntil(lambda: view.pyramid is not None and view.pyramid.finest_available is not None, timeout=20000)
+    view.centre_on(1200, 1200, 1.0)
+    before = view.grab().toImage()
+    doc = dumps(c.project)
+    w.enhance.set(brightness=0.3, contrast=1.5, gamma=1.4)
+    after = view.grab().toImage()
+    x, y = view.width() // 2 + 7, view.height() // 2 + 5  # a pixel of the photo, away from marks
+    assert after.pixelColor(x, y).lightness() > before.pixelColor(x, y).lightness(), "brighter on screen"
+    assert dumps(c.project) == doc and c.stack.count() == 0, "the document is untouched"
+    c.set_current_photo("1-04")
+    assert w.enhance.sliders["brightness"].value() == 0, "each photo has its own"
+    c.set_current_photo("1-05")
+    assert w.enhance.sliders["brightness"].value() == 30
+    w.enhance.reset()
+    assert view.enhancement is None
