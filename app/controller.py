@@ -65,6 +65,7 @@ class ProjectController(QObject):
         self.mode = "navigate"
         self._drag_serial = 0
         self._results_unsaved = False  # an automatic re-solve stored its results after the last save
+        self.snap_template_photo = ""  # the photo whose ray snapping matches from ("": the best-checked)
         self.last_refusal = ""  # why the last refused command was refused (dialogs show it next to their fields)
         self._recovered = False  # the document came from a recovery file: unsaved although the stack is clean
         # Asked before a destructive step; the window installs a dialog, tests a stub.

@@ -238,6 +238,8 @@ class MainWindow(QMainWindow):
         self.act_navigate.setChecked(True)
         self.act_snap = self._action("S&nap transferred points", self._toggle_snap, "Ctrl+T",
                                      "Refine a click near a predicted point by image correlation", checkable=True)
+        self.act_snap_template = self._action("Snap &template from…", self.choose_snap_template, None,
+                                              "The photo whose measurement is matched when snapping")
         self.act_triplet = self._action("&Triplet view", self.measure.set_triplet, "T",
                                         "Show the photo with its neighbours", checkable=True)
         self.act_fit = self._action("&Fit to window", self.measure.fit_all, "Ctrl+0", "Show the whole photo")
@@ -295,6 +297,7 @@ class MainWindow(QMainWindow):
             m.addAction(a)
         m.addSeparator()
         m.addAction(self.act_snap)
+        m.addAction(self.act_snap_template)
         v = mb.addMenu("&View")
         for a in (self.act_triplet, self.act_fit, self.act_drive, self.act_next, self.act_prev,
                   self.act_next_flagged, self.act_prev_flagged):
@@ -635,6 +638,24 @@ class MainWindow(QMainWindow):
         k = items.index((photo_id, point_id)) + 1
         self.statusBar().showMessage(f"flagged {k} of {len(items)}: {point_id} on {photo_id}", 6000)
         return photo_id, point_id
+
+    def choose_snap_template(self, photo_id=None) -> str:
+        """The photo snapping takes its template from ('' = automatic: the best-checked measurement)."""
+        from PySide6.QtWidgets import QInputDialog
+
+        c = self.controller
+        if photo_id is None:
+            holders = [p.id for p in c.project.photos if p.find(c.current_point_id, "tie") is not None]
+            auto = "automatic (the best-checked measurement)"
+            item, ok = QInputDialog.getItem(self, "Snap template",
+                                            f"Match {c.current_point_id or 'the current point'} from the photo:",
+                                            [auto] + holders, 0, False)
+            if not ok:
+                return c.snap_template_photo
+            photo_id = "" if item == auto else item
+        c.snap_template_photo = photo_id
+        self.statusBar().showMessage(f"snap template: {photo_id or 'automatic'}", 5000)
+        return photo_id
 
     def drive_to(self) -> dict:
         """G: the panes centre on the current point; says so when it is nowhere to be seen."""

@@ -2,9 +2,11 @@
 
 When snapping is on and the current point is already measured on another photo, a
 click in measure mode is taken as the approximate position: a template around the
-point on that photo is matched on this one (normalised cross-correlation, then
+point on that photo (``template_photo``: the operator's choice, else the best-checked
+measurement, else the nearest photo in flight order) is matched on this one (normalised cross-correlation, then
 least-squares matching) and the measurement goes where the match is. The correlation
-is reported; a failed or weak match keeps the click where it was.
+is reported; a failed or weak match keeps the click where it was and says why (the
+matcher's reason, or a template or click too near the edge of the image).
 """
 from __future__ import annotations
 
@@ -22,6 +24,40 @@ def _window(pyramid, x: float, y: float, radius: int):
     x0, y0 = max(0, int(x) - radius), max(0, int(y) - radius)
     x1, y1 = min(w, int(x) + radius + 1), min(h, int(y) + radius + 1)
     return pyramid.read_full_resolution(x0, y0, x1, y1), (float(x0), float(y0))
+
+
+def template_photo(controller, point_id: str, target_id: str):
+    """The photo whose measurement of ``point_id`` is the template for a snap onto ``target_id``.
+
+    The operator's choice (``controller.snap_template_photo``) where it holds the point; else the
+    best-checked measurement of the last solve (active, not flagged, the largest redundancy number
+    min(rx, ry): the one the solve controls best); else the photo nearest to the target in flight
+    order (the most similar view). Only measurements in px on photos whose image is found count."""
+    c = controller
+    candidates = [p for p in c.project.photos
+                  if p.id != target_id and (m := p.find(point_id, "tie")) is not None and m.unit == "px" and m.active
+                  and c.image_path(p) is not None and c.image_path(p).is_file()]
+    if not candidates:
+        return None
+    chosen = getattr(c, "snap_template_photo", "")
+    for p in candidates:
+        if p.id == chosen:
+            return p
+    rep = c.report
+    if rep is not None:
+        res = rep.residuals
+        score = {}
+        for i in range(len(res)):
+            if res.point_ids[i] == point_id and res.flags[i] not in ("blunder", "inactive"):
+                r = [float(v) for v in res.r[i] if np.isfinite(float(v))]
+                if r:
+                    score[res.photo_ids[i]] = min(r)
+        scored = [p for p in candidates if p.id in score]
+        if scored:
+            return max(scored, key=lambda p: score[p.id])
+    order = [p.id for strip in c.project.strips() for p in strip]
+    t = order.index(target_id) if target_id in order else 0
+    return min(candidates, key=lambda p: abs(order.index(p.id) - t) if p.id in order else 1 << 30)
 
 
 def make_snapper(controller, measure_panel=None) -> Optional[Callable[[str, float, float], Optional[tuple[float, float]]]]:
@@ -45,12 +81,18 @@ def make_snapper(controller, measure_panel=None) -> Optional[Callable[[str, floa
         if target.find(point_id, "tie") is not None:
             return None  # not a transfer: the point is measured here already
         target_path = c.image_path(target)
-        source = next((p for p in c.project.photos
-                       if p.id != photo_id and (m := p.find(point_id, "tie")) is not None and m.unit == "px"
-                       and c.image_path(p) is not None and c.image_path(p).is_file()), None)
-        if source is None or target_path is None or not target_path.is_file():
+        if target_path is None or not target_path.is_file():
+            return None
+        source = template_photo(c, point_id, photo_id)
+        if source is None:
             return None
         m = source.find(point_id, "tie")
+        for what, pid, (px, py) in (("template", source.id, (m.x, m.y)), ("click", photo_id, (x, y))):
+            w, h = ImagePyramid.open(c.image_path(c.project.photo(pid))).size
+            if min(px, py, w - px, h - py) < radius:
+                c.message.emit("warning", f"snap {point_id} on {photo_id}: the {what} on {pid} is within {radius} px "
+                                          f"of the edge of the image (the match needs that much around it); click kept")
+                return None
         try:
             img_from, off_from = _window(ImagePyramid.open(c.image_path(source)), m.x, m.y, radius)
             img_to, off_to = _window(ImagePyramid.open(target_path), x, y, radius)

@@ -158,3 +158,30 @@ def test_brightness_contrast_gamma_change_the_display_only(synthetic, qtbot):
     assert w.enhance.sliders["brightness"].value() == 30
     w.enhance.reset()
     assert view.enhancement is None
+
+
+def test_the_snap_template_is_the_chosen_or_the_best_checked_ray(synthetic, qtbot):
+    from app.snapping import template_photo
+
+    w, c = synthetic, synthetic.controller
+    # no solve: the photo nearest in flight order to the target (1-05C is on 1-04, 1-05, 1-06)
+    assert template_photo(c, "1-05C", "1-06").id == "1-05"
+    assert template_photo(c, "1-05C", "1-04").id == "1-05"
+    assert w.results.solve("triplets")
+    qtbot.waitUntil(lambda: not w.results.is_running() and c.report is not None, timeout=30000)
+    res = c.report.residuals
+    r = {res.photo_ids[i]: min(res.r[i]) for i in range(len(res)) if res.point_ids[i] == "1-05C"}
+    best = max((p for p in r if p != "1-06"), key=r.get)
+    assert template_photo(c, "1-05C", "1-06").id == best, "the best-checked measurement"
+    other = next(p for p in ("1-04", "1-05") if p != best)
+    w.choose_snap_template(other)
+    assert template_photo(c, "1-05C", "1-06").id == other, "the operator's choice"
+    w.choose_snap_template("")
+    # a click too near the edge: said, not silently ignored
+    from app.snapping import make_snapper
+
+    c.set_current_point("1-05C")
+    snap = make_snapper(c, w.measure)
+    c.project.photo("1-06").measurements = [m for m in c.project.photo("1-06").measurements if m.point_id != "1-05C"]
+    assert snap("1-06", 3.0, 1200.0) is None
+    assert "edge of the image" in w.last_message[1]
