@@ -164,6 +164,10 @@ class MainWindow(QMainWindow):
 
         self.enhance = EnhancementPanel(c, self.measure)
         self._dock("imageDock", "Image", self.enhance, R, "Alt+0")
+        from .work_list import WorkListPanel
+
+        self.work_list = WorkListPanel(c, self.measure)
+        self._dock("workDock", "To measure", self.work_list, L, "Alt+W")
         self._dock("resultsDock", "Solve", self.results, B, "Alt+6")
         self._dock("logDock", "Log", self.log_panel, B, "Alt+7")
         from .results_tables import SolutionTables
@@ -173,6 +177,8 @@ class MainWindow(QMainWindow):
         self.tabifyDockWidget(self.docks["pointsDock"], self.docks["groundDock"])
         self.tabifyDockWidget(self.docks["groundDock"], self.docks["cameraDock"])
         self.tabifyDockWidget(self.docks["cameraDock"], self.docks["imageDock"])
+        self.tabifyDockWidget(self.docks["historyDock"], self.docks["workDock"])
+        self.docks["historyDock"].raise_()
         self.docks["pointsDock"].raise_()
         # app.analysis arranges the bottom area once the window is laid out (tabifying now leaves
         # a stray tab bar): the residual tables and plots on the wide left, the solve summary

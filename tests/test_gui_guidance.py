@@ -185,3 +185,21 @@ def test_the_snap_template_is_the_chosen_or_the_best_checked_ray(synthetic, qtbo
     c.project.photo("1-06").measurements = [m for m in c.project.photo("1-06").measurements if m.point_id != "1-05C"]
     assert snap("1-06", 3.0, 1200.0) is None
     assert "edge of the image" in w.last_message[1]
+
+
+def test_the_work_list_names_what_is_left_and_drives_to_it(synthetic, qtbot):
+    from app.work_list import missing_measurements
+
+    w, c = synthetic, synthetic.controller
+    assert w.results.solve("triplets")
+    qtbot.waitUntil(lambda: not w.results.is_running() and c.report is not None, timeout=30000)
+    w.docks["workDock"].show()
+    w.docks["workDock"].raise_()
+    before = {r.point: r.missing for r in missing_measurements(c.project, c.report)}
+    assert "1-05C" not in before, "measured on every photo that sees it"
+    c.delete("1-06", "1-05C")  # one ray less
+    qtbot.waitUntil(lambda: any(r.point == "1-05C" for r in w.work_list.rows), timeout=5000)
+    row = next(i for i, r in enumerate(w.work_list.rows) if r.point == "1-05C")
+    assert w.work_list.rows[row].missing == ["1-06"]
+    assert w.work_list.drive_to(row)
+    assert (c.current_photo_id, c.current_point_id) == ("1-06", "1-05C")
