@@ -111,3 +111,23 @@ class CheckedTableModel(QAbstractTableModel):
         except EntryError as exc:
             self.problem.emit(f"{name}: {exc}")
             return False
+
+
+def reload_keeping_cell(view, reload: Callable[[], None], key_of_row: Callable[[int], object],
+                        row_of_key: Callable[[object], int]) -> None:
+    """Reload a table's model and put the current cell back where it was (the same row key and
+    column), as a spreadsheet keeps the cursor after a commit (Tab / Enter move on from there)."""
+    cur = view.currentIndex()
+    key = key_of_row(cur.row()) if cur.isValid() else None
+    col = cur.column() if cur.isValid() else 0
+    reload()
+    if key is None:
+        return
+    row = row_of_key(key)
+    if row is None or row < 0:
+        row = min(cur.row(), view.model().rowCount() - 1)
+    if row >= 0:
+        from PySide6.QtCore import QItemSelectionModel
+
+        view.selectionModel().setCurrentIndex(view.model().index(row, col),
+                                              QItemSelectionModel.SelectionFlag.NoUpdate)

@@ -148,3 +148,34 @@ def test_strip_panel_and_photo_navigation(sxb, qtbot):
     c.set_current_photo("8937")
     assert w.measure.visible_photo_ids() == ["8936", "8937", "8938"]
     assert [p.photo_id for p in w.measure.panes] == ["8936", "8937", "8938"]
+
+
+def test_tables_keep_the_current_cell_and_ground_points_take_pasted_rows(sxb, qtbot):
+    w, c = sxb, sxb.controller
+    view, model = w.ground.view, w.ground.model
+    row = 2
+    pid = model.ids[row]
+    view.setCurrentIndex(model.index(row, 4))
+    assert model.setData(model.index(row, 4), "151.5")
+    qtbot.wait(20)  # the deferred reload
+    cur = view.currentIndex()
+    assert (model.ids[cur.row()], cur.column()) == (pid, 4), "the current cell stays after a commit"
+    before = c.stack.count()
+    assert w.ground.paste_rows("id\tX\tY\tZ\nP900\t1000.5\t2000.25\t300\t0.02\t0.02\t0.05\tcheck\n"
+                               "P901; 1001; 2001; 301\n")
+    assert c.stack.count() == before + 1, "a pasted block is one undo step"
+    g = c.project.points["P900"]
+    assert (g.X, g.Y, g.Z, g.sigma_m, g.role) == (1000.5, 2000.25, 300.0, (0.02, 0.02, 0.05), "check")
+    assert c.project.points["P901"].role == "control"
+    assert not w.ground.paste_rows("P902 1 2\n")
+    assert "X, Y and Z" in w.ground.status.text() and "P902" not in c.project.points
+    c.stack.undo()
+    assert "P900" not in c.project.points
+    # the image-point table keeps its cell too
+    pview, pmodel = w.points.view, w.points.model
+    r = 1
+    key = pmodel.rows[r]
+    pview.setCurrentIndex(pmodel.index(r, 2))
+    assert pmodel.setData(pmodel.index(r, 2), "1234.5")
+    qtbot.wait(20)
+    assert pmodel.rows[pview.currentIndex().row()] == key and pview.currentIndex().column() == 2

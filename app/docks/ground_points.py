@@ -3,21 +3,24 @@
 Columns: id, role, X, Y, Z (m, the project's control CRS) and sigma X, Y, Z (m;
 blank = not controlled, 0 = fixed), and the number of photos measuring the point.
 Every cell is validated on its own and becomes a ``SetGroundPoint`` (or, for the id,
-a ``RenamePoint`` of the point everywhere) through the controller.
+a ``RenamePoint`` of the point everywhere) through the controller. As in a spreadsheet, typing
+overwrites the current cell, Tab / Enter move on and the current cell stays after a commit;
+Ctrl+V pastes rows ``id X Y Z [sX sY sZ] [role]`` as one undo step.
 """
 from __future__ import annotations
 
 from dataclasses import replace
 
 from PySide6.QtCore import Qt
-from PySide6.QtGui import QBrush, QColor
+from PySide6.QtGui import QBrush, QColor, QGuiApplication, QKeySequence, QShortcut
 from PySide6.QtWidgets import QAbstractItemView, QHeaderView, QPushButton, QTableView, QWidget
 
 from core.commands import SetGroundPoint
 from core.model import GroundPoint
 
-from ..numeric_entry import EntryError, parse_number, parse_point_id, parse_role
-from ..widgets import CheckedTableModel, RefreshLater, button_row, compact_table, panel_layout, problem_label
+from ..numeric_entry import EntryError, parse_number, parse_point_id, parse_role, split_cells
+from ..widgets import (CheckedTableModel, RefreshLater, button_row, compact_table, panel_layout, problem_label,
+                       reload_keeping_cell)
 
 COLUMNS = ["Id", "Role", "X (m)", "Y (m)", "Z (m)", "σX", "σY", "σZ", "Photos"]
 ROLE_COLOURS = {"control": "#c0392b", "horizontal": "#ca6f1e", "vertical": "#b9770e", "check": "#2471a3", "tie": "#1e8449"}
@@ -135,10 +138,68 @@ class GroundPointsPanel(QWidget):
         self.delete_button.clicked.connect(self.delete_selected)
         self.model.problem.connect(self.status.setText)
         self.view.selectionModel().selectionChanged.connect(self._on_selection)
-        self._reload_later = RefreshLater(self.model.reload, self)
+        self.view.setEditTriggers(QAbstractItemView.EditTrigger.DoubleClicked
+                                  | QAbstractItemView.EditTrigger.EditKeyPressed
+                                  | QAbstractItemView.EditTrigger.AnyKeyPressed)  # type to overwrite, as a spreadsheet
+        paste = QShortcut(QKeySequence.StandardKey.Paste, self.view)
+        paste.setContext(Qt.ShortcutContext.WidgetShortcut)
+        paste.activated.connect(lambda: self.paste_rows(QGuiApplication.clipboard().text()))
+        self._reload_later = RefreshLater(self._reload, self)
         controller.document_changed.connect(self._reload_later)
         controller.project_replaced.connect(self.model.reload)
         self.model.reload()
+
+    def _reload(self) -> None:
+        reload_keeping_cell(self.view, self.model.reload,
+                            lambda r: self.model.ids[r] if 0 <= r < len(self.model.ids) else None,
+                            lambda k: self.model.ids.index(k) if k in self.model.ids else -1)
+
+    def paste_rows(self, text: str) -> bool:
+        """Rows 'id X Y Z [sX sY sZ] [role]' (m; tab, semicolon, blank or comma separated) as one undo
+        step; a bad cell refuses the whole block and says where."""
+        from core.commands import Macro
+
+        commands, problems = [], []
+        for lineno, line in enumerate(text.splitlines(), 1):
+            cells = split_cells(line)
+            if not cells or line.lstrip().startswith("#"):
+                continue
+            try:
+                pid = parse_point_id(cells[0], f"line {lineno}, id")
+                nums = []
+                role = None
+                for k, cell in enumerate(cells[1:7], 2):
+                    if not nums and k == 2 and not _is_number(cell) and lineno == 1:
+                        raise _Header()
+                    if _is_number(cell) or not cell:
+                        nums.append(parse_number(cell, f"line {lineno}, column {k}", allow_empty=True))
+                    else:
+                        role = parse_role(cell)
+                        break
+                if len(cells) > 7 and role is None:
+                    role = parse_role(cells[7])
+                if len(nums) < 3:
+                    raise EntryError(f"line {lineno}: X, Y and Z are needed ({len(nums)} numbers)")
+                sig = tuple(nums[3:6]) + (None,) * (3 - len(nums[3:6]))
+                if any(v is not None and v < 0 for v in sig):
+                    raise EntryError(f"line {lineno}: a sigma cannot be negative")
+                old = self.controller.project.points.get(pid)
+                sig = sig if any(v is not None for v in sig) else (old.sigma_m if old else (0.0, 0.0, 0.0))
+                role = role or (old.role if old else "control")
+                commands.append(SetGroundPoint(pid, GroundPoint(pid, nums[0], nums[1], nums[2], sig, role)))
+            except _Header:
+                continue
+            except EntryError as exc:
+                problems.append(str(exc))
+        if problems:
+            self.status.setText("; ".join(problems[:4]) + (f" (and {len(problems) - 4} more)" if len(problems) > 4 else ""))
+            return False
+        if not commands:
+            self.status.setText("nothing to paste: rows 'id X Y Z [sX sY sZ] [role]'")
+            return False
+        self.status.clear()
+        return self.controller.push(commands[0] if len(commands) == 1 else
+                                    Macro(commands, label=f"paste {len(commands)} ground points"))
 
     def _on_selection(self, *_):
         rows = self.view.selectionModel().selectedRows()
@@ -156,3 +217,15 @@ class GroundPointsPanel(QWidget):
             return False
         pid = self.model.ids[rows[0].row()]
         return self.controller.push(SetGroundPoint(pid, None))
+
+
+class _Header(Exception):
+    """A first line of column titles (skipped)."""
+
+
+def _is_number(cell: str) -> bool:
+    try:
+        parse_number(cell, "")
+        return True
+    except EntryError:
+        return False

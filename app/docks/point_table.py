@@ -27,7 +27,7 @@ from core.commands import AddMeasurement, Macro, MoveMeasurement, SetMeasurement
 from core.model import Measurement
 
 from ..numeric_entry import EntryError, parse_kind, parse_number, parse_point_id, parse_rows, parse_unit
-from ..widgets import CheckedTableModel, RefreshLater, compact_table, panel_layout, problem_label
+from ..widgets import reload_keeping_cell, CheckedTableModel, RefreshLater, compact_table, panel_layout, problem_label
 
 COLUMNS = ["Point", "x", "y", "Unit", "σ (µm)", "Kind", "Active"]
 KIND_COLOURS = {"control": "#c0392b", "check": "#2471a3", "tie": "#1e8449", "fiducial": "#7d3c98"}
@@ -213,10 +213,15 @@ class PointTablePanel(QWidget):
         self.status.setText(text)
 
     def _reload(self) -> None:
-        self._syncing = True
-        self.model.reload()
-        self._syncing = False
-        self._select_point(self.controller.current_point_id)
+        def reload_and_select():
+            self._syncing = True
+            self.model.reload()
+            self._syncing = False
+            self._select_point(self.controller.current_point_id)
+
+        reload_keeping_cell(self.view, reload_and_select,  # the current cell stays after a commit
+                            lambda r: self.model.rows[r] if 0 <= r < len(self.model.rows) else None,
+                            lambda k: self.model.rows.index(k) if k in self.model.rows else -1)
         self._update_title()
 
     def _on_photo(self) -> None:
@@ -236,8 +241,12 @@ class PointTablePanel(QWidget):
         row = self.model.row_of(point_id) if point_id else -1
         self._syncing = True
         if row >= 0:
-            self.view.selectRow(row)
-            self.view.scrollTo(self.model.index(row, 0))
+            from PySide6.QtCore import QItemSelectionModel
+
+            col = max(0, self.view.currentIndex().column())  # the row changes, the column stays (Tab, arrows)
+            flags = (QItemSelectionModel.SelectionFlag.ClearAndSelect | QItemSelectionModel.SelectionFlag.Rows)
+            self.view.selectionModel().setCurrentIndex(self.model.index(row, col), flags)
+            self.view.scrollTo(self.model.index(row, col))
         else:
             self.view.clearSelection()
         self._syncing = False
