@@ -300,7 +300,8 @@ def arrange_bottom(window, docks) -> None:
     H, B = Qt.Orientation.Horizontal, Qt.DockWidgetArea.BottomDockWidgetArea
     res, solve = docks["residualsDock"], docks["resultsDock"]
     log_dock = docks.get("logDock")
-    group = [d for d in (res, docks["plotsDock"], docks["model3dDock"], solve, log_dock) if d is not None]
+    solution = docks.get("solutionDock")  # the adjusted points and orientations (app.results_tables)
+    group = [d for d in (res, docks["plotsDock"], docks["model3dDock"], solve, log_dock, solution) if d is not None]
     # built afresh (re-tabifying docks already split leaves stray tab bars in QMainWindow)
     for d in group:
         window.removeDockWidget(d)
@@ -310,6 +311,8 @@ def arrange_bottom(window, docks) -> None:
     window.tabifyDockWidget(docks["plotsDock"], docks["model3dDock"])
     if log_dock is not None:
         window.tabifyDockWidget(solve, log_dock)
+    if solution is not None:
+        window.tabifyDockWidget(log_dock or solve, solution)
     for d in group:
         d.show()
     res.raise_()

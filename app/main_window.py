@@ -194,6 +194,7 @@ class MainWindow(QMainWindow):
 
         install_analysis_docks(self, self.controller)
         self.analysis.plots.exaggeration_changed.connect(self._on_exaggeration)
+        self.analysis.plots.point_selected.connect(lambda _ph, pt: self.measure.drive_to(pt))
 
     def _action(self, text: str, slot: Callable, shortcut=None, tip: str = "", checkable: bool = False) -> QAction:
         a = QAction(text, self)

@@ -86,7 +86,10 @@ def photo_coordinates(project) -> dict[tuple[str, str], tuple[float, float]]:
 class PhotoResidualPlot(QWidget):
     """One photo in photo coordinates: its points and, by ``mode``, the residual vectors
     (exaggerated, coloured by |w|) or the redundancy numbers rx, ry as a cross whose arms
-    are proportional to them (a missing arm: that coordinate is not checked)."""
+    are proportional to them (a missing arm: that coordinate is not checked). A click on a
+    point emits ``point_clicked(photo, point)``."""
+
+    point_clicked = Signal(str, str)
 
     def __init__(self, mode: str = "residuals", parent=None):
         super().__init__(parent)
@@ -100,7 +103,30 @@ class PhotoResidualPlot(QWidget):
         lay.setContentsMargins(0, 0, 0, 0)
         lay.addWidget(self.plot)
         self._xy: dict = {}
+        self._shown_points: list[tuple[str, float, float]] = []  # (point, x mm, y mm) drawn (for clicks)
         self.drawn: dict[str, int] = {}  # what the last draw showed (tests): points, vectors per class, ...
+        self.plot.scene().sigMouseClicked.connect(self._on_click)
+
+    def point_at(self, x_mm: float, y_mm: float, tolerance_mm: Optional[float] = None) -> str:
+        """The drawn point nearest to (x, y) mm within ``tolerance_mm`` (default 2 % of the view), or ''."""
+        if not self._shown_points:
+            return ""
+        if tolerance_mm is None:
+            (x0, x1), _ = self.plot.getPlotItem().viewRange()
+            tolerance_mm = 0.02 * abs(x1 - x0)
+        d = [(np.hypot(px - x_mm, py - y_mm), pid) for pid, px, py in self._shown_points]
+        best = min(d)
+        return best[1] if best[0] <= tolerance_mm else ""
+
+    def _on_click(self, event) -> None:
+        """A click on a point selects it everywhere (``point_clicked``), as in the 3D view."""
+        vb = self.plot.getPlotItem().getViewBox()
+        if not vb.sceneBoundingRect().contains(event.scenePos()):
+            return
+        p = vb.mapSceneToView(event.scenePos())
+        pid = self.point_at(p.x(), p.y())
+        if pid:
+            self.point_clicked.emit(self.photo_id, pid)
 
     def set_data(self, project, report, photo_id: str, xy: Optional[dict] = None) -> None:
         self.photo_id = photo_id
@@ -118,6 +144,7 @@ class PhotoResidualPlot(QWidget):
         if pi.legend is not None:
             pi.legend.clear()
         self.drawn = {}
+        self._shown_points = []
         project = getattr(self, "_project", None)
         report = getattr(self, "_report", None)
         if project is None or not self.photo_id:
@@ -158,6 +185,7 @@ class PhotoResidualPlot(QWidget):
             pi.plot(a[:, 0], a[:, 1], pen=None, symbol="x", symbolSize=12, symbolBrush=pg.mkBrush(90, 90, 90),
                     symbolPen=pg.mkPen(90, 90, 90, width=2), name="switched off")
         self.drawn["points"] = len(pts)
+        self._shown_points = [(o.point, float(xy[0]), float(xy[1])) for o, xy in pts]
         if self.mode == "residuals":
             self._draw_vectors(pi, pts, crit)
             self.plot.setTitle(f"Photo {self.photo_id}: residuals × {self.exaggeration:g} ({report.method})",
@@ -432,6 +460,7 @@ class AnalysisPlots(QWidget):
     """The plots of the last solve in tabs, following the current photo."""
 
     exaggeration_changed = Signal(float)
+    point_selected = Signal(str, str)  # a point clicked in a plot (photo, point): the window centres the views
 
     def __init__(self, controller, parent=None):
         super().__init__(parent)
@@ -442,6 +471,8 @@ class AnalysisPlots(QWidget):
         self.windows = WindowSigmaPlot()
         self.checks = CheckErrorPlot()
         self.comparison = MethodComparisonPlot()
+        for plot in (self.residuals, self.reliability):  # a click on a point selects it everywhere
+            plot.point_clicked.connect(self._point_clicked)
         self.tabs = QTabWidget()
         for w, label in ((self.residuals, "Residuals on photo"), (self.reliability, "Reliability"),
                          (self.histogram, "Histogram"), (self.windows, "σ0 per window"),
@@ -526,6 +557,13 @@ class AnalysisPlots(QWidget):
             self._xy = photo_coordinates(c.project)
         for plot in (self.residuals, self.reliability):
             plot.set_data(c.project, c.report, pid, self._xy)
+
+    def _point_clicked(self, photo_id: str, point_id: str) -> None:
+        c = self.controller
+        if photo_id:
+            c.set_current_photo(photo_id)
+        c.set_current_point(point_id)
+        self.point_selected.emit(photo_id, point_id)
 
     def _set_exaggeration(self, v: float) -> None:
         self.residuals.set_exaggeration(v)

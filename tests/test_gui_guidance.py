@@ -203,3 +203,19 @@ def test_the_work_list_names_what_is_left_and_drives_to_it(synthetic, qtbot):
     assert w.work_list.rows[row].missing == ["1-06"]
     assert w.work_list.drive_to(row)
     assert (c.current_photo_id, c.current_point_id) == ("1-06", "1-05C")
+
+
+def test_a_click_on_a_point_in_the_residual_plot_selects_it_everywhere(synthetic, qtbot):
+    w, c = synthetic, synthetic.controller
+    assert w.results.solve("triplets")
+    qtbot.waitUntil(lambda: not w.results.is_running() and c.report is not None, timeout=30000)
+    plot = w.analysis.plots.residuals
+    qtbot.waitUntil(lambda: bool(plot._shown_points), timeout=5000)
+    pid, x, y = plot._shown_points[0]
+    assert plot.point_at(x + 0.1, y - 0.1, tolerance_mm=1.0) == pid
+    assert plot.point_at(x + 50, y + 50, tolerance_mm=1.0) != pid
+    plot.point_clicked.emit(plot.photo_id, pid)
+    assert c.current_point_id == pid
+    w.measure.refresh()
+    assert any(m.selected and m.point_id == pid for m in w.measure.view_for(plot.photo_id).marks()), \
+        "the photo view shows it selected"

@@ -42,8 +42,11 @@ def _tab_groups(w):
 
 
 def test_the_bottom_area_has_one_tab_bar_per_group(synthetic):
-    assert _tab_groups(synthetic) == [("Image points", "Ground points", "Camera"),
-                                      ("Residuals", "Plots", "3D model"), ("Solve", "Log")]
+    groups = _tab_groups(synthetic)
+    assert ("Image points", "Ground points", "Camera", "Image") in groups
+    assert ("Residuals", "Plots", "3D model") in groups
+    assert ("Undo history", "To measure") in groups
+    assert len(groups) == 4 and any(g[:2] == ("Solve", "Log") and "Solution" in g for g in groups), groups
     d = synthetic.docks
     # the residual tables are on the left, the solve summary on the right, side by side
     assert d["residualsDock"].geometry().right() < d["resultsDock"].geometry().left()
