@@ -311,6 +311,7 @@ def write_tiled_tiff(path, arr, tile=64, bigtiff=False):
         fh.write(out)
 
 
+@pytest.mark.filterwarnings("ignore:Corrupt EXIF data")  # the broken file on purpose
 def test_sixteen_bit_tiled_and_bigtiff_scans_are_added(window, qtbot, tmp_path):
     arr = (np.arange(300 * 200, dtype=np.uint32).reshape(200, 300) * 7 % 65535).astype(np.uint16)
     plain = tmp_path / "scan16.tif"
