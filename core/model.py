@@ -205,6 +205,9 @@ class ChangeKind(str, enum.Enum):
     CAMERA_CHANGED = "camera_changed"
     PHOTO_CHANGED = "photo_changed"
     RESULTS_CHANGED = "results_changed"
+    PHOTOS_CHANGED = "photos_changed"  # photos added, removed or reordered (the strip structure)
+    CAMERAS_CHANGED = "cameras_changed"  # cameras added, removed or replaced
+    CONTENT_REPLACED = "content_replaced"  # an import replaced points or orientations in one step
 
     def __str__(self) -> str:
         return self.value

@@ -52,7 +52,10 @@ def _cmd_info(args) -> int:
 
     project = load_project(args.project)
     c = project.counts()
+    from triplet_at.core.solve_state import describe, result_states
+
     if args.json:
+        c["stored_results_stale"] = result_states(project)  # method -> true (stale), false, null (unknown)
         print(json.dumps(c, indent=1))
         return 0
     print(f"project: {project.name}")
@@ -60,6 +63,8 @@ def _cmd_info(args) -> int:
     print(f"points: {c['points']}  (control {c['control']}, check {c['check']})")
     print(f"image measurements: {c['measurements']}  (fiducials {c['fiducial_measurements']})")
     print(f"control CRS: {project.control_crs or 'local'}")
+    for line in describe(project):
+        print(f"stored solve {line}")
     from triplet_at.core.project_file import images_outside_folder, outside_images_message
 
     outside = images_outside_folder(project, args.project)

@@ -19,19 +19,21 @@ from PySide6.QtWidgets import QDockWidget, QFileDialog
 from triplet_at.app.gui.plots import AnalysisPlots
 from triplet_at.app.gui.residuals_panel import ResidualsPanel
 from triplet_at.app.gui.solve_worker import SolveRunner
-from triplet_at.core.model import ChangeKind
 
 log = logging.getLogger(__name__)
 
-RESOLVE_CHANGES = (ChangeKind.MEASUREMENT_STATE, ChangeKind.MEASUREMENT_MOVED, ChangeKind.MEASUREMENT_ADDED, ChangeKind.MEASUREMENT_REMOVED,
-                   ChangeKind.MEASUREMENT_RENAMED, ChangeKind.POINT_CHANGED, ChangeKind.SETTINGS_CHANGED, ChangeKind.CAMERA_CHANGED, ChangeKind.PHOTO_CHANGED)
+RESOLVE_CHANGES = ("measurement_state", "measurement_moved", "measurement_added", "measurement_removed",
+                   "measurement_renamed", "point_changed", "settings_changed", "camera_changed", "photo_changed",
+                   "photos_changed", "cameras_changed", "content_replaced")
 
 
 class AutoResolver(QObject):
     """Re-solve in the background, debounced, after the document changes -- once there is a
     report to update. The new report replaces ``controller.report`` (the solve of the
-    current document state); it is not stored in the document, so that the undo stack holds
-    the operator's edits only (Solve, F5, stores results as before)."""
+    current document state) and its summary replaces the stored one (``controller.store_quietly``:
+    not an undo step, so that the undo stack holds the operator's edits only), so that what is
+    saved is what is shown. A project opened with a stored solve is solved once more in the
+    background with that method (``restore``), so that its residual tables come back."""
 
     state_changed = Signal(str)  # "re-solving triplets", "triplets: sigma0 0.85 in 14 ms", "failed: ..."
     resolved = Signal(object)  # the new report
@@ -59,6 +61,21 @@ class AutoResolver(QObject):
     def _on_replaced(self) -> None:
         self.timer.stop()
         self._again = False
+        if self.controller.report is None and self.stored_method():
+            QTimer.singleShot(0, self.restore)
+
+    def stored_method(self) -> str:
+        from triplet_at.core.report import stored_solution
+
+        method, _photos, _points = stored_solution(self.controller.project.results)
+        return method or ""
+
+    def restore(self) -> bool:
+        """Solve with the stored method to rebuild the report (the residual tables) of an opened project."""
+        method = self.stored_method()
+        if not self.enabled or not method or self.controller.report is not None or self.is_running():
+            return False
+        return self._run(method, restoring=True)
 
     def is_running(self) -> bool:
         return self.runner is not None and self.runner.running
@@ -72,11 +89,15 @@ class AutoResolver(QObject):
             self._again = True
             return False
         self._again = False
-        self.runner = SolveRunner(self.controller.project, rep.method, self.solve, self)
+        return self._run(rep.method, restoring=False)
+
+    def _run(self, method: str, restoring: bool) -> bool:
+        self._restoring = restoring
+        self.runner = SolveRunner(self.controller.project, method, self.solve, self)
         self.runner.succeeded.connect(self._on_success)
         self.runner.failed.connect(self._on_failed)
         self.runner.done.connect(self._on_done)
-        self.state_changed.emit(f"re-solving {rep.method}")
+        self.state_changed.emit(f"{'restoring' if restoring else 're-solving'} {method}")
         self.runner.start()
         return True
 
@@ -86,6 +107,8 @@ class AutoResolver(QObject):
         if self._again:  # the document changed meanwhile: this report is already stale
             return
         self.controller.report = report
+        if not getattr(self, "_restoring", False):
+            self.controller.store_quietly(method, report)  # the stored result is the shown one
         self.controller.report_changed.emit()
         self.state_changed.emit(f"{method}: σ0 {report.sigma0:.3f}, {len(report.residuals.flagged_axes)} flagged, "
                                 f"{report.solve_seconds * 1e3:.0f} ms")
@@ -277,7 +300,8 @@ def arrange_bottom(window, docks) -> None:
     H, B = Qt.Orientation.Horizontal, Qt.DockWidgetArea.BottomDockWidgetArea
     res, solve = docks["residualsDock"], docks["resultsDock"]
     log_dock = docks.get("logDock")
-    group = [d for d in (res, docks["plotsDock"], docks["model3dDock"], solve, log_dock) if d is not None]
+    solution = docks.get("solutionDock")  # the adjusted points and orientations (app.results_tables)
+    group = [d for d in (res, docks["plotsDock"], docks["model3dDock"], solve, log_dock, solution) if d is not None]
     # built afresh (re-tabifying docks already split leaves stray tab bars in QMainWindow)
     for d in group:
         window.removeDockWidget(d)
@@ -287,6 +311,8 @@ def arrange_bottom(window, docks) -> None:
     window.tabifyDockWidget(docks["plotsDock"], docks["model3dDock"])
     if log_dock is not None:
         window.tabifyDockWidget(solve, log_dock)
+    if solution is not None:
+        window.tabifyDockWidget(log_dock or solve, solution)
     for d in group:
         d.show()
     res.raise_()

@@ -28,8 +28,9 @@ from triplet_at.core.commands import (
     RenamePoint,
     SetAttributes,
     SetResults,
+    STRUCTURE_CHANGES,
 )
-from triplet_at.core.model import Change, Measurement, Photo, Project
+from triplet_at.core.model import Change, ChangeKind, Measurement, Photo, Project
 from triplet_at.core.project_file import (
     ProjectChangedError,
     ProjectFileError,
@@ -73,6 +74,9 @@ class ProjectController(QObject):
         self.mode = "navigate"
         self._drag_serial = 0
         self._disk_fingerprint: Optional[str] = None  # the file's SHA-256 when opened or saved (compare-and-swap)
+        self._results_unsaved = False  # an automatic re-solve stored its results after the last save
+        self.snap_template_photo = ""  # the photo whose ray snapping matches from ("": the best-checked)
+        self.last_refusal = ""  # why the last refused command was refused (dialogs show it next to their fields)
         self._recovered = False  # the document came from a recovery file: unsaved although the stack is clean
         # Asked before a destructive step; the window installs a dialog, tests a stub.
         self.confirm: Callable[[str], bool] = lambda question: True
@@ -84,6 +88,11 @@ class ProjectController(QObject):
 
     def _on_change(self, change: Change) -> None:
         self.document_changed.emit(change)
+        if change.what in STRUCTURE_CHANGES:  # photos, cameras or the whole content: the views rebuild
+            if self.current_photo_id not in self.project.photo_ids():
+                self.current_photo_id = self.project.photos[0].id if self.project.photos else ""
+                self.current_photo_changed.emit(self.current_photo_id)
+            self.project_replaced.emit()
 
     def replace_project(self, project: Project, path: Optional[Path], recovered: bool = False) -> None:
         """Make ``project`` the document (a fresh undo stack)."""
@@ -96,6 +105,7 @@ class ProjectController(QObject):
         self.path = Path(path) if path else None
         self.report = None
         self._recovered = recovered
+        self._results_unsaved = False
         self._attach(project)
         self.current_photo_id = project.photos[0].id if project.photos else ""
         self.current_point_id = ""
@@ -112,7 +122,7 @@ class ProjectController(QObject):
             pass
 
     def is_modified(self) -> bool:
-        return self._recovered or not self.stack.isClean()
+        return self._recovered or self._results_unsaved or not self.stack.isClean()
 
     def new_project(self) -> None:
         self.replace_project(Project(), None)
@@ -174,6 +184,7 @@ class ProjectController(QObject):
             self.project_replaced.emit()
         self.path = target
         self._recovered = False
+        self._results_unsaved = False
         self.stack.setClean()
         self.modified_changed.emit(False)
         self.path_changed.emit(str(target))
@@ -196,7 +207,8 @@ class ProjectController(QObject):
             command.do(self.project)
         except (CommandError, KeyError, ValueError) as exc:
             text = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
-            self.message.emit("warning", f"{command.text}: {text}")
+            self.last_refusal = f"{command.text}: {text}"
+            self.message.emit("warning", self.last_refusal)
             log.warning("%s refused: %s", command.text, text)
             return False
         self.stack.push(CoreUndoCommand(self.project, command))
@@ -263,7 +275,13 @@ class ProjectController(QObject):
             return False
         photo = self.project.photo(photo_id)
         point_id = self.current_point_id
-        if not point_id or photo.find(point_id, "tie") is not None:
+        if point_id and photo.find(point_id, "tie") is not None:
+            # the photo holds the current point already: the click re-measures it (one undo step),
+            # never a new id behind the operator's back (Ctrl+I continues with the next free id)
+            self._drag_serial += 1
+            return self.push(MoveMeasurement(photo_id, point_id, float(x), float(y),
+                                             label=f"re-measure {point_id} on {photo_id}"))
+        if not point_id:
             point_id = self.next_free_point_id()
             self.set_current_point(point_id)
         role = self.project.point_role(point_id)
@@ -323,6 +341,20 @@ class ProjectController(QObject):
         return self.push(RemoveMeasurement(photo_id, point_id, fiducial=self._is_fiducial(photo_id, point_id)))
 
     def rename(self, photo_id: Optional[str], old_id: str, new_id: str) -> bool:
+        """Rename a point (on one photo, or everywhere), after asking: it says where the point is measured."""
+        on = [p.id for p in self.project.photos if p.find(old_id, "tie") is not None]
+        if photo_id is None and (on or old_id in self.project.points):
+            ground = " and is a ground point" if old_id in self.project.points else ""
+            question = (f"Rename point {old_id} to {new_id.strip()} everywhere?\n\nIt is measured on {len(on)} "
+                        f"photo(s){': ' + ', '.join(on[:8]) + (' …' if len(on) > 8 else '') if on else ''}{ground}.")
+        elif photo_id is not None:
+            question = (f"Rename point {old_id} to {new_id.strip()} on photo {photo_id} only?\n\n{old_id} is "
+                        f"measured on {len(on)} photo(s); the others keep the old id.")
+        else:
+            question = ""
+        if question and not self.confirm(question):
+            self.message.emit("info", f"rename of {old_id} cancelled")
+            return False
         ok = self.push(RenamePoint(old_id, new_id.strip(), photo_id))
         if ok and self.current_point_id == old_id:
             self.set_current_point(new_id.strip())
@@ -401,10 +433,31 @@ class ProjectController(QObject):
 
     # ------------------------------------------------------------------ solve results
     def store_report(self, method: str, report) -> None:
-        """Keep the report (EO for predictions) and store its summary in the document, undoably."""
+        """Keep the report (EO for predictions) and store its summary in the document, undoably.
+
+        The summary carries the document's input digest (``core.solve_state``), so that a later
+        edit marks it stale."""
+        from triplet_at.core.solve_state import stamp
+
         self.report = report
-        self.push(SetResults(method, report.summary()))
+        self.push(SetResults(method, stamp(self.project, report.summary())))
         self.report_changed.emit()
+
+    def store_quietly(self, method: str, report) -> None:
+        """Store an automatic re-solve's summary in the document, not as an undo step (it follows
+        from the edit that is on the stack); the document counts as modified."""
+        from triplet_at.core.solve_state import stamp
+
+        self.project.results[method] = stamp(self.project, report.summary())
+        self._results_unsaved = True
+        self.project.events.emit(Change(ChangeKind.RESULTS_CHANGED))
+        self.modified_changed.emit(self.is_modified())
+
+    def result_states(self) -> dict:
+        """{method: stale True/False/None} of the stored results (``core.solve_state``)."""
+        from triplet_at.core.solve_state import result_states
+
+        return result_states(self.project)
 
 
 def _fingerprint_or_none(path) -> Optional[str]:

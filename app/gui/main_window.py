@@ -11,7 +11,7 @@ import logging
 from pathlib import Path
 from typing import Callable
 
-from PySide6.QtCore import QSettings, Qt
+from PySide6.QtCore import QSettings, Qt, QTimer
 from PySide6.QtGui import QAction, QActionGroup, QCloseEvent, QKeySequence
 from PySide6.QtWidgets import (
     QDockWidget,
@@ -46,9 +46,12 @@ log = logging.getLogger(__name__)
 APP_NAME = "triplet-at"
 PROJECT_FILTER = "triplet-at projects (*.tat *.json);;All files (*)"
 MAX_RECENT = 8
-LAYOUT_VERSION = 2  # a saved dock layout of another version is not restored (the docks changed)
+LAYOUT_VERSION = 3  # a saved dock layout of another version is not restored (the docks changed)
 BOTTOM_HEIGHT_PX = 250  # the bottom docks while measuring
 SOLVED_BOTTOM_FRACTION = 0.42  # ... and after a solve: the residual tables come forward with room
+DEFAULT_EXAGGERATION = 3000.0  # the residual vectors' exaggeration the plots start at (photos: RESIDUAL_PX_PER_UM)
+AUTOSAVE_DEBOUNCE_MS = 1500  # the recovery copy is written this long after the last change at the latest
+AUTOSAVE_AT_ONCE_S = 0.05  # ... and at once after each edit while writing it takes less than this
 
 
 class MainWindow(QMainWindow):
@@ -58,6 +61,19 @@ class MainWindow(QMainWindow):
         self.controller = c = ProjectController(self)
         c.confirm = lambda q: self.ask("triplet-at", q)
         self.autosaver = Autosaver(c, interval_s=autosave_interval_s, parent=self)
+        self._autosave_timer = QTimer(self)
+        self._autosave_timer.setSingleShot(True)
+        self._autosave_timer.setInterval(AUTOSAVE_DEBOUNCE_MS)
+        self._autosave_timer.timeout.connect(self._autosave_now)
+        self._autosave_seconds = 0.0  # how long the last recovery write took
+        c.stack.indexChanged.connect(lambda _i: self._autosave_soon(edit=True))
+        c.document_changed.connect(lambda _change: self._autosave_soon(edit=False))
+        self._stale_timer = QTimer(self)
+        self._stale_timer.setSingleShot(True)
+        self._stale_timer.setInterval(300)
+        self._stale_timer.timeout.connect(self._update_stale)
+        c.document_changed.connect(lambda _change: self._stale_timer.start())
+        c.project_replaced.connect(self._stale_timer.start)
         self.last_message: tuple[str, str] = ("", "")
         self._vector_scale = 0.0  # residual vectors, screen px per µm (0: the default)
         self.bottom_height_px = BOTTOM_HEIGHT_PX  # app.analysis lays out the bottom docks at this height
@@ -81,6 +97,7 @@ class MainWindow(QMainWindow):
         self.results.state_changed.connect(lambda s: self.solve_label.setText(s))
         self.results.solved.connect(lambda _report: self._on_solved())
         self.measure.cursor_moved.connect(self._on_cursor)
+        self.setAcceptDrops(True)
         self.resize(1500, 950)
         self._default_state = self.saveState()
         if restore_layout:
@@ -132,6 +149,7 @@ class MainWindow(QMainWindow):
         self.points = PointTablePanel(c)
         self.ground = GroundPointsPanel(c)
         self.camera = CameraPanel(c)
+        self.camera.edit_requested.connect(lambda cid: self.edit_cameras(cid))
         self.interior = InteriorPanel(c)
         self.results = ResultsPanel(c)
         self.results.ask = lambda title, text: self.show_message("error", f"{title}: {text}")
@@ -143,15 +161,32 @@ class MainWindow(QMainWindow):
         self._dock("groundDock", "Ground points", self.ground, R, "Alt+3")
         self._dock("cameraDock", "Camera", _scrolled(self.camera), R, "Alt+4")
         self._dock("interiorDock", "Interior orientation", self.interior, R, "Alt+5")
+        from triplet_at.app.gui.enhancement import EnhancementPanel
+
+        self.enhance = EnhancementPanel(c, self.measure)
+        self._dock("imageDock", "Image", self.enhance, R, "Alt+0")
+        from triplet_at.app.gui.work_list import WorkListPanel
+
+        self.work_list = WorkListPanel(c, self.measure)
+        self._dock("workDock", "To measure", self.work_list, L, "Alt+W")
         self._dock("resultsDock", "Solve", self.results, B, "Alt+6")
         self._dock("logDock", "Log", self.log_panel, B, "Alt+7")
+        from triplet_at.app.gui.results_tables import SolutionTables
+
+        self.solution = SolutionTables(c)
+        self._dock("solutionDock", "Solution", self.solution, B, "Alt+9")
         self.tabifyDockWidget(self.docks["pointsDock"], self.docks["groundDock"])
         self.tabifyDockWidget(self.docks["groundDock"], self.docks["cameraDock"])
+        self.tabifyDockWidget(self.docks["cameraDock"], self.docks["imageDock"])
+        self.tabifyDockWidget(self.docks["historyDock"], self.docks["workDock"])
+        self.docks["historyDock"].raise_()
         self.docks["pointsDock"].raise_()
         # app.analysis arranges the bottom area once the window is laid out (tabifying now leaves
         # a stray tab bar): the residual tables and plots on the wide left, the solve summary
         # with the log behind it (its warnings are in the summary too) on the right
         self.splitDockWidget(self.docks["resultsDock"], self.docks["logDock"], Qt.Orientation.Horizontal)
+        self.tabifyDockWidget(self.docks["logDock"], self.docks["solutionDock"])
+        self.docks["logDock"].raise_()
         self.resizeDocks([self.docks["stripDock"], self.docks["pointsDock"]], [300, 420], Qt.Orientation.Horizontal)
         self.resizeDocks([self.docks["resultsDock"]], [BOTTOM_HEIGHT_PX], Qt.Orientation.Vertical)
         self.resizeDocks([self.docks["stripDock"], self.docks["historyDock"]], [500, 200], Qt.Orientation.Vertical)
@@ -159,6 +194,8 @@ class MainWindow(QMainWindow):
         from triplet_at.app.gui.analysis import install_analysis_docks  # residual tables, plots, 3D model, report
 
         install_analysis_docks(self, self.controller)
+        self.analysis.plots.exaggeration_changed.connect(self._on_exaggeration)
+        self.analysis.plots.point_selected.connect(lambda _ph, pt: self.measure.drive_to(pt))
 
     def _action(self, text: str, slot: Callable, shortcut=None, tip: str = "", checkable: bool = False) -> QAction:
         a = QAction(text, self)
@@ -178,7 +215,8 @@ class MainWindow(QMainWindow):
     def _build_actions(self) -> None:
         c = self.controller
         K = QKeySequence.StandardKey
-        self.act_new = self._action("&New", self.new_project, K.New, "A new, empty project")
+        self.act_new = self._action("&New project…", self.new_project, K.New,
+                                    "A new project: cameras, photos, strips, settings and control, step by step")
         self.act_open = self._action("&Open…", self.open_dialog, K.Open, "Open a project")
         self.act_save = self._action("&Save", self.save, K.Save, "Save the project")
         self.act_save_as = self._action("Save &As…", self.save_as, "Ctrl+Shift+S", "Save under a new name")
@@ -208,9 +246,18 @@ class MainWindow(QMainWindow):
         self.act_navigate.setChecked(True)
         self.act_snap = self._action("S&nap transferred points", self._toggle_snap, "Ctrl+T",
                                      "Refine a click near a predicted point by image correlation", checkable=True)
+        self.act_snap_template = self._action("Snap &template from…", self.choose_snap_template, None,
+                                              "The photo whose measurement is matched when snapping")
         self.act_triplet = self._action("&Triplet view", self.measure.set_triplet, "T",
                                         "Show the photo with its neighbours", checkable=True)
         self.act_fit = self._action("&Fit to window", self.measure.fit_all, "Ctrl+0", "Show the whole photo")
+        self.act_next_flagged = self._action("Next &flagged observation", lambda: self.step_flagged(+1), "F3",
+                                             "The next observation the last solve flagged, centred in every pane")
+        self.act_prev_flagged = self._action("Previous flagged observation", lambda: self.step_flagged(-1),
+                                             "Shift+F3", "The previous flagged observation")
+        self.act_drive = self._action("&Drive to point", self.drive_to, "G",
+                                      "Centre every photo of the window on the current point (measured or "
+                                      "predicted), at one zoom")
         self.act_vectors = self._action("Residual &vectors", self._toggle_vectors, "V",
                                         "Draw the residuals of the last solve on the photos", checkable=True)
         self.act_vectors.setChecked(True)
@@ -224,6 +271,15 @@ class MainWindow(QMainWindow):
                                       "Solve with the chosen method")
         self.act_cancel = self._action("&Cancel solve", self.results.cancel, "Shift+F5", "Stop the running solve")
         self.act_reset_layout = self._action("Reset &layout", self.reset_layout, None, "The default dock layout")
+        self.act_cameras = self._action("&Cameras…", self.edit_cameras, None, "Edit the cameras (calibration)")
+        self.act_add_photos = self._action("Add &photos…", self.add_photos, "Ctrl+Shift+P", "Add image files as photos")
+        self.act_strips = self._action("&Strips and order…", self.edit_strips, None, "Order the photos into strips")
+        self.act_settings = self._action("S&ettings…", self.edit_settings, None, "The project's solve settings")
+        self.act_import_control = self._action("Import &control…", self.import_control, None,
+                                               "Control points from a CSV, with their CRS")
+        self.act_import_opk = self._action("Import approximate &orientation…", self.import_orientation, None,
+                                           "Omega-phi-kappa file (GNSS/INS) as approximate orientation")
+        self.act_shortcuts = self._action("&Keyboard shortcuts", self.show_shortcuts, "F1", "The list of shortcuts")
 
     def _build_menus(self) -> None:
         mb = self.menuBar()
@@ -249,8 +305,10 @@ class MainWindow(QMainWindow):
             m.addAction(a)
         m.addSeparator()
         m.addAction(self.act_snap)
+        m.addAction(self.act_snap_template)
         v = mb.addMenu("&View")
-        for a in (self.act_triplet, self.act_fit, self.act_next, self.act_prev):
+        for a in (self.act_triplet, self.act_fit, self.act_drive, self.act_next, self.act_prev,
+                  self.act_next_flagged, self.act_prev_flagged):
             v.addAction(a)
         v.addSeparator()
         for a in (self.act_vectors, self.act_longer, self.act_shorter):
@@ -260,9 +318,18 @@ class MainWindow(QMainWindow):
             v.addAction(dock.toggleViewAction())
         v.addSeparator()
         v.addAction(self.act_reset_layout)
+        pm = mb.addMenu("&Project")
+        for a in (self.act_cameras, self.act_add_photos, self.act_strips, self.act_settings, None,
+                  self.act_import_control, self.act_import_opk):
+            pm.addAction(a) if a is not None else pm.addSeparator()
         s = mb.addMenu("&Solve")
         s.addAction(self.act_solve)
         s.addAction(self.act_cancel)
+        from triplet_at.app.gui.export_menu import build_export_menu
+
+        self.export_menu = build_export_menu(self, mb.addMenu("E&xport"))
+        h = mb.addMenu("&Help")
+        h.addAction(self.act_shortcuts)
         self._update_recent_menu()
 
     def _build_toolbar(self) -> None:
@@ -279,7 +346,7 @@ class MainWindow(QMainWindow):
         self.point_edit.setToolTip("The id the next click measures (empty: the next free id)")
         self.point_edit.editingFinished.connect(lambda: self.controller.set_current_point(self.point_edit.text()))
         tb.addWidget(self.point_edit)
-        for a in (self.act_snap, None, self.act_prev, self.act_next, self.act_triplet, self.act_fit, None,
+        for a in (self.act_snap, None, self.act_prev, self.act_next, self.act_triplet, self.act_fit, self.act_drive, None,
                   self.act_solve, self.act_cancel):
             tb.addAction(a) if a is not None else tb.addSeparator()
 
@@ -289,9 +356,15 @@ class MainWindow(QMainWindow):
         self.mm_label = QLabel("")
         self.point_label = plain(QLabel(""))
         self.solve_label = plain(QLabel("idle"))
-        for w in (self.cursor_label, self.mm_label, self.point_label, self.solve_label):
+        self.stale_label = plain(QLabel(""))
+        self.stale_label.setObjectName("staleLabel")
+        for w in (self.cursor_label, self.mm_label, self.point_label, self.solve_label, self.stale_label):
             w.setMinimumWidth(120)
             sb.addPermanentWidget(w)
+        # the solve text ("triplets: σ0 0.872, 2 flagged, 14 ms", "solving 85% resection") is never cut
+        self.solve_label.setMinimumWidth(self.solve_label.fontMetrics().horizontalAdvance("M" * 30))
+        self.solve_label.setSizePolicy(self.solve_label.sizePolicy().horizontalPolicy().Expanding,
+                                       self.solve_label.sizePolicy().verticalPolicy())
 
     # ------------------------------------------------------------------ layout memory
     def _restore_layout(self) -> None:
@@ -375,10 +448,101 @@ class MainWindow(QMainWindow):
             return self.save()
         return answer == "discard"
 
-    def new_project(self) -> None:
-        if self.maybe_save():
-            self.autosaver.discard()
-            self.controller.new_project()
+    def new_project(self, wizard: bool = True):
+        """A new, empty project and the set-up wizard (returned, shown non-modal); None if cancelled."""
+        if not self.maybe_save():
+            return None
+        self.autosaver.discard()
+        self.controller.new_project()
+        if not wizard:
+            return None
+        from triplet_at.app.gui.setup_wizard import SetupWizard
+
+        self.setup_wizard = SetupWizard(self.controller, self, save=lambda path: self.save_as(str(path)))
+        self.setup_wizard.setModal(False)
+        self.setup_wizard.show()
+        return self.setup_wizard
+
+    # ------------------------------------------------------------------ project set-up dialogs
+    def _show_dialog(self, dialog):
+        """Show a set-up dialog window-modal without blocking (tests drive it); returned."""
+        self.active_dialog = dialog
+        dialog.setWindowModality(Qt.WindowModality.WindowModal)
+        dialog.show()
+        return dialog
+
+    def edit_cameras(self, select: str = ""):
+        from triplet_at.app.gui.camera_editor import CameraDialog
+
+        return self._show_dialog(CameraDialog(self.controller, self, select))
+
+    def add_photos(self, files=None):
+        if not self.controller.project.cameras:
+            self.show_message("warning", "Add a camera first (Project → Cameras…)")
+            return self.edit_cameras()
+        from triplet_at.app.gui.photo_list import PhotosDialog
+
+        return self._show_dialog(PhotosDialog(self.controller, self, files))
+
+    def edit_strips(self):
+        from triplet_at.app.gui.strip_order import StripOrderDialog
+
+        return self._show_dialog(StripOrderDialog(self.controller, self))
+
+    def edit_settings(self):
+        from triplet_at.app.gui.settings_dialog import SettingsDialog
+
+        return self._show_dialog(SettingsDialog(self.controller, self))
+
+    def import_control(self, path: str = ""):
+        from triplet_at.app.gui.import_dialogs import ControlImportDialog
+
+        return self._show_dialog(ControlImportDialog(self.controller, self, path))
+
+    def import_orientation(self, path=None) -> bool:
+        from triplet_at.core.formats.registry import importer
+
+        from triplet_at.app.gui.import_dialogs import import_opk
+
+        if path is None:
+            path, _ = QFileDialog.getOpenFileName(self, "Approximate orientation (omega, phi, kappa)",
+                                                  str(self._last_folder()),
+                                                  importer("opk").file_filter + ";;All files (*)")
+            if not path:
+                return False
+        ok, text = import_opk(self.controller, path)
+        self.show_message("info" if ok else "error", text)
+        return ok
+
+    def show_shortcuts(self):
+        from triplet_at.app.gui.help_dialog import ShortcutsDialog
+
+        return self._show_dialog(ShortcutsDialog(self))
+
+    # ------------------------------------------------------------------ drag and drop
+    def dragEnterEvent(self, event) -> None:  # noqa: N802
+        if event.mimeData().hasUrls():
+            event.acceptProposedAction()
+
+    def dropEvent(self, event) -> None:  # noqa: N802
+        """Image files dropped on the window are added as photos; a project file is opened."""
+        from triplet_at.app.gui.photo_list import image_files
+
+        paths = [u.toLocalFile() for u in event.mimeData().urls() if u.isLocalFile()]
+        event.acceptProposedAction()
+        projects = [p for p in paths if Path(p).suffix.lower() in (".tat", ".json")]
+        if projects:
+            self.open_path(projects[0])
+            return
+        images = image_files(paths)
+        if not images:
+            self.show_message("warning", "none of the dropped files is an image (JPEG, PNG, TIFF)")
+            return
+        wiz = getattr(self, "setup_wizard", None)
+        if wiz is not None and wiz.isVisible():
+            wiz.photos_page.editor.add_files(images)
+            return
+        self.add_photos(images)
 
     def open_dialog(self) -> None:
         path, _ = QFileDialog.getOpenFileName(self, "Open project", str(self._last_folder()), PROJECT_FILTER)
@@ -461,6 +625,63 @@ class MainWindow(QMainWindow):
         self.recent_menu.setEnabled(bool(files))
 
     # ------------------------------------------------------------------ measuring
+    def flagged_observations(self) -> list[tuple[str, str]]:
+        """(photo, point) of the observations the last solve flagged, in flight order."""
+        rep = self.controller.report
+        if rep is None:
+            return []
+        order = {pid: i for i, pid in enumerate(p.id for strip in self.controller.project.strips() for p in strip)}
+        items = sorted({(ph, pt) for ph, pt, _axis in rep.residuals.flagged_axes},
+                       key=lambda k: (order.get(k[0], 1 << 30), k[1]))
+        return items
+
+    def step_flagged(self, delta: int):
+        """F3 / Shift+F3: make the next (previous) flagged observation current and drive to it."""
+        items = self.flagged_observations()
+        c = self.controller
+        if not items:
+            self.show_message("info", "no flagged observations" if c.report is not None else "no solve yet (F5)")
+            return None
+        key = (c.current_photo_id, c.current_point_id)
+        i = items.index(key) + delta if key in items else (0 if delta > 0 else len(items) - 1)
+        photo_id, point_id = items[i % len(items)]
+        c.set_current_photo(photo_id)
+        c.set_current_point(point_id)
+        self.measure.drive_to(point_id)
+        k = items.index((photo_id, point_id)) + 1
+        self.statusBar().showMessage(f"flagged {k} of {len(items)}: {point_id} on {photo_id}", 6000)
+        return photo_id, point_id
+
+    def choose_snap_template(self, photo_id=None) -> str:
+        """The photo snapping takes its template from ('' = automatic: the best-checked measurement)."""
+        from PySide6.QtWidgets import QInputDialog
+
+        c = self.controller
+        if photo_id is None:
+            holders = [p.id for p in c.project.photos if p.find(c.current_point_id, "tie") is not None]
+            auto = "automatic (the best-checked measurement)"
+            item, ok = QInputDialog.getItem(self, "Snap template",
+                                            f"Match {c.current_point_id or 'the current point'} from the photo:",
+                                            [auto] + holders, 0, False)
+            if not ok:
+                return c.snap_template_photo
+            photo_id = "" if item == auto else item
+        c.snap_template_photo = photo_id
+        self.statusBar().showMessage(f"snap template: {photo_id or 'automatic'}", 5000)
+        return photo_id
+
+    def drive_to(self) -> dict:
+        """G: the panes centre on the current point; says so when it is nowhere to be seen."""
+        c = self.controller
+        if not c.current_point_id:
+            self.show_message("warning", "Drive to: no current point (type its id or click a mark)")
+            return {}
+        done = self.measure.drive_to(c.current_point_id)
+        if not done:
+            self.show_message("warning", f"Drive to: {c.current_point_id} is neither measured nor predicted on "
+                                         "these photos (orient the photos or give a terrain height)")
+        return done
+
     def delete_current_point(self) -> None:
         c = self.controller
         if c.current_photo_id and c.current_point_id:
@@ -504,14 +725,24 @@ class MainWindow(QMainWindow):
 
         self.measure.set_residual_px_per_um((self._vector_scale or RESIDUAL_PX_PER_UM) if on else 0.0)
 
-    def _scale_vectors(self, factor: float) -> None:
+    def vector_exaggeration_box(self):
+        """The one control of the residual vectors' length: the Plots dock's exaggeration (× 3000
+        default), which the photos follow too ([ and ] halve and double it)."""
+        return self.analysis.plots.exaggeration
+
+    def _on_exaggeration(self, value: float) -> None:
         from triplet_at.app.gui.measure_panel import RESIDUAL_PX_PER_UM
 
-        scale = min(100.0, max(0.05, (self._vector_scale or RESIDUAL_PX_PER_UM) * factor))
-        self._vector_scale = scale
+        self._vector_scale = RESIDUAL_PX_PER_UM * value / DEFAULT_EXAGGERATION
+        if self.act_vectors.isChecked():
+            self.measure.set_residual_px_per_um(self._vector_scale)
+
+    def _scale_vectors(self, factor: float) -> None:
+        box = self.vector_exaggeration_box()
+        box.setValue(box.value() * factor)  # (clamped by the box's range); the photos follow
         self.act_vectors.setChecked(True)
-        self.measure.set_residual_px_per_um(scale)
-        self.statusBar().showMessage(f"residual vectors: {scale:g} screen px per µm", 4000)
+        self._on_exaggeration(box.value())
+        self.statusBar().showMessage(f"residual vectors × {box.value():g}", 4000)
 
     def _toggle_snap(self, on: bool) -> None:
         from triplet_at.app.view.snapping import make_snapper
@@ -524,6 +755,45 @@ class MainWindow(QMainWindow):
 
         bring_results_forward(self, SOLVED_BOTTOM_FRACTION)
 
+    # ------------------------------------------------------------------ autosave and stale results
+    def _autosave_soon(self, edit: bool) -> None:
+        """After an edit the recovery copy is written at once (while that is quick), else debounced:
+        a crash (kill -9) right after an edit loses nothing the recovery offer cannot bring back."""
+        try:
+            if not self.controller.is_modified():
+                return
+        except RuntimeError:  # the stack emits while it is destroyed with the window
+            return
+        if edit and self._autosave_seconds < AUTOSAVE_AT_ONCE_S:
+            self._autosave_now()
+        else:
+            self._autosave_timer.start()  # (re)started: the last of a burst of changes is written
+
+    def _autosave_now(self) -> None:
+        import time
+
+        self._autosave_timer.stop()
+        t0 = time.perf_counter()
+        if self.autosaver.autosave() is not None:
+            self._autosave_seconds = time.perf_counter() - t0
+
+    def _update_stale(self) -> None:
+        """The status bar says whether the stored solve is the document's (core.solve_state)."""
+        states = self.controller.result_states()
+        stale = [m for m, st in states.items() if st]
+        if stale:
+            self.stale_label.setText(f"stored {', '.join(stale)}: STALE")
+            self.stale_label.setStyleSheet("color: #c0392b;")
+            self.stale_label.setToolTip("The document changed after the stored solve; Solve (F5) updates it")
+        elif states:
+            self.stale_label.setText("stored solve: current" if any(v is False for v in states.values())
+                                     else "stored solve: state unknown")
+            self.stale_label.setStyleSheet("")
+            self.stale_label.setToolTip("")
+        else:
+            self.stale_label.setText("")
+        self.results.show_results()
+
     # ------------------------------------------------------------------ closing
     def closeEvent(self, event: QCloseEvent) -> None:  # noqa: N802
         if not self.maybe_save():
@@ -531,6 +801,7 @@ class MainWindow(QMainWindow):
             return
         self.results.shutdown()
         self.autosaver.stop()
+        self._autosave_timer.stop()
         self.autosaver.discard()
         self.save_layout()
         self.log_panel.detach()

@@ -91,6 +91,7 @@ class PhotoView(QWidget):
     rename_requested = Signal(str)
     cursor_moved = Signal(float, float)
     view_changed = Signal()
+    zoomed = Signal()  # the operator zoomed (wheel, + / -, 1): a triplet keeps its panes at one zoom
     _pyramid_finished = Signal()  # from the pyramid's worker thread, queued to the GUI thread
 
     def __init__(self, parent: QWidget | None = None, *, cache_dir: str | None = None) -> None:
@@ -111,6 +112,8 @@ class PhotoView(QWidget):
         self._oy = 0.0
         self._fit_pending = True
         self._residual_scale = 50.0  # screen px per px of residual
+        self.enhancement = None  # app.enhancement.Enhancement of the display, None: the pixels as they are
+        self.legend_px_per_um = 0.0  # the vectors' scale the legend names (0: screen px per image px)
         self.loupe = Loupe()
         self._cursor: Optional[QPointF] = None  # widget position of the cursor (pixel centre)
         self._space_down = False
@@ -182,6 +185,15 @@ class PhotoView(QWidget):
         self._ox = w / 2 - W / (2 * self._scale)
         self._oy = h / 2 - H / (2 * self._scale)
         self._view_moved()
+
+    def set_enhancement(self, enhancement) -> None:
+        """Brightness, contrast, gamma of the display (``app.enhancement.Enhancement``; None: none)."""
+        new = None if enhancement is None or enhancement.is_identity() else enhancement
+        if new == self.enhancement:
+            return
+        self.enhancement = new
+        self._bg_cache = None
+        self.update()
 
     def set_residual_scale(self, factor: float) -> None:
         """Residual vectors are drawn ``factor`` screen px long per pixel of residual."""
@@ -256,6 +268,7 @@ class PhotoView(QWidget):
         self._oy = y - wpos.y() / self._scale
         self._fit_pending = False
         self._view_moved()
+        self.zoomed.emit()
 
     def _hit(self, wpos: QPointF) -> Optional[PointMark]:
         best, best_d = None, HIT_RADIUS_PX
@@ -467,7 +480,7 @@ class PhotoView(QWidget):
         dpr = self.devicePixelRatioF() or 1.0
         pyr = self._pyramid
         key = (id(pyr), pyr.finest_available if pyr else None, self._ox, self._oy, self._scale,
-               self.width(), self.height(), dpr)
+               self.width(), self.height(), dpr, self.enhancement)
         if self._bg_cache is not None and self._bg_cache[0] == key:
             return self._bg_cache[1]
         img = QImage(max(1, round(self.width() * dpr)), max(1, round(self.height() * dpr)),
@@ -477,6 +490,8 @@ class PhotoView(QWidget):
         p = QPainter(img)
         self._paint_image(p, self._ox, self._oy, self._scale, QRectF(0, 0, self.width(), self.height()))
         p.end()
+        if self.enhancement is not None:
+            self.enhancement.apply(img)  # brightness, contrast, gamma: on screen only
         self._bg_cache = (key, img)
         return img
 
@@ -534,6 +549,7 @@ class PhotoView(QWidget):
         W, H = self.width(), self.height()
         preview = self._drag_preview
         ordered = sorted(self._marks, key=lambda m: (m.selected, m.active, not m.predicted))
+        residuals_drawn = False
         for m in ordered:
             x, y = (preview[1], preview[2]) if preview and preview[0] == m.point_id and not m.predicted else (m.x, m.y)
             px, py = (x - ox) * s, (y - oy) * s
@@ -543,6 +559,10 @@ class PhotoView(QWidget):
             colour = KIND_COLOURS.get(m.kind, KIND_COLOURS["tie"]) if m.active else INACTIVE_COLOUR
             if m.residual_px is not None and self._residual_scale > 0 and not m.predicted:
                 self._paint_residual(painter, m, c, font if labels else None)
+                residuals_drawn = True
+                # where the solution puts the point: measured + residual, at true scale
+                a = QPointF(c.x() + m.residual_px[0] * s, c.y() + m.residual_px[1] * s)
+                _draw_cross(painter, a, m.residual_colour or RESIDUAL_COLOUR)
             r = 9.0 if m.selected else 7.0
             path = _mark_path(m.kind, c, r)
             if m.selected:
@@ -572,7 +592,24 @@ class PhotoView(QWidget):
                 painter.setPen(QPen(QColor(0, 0, 0, 230), 3.0))
                 painter.drawPath(tp)
                 painter.fillPath(tp, SELECTED_HALO if m.selected else colour)
+        if residuals_drawn and labels:
+            self._paint_legend(painter, font)
         painter.restore()
+
+    def _paint_legend(self, painter: QPainter, font: QFont) -> None:
+        """Which is which, at the bottom left: the measured mark, the adjusted position, the vector's scale."""
+        painter.setFont(font)
+        fm = painter.fontMetrics()
+        scale = (f"{self.legend_px_per_um:.3g} screen px per µm" if self.legend_px_per_um
+                 else f"× {self._residual_scale:.3g}")
+        text = f"○ measured   × adjusted (true scale)   → residual, {scale}"
+        if fm.horizontalAdvance(text) + 24 > self.width():  # a narrow pane of the triplet: the short form
+            text = f"○ meas.  × adj.  → v {scale.replace(' screen px per µm', ' px/µm')}"
+        w, h = fm.horizontalAdvance(text) + 12, fm.height() + 6
+        box = QRectF(6, self.height() - h - 6, w, h)
+        painter.fillRect(box, QColor(0, 0, 0, 160))
+        painter.setPen(QColor(235, 235, 235))
+        painter.drawText(box, int(Qt.AlignmentFlag.AlignCenter), text)
 
     def _paint_residual(self, painter: QPainter, m: PointMark, c: QPointF, font: Optional[QFont]) -> None:
         """The residual vector of a mark, ``residual_scale`` screen px per image px, cut at
@@ -645,6 +682,14 @@ def _mark_path(kind: str, c: QPointF, r: float) -> QPainterPath:
     else:
         path.addEllipse(c, r, r)
     return path
+
+
+def _draw_cross(painter: QPainter, c: QPointF, colour: QColor, r: float = 4.0) -> None:
+    """A small diagonal cross (the adjusted position), outlined in black."""
+    for col, width in ((QColor(0, 0, 0, 220), 3.0), (colour, 1.5)):
+        painter.setPen(QPen(col, width))
+        painter.drawLine(QPointF(c.x() - r, c.y() - r), QPointF(c.x() + r, c.y() + r))
+        painter.drawLine(QPointF(c.x() - r, c.y() + r), QPointF(c.x() + r, c.y() - r))
 
 
 def _draw_arrow(painter: QPainter, a: QPointF, b: QPointF, colour: QColor) -> None:
