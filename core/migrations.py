@@ -8,6 +8,9 @@ A fixture of every version lives in ``tests/fixtures/`` and must keep loading.
 History:
   1  the first format (2026-12): cameras, photos with their measurements, ground
      points with a sigma per axis, settings, results of the last solves.
+  2  measurements carry ``source`` ("manual" or "automatic"), and automatic ones their
+     matching ``correlation`` and ``match_sigma_px`` (core.auto); version 1 measurements
+     were all placed by hand.
 
 To change the format: bump ``CURRENT_VERSION``, register a ``@migration(old)``
 function, and add ``tests/fixtures/project_v<old>.json`` written by the old code.
@@ -17,7 +20,7 @@ from __future__ import annotations
 import copy
 from typing import Callable
 
-CURRENT_VERSION = 1
+CURRENT_VERSION = 2
 
 
 class MigrationError(Exception):
@@ -60,4 +63,18 @@ def migrate(doc: dict, registry: dict[int, Callable[[dict], dict]] | None = None
         doc = step(doc)
         version += 1
         doc["schema_version"] = version
+    return doc
+
+
+@migration(1)
+def _measurement_source(doc: dict) -> dict:
+    """1 -> 2: every measurement of a version-1 file was placed by the operator."""
+    for photo in doc.get("photos", []) if isinstance(doc.get("photos"), list) else []:
+        if not isinstance(photo, dict) or not isinstance(photo.get("measurements"), list):
+            continue
+        for m in photo["measurements"]:
+            if isinstance(m, dict):
+                m.setdefault("source", "manual")
+                m.setdefault("correlation", None)
+                m.setdefault("match_sigma_px", None)
     return doc

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Iterable, Iterator, Optional
 
 MEASUREMENT_KINDS = ("tie", "control", "check", "fiducial")
+MEASUREMENT_SOURCES = ("manual", "automatic")  # who placed a measurement: the operator or image matching
 POINT_ROLES = ("control", "horizontal", "vertical", "check", "tie")
 UNITS = ("px", "mm")
 IO_MODELS = ("similarity", "affine", "projective")
@@ -100,6 +101,13 @@ class Measurement:
     sigma_um: Optional[float] = None  # None: the project's image sigma
     active: bool = True
     kind: str = "tie"
+    source: str = "manual"  # "manual" (the operator) or "automatic" (core.auto matching); a hand measurement wins
+    correlation: Optional[float] = None  # matching correlation coefficient (automatic measurements)
+    match_sigma_px: Optional[float] = None  # least-squares matching sigma (the larger of x, y; px), automatic
+
+    @property
+    def automatic(self) -> bool:
+        return self.source == "automatic"
 
 
 @dataclass

@@ -23,6 +23,7 @@ from . import migrations
 from .model import (
     IO_MODELS,
     MEASUREMENT_KINDS,
+    MEASUREMENT_SOURCES,
     METHODS,
     POINT_ROLES,
     UNITS,
@@ -95,6 +96,7 @@ def project_to_dict(project: Project) -> dict:
                     {
                         "point": m.point_id, "x": m.x, "y": m.y, "unit": m.unit,
                         "sigma_um": m.sigma_um, "active": m.active, "kind": m.kind,
+                        "source": m.source, "correlation": m.correlation, "match_sigma_px": m.match_sigma_px,
                     }
                     for m in p.measurements
                 ],
@@ -491,9 +493,17 @@ class _Validator:
         sigma = self.num(m, "sigma_um", f"{where}.sigma_um", required=False, optional_null=True, positive=True)
         active = self.boolean(m, "active", f"{where}.active", True)
         kind = self.string(m, "kind", f"{where}.kind", required=False, choices=MEASUREMENT_KINDS, default="tie")
+        source = self.string(m, "source", f"{where}.source", required=False, choices=MEASUREMENT_SOURCES,
+                             default="manual")
+        corr = self.num(m, "correlation", f"{where}.correlation", required=False, optional_null=True)
+        if corr is not None and not -1.0 <= corr <= 1.0:
+            self.bad(f"{where}.correlation", f"{corr} is not a correlation coefficient (-1..1)")
+        msig = self.num(m, "match_sigma_px", f"{where}.match_sigma_px", required=False, optional_null=True,
+                        positive=True)
         if len(self.problems) > n:
             return None
-        return Measurement(point_id=pid, x=x, y=y, unit=unit, sigma_um=sigma, active=active, kind=kind)
+        return Measurement(point_id=pid, x=x, y=y, unit=unit, sigma_um=sigma, active=active, kind=kind,
+                           source=source, correlation=corr, match_sigma_px=msig)
 
     def point(self, g, where) -> Optional[GroundPoint]:
         if not isinstance(g, dict):
