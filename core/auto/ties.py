@@ -1,0 +1,411 @@
+"""Automatic tie points: SIFT on a reduced level, RANSAC, LSM at full resolution, chained, thinned.
+
+For the photos of each strip in flight order (``find_tie_points``):
+
+1. *Features*: SIFT (OpenCV, ``opencv-python-headless``) on a reduced level of every photo
+   (the finest level whose longer side is at most ``detect_max_px``), inside the film
+   format (the fiducial marks and the margin are left out through the photo's interior
+   orientation when it has one).
+2. *Matching* of every photo with its next and next-but-one neighbour (the windows of
+   the strip): nearest neighbours with Lowe's ratio test, then RANSAC on the fundamental
+   matrix (the relative orientation without the camera) keeps the consistent matches.
+   A pair with too few consistent matches is reported by name (photos out of order, no
+   overlap, no texture).
+3. *Chaining*: matches sharing a keypoint are joined (union-find) into points; a point
+   with two keypoints on one photo is dropped.
+4. *Distribution*: on every photo a grid of von Gruber areas (default 3 x 3) takes up to
+   ``per_area`` points each, three-ray points first, then the strongest; no photo gets
+   more than ``max_per_photo``.
+5. *Refinement*: each ray is matched to the point's reference ray (on its middle photo)
+   at full resolution by the project's NCC + least-squares matching
+   (``core.matching.transfer_point``); rays below ``min_correlation`` are dropped, points
+   left with fewer than two rays too.
+
+``TieRun`` explains itself; ``tie_commands`` adds the points as ordinary tie points whose
+measurements are ``source="automatic"`` with their correlation and LSM sigma.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Iterable, Optional
+
+import numpy as np
+
+from ..commands import AddMeasurement, Command, Macro
+from ..interior import RefinementError, interior_orientation
+from ..matching import MatchConfig, transfer_point
+from ..model import Measurement, Photo, Project
+from .fiducials import AutoError, ProgressCallback
+from .images import ImageSource, level_grey, window
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class TieConfig:
+    """Options of the automatic tie points. Sizes in px of the full-resolution photo unless named."""
+
+    areas: tuple[int, int] = (3, 3)  # von Gruber areas across x (columns), y (rows) of every photo
+    per_area: int = 5  # points kept in each area
+    max_per_photo: int = 60  # points on any one photo at most
+    detect_max_px: int = 2600  # SIFT runs on the finest level whose longer side is at most this
+    features_per_photo: int = 6000  # SIFT keypoints kept per photo (strongest)
+    ratio: float = 0.8  # Lowe's ratio test
+    ransac_threshold_px: float = 1.5  # epipolar distance (px of the detection level)
+    parallax_fraction: float = 0.05  # relief parallax allowed about a plane homography (fraction of the photo)
+    min_pair_matches: int = 12  # fewer consistent matches: the pair is reported
+    neighbours: int = 2  # each photo is matched with this many following photos of its strip
+    half_size_px: int = 12  # least-squares matching template (2 h + 1)^2
+    min_correlation: float = 0.8  # LSM correlation a ray must reach
+    border_mm: float = 3.0  # keep this far inside the film format (with an IO)
+
+
+@dataclass
+class PairMatches:
+    """The consistent matches of two photos at the detection level."""
+
+    photo_a: str
+    photo_b: str
+    candidates: int  # after the ratio test
+    inliers: int  # consistent with the fundamental matrix
+    message: str = ""
+
+
+@dataclass
+class TiePoint:
+    """One automatic point: its rays (photo id -> x, y px at full resolution) and their matching figures."""
+
+    point_id: str
+    reference: str  # photo of the reference ray
+    rays: dict[str, tuple[float, float]] = field(default_factory=dict)
+    correlation: dict[str, float] = field(default_factory=dict)  # per ray; the reference gets its weakest partner's
+    sigma_px: dict[str, float] = field(default_factory=dict)  # per matched ray (the larger of LSM's x, y)
+
+    @property
+    def n_rays(self) -> int:
+        return len(self.rays)
+
+    @property
+    def min_correlation(self) -> float:
+        return min(self.correlation.values()) if self.correlation else math.nan
+
+
+@dataclass
+class TieRun:
+    """The automatic tie points of one run, with what went wrong where."""
+
+    points: list[TiePoint] = field(default_factory=list)
+    pairs: list[PairMatches] = field(default_factory=list)
+    problems: list[str] = field(default_factory=list)  # sentences naming the photo or pair
+    features: dict[str, int] = field(default_factory=dict)  # photo -> keypoints detected
+    detection_level: dict[str, int] = field(default_factory=dict)
+    rejected_rays: int = 0  # rays LSM did not confirm
+    cancelled: bool = False
+    seconds: dict[str, float] = field(default_factory=dict)  # stage -> wall time
+
+    def per_photo(self) -> dict[str, int]:
+        out: dict[str, int] = {p: 0 for p in self.features}
+        for t in self.points:
+            for pid in t.rays:
+                out[pid] = out.get(pid, 0) + 1
+        return out
+
+    def three_ray_points(self) -> int:
+        return sum(1 for t in self.points if t.n_rays >= 3)
+
+    def brief(self) -> str:
+        per = self.per_photo()
+        lo = min(per.values()) if per else 0
+        hi = max(per.values()) if per else 0
+        text = (f"automatic tie points: {len(self.points)} points ({self.three_ray_points()} on three or more "
+                f"photos), {lo}-{hi} per photo, {self.rejected_rays} rays rejected by LSM")
+        if self.problems:
+            text += "; PROBLEMS: " + "; ".join(self.problems)
+        return text + (" -- CANCELLED" if self.cancelled else "")
+
+
+# -- features ---------------------------------------------------------------------------
+def _detection_level(source: ImageSource, cfg: TieConfig) -> int:
+    k = 0
+    while max(source.level_size(k)) > cfg.detect_max_px and min(source.level_size(k + 1)) >= 64:
+        k += 1
+    return k
+
+
+def _film_mask(project: Project, photo: Photo, shape: tuple[int, int], level: int, cfg: TieConfig) -> np.ndarray:
+    """Where features may be taken on the level-``level`` image: inside the format, off the marks."""
+    h, w = shape
+    mask = np.zeros((h, w), np.uint8)
+    cam = project.cameras.get(photo.camera_id)
+    io = None
+    if cam is not None and cam.fiducials_mm and len(photo.fiducials()) >= 3:
+        try:
+            io = interior_orientation(cam, photo, project.settings.io_model)
+        except RefinementError:
+            io = None
+    if io is not None and cam.format_mm:
+        s = 2 ** level
+        half = np.array(cam.format_mm, float) / 2 - cfg.border_mm
+        pp = np.array(cam.principal_point_mm, float)
+        corners = np.array([[-1, 1], [1, 1], [1, -1], [-1, -1]]) * half + pp
+        px = io.inverse(corners) / s - 0.5  # level pixel indices (OpenCV: integer = centre)
+        import cv2
+
+        cv2.fillConvexPoly(mask, np.round(px).astype(np.int32), 255)
+    else:
+        b = max(2, int(0.02 * min(h, w)))
+        mask[b:h - b, b:w - b] = 255
+    return mask
+
+
+def _detect(image: np.ndarray, mask: np.ndarray, cfg: TieConfig):
+    import cv2
+
+    img8 = np.clip(image, 0, 255).astype(np.uint8)
+    sift = cv2.SIFT_create(nfeatures=cfg.features_per_photo)
+    kps, desc = sift.detectAndCompute(img8, mask)
+    if desc is None or len(kps) == 0:
+        return np.zeros((0, 2)), np.zeros((0, 128), np.float32), np.zeros(0)
+    xy = np.array([k.pt for k in kps], dtype=np.float64)
+    resp = np.array([k.response for k in kps], dtype=np.float64)
+    return xy, desc, resp
+
+
+def _match_pair(da, db, xa, xb, cfg: TieConfig) -> tuple[np.ndarray, int]:
+    """Index pairs (n, 2) of matches consistent with the fundamental matrix, and the candidates' count."""
+    import cv2
+
+    if len(da) < 8 or len(db) < 8:
+        return np.zeros((0, 2), int), 0
+    matcher = cv2.BFMatcher(cv2.NORM_L2)
+    knn = matcher.knnMatch(da, db, k=2)
+    cand = [(m.queryIdx, m.trainIdx) for pair in knn if len(pair) == 2
+            for m, n in [pair] if m.distance < cfg.ratio * n.distance]
+    # one keypoint of b for one of a (keep the first, the list is in a's order)
+    seen: set[int] = set()
+    uniq = []
+    for i, j in cand:
+        if j not in seen:
+            seen.add(j)
+            uniq.append((i, j))
+    if len(uniq) < 8:
+        return np.zeros((0, 2), int), len(uniq)
+    idx = np.array(uniq)
+    F, inl = cv2.findFundamentalMat(xa[idx[:, 0]], xb[idx[:, 1]], cv2.FM_RANSAC, cfg.ransac_threshold_px, 0.999,
+                                    5000)
+    if F is None or inl is None:
+        return np.zeros((0, 2), int), len(uniq)
+    idx = idx[inl.ravel().astype(bool)]
+    if len(idx) >= 8:
+        # the epipolar line does not bound the parallax: a repeated texture (crop rows along the base)
+        # matches anywhere along it. Near-vertical photos of terrain are a plane homography up to the relief
+        # parallax, so matches farther than parallax_fraction of the photo from a robust homography go.
+        span = float(max(np.ptp(xa, axis=0).max(), np.ptp(xb, axis=0).max()))
+        H, hin = cv2.findHomography(xa[idx[:, 0]], xb[idx[:, 1]], cv2.RANSAC, cfg.parallax_fraction * span)
+        if H is not None and hin is not None:
+            idx = idx[hin.ravel().astype(bool)]
+    return idx, len(uniq)
+
+
+class _UnionFind:
+    def __init__(self) -> None:
+        self.parent: dict = {}
+
+    def find(self, a):
+        p = self.parent.setdefault(a, a)
+        while p != self.parent[p]:
+            self.parent[p] = self.parent[self.parent[p]]
+            p = self.parent[p]
+        self.parent[a] = p
+        return p
+
+    def union(self, a, b):
+        ra, rb = self.find(a), self.find(b)
+        if ra != rb:
+            self.parent[rb] = ra
+
+
+def _select(tracks: list[dict[str, int]], strength: list[float], feats, sizes, levels, cfg: TieConfig) -> list[int]:
+    """Tracks kept by von Gruber areas: per photo and area up to ``per_area``, three rays first."""
+    order = sorted(range(len(tracks)), key=lambda t: (-len(tracks[t]), -strength[t]))
+    nx, ny = cfg.areas
+    count_area: dict[tuple[str, int, int], int] = {}
+    count_photo: dict[str, int] = {}
+    chosen = []
+    # two passes: the first fills each area of each photo with points it sees, the second tops up
+    for t in order:
+        tr = tracks[t]
+        if any(count_photo.get(p, 0) >= cfg.max_per_photo for p in tr):
+            continue
+        cells = []
+        for p, k in tr.items():
+            w, h = sizes[p]
+            x, y = feats[p][0][k] * 2 ** levels[p]
+            cells.append((p, min(nx - 1, int(x / w * nx)), min(ny - 1, int(y / h * ny))))
+        if all(count_area.get(c, 0) >= cfg.per_area for c in cells):
+            continue
+        chosen.append(t)
+        for c in cells:
+            count_area[c] = count_area.get(c, 0) + 1
+        for p in tr:
+            count_photo[p] = count_photo.get(p, 0) + 1
+    return chosen
+
+
+def _new_ids(project: Project, n: int, prefix: str = "A") -> list[str]:
+    used = set(project.points) | {m.point_id for _, m in project.iter_measurements()}
+    out, k = [], 1
+    while len(out) < n:
+        pid = f"{prefix}{k:05d}"
+        if pid not in used:
+            out.append(pid)
+        k += 1
+    return out
+
+
+def find_tie_points(project: Project, images: Callable[[Photo], ImageSource], config: TieConfig | None = None,
+                    photo_ids: Optional[Iterable[str]] = None, progress: Optional[ProgressCallback] = None,
+                    cancelled: Optional[Callable[[], bool]] = None) -> TieRun:
+    """Automatic tie points along every strip (see the module docstring); nothing is changed in ``project``."""
+    cfg = config or TieConfig()
+    run = TieRun()
+    wanted = set(photo_ids) if photo_ids is not None else None
+    strips = [[p for p in s if wanted is None or p.id in wanted] for s in project.strips()]
+    strips = [s for s in strips if len(s) >= 2]
+    if not strips:
+        raise AutoError("automatic tie points need at least two photos of one strip")
+    photos = [p for s in strips for p in s]
+    steps = len(photos) * 2
+    done = 0
+
+    def tick(what):
+        nonlocal done
+        done += 1
+        if progress is not None:
+            progress(done, steps, what)
+        return cancelled is not None and cancelled()
+
+    t0 = time.perf_counter()
+    feats, sizes, levels, sources = {}, {}, {}, {}
+    for p in photos:
+        if tick(f"features of {p.id}"):
+            run.cancelled = True
+            return run
+        if not p.image:
+            run.problems.append(f"photo {p.id}: no image file")
+            continue
+        try:
+            src = images(p)
+        except (OSError, ValueError) as exc:
+            run.problems.append(f"photo {p.id}: {exc}")
+            continue
+        k = _detection_level(src, cfg)
+        img = level_grey(src, k)
+        xy, desc, resp = _detect(img, _film_mask(project, p, img.shape, k, cfg), cfg)
+        if len(xy) < cfg.min_pair_matches:
+            run.problems.append(f"photo {p.id}: only {len(xy)} features (a photo without texture?)")
+        feats[p.id] = (xy + 0.5, desc, resp)  # OpenCV's integer pixel centre -> core.model's half-integer
+        sizes[p.id] = src.level_size(0)
+        levels[p.id] = k
+        sources[p.id] = src
+        run.features[p.id] = len(xy)
+        run.detection_level[p.id] = k
+    run.seconds["features"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    uf = _UnionFind()
+    for strip in strips:
+        ids = [p.id for p in strip if p.id in feats]
+        for i, a in enumerate(ids):
+            for b in ids[i + 1:i + 1 + cfg.neighbours]:
+                fa, fb = feats[a], feats[b]
+                idx, n_cand = _match_pair(fa[1], fb[1], fa[0], fb[0], cfg)
+                pm = PairMatches(a, b, n_cand, len(idx))
+                if len(idx) < cfg.min_pair_matches and b == ids[i + 1]:
+                    pm.message = (f"photos {a} and {b}: only {len(idx)} matches consistent with a relative "
+                                  "orientation (photos out of order, no overlap, or no texture?)")
+                    run.problems.append(pm.message)
+                else:
+                    for ia, ib in idx:
+                        uf.union((a, int(ia)), (b, int(ib)))
+                run.pairs.append(pm)
+    groups: dict = {}
+    for node in list(uf.parent):
+        groups.setdefault(uf.find(node), []).append(node)
+    tracks, strength = [], []
+    for nodes in groups.values():
+        tr: dict[str, int] = {}
+        ok = True
+        for pid, k in nodes:
+            if pid in tr:
+                ok = False
+                break
+            tr[pid] = k
+        if ok and len(tr) >= 2:
+            tracks.append(tr)
+            strength.append(float(np.mean([feats[p][2][k] for p, k in tr.items()])))
+    chosen = _select(tracks, strength, feats, sizes, levels, cfg)
+    run.seconds["matching"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    order = {p.id: i for i, p in enumerate(photos)}
+    ids = _new_ids(project, len(chosen))
+    mcfg = MatchConfig(half_size_px=cfg.half_size_px, min_correlation=cfg.min_correlation)
+    h = cfg.half_size_px
+    refined_by_photo = 0
+    for n, t in enumerate(chosen):
+        if n % 50 == 0 and progress is not None:
+            progress(len(photos) + int(len(photos) * n / max(1, len(chosen))), steps, "least-squares matching")
+        if cancelled is not None and cancelled():
+            run.cancelled = True
+            break
+        tr = tracks[t]
+        pids = sorted(tr, key=order.get)
+        ref = pids[len(pids) // 2]
+        full = {p: feats[p][0][k] * 2 ** levels[p] for p, k in tr.items()}
+        rx, ry = full[ref]
+        reach = h + 2 ** levels[ref] + 8
+        win_ref, off_ref = window(sources[ref], rx - reach, ry - reach, rx + reach + 1, ry + reach + 1)
+        pt = TiePoint(ids[n], ref, {ref: (float(rx), float(ry))})
+        for p in pids:
+            if p == ref:
+                continue
+            sx, sy = full[p]
+            mcfg.search_radius_px = 2 ** levels[p] + 2
+            r2 = h + mcfg.search_radius_px + 8
+            win, off = window(sources[p], sx - r2, sy - r2, sx + r2 + 1, sy + r2 + 1)
+            res = transfer_point(win_ref, (rx, ry), win, (sx, sy), mcfg, offset_from=off_ref, offset_to=off)
+            refined_by_photo += 1
+            if res.ok and math.isfinite(res.x):
+                pt.rays[p] = (float(res.x), float(res.y))
+                pt.correlation[p] = float(res.correlation)
+                pt.sigma_px[p] = float(max(res.sigma_x_px, res.sigma_y_px))
+            else:
+                run.rejected_rays += 1
+        if pt.n_rays >= 2:
+            pt.correlation[ref] = min(pt.correlation.values())
+            run.points.append(pt)
+    # renumber the kept points without gaps
+    for pt, pid in zip(run.points, _new_ids(project, len(run.points))):
+        pt.point_id = pid
+    run.seconds["lsm"] = time.perf_counter() - t0
+    if progress is not None:
+        progress(steps, steps, "tie points done")
+    log.info("%s", run.brief())
+    return run
+
+
+def tie_commands(project: Project, run: TieRun) -> Optional[Command]:
+    """One undoable step adding the automatic points (kind "tie", source "automatic")."""
+    cmds: list[Command] = []
+    for pt in run.points:
+        for pid, (x, y) in pt.rays.items():
+            sig = pt.sigma_px.get(pid)
+            cmds.append(AddMeasurement(pid, Measurement(
+                pt.point_id, x, y, "px", kind="tie", source="automatic",
+                correlation=float(np.clip(pt.correlation[pid], -1, 1)),
+                match_sigma_px=sig if sig is not None and math.isfinite(sig) and sig > 0 else None)))
+    if not cmds:
+        return None
+    return Macro(cmds, f"{len(run.points)} automatic tie points")
