@@ -141,9 +141,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--save", action="store_true", help="store the results in the project file")
     s.set_defaults(func=_cmd_solve)
 
-    from app import cli_interchange, cli_report  # import / export FORMAT (core.formats.registry); report
+    from app import cli_auto, cli_interchange, cli_report  # fiducials, autotie; import / export FORMAT; report
 
-    for module in [*EXTRA_COMMANDS, cli_interchange, cli_report]:
+    for module in [*EXTRA_COMMANDS, cli_auto, cli_interchange, cli_report]:
         module.add_commands(sub)
     return ap
 
