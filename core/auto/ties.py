@@ -36,7 +36,7 @@ import numpy as np
 
 from ..commands import AddMeasurement, Command, Macro
 from ..interior import RefinementError, interior_orientation
-from ..matching import MatchConfig, transfer_point
+from ..matching import MatchConfig, least_squares_match, transfer_point
 from ..model import Measurement, Photo, Project
 from .fiducials import AutoError, ProgressCallback
 from .images import ImageSource, level_grey, window
@@ -58,6 +58,7 @@ class TieConfig:
     parallax_fraction: float = 0.05  # relief parallax allowed about a plane homography (fraction of the photo)
     min_pair_matches: int = 12  # fewer consistent matches: the pair is reported
     neighbours: int = 2  # each photo is matched with this many following photos of its strip
+    between_strips: bool = True  # also match every photo with the photos of the next strip (a block)
     half_size_px: int = 12  # least-squares matching template (2 h + 1)^2
     min_correlation: float = 0.8  # LSM correlation a ray must reach
     border_mm: float = 3.0  # keep this far inside the film format (with an IO)
@@ -103,6 +104,7 @@ class TieRun:
     features: dict[str, int] = field(default_factory=dict)  # photo -> keypoints detected
     detection_level: dict[str, int] = field(default_factory=dict)
     rejected_rays: int = 0  # rays LSM did not confirm
+    rejected_why: dict[str, int] = field(default_factory=dict)  # core.matching status -> rays
     cancelled: bool = False
     seconds: dict[str, float] = field(default_factory=dict)  # stage -> wall time
 
@@ -174,12 +176,13 @@ def _detect(image: np.ndarray, mask: np.ndarray, cfg: TieConfig):
     return xy, desc, resp
 
 
-def _match_pair(da, db, xa, xb, cfg: TieConfig) -> tuple[np.ndarray, int]:
-    """Index pairs (n, 2) of matches consistent with the fundamental matrix, and the candidates' count."""
+def _match_pair(da, db, xa, xb, cfg: TieConfig) -> tuple[np.ndarray, int, Optional[np.ndarray]]:
+    """Index pairs (n, 2) of matches consistent with the fundamental matrix, the candidates' count, and the
+    plane homography a -> b (detection-level coordinates) or None."""
     import cv2
 
     if len(da) < 8 or len(db) < 8:
-        return np.zeros((0, 2), int), 0
+        return np.zeros((0, 2), int), 0, None
     matcher = cv2.BFMatcher(cv2.NORM_L2)
     knn = matcher.knnMatch(da, db, k=2)
     cand = [(m.queryIdx, m.trainIdx) for pair in knn if len(pair) == 2
@@ -192,13 +195,14 @@ def _match_pair(da, db, xa, xb, cfg: TieConfig) -> tuple[np.ndarray, int]:
             seen.add(j)
             uniq.append((i, j))
     if len(uniq) < 8:
-        return np.zeros((0, 2), int), len(uniq)
+        return np.zeros((0, 2), int), len(uniq), None
     idx = np.array(uniq)
     F, inl = cv2.findFundamentalMat(xa[idx[:, 0]], xb[idx[:, 1]], cv2.FM_RANSAC, cfg.ransac_threshold_px, 0.999,
                                     5000)
     if F is None or inl is None:
-        return np.zeros((0, 2), int), len(uniq)
+        return np.zeros((0, 2), int), len(uniq), None
     idx = idx[inl.ravel().astype(bool)]
+    H = None
     if len(idx) >= 8:
         # the epipolar line does not bound the parallax: a repeated texture (crop rows along the base)
         # matches anywhere along it. Near-vertical photos of terrain are a plane homography up to the relief
@@ -207,7 +211,17 @@ def _match_pair(da, db, xa, xb, cfg: TieConfig) -> tuple[np.ndarray, int]:
         H, hin = cv2.findHomography(xa[idx[:, 0]], xb[idx[:, 1]], cv2.RANSAC, cfg.parallax_fraction * span)
         if H is not None and hin is not None:
             idx = idx[hin.ravel().astype(bool)]
-    return idx, len(uniq)
+    return idx, len(uniq), H
+
+
+def _local_affine(H: Optional[np.ndarray], xy: np.ndarray) -> np.ndarray:
+    """The 2 x 2 Jacobian of the homography ``H`` at ``xy`` (identity without one)."""
+    if H is None:
+        return np.eye(2)
+    p = np.array([xy[0], xy[1], 1.0])
+    w = H[2] @ p
+    u = H[:2] @ p
+    return (H[:2, :2] * w - np.outer(u, H[2, :2])) / (w * w)
 
 
 class _UnionFind:
@@ -274,9 +288,9 @@ def find_tie_points(project: Project, images: Callable[[Photo], ImageSource], co
     run = TieRun()
     wanted = set(photo_ids) if photo_ids is not None else None
     strips = [[p for p in s if wanted is None or p.id in wanted] for s in project.strips()]
-    strips = [s for s in strips if len(s) >= 2]
-    if not strips:
-        raise AutoError("automatic tie points need at least two photos of one strip")
+    strips = [s for s in strips if s]
+    if sum(len(s) for s in strips) < 2:
+        raise AutoError("automatic tie points need at least two photos")
     photos = [p for s in strips for p in s]
     steps = len(photos) * 2
     done = 0
@@ -316,21 +330,38 @@ def find_tie_points(project: Project, images: Callable[[Photo], ImageSource], co
     run.seconds["features"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     uf = _UnionFind()
+    homographies: dict[tuple[str, str], np.ndarray] = {}
+
+    def link(a: str, b: str, required: bool) -> None:
+        """Match photos a and b; join their consistent matches. ``required``: a missing overlap is a problem."""
+        fa, fb = feats[a], feats[b]
+        idx, n_cand, H = _match_pair(fa[1], fb[1], fa[0], fb[0], cfg)
+        pm = PairMatches(a, b, n_cand, len(idx))
+        if len(idx) < cfg.min_pair_matches:
+            pm.message = (f"photos {a} and {b}: only {len(idx)} matches consistent with a relative "
+                          "orientation" + (" (photos out of order, no overlap, or no texture?)" if required else ""))
+            if required:
+                run.problems.append(pm.message)
+        else:
+            for ia, ib in idx:
+                uf.union((a, int(ia)), (b, int(ib)))
+            if H is not None and levels[a] == levels[b]:
+                homographies[(a, b)] = H
+                homographies[(b, a)] = np.linalg.inv(H)
+        run.pairs.append(pm)
+
     for strip in strips:
         ids = [p.id for p in strip if p.id in feats]
         for i, a in enumerate(ids):
             for b in ids[i + 1:i + 1 + cfg.neighbours]:
                 fa, fb = feats[a], feats[b]
-                idx, n_cand = _match_pair(fa[1], fb[1], fa[0], fb[0], cfg)
-                pm = PairMatches(a, b, n_cand, len(idx))
-                if len(idx) < cfg.min_pair_matches and b == ids[i + 1]:
-                    pm.message = (f"photos {a} and {b}: only {len(idx)} matches consistent with a relative "
-                                  "orientation (photos out of order, no overlap, or no texture?)")
-                    run.problems.append(pm.message)
-                else:
-                    for ia, ib in idx:
-                        uf.union((a, int(ia)), (b, int(ib)))
-                run.pairs.append(pm)
+                link(a, b, required=b == ids[i + 1])
+    if cfg.between_strips:
+        for s0, s1 in zip(strips, strips[1:]):
+            for pa in s0:
+                for pb in s1:
+                    if pa.id in feats and pb.id in feats:
+                        link(pa.id, pb.id, required=False)
     groups: dict = {}
     for node in list(uf.parent):
         groups.setdefault(uf.find(node), []).append(node)
@@ -352,7 +383,6 @@ def find_tie_points(project: Project, images: Callable[[Photo], ImageSource], co
     order = {p.id: i for i, p in enumerate(photos)}
     ids = _new_ids(project, len(chosen))
     mcfg = MatchConfig(half_size_px=cfg.half_size_px, min_correlation=cfg.min_correlation)
-    h = cfg.half_size_px
     refined_by_photo = 0
     for n, t in enumerate(chosen):
         if n % 50 == 0 and progress is not None:
@@ -365,6 +395,8 @@ def find_tie_points(project: Project, images: Callable[[Photo], ImageSource], co
         ref = pids[len(pids) // 2]
         full = {p: feats[p][0][k] * 2 ** levels[p] for p, k in tr.items()}
         rx, ry = full[ref]
+        # the template covers the feature's neighbourhood: at least 3 detection-level pixels each side
+        h = mcfg.half_size_px = max(cfg.half_size_px, 3 * 2 ** levels[ref])
         reach = h + 2 ** levels[ref] + 8
         win_ref, off_ref = window(sources[ref], rx - reach, ry - reach, rx + reach + 1, ry + reach + 1)
         pt = TiePoint(ids[n], ref, {ref: (float(rx), float(ry))})
@@ -375,7 +407,12 @@ def find_tie_points(project: Project, images: Callable[[Photo], ImageSource], co
             mcfg.search_radius_px = 2 ** levels[p] + 2
             r2 = h + mcfg.search_radius_px + 8
             win, off = window(sources[p], sx - r2, sy - r2, sx + r2 + 1, sy + r2 + 1)
-            res = transfer_point(win_ref, (rx, ry), win, (sx, sy), mcfg, offset_from=off_ref, offset_to=off)
+            A = _local_affine(homographies.get((ref, p)), feats[ref][0][tr[ref]])
+            if np.abs(A - np.eye(2)).max() < 0.1:  # near-parallel photos of one strip: NCC, then LSM
+                res = transfer_point(win_ref, (rx, ry), win, (sx, sy), mcfg, offset_from=off_ref, offset_to=off)
+            else:  # turned or scaled (a neighbouring strip): LSM from the feature, shaped by the homography
+                res = least_squares_match(win_ref, (rx, ry), win, (sx, sy), mcfg, offset_from=off_ref,
+                                          offset_to=off, affine_start=A)
             refined_by_photo += 1
             if res.ok and math.isfinite(res.x):
                 pt.rays[p] = (float(res.x), float(res.y))
@@ -383,6 +420,7 @@ def find_tie_points(project: Project, images: Callable[[Photo], ImageSource], co
                 pt.sigma_px[p] = float(max(res.sigma_x_px, res.sigma_y_px))
             else:
                 run.rejected_rays += 1
+                run.rejected_why[res.status] = run.rejected_why.get(res.status, 0) + 1
         if pt.n_rays >= 2:
             pt.correlation[ref] = min(pt.correlation.values())
             run.points.append(pt)
