@@ -163,7 +163,7 @@ def strasbourg(cfg: TieConfig) -> None:
     src = ImagePyramid.open(base / "images" / "8937.jpg", background=False)
     img = src.read_full_resolution(0, 0, 8858, 12996).astype(np.float32)
     fids = {"1": (-25.0, 37.5), "2": (25.0, 37.5), "3": (25.0, -37.5), "4": (-25.0, -37.5),
-            "5": (0.0, 38.3), "6": (25.9, 0.0), "7": (0.0, -38.3), "8": (-25.9, 0.0)}
+            "5": (0.0, 37.5), "6": (25.0, 0.0), "7": (0.0, -37.5), "8": (-25.0, 0.0)}
     cam = Camera("fid", 123.939, pixel_size_mm=0.006, image_size_px=(8858, 12996), fiducials_mm=fids,
                  format_mm=(53.148, 77.976))
     mark = draw_template("cross", 0.006, 1.2, line_mm=0.03, dot_mm=0.12)

@@ -1,0 +1,111 @@
+"""Automatic tie points (core.auto.ties) on the rendered synthetic strip, against the truth; bad input."""
+import copy
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from core.auto.fiducials import AutoError
+from core.auto.images import ArrayImage
+from core.auto.ties import TieConfig, find_tie_points, tie_commands
+from core.project_file import dumps, load_project, loads
+
+ROOT = Path(__file__).resolve().parents[1]
+SYN = ROOT / "resources" / "synthetic"
+TRIPLET = ["1-04", "1-05", "1-06"]
+
+
+@pytest.fixture(scope="module")
+def synthetic():
+    project = load_project(SYN / "synthetic-strip.tat")
+    images = {p: ArrayImage.from_file(SYN / f"images/{p}.jpg") for p in TRIPLET + ["1-08"]}
+    return project, images
+
+
+@pytest.fixture(scope="module")
+def triplet_run(synthetic):
+    project, images = synthetic
+    cfg = TieConfig(features_per_photo=3000)
+    return find_tie_points(project, lambda ph: images[ph.id], cfg, photo_ids=TRIPLET)
+
+
+def _truth_errors(run):
+    import sys
+
+    sys.path.insert(0, str(ROOT))
+    from benchmarks.bench_auto import tie_truth_errors
+    from core.synthetic import sample_strip
+
+    return tie_truth_errors(run, sample_strip())
+
+
+def test_tie_points_match_the_truth_and_cover_the_von_gruber_areas(triplet_run):
+    run = triplet_run
+    assert not run.problems and not run.cancelled
+    e = _truth_errors(run)
+    d = np.hypot(e[:, 0], e[:, 1])
+    assert len(d) >= 40
+    assert np.sqrt((d ** 2).mean()) < 0.2 and d.max() < 1.0, f"rms {np.sqrt((d ** 2).mean()):.3f} max {d.max():.3f}"
+    # the triple overlap (60 % forward overlap: the middle third of 1-05) is one column of von Gruber areas,
+    # each filled with 5 three-ray points; the rest of 1-05's areas take two-ray points
+    mid = [t for t in run.points if "1-05" in t.rays]
+    three = [t for t in mid if t.n_rays == 3]
+    assert len(three) >= 12
+    cells = {}
+    for t in mid:
+        x, y = t.rays["1-05"]
+        c = (min(2, int(x / 2420 * 3)), min(2, int(y / 2420 * 3)))
+        cells[c] = cells.get(c, 0) + 1
+    assert len(cells) == 9 and max(cells.values()) <= 5 * 3  # a point counts in the areas of all its photos
+    assert all(t.min_correlation >= 0.8 for t in run.points)
+    assert all(0 < s < 0.5 for t in run.points for s in t.sigma_px.values())
+
+
+def test_density_options(synthetic):
+    project, images = synthetic
+    cfg = TieConfig(features_per_photo=3000, per_area=1, max_per_photo=6)
+    run = find_tie_points(project, lambda ph: images[ph.id], cfg, photo_ids=TRIPLET)
+    per = run.per_photo()
+    assert max(per.values()) <= 6 and min(per.values()) >= 3
+
+
+def test_commands_add_automatic_points_undoably(synthetic, triplet_run):
+    project, _ = synthetic
+    p = project.copy()
+    before = copy.deepcopy(p.photos)
+    cmd = tie_commands(p, triplet_run)
+    cmd.do(p)
+    auto = [m for _, m in p.iter_measurements() if m.automatic]
+    assert len(auto) == sum(t.n_rays for t in triplet_run.points)
+    assert all(m.kind == "tie" and 0.8 <= m.correlation <= 1 for m in auto)
+    assert not set(t.point_id for t in triplet_run.points) & set(project.points)  # new ids
+    q = loads(dumps(p))
+    assert sum(1 for _, m in q.iter_measurements() if m.automatic) == len(auto)
+    after = copy.deepcopy(p.photos)
+    cmd.undo(p)
+    assert p.photos == before
+    cmd.do(p)
+    assert p.photos == after
+
+
+def test_bad_input_names_the_photo(synthetic):
+    project, images = synthetic
+    flat = ArrayImage(np.full((2420, 2420), 90.0))
+    cfg = TieConfig(features_per_photo=2000)
+    run = find_tie_points(project, lambda ph: flat if ph.id == "1-05" else images[ph.id], cfg,
+                          photo_ids=["1-04", "1-05"])
+    assert any("photo 1-05" in p and "without texture" in p for p in run.problems), run.problems
+    assert any("photos 1-04 and 1-05" in p for p in run.problems)
+    # photos out of order: 1-08 listed next to 1-04 (no overlap)
+    q = project.copy()
+    q.photo("1-08").position = q.photo("1-04").position + 0.5
+    q.sort_photos()
+    run = find_tie_points(q, lambda ph: images[ph.id], cfg, photo_ids=["1-04", "1-08", "1-05"])
+    assert any("photos 1-04 and 1-08" in p and "out of order" in p for p in run.problems), run.problems
+    # a photo without an image file
+    r = project.copy()
+    r.photo("1-05").image = None
+    run = find_tie_points(r, lambda ph: images[ph.id], cfg, photo_ids=["1-04", "1-05", "1-06"])
+    assert "photo 1-05: no image file" in run.problems
+    with pytest.raises(AutoError, match="at least two photos"):
+        find_tie_points(project, lambda ph: images[ph.id], cfg, photo_ids=["1-04"])
