@@ -354,7 +354,6 @@ def find_tie_points(project: Project, images: Callable[[Photo], ImageSource], co
         ids = [p.id for p in strip if p.id in feats]
         for i, a in enumerate(ids):
             for b in ids[i + 1:i + 1 + cfg.neighbours]:
-                fa, fb = feats[a], feats[b]
                 link(a, b, required=b == ids[i + 1])
     if cfg.between_strips:
         for s0, s1 in zip(strips, strips[1:]):
