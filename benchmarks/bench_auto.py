@@ -178,16 +178,27 @@ def strasbourg(cfg: TieConfig) -> None:
         shifted = ndimage.shift(mark.image, (r - ri - 0.5, c - ci - 0.5), order=3, mode="constant")
         img[ri - n:ri + n + 1, ci - n:ci + n + 1] = 30 + 200 * shifted
         truth[fid] = (c, r)
-    scan = ArrayImage(img)
-    del img
+    import tempfile
+
+    from PIL import Image
+
     photo = Photo("8937-with-marks", "fid")
-    t0 = time.perf_counter()
-    res = measure_photo_fiducials(photo, cam, scan, {f: mark for f in fids}, "affine", 15.0,
-                                  FiducialConfig(search_radius_mm=1.0))
-    dt = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "8937-with-marks.jpg"
+        Image.fromarray(np.clip(np.rint(img), 0, 255).astype(np.uint8)).save(path, quality=95)
+        del img
+        t0 = time.perf_counter()
+        scan = ImagePyramid.open(path, cache_dir=Path(tmp) / "cache", background=False)
+        build = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        res = measure_photo_fiducials(photo, cam, scan, {f: mark for f in fids}, "affine", 15.0,
+                                      FiducialConfig(search_radius_mm=1.0))
+        dt = time.perf_counter() - t0
+        scan.close()
     err = [np.hypot(m.x - truth[f][0], m.y - truth[f][1]) for f, m in res.matches.items()]
-    print(f"fiducials on a full-size scan (in memory, reduced levels made on demand): {dt:.2f} s; {res.line()}; "
-          f"max error vs the pasted positions {max(err):.3f} px; peak memory {peak_mb():.0f} MB")
+    print(f"fiducials on a full-size scan (JPEG 95, through the image pyramid; its one-off build {build:.1f} s): "
+          f"{dt:.2f} s; {res.line()}; max error vs the pasted positions {max(err):.3f} px; "
+          f"process peak memory so far {peak_mb():.0f} MB")
 
 
 def main() -> None:

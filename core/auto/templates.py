@@ -20,6 +20,7 @@ from .images import ImageSource, window
 
 MARK_TYPES = ("cross", "dot", "circle", "dot_in_square")
 MARGIN_PX = 3  # pixels around the matched area, for least-squares matching's resampling
+MAX_MATCH_HALF_PX = 40  # least-squares matching uses at most (2 x 40 + 1)^2 pixels of a template
 
 
 class TemplateError(ValueError):
@@ -39,8 +40,9 @@ class FiducialTemplate:
 
     @property
     def match_half_size_px(self) -> int:
-        """The half size least-squares matching uses (the template less the resampling margin)."""
-        return max(3, self.half_size_px - MARGIN_PX)
+        """The half size least-squares matching uses: the template less the resampling margin, at most
+        ``MAX_MATCH_HALF_PX`` (the mark's centre and arms; a larger patch costs time, not precision)."""
+        return max(3, min(MAX_MATCH_HALF_PX, self.half_size_px - MARGIN_PX))
 
     @property
     def centre(self) -> tuple[float, float]:
