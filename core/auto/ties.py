@@ -36,7 +36,7 @@ import numpy as np
 
 from ..commands import AddMeasurement, Command, Macro
 from ..interior import RefinementError, interior_orientation
-from ..matching import MatchConfig, least_squares_match, transfer_point
+from ..matching import MatchConfig, transfer_point
 from ..model import Measurement, Photo, Project
 from .fiducials import AutoError, ProgressCallback
 from .images import ImageSource, level_grey, window
@@ -58,9 +58,11 @@ class TieConfig:
     parallax_fraction: float = 0.05  # relief parallax allowed about a plane homography (fraction of the photo)
     min_pair_matches: int = 12  # fewer consistent matches: the pair is reported
     neighbours: int = 2  # each photo is matched with this many following photos of its strip
+    oversample: int = 3  # candidates refined by LSM per point kept (rejected rays leave the areas filled)
     between_strips: bool = True  # also match every photo with the photos of the next strip (a block)
     half_size_px: int = 12  # least-squares matching template (2 h + 1)^2
     min_correlation: float = 0.8  # LSM correlation a ray must reach
+    convergence_px: float = 0.01  # LSM stops when the shift update is below this
     border_mm: float = 3.0  # keep this far inside the film format (with an IO)
 
 
@@ -104,6 +106,7 @@ class TieRun:
     features: dict[str, int] = field(default_factory=dict)  # photo -> keypoints detected
     detection_level: dict[str, int] = field(default_factory=dict)
     rejected_rays: int = 0  # rays LSM did not confirm
+    candidates: int = 0  # points confirmed by LSM before the final thinning to the density asked
     rejected_why: dict[str, int] = field(default_factory=dict)  # core.matching status -> rays
     cancelled: bool = False
     seconds: dict[str, float] = field(default_factory=dict)  # stage -> wall time
@@ -123,7 +126,8 @@ class TieRun:
         lo = min(per.values()) if per else 0
         hi = max(per.values()) if per else 0
         text = (f"automatic tie points: {len(self.points)} points ({self.three_ray_points()} on three or more "
-                f"photos), {lo}-{hi} per photo, {self.rejected_rays} rays rejected by LSM")
+                f"photos), {lo}-{hi} per photo; of {self.candidates} candidates confirmed by LSM "
+                f"({self.rejected_rays} rays rejected)")
         if self.problems:
             text += "; PROBLEMS: " + "; ".join(self.problems)
         return text + (" -- CANCELLED" if self.cancelled else "")
@@ -224,6 +228,44 @@ def _local_affine(H: Optional[np.ndarray], xy: np.ndarray) -> np.ndarray:
     return (H[:2, :2] * w - np.outer(u, H[2, :2])) / (w * w)
 
 
+_QUARTER = np.array([[0.0, 1.0], [-1.0, 0.0]])  # linear part of np.rot90 on (x, y-down) coordinates
+
+
+def _turn(xy: tuple[float, float], width: int) -> tuple[float, float]:
+    """A point of an array ``width`` wide, after np.rot90 (one quarter turn counter-clockwise)."""
+    return xy[1], width - xy[0]
+
+
+def _unturn(xy: tuple[float, float], width: int) -> tuple[float, float]:
+    """The inverse of ``_turn`` (``width``: the array's width before the turn)."""
+    return width - xy[1], xy[0]
+
+
+def _transfer_turned(win_ref, xy_ref, off_ref, win, xy_start, off, A: np.ndarray, cfg: MatchConfig):
+    """NCC + LSM of a ray whose photo may be turned against the reference (photos of a neighbouring
+    strip flown the other way): the window is turned by the quarter turns that bring the pair's local
+    affine ``A`` nearest the identity, matched there, and the result turned back."""
+    k = min(range(4), key=lambda q: float(np.abs(np.linalg.matrix_power(_QUARTER, q) @ A - np.eye(2)).sum()))
+    if k == 0:
+        return transfer_point(win_ref, xy_ref, win, xy_start, cfg, offset_from=off_ref, offset_to=off)
+    local = (xy_start[0] - off[0], xy_start[1] - off[1])
+    arr = win
+    widths = []
+    for _ in range(k):
+        widths.append(arr.shape[1])
+        local = _turn(local, arr.shape[1])
+        arr = np.rot90(arr)
+    res = transfer_point(win_ref, xy_ref, np.ascontiguousarray(arr), local, cfg, offset_from=off_ref)
+    if math.isfinite(res.x):
+        back = (res.x, res.y)
+        for w in reversed(widths):
+            back = _unturn(back, w)
+        res.x, res.y = back[0] + off[0], back[1] + off[1]
+        if k % 2:
+            res.sigma_x_px, res.sigma_y_px = res.sigma_y_px, res.sigma_x_px
+    return res
+
+
 class _UnionFind:
     def __init__(self) -> None:
         self.parent: dict = {}
@@ -242,24 +284,25 @@ class _UnionFind:
             self.parent[rb] = ra
 
 
-def _select(tracks: list[dict[str, int]], strength: list[float], feats, sizes, levels, cfg: TieConfig) -> list[int]:
-    """Tracks kept by von Gruber areas: per photo and area up to ``per_area``, three rays first."""
-    order = sorted(range(len(tracks)), key=lambda t: (-len(tracks[t]), -strength[t]))
-    nx, ny = cfg.areas
+def _select(rays: list[dict[str, tuple[float, float]]], priority: list[float], sizes: dict[str, tuple[int, int]],
+            areas: tuple[int, int], per_area: int, max_per_photo: int) -> list[int]:
+    """Points kept by von Gruber areas: on every photo and area up to ``per_area``, no photo above
+    ``max_per_photo``; more rays first, then higher ``priority``. ``rays``: per point, photo -> (x, y) px
+    at full resolution. Returns the indices kept, in the order of preference."""
+    order = sorted(range(len(rays)), key=lambda t: (-len(rays[t]), -priority[t]))
+    nx, ny = areas
     count_area: dict[tuple[str, int, int], int] = {}
     count_photo: dict[str, int] = {}
     chosen = []
-    # two passes: the first fills each area of each photo with points it sees, the second tops up
     for t in order:
-        tr = tracks[t]
-        if any(count_photo.get(p, 0) >= cfg.max_per_photo for p in tr):
+        tr = rays[t]
+        if any(count_photo.get(p, 0) >= max_per_photo for p in tr):
             continue
         cells = []
-        for p, k in tr.items():
+        for p, (x, y) in tr.items():
             w, h = sizes[p]
-            x, y = feats[p][0][k] * 2 ** levels[p]
-            cells.append((p, min(nx - 1, int(x / w * nx)), min(ny - 1, int(y / h * ny))))
-        if all(count_area.get(c, 0) >= cfg.per_area for c in cells):
+            cells.append((p, min(nx - 1, max(0, int(x / w * nx))), min(ny - 1, max(0, int(y / h * ny)))))
+        if all(count_area.get(c, 0) >= per_area for c in cells):
             continue
         chosen.append(t)
         for c in cells:
@@ -376,12 +419,16 @@ def find_tie_points(project: Project, images: Callable[[Photo], ImageSource], co
         if ok and len(tr) >= 2:
             tracks.append(tr)
             strength.append(float(np.mean([feats[p][2][k] for p, k in tr.items()])))
-    chosen = _select(tracks, strength, feats, sizes, levels, cfg)
+    # candidates: ``oversample`` times the density asked, so that the areas stay filled after LSM rejects rays
+    coarse_rays = [{p: tuple(feats[p][0][k] * 2 ** levels[p]) for p, k in tr.items()} for tr in tracks]
+    chosen = _select(coarse_rays, strength, sizes, cfg.areas, cfg.per_area * cfg.oversample,
+                     cfg.max_per_photo * cfg.oversample)
     run.seconds["matching"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     order = {p.id: i for i, p in enumerate(photos)}
     ids = _new_ids(project, len(chosen))
-    mcfg = MatchConfig(half_size_px=cfg.half_size_px, min_correlation=cfg.min_correlation)
+    mcfg = MatchConfig(half_size_px=cfg.half_size_px, min_correlation=cfg.min_correlation,
+                       convergence_px=cfg.convergence_px)
     refined_by_photo = 0
     for n, t in enumerate(chosen):
         if n % 50 == 0 and progress is not None:
@@ -407,11 +454,7 @@ def find_tie_points(project: Project, images: Callable[[Photo], ImageSource], co
             r2 = h + mcfg.search_radius_px + 8
             win, off = window(sources[p], sx - r2, sy - r2, sx + r2 + 1, sy + r2 + 1)
             A = _local_affine(homographies.get((ref, p)), feats[ref][0][tr[ref]])
-            if np.abs(A - np.eye(2)).max() < 0.1:  # near-parallel photos of one strip: NCC, then LSM
-                res = transfer_point(win_ref, (rx, ry), win, (sx, sy), mcfg, offset_from=off_ref, offset_to=off)
-            else:  # turned or scaled (a neighbouring strip): LSM from the feature, shaped by the homography
-                res = least_squares_match(win_ref, (rx, ry), win, (sx, sy), mcfg, offset_from=off_ref,
-                                          offset_to=off, affine_start=A)
+            res = _transfer_turned(win_ref, (rx, ry), off_ref, win, (sx, sy), off, A, mcfg)
             refined_by_photo += 1
             if res.ok and math.isfinite(res.x):
                 pt.rays[p] = (float(res.x), float(res.y))
@@ -420,9 +463,15 @@ def find_tie_points(project: Project, images: Callable[[Photo], ImageSource], co
             else:
                 run.rejected_rays += 1
                 run.rejected_why[res.status] = run.rejected_why.get(res.status, 0) + 1
+                log.debug("ray %s -> %s at (%.1f, %.1f): %s (%s)", ref, p, sx, sy, res.status, res.message)
         if pt.n_rays >= 2:
             pt.correlation[ref] = min(pt.correlation.values())
             run.points.append(pt)
+    # the density asked, now with the refined rays: more rays first, then the weakest ray's correlation
+    keep = _select([t.rays for t in run.points], [t.min_correlation for t in run.points], sizes, cfg.areas,
+                   cfg.per_area, cfg.max_per_photo)
+    run.candidates = len(run.points)
+    run.points = [run.points[i] for i in sorted(keep)]
     # renumber the kept points without gaps
     for pt, pid in zip(run.points, _new_ids(project, len(run.points))):
         pt.point_id = pid
