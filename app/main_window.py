@@ -67,6 +67,9 @@ class MainWindow(QMainWindow):
         self._build_menus()
         self._build_toolbar()
         self._build_status()
+        from .auto_panel import install_auto_tools  # automatic fiducials and tie points, review queue (issue 11)
+
+        install_auto_tools(self)
         c.message.connect(self.show_message)
         c.modified_changed.connect(self.setWindowModified)
         c.path_changed.connect(lambda _p: self._update_title())
