@@ -214,6 +214,14 @@ def install_auto_tools(window) -> QDockWidget:
     split.addWidget(window.auto_panel)
     split.addWidget(window.auto_review)
     dock = window._dock("autoDock", "Automatic measurement", split, Qt.DockWidgetArea.RightDockWidgetArea, "Alt+9")
+    # hidden until asked for (the menu actions, View, Alt+9): the default layout stays as it is; when shown it
+    # takes a tab behind the camera dock so that the right column keeps its height
+    behind = window.docks.get("cameraDock")
+    if behind is not None:
+        window.tabifyDockWidget(behind, dock)
+        if window.docks.get("pointsDock") is not None:
+            window.docks["pointsDock"].raise_()
+    dock.hide()
     window.auto_panel.finished.connect(lambda _what, _run: window.auto_review.refresh())
     act_fid = QAction("Measure fiducials &automatically", window)
     act_fid.setShortcut(QKeySequence("Ctrl+Shift+F"))

@@ -41,7 +41,10 @@ def opened(window, tmp_path):
 def test_fiducials_run_in_the_worker_and_undo_as_one_step(opened, qtbot):
     w = opened
     panel = w.auto_panel
-    assert "autoDock" in w.docks
+    dock = w.docks["autoDock"]
+    assert not dock.isVisible()  # hidden until asked for: the default layout is unchanged
+    dock.toggleViewAction().trigger()
+    assert dock.isVisible() and w.height() <= 950  # a tab behind the camera dock: the window does not grow
     assert any(a.text().startswith("Measure fiducials") for a in w.auto_actions)
     panel.scope.setCurrentText("all photos")
     with qtbot.waitSignal(panel.finished, timeout=60000) as sig:
