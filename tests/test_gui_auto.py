@@ -43,8 +43,10 @@ def test_fiducials_run_in_the_worker_and_undo_as_one_step(opened, qtbot):
     panel = w.auto_panel
     dock = w.docks["autoDock"]
     assert not dock.isVisible()  # hidden until asked for: the default layout is unchanged
+    size = w.size()
     dock.toggleViewAction().trigger()
-    assert dock.isVisible() and w.height() <= 950  # a tab behind the camera dock: the window does not grow
+    qtbot.wait(20)
+    assert dock.isVisible() and w.size() == size  # a tab behind the camera dock: the window does not grow
     assert any(a.text().startswith("Measure fiducials") for a in w.auto_actions)
     panel.scope.setCurrentText("all photos")
     with qtbot.waitSignal(panel.finished, timeout=60000) as sig:
