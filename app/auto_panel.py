@@ -213,7 +213,9 @@ def install_auto_tools(window) -> QDockWidget:
     split = QSplitter(Qt.Orientation.Vertical)
     split.addWidget(window.auto_panel)
     split.addWidget(window.auto_review)
-    dock = window._dock("autoDock", "Automatic measurement", split, Qt.DockWidgetArea.RightDockWidgetArea, "Alt+9")
+    from .main_window import _scrolled  # the column it shares keeps its height: the panel scrolls instead
+
+    dock = window._dock("autoDock", "Automatic measurement", _scrolled(split), Qt.DockWidgetArea.RightDockWidgetArea, "Alt+9")
     # hidden until asked for (the menu actions, View, Alt+9): the default layout stays as it is; when shown it
     # takes a tab behind the camera dock so that the right column keeps its height
     behind = window.docks.get("cameraDock")
