@@ -99,6 +99,9 @@ def synthetic(cfg: TieConfig) -> None:
     print(f"ties: {ties.brief()}; {dt:.1f} s ({ties.seconds})")
     print(f"  error vs truth over {len(d)} matched rays: rms {np.sqrt((d ** 2).mean()):.3f} px "
           f"(x {np.sqrt((e[:, 0] ** 2).mean()):.3f}, y {np.sqrt((e[:, 1] ** 2).mean()):.3f}), max {d.max():.3f} px")
+    ids = auto.photo_ids()
+    per_triplet = [sum(1 for t in ties.points if set(ids[i:i + 3]) <= set(t.rays)) for i in range(len(ids) - 2)]
+    print(f"  points per photo: {ties.per_photo()}; three-ray points per triplet: {per_triplet}")
     tie_commands(auto, ties).do(auto)
     hand = solve_project(project.copy(), "triplets")
     mine = solve_project(auto, "triplets")
