@@ -195,3 +195,37 @@ def test_reduce2_matches_the_box_mean():
     a = np.arange(35, dtype=np.float32).reshape(5, 7)
     r = reduce2(a)
     assert r.shape == (3, 4) and r[0, 0] == pytest.approx(a[:2, :2].mean()) and r[2, 3] == a[4, 6]
+
+
+def test_cli_fiducials_prints_rms_and_saves(tmp_path, capsys):
+    from app.cli import main
+
+    p = load_project(SYN / "synthetic-strip.tat")
+    for ph in p.photos:
+        ph.image = str(SYN / ph.image)
+    p.photos = p.photos[:3]
+    for ph in p.photos[1:]:
+        ph.measurements = [m for m in ph.measurements if m.kind != "fiducial"]
+    from core.project_file import save_project
+
+    path = tmp_path / "syn.tat"
+    save_project(p, path, keep_backup=False)
+    assert main(["fiducials", str(path), "--photos", "1-02", "1-03", "-q"]) == 0
+    out = capsys.readouterr().out
+    assert "1-02: IO rms" in out and " um, 8/8 found" in out and "0 photo(s) to review" in out
+    assert not any(m.automatic for ph in load_project(path).photos for m in ph.measurements)  # no --save
+    assert main(["fiducials", str(path), "--photos", "1-02", "--mark", "cross", "--line-mm", "0.12", "--save",
+                 "-q"]) == 0
+    saved = load_project(path).photo("1-02").fiducials()
+    assert len(saved) == 8 and all(m.automatic for m in saved)
+    # a photo that is not in the project, one without texture: one line naming it, exit 1
+    assert main(["fiducials", str(path), "--photos", "9-99"]) == 1
+    assert "no photo 9-99" in capsys.readouterr().err
+    from PIL import Image
+
+    Image.fromarray(np.full((2420, 2420), 60, np.uint8)).save(tmp_path / "flat.png")
+    q = load_project(path)
+    q.photo("1-03").image = str(tmp_path / "flat.png")
+    save_project(q, path, keep_backup=False)
+    assert main(["fiducials", str(path), "--photos", "1-03", "-q"]) == 1
+    assert "1-03: NOT MEASURED: the template" in capsys.readouterr().out

@@ -109,3 +109,22 @@ def test_bad_input_names_the_photo(synthetic):
     assert "photo 1-05: no image file" in run.problems
     with pytest.raises(AutoError, match="at least two photos"):
         find_tie_points(project, lambda ph: images[ph.id], cfg, photo_ids=["1-04"])
+
+
+def test_cli_autotie_progress_and_save(tmp_path, capsys):
+    from app.cli import main
+    from core.project_file import save_project
+
+    p = load_project(SYN / "synthetic-strip.tat")
+    p.photos = [ph for ph in p.photos if ph.id in ("1-01", "1-02")]
+    for ph in p.photos:
+        ph.image = str(SYN / ph.image)
+    path = tmp_path / "two.tat"
+    save_project(p, path, keep_backup=False)
+    assert main(["autotie", str(path), "--per-area", "2", "--max-per-photo", "12", "--save"]) == 0
+    cap = capsys.readouterr()
+    assert "[1/4] features of 1-01" in cap.err and "tie points done" in cap.err  # the progress line
+    assert "automatic tie points:" in cap.out and "saved" in cap.out
+    q = load_project(path)
+    auto = [m for _, m in q.iter_measurements() if m.automatic]
+    assert 6 <= len(auto) // 2 <= 12 and all(m.correlation >= 0.8 for m in auto)
