@@ -128,3 +128,32 @@ def test_cli_autotie_progress_and_save(tmp_path, capsys):
     q = load_project(path)
     auto = [m for _, m in q.iter_measurements() if m.automatic]
     assert 6 <= len(auto) // 2 <= 12 and all(m.correlation >= 0.8 for m in auto)
+
+
+def test_ties_between_neighbouring_strips_flown_the_other_way():
+    """A 2 x 3 block (the second strip flown the opposite way: its photos turned 180 degrees): points
+    join the strips and their rays on the turned photos match the truth."""
+    from core.auto.images import ArrayImage
+    from core.synthetic import make_strip, render_photo
+
+    strip = make_strip(n_photos=3, n_strips=2, seed=4, pixel_size_mm=0.2)
+    project = strip.project
+    images = {p.id: ArrayImage(render_photo(strip, p.id)) for p in project.photos}
+    for p in project.photos:
+        p.image = p.id
+    run = find_tie_points(project, lambda ph: images[ph.id], TieConfig(features_per_photo=3000, half_size_px=10))
+    assert not run.problems, run.problems
+    strip_of = {p.id: p.strip for p in project.photos}
+    joining = [t for t in run.points if len({strip_of[p] for p in t.rays}) == 2]
+    assert len(joining) >= 10, run.brief()
+    import sys
+
+    sys.path.insert(0, str(ROOT))
+    from benchmarks.bench_auto import tie_truth_errors
+
+    class Joining:
+        points = joining
+
+    e = tie_truth_errors(Joining, strip)
+    d = np.hypot(e[:, 0], e[:, 1])
+    assert np.sqrt((d ** 2).mean()) < 0.2 and d.max() < 1.0, f"rms {np.sqrt((d ** 2).mean()):.3f} max {d.max():.3f}"

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from dataclasses import dataclass, field
 from typing import Callable, Iterable, Optional
 
@@ -33,7 +34,7 @@ from ..commands import AddMeasurement, Command, Macro, RemoveMeasurement
 from ..interior import InteriorOrientation, RefinementError, interior_orientation
 from ..matching import MatchConfig, ncc_surface, transfer_point
 from ..model import Camera, Measurement, Photo, Project
-from .images import ImageSource, window
+from .images import ImageSource, level_grey, window
 from .templates import FiducialTemplate
 
 log = logging.getLogger(__name__)
@@ -239,16 +240,14 @@ def _fine_match(source: ImageSource, template: FiducialTemplate, xy: tuple[float
     mcfg = MatchConfig(half_size_px=template.match_half_size_px, search_radius_px=reach,
                        min_correlation=cfg.min_correlation)
     res = transfer_point(template.image, template.centre, win, xy, mcfg, offset_to=off)
-    return FiducialMatch("", res.status if res.status != "low_correlation" else "low_correlation", res.message,
-                         res.x, res.y, res.correlation, float(max(res.sigma_x_px, res.sigma_y_px)))
+    return FiducialMatch("", res.status, res.message, res.x, res.y, res.correlation,
+                         float(max(res.sigma_x_px, res.sigma_y_px)))
 
 
 def measure_photo_fiducials(photo: Photo, camera: Camera, source: ImageSource,
                             templates: dict[str, FiducialTemplate], settings_model: str, warning_um: float,
                             cfg: FiducialConfig) -> PhotoFiducials:
     """Find the fiducials of one photo and fit its IO (see the module docstring)."""
-    import time
-
     t0 = time.perf_counter()
     out = PhotoFiducials(photo.id, camera.id)
     size = source.level_size(0)
@@ -259,8 +258,6 @@ def measure_photo_fiducials(photo: Photo, camera: Camera, source: ImageSource,
     level = _coarse_level(first, cfg)
     while level > 0 and min(source.level_size(level)) < 64:
         level -= 1
-    from .images import level_grey
-
     small_image = level_grey(source, level).astype(np.float64)
     fmt = max(np.ptp(np.array(list(camera.fiducials_mm.values())), axis=0))
     radius_mm = cfg.search_radius_mm if cfg.search_radius_mm is not None else max(3.0, 0.05 * fmt)

@@ -60,6 +60,8 @@ class TieConfig:
     neighbours: int = 2  # each photo is matched with this many following photos of its strip
     oversample: int = 3  # candidates refined by LSM per point kept (rejected rays leave the areas filled)
     between_strips: bool = True  # also match every photo with the photos of the next strip (a block)
+    cross_strip_partners: int = 3  # ... with this many of them: those a quick match finds overlapping most
+    quick_features: int = 800  # strongest features of the quick match
     half_size_px: int = 12  # least-squares matching template (2 h + 1)^2
     min_correlation: float = 0.8  # LSM correlation a ray must reach
     convergence_px: float = 0.01  # LSM stops when the shift update is below this
@@ -401,9 +403,20 @@ def find_tie_points(project: Project, images: Callable[[Photo], ImageSource], co
     if cfg.between_strips:
         for s0, s1 in zip(strips, strips[1:]):
             for pa in s0:
-                for pb in s1:
-                    if pa.id in feats and pb.id in feats:
-                        link(pa.id, pb.id, required=False)
+                others = [pb.id for pb in s1 if pb.id in feats]
+                if pa.id not in feats or not others:
+                    continue
+                if len(others) > cfg.cross_strip_partners:
+                    # which photos of the next strip overlap this one: a quick match of the strongest features
+                    def quick(b, a=pa.id):
+                        fa, fb = feats[a], feats[b]
+                        ia = np.argsort(-fa[2])[:cfg.quick_features]
+                        ib = np.argsort(-fb[2])[:cfg.quick_features]
+                        return len(_match_pair(fa[1][ia], fb[1][ib], fa[0][ia], fb[0][ib], cfg)[0])
+
+                    others = sorted(others, key=quick, reverse=True)[:cfg.cross_strip_partners]
+                for b in others:
+                    link(pa.id, b, required=False)
     groups: dict = {}
     for node in list(uf.parent):
         groups.setdefault(uf.find(node), []).append(node)
@@ -429,7 +442,6 @@ def find_tie_points(project: Project, images: Callable[[Photo], ImageSource], co
     ids = _new_ids(project, len(chosen))
     mcfg = MatchConfig(half_size_px=cfg.half_size_px, min_correlation=cfg.min_correlation,
                        convergence_px=cfg.convergence_px)
-    refined_by_photo = 0
     for n, t in enumerate(chosen):
         if n % 50 == 0 and progress is not None:
             progress(len(photos) + int(len(photos) * n / max(1, len(chosen))), steps, "least-squares matching")
@@ -455,7 +467,6 @@ def find_tie_points(project: Project, images: Callable[[Photo], ImageSource], co
             win, off = window(sources[p], sx - r2, sy - r2, sx + r2 + 1, sy + r2 + 1)
             A = _local_affine(homographies.get((ref, p)), feats[ref][0][tr[ref]])
             res = _transfer_turned(win_ref, (rx, ry), off_ref, win, (sx, sy), off, A, mcfg)
-            refined_by_photo += 1
             if res.ok and math.isfinite(res.x):
                 pt.rays[p] = (float(res.x), float(res.y))
                 pt.correlation[p] = float(res.correlation)
