@@ -103,17 +103,27 @@ def synthetic(cfg: TieConfig) -> None:
     per_triplet = [sum(1 for t in ties.points if set(ids[i:i + 3]) <= set(t.rays)) for i in range(len(ids) - 2)]
     print(f"  points per photo: {ties.per_photo()}; three-ray points per triplet: {per_triplet}")
     tie_commands(auto, ties).do(auto)
-    hand = solve_project(project.copy(), "triplets")
-    mine = solve_project(auto, "triplets")
-    for name, rep in (("hand 9-point layout", hand), ("automatic ties", mine)):
-        rm = rep.check_rmse_m
-        n_act = int(sum(1 for f in rep.residuals.flags if f != "inactive"))
-        print(f"  triplets with {name}: sigma0 {rep.sigma0:.3f}, check RMSE X {rm[0]:.3f} Y {rm[1]:.3f} Z {rm[2]:.3f} m,"
-              f" image points {n_act}, checked in x (r >= 0.001) {n_act - rep.counts['unchecked_x']}, "
-              f"flagged {len(rep.residuals.flagged_axes)}")
-    h3 = np.sqrt(np.nansum(np.square(hand.check_rmse_m)))
-    a3 = np.sqrt(np.nansum(np.square(mine.check_rmse_m)))
-    print(f"  check RMSE 3D: hand {h3:.3f} m, automatic {a3:.3f} m, ratio automatic/hand {a3 / h3:.2f}")
+    blunders = json.loads((SYN / "truth.json").read_text())["blunders"]
+    for case in ("with the 2 hand blunders (data snooping finds them)", "the 2 hand blunders switched off"):
+        h_proj, a_proj = project.copy(), auto.copy()
+        if "off" in case:
+            for b in blunders:
+                for q in (h_proj, a_proj):
+                    m = q.photo(b["photo"]).find(b["point"])
+                    if m is not None:  # a blunder on a hand tie point is gone with the hand ties
+                        m.active = False
+        hand = solve_project(h_proj, "triplets")
+        mine = solve_project(a_proj, "triplets")
+        print(f"  triplets, {case}:")
+        for name, rep in (("hand 9-point layout", hand), ("automatic ties", mine)):
+            rm = rep.check_rmse_m
+            n_act = int(sum(1 for f in rep.residuals.flags if f != "inactive"))
+            print(f"    {name}: sigma0 {rep.sigma0:.3f}, check RMSE X {rm[0]:.3f} Y {rm[1]:.3f} Z {rm[2]:.3f} m, "
+                  f"image points {n_act}, checked in x (r >= 0.001) {n_act - rep.counts['unchecked_x']}, "
+                  f"flagged {len(rep.residuals.flagged_axes)}")
+        h3 = np.sqrt(np.nansum(np.square(hand.check_rmse_m)))
+        a3 = np.sqrt(np.nansum(np.square(mine.check_rmse_m)))
+        print(f"    check RMSE 3D: hand {h3:.3f} m, automatic {a3:.3f} m, ratio automatic/hand {a3 / h3:.2f}")
 
 
 def strasbourg(cfg: TieConfig) -> None:
