@@ -63,7 +63,7 @@ def test_tie_points_match_the_truth_and_cover_the_von_gruber_areas(triplet_run):
 
 def test_density_options(synthetic):
     project, images = synthetic
-    cfg = TieConfig(features_per_photo=3000, per_area=1, max_per_photo=6)
+    cfg = TieConfig(features_per_photo=3000, per_area=1, max_per_photo=6, detect_max_px=1300)  # level 1: quick
     run = find_tie_points(project, lambda ph: images[ph.id], cfg, photo_ids=TRIPLET)
     per = run.per_photo()
     assert max(per.values()) <= 6 and min(per.values()) >= 3
@@ -91,7 +91,7 @@ def test_commands_add_automatic_points_undoably(synthetic, triplet_run):
 def test_bad_input_names_the_photo(synthetic):
     project, images = synthetic
     flat = ArrayImage(np.full((2420, 2420), 90.0))
-    cfg = TieConfig(features_per_photo=2000)
+    cfg = TieConfig(features_per_photo=2000, detect_max_px=1300)  # level 1: quick
     run = find_tie_points(project, lambda ph: flat if ph.id == "1-05" else images[ph.id], cfg,
                           photo_ids=["1-04", "1-05"])
     assert any("photo 1-05" in p and "without texture" in p for p in run.problems), run.problems
