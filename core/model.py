@@ -34,6 +34,8 @@ PointRole = Literal["control", "horizontal", "vertical", "check", "tie"]
 Unit = Literal["px", "mm"]
 IOModel = Literal["similarity", "affine", "projective"]
 MEASUREMENT_KINDS = get_args(MeasurementKind)
+MeasurementSource = Literal["manual", "automatic"]  # who placed a measurement: the operator or image matching
+MEASUREMENT_SOURCES = get_args(MeasurementSource)
 POINT_ROLES = get_args(PointRole)
 UNITS = get_args(Unit)
 IO_MODELS = get_args(IOModel)
@@ -106,6 +108,13 @@ class Measurement:
     sigma_um: Optional[float] = None  # None: the project's image sigma
     active: bool = True
     kind: MeasurementKind = "tie"
+    source: MeasurementSource = "manual"  # "manual" (the operator) or "automatic" (core.auto matching); a hand measurement wins
+    correlation: Optional[float] = None  # matching correlation coefficient (automatic measurements)
+    match_sigma_px: Optional[float] = None  # least-squares matching sigma (the larger of x, y; px), automatic
+
+    @property
+    def automatic(self) -> bool:
+        return self.source == "automatic"
 
 
 @dataclass

@@ -28,6 +28,7 @@ from . import atomic, migrations
 from .model import (
     IO_MODELS,
     MEASUREMENT_KINDS,
+    MEASUREMENT_SOURCES,
     METHODS,
     POINT_ROLES,
     UNITS,
@@ -115,6 +116,7 @@ def project_to_dict(project: Project) -> dict:
                     {
                         "point": m.point_id, "x": m.x, "y": m.y, "unit": m.unit,
                         "sigma_um": m.sigma_um, "active": m.active, "kind": m.kind,
+                        "source": m.source, "correlation": m.correlation, "match_sigma_px": m.match_sigma_px,
                     }
                     for m in p.measurements
                 ],
@@ -647,9 +649,17 @@ class _Validator:
             self.bad(f"{where}.sigma_um", f"{sigma:g} is beyond {MAX_SIGMA_UM:g} um")
         active = self.boolean(m, "active", f"{where}.active", True)
         kind = self.string(m, "kind", f"{where}.kind", required=False, choices=MEASUREMENT_KINDS, default="tie")
+        source = self.string(m, "source", f"{where}.source", required=False, choices=MEASUREMENT_SOURCES,
+                             default="manual")
+        corr = self.num(m, "correlation", f"{where}.correlation", required=False, optional_null=True)
+        if corr is not None and not -1.0 <= corr <= 1.0:
+            self.bad(f"{where}.correlation", f"{corr} is not a correlation coefficient (-1..1)")
+        msig = self.num(m, "match_sigma_px", f"{where}.match_sigma_px", required=False, optional_null=True,
+                        positive=True)
         if len(self.problems) > n:
             return None
-        return Measurement(point_id=pid, x=x, y=y, unit=unit, sigma_um=sigma, active=active, kind=kind)
+        return Measurement(point_id=pid, x=x, y=y, unit=unit, sigma_um=sigma, active=active, kind=kind,
+                           source=source, correlation=corr, match_sigma_px=msig)
 
     def point(self, g, where) -> Optional[GroundPoint]:
         fast = _clean_point(g)
@@ -707,7 +717,15 @@ def _clean_measurement(m) -> Optional[Measurement]:
         return None
     if sigma is not None and not (_finite(sigma) and 0 < sigma <= MAX_SIGMA_UM):
         return None
-    return Measurement(point_id=pid, x=x, y=y, unit=unit, sigma_um=sigma, active=active, kind=kind)
+    source, corr, msig = m.get("source", "manual"), m.get("correlation"), m.get("match_sigma_px")
+    if not (type(source) is str and source in MEASUREMENT_SOURCES):
+        return None
+    if corr is not None and not (_finite(corr) and -1.0 <= corr <= 1.0):
+        return None
+    if msig is not None and not (_finite(msig) and msig > 0):
+        return None
+    return Measurement(point_id=pid, x=x, y=y, unit=unit, sigma_um=sigma, active=active, kind=kind,
+                       source=source, correlation=corr, match_sigma_px=msig)
 
 
 def _clean_point(g) -> Optional[GroundPoint]:

@@ -245,9 +245,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "intersected afterwards (independent)")
     s.set_defaults(func=_cmd_solve)
 
-    from triplet_at.app.cli import interchange, report  # import / export FORMAT (core.formats.registry); report
+    from triplet_at.app.cli import auto, interchange, report  # fiducials, autotie; import / export FORMAT; report
 
-    for module in [*EXTRA_COMMANDS, interchange, report]:
+    for module in [*EXTRA_COMMANDS, auto, interchange, report]:
         module.add_commands(sub)
     return ap
 

@@ -202,3 +202,24 @@ def test_wrong_types_anywhere_give_project_file_error(value, key):
         loads(json.dumps(doc))
     except ProjectFileError:
         pass
+
+
+def test_the_fast_path_of_the_loader_reads_what_the_full_check_reads():
+    """The loader's shortcut for clean measurement records builds the same Measurement as the
+    field-by-field check, every field included (a new field must reach both)."""
+    import dataclasses
+
+    from triplet_at.core.model import Measurement
+    from triplet_at.core.project_file import _clean_measurement, _Validator
+
+    records = [
+        {"point": "P1", "x": 10.5, "y": -3.25, "unit": "px"},
+        {"point": "P2", "x": 1.0, "y": 2.0, "unit": "mm", "sigma_um": 3.0, "active": False, "kind": "control"},
+        {"point": "A7", "x": 5.0, "y": 6.0, "unit": "px", "kind": "tie", "source": "automatic",
+         "correlation": 0.93, "match_sigma_px": 0.02},
+    ]
+    for rec in records:
+        fast = _clean_measurement(rec)
+        full = _Validator().measurement(dict(rec), "m")
+        assert fast is not None and full is not None and fast == full
+        assert {f.name for f in dataclasses.fields(Measurement)} <= set(dataclasses.asdict(fast))

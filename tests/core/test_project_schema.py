@@ -22,7 +22,10 @@ SAMPLES = sorted(RESOURCES.glob("*/*.tat"))
 
 @pytest.fixture(scope="module")
 def validator():
-    schema = project_schema(1)
+    """The schema of the version the program writes (core.migrations.CURRENT_VERSION)."""
+    from triplet_at.core.migrations import CURRENT_VERSION
+
+    schema = project_schema(CURRENT_VERSION)
     jsonschema.Draft202012Validator.check_schema(schema)
     return jsonschema.Draft202012Validator(schema)
 
@@ -32,18 +35,30 @@ def problems(validator, doc) -> list[str]:
 
 
 def test_schema_version_matches_the_program():
-    assert migrations.CURRENT_VERSION == 1, "a new schema version needs its own project-v<N>.schema.json"
-    assert project_schema(1)["properties"]["schema_version"]["const"] == 1
+    # a new schema version needs its own project-v<N>.schema.json
+    from triplet_at.core.migrations import CURRENT_VERSION
+
+    for v in range(1, CURRENT_VERSION + 1):
+        assert project_schema(v)["properties"]["schema_version"]["const"] == v
+
+
+def _validator_of(doc):
+    return jsonschema.Draft202012Validator(project_schema(int(doc.get("schema_version", 1))))
 
 
 def test_bundled_samples_conform(validator):
     assert len(SAMPLES) >= 3
-    for path in SAMPLES:
-        assert problems(validator, json.loads(path.read_text(encoding="utf-8"))) == [], path.name
+    for path in SAMPLES:  # each against the schema of its own version
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        assert problems(_validator_of(doc), doc) == [], path.name
 
 
 def test_v1_fixture_conforms(validator):
-    assert problems(validator, json.loads((FIXTURES / "project_v1.json").read_text(encoding="utf-8"))) == []
+    doc = json.loads((FIXTURES / "project_v1.json").read_text(encoding="utf-8"))
+    assert problems(_validator_of(doc), doc) == []
+    if (FIXTURES / "project_v2.json").exists():
+        doc = json.loads((FIXTURES / "project_v2.json").read_text(encoding="utf-8"))
+        assert problems(validator, doc) == []
 
 
 def test_freshly_saved_projects_conform(validator, tmp_path):
@@ -84,7 +99,7 @@ _DELETE = object()
 # (what is wrong, path in the fixture, new value): files the loader refuses, and so must the schema
 BROKEN = [
     ("no schema version", ["schema_version"], _DELETE),
-    ("a newer schema version", ["schema_version"], 2),
+    ("a newer schema version", ["schema_version"], migrations.CURRENT_VERSION + 1),
     ("no cameras", ["cameras"], _DELETE),
     ("a negative focal length", ["cameras", 0, "focal_mm"], -153.0),
     ("a principal point of three numbers", ["cameras", 0, "principal_point_mm"], [0.0, 0.0, 0.0]),
@@ -147,7 +162,11 @@ def test_unknown_keys_are_rejected_by_the_schema_only(validator, what, path, key
 
 
 def test_vocabularies_and_settings_match_the_model():
-    schema = project_schema(1)
+    from triplet_at.core.migrations import CURRENT_VERSION
+    from triplet_at.core.model import MEASUREMENT_SOURCES
+
+    schema = project_schema(CURRENT_VERSION)
+    assert tuple(schema["$defs"]["measurement"]["properties"]["source"]["enum"]) == MEASUREMENT_SOURCES
     defs = schema["$defs"]
     assert tuple(defs["method"]["enum"]) == METHODS
     assert tuple(defs["settings"]["properties"]["io_model"]["enum"]) == IO_MODELS

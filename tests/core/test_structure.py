@@ -123,3 +123,16 @@ def test_set_attributes_targets_are_typed():
     for bad in ("camera", "photos:8811", "settings:x"):
         with pytest.raises(CommandError, match="unknown target"):
             SetAttributes(bad, {})
+
+
+def test_every_package_folder_is_in_the_wheel():
+    """A subpackage of core/ or app/ that pyproject.toml does not list would be missing from the wheel."""
+    tomllib = pytest.importorskip("tomllib")  # Python 3.11+
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    listed = set(tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    for top, name in (("core", "triplet_at.core"), ("app", "triplet_at.app")):
+        for init in (root / top).rglob("__init__.py"):
+            rel = init.parent.relative_to(root / top).parts
+            assert ".".join((name, *rel)) in listed, f"{init.parent} is not in pyproject.toml's packages"
