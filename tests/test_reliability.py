@@ -281,3 +281,48 @@ def test_bak_temporary_removed_when_the_backup_fails(tmp_path, monkeypatch):
                 save_project(p, path)
         assert not stray_temporaries(tmp_path)
         assert path.read_bytes() == old
+
+
+# ----------------------------------------------------------------------------- command line limits
+SAMPLE = Path(__file__).resolve().parents[1] / "resources" / "synthetic" / "synthetic-strip.tat"
+
+
+def test_max_seconds_stops_the_solve_and_writes_nothing(tmp_path, capsys):
+    from app.cli import main
+
+    p = tmp_path / "p.tat"
+    shutil.copy(SAMPLE, p)
+    before = p.read_bytes()
+    code = main(["solve", str(p), "--method", "bundle", "--save", "--export", str(tmp_path / "out"),
+                 "--max-seconds", "0.001"])
+    err = capsys.readouterr().err
+    assert code == 1 and "ran past --max-seconds 0.001 s" in err and err.count("\n") == 1
+    assert p.read_bytes() == before and not (tmp_path / "out").exists()
+
+
+def test_solve_save_refuses_a_project_edited_meanwhile(tmp_path):
+    from app.cli_guard import store_results
+    from core.project_file import content_without_results
+
+    p = tmp_path / "p.tat"
+    shutil.copy(SAMPLE, p)
+    loaded = content_without_results(load_project(p))
+    edited = load_project(p)
+    edited.points[next(iter(edited.points))].X = 1.0
+    save_project(edited, p)
+    with pytest.raises(ProjectChangedError, match="changed on disk while it was being solved"):
+        store_results(p, loaded, "triplets", {"usable": True})
+    assert "triplets" not in load_project(p).results
+    store_results(p, content_without_results(load_project(p)), "triplets", {"usable": True})
+    assert load_project(p).results["triplets"] == {"usable": True}
+
+
+def test_input_over_the_size_limit_is_refused(tmp_path, monkeypatch):
+    from core.formats import FormatError, lines
+    from core.formats.registry import importer
+
+    f = tmp_path / "huge.txt"
+    f.write_text("# nothing\n")
+    monkeypatch.setattr(lines, "MAX_INPUT_BYTES", 5)
+    with pytest.raises(FormatError, match="huge.txt: 0.0 GB is far larger than any real input"):
+        importer("opk").read(f, into=load_project(SAMPLE))
