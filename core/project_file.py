@@ -13,6 +13,7 @@
 """
 from __future__ import annotations
 
+import gc
 import hashlib
 import json
 import logging
@@ -278,7 +279,13 @@ def load_project(path) -> Project:
         raw = path.read_bytes()
     except OSError as exc:
         raise ProjectFileError(path, [f"cannot read: {exc.strerror or exc}"]) from None
-    return loads(raw, path)
+    gc_was_on = gc.isenabled()
+    gc.disable()  # a large document is millions of small objects: no collector passes while they are built
+    try:
+        return loads(raw, path)
+    finally:
+        if gc_was_on:
+            gc.enable()
 
 
 def loads(raw, path="<project>") -> Project:

@@ -209,8 +209,8 @@ def import_csv(observations, control, camera, strip_order=None, image_sigma_um: 
     from .registry import checked_import, reader_errors
 
     with reader_errors(observations):
-        project = _import_csv(observations, control, camera, strip_order, image_sigma_um, name)
-    return checked_import(project, observations)
+        return checked_import(_import_csv(observations, control, camera, strip_order, image_sigma_um, name),
+                              observations)
 
 
 def _import_csv(observations, control, camera, strip_order, image_sigma_um, name) -> Project:

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import copy
 import csv
+import gc
 import logging
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -55,8 +56,7 @@ class FormatEntry:
             raise FormatError(f"{self.name} import {self.merges}: it needs an existing project (--into PROJECT)")
         options = self._checked(options)
         with reader_errors(source):
-            project = self.function(source, into=into, **options)
-        return checked_import(project, source)
+            return checked_import(self.function(source, into=into, **options), source)
 
     def write(self, project: Project, report, out, **options):
         return self.function(project, report, out, **self._checked(options))
@@ -81,6 +81,8 @@ def reader_errors(source):
 
     if source is not None and Path(source).is_file():
         check_size(source)
+    gc_was_on = gc.isenabled()
+    gc.disable()  # millions of small objects and no cycles: the collector's passes would make reading superlinear
     try:
         yield
     except FormatError:
@@ -89,6 +91,9 @@ def reader_errors(source):
         log.debug("reading %s", source, exc_info=True)
         what = "too large" if isinstance(exc, MemoryError) else shorten(exc, 100) or type(exc).__name__
         raise FormatError(f"{source}: cannot read ({what})") from None
+    finally:
+        if gc_was_on:
+            gc.enable()
 
 
 def checked_import(project: Project, source) -> Project:
