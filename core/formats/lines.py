@@ -12,7 +12,6 @@ import numpy as np
 from ..model import CONTROL_ROLES, ExteriorOrientation, Measurement, Photo, Project
 from . import FormatError
 
-
 MAX_INPUT_BYTES = 2 * 1024 ** 3  # far larger than any real exchange file: refused with a message
 MESSAGE_VALUE_CHARS = 40  # a value quoted in a message is cut to this with an ellipsis
 
