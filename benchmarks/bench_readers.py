@@ -176,17 +176,19 @@ def _read_ori(path, kw):
 CASES["patb-ori"] = (make_patb_ori, lambda f, kw: _read_ori(f, kw))
 
 
-def run(name, mb, folder) -> tuple[float, float]:
+def run(name, mb, folder) -> tuple[float, float, float]:
+    """(MB, CPU seconds, wall seconds) of reading a file of about ``mb`` MB. The CPU time is the
+    figure to compare on a shared machine (the wall time includes waiting for the cores)."""
     make, read = CASES[name]
     path, kw = make(folder, int(mb * 1e6))
     size = path.stat().st_size / 1e6
     gc.collect()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     read(path, kw)
-    dt = time.perf_counter() - t0
+    dt, cpu = time.perf_counter() - t0, time.process_time() - c0
     for f in folder.iterdir():
         f.unlink() if f.is_file() else shutil.rmtree(f)
-    return size, dt
+    return size, cpu, dt
 
 
 def main(argv=None) -> int:
@@ -196,16 +198,18 @@ def main(argv=None) -> int:
     ap.add_argument("--only", default="", help="comma-separated case names")
     args = ap.parse_args(argv)
     names = [n for n in CASES if not args.only or n in args.only.split(",")]
-    print(f"{'format':24s} {'MB':>7s} {'s':>7s} {'MB/s':>7s}   {'MB':>7s} {'s':>7s} {'MB/s':>7s}  ratio")
+    print(f"{'format':24s} {'MB':>7s} {'cpu s':>7s} {'MB/s':>7s}   {'MB':>7s} {'cpu s':>7s} {'wall s':>7s} "
+          f"{'MB/s':>7s}  ratio")
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         for name in names:
-            s_small, t_small = run(name, args.small_mb, folder)
-            s_big, t_big = run(name, args.mb, folder)
+            s_small, t_small, _ = run(name, args.small_mb, folder)
+            s_big, t_big, w_big = run(name, args.mb, folder)
             ratio = (t_big / t_small) / (s_big / s_small)
             print(f"{name:24s} {s_small:7.1f} {t_small:7.2f} {s_small / t_small:7.1f}   {s_big:7.1f} {t_big:7.2f} "
-                  f"{s_big / t_big:7.1f}  {ratio:5.2f}", flush=True)
-    print("ratio: (time ratio) / (size ratio); 1 is linear, a quadratic reader shows about size ratio (10)")
+                  f"{w_big:7.2f} {s_big / t_big:7.1f}  {ratio:5.2f}", flush=True)
+    print("MB/s per CPU second; ratio: (CPU time ratio) / (size ratio): 1 is linear, a quadratic reader shows "
+          "about the size ratio (10)")
     return 0
 
 
