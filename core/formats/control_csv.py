@@ -29,7 +29,7 @@ from typing import Optional
 from ..atomic import write_atomic
 from ..model import CONTROL_ROLES, GroundPoint, Measurement, Photo, Project
 from . import FormatError
-from .lines import data_lines, is_number, match_photo, measurement_pixels, number, photo_name, shorten
+from .lines import PhotoMatcher, data_lines, is_number, measurement_pixels, number, photo_name, shorten
 
 log = logging.getLogger(__name__)
 
@@ -195,8 +195,9 @@ def read(source, into: Optional[Project] = None, flavour: str = "auto", sigma_m=
             raise FormatError(f"{source}: a gcp_list's image marks need a project with the photos (--into PROJECT)")
         unmatched = []
         by_photo: dict[str, Photo] = {}
+        match = PhotoMatcher(into)
         for image, m, line in marks:
-            photo = match_photo(into, image)
+            photo = match(image)
             if photo is None:
                 unmatched.append(image)
                 continue

@@ -183,6 +183,29 @@ def photo_name(photo: Photo) -> str:
     return PurePath(photo.image).name if photo.image else photo.id
 
 
+class PhotoMatcher:
+    """``match_photo`` for many names: the project's photos indexed once (a file naming every photo
+    of a large block is then read in linear time). Same rules and precedence as ``match_photo``."""
+
+    def __init__(self, project: Project):
+        self.by_id: dict[str, Photo] = {}
+        self.by_image: dict[str, Photo] = {}
+        for p in project.photos:
+            self.by_id.setdefault(p.id, p)
+        for p in project.photos:
+            if p.image:
+                self.by_image.setdefault(PurePath(p.image).name, p)
+                self.by_image.setdefault(PurePath(p.image).stem, p)
+
+    def __call__(self, name: str) -> Optional[Photo]:
+        hit = self.by_id.get(name)
+        if hit is None:
+            hit = self.by_image.get(name)
+        if hit is None:
+            hit = self.by_id.get(PurePath(name).stem)
+        return hit
+
+
 def match_photo(project: Project, name: str) -> Optional[Photo]:
     """The photo called ``name`` by another system: its id, image file name or image stem."""
     stem = PurePath(name).stem

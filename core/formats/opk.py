@@ -23,7 +23,7 @@ from typing import Optional
 from ..atomic import write_atomic
 from ..model import ExteriorOrientation, Project
 from . import FormatError
-from .lines import data_lines, is_number, match_photo, number, photo_name, photo_orientations, shorten, split_fields
+from .lines import PhotoMatcher, data_lines, is_number, number, photo_name, photo_orientations, shorten, split_fields
 
 log = logging.getLogger(__name__)
 
@@ -82,8 +82,9 @@ def read(source, into: Optional[Project] = None, strict: str = "no") -> Project:
     rows, crs = read_orientations(source)
     new = into.copy()
     problems, unmatched, done = [], [], 0
+    match = PhotoMatcher(new)
     for name, eo, line in rows:
-        photo = match_photo(new, name)
+        photo = match(name)
         if photo is None:
             unmatched.append(name)
             if strict.lower() in ("yes", "true", "1"):

@@ -298,6 +298,7 @@ def read(source, into: Optional[Project] = None, focal_mm: Optional[float] = Non
     if "map" in files and "point" in files["map"].name.lower():  # PCI's AT_point_map.txt: the points' ids
         point_names, names = names, {}
     piece = Project(name=Path(source).stem or "patb")
+    into_photos = _by_id(into.photos) if into is not None else {}  # by id: linear in the photos
     problems: list[str] = []
     if "im" in files:
         blocks = read_image_coordinates(files["im"], unit)
@@ -307,7 +308,7 @@ def read(source, into: Optional[Project] = None, focal_mm: Optional[float] = Non
             pid = names.get(b.photo, b.photo)
             if c is None and into is not None:
                 try:
-                    c = into.cameras[into.photo(pid).camera_id].focal_mm
+                    c = into.cameras[into_photos[pid].camera_id].focal_mm
                 except KeyError:
                     c = None
             if c is None:
@@ -331,15 +332,16 @@ def read(source, into: Optional[Project] = None, focal_mm: Optional[float] = Non
             piece.points[g.id] = g
     if "ori" in files:
         eos = read_orientations(files["ori"], matrix)
+        piece_photos = _by_id(piece.photos)
         if not eos:
             problems.append(f"{files['ori']}: no orientation record read (expected per photo 'number X0 Y0 Z0' "
                             "and the nine rotation elements, as PAT-B .ori)")
         for num, (eo, line) in eos.items():
             pid = names.get(num, num)
-            try:
-                piece.photo(pid).approx_eo = eo
-            except KeyError:
-                if into is not None and any(p.id == pid for p in into.photos):
+            if pid in piece_photos:
+                piece_photos[pid].approx_eo = eo
+            else:
+                if pid in into_photos:
                     piece.photos.append(Photo(id=pid, camera_id="", approx_eo=eo))
                 elif "im" in files:
                     problems.append(f"{files['ori']}:{line}: photo {num} has no image coordinates in {files['im'].name}")
@@ -469,6 +471,14 @@ def _unit_scale(unit: str) -> float:
     if unit not in UNIT_SCALE:
         raise FormatError(f"PAT-B image unit {unit!r} is not one of {', '.join(UNIT_SCALE)}")
     return UNIT_SCALE[unit]
+
+
+def _by_id(photos) -> dict:
+    """{id: the first photo with that id} (as ``Project.photo`` finds it), built once."""
+    out: dict = {}
+    for p in photos:
+        out.setdefault(p.id, p)
+    return out
 
 
 def _is_int(token: str) -> bool:

@@ -217,8 +217,9 @@ def read(source, into=None, photo_names: Optional[Sequence[str]] = None, camera=
             raise FormatError(problems)
         piece.cameras[cam.id] = cam
     order = names or sorted(marks, key=lambda n: (len(n), n))
+    into_ids = {p.id for p in into.photos} if into is not None else set()
     for k, pid in enumerate(order):
-        if into is not None and any(p.id == pid for p in into.photos):
+        if pid in into_ids:
             piece.photos.append(Photo(id=pid, camera_id="", measurements=marks.get(pid, [])))
         elif cam is None:
             raise FormatError(f"{source}: photo {pid} is new: a new project needs a camera (option camera=CAMERA.json)")

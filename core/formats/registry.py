@@ -140,8 +140,11 @@ def merge_projects(base: Project, piece: Project) -> Project:
         if new.control_crs and new.control_crs != piece.control_crs:
             raise FormatError(f"the file's CRS {piece.control_crs} is not the project's {new.control_crs}")
         new.control_crs = piece.control_crs
+    index = {}  # photo id -> photo of the copy: the merge stays linear in the photos
+    for q in new.photos:
+        index.setdefault(q.id, q)
     for p in piece.photos:
-        target = next((q for q in new.photos if q.id == p.id), None)
+        target = index.get(p.id)
         if target is None:
             if p.camera_id not in piece.cameras:
                 raise FormatError(f"photo {p.id} is not in the project and the file gives it no camera")
@@ -155,6 +158,7 @@ def merge_projects(base: Project, piece: Project) -> Project:
             q = copy.deepcopy(p)
             q.camera_id = cam.id
             new.photos.append(q)
+            index.setdefault(q.id, q)
             continue
         if p.approx_eo is not None:
             target.approx_eo = copy.deepcopy(p.approx_eo)
