@@ -22,6 +22,7 @@ are added to the photos they name (id, image file name or its stem).
 from __future__ import annotations
 
 import logging
+import math
 import re
 from pathlib import Path
 from typing import Optional
@@ -45,6 +46,25 @@ def detect_flavour(path) -> str:
     return "metashape"
 
 
+def _cell(xyz) -> tuple[int, int, int]:
+    return tuple(int(math.floor(v / SAME_POINT_M)) for v in xyz)
+
+
+def _near(cells: dict, xyz) -> Optional[str]:
+    """The first unnamed point within SAME_POINT_M of ``xyz`` on every axis (the 27 cells around it)."""
+    cx, cy, cz = _cell(xyz)
+    best = None
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            for dz in (-1, 0, 1):
+                for c, name in cells.get((cx + dx, cy + dy, cz + dz), ()):
+                    if max(abs(a - b) for a, b in zip(c, xyz)) <= SAME_POINT_M:
+                        k = int(name[3:])
+                        if best is None or k < best[0]:
+                            best = (k, name)
+    return best[1] if best else None
+
+
 def read_odm(path, sigma_m=None) -> tuple[Optional[str], dict[str, GroundPoint], list[tuple[str, Measurement, int]]]:
     """(CRS, points, [(image name, mark in px, line)]) of a gcp_list.txt."""
     path = Path(path)
@@ -55,7 +75,8 @@ def read_odm(path, sigma_m=None) -> tuple[Optional[str], dict[str, GroundPoint],
     first_line: dict[str, int] = {}
     marks: list[tuple[str, Measurement, int]] = []
     seen_marks: set[tuple[str, str]] = set()
-    unnamed: list[tuple[tuple[float, float, float], str]] = []
+    unnamed: dict[tuple[int, int, int], list] = {}  # unnamed points in cells of SAME_POINT_M: a linear search
+    unnamed_count = [0]
     for lineno, s in data_lines(path):
         where = f"{path}:{lineno}"
         if crs is None:
@@ -80,10 +101,11 @@ def read_odm(path, sigma_m=None) -> tuple[Optional[str], dict[str, GroundPoint],
         if len(f) > 6:
             pid = f[6]
         else:
-            pid = next((n for c, n in unnamed if max(abs(a - b) for a, b in zip(c, (X, Y, Z))) <= SAME_POINT_M), None)
+            pid = _near(unnamed, (X, Y, Z))
             if pid is None:
-                pid = f"gcp{len(unnamed) + 1}"
-                unnamed.append(((X, Y, Z), pid))
+                pid = f"gcp{unnamed_count[0] + 1}"
+                unnamed_count[0] += 1
+                unnamed.setdefault(_cell((X, Y, Z)), []).append(((X, Y, Z), pid))
         if pid in points:
             g = points[pid]
             d = max(abs(g.X - X), abs(g.Y - Y), abs(g.Z - Z))

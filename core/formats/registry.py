@@ -32,7 +32,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from ..model import Project
+from ..model import Measurement, Project
 from . import FormatError
 
 log = logging.getLogger(__name__)
@@ -169,16 +169,23 @@ def merge_projects(base: Project, piece: Project) -> Project:
             pp_new = new.cameras[target.camera_id].principal_point_mm
             pp_piece = piece.cameras[p.camera_id].principal_point_mm
             dx, dy = pp_new[0] - pp_piece[0], pp_new[1] - pp_piece[1]
+        incoming = []
         for m in p.measurements:
             m = copy.deepcopy(m)
             if m.unit == "mm":
                 m.x, m.y = m.x + dx, m.y + dy
                 if m.kind != "fiducial":
                     m.x, m.y = _as_measured(new, target, m.x, m.y)
-            fid = m.kind == "fiducial"
-            target.measurements = [o for o in target.measurements
-                                   if not (o.point_id == m.point_id and (o.kind == "fiducial") == fid)]
-            target.measurements.append(m)
+            incoming.append(m)
+        # a measurement of the same point (fiducial or not) replaces the old one, the last of the piece's winning:
+        # one pass over the photo's list instead of one a measurement (linear, not quadratic, in the marks)
+        last: dict[tuple[str, bool], Measurement] = {}
+        for m in incoming:
+            key = (m.point_id, m.kind == "fiducial")
+            last.pop(key, None)
+            last[key] = m
+        target.measurements = [o for o in target.measurements
+                               if (o.point_id, o.kind == "fiducial") not in last] + list(last.values())
     for g in piece.points.values():
         new.points[g.id] = copy.deepcopy(g)
     from .lines import measurement_kind
