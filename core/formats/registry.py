@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import copy
 import csv
+import gc
 import logging
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -31,7 +32,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from ..model import Project
+from ..model import Measurement, Project
 from . import FormatError
 
 log = logging.getLogger(__name__)
@@ -55,8 +56,7 @@ class FormatEntry:
             raise FormatError(f"{self.name} import {self.merges}: it needs an existing project (--into PROJECT)")
         options = self._checked(options)
         with reader_errors(source):
-            project = self.function(source, into=into, **options)
-        return checked_import(project, source)
+            return checked_import(self.function(source, into=into, **options), source)
 
     def write(self, project: Project, report, out, **options):
         return self.function(project, report, out, **self._checked(options))
@@ -81,6 +81,8 @@ def reader_errors(source):
 
     if source is not None and Path(source).is_file():
         check_size(source)
+    gc_was_on = gc.isenabled()
+    gc.disable()  # millions of small objects and no cycles: the collector's passes would make reading superlinear
     try:
         yield
     except FormatError:
@@ -89,6 +91,9 @@ def reader_errors(source):
         log.debug("reading %s", source, exc_info=True)
         what = "too large" if isinstance(exc, MemoryError) else shorten(exc, 100) or type(exc).__name__
         raise FormatError(f"{source}: cannot read ({what})") from None
+    finally:
+        if gc_was_on:
+            gc.enable()
 
 
 def checked_import(project: Project, source) -> Project:
@@ -135,8 +140,11 @@ def merge_projects(base: Project, piece: Project) -> Project:
         if new.control_crs and new.control_crs != piece.control_crs:
             raise FormatError(f"the file's CRS {piece.control_crs} is not the project's {new.control_crs}")
         new.control_crs = piece.control_crs
+    index = {}  # photo id -> photo of the copy: the merge stays linear in the photos
+    for q in new.photos:
+        index.setdefault(q.id, q)
     for p in piece.photos:
-        target = next((q for q in new.photos if q.id == p.id), None)
+        target = index.get(p.id)
         if target is None:
             if p.camera_id not in piece.cameras:
                 raise FormatError(f"photo {p.id} is not in the project and the file gives it no camera")
@@ -150,6 +158,7 @@ def merge_projects(base: Project, piece: Project) -> Project:
             q = copy.deepcopy(p)
             q.camera_id = cam.id
             new.photos.append(q)
+            index.setdefault(q.id, q)
             continue
         if p.approx_eo is not None:
             target.approx_eo = copy.deepcopy(p.approx_eo)
@@ -160,16 +169,23 @@ def merge_projects(base: Project, piece: Project) -> Project:
             pp_new = new.cameras[target.camera_id].principal_point_mm
             pp_piece = piece.cameras[p.camera_id].principal_point_mm
             dx, dy = pp_new[0] - pp_piece[0], pp_new[1] - pp_piece[1]
+        incoming = []
         for m in p.measurements:
             m = copy.deepcopy(m)
             if m.unit == "mm":
                 m.x, m.y = m.x + dx, m.y + dy
                 if m.kind != "fiducial":
                     m.x, m.y = _as_measured(new, target, m.x, m.y)
-            fid = m.kind == "fiducial"
-            target.measurements = [o for o in target.measurements
-                                   if not (o.point_id == m.point_id and (o.kind == "fiducial") == fid)]
-            target.measurements.append(m)
+            incoming.append(m)
+        # a measurement of the same point (fiducial or not) replaces the old one, the last of the piece's winning:
+        # one pass over the photo's list instead of one a measurement (linear, not quadratic, in the marks)
+        last: dict[tuple[str, bool], Measurement] = {}
+        for m in incoming:
+            key = (m.point_id, m.kind == "fiducial")
+            last.pop(key, None)
+            last[key] = m
+        target.measurements = [o for o in target.measurements
+                               if (o.point_id, o.kind == "fiducial") not in last] + list(last.values())
     for g in piece.points.values():
         new.points[g.id] = copy.deepcopy(g)
     from .lines import measurement_kind
