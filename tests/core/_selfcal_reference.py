@@ -52,7 +52,19 @@ class SelfCalResult:
     gradient_norm: float
 
 
-def solve(problem: SelfCalProblem, polish_steps: int = 5) -> SelfCalResult:
+@dataclass
+class System:
+    """Unknowns ``x = [free camera parameters, EO of every photo (6 each), free points (3 each)]``."""
+
+    x0: np.ndarray
+    evaluate: object  # (x, want_jac) -> (weighted residuals, sparse Jacobian or None)
+    unpack: object  # x -> (theta, eo, xyz)
+    n_free_camera: int
+    n_unknowns: int
+    eo_columns: np.ndarray  # (photos, 6)
+
+
+def system(problem: SelfCalProblem) -> System:
     pr = problem
     cam = pr.camera
     model = cam.model
@@ -101,6 +113,20 @@ def solve(problem: SelfCalProblem, polish_steps: int = 5) -> SelfCalResult:
                              for b in blocks])
         return r, sp.csr_matrix((vv, (ii, jj)), shape=(2 * n_obs, n_unknowns))
 
+    eo_columns = nf + np.arange(6 * n_photos).reshape(n_photos, 6)
+    return System(x0=x0, evaluate=evaluate, unpack=unpack, n_free_camera=nf, n_unknowns=n_unknowns,
+                  eo_columns=eo_columns)
+
+
+def solve(problem: SelfCalProblem, polish_steps: int = 5) -> SelfCalResult:
+    pr = problem
+    cam = pr.camera
+    model = cam.model
+    free = cam.free_indices
+    nf = len(free)
+    syst = system(problem)
+    evaluate, unpack, x0, n_unknowns = syst.evaluate, syst.unpack, syst.x0, syst.n_unknowns
+    n_obs = len(pr.m)
     res = least_squares(lambda x: evaluate(x, False)[0], x0, jac=lambda x: evaluate(x, True)[1], method="trf",
                         tr_solver="lsmr", x_scale="jac", ftol=1e-12, xtol=1e-12, gtol=1e-12, max_nfev=50)
     x = res.x
@@ -143,5 +169,31 @@ def dbat_camcal_problem(export, control, model, free, pixel_size_mm: float, pixe
                           point=np.array([index[int(i)] for i in mk[:, 1]]),
                           sigma_mm=mk[:, 4] * pixel_size_mm, eo=eo,
                           xyz=np.array([points[i] for i in ids], float),
+                          fixed_point=np.array([i in control for i in ids]),
+                          camera=CameraParameters.switched(model, theta, free))
+
+
+def synthetic_problem(strip, model, free, noise_free: bool = True, sigma_um: float = 5.0) -> SelfCalProblem:
+    """A self-calibration problem of a ``core.synthetic`` strip at its truth (fiducial-frame mm marks),
+    the control points held fixed, the camera of the project in ``model``'s convention."""
+    from triplet_at.core.camera_model import parameters_from_camera
+
+    project = strip.project
+    ids = sorted(strip.truth_points)
+    index = {pid: k for k, pid in enumerate(ids)}
+    photo_ids = [p.id for p in project.photos]
+    m, photo, point = [], [], []
+    for k, p in enumerate(project.photos):
+        for meas in p.points():
+            m.append(strip.truth_image[(p.id, meas.point_id)] if noise_free else (meas.x, meas.y))
+            photo.append(k)
+            point.append(index[meas.point_id])
+    eo = np.array([[e.X0, e.Y0, e.Z0, *np.radians([e.omega_deg, e.phi_deg, e.kappa_deg])]
+                   for e in (strip.truth_eo[i] for i in photo_ids)])
+    control = {g.id for g in project.control_points()}
+    theta, _ = parameters_from_camera(model, strip.camera)
+    return SelfCalProblem(m=np.asarray(m, float), photo=np.asarray(photo), point=np.asarray(point),
+                          sigma_mm=np.full(len(m), sigma_um * 1e-3), eo=eo,
+                          xyz=np.array([strip.truth_points[i] for i in ids], float),
                           fixed_point=np.array([i in control for i in ids]),
                           camera=CameraParameters.switched(model, theta, free))
