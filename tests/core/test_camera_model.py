@@ -147,3 +147,32 @@ def test_switches():
         CameraParameters.switched(DBATBackward(2), DBAT_THETA, ["c", "as"])
     with pytest.raises(ValueError, match="no parameter"):
         CameraParameters.switched(Brown(), np.zeros(8), ["K9"])
+
+
+def test_self_calibration_recovers_a_known_camera_error():
+    """A block with a camera error (c +20 um, principal point (10, -15) um, a K1 distortion) measured
+    through Brown.observed, adjusted from the nominal camera by the test harness: within 3 sigma."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from _selfcal_reference import solve, synthetic_problem
+    from triplet_at.core.synthetic import make_strip
+
+    strip = make_strip(n_photos=8, n_strips=3, terrain_relief_m=400.0, image_sigma_um=0.0, seed=4)
+    free = ["c", "x0", "y0", "k1"]
+    pr = synthetic_problem(strip, Brown(), free)
+    nominal = pr.camera.values.copy()
+    true = nominal.copy()
+    true[:4] += (0.020, 0.010, -0.015, 5e-9)  # k1 5e-9 mm^-2: 5 um at r = 100 mm
+    ideal = pr.m - nominal[1:3]  # the synthetic marks are ideal photo coordinates of the nominal camera
+    m, _, _ = Brown().observed(ideal * true[0] / nominal[0], true)
+    m += np.random.default_rng(5).normal(0.0, 5e-3, m.shape)
+    pr.m = m
+    res = solve(pr)
+    assert 0.6 < res.sigma0 < 1.4
+    for name in free:
+        k = res.camera.model.index(name)
+        assert abs(res.camera.values[k] - true[k]) < 3 * res.sigma_camera[k], (name, res.camera.values[k], true[k])
+    # K1 is significant; c (sigma 32 um) and the principal point (12 um) lean on Z0, X0, Y0 in a vertical block
+    assert res.camera.values[3] / res.sigma_camera[3] > 3
