@@ -36,6 +36,8 @@ class SelfCalProblem:
     xyz: np.ndarray  # (p, 3) start of every point
     fixed_point: np.ndarray  # (p,) bool: control, held fixed
     camera: CameraParameters  # start values and switches
+    gnss: object = None  # core.gnss.GnssObservations of the photos (rows in eo order), lever arm and strips fixed
+    gnss_photo_index: object = None  # (records,) rows of the records' photos in eo
 
 
 @dataclass
@@ -111,7 +113,18 @@ def system(problem: SelfCalProblem) -> System:
         jj = np.concatenate([b[1].ravel() for b in blocks])
         vv = np.concatenate([(b[2] * w[:, None, None] if b[2].shape[0] == n_obs else b[2] * w[has][:, None, None]).ravel()
                              for b in blocks])
-        return r, sp.csr_matrix((vv, (ii, jj)), shape=(2 * n_obs, n_unknowns))
+        J = sp.csr_matrix((vv, (ii, jj)), shape=(2 * n_obs, n_unknowns))
+        if pr.gnss is None:
+            return r, J
+        ev = pr.gnss.evaluate(eo, pr.gnss_photo_index)
+        rg = (ev.v_position / ev.sigma_position).ravel()
+        rows_g = np.arange(len(rg)).reshape(-1, 3)
+        cols_g = nf + 6 * pr.gnss_photo_index[:, None] + np.arange(6)
+        Jg = sp.csr_matrix(((ev.d_eo / ev.sigma_position[:, :, None]).ravel(),
+                            (np.repeat(rows_g[:, :, None], 6, 2).ravel(),
+                             np.broadcast_to(cols_g[:, None, :], ev.d_eo.shape).ravel())),
+                           shape=(len(rg), n_unknowns))
+        return np.concatenate([r, rg]), sp.vstack([J, Jg]).tocsr()
 
     eo_columns = nf + np.arange(6 * n_photos).reshape(n_photos, 6)
     return System(x0=x0, evaluate=evaluate, unpack=unpack, n_free_camera=nf, n_unknowns=n_unknowns,
@@ -140,7 +153,7 @@ def solve(problem: SelfCalProblem, polish_steps: int = 5) -> SelfCalResult:
     r, J = evaluate(x, True)
     N = (J.T @ J).toarray()
     Q = np.linalg.inv(N)
-    redundancy = 2 * n_obs - n_unknowns
+    redundancy = len(r) - n_unknowns
     sigma0 = float(np.sqrt(r @ r / redundancy))
     theta, eo, xyz = unpack(x)
     sig = np.zeros(model.size)

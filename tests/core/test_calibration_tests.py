@@ -108,3 +108,23 @@ def test_dbat_camera_calibration_is_fully_determinable():
     assert a.undeterminable == []
     assert [(c.first, c.second) for c in a.correlations] == [("K2", "K3")]
     assert round(100 * a.correlations[0].rho, 1) == pytest.approx(-97.9, abs=0.15)
+
+
+def test_gnss_centres_make_c_and_the_principal_point_determinable():
+    """A vertical block: c and the principal point lean on Z0, X0, Y0 -- until the projection centres
+    are observed (core.gnss, 10 cm)."""
+    from triplet_at.core.gnss import GnssObservations, GnssRecord
+
+    strip, pr, sy, N, groups = strip_normal(["c", "x0", "y0", "k1"], n_strips=3)
+    det = determinability(pr.camera.free_names, N, range(sy.n_free_camera), nuisance_groups=groups)
+    assert [d.determinable for d in det] == [False, False, False, True]
+    assert [d.depends_on[0] for d in det[:3]] == ["Z0", "X0", "Y0"]
+    ids = [p.id for p in strip.project.photos]
+    pr.gnss = GnssObservations([GnssRecord(i, (strip.truth_eo[i].X0, strip.truth_eo[i].Y0, strip.truth_eo[i].Z0),
+                                           (0.1, 0.1, 0.1), time_s=0.0) for i in ids])
+    pr.gnss_photo_index = pr.gnss.photo_index(ids)
+    sy = system(pr)
+    r, J = sy.evaluate(sy.x0, True)
+    assert np.abs(r).max() < 1e-9  # at the truth
+    det = determinability(pr.camera.free_names, (J.T @ J).tocsc(), range(sy.n_free_camera))
+    assert all(d.determinable and d.information > 5e-3 for d in det)
