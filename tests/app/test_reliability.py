@@ -284,11 +284,11 @@ def test_bak_temporary_removed_when_the_backup_fails(tmp_path, monkeypatch):
 
 
 # ----------------------------------------------------------------------------- command line limits
-SAMPLE = Path(__file__).resolve().parents[1] / "resources" / "synthetic" / "synthetic-strip.tat"
+SAMPLE = Path(__file__).resolve().parents[2] / "resources" / "synthetic" / "synthetic-strip.tat"
 
 
 def test_max_seconds_stops_the_solve_and_writes_nothing(tmp_path, capsys):
-    from app.cli import main
+    from triplet_at.app.cli.main import main
 
     p = tmp_path / "p.tat"
     shutil.copy(SAMPLE, p)
@@ -301,8 +301,8 @@ def test_max_seconds_stops_the_solve_and_writes_nothing(tmp_path, capsys):
 
 
 def test_solve_save_refuses_a_project_edited_meanwhile(tmp_path):
-    from app.cli_guard import store_results
-    from core.project_file import content_without_results
+    from triplet_at.app.cli.guard import store_results
+    from triplet_at.core.project_file import content_without_results
 
     p = tmp_path / "p.tat"
     shutil.copy(SAMPLE, p)
@@ -318,8 +318,8 @@ def test_solve_save_refuses_a_project_edited_meanwhile(tmp_path):
 
 
 def test_input_over_the_size_limit_is_refused(tmp_path, monkeypatch):
-    from core.formats import FormatError, lines
-    from core.formats.registry import importer
+    from triplet_at.core.formats import FormatError, lines
+    from triplet_at.core.formats.registry import importer
 
     f = tmp_path / "huge.txt"
     f.write_text("# nothing\n")
