@@ -191,7 +191,8 @@ class Settings:
     start: StartMethod = "auto"  # bundle initial values: "auto", "triplets", "similarity" or "approximate"
     check_points: CheckPointUse = "ties"  # check points' images tie the photos ("ties") or stay out ("independent")
     max_iterations: int = 30  # Gauss-Newton iterations before giving up
-    convergence_tolerance: float = 1e-10  # relative change of the parameters
+    convergence_tolerance: float = 1e-10  # ends the iterations: the bundle at this relative change of v'Pv, the
+    #                                       windows at a largest correction of 1000 x this (model units, rad)
     apply_refraction: bool = False  # atmospheric refraction correction
     apply_earth_curvature: bool = False  # image-space curvature (control not local)
     strip_polynomial_degree: int = 3  # cantilever adjustment: 0 none (1 = the similarity itself), 2 or 3;

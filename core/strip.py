@@ -48,7 +48,8 @@ class StripConfig:
     @staticmethod
     def from_project(project: Project, k: int) -> "StripConfig":
         s = project.settings
-        window = WindowConfig(k=k, max_iterations=s.max_iterations, alpha=s.snooping_alpha,
+        window = WindowConfig(k=k, max_iterations=s.max_iterations, tolerance=s.convergence_tolerance,
+                              alpha=s.snooping_alpha,
                               snooping=bool(getattr(s, "snooping", True)), test={"auto": "w"}.get(s.snooping_test, s.snooping_test))
         return StripConfig(k=k, window=window, polynomial_degree=s.strip_polynomial_degree,
                            global_alpha=getattr(s, "global_test_alpha", 0.05),

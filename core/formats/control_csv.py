@@ -232,7 +232,7 @@ def read(source, into: Optional[Project] = None, flavour: str = "auto", sigma_m=
         piece.photos = list(by_photo.values())
     if into is None:
         return piece
-    from .registry import merge_projects
+    from ..merge import merge_projects
 
     return merge_projects(into, piece)
 

@@ -366,7 +366,7 @@ def read(source, into: Optional[Project] = None, focal_mm: Optional[float] = Non
                                       (into.point_role(m.point_id) if into is not None else "tie"))
     if into is None:
         return piece
-    from .registry import merge_projects
+    from ..merge import merge_projects
 
     return merge_projects(into, piece)
 

@@ -236,6 +236,6 @@ def read(source, into=None, photo_names: Optional[Sequence[str]] = None, camera=
             m.kind = measurement_kind(role)
     if into is None:
         return piece
-    from .registry import merge_projects
+    from ..merge import merge_projects
 
     return merge_projects(into, piece)

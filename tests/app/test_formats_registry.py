@@ -8,7 +8,8 @@ import pytest
 
 from triplet_at.app.cli import main
 from triplet_at.core.formats import FormatError
-from triplet_at.core.formats.registry import EXPORTERS, IMPORTERS, merge_projects, parse_option
+from triplet_at.core.formats.registry import EXPORTERS, IMPORTERS, parse_option
+from triplet_at.core.merge import merge_projects
 from triplet_at.core.model import Camera, ExteriorOrientation, Measurement, Photo, Project
 from triplet_at.core.project_file import load_project, save_project
 from triplet_at.core.samples import strasbourg_project

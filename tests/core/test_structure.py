@@ -136,3 +136,25 @@ def test_every_package_folder_is_in_the_wheel():
         for init in (root / top).rglob("__init__.py"):
             rel = init.parent.relative_to(root / top).parts
             assert ".".join((name, *rel)) in listed, f"{init.parent} is not in pyproject.toml's packages"
+
+
+def test_one_mapping_from_the_settings_to_each_solver_config():
+    """core.solve.config_from_settings: the windows take the convergence tolerance, the iteration cap, the
+    snooping switch, level and test from the settings; the bundle its snooping and start."""
+    from triplet_at.core.bundle import BundleConfig
+    from triplet_at.core.solve import config_from_settings
+    from triplet_at.core.strip import StripConfig
+    from triplet_at.core.synthetic import make_strip
+
+    p = make_strip(3).project
+    s = p.settings
+    s.convergence_tolerance, s.max_iterations, s.snooping_alpha, s.snooping_test = 1e-8, 7, 0.01, "tau"
+    s.snooping, s.start = False, "similarity"
+    strip = config_from_settings(p, "triplets")
+    assert isinstance(strip, StripConfig)
+    w = strip.window
+    assert (w.tolerance, w.max_iterations, w.alpha, w.test, w.snooping) == (1e-8, 7, 0.01, "tau", False)
+    bundle = config_from_settings(p, "bundle")
+    assert isinstance(bundle, BundleConfig)
+    assert (bundle.snooping, bundle.snooping_alpha, bundle.snooping_test, bundle.initial) == (False, 0.01, "tau",
+                                                                                             "similarity")
