@@ -206,7 +206,7 @@ def import_csv(observations, control, camera, strip_order=None, image_sigma_um: 
                name: Optional[str] = None) -> Project:
     """Build a project from the CSV exchange files; raise FormatError listing every problem.
     The project is validated as ``load_project`` validates a file (one validator for both)."""
-    from .registry import checked_import, reader_errors
+    from .guard import checked_import, reader_errors
 
     with reader_errors(observations):
         return checked_import(_import_csv(observations, control, camera, strip_order, image_sigma_um, name),

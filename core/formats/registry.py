@@ -21,17 +21,14 @@ Qt-free: the GUI builds its menus from ``description`` and ``file_filter``.
 """
 from __future__ import annotations
 
-import csv
-import gc
 import logging
-from contextlib import contextmanager
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable, Optional
 
 
 from ..model import Project
 from . import FormatError
+from .guard import UNEXPECTED_READ_ERRORS, checked_import, reader_errors  # noqa: F401 - the readers' guard
 
 log = logging.getLogger(__name__)
 
@@ -65,45 +62,6 @@ class FormatEntry:
             known = ", ".join(self.options) or "none"
             raise FormatError(f"{self.name}: unknown option(s) {', '.join(unknown)} (known: {known})")
         return options
-
-
-# What a reader's own checks may miss, turned into one line naming the file (never a traceback).
-UNEXPECTED_READ_ERRORS = (ValueError, TypeError, KeyError, IndexError, ArithmeticError, RecursionError,
-                          UnicodeError, MemoryError, csv.Error)
-
-
-@contextmanager
-def reader_errors(source):
-    """Turn an unexpected exception inside a reader into a one-line FormatError naming ``source``."""
-    from .lines import check_size, shorten
-
-    if source is not None and Path(source).is_file():
-        check_size(source)
-    gc_was_on = gc.isenabled()
-    gc.disable()  # millions of small objects and no cycles: the collector's passes would make reading superlinear
-    try:
-        yield
-    except FormatError:
-        raise
-    except UNEXPECTED_READ_ERRORS as exc:
-        log.debug("reading %s", source, exc_info=True)
-        what = "too large" if isinstance(exc, MemoryError) else shorten(exc, 100) or type(exc).__name__
-        raise FormatError(f"{source}: cannot read ({what})") from None
-    finally:
-        if gc_was_on:
-            gc.enable()
-
-
-def checked_import(project: Project, source) -> Project:
-    """``project`` if the loader would accept it, else FormatError with the loader's problems named."""
-    from ..project_file import ProjectFileError, validate_project
-
-    try:
-        validate_project(project, source)
-    except ProjectFileError as exc:
-        raise FormatError([f"{source}: the import would give a project that cannot be loaded: {p}"
-                           for p in exc.problems]) from None
-    return project
 
 
 def parse_option(entry: FormatEntry, key: str, text: str):

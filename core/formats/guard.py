@@ -1,0 +1,55 @@
+"""The guard every import runs in: an unexpected exception inside a reader becomes one line naming
+the file, inputs too large are refused, and an imported project is checked by the loader's own
+validator (an importer never writes a project that ``load_project`` refuses). Used by the format
+registry and by ``csv_import``; imports no reader."""
+from __future__ import annotations
+
+import csv
+import gc
+import logging
+from contextlib import contextmanager
+from pathlib import Path
+
+from ..model import Project
+from . import FormatError
+
+log = logging.getLogger(__name__)
+
+
+# What a reader's own checks may miss, turned into one line naming the file (never a traceback).
+UNEXPECTED_READ_ERRORS = (ValueError, TypeError, KeyError, IndexError, ArithmeticError, RecursionError,
+                          UnicodeError, MemoryError, csv.Error)
+
+
+@contextmanager
+def reader_errors(source):
+    """Turn an unexpected exception inside a reader into a one-line FormatError naming ``source``."""
+    from .lines import check_size, shorten
+
+    if source is not None and Path(source).is_file():
+        check_size(source)
+    gc_was_on = gc.isenabled()
+    gc.disable()  # millions of small objects and no cycles: the collector's passes would make reading superlinear
+    try:
+        yield
+    except FormatError:
+        raise
+    except UNEXPECTED_READ_ERRORS as exc:
+        log.debug("reading %s", source, exc_info=True)
+        what = "too large" if isinstance(exc, MemoryError) else shorten(exc, 100) or type(exc).__name__
+        raise FormatError(f"{source}: cannot read ({what})") from None
+    finally:
+        if gc_was_on:
+            gc.enable()
+
+
+def checked_import(project: Project, source) -> Project:
+    """``project`` if the loader would accept it, else FormatError with the loader's problems named."""
+    from ..project_file import ProjectFileError, validate_project
+
+    try:
+        validate_project(project, source)
+    except ProjectFileError as exc:
+        raise FormatError([f"{source}: the import would give a project that cannot be loaded: {p}"
+                           for p in exc.problems]) from None
+    return project
