@@ -57,6 +57,9 @@ AUTOSAVE_AT_ONCE_S = 0.05  # ... and at once after each edit while writing it ta
 class MainWindow(QMainWindow):
     def __init__(self, parent=None, autosave_interval_s: float = 60.0, restore_layout: bool = True):
         super().__init__(parent)
+        from triplet_at.app.gui import gc_guard
+
+        gc_guard.install()  # garbage collection in the GUI thread only (worker threads must not free Qt objects)
         self.setObjectName("MainWindow")
         self.controller = c = ProjectController(self)
         c.confirm = lambda q: self.ask("triplet-at", q)

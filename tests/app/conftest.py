@@ -56,6 +56,9 @@ def window(qtbot):
     w.show()
     qtbot.waitExposed(w)
     yield w
+    from triplet_at.app.gui import gc_guard
+
+    gc_guard.collect_now()  # Qt garbage collected here, in the GUI thread, not in a later test's worker
     w.results.shutdown()
     w.autosaver.stop()
     w.log_panel.detach()

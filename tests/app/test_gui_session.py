@@ -272,3 +272,13 @@ def test_a_fresh_comparison_is_dropped_when_another_project_opens(synthetic, qtb
     qtbot.wait(10)
     assert plots.comparison.results == list(from_results(w.controller.project) or [])
     assert not plots.comparison.results  # the Strasbourg file has no stored results
+
+
+def test_garbage_is_collected_in_the_gui_thread_only(window):
+    """Once a window exists, automatic collection is off and the GUI thread's timer collects, so that a
+    solve or pyramid thread never frees Qt objects (a deadlock seen in PySide)."""
+    import gc
+
+    from triplet_at.app.gui import gc_guard
+
+    assert not gc.isenabled() and gc_guard._guard is not None and gc_guard._guard.timer.isActive()
