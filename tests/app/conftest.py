@@ -83,3 +83,21 @@ def synthetic_photo(tmp_path_factory):
     path = folder / "synthetic.tat"
     save_project(strip.project, path, keep_backup=False)
     return strip, folder, path, photo.id
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _garbage_collected_in_the_gui_thread(qapp):
+    """As the application does (app/gui/gc_guard.py): no automatic collection, which a worker thread could
+    start and free Qt objects in; the GUI thread collects, on its timer and after every test."""
+    from triplet_at.app.gui import gc_guard
+
+    gc_guard.install()
+    yield
+
+
+@pytest.fixture(autouse=True)
+def _collect_after_each_test():
+    yield
+    from triplet_at.app.gui import gc_guard
+
+    gc_guard.collect_now()
