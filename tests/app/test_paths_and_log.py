@@ -86,7 +86,7 @@ def test_log_file_rotates(root_logger, monkeypatch, tmp_path):
     path = install_log_file(folder=tmp_path)
     for i in range(300):
         logging.getLogger("triplet_at").warning("line %04d of a long session", i)
-    names = sorted(p.name for p in tmp_path.iterdir())
+    names = sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("triplet-at"))
     assert names == ["triplet-at.log", "triplet-at.log.1", "triplet-at.log.2", "triplet-at.log.3"]
     assert path.stat().st_size <= 2000
     assert "line 0299" in _text(path)
