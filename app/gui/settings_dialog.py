@@ -126,7 +126,10 @@ class SettingsEditor(QWidget):
             label = field_label(f.name)
             unit = field_unit(f.name)
             value = getattr(settings, f.name)
-            choices = field_choices(f.name) if tp is str else None
+            if typing.get_origin(tp) is typing.Literal:  # a closed vocabulary (core.model): its words
+                choices, tp = typing.get_args(tp), str
+            else:
+                choices = field_choices(f.name) if tp is str else None
             if tp is bool:
                 w = QCheckBox()
                 w.setChecked(bool(value))

@@ -343,3 +343,26 @@ def test_sixteen_bit_tiled_and_bigtiff_scans_are_added(window, qtbot, tmp_path):
                         timeout=10000)
     window.controller.stack.undo()
     assert window.controller.project.photos == []
+
+
+def test_settings_with_a_closed_vocabulary_are_chosen_from_a_list(qtbot):
+    """Literal-typed settings (method, io_model, snooping_test, robust, start, check_points) are combo
+    boxes with exactly their words, not free text."""
+    import typing
+
+    from PySide6.QtWidgets import QComboBox
+
+    from triplet_at.app.gui.settings_dialog import SettingsEditor
+    from triplet_at.core.model import Settings
+
+    ed = SettingsEditor(Settings())
+    qtbot.addWidget(ed)
+    hints = typing.get_type_hints(Settings)
+    literal = [n for n, t in hints.items() if typing.get_origin(t) is typing.Literal]
+    assert {"method", "io_model", "snooping_test", "robust", "start", "check_points"} <= set(literal)
+    for name in literal:
+        w = ed.widgets[name]
+        assert isinstance(w, QComboBox), name
+        assert tuple(w.itemText(i) for i in range(w.count())) == typing.get_args(hints[name])
+    ed.set_value("snooping_test", "tau")
+    assert ed.values()["snooping_test"] == "tau"
