@@ -94,6 +94,19 @@ def ground_position(project: Project, point_id: str, orientations: dict[str, Ext
 def ray_at_height(project: Project, point_id: str, orientations: dict[str, ExteriorOrientation],
                   height_m: float) -> Optional[np.ndarray]:
     """Where the ray of the point's first measurement on an oriented photo meets Z = ``height_m``."""
+    for centre, d in _rays(project, point_id, orientations):
+        if abs(d[2]) < 1e-9 * np.linalg.norm(d):
+            continue  # a horizontal ray never reaches the height
+        t = (height_m - centre[2]) / d[2]
+        if t <= 0:
+            continue  # the height is above the camera
+        return centre + t * d
+    return None
+
+
+def _rays(project: Project, point_id: str, orientations: dict[str, ExteriorOrientation]):
+    """(projection centre, ground direction) of each measured ray of ``point_id`` on an oriented photo,
+    in project order (directions not normalised)."""
     for photo in project.photos:
         m = photo.find(point_id, "tie")
         eo = orientations.get(photo.id)
@@ -104,31 +117,14 @@ def ray_at_height(project: Project, point_id: str, orientations: dict[str, Exter
             continue
         cam = project.cameras[photo.camera_id]
         rot = rotation_matrix(np.radians([eo.omega_deg, eo.phi_deg, eo.kappa_deg]))
-        d = rot.T @ np.array([xy[0], xy[1], -cam.focal_mm])
-        if abs(d[2]) < 1e-9 * np.linalg.norm(d):
-            continue  # a horizontal ray never reaches the height
-        t = (height_m - eo.Z0) / d[2]
-        if t <= 0:
-            continue  # the height is above the camera
-        return np.array([eo.X0, eo.Y0, eo.Z0]) + t * d
-    return None
+        yield np.array([eo.X0, eo.Y0, eo.Z0]), rot.T @ np.array([xy[0], xy[1], -cam.focal_mm])
 
 
 def intersect(project: Project, point_id: str, orientations: dict[str, ExteriorOrientation]) -> Optional[np.ndarray]:
     """Least-squares intersection of the rays of ``point_id`` from oriented photos (two or more)."""
     centres, directions = [], []
-    for photo in project.photos:
-        m = photo.find(point_id, "tie")
-        eo = orientations.get(photo.id)
-        if m is None or eo is None:
-            continue
-        xy = photo_coordinates(project, photo, m)
-        if xy is None:
-            continue
-        cam = project.cameras[photo.camera_id]
-        rot = rotation_matrix(np.radians([eo.omega_deg, eo.phi_deg, eo.kappa_deg]))
-        d = rot.T @ np.array([xy[0], xy[1], -cam.focal_mm])
-        centres.append([eo.X0, eo.Y0, eo.Z0])
+    for centre, d in _rays(project, point_id, orientations):
+        centres.append(centre)
         directions.append(d / np.linalg.norm(d))
     if len(centres) < 2:
         return None
