@@ -21,7 +21,6 @@ from PySide6.QtWidgets import (
     QAbstractItemView,
     QComboBox,
     QDialog,
-    QDialogButtonBox,
     QFormLayout,
     QGroupBox,
     QHBoxLayout,
@@ -40,7 +39,7 @@ from triplet_at.core.model import Camera, Distortion, Project
 
 from triplet_at.app.gui.form_fields import EntryField, number_field, values_of
 from triplet_at.app.view.numeric_entry import EntryError, parse_number, parse_point_id, split_cells
-from triplet_at.app.gui.widgets import button_row, compact_table, problem_label
+from triplet_at.app.gui.widgets import button_row, compact_table, problem_label, ok_cancel_layout
 
 
 def parse_table(text: str, n_cols: int, what: str, first_is_id: bool) -> list[list]:
@@ -480,12 +479,7 @@ class CameraDialog(QDialog):
             for i, (_o, cam) in enumerate(self.cameras.items):
                 if cam.id == select:
                     self.cameras.box.setCurrentIndex(i)
-        buttons = QDialogButtonBox(QDialogButtonBox.StandardButton.Ok | QDialogButtonBox.StandardButton.Cancel)
-        buttons.accepted.connect(self._ok)
-        buttons.rejected.connect(self.reject)
-        lay = QVBoxLayout(self)
-        lay.addWidget(self.cameras, 1)
-        lay.addWidget(buttons)
+        ok_cancel_layout(self, self.cameras, self._ok)
         self.resize(980, 620)
 
     def _ok(self) -> None:

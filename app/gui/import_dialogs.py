@@ -17,7 +17,6 @@ from typing import Optional
 from PySide6.QtWidgets import (
     QComboBox,
     QDialog,
-    QDialogButtonBox,
     QFileDialog,
     QFormLayout,
     QHBoxLayout,
@@ -37,7 +36,7 @@ from triplet_at.core.model import Project
 
 from triplet_at.app.gui.crs_picker import CrsPicker
 from triplet_at.app.gui.form_fields import number_field, values_of
-from triplet_at.app.gui.widgets import compact_table, problem_label
+from triplet_at.app.gui.widgets import compact_table, problem_label, ok_cancel_layout
 
 PREVIEW_COLUMNS = ["Point", "Role", "X", "Y", "Z", "σ (m)"]
 
@@ -183,12 +182,7 @@ class ControlImportDialog(QDialog):
         super().__init__(parent)
         self.setWindowTitle("Import control")
         self.panel = ControlImportPanel(controller, self, path)
-        buttons = QDialogButtonBox(QDialogButtonBox.StandardButton.Ok | QDialogButtonBox.StandardButton.Cancel)
-        buttons.accepted.connect(lambda: self.panel.apply() and self.accept())
-        buttons.rejected.connect(self.reject)
-        lay = QVBoxLayout(self)
-        lay.addWidget(self.panel, 1)
-        lay.addWidget(buttons)
+        ok_cancel_layout(self, self.panel, lambda: self.panel.apply() and self.accept())
         self.resize(760, 640)
 
 

@@ -19,7 +19,6 @@ from PySide6.QtWidgets import (
     QAbstractItemView,
     QComboBox,
     QDialog,
-    QDialogButtonBox,
     QFileDialog,
     QHeaderView,
     QLabel,
@@ -33,7 +32,7 @@ from PySide6.QtWidgets import (
 from triplet_at.core.commands import AddPhotos
 from triplet_at.core.model import Photo, Project
 
-from triplet_at.app.gui.widgets import button_row, compact_table, problem_label
+from triplet_at.app.gui.widgets import button_row, compact_table, problem_label, ok_cancel_layout
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp")
 IMAGE_FILTER = "Images (*.jpg *.jpeg *.png *.tif *.tiff *.bmp);;All files (*)"
@@ -238,12 +237,7 @@ class PhotosDialog(QDialog):
         self.setWindowTitle("Add photos")
         self.controller = controller
         self.editor = PhotoListEditor(controller.project)
-        buttons = QDialogButtonBox(QDialogButtonBox.StandardButton.Ok | QDialogButtonBox.StandardButton.Cancel)
-        buttons.accepted.connect(self._ok)
-        buttons.rejected.connect(self.reject)
-        lay = QVBoxLayout(self)
-        lay.addWidget(self.editor, 1)
-        lay.addWidget(buttons)
+        ok_cancel_layout(self, self.editor, self._ok)
         self.resize(760, 480)
         if files:
             self.editor.add_files(files)

@@ -29,10 +29,8 @@ from PySide6.QtWidgets import (
     QCheckBox,
     QComboBox,
     QDialog,
-    QDialogButtonBox,
     QGridLayout,
     QLabel,
-    QVBoxLayout,
     QWidget,
 )
 
@@ -42,6 +40,7 @@ from triplet_at.core.model import Settings
 
 from triplet_at.app.gui.form_fields import EntryField, number_field
 from triplet_at.app.view.numeric_entry import EntryError
+from triplet_at.app.gui.widgets import ok_cancel_layout
 
 UNIT_SUFFIXES = (("_um", "µm"), ("_mm", "mm"), ("_m", "m"), ("_deg", "°"), ("_px", "px"), ("_s", "s"))
 
@@ -227,12 +226,7 @@ class SettingsDialog(QDialog):
         self.setWindowTitle("Project settings")
         self.controller = controller
         self.editor = SettingsEditor(controller.project.settings)
-        buttons = QDialogButtonBox(QDialogButtonBox.StandardButton.Ok | QDialogButtonBox.StandardButton.Cancel)
-        buttons.accepted.connect(self._ok)
-        buttons.rejected.connect(self.reject)
-        lay = QVBoxLayout(self)
-        lay.addWidget(self.editor, 1)
-        lay.addWidget(buttons)
+        ok_cancel_layout(self, self.editor, self._ok)
         self.resize(900, 10)
 
     def _ok(self) -> None:

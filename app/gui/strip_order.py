@@ -13,7 +13,6 @@ from PySide6.QtCore import Qt
 from PySide6.QtWidgets import (
     QAbstractItemView,
     QDialog,
-    QDialogButtonBox,
     QLabel,
     QPushButton,
     QTreeWidget,
@@ -25,7 +24,7 @@ from PySide6.QtWidgets import (
 from triplet_at.core.commands import SetStripOrder
 from triplet_at.core.model import Project
 
-from triplet_at.app.gui.widgets import button_row, problem_label
+from triplet_at.app.gui.widgets import button_row, problem_label, ok_cancel_layout
 
 ID_ROLE = Qt.ItemDataRole.UserRole
 
@@ -205,12 +204,7 @@ class StripOrderDialog(QDialog):
         self.setWindowTitle("Strips and flight order")
         self.controller = controller
         self.editor = StripOrderEditor(controller.project)
-        buttons = QDialogButtonBox(QDialogButtonBox.StandardButton.Ok | QDialogButtonBox.StandardButton.Cancel)
-        buttons.accepted.connect(self._ok)
-        buttons.rejected.connect(self.reject)
-        lay = QVBoxLayout(self)
-        lay.addWidget(self.editor, 1)
-        lay.addWidget(buttons)
+        ok_cancel_layout(self, self.editor, self._ok)
         self.resize(520, 560)
 
     def _ok(self) -> None:

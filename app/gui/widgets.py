@@ -10,7 +10,7 @@ from __future__ import annotations
 from typing import Callable, Sequence
 
 from PySide6.QtCore import QAbstractTableModel, QModelIndex, QObject, Qt, QTimer, Signal
-from PySide6.QtWidgets import QHBoxLayout, QHeaderView, QLabel, QVBoxLayout, QWidget
+from PySide6.QtWidgets import QDialog, QDialogButtonBox, QHBoxLayout, QHeaderView, QLabel, QVBoxLayout, QWidget
 
 from triplet_at.app.view.numeric_entry import EntryError
 
@@ -47,6 +47,18 @@ def button_row(*buttons: QWidget) -> QHBoxLayout:
         row.addWidget(b)
     row.addStretch(1)
     return row
+
+
+def ok_cancel_layout(dialog: QDialog, body: QWidget, on_ok: Callable[[], object]) -> QDialogButtonBox:
+    """The layout of an editing dialog: ``body`` above OK/Cancel; OK calls ``on_ok`` (which accepts or
+    says what is wrong), Cancel rejects."""
+    buttons = QDialogButtonBox(QDialogButtonBox.StandardButton.Ok | QDialogButtonBox.StandardButton.Cancel)
+    buttons.accepted.connect(on_ok)
+    buttons.rejected.connect(dialog.reject)
+    lay = QVBoxLayout(dialog)
+    lay.addWidget(body, 1)
+    lay.addWidget(buttons)
+    return buttons
 
 
 class RefreshLater(QObject):
