@@ -2,7 +2,7 @@
 
     triplet-at fiducials PROJECT [--photos ID ...] [--template-photo ID | --mark cross --mark-size-mm 3]
                          [--save]
-    triplet-at autotie PROJECT [--per-area N] [--max-per-photo N] [--photos ID ...] [--save]
+    triplet-at autotie PROJECT [--per-area N] [--max-per-photo N] [--photos ID ...] [--check-hand] [--save]
 
 Both only call the Qt-free stages of ``core.auto``; the photos are read through the tiled
 image pyramid (``app.image_pyramid``, built once and cached on disk). Without ``--save``
@@ -108,8 +108,21 @@ def _cmd_autotie(args) -> int:
     cfg = TieConfig(per_area=args.per_area, max_per_photo=args.max_per_photo)
     if args.areas:
         cfg.areas = tuple(args.areas)
+    opener = _opener(path)
+    suspects = 0
+    if args.check_hand:
+        from triplet_at.core.auto.hand_check import check_hand_measurements
+
+        check = check_hand_measurements(project, opener)
+        for ray in check.rays:
+            if ray.suspect or not ray.transfers:
+                print(ray.line())
+        for line in check.skipped:
+            print(line)
+        print(check.brief())
+        suspects = len(check.suspects)
     progress = _Progress(not args.quiet)
-    run = find_tie_points(project, _opener(path), cfg, args.photos, progress=progress)
+    run = find_tie_points(project, opener, cfg, args.photos, progress=progress)
     progress.close()
     per = run.per_photo()
     for pid, n in per.items():
@@ -123,7 +136,7 @@ def _cmd_autotie(args) -> int:
             cmd.do(project)
             save_project(project, path)
             print(f"saved {len(run.points)} automatic tie points in {path}")
-    return 1 if run.problems else 0
+    return 1 if run.problems or suspects else 0
 
 
 def add_commands(sub) -> None:
@@ -148,6 +161,10 @@ def add_commands(sub) -> None:
     t.add_argument("--areas", type=int, nargs=2, metavar=("NX", "NY"), help="areas across, along (default 3 3)")
     t.add_argument("--max-per-photo", type=int, default=60, metavar="N", help="points per photo at most (default 60)")
     t.add_argument("--photos", nargs="+", metavar="ID", help="only these photos")
+    t.add_argument("--check-hand", action="store_true",
+                   help="first check the hand measurements of every point on three or more photos by image matching "
+                        "and name the rays the other rays do not find (the photo at fault, which the triplet's "
+                        "snooping cannot tell for an error in x); nothing is changed")
     t.add_argument("--save", action="store_true", help="add the points to the project")
     t.add_argument("-q", "--quiet", action="store_true", help="no progress line")
     t.set_defaults(func=_cmd_autotie)
