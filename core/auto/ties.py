@@ -62,9 +62,11 @@ class TieConfig:
     between_strips: bool = True  # also match every photo with the photos of the next strip (a block)
     cross_strip_partners: int = 3  # ... with this many of them: those a quick match finds overlapping most
     quick_features: int = 800  # strongest features of the quick match
-    half_size_px: int = 12  # least-squares matching template (2 h + 1)^2
+    half_size_px: int = 20  # least-squares matching template (2 h + 1)^2 (synthetic strip: h 12 -> 0.14 px rms, 20 -> 0.10)
+    search_detection_px: float = 2.0  # NCC searches this many detection-level px (+ 2 px) around the feature
     min_correlation: float = 0.8  # LSM correlation a ray must reach
     convergence_px: float = 0.01  # LSM stops when the shift update is below this
+    lsm_iterations: int = 100  # LSM iterations at most (noisy scans converge slowly, linearly)
     border_mm: float = 3.0  # keep this far inside the film format (with an IO)
 
 
@@ -366,7 +368,10 @@ def find_tie_points(project: Project, images: Callable[[Photo], ImageSource], co
         xy, desc, resp = _detect(img, _film_mask(project, p, img.shape, k, cfg), cfg)
         if len(xy) < cfg.min_pair_matches:
             run.problems.append(f"photo {p.id}: only {len(xy)} features (a photo without texture?)")
-        feats[p.id] = (xy + 0.5, desc, resp)  # OpenCV's integer pixel centre -> core.model's half-integer
+        # SIFT gives a keypoint with two dominant orientations twice, at the same place: one feature for the
+        # chaining (else one point becomes two, with the same rays and twice the weight)
+        _, first, same = np.unique(xy, axis=0, return_index=True, return_inverse=True)
+        feats[p.id] = (xy + 0.5, desc, resp, first[same.ravel()])  # OpenCV's pixel centre -> core.model's half-integer
         sizes[p.id] = src.level_size(0)
         levels[p.id] = k
         sources[p.id] = src
@@ -389,7 +394,7 @@ def find_tie_points(project: Project, images: Callable[[Photo], ImageSource], co
                 run.problems.append(pm.message)
         else:
             for ia, ib in idx:
-                uf.union((a, int(ia)), (b, int(ib)))
+                uf.union((a, int(fa[3][ia])), (b, int(fb[3][ib])))
             if H is not None and levels[a] == levels[b]:
                 homographies[(a, b)] = H
                 homographies[(b, a)] = np.linalg.inv(H)
@@ -441,7 +446,7 @@ def find_tie_points(project: Project, images: Callable[[Photo], ImageSource], co
     order = {p.id: i for i, p in enumerate(photos)}
     ids = _new_ids(project, len(chosen))
     mcfg = MatchConfig(half_size_px=cfg.half_size_px, min_correlation=cfg.min_correlation,
-                       convergence_px=cfg.convergence_px)
+                       convergence_px=cfg.convergence_px, max_iterations=cfg.lsm_iterations)
     for n, t in enumerate(chosen):
         if n % 50 == 0 and progress is not None:
             progress(len(photos) + int(len(photos) * n / max(1, len(chosen))), steps, "least-squares matching")
@@ -462,7 +467,8 @@ def find_tie_points(project: Project, images: Callable[[Photo], ImageSource], co
             if p == ref:
                 continue
             sx, sy = full[p]
-            mcfg.search_radius_px = 2 ** levels[p] + 2
+            # the feature's position is known to a detection-level pixel or two
+            mcfg.search_radius_px = int(math.ceil(cfg.search_detection_px * 2 ** levels[p])) + 2
             r2 = h + mcfg.search_radius_px + 8
             win, off = window(sources[p], sx - r2, sy - r2, sx + r2 + 1, sy + r2 + 1)
             A = _local_affine(homographies.get((ref, p)), feats[ref][0][tr[ref]])

@@ -61,6 +61,13 @@ def test_tie_points_match_the_truth_and_cover_the_von_gruber_areas(triplet_run):
     assert all(0 < s < 0.5 for t in run.points for s in t.sigma_px.values())
 
 
+def test_no_point_twice(triplet_run):
+    """SIFT gives a keypoint with two orientations twice at one place: chained as one feature, so no two
+    automatic points share a ray (a duplicate would count twice in the adjustment)."""
+    rays = [(pid, round(x, 3), round(y, 3)) for t in triplet_run.points for pid, (x, y) in t.rays.items()]
+    assert len(rays) == len(set(rays))
+
+
 def test_density_options(synthetic):
     project, images = synthetic
     cfg = TieConfig(features_per_photo=3000, per_area=1, max_per_photo=6, detect_max_px=1300)  # level 1: quick
