@@ -1,7 +1,7 @@
 """The "Automatic" dock: measure fiducials and find tie points automatically, off the GUI thread.
 
 The panel only *calls* the Qt-free stages (``core.auto.fiducials.measure_fiducials``,
-``core.auto.ties.find_tie_points``) through the worker-thread runner of the solves
+``core.auto.ties.find_tie_points``, ``core.auto.hand_check.check_hand_measurements``) through the worker-thread runner of the solves
 (``app.solve_worker.SolveRunner``: a copy of the project, progress, Cancel). The result comes
 back to the GUI thread and is applied as one undoable command (a hand measurement is never
 replaced); the photos needing review are listed, a click shows the photo. The review queue of
@@ -45,7 +45,7 @@ def pyramid_opener(controller) -> Callable:
 class AutoPanel(QWidget):
     """Buttons, options, progress and Cancel of the automatic measurement; the photos to review."""
 
-    finished = Signal(str, object)  # "fiducials" | "ties", the run report
+    finished = Signal(str, object)  # "fiducials" | "ties" | "check", the run report
 
     def __init__(self, controller, parent=None, opener: Optional[Callable] = None):
         super().__init__(parent)
@@ -79,6 +79,11 @@ class AutoPanel(QWidget):
         self.btn_ties.clicked.connect(self.find_ties)
         tl.addRow(self.btn_ties)
         lay.addWidget(tie)
+        self.btn_check = QPushButton("Check hand measurements by matching")
+        self.btn_check.setToolTip("transfer every hand ray of a point on three or more photos onto its other photos "
+                                  "and list the rays the others do not find: the photo at fault (nothing is changed)")
+        self.btn_check.clicked.connect(self.check_hand)
+        lay.addWidget(self.btn_check)
         row = QHBoxLayout()
         self.progress = QProgressBar()
         self.progress.setRange(0, 1000)
@@ -133,6 +138,16 @@ class AutoPanel(QWidget):
 
         return self._start("ties", job, "tie points")
 
+    def check_hand(self) -> bool:
+        from triplet_at.core.auto.hand_check import check_hand_measurements
+
+        opener = self.opener
+
+        def job(project, _method, progress=None, cancelled=None):
+            return check_hand_measurements(project, opener)
+
+        return self._start("check", job, "the hand measurements")
+
     def _start(self, what: str, job, text: str) -> bool:
         if self.runner is not None and self.runner.running:
             self.problem.setText("automatic measurement is already running")
@@ -157,6 +172,7 @@ class AutoPanel(QWidget):
         self.btn_cancel.setEnabled(on)
         self.btn_fiducials.setEnabled(not on)
         self.btn_ties.setEnabled(not on)
+        self.btn_check.setEnabled(not on)
 
     def _on_end(self, text: str, error: bool = False) -> None:
         self._set_running(False)
@@ -170,6 +186,15 @@ class AutoPanel(QWidget):
         self.progress.setValue(1000)
         self.last_run = run
         project = self.controller.project
+        if what == "check":  # a check proposes nothing to apply: its suspect rays are listed
+            self.status.setText(run.brief())
+            self.review_list.clear()
+            for ray in run.suspects:
+                item = QListWidgetItem(ray.line())
+                item.setData(Qt.ItemDataRole.UserRole, ray.photo_id)
+                self.review_list.addItem(item)
+            self.finished.emit(what, run)
+            return
         try:
             cmd = fiducial_commands(project, run) if what == "fiducials" else tie_commands(project, run)
         except KeyError as exc:  # a photo deleted while the run went on

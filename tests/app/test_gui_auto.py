@@ -174,3 +174,22 @@ def test_queue_puts_large_solve_residuals_first(opened):
 
     items = automatic_points(w.controller.project, Report())
     assert [it.point_id for it in items] == ["A1", "A3", "A2"] and items[0].max_w == 5.0
+
+
+def test_check_of_hand_measurements_lists_the_photo_at_fault_and_changes_nothing(opened, qtbot):
+    w = opened
+    panel = w.auto_panel
+    before = [(m.point_id, m.x, m.y, m.active) for ph in w.controller.project.photos for m in ph.measurements]
+    with qtbot.waitSignal(panel.finished, timeout=120000) as sig:
+        assert panel.check_hand()
+        assert not panel.btn_check.isEnabled()
+    what, run = sig.args
+    assert what == "check" and "2 suspect" in panel.status.text()
+    items = [panel.review_list.item(i) for i in range(panel.review_list.count())]
+    assert sorted(i.data(Qt.ItemDataRole.UserRole) for i in items) == ["1-06", "1-08"]  # the planted blunders
+    assert any("point 1-09C on 1-08: SUSPECT" in i.text() for i in items)
+    after = [(m.point_id, m.x, m.y, m.active) for ph in w.controller.project.photos for m in ph.measurements]
+    assert after == before and not w.controller.stack.canUndo()
+    next(i for i in items if i.data(Qt.ItemDataRole.UserRole) == "1-08").setSelected(True)
+    panel.review_list.itemClicked.emit(next(i for i in items if i.data(Qt.ItemDataRole.UserRole) == "1-08"))
+    assert w.controller.current_photo_id == "1-08"
