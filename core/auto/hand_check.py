@@ -7,8 +7,9 @@ many other points orient the photos; data snooping then rejects one of the three
 rounding difference. The images can tell: every ray of the point is transferred by NCC +
 least-squares matching (``core.matching``) onto every other photo of the point, starting
 at the hand position there. A ray is *suspect* when none of the other rays finds it where
-it was measured -- the transfers from the good rays onto a good ray agree with its hand
-position, those onto the blundered ray all miss it by the blunder.
+it was measured (farther than ``max_discrepancy_px`` and than ``sigma_factor`` a-priori image
+sigmas) -- the transfers from the good rays onto a good ray agree with its hand position, those
+onto the blundered ray all miss it by the blunder.
 
 ``check_hand_measurements`` proposes; it changes nothing (the operator decides, a hand
 measurement always wins). Only measurements in pixels placed by hand are checked.
@@ -36,7 +37,8 @@ CHECKED_KINDS = ("control", "check", "tie")
 class HandCheckConfig:
     """Options of the check. Sizes in px of the full-resolution photo."""
 
-    max_discrepancy_px: float = 1.0  # a ray no other ray finds within this is suspect
+    max_discrepancy_px: float = 1.0  # a ray no other ray finds within this is suspect ...
+    sigma_factor: float = 4.0  # ... nor within this many a-priori image sigmas of the measurement
     half_size_px: int = 12  # matching template (2 h + 1)^2, at least 3 detection-level px each side
     search_radius_px: int = 8  # NCC looks this far around the hand position
     min_correlation: float = 0.8  # transfers below this are not used
@@ -54,6 +56,7 @@ class RayCheck:
     dy_px: float = math.nan
     correlation: float = math.nan
     transfers: int = 0  # transfers onto this ray that matched
+    limit_px: float = math.nan  # the distance beyond which the ray is suspect
     suspect: bool = False
 
     @property
@@ -65,8 +68,8 @@ class RayCheck:
             return f"point {self.point_id} on {self.photo_id}: no other ray matched onto it (not checked)"
         verdict = "SUSPECT" if self.suspect else "ok"
         return (f"point {self.point_id} on {self.photo_id}: {verdict}, the matching puts it {self.distance_px:.2f} px "
-                f"away (dx {self.dx_px:+.2f}, dy {self.dy_px:+.2f} px, from {self.found_from}, "
-                f"correlation {self.correlation:.2f})")
+                f"away (limit {self.limit_px:.2f} px; dx {self.dx_px:+.2f}, dy {self.dy_px:+.2f} px, from "
+                f"{self.found_from}, correlation {self.correlation:.2f})")
 
 
 @dataclass
@@ -98,6 +101,15 @@ def _hand_rays(project: Project, point_ids: Optional[set]) -> dict[str, list[tup
                     and (point_ids is None or m.point_id in point_ids)):
                 out.setdefault(m.point_id, []).append((ph, m))
     return out
+
+
+def _sigma_px(project: Project, photo: Photo, m: Measurement) -> float:
+    """The a-priori image sigma of a measurement in px (its own, else the project's; 0 without a pixel size)."""
+    cam = project.cameras.get(photo.camera_id)
+    pixel_mm = cam.pixel_size_mm if cam is not None else None
+    if not pixel_mm:
+        return 0.0
+    return (m.sigma_um or project.settings.image_sigma_um) * 1e-3 / pixel_mm
 
 
 def _pair_linear(project: Project, a: Photo, b: Photo) -> np.ndarray:
@@ -168,7 +180,8 @@ def check_hand_measurements(project: Project, images: Callable[[Photo], ImageSou
                 dx, dy = res.x - m_to.x, res.y - m_to.y
                 if not rc.found_from or math.hypot(dx, dy) < rc.distance_px:
                     rc.found_from, rc.dx_px, rc.dy_px, rc.correlation = ph_from.id, dx, dy, res.correlation
-            rc.suspect = rc.transfers > 0 and rc.distance_px > cfg.max_discrepancy_px
+            rc.limit_px = max(cfg.max_discrepancy_px, cfg.sigma_factor * _sigma_px(project, ph_to, m_to))
+            rc.suspect = rc.transfers > 0 and rc.distance_px > rc.limit_px
             out.rays.append(rc)
     log.info("%s", out.brief())
     return out

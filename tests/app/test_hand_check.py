@@ -52,6 +52,10 @@ def test_a_corrected_measurement_passes_and_the_threshold_is_the_operators(strip
     assert not again.suspects and len(again.rays) == 3
     lax = check_hand_measurements(project, lambda ph: images[ph.id], HandCheckConfig(max_discrepancy_px=2.0))
     assert not lax.suspects
+    coarse = project.copy()
+    coarse.settings.image_sigma_um = 50.0  # marks of 0.5 px sigma: 1.5 px is within 4 sigma
+    chk = check_hand_measurements(coarse, lambda ph: images[ph.id], point_ids=["1-09C"])
+    assert not chk.suspects and all(r.limit_px == pytest.approx(2.0) for r in chk.rays)
 
 
 def test_points_with_two_rays_and_automatic_rays_are_not_checked(strip):
