@@ -8,8 +8,10 @@
    through the true orientation and terrain, projected into the other photos); triplets
    solved with the automatic ties (control and check kept) versus the hand 9-point layout.
 2. Strasbourg (five 8858 x 12996 scans): automatic tie points per scan (time, peak memory,
-   points per photo, three-ray points), then the bundle with the automatic ties plus the
-   control marks, compared with DBAT's published weighted result; and the automatic
+   points per photo, per pair and per photo set of three or more), at the default density and
+   at a production one (``--per-area``, ``--max-per-photo``), each followed by the bundle with
+   the automatic ties plus the control marks (image residuals of both kinds, sigma0, projection
+   centres compared with DBAT's published weighted result); and the automatic
    fiducials timed on a full-size scan with eight drawn marks pasted into the margin
    (the Strasbourg scans are cropped inside their fiducials).
 Run from the repository root (the current directory must hold core/ and app/).
@@ -21,6 +23,7 @@ import json
 import resource
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +31,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from triplet_at.core.auto.fiducials import FiducialConfig, fiducial_commands, measure_fiducials, measure_photo_fiducials  # noqa: E402
+from triplet_at.core.auto.hand_check import check_hand_measurements  # noqa: E402
 from triplet_at.core.auto.images import ArrayImage  # noqa: E402
 from triplet_at.core.auto.templates import draw_template  # noqa: E402
 from triplet_at.core.auto.ties import TieConfig, find_tie_points, tie_commands  # noqa: E402
@@ -104,26 +108,38 @@ def synthetic(cfg: TieConfig) -> None:
     print(f"  points per photo: {ties.per_photo()}; three-ray points per triplet: {per_triplet}")
     tie_commands(auto, ties).do(auto)
     blunders = json.loads((SYN / "truth.json").read_text())["blunders"]
-    for case in ("with the 2 hand blunders (data snooping finds them)", "the 2 hand blunders switched off"):
-        h_proj, a_proj = project.copy(), auto.copy()
-        if "off" in case:
-            for b in blunders:
+    check = check_hand_measurements(project, lambda ph: images[ph.id])
+    print(f"  {check.brief()} (planted: " + ", ".join(f"{b['point']} on {b['photo']} {b['axis']} {b['size_um']:+.0f} um"
+                                                    for b in blunders) + ")")
+    off_planted = [(b["photo"], b["point"]) for b in blunders]
+    off_checked = [(r.photo_id, r.point_id) for r in check.suspects]
+    for method in ("triplets", "bundle"):
+        for case, off in (("with the 2 hand blunders", []), ("the 2 planted blunders switched off", off_planted),
+                          ("the rays the hand check names switched off", off_checked)):
+            h_proj, a_proj = project.copy(), auto.copy()
+            for photo, point in off:
                 for q in (h_proj, a_proj):
-                    m = q.photo(b["photo"]).find(b["point"])
+                    m = q.photo(photo).find(point)
                     if m is not None:  # a blunder on a hand tie point is gone with the hand ties
                         m.active = False
-        hand = solve_project(h_proj, "triplets")
-        mine = solve_project(a_proj, "triplets")
-        print(f"  triplets, {case}:")
-        for name, rep in (("hand 9-point layout", hand), ("automatic ties", mine)):
-            rm = rep.check_rmse_m
-            n_act = int(sum(1 for f in rep.residuals.flags if f != "inactive"))
-            print(f"    {name}: sigma0 {rep.sigma0:.3f}, check RMSE X {rm[0]:.3f} Y {rm[1]:.3f} Z {rm[2]:.3f} m, "
-                  f"image points {n_act}, checked in x (r >= 0.001) {n_act - rep.counts['unchecked_x']}, "
-                  f"flagged {len(rep.residuals.flagged_axes)}")
-        h3 = np.sqrt(np.nansum(np.square(hand.check_rmse_m)))
-        a3 = np.sqrt(np.nansum(np.square(mine.check_rmse_m)))
-        print(f"    check RMSE 3D: hand {h3:.3f} m, automatic {a3:.3f} m, ratio automatic/hand {a3 / h3:.2f}")
+            hand = solve_project(h_proj, method)
+            mine = solve_project(a_proj, method)
+            print(f"  {method}, {case}:")
+            for name, rep in (("hand 9-point layout", hand), ("automatic ties", mine)):
+                rm = rep.check_rmse_m
+                res = rep.residuals
+                n_act = int(sum(1 for f in res.flags if f != "inactive"))
+                checked = f", checked in x (r >= 0.001) {n_act - rep.counts['unchecked_x']}" if "unchecked_x" in rep.counts else ""
+                auto_ids = {t.point_id for t in ties.points}
+                hand_rej = [f"{res.point_ids[i]} on {res.photo_ids[i]} (v {res.v_um[i, 0]:+.0f} {res.v_um[i, 1]:+.0f} um)"
+                            for i in range(len(res)) if res.flags[i] == "blunder" and res.point_ids[i] not in auto_ids]
+                print(f"    {name}: sigma0 {rep.sigma0:.3f}, check RMSE X {rm[0]:.3f} Y {rm[1]:.3f} Z {rm[2]:.3f} m, "
+                      f"image points {n_act}{checked}, flagged {len(res.flagged_axes)}; hand rays rejected: "
+                      f"{', '.join(hand_rej) or 'none'}; control coordinates rejected: "
+                      f"{', '.join(f'{p} {a}' for p, a in rep.flagged_control) or 'none'}")
+            h3 = np.sqrt(np.nansum(np.square(hand.check_rmse_m)))
+            a3 = np.sqrt(np.nansum(np.square(mine.check_rmse_m)))
+            print(f"    check RMSE 3D: hand {h3:.3f} m, automatic {a3:.3f} m, ratio automatic/hand {a3 / h3:.2f}")
 
 
 def strasbourg(cfg: TieConfig) -> None:
@@ -132,28 +148,35 @@ def strasbourg(cfg: TieConfig) -> None:
     from triplet_at.core.solve import solve_project
 
     sys.path.insert(0, str(ROOT))
-    from tests.test_bundle import PHOTOS, SHIFT, parse_dbat
+    from tests.core.test_bundle import PHOTOS, SHIFT, parse_dbat
 
-    print("== Strasbourg (5 scans 8858 x 12996 px, 6 um) ==")
+    print(f"== Strasbourg (5 scans 8858 x 12996 px, 6 um; {cfg.areas[0]} x {cfg.areas[1]} areas, up to "
+          f"{cfg.per_area} points each, {cfg.max_per_photo} a photo) ==")
     base = RESOURCES / "strasbourg"
     project = strasbourg_project("op0", "weighted")
     t0 = time.perf_counter()
     for ph in project.photos:
         ImagePyramid.open(base / ph.image, background=False)
     print(f"pyramids opened (built once, then cached on disk): {time.perf_counter() - t0:.1f} s for 5 scans")
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     run = find_tie_points(project, lambda ph: ImagePyramid.open(base / ph.image, background=False), cfg)
-    dt = time.perf_counter() - t0
+    dt, dc = time.perf_counter() - t0, time.process_time() - c0
     print(f"ties: {run.brief()}")
-    print(f"  {dt:.1f} s for 5 scans = {dt / 5:.1f} s a scan ({', '.join(f'{k} {v:.1f} s' for k, v in run.seconds.items())});"
-          f" detection level {sorted(set(run.detection_level.values()))}; peak memory {peak_mb():.0f} MB; "
-          f"rays rejected by LSM {run.rejected_why}")
+    print(f"  {dt:.1f} s wall, {dc:.1f} s CPU for 5 scans = {dc / 5:.1f} s CPU a scan "
+          f"({', '.join(f'{k} {v:.1f} s' for k, v in run.seconds.items())}); detection level "
+          f"{sorted(set(run.detection_level.values()))}; peak memory {peak_mb():.0f} MB; rays rejected by LSM "
+          f"{run.rejected_why}")
     print("  per photo: " + ", ".join(f"{k} {v}" for k, v in run.per_photo().items()))
-    three = {}
+    ids = [p.id for p in project.photos]
+    pairs = {f"{a}-{b}": sum(1 for t in run.points if {a, b} <= set(t.rays)) for i, a in enumerate(ids)
+             for b in ids[i + 1:]}
+    print("  points on both photos of a pair: " + ", ".join(f"{k} {v}" for k, v in pairs.items() if v))
+    triplets = {}
     for t in run.points:
-        if {"8936", "8937", "8938"} <= set(t.rays):
-            three["8936-8937-8938"] = three.get("8936-8937-8938", 0) + 1
-    print(f"  three-ray points in the triplet 8936-8937-8938: {three.get('8936-8937-8938', 0)}; "
+        if t.n_rays >= 3:
+            key = "-".join(sorted(t.rays))
+            triplets[key] = triplets.get(key, 0) + 1
+    print(f"  points by their photos (3 or more): {dict(sorted(triplets.items(), key=lambda kv: -kv[1]))}; "
           f"on >= 3 photos in all: {run.three_ray_points()}")
     tie_commands(project, run).do(project)
     sigma0, redundancy, n_params, ref, _ = parse_dbat(base / "reference" / "weighted-op0-dbatreport.txt")
@@ -161,6 +184,14 @@ def strasbourg(cfg: TieConfig) -> None:
     print(f"bundle with automatic ties + the control marks: {rep.message if not rep.usable else 'usable'}; sigma0 "
           f"{rep.sigma0:.4f} (DBAT, control marks only: {sigma0:.4f}), redundancy {rep.redundancy} ({redundancy}), "
           f"snooping flagged {len(rep.residuals.flagged_axes)}")
+    res = rep.residuals
+    auto_ids = {t.point_id for t in run.points}
+    for label, sel in (("automatic ties", [i for i in range(len(res)) if res.point_ids[i] in auto_ids]),
+                       ("control marks", [i for i in range(len(res)) if res.point_ids[i] not in auto_ids])):
+        ok = [i for i in sel if res.flags[i] == ""]
+        v = res.v_um[ok] / 6.0
+        print(f"  image residuals of the {label} ({len(ok)} rays kept of {len(sel)}): rms x {np.sqrt(np.mean(v[:, 0] ** 2)):.2f}"
+              f" y {np.sqrt(np.mean(v[:, 1] ** 2)):.2f} px, max {np.abs(v).max():.2f} px")
     print("  projection centres minus DBAT's (mm), and DBAT's standard deviations (mm):")
     for pid in PHOTOS:
         value, dev = ref[pid]
@@ -170,8 +201,15 @@ def strasbourg(cfg: TieConfig) -> None:
         print(f"    {pid}: dX {d[0]:7.1f} dY {d[1]:7.1f} dZ {d[2]:7.1f}   DBAT sd {dev[0] * 1e3:5.1f} {dev[1] * 1e3:5.1f} "
               f"{dev[2] * 1e3:5.1f}   ours sd {ours[0]:5.1f} {ours[1]:5.1f} {ours[2]:5.1f}"
               f"   |d|/sd_DBAT max {np.max(np.abs(d) / (dev[:3] * 1e3)):.1f}")
-    # fiducials on a full-size scan: eight drawn crosses pasted into the scan
+
+
+def strasbourg_fiducials() -> None:
+    """Fiducials on a full-size scan: eight drawn crosses pasted into a Strasbourg scan (cropped inside its own)."""
+    from triplet_at.app.view.image_pyramid import ImagePyramid
     from triplet_at.core.model import Camera, Photo
+    from triplet_at.core.samples import RESOURCES
+
+    base = RESOURCES / "strasbourg"
 
     src = ImagePyramid.open(base / "images" / "8937.jpg", background=False)
     img = src.read_full_resolution(0, 0, 8858, 12996).astype(np.float32)
@@ -219,12 +257,18 @@ def main() -> None:
     ap.add_argument("--skip-synthetic", action="store_true")
     ap.add_argument("--skip-strasbourg", action="store_true")
     ap.add_argument("--detect-max-px", type=int, default=TieConfig.detect_max_px)
+    ap.add_argument("--per-area", type=int, default=40,
+                    help="Strasbourg's second run, a production density: points per von Gruber area (the first run "
+                         "has the default density)")
+    ap.add_argument("--max-per-photo", type=int, default=400, help="Strasbourg's second run: points per photo")
     args = ap.parse_args()
     cfg = TieConfig(detect_max_px=args.detect_max_px)
     if not args.skip_synthetic:
         synthetic(cfg)
     if not args.skip_strasbourg:
         strasbourg(cfg)
+        strasbourg(replace(cfg, per_area=args.per_area, max_per_photo=args.max_per_photo))
+        strasbourg_fiducials()
 
 
 if __name__ == "__main__":
