@@ -8,7 +8,9 @@
                     matching at full resolution, the IO fitted and checked);
 * ``ties``       -- automatic tie points (SIFT on a reduced level, RANSAC on the fundamental
                     matrix, LSM at full resolution, chained into three-ray points, thinned by
-                    von Gruber areas).
+                    von Gruber areas);
+* ``hand_check`` -- the hand measurements of a point checked by matching its rays onto each
+                    other: names the photo at fault (which a triplet cannot tell for an x error).
 
 Everything here is Qt-free; results are report objects, and the changes to the project are
 undoable commands (``core.commands``) whose measurements are marked ``source="automatic"``.
