@@ -38,12 +38,15 @@ from .bundle_start import automatic_start, intersect
 from .geometry import collinearity_jacobian, collinearity_staged
 from .model import CONTROL_ROLES, ExteriorOrientation, Project
 from .observations import ImageObservations, collect
+from .self_calibration import CAMERA_MODELS, CameraUnknowns, camera_unknowns, estimated_cameras
+from .calibration_tests import determinability_reduced
 from .report import (FLAG_BLUNDER, FLAG_INACTIVE, ControlTest, ObservationResiduals, PointResidual, SolveError,
                      SolveReport)
 from .solve import register
 from . import sparse_normal
-from .sparse_normal import (SingularSystem, SmallSystem, SparseSystem, Structure, build_structure, covariance_blocks,
-                            Factor, normal_blocks, observation_cofactor, reduced_system)
+from .sparse_normal import (BorderedSystem, SingularBorder, SingularSystem, SmallSystem, SparseSystem, Structure,
+                            build_structure, covariance_blocks, Factor, normal_blocks, observation_cofactor,
+                            reduced_system)
 
 log = logging.getLogger(__name__)
 
@@ -51,6 +54,7 @@ EO_NAMES = ("X0", "Y0", "Z0", "omega", "phi", "kappa")
 ROBUST_METHODS = (None, "huber", "danish")
 INITIAL_SOURCES = ("auto", "given", "approx", "similarity", "triplets")  # "approximate" is read as "approx"
 SNOOPING_TESTS = ("auto", "w", "tau")
+INTERIOR_CHOICES = ("fixed", "self-calibration")
 CORRELATION_LIMIT = 0.95
 NEXT_STEP_MARGIN = 1e-3  # stop when the extrapolated next decrease of v'Pv is below this x the tolerance
 
@@ -63,7 +67,13 @@ class BundleConfig:
     control_sigma_m: Optional[tuple[Optional[float], Optional[float], Optional[float]]] = None  # override sigmas
     fixed_photos: tuple[str, ...] = ()  # photos whose exterior orientation is held (datum without control)
     prior_eo_sigma: Optional[tuple[float, float, float, float, float, float]] = None  # GNSS/INS: sigmas (m, deg) of photos' approx_eo
-    interior: str = "fixed"  # interior orientation: only "fixed" (self-calibration would add camera blocks)
+    interior: str = "fixed"  # "fixed", or "self-calibration": the cameras' parameters are unknowns (a border of the
+    #                         reduced system, core.self_calibration)
+    camera_model: str = "brown"  # self-calibration: "brown" (the project's Camera), "dbat1".."dbat5", "ebner"
+    calibrate: tuple[str, ...] = ("c", "pp", "k1")  # self-calibration: the parameters estimated (the model's names,
+    #                                                 "pp" for the principal point, "all")
+    calibrate_cameras: tuple[str, ...] = ()  # self-calibration: the cameras calibrated (empty: every camera used)
+    determinability_tolerance: float = 1e-4  # a camera parameter with less information (1 - R^2) is held, not estimated
     max_iterations: Optional[int] = None  # Gauss-Newton iterations per adjustment
     tolerance: Optional[float] = None  # converged when the relative change of v'Pv falls below this
     snooping: bool = True  # data snooping of image points and control coordinates together, iterative
@@ -88,8 +98,16 @@ class BundleConfig:
     #                                    out of the adjustment entirely and intersected afterwards
 
     def check(self) -> None:
-        if self.interior != "fixed":
-            raise SolveError(f"bundle: interior orientation {self.interior!r} is not supported (only 'fixed')")
+        if self.interior not in INTERIOR_CHOICES:
+            raise SolveError(f"bundle: interior must be one of {', '.join(INTERIOR_CHOICES)} (got {self.interior!r})")
+        if self.interior == "self-calibration":
+            if self.camera_model not in CAMERA_MODELS:
+                raise SolveError(f"bundle: camera_model must be one of {', '.join(CAMERA_MODELS)} "
+                                 f"(got {self.camera_model!r})")
+            if isinstance(self.calibrate, str):
+                self.calibrate = tuple(p for p in self.calibrate.replace(";", ",").split(",") if p.strip())
+            if not self.calibrate:
+                raise SolveError("bundle: self-calibration with no camera parameter to estimate (calibrate is empty)")
         if self.robust not in ROBUST_METHODS:
             raise SolveError(f"bundle: robust must be one of None, 'huber', 'danish' (got {self.robust!r})")
         if self.initial == "approximate":
@@ -168,14 +186,22 @@ class BundleResult:
     control_flagged: Optional[np.ndarray] = None  # (n_pt, 3) bool: removed by data snooping
     global_test: Optional[object] = None  # core.report.GlobalTest of the final adjustment
     snooping: dict = dataclasses.field(default_factory=dict)  # test, alpha, critical, removed, reason, ...
+    border_t: Optional[np.ndarray] = None  # (P,) the border unknowns (self-calibration: the free camera parameters)
+    border_cov: Optional[np.ndarray] = None  # (P, P) their covariance (sigma0^2 Q_tt; 0 rows for held ones)
+    border_keep: Optional[np.ndarray] = None  # (P,) false: held (not determinable by the block)
+    border_determinability: list = dataclasses.field(default_factory=list)  # core.calibration_tests.Determinability
 
 
 class _Problem:
     """One adjustment problem in a local frame (coordinates minus ``offset``)."""
 
     def __init__(self, obs: ImageObservations, control: ControlObservations, prior: Optional[PriorEO],
-                 cam_fixed: np.ndarray, offset: np.ndarray, ctrl_fixed: Optional[np.ndarray] = None):
+                 cam_fixed: np.ndarray, offset: np.ndarray, ctrl_fixed: Optional[np.ndarray] = None,
+                 camera: Optional[CameraUnknowns] = None):
         self.obs = obs
+        self.camera = camera  # self-calibration: the cameras' parameters, the border unknowns
+        self.n_border = camera.n if camera is not None else 0
+        self.border_keep = np.ones(self.n_border, bool)  # false: held (not determinable)
         self.n_cam = len(obs.photo_ids)
         self.n_pt = len(obs.point_ids)
         self.cam = obs.photo_index
@@ -212,7 +238,7 @@ class _Problem:
         self._zero_pv.flags.writeable = self._zero_cv.flags.writeable = False
         # small problems: the dense-block reduced camera system (the sparse structure only for the statistics)
         self.small = (SmallSystem(self.n_cam, self.n_pt, self.cam, self.pt)
-                      if self.n_cam <= sparse_normal.SMALL_PROBLEM_PHOTOS else None)
+                      if self.n_cam <= sparse_normal.SMALL_PROBLEM_PHOTOS and not self.n_border else None)
 
     @property
     def st(self) -> Structure:
@@ -222,7 +248,10 @@ class _Problem:
         return self._st
 
     def system(self):
-        """The linear system of the Gauss-Newton steps: dense blocks for a small problem, sparse otherwise."""
+        """The linear system of the Gauss-Newton steps: dense blocks for a small problem, sparse otherwise,
+        bordered by the camera parameters when they are unknowns."""
+        if self.n_border:
+            return BorderedSystem(self.st, self.n_border)
         return self.small if self.small is not None else SparseSystem(self.st)
 
     # -- model -----------------------------------------------------------------
@@ -231,10 +260,24 @@ class _Problem:
         xy, J, w = collinearity_jacobian(eo, X[self.pt], self.cam, self.focal)
         return self.xy - xy, J, w
 
-    def residuals(self, eo: np.ndarray, X: np.ndarray):
-        """Residuals v = l - f(x) (n, 2), depth w (n,) and a function returning the rows J (n, 2, 9) there."""
-        xy, w, jacobian = collinearity_staged(eo, X[self.pt], self.cam, self.focal)
-        return self.xy - xy, w, jacobian
+    def residuals(self, eo: np.ndarray, X: np.ndarray, t: Optional[np.ndarray] = None):
+        """Residuals v = l - f(x) (n, 2), depth w (n,) and a function returning the rows J (n, 2, 9) there --
+        with camera unknowns the rows and the border partials A_t (n, 2, P): the observations l are then the
+        ideal coordinates of the measured ones at the camera parameters ``t``."""
+        if self.camera is None:
+            xy, w, jacobian = collinearity_staged(eo, X[self.pt], self.cam, self.focal)
+            return self.xy - xy, w, jacobian
+        focal = self.camera.focal(t)[self.cam]
+        ideal, d_ideal, c_col = self.camera.observed(t, self.n_border)
+        xy, w, collinearity_rows = collinearity_staged(eo, X[self.pt], self.cam, focal)
+
+        def jacobian():
+            A_t = np.negative(d_ideal)
+            has = np.flatnonzero(c_col >= 0)
+            A_t[has, :, c_col[has]] += xy[has] / focal[has, None]  # d collinearity / dc = xy / c
+            return collinearity_rows(), A_t
+
+        return ideal - xy, w, jacobian
 
     def linearise(self, eo: np.ndarray, X: np.ndarray):
         """Residuals v = l - f(x) (n, 2) and partials A_c (n,2,6), A_p (n,2,3); depth w (n,)."""
@@ -282,24 +325,26 @@ def bundle_adjust(obs: ImageObservations, initial_eo: Optional[np.ndarray] = Non
                   config: Optional[BundleConfig] = None, prior_eo: Optional[PriorEO] = None,
                   fixed_photos: Optional[np.ndarray] = None, alpha: float = 0.001,
                   progress: Optional[Callable[[float, str], None]] = None,
-                  cancelled: Optional[Callable[[], bool]] = None) -> BundleResult:
+                  cancelled: Optional[Callable[[], bool]] = None,
+                  camera: Optional[CameraUnknowns] = None) -> BundleResult:
     """Adjust ``obs`` (photo coordinates in mm) from the given or an automatic start.
 
     ``initial_eo`` (n_cam, 6) in radians and ``initial_points`` (n_pt, 3) (nan rows:
     to be intersected); ``control`` the direct observations of ground coordinates;
     ``fixed_photos`` (n_cam,) bool holds photos; ``alpha`` the snooping level when the
     config leaves it None. Raises SolveError with the reason when the problem has a
-    datum defect, a photo cannot be started, or the adjustment diverges.
+    datum defect, a photo cannot be started, or the adjustment diverges. ``camera``: the cameras'
+    parameters as unknowns (self-calibration, ``core.self_calibration.camera_unknowns``).
     """
     cfg = config or BundleConfig()
     cfg.check()
     with blas_threads(cfg.blas_threads):
         return _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixed_photos, alpha, progress,
-                              cancelled)
+                              cancelled, camera)
 
 
 def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixed_photos, alpha, progress,
-                   cancelled) -> BundleResult:
+                   cancelled, camera=None) -> BundleResult:
     t0 = time.perf_counter()
     alpha = cfg.snooping_alpha if cfg.snooping_alpha is not None else alpha
     max_it = cfg.max_iterations or 30
@@ -344,10 +389,11 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
     if not np.isfinite(offset).all():
         offset = np.nan_to_num(offset)
 
-    prob = _Problem(obs, control, prior_eo, cam_fixed, offset, ctrl_fixed)
+    prob = _Problem(obs, control, prior_eo, cam_fixed, offset, ctrl_fixed, camera)
     eo = eo0.copy()
     eo[:, :3] -= offset
     X = pts0 - offset
+    t = camera.start() if camera is not None else np.zeros(0)
 
     ctrl_any = np.isfinite(control.sigma)
     used = active0.copy()
@@ -379,12 +425,16 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
         warnings.append(f"{len(names)} point(s) with a single ray and no control are not determined and left out: "
                         + ", ".join(names[:10]) + (" ..." if len(names) > 10 else ""))
     _check_datum(prob, used & pt_used[obs.point_index], pt_used, warnings)
+    determinability: list = []
+    if prob.n_border:  # camera parameters the block cannot determine are held and named, not estimated from noise
+        determinability = _hold_undeterminable(prob, eo, X, t, used & pt_used[obs.point_index], pt_used,
+                                               weight_factor, cfg.determinability_tolerance, warnings)
 
     def adjust(label):
-        nonlocal eo, X, total_it, converged, message
+        nonlocal eo, X, t, total_it, converged, message
         use_obs = used & pt_used[obs.point_index]
-        sol = _gauss_newton(prob, eo, X, use_obs, pt_used, weight_factor, max_it, tol, history, label, cancelled)
-        eo, X = sol["eo"], sol["X"]
+        sol = _gauss_newton(prob, eo, X, use_obs, pt_used, weight_factor, max_it, tol, history, label, cancelled, t)
+        eo, X, t = sol["eo"], sol["X"], sol["t"]
         total_it += sol["iterations"]
         # the solution is the last adjustment's: an earlier one that did not converge (e.g. pulled by a gross
         # error that snooping then removed) is a warning
@@ -610,6 +660,9 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
         cam_cov = point_cov = None
         control_r = np.empty((n_pt, 3))
         control_r.fill(np.nan)
+    border_cov = None
+    if prob.n_border and stats is not None:
+        border_cov = stats["Qtt"] * sigma0 ** 2
     eo_out = eo.copy()
     eo_out[:, :3] += offset
     eo_out[:, 3:] = (eo_out[:, 3:] + np.pi) % (2 * np.pi) - np.pi
@@ -628,7 +681,8 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
                         message or ("converged" if converged else "not converged"), v, r, w, mdb, use_obs, blunder,
                         flagged_axes, removed, cam_cov, point_cov, control_v, control_r, counts, history, warnings,
                         time.perf_counter() - t0, weight_factor if cfg.robust else None, ctrl_sigma, control_w,
-                        control_mdb, ctrl_flagged, global_test, snoop_info)
+                        control_mdb, ctrl_flagged, global_test, snoop_info, border_t=t, border_cov=border_cov,
+                        border_keep=prob.border_keep.copy(), border_determinability=determinability)
 
 
 def _choose_test(requested: str, gt) -> tuple[str, str]:
@@ -772,7 +826,7 @@ def _wave_refiner(obs: ImageObservations, control: ControlObservations):
 
 def _counts(prob: _Problem, use_obs: np.ndarray, pt_used: np.ndarray) -> tuple[int, int]:
     n_unknown = prob.cam_fixed.size - np.count_nonzero(prob.cam_fixed) + 3 * np.count_nonzero(pt_used) \
-        - np.count_nonzero(prob.ctrl_fixed[pt_used])
+        - np.count_nonzero(prob.ctrl_fixed[pt_used]) + np.count_nonzero(prob.border_keep)
     n_observation = 2 * np.count_nonzero(use_obs) + np.count_nonzero(prob.ctrl_weight[pt_used] > 0) \
         + np.count_nonzero(prob.prior_weight > 0)
     return n_unknown, n_observation
@@ -845,12 +899,9 @@ def _check_datum(prob: _Problem, use_obs: np.ndarray, pt_used: np.ndarray, warni
             "orientation)", names)
 
 
-def _gauss_newton(prob: _Problem, eo, X, use_obs, pt_used, weight_factor, max_it, tol, history, label,
-                  cancelled=None) -> dict:
-    """Iterate to convergence; Levenberg-Marquardt damping only when a Gauss-Newton step fails.
-
-    Converged when the relative decrease of v'Pv falls below ``tol`` or the largest correction below 1e-12.
-    """
+def _prepared_system(prob: _Problem, use_obs, pt_used, weight_factor):
+    """The linear system of one adjustment with its weights set: (system, weight (n, 2), its square root, held
+    point coordinates (n_pt, 3))."""
     system = prob.system()
     weight = np.where(use_obs[:, None], weight_factor / prob.sigma ** 2, 0.0)
     sqrt_weight = np.sqrt(weight)
@@ -869,15 +920,39 @@ def _gauss_newton(prob: _Problem, eo, X, use_obs, pt_used, weight_factor, max_it
     if system is prob.small:  # zero direct weights are left out
         system.prepare(sqrt_weight, keep, ctrl_w_eff if ctrl_w_eff.any() else None,
                        cam_w_eff if cam_w_eff.any() else None)
+    elif prob.n_border:
+        system.prepare(sqrt_weight, keep, ctrl_w_eff, cam_w_eff, prob.border_keep)
     else:
         system.prepare(sqrt_weight, keep, ctrl_w_eff, cam_w_eff)
+    return system, weight, sqrt_weight, pt_fixed
+
+
+def _linearise(prob: _Problem, system, rows, v, pv, cv) -> None:
+    """Give the system the rows of one linearisation (with camera unknowns: the rows and the border partials)."""
+    if prob.n_border:
+        J, A_t = rows
+        system.linearise(J, v, pv, cv, A_t)
+    else:
+        system.linearise(rows, v, pv, cv)
+
+
+def _gauss_newton(prob: _Problem, eo, X, use_obs, pt_used, weight_factor, max_it, tol, history, label,
+                  cancelled=None, t=None) -> dict:
+    """Iterate to convergence; Levenberg-Marquardt damping only when a Gauss-Newton step fails.
+
+    Converged when the relative decrease of v'Pv falls below ``tol`` or the largest correction below 1e-12.
+    ``t``: the border unknowns (camera parameters), if any.
+    """
+    system, weight, sqrt_weight, pt_fixed = _prepared_system(prob, use_obs, pt_used, weight_factor)
+    bordered = bool(prob.n_border)
+    t = np.zeros(0) if t is None else t
     ctrl_w_cost = np.where(pt_used[:, None], prob.ctrl_weight, 0.0)
     direct = prob.has_ctrl_weight or prob.prior is not None
     all_used = bool(use_obs.all())
 
-    def evaluate(eo_, X_):
+    def evaluate(eo_, X_, t_):
         """Residuals, the partials there (a function: computed only if they are needed), v'Pv (inf: invalid)."""
-        v, depth, jacobian = prob.residuals(eo_, X_)
+        v, depth, jacobian = prob.residuals(eo_, X_, t_) if bordered else prob.residuals(eo_, X_)
         pv, cv = prob.direct_residuals(eo_, X_)
         vw = v * sqrt_weight
         c = float(np.vdot(vw, vw))
@@ -888,7 +963,7 @@ def _gauss_newton(prob: _Problem, eo, X, use_obs, pt_used, weight_factor, max_it
             c = float("inf")
         return v, jacobian, pv, cv, c
 
-    v, jacobian, pv, cv, cost = evaluate(eo, X)
+    v, jacobian, pv, cv, cost = evaluate(eo, X, t)
     if not np.isfinite(cost):
         behind = np.flatnonzero(prob.jacobian(eo, X)[2] >= 0)
         where = sorted({prob.obs.photo_ids[prob.cam[i]] for i in behind})[:10]
@@ -902,12 +977,18 @@ def _gauss_newton(prob: _Problem, eo, X, use_obs, pt_used, weight_factor, max_it
     for it in range(1, max_it + 1):
         if cancelled and cancelled():
             raise SolveError("bundle: cancelled")
-        system.linearise(jacobian(), v, np.where(pt_fixed, 0.0, pv) if direct else None,
-                         np.where(prob.cam_fixed, 0.0, cv) if direct else None)
+        _linearise(prob, system, jacobian(), v, np.where(pt_fixed, 0.0, pv) if direct else None,
+                   np.where(prob.cam_fixed, 0.0, cv) if direct else None)
         accepted = False
+        dt = t
         for _ in range(12):
             try:
-                dc, dp = system.solve(lam)
+                if bordered:
+                    dc, dp, dt = system.solve(lam)
+                else:
+                    dc, dp = system.solve(lam)
+            except SingularBorder as exc:
+                raise _border_error(prob, exc) from None
             except SingularSystem as exc:
                 if lam == 0.0 and exc.parameters:
                     raise _datum_error(prob, exc) from None
@@ -915,7 +996,8 @@ def _gauss_newton(prob: _Problem, eo, X, use_obs, pt_used, weight_factor, max_it
                 continue
             eo_n = eo + dc.reshape(-1, 6)
             X_n = X + dp
-            v_n, jacobian_n, pv_n, cv_n, cost_n = evaluate(eo_n, X_n)
+            t_n = t + dt if bordered else t
+            v_n, jacobian_n, pv_n, cv_n, cost_n = evaluate(eo_n, X_n, t_n)
             if cost_n <= cost * (1 + 1e-12) + 1e-300:
                 accepted = True
                 break
@@ -925,7 +1007,9 @@ def _gauss_newton(prob: _Problem, eo, X, use_obs, pt_used, weight_factor, max_it
             break
         rel = (cost - cost_n) / max(cost_n, 1e-300)
         step = max(float(np.abs(dc).max()) if dc.size else 0.0, float(np.abs(dp).max()) if dp.size else 0.0)
-        eo, X, v, jacobian, pv, cv, cost = eo_n, X_n, v_n, jacobian_n, pv_n, cv_n, cost_n
+        if bordered and dt.size:
+            step = max(step, float(np.abs(dt).max()))
+        eo, X, t, v, jacobian, pv, cv, cost = eo_n, X_n, t_n, v_n, jacobian_n, pv_n, cv_n, cost_n
         history.append({"stage": label, "iteration": it, "vtpv": cost, "relative_change": rel, "max_step": step,
                         "damping": lam})
         lam = 0.0 if lam <= 1e-3 else lam / 10
@@ -939,8 +1023,47 @@ def _gauss_newton(prob: _Problem, eo, X, use_obs, pt_used, weight_factor, max_it
             break
     else:
         message = f"{label}: not converged in {max_it} iterations (last relative change of v'Pv {rel:.2e})"
-    return {"eo": eo, "X": X, "v": v, "jacobian": jacobian, "pv": pv, "cv": cv,
+    return {"eo": eo, "X": X, "t": t, "v": v, "jacobian": jacobian, "pv": pv, "cv": cv,
             "cost": cost, "iterations": it, "converged": converged, "message": message, "weight": weight}
+
+
+def _border_error(prob: _Problem, exc: SingularBorder) -> SolveError:
+    names = prob.camera.names() if prob.camera is not None else []
+    bad = ", ".join(names[i] for i in exc.border if i < len(names)) or "the camera parameters"
+    return SolveError(f"bundle: self-calibration: {bad} not determined by this block (singular); estimate fewer "
+                      "camera parameters or add control / convergent photos")
+
+
+def _bordered_normal(prob: _Problem, sol: dict, use_obs, pt_used, weight_factor):
+    """The bordered system linearised at the solution ``sol`` and solved once: (system, weight, its square root,
+    held point coordinates, rows J, border partials A_t, (factor of S, V^-1, BorderSolution))."""
+    system, weight, sqrt_weight, pt_fixed = _prepared_system(prob, use_obs, pt_used, weight_factor)
+    J, A_t = sol["jacobian"]()
+    system.linearise(J, sol["v"], np.zeros((prob.n_pt, 3)), np.zeros((prob.n_cam, 6)), A_t)
+    try:
+        *_, solved = system.solve_full(0.0)
+    except SingularBorder as exc:
+        raise _border_error(prob, exc) from None
+    except SingularSystem as exc:
+        raise _datum_error(prob, exc) from None
+    return system, weight, sqrt_weight, pt_fixed, J, A_t, solved
+
+
+def _hold_undeterminable(prob: _Problem, eo, X, t, use_obs, pt_used, weight_factor, tolerance: float,
+                         warnings: list[str]) -> list:
+    """Determinability of the camera parameters at the start (``core.calibration_tests``): each one's information
+    left after the orientations, the points and the parameters before it; those below ``tolerance`` are held
+    at their given values (``prob.border_keep``) and named in a warning. Returns the Determinability list."""
+    v, _, jacobian = prob.residuals(eo, X, t)
+    sol = {"v": v, "jacobian": jacobian}
+    *_, (_, _, border) = _bordered_normal(prob, sol, use_obs, pt_used, weight_factor)
+    names = prob.camera.names()
+    det = determinability_reduced(names, border.D, border.C_diagonal, tolerance)
+    for d in det:
+        if not d.determinable:
+            prob.border_keep[names.index(d.name)] = False
+            warnings.append(f"self-calibration: {d.line()}; held at its given value")
+    return det
 
 
 def _datum_error(prob: _Problem, exc: SingularSystem) -> SolveError:
@@ -955,25 +1078,32 @@ def _statistics(prob: _Problem, sol: dict, use_obs, pt_used, weight_factor, alph
     st = prob.st
     weight = sol["weight"]
     pt_fixed = prob.ctrl_fixed | ~pt_used[:, None]
-    J = sol["jacobian"]()  # the partials at the solution
+    A_t = border = None
+    if prob.n_border:
+        system, _, _, _, J, A_t, (factor, Vinv, border) = _bordered_normal(prob, sol, use_obs, pt_used, weight_factor)
+        nb = system.nb
+        A_t = A_t * prob.border_keep
+    else:
+        J = sol["jacobian"]()  # the partials at the solution
     Ac = J[:, :, :6] * (~prob.cam_fixed).astype(float)[prob.cam][:, None, :]
     Ap = J[:, :, 6:] * (~pt_fixed).astype(float)[prob.pt][:, None, :]
-    ctrl_w_eff = np.where(pt_fixed, 1.0, np.where(pt_used[:, None], prob.ctrl_weight, 0.0))
-    cam_w_eff = np.where(prob.cam_fixed, 1.0, prob.prior_weight)
-    nb = normal_blocks(st, Ac, Ap, weight, sol["v"], ctrl_w_eff, np.zeros_like(ctrl_w_eff), cam_w_eff,
-                       np.zeros_like(cam_w_eff))
-    try:
-        blocks, _, Vinv, _ = reduced_system(st, nb, 0.0)
-        factor = Factor(st, blocks)
-    except SingularSystem as exc:
-        raise _datum_error(prob, exc) from None
-    cov = covariance_blocks(st, factor, nb, Vinv)
+    if border is None:
+        ctrl_w_eff = np.where(pt_fixed, 1.0, np.where(pt_used[:, None], prob.ctrl_weight, 0.0))
+        cam_w_eff = np.where(prob.cam_fixed, 1.0, prob.prior_weight)
+        nb = normal_blocks(st, Ac, Ap, weight, sol["v"], ctrl_w_eff, np.zeros_like(ctrl_w_eff), cam_w_eff,
+                           np.zeros_like(cam_w_eff))
+        try:
+            blocks, _, Vinv, _ = reduced_system(st, nb, 0.0)
+            factor = Factor(st, blocks)
+        except SingularSystem as exc:
+            raise _datum_error(prob, exc) from None
+    cov = covariance_blocks(st, factor, nb, Vinv, border)
     Qcc, Qpp = cov.cam.copy(), cov.point.copy()
     # fixed parameters: no variance
     cf = prob.cam_fixed
     Qcc = Qcc * (~cf)[:, :, None] * (~cf)[:, None, :]
     Qpp = Qpp * (~pt_fixed)[:, :, None] * (~pt_fixed)[:, None, :]
-    q_obs = observation_cofactor(st, Ac, Ap, cov)
+    q_obs = observation_cofactor(st, Ac, Ap, cov, A_t)
     n_unknown, n_observation = _counts(prob, use_obs, pt_used)
     redundancy = n_observation - n_unknown
     v = sol["v"]
@@ -990,8 +1120,12 @@ def _statistics(prob: _Problem, sol: dict, use_obs, pt_used, weight_factor, alph
     mdb[~use_obs] = np.nan
     qp_diag = np.einsum("pii->pi", Qpp)
     control_r = np.where((prob.ctrl_weight > 0) & pt_used[:, None], 1.0 - prob.ctrl_weight * qp_diag, np.nan)
-    return {"Qcc": Qcc, "Qpp": Qpp, "r": r, "w_apriori": w_apriori, "mdb": mdb, "sigma0": sigma0,
-            "redundancy": redundancy, "control_r": control_r}
+    out = {"Qcc": Qcc, "Qpp": Qpp, "r": r, "w_apriori": w_apriori, "mdb": mdb, "sigma0": sigma0,
+           "redundancy": redundancy, "control_r": control_r}
+    if border is not None:
+        keep = prob.border_keep
+        out["Qtt"] = cov.border * keep[:, None] * keep[None, :]
+    return out
 
 
 def correlations(cov: np.ndarray, names: tuple[str, ...], limit: float = CORRELATION_LIMIT):
@@ -1153,9 +1287,13 @@ def _run(project: Project, cfg: BundleConfig, method: str, progress, cancelled) 
             eo0 = values
     if fixed.any() and eo0 is None:
         raise SolveError("bundle: fixed photos need initial orientations (approx_eo or initial_eo)")
+    camera = None
+    if cfg.interior == "self-calibration":
+        camera = camera_unknowns(project.cameras, obs, cfg.camera_model, cfg.calibrate, cfg.calibrate_cameras)
     fallback_note = None
     try:
-        res = bundle_adjust(obs, eo0, pts0, control, cfg, prior, fixed, settings.snooping_alpha, progress, cancelled)
+        res = bundle_adjust(obs, eo0, pts0, control, cfg, prior, fixed, settings.snooping_alpha, progress, cancelled,
+                            camera)
     except SolveError as exc:
         if "behind photo" not in str(exc):
             raise
@@ -1169,7 +1307,7 @@ def _run(project: Project, cfg: BundleConfig, method: str, progress, cancelled) 
         source = "similarity start"
         try:
             res = bundle_adjust(obs, None, None, control, cfg, prior, fixed, settings.snooping_alpha, progress,
-                                cancelled)
+                                cancelled, camera)
         except SolveError as exc2:
             raise SolveError(f"{exc2} (after {fallback_note})", exc2.photos or exc.photos) from None
 
@@ -1188,7 +1326,12 @@ def _run(project: Project, cfg: BundleConfig, method: str, progress, cancelled) 
             check_res.append(PointResidual(pid, "check", float(d[0]), float(d[1]), float(d[2]), int(rays[j])))
     elif obs_check.any():
         co = all_obs.select(obs_check & all_obs.active)
-        Xc, rays = intersect(co.xy_mm, co.photo_index, co.point_index, len(all_obs.point_ids), res.eo, all_obs.focal_mm)
+        xy_c, focal_c = co.xy_mm, all_obs.focal_mm
+        if camera is not None:  # the check points' images refined with the estimated cameras
+            check_camera = camera_unknowns(project.cameras, co, cfg.camera_model, cfg.calibrate, cfg.calibrate_cameras)
+            xy_c = check_camera.observed(res.border_t, camera.n)[0]
+            focal_c = check_camera.focal(res.border_t)
+        Xc, rays = intersect(xy_c, co.photo_index, co.point_index, len(all_obs.point_ids), res.eo, focal_c)
         for j in np.flatnonzero(is_check):
             pid = all_obs.point_ids[j]
             g = project.points[pid]
@@ -1197,7 +1340,15 @@ def _run(project: Project, cfg: BundleConfig, method: str, progress, cancelled) 
                 continue
             check_res.append(PointResidual(pid, "check", float(Xc[j, 0] - g.X), float(Xc[j, 1] - g.Y),
                                            float(Xc[j, 2] - g.Z), int(rays[j])))
-    return _report(project, method, cfg, obs, res, control, check_res, warnings, source)
+    report = _report(project, method, cfg, obs, res, control, check_res, warnings, source)
+    if camera is not None:
+        report.cameras = estimated_cameras(camera, res.border_t, None if res.border_cov is None else res.border_cov,
+                                           1.0, res.border_keep, res.redundancy, res.border_determinability)
+        report.details["cameras"] = [c.as_json() for c in report.cameras]
+        for c in report.cameras:
+            report.warnings += [w for w in c.warnings if "held at its given value" not in w]
+        report.warnings += camera.notes
+    return report
 
 
 def _behind_cause(project: Project, source: str, photos: list[str]) -> str:

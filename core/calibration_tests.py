@@ -225,6 +225,23 @@ def determinability(names: Sequence[str], normal, columns: Optional[Sequence[int
         explained = X * Nok  # (other, k): each eliminated column's share of 1 - E_ii
         pos = {c: r for r, c in enumerate(other)}
         share = {g: explained[[pos[c] for c in cs if c in pos]].sum(axis=0) for g, cs in nuisance_groups.items()}
+    return _sequential_determinability(names, E, tolerance, nuisance, share)
+
+
+def determinability_reduced(names: Sequence[str], reduced, diagonal, tolerance: float = DETERMINABILITY_TOLERANCE,
+                            nuisance: str = "the orientations and points") -> list[Determinability]:
+    """:func:`determinability` from the parameters' normal matrix with every other unknown already
+    eliminated (``reduced``, e.g. the border of a bordered bundle system) and the diagonal of their own
+    normal matrix before the elimination (``diagonal``): ``E = D^-1/2 reduced D^-1/2``."""
+    diag = np.asarray(diagonal, float)
+    d = np.zeros_like(diag)
+    d[diag > 0] = 1.0 / np.sqrt(diag[diag > 0])
+    E = np.asarray(reduced, float) * np.outer(d, d)
+    return _sequential_determinability(names, E, tolerance, nuisance, None)
+
+
+def _sequential_determinability(names, E, tolerance, nuisance, share) -> list[Determinability]:
+    """Take the parameters in order: each one's information 1 - R^2 left after the earlier determinable ones."""
     out: list[Determinability] = []
     accepted: list[int] = []
     for i, name in enumerate(names):

@@ -9,6 +9,7 @@ point (fiducials excluded). Solvers index photos and points by position in
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Optional
 
 import numpy as np
 
@@ -26,6 +27,8 @@ class ImageObservations:
     active: np.ndarray  # (n,) bool
     focal_mm: np.ndarray  # (n_photos,) camera constant of each photo
     warnings: list[str] = field(default_factory=list)  # e.g. large fiducial residuals
+    measured_mm: Optional[np.ndarray] = None  # (n, 2) fiducial-frame mm before the camera's corrections
+    camera_ids: Optional[list[str]] = None  # (n_photos,) camera of each photo
 
     @property
     def n(self) -> int:
@@ -35,7 +38,8 @@ class ImageObservations:
         """The observations where ``mask`` is true (indices unchanged)."""
         return ImageObservations(self.photo_ids, self.point_ids, self.photo_index[mask], self.point_index[mask],
                                  self.xy_mm[mask], self.sigma_mm[mask], self.active[mask], self.focal_mm,
-                                 list(self.warnings))
+                                 list(self.warnings), None if self.measured_mm is None else self.measured_mm[mask],
+                                 self.camera_ids)
 
     def key(self, i: int) -> tuple[str, str]:
         return self.photo_ids[self.photo_index[i]], self.point_ids[self.point_index[i]]
@@ -47,7 +51,7 @@ def collect(project: Project) -> ImageObservations:
     photo_ids = [p.id for p in project.photos]
     point_ids = sorted({m.point_id for _, m in project.iter_measurements()})
     pindex = {p: i for i, p in enumerate(point_ids)}
-    rows_photo, rows_point, xy, sig, act = [], [], [], [], []
+    rows_photo, rows_point, xy, sig, act, measured = [], [], [], [], [], []
     focal = np.empty(len(photo_ids))
     warnings: list[str] = []
     default_sigma_mm = project.settings.image_sigma_um * 1e-3
@@ -56,6 +60,7 @@ def collect(project: Project) -> ImageObservations:
         focal[k] = cam.focal_mm
         refined = refine_photo(project, photo)
         warnings.extend(refined.warnings)
+        measured.append(refined.measured_mm)
         for m, pxy in zip(refined.measurements, refined.xy_mm):
             rows_photo.append(k)
             rows_point.append(pindex[m.point_id])
@@ -67,4 +72,6 @@ def collect(project: Project) -> ImageObservations:
         photo_index=np.asarray(rows_photo, dtype=np.intp), point_index=np.asarray(rows_point, dtype=np.intp),
         xy_mm=np.asarray(xy, dtype=float).reshape(-1, 2), sigma_mm=np.asarray(sig, dtype=float),
         active=np.asarray(act, dtype=bool), focal_mm=focal, warnings=warnings,
+        measured_mm=np.concatenate(measured).reshape(-1, 2) if measured else np.zeros((0, 2)),
+        camera_ids=[p.camera_id for p in project.photos],
     )

@@ -34,6 +34,7 @@ class RefinedPhoto:
     xy_mm: np.ndarray  # (n, 2) photo coordinates, principal point at the origin
     warnings: list[str] = field(default_factory=list)
     interior: Optional[InteriorOrientation] = None  # None: pixel size (or no pixel measurements)
+    measured_mm: Optional[np.ndarray] = None  # (n, 2) fiducial-frame mm before the camera's corrections (self-calibration)
 
 
 def pixel_to_fiducial_frame(camera: Camera, photo_id: str, xy_px: np.ndarray) -> np.ndarray:
@@ -93,10 +94,11 @@ def refine_photo(project: Project, photo: Photo) -> RefinedPhoto:
         else:
             px = np.array(units, dtype=bool)
             xy[px] = to_mm(xy[px])
+    measured = xy.copy()
     if camera.principal_point_mm[0] or camera.principal_point_mm[1]:
         xy -= np.asarray(camera.principal_point_mm, float)
     xy = correct_photo_coordinates(project, camera, xy, photo)
-    return RefinedPhoto(photo.id, ms, xy, warnings, io)
+    return RefinedPhoto(photo.id, ms, xy, warnings, io, measured)
 
 
 def predict_pixels(project: Project, photo: Photo, xy_photo_mm: np.ndarray) -> np.ndarray:

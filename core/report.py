@@ -140,6 +140,7 @@ class SolveReport:
     control_tests: list[ControlTest] = field(default_factory=list)
     # snooping: {"test": "w"|"tau", "alpha": .., "critical": .., "removed": n, "reason": "why this test"}
     snooping: dict[str, Any] = field(default_factory=dict)
+    cameras: list[Any] = field(default_factory=list)  # self-calibration: core.self_calibration.EstimatedCamera each
 
     @property
     def flagged_control(self) -> list[tuple[str, str]]:

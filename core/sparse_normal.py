@@ -20,6 +20,7 @@ factorisation, column block by column block, keeping only the blocks on the patt
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import logging
 from dataclasses import dataclass
@@ -416,35 +417,187 @@ class Covariance:
     cam: np.ndarray  # (n_cam, 6, 6) Q_cc diagonal blocks
     point: np.ndarray  # (n_pt, 3, 3) Q_pp diagonal blocks
     cam_point: np.ndarray  # (n, 6, 3) Q_cp block (photo k, point j) of each observation
+    border: Optional[np.ndarray] = None  # (P, P) Q_tt of the border unknowns (camera, GNSS strip parameters)
+    cam_border: Optional[np.ndarray] = None  # (n_cam, 6, P) Q_ct
+    border_point: Optional[np.ndarray] = None  # (n_pt, P, 3) Q_tp
 
 
-def covariance_blocks(st: Structure, factor: Factor, nb: NormalBlocks, Vinv: np.ndarray) -> Covariance:
+def covariance_blocks(st: Structure, factor: Factor, nb: NormalBlocks, Vinv: np.ndarray,
+                      border: Optional["BorderSolution"] = None) -> Covariance:
     """Diagonal and per-observation blocks of the inverse of the full normal matrix, from the Schur form.
 
     With Q_cc = S^-1:  Q_cp = -Q_cc W V^-1  and  Q_pp = V^-1 + V^-1 W^T Q_cc W V^-1.
     For observation i = (k, j): Z_i = sum over the observations i' of point j of
     Q_cc[k, k(i')] W_i' (only blocks on the pattern of S are needed), Q_cp(k, j) = -Z_i V_j^-1,
     Q_pp(j) = V_j^-1 + V_j^-1 (sum_{i in j} W_i^T Z_i) V_j^-1.
+
+    With a ``border`` (the bordered reduced system [[S, B], [B^T, C]], ``Z = S^-1 B``, ``D = C - B^T Z``):
+    Q_tt = D^-1, Q_ct = -Z D^-1, Q_cc = S^-1 + Z D^-1 Z^T (on the pattern of S), and the border's
+    rows join the point blocks: Z_i += Q_ct[k] Wt_j, Zt_j = sum_i Q_ct[k_i]^T W_i + Q_tt Wt_j,
+    Q_tp(j) = -Zt_j V_j^-1, Q_pp(j) += V_j^-1 Wt_j^T Zt_j V_j^-1.
     """
     Qb = factor.inverse_blocks()
+    Qct = Qtt = Qtp = None
+    if border is not None:
+        P = border.D.shape[0]
+        Zc = border.Z.reshape(-1, CAM, P)
+        Qtt = border.Dinv
+        ZD = Zc @ Qtt
+        Qb = Qb + ZD[st.block_row] @ Zc[st.block_col].transpose(0, 2, 1)
+        Qct = -ZD
     Qcc = Qb[st.diag_block]
     T = np.einsum("pij,pjk->pik", Qb[st.pair_block], nb.W[st.pair_second])
     Z = (st.sum_pairs_by_first @ T.reshape(-1, 18)).reshape(-1, CAM, PT)
+    if border is not None:
+        Wt = border.Wt
+        Z = Z + Qct[st.cam] @ Wt[st.pt]
+        Zt = (st.sum_by_pt @ (Qct[st.cam].transpose(0, 2, 1) @ nb.W).reshape(len(st.cam), -1)).reshape(-1, P, PT)
+        Zt = Zt + Qtt[None] @ Wt
     Vi = Vinv[st.pt]
     Qcp = -np.einsum("nij,njk->nik", Z, Vi)
     WZ = (st.sum_by_pt @ np.einsum("nai,naj->nij", nb.W, Z).reshape(-1, 9)).reshape(-1, PT, PT)
+    if border is not None:
+        WZ = WZ + Wt.transpose(0, 2, 1) @ Zt
+        Qtp = -(Zt @ Vinv)
     Qpp = Vinv + np.einsum("pij,pjk,pkl->pil", Vinv, WZ, Vinv)
-    return Covariance(Qcc, Qpp, Qcp)
+    return Covariance(Qcc, Qpp, Qcp, Qtt, Qct, Qtp)
 
 
-def observation_cofactor(st: Structure, A_c: np.ndarray, A_p: np.ndarray, cov: Covariance) -> np.ndarray:
-    """diag(A Q_xx A^T) per image coordinate (n, 2): the cofactor of the adjusted observations."""
+def observation_cofactor(st: Structure, A_c: np.ndarray, A_p: np.ndarray, cov: Covariance,
+                         A_t: Optional[np.ndarray] = None) -> np.ndarray:
+    """diag(A Q_xx A^T) per image coordinate (n, 2): the cofactor of the adjusted observations.
+
+    ``A_t (n, 2, P)``: the partials with respect to the border unknowns (self-calibration), if any.
+    """
     Qcc = cov.cam[st.cam]
     Qpp = cov.point[st.pt]
     t_cc = np.einsum("nai,nij,naj->na", A_c, Qcc, A_c)
     t_pp = np.einsum("nai,nij,naj->na", A_p, Qpp, A_p)
     t_cp = np.einsum("nai,nij,naj->na", A_c, cov.cam_point, A_p)
-    return t_cc + t_pp + 2.0 * t_cp
+    q = t_cc + t_pp + 2.0 * t_cp
+    if A_t is not None and cov.border is not None:
+        q += np.einsum("nai,ij,naj->na", A_t, cov.border, A_t)
+        q += 2.0 * np.einsum("nai,nij,naj->na", A_c, cov.cam_border[st.cam], A_t)
+        q += 2.0 * np.einsum("nai,nij,naj->na", A_t, cov.border_point[st.pt], A_p)
+    return q
+
+
+def direct_cofactor(cov: Covariance, rows: "DirectRows") -> np.ndarray:
+    """diag(a Q a^T) (R,) of direct observations of the photos (GNSS/INS) with border partials."""
+    Qk = cov.cam[rows.photo]
+    q = np.einsum("ri,rij,rj->r", rows.a, Qk, rows.a)
+    if cov.border is not None and rows.at.shape[1]:
+        q += np.einsum("ri,ij,rj->r", rows.at, cov.border, rows.at)
+        q += 2.0 * np.einsum("ri,rij,rj->r", rows.a, cov.cam_border[rows.photo], rows.at)
+    return q
+
+
+# -- the bordered reduced system: global unknowns beside the photo blocks ---------------------
+#
+# Self-calibration adds a few unknowns shared by many photos (each camera's constant, principal
+# point, distortion) and GNSS adds per-strip shifts and drifts: P "border" unknowns t. After the
+# points are eliminated the reduced system is [[S, B], [B^T, C]] (dc, dt): S keeps its block/band
+# structure, B is a dense (6 n_cam, P) border, C is (P, P). The border is eliminated in turn with
+# P solves of the factorised S (Z = S^-1 B, D = C - B^T Z), so the photo system is factorised once
+# and the fixed case (P = 0) never comes here.
+
+@dataclass
+class DirectRows:
+    """Direct observations of the photos' orientation (GNSS positions, INS attitudes): one row each.
+
+    Observation equation ``v = a . d(eo of photo) + at . dt`` with ``v`` observed minus computed.
+    """
+
+    photo: np.ndarray  # (R,) photo index
+    a: np.ndarray  # (R, 6) partials with respect to the photo's X0, Y0, Z0, omega, phi, kappa
+    at: np.ndarray  # (R, P) partials with respect to the border unknowns
+    v: np.ndarray  # (R,) observed minus computed
+    weight: np.ndarray  # (R,) 1 / sigma^2 (0: not used)
+
+
+@dataclass
+class BorderBlocks:
+    """The border's normal-equation blocks before the points are eliminated."""
+
+    B: np.ndarray  # (n_cam, 6, P) photo x border
+    C: np.ndarray  # (P, P)
+    g: np.ndarray  # (P,) A_t^T P v
+    Wt: np.ndarray  # (n_pt, P, 3) border x point
+
+
+@dataclass
+class BorderSolution:
+    """The border after the photos are eliminated: ``Z = S^-1 B``, ``D = C - B^T Z`` (the border's reduced
+    normal matrix, e.g. the camera parameters' information after the orientations and points) and its inverse."""
+
+    Z: np.ndarray  # (6 n_cam, P)
+    D: np.ndarray  # (P, P)
+    Dinv: np.ndarray  # (P, P)
+    Wt: np.ndarray  # (n_pt, P, 3)
+    C_diagonal: np.ndarray  # (P,) the diagonal of the border's own normal matrix (before any elimination)
+
+
+class SingularBorder(SingularSystem):
+    """The border unknowns are not determined (after the photos and points): ``border`` lists their indices."""
+
+    def __init__(self, message: str, border: list[int]):
+        self.border = border
+        super().__init__(message, [])
+
+
+def border_blocks(st: Structure, Jw: np.ndarray, Atw: np.ndarray, vw: np.ndarray) -> BorderBlocks:
+    """Border blocks from the weighted rows ``Jw (n,2,9)``, border partials ``Atw (n,2,P)`` and ``vw (n,2)``."""
+    n, _, P = Atw.shape
+    B = (st.sum_by_cam @ (Jw[:, :, :CAM].transpose(0, 2, 1) @ Atw).reshape(n, CAM * P)).reshape(-1, CAM, P)
+    Wt = (st.sum_by_pt @ (Atw.transpose(0, 2, 1) @ Jw[:, :, CAM:]).reshape(n, P * PT)).reshape(-1, P, PT)
+    C = np.einsum("nap,naq->pq", Atw, Atw)
+    g = np.einsum("nap,na->p", Atw, vw)
+    return BorderBlocks(np.ascontiguousarray(B), C, g, np.ascontiguousarray(Wt))
+
+
+def add_direct_rows(nb: NormalBlocks, bb: BorderBlocks, rows: DirectRows) -> None:
+    """Add the normal-equation terms of direct observations of the photos (in place)."""
+    wa = rows.a * rows.weight[:, None]
+    np.add.at(nb.U, rows.photo, wa[:, :, None] * rows.a[:, None, :])
+    np.add.at(nb.g_c, rows.photo, wa * rows.v[:, None])
+    if rows.at.shape[1]:
+        np.add.at(bb.B, rows.photo, wa[:, :, None] * rows.at[:, None, :])
+        wt = rows.at * rows.weight[:, None]
+        bb.C += wt.T @ rows.at
+        bb.g += wt.T @ rows.v
+
+
+def reduce_border(st: Structure, nb: NormalBlocks, bb: BorderBlocks, Vinv: np.ndarray, Y: np.ndarray,
+                  damping: float = 0.0):
+    """The border after the points are eliminated: B (6 n_cam, P), C (P, P), its right-hand side (P,)."""
+    P = bb.C.shape[0]
+    Bred = bb.B - (st.sum_by_cam @ (Y @ bb.Wt[st.pt].transpose(0, 2, 1)).reshape(len(st.cam), CAM * P)
+                   ).reshape(-1, CAM, P)
+    Yt = bb.Wt @ Vinv  # (n_pt, P, 3)
+    C = bb.C * (1.0 + damping * np.eye(P)) if damping else bb.C
+    Cred = C - np.einsum("pai,pbi->ab", Yt, bb.Wt)
+    gred = bb.g - np.einsum("pai,pi->a", Yt, nb.g_p)
+    return Bred.reshape(-1, P), 0.5 * (Cred + Cred.T), gred
+
+
+def solve_border(factor: Factor, Bred: np.ndarray, Cred: np.ndarray, rhs_c: np.ndarray, rhs_t: np.ndarray):
+    """(dc, dt, Z, D) of the bordered system [[S, B], [B^T, C]] [dc, dt] = [rhs_c, rhs_t] with S factorised."""
+    Z = factor.solve(Bred)
+    D = Cred - Bred.T @ Z
+    D = 0.5 * (D + D.T)
+    diag = np.diag(D).copy()
+    try:
+        L = np.linalg.cholesky(D)
+    except np.linalg.LinAlgError:
+        bad = [int(i) for i in np.flatnonzero(~(diag > PIVOT_RATIO * np.abs(np.diag(Cred))))] or list(range(len(D)))
+        raise SingularBorder("the border (camera / GNSS parameters) is singular", bad) from None
+    piv = np.diag(L) ** 2
+    bad = np.flatnonzero(piv < PIVOT_RATIO * np.maximum(np.abs(np.diag(Cred)), 1e-300))
+    if len(bad):
+        raise SingularBorder("the border (camera / GNSS parameters) is (nearly) singular", [int(i) for i in bad])
+    dt = np.linalg.solve(D, rhs_t - Z.T @ rhs_c)
+    dc = factor.solve(rhs_c) - Z @ dt
+    return dc, dt, Z, D
 
 
 # -- the linear systems behind the Gauss-Newton loop -----------------------------------------
@@ -479,6 +632,55 @@ class SparseSystem:
         blocks, rhs, Vinv, _ = reduced_system(self.st, self.nb, damping)
         dc = Factor(self.st, blocks).solve(rhs)
         return dc, back_substitute(self.st, self.nb, Vinv, dc)
+
+
+class BorderedSystem(SparseSystem):
+    """The sparse path with P border unknowns (self-calibration, GNSS strip parameters) beside the photos."""
+
+    def __init__(self, st: Structure, n_border: int):
+        super().__init__(st)
+        self.n_border = n_border
+        self.bb: Optional[BorderBlocks] = None
+
+    def prepare(self, sqrt_weight, keep, point_weight, cam_weight, border_keep: Optional[np.ndarray] = None) -> None:
+        """As ``SparseSystem.prepare``; ``border_keep (P,)`` false for border unknowns held at their values."""
+        super().prepare(sqrt_weight, keep, point_weight, cam_weight)
+        self.border_keep = np.ones(self.n_border, bool) if border_keep is None else np.asarray(border_keep, bool)
+
+    def linearise(self, J, v, point_v, cam_v, A_t: Optional[np.ndarray] = None,
+                  direct: Optional[DirectRows] = None) -> None:
+        """As ``SparseSystem.linearise``, with the border partials ``A_t (n,2,P)`` of the image coordinates and
+        the direct observations of the photos (their border partials included)."""
+        super().linearise(J, v, point_v, cam_v)
+        Jk = J if self.keep is None else J * self.keep
+        sw = self.sqrt_weight
+        P = self.n_border
+        At = np.zeros((len(J), 2, P)) if A_t is None else A_t * self.border_keep
+        self.bb = border_blocks(self.st, Jk * sw[:, :, None], At * sw[:, :, None], v * sw)
+        if direct is not None and len(direct.photo):  # held photos: the caller zeroes their partials
+            add_direct_rows(self.nb, self.bb, dataclasses.replace(direct, at=direct.at * self.border_keep))
+        held = ~self.border_keep
+        if held.any():
+            self.bb.C[held, :] = 0.0
+            self.bb.C[:, held] = 0.0
+            self.bb.C[held, held] = 1.0
+            self.bb.g[held] = 0.0
+
+    def solve(self, damping: float):
+        """Corrections (dc (6 n_cam,), dp (n_pt, 3), dt (P,)); raises SingularSystem / SingularBorder."""
+        dc, dp, dt, _ = self.solve_full(damping)
+        return dc, dp, dt
+
+    def solve_full(self, damping: float):
+        """``solve`` and the ``BorderSolution`` (for the covariance at the solution)."""
+        st, nb, bb = self.st, self.nb, self.bb
+        blocks, rhs, Vinv, Y = reduced_system(st, nb, damping)
+        Bred, Cred, gred = reduce_border(st, nb, bb, Vinv, Y, damping)
+        factor = Factor(st, blocks)
+        dc, dt, Z, D = solve_border(factor, Bred, Cred, rhs, gred)
+        dp = back_substitute(st, nb, Vinv, dc) - np.einsum("pij,pkj,k->pi", Vinv, bb.Wt, dt)
+        sol = BorderSolution(Z, D, np.linalg.inv(D), bb.Wt, np.diag(bb.C).copy())
+        return dc, dp, dt, (factor, Vinv, sol)
 
 
 # Small problems: the per-observation products [J v]^T P [J v] without the residual's row are

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..model import Camera, Distortion, ExteriorOrientation, GroundPoint, Measurement, Photo, Project
 from . import FormatError
 
 
@@ -135,3 +136,41 @@ def _is_number(s: str) -> bool:
         return True
     except ValueError:
         return False
+
+
+def project_from_pmexport(export: PMExport, control=(), name: str = "") -> Project:
+    """A project of a PhotoModeler export: one camera, its photos (the export's orientation as ``approx_eo``)
+    with their marks in pixels and sigmas, every object point a tie point; ``control`` rows of
+    ``core.formats.photomodeler.read_dbat_control`` become control points (fixed where no sigmas are given).
+
+    The camera in the project's convention: pixel size = format height / image height (DBAT's square
+    pixels), the principal point ``(xp, -yp)`` (PhotoModeler's is from the top-left corner, y down) and
+    the distortion's signs flipped (PhotoModeler's K, P are a correction added, the project's distorted
+    minus ideal).
+    """
+    c, xp, yp, fw, fh, k1, k2, k3, p1, p2 = export.camera
+    width, height = export.image_size_px
+    pixel_mm = fh / height
+    camera = Camera(id="camera", focal_mm=c, principal_point_mm=(xp, -yp), format_mm=(fw, fh),
+                    pixel_size_mm=pixel_mm, image_size_px=(width, height),
+                    distortion=Distortion(k1=-k1, k2=-k2, k3=-k3, p1=-p1, p2=-p2), name=export.title)
+    project = Project(name=name or export.title, cameras={camera.id: camera})
+    photo_of = {}
+    for k, p in enumerate(export.photos):
+        photo = Photo(id=Path(p.image).stem or f"photo{p.index}", camera_id=camera.id, image=p.image, strip=0,
+                      position=k, approx_eo=ExteriorOrientation(p.X0, p.Y0, p.Z0, p.omega_deg, p.phi_deg,
+                                                                p.kappa_deg))
+        photo_of[p.index] = photo
+        project.photos.append(photo)
+    for row in export.marks:
+        idx, pid, x, y, sx, _sy = row
+        if int(idx) not in photo_of:
+            raise FormatError(f"marks of photo {int(idx)}, which has no photo lines")
+        photo_of[int(idx)].measurements.append(Measurement(point_id=str(int(pid)), x=float(x), y=float(y), unit="px",
+                                                           sigma_um=float(sx) * pixel_mm * 1e3))
+    for pid in export.points:
+        project.points[str(pid)] = GroundPoint(id=str(pid))
+    for pid, pname, X, Y, Z, sig in control:
+        project.points[str(pid)] = GroundPoint(id=str(pid), X=X, Y=Y, Z=Z, sigma_m=tuple(sig) if sig else (0.0, 0.0, 0.0),
+                                               role="control", name=pname)
+    return project
