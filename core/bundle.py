@@ -40,12 +40,14 @@ from .model import CONTROL_ROLES, ExteriorOrientation, Project
 from .observations import ImageObservations, collect
 from .self_calibration import CAMERA_MODELS, CameraUnknowns, camera_unknowns, estimated_cameras
 from .calibration_tests import determinability_reduced
+from .gnss import DRIFT_MODELS, DirectEO, GnssObservations
 from .report import (FLAG_BLUNDER, FLAG_INACTIVE, ControlTest, ObservationResiduals, PointResidual, SolveError,
                      SolveReport)
 from .solve import register
 from . import sparse_normal
-from .sparse_normal import (BorderedSystem, SingularBorder, SingularSystem, SmallSystem, SparseSystem, Structure,
-                            build_structure, covariance_blocks, Factor, normal_blocks, observation_cofactor,
+from .sparse_normal import (BorderedSystem, DirectRows, SingularBorder, SingularSystem, SmallSystem, SparseSystem, Structure,
+                            build_structure, covariance_blocks, direct_cofactor, Factor, normal_blocks,
+                            observation_cofactor,
                             reduced_system)
 
 log = logging.getLogger(__name__)
@@ -66,7 +68,14 @@ class BundleConfig:
     use_control: bool = True  # control points as weighted/fixed observations (sigma per axis from the points)
     control_sigma_m: Optional[tuple[Optional[float], Optional[float], Optional[float]]] = None  # override sigmas
     fixed_photos: tuple[str, ...] = ()  # photos whose exterior orientation is held (datum without control)
-    prior_eo_sigma: Optional[tuple[float, float, float, float, float, float]] = None  # GNSS/INS: sigmas (m, deg) of photos' approx_eo
+    prior_eo_sigma: Optional[tuple[float, ...]] = None  # GNSS/INS: 3 or 6 sigmas (m, deg; nan: not observed) of
+    #   the photos' approx_eo (or gnss_opk): positions > 0 observed projection centres (lever arm, strip model),
+    #   angles > 0 INS attitudes; 0 holds the element
+    gnss: Optional[GnssObservations] = None  # observed projection centres / attitudes (core.gnss), as given
+    gnss_opk: Optional[str] = None  # GNSS/INS from an omega-phi-kappa file (sigmas: prior_eo_sigma) instead of approx_eo
+    gnss_lever_arm_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # antenna minus projection centre, image axes
+    gnss_estimate_lever_arm: bool = False  # the lever arm as unknowns (border of the reduced system)
+    gnss_drift: str = "none"  # per-strip GNSS errors as unknowns: "none", "shift", "shift+drift"
     interior: str = "fixed"  # "fixed", or "self-calibration": the cameras' parameters are unknowns (a border of the
     #                         reduced system, core.self_calibration)
     camera_model: str = "brown"  # self-calibration: "brown" (the project's Camera), "dbat1".."dbat5", "ebner"
@@ -108,6 +117,10 @@ class BundleConfig:
                 self.calibrate = tuple(p for p in self.calibrate.replace(";", ",").split(",") if p.strip())
             if not self.calibrate:
                 raise SolveError("bundle: self-calibration with no camera parameter to estimate (calibrate is empty)")
+        if self.gnss_drift not in DRIFT_MODELS:
+            raise SolveError(f"bundle: gnss_drift must be one of {', '.join(DRIFT_MODELS)} (got {self.gnss_drift!r})")
+        if len(tuple(self.gnss_lever_arm_m)) != 3 or not all(math.isfinite(float(v)) for v in self.gnss_lever_arm_m):
+            raise SolveError(f"bundle: gnss_lever_arm_m must be three numbers (m), got {self.gnss_lever_arm_m!r}")
         if self.robust not in ROBUST_METHODS:
             raise SolveError(f"bundle: robust must be one of None, 'huber', 'danish' (got {self.robust!r})")
         if self.initial == "approximate":
@@ -197,11 +210,9 @@ class _Problem:
 
     def __init__(self, obs: ImageObservations, control: ControlObservations, prior: Optional[PriorEO],
                  cam_fixed: np.ndarray, offset: np.ndarray, ctrl_fixed: Optional[np.ndarray] = None,
-                 camera: Optional[CameraUnknowns] = None):
+                 camera: Optional[CameraUnknowns] = None, gnss: Optional[GnssObservations] = None):
         self.obs = obs
-        self.camera = camera  # self-calibration: the cameras' parameters, the border unknowns
-        self.n_border = camera.n if camera is not None else 0
-        self.border_keep = np.ones(self.n_border, bool)  # false: held (not determinable)
+        self.camera = camera  # self-calibration: the cameras' parameters, the first border unknowns
         self.n_cam = len(obs.photo_ids)
         self.n_pt = len(obs.point_ids)
         self.cam = obs.photo_index
@@ -215,17 +226,32 @@ class _Problem:
         self.ctrl_fixed = control.fixed if ctrl_fixed is None else ctrl_fixed  # (n_pt, 3) held coordinates
         self.ctrl_xyz = control.xyz - offset
         self.cam_fixed = cam_fixed
-        self.prior = prior
+        # direct observations of the orientation (GNSS/INS, prior EO): rows of the bordered system
+        n_camera = camera.n if camera is not None else 0
+        direct = DirectEO(self.n_cam, border_start=n_camera, offset=np.asarray(offset, float))
+        if gnss is not None:
+            direct.gnss = gnss
+            try:
+                direct.gnss_photo = gnss.photo_index(obs.photo_ids)
+            except ValueError as exc:
+                raise SolveError(f"bundle: {exc}") from None
         if prior is not None:
-            pv = prior.values.copy()
-            pv[:, :3] -= offset
-            self.prior_values = pv
-            self.prior_weight = np.where(np.isfinite(prior.sigma) & (prior.sigma > 0),
-                                         1.0 / np.where(prior.sigma > 0, prior.sigma, 1.0) ** 2, 0.0)
+            observed = np.isfinite(prior.sigma) & (prior.sigma > 0)
+            k, e = np.nonzero(observed)
+            direct.element_photo, direct.element_index = k, e
+            direct.element_value = prior.values[k, e] - np.where(e < 3, np.asarray(offset)[np.minimum(e, 2)], 0.0)
+            direct.element_sigma = prior.sigma[k, e]
             self.cam_fixed = cam_fixed | (np.isfinite(prior.sigma) & (prior.sigma == 0))
-        else:
-            self.prior_values = np.zeros((self.n_cam, 6))
-            self.prior_weight = np.zeros((self.n_cam, 6))
+        self.direct = direct if direct.n_rows else None
+        self.direct_labels = direct.labels()
+        self.direct_photo = np.array([k for k, _ in self.direct_labels], int)
+        self.direct_sigma = direct.sigmas()
+        self.direct_weight = 1.0 / self.direct_sigma ** 2 if len(self.direct_sigma) else np.zeros(0)
+        self.direct_active = np.ones(len(self.direct_sigma), bool)  # false: removed by data snooping
+        self.border_names = (camera.names() if camera is not None else []) + direct.parameter_names()
+        self.n_border = len(self.border_names)
+        self.bordered = camera is not None or self.direct is not None
+        self.border_keep = np.ones(self.n_border, bool)  # false: held (not determinable)
         weighted = control.weighted
         self.has_ctrl_weight = bool(weighted.any())
         if self.has_ctrl_weight:
@@ -238,7 +264,7 @@ class _Problem:
         self._zero_pv.flags.writeable = self._zero_cv.flags.writeable = False
         # small problems: the dense-block reduced camera system (the sparse structure only for the statistics)
         self.small = (SmallSystem(self.n_cam, self.n_pt, self.cam, self.pt)
-                      if self.n_cam <= sparse_normal.SMALL_PROBLEM_PHOTOS and not self.n_border else None)
+                      if self.n_cam <= sparse_normal.SMALL_PROBLEM_PHOTOS and not self.bordered else None)
 
     @property
     def st(self) -> Structure:
@@ -250,7 +276,7 @@ class _Problem:
     def system(self):
         """The linear system of the Gauss-Newton steps: dense blocks for a small problem, sparse otherwise,
         bordered by the camera parameters when they are unknowns."""
-        if self.n_border:
+        if self.bordered:
             return BorderedSystem(self.st, self.n_border)
         return self.small if self.small is not None else SparseSystem(self.st)
 
@@ -284,21 +310,21 @@ class _Problem:
         v, J, w = self.jacobian(eo, X)
         return v, J[:, :, :6], J[:, :, 6:], w
 
-    def direct_residuals(self, eo: np.ndarray, X: np.ndarray):
-        """Control (n_pt,3) and prior-EO (n_cam,6) residuals, given minus current (0 where unweighted)."""
+    def direct_residuals(self, eo: np.ndarray, X: np.ndarray, t: Optional[np.ndarray] = None):
+        """Control (n_pt,3) residuals, given minus current (0 where unweighted), and the direct observations
+        of the orientation (``DirectRows``: GNSS/INS, prior EO; None without any) at ``eo`` and the border ``t``."""
         if self.has_ctrl_weight:
             pv = np.where(self.ctrl_weight > 0, self.ctrl_xyz0 - X, 0.0)
         else:
             pv = self._zero_pv
-        if self.prior is None:
-            return pv, self._zero_cv
-        cv = self.prior_values - eo
-        cv[:, 3:] = (cv[:, 3:] + np.pi) % (2 * np.pi) - np.pi
-        cv = np.where(self.prior_weight > 0, cv, 0.0)
-        return pv, cv
-
-    def cost(self, v, weight, pv, cv) -> float:
-        return float(np.sum(weight * v * v) + np.sum(self.ctrl_weight * pv * pv) + np.sum(self.prior_weight * cv * cv))
+        if self.direct is None:
+            return pv, None
+        t = np.zeros(self.n_border) if t is None else t
+        photo, a, at, v = self.direct.rows(eo, t, self.n_border)
+        held = self.cam_fixed[photo]
+        if held.any():
+            a = np.where(held, 0.0, a)
+        return pv, DirectRows(photo, a, at, v, np.where(self.direct_active, self.direct_weight, 0.0))
 
 
 def _robust_factor(u: np.ndarray, method: str, k: float) -> np.ndarray:
@@ -326,7 +352,7 @@ def bundle_adjust(obs: ImageObservations, initial_eo: Optional[np.ndarray] = Non
                   fixed_photos: Optional[np.ndarray] = None, alpha: float = 0.001,
                   progress: Optional[Callable[[float, str], None]] = None,
                   cancelled: Optional[Callable[[], bool]] = None,
-                  camera: Optional[CameraUnknowns] = None) -> BundleResult:
+                  camera: Optional[CameraUnknowns] = None, gnss: Optional[GnssObservations] = None) -> BundleResult:
     """Adjust ``obs`` (photo coordinates in mm) from the given or an automatic start.
 
     ``initial_eo`` (n_cam, 6) in radians and ``initial_points`` (n_pt, 3) (nan rows:
@@ -334,17 +360,19 @@ def bundle_adjust(obs: ImageObservations, initial_eo: Optional[np.ndarray] = Non
     ``fixed_photos`` (n_cam,) bool holds photos; ``alpha`` the snooping level when the
     config leaves it None. Raises SolveError with the reason when the problem has a
     datum defect, a photo cannot be started, or the adjustment diverges. ``camera``: the cameras'
-    parameters as unknowns (self-calibration, ``core.self_calibration.camera_unknowns``).
+    parameters as unknowns (self-calibration, ``core.self_calibration.camera_unknowns``); ``gnss``: observed
+    projection centres (and attitudes) with lever arm and strip shift/drift (``core.gnss``); ``prior_eo``:
+    single elements of the orientation observed directly.
     """
     cfg = config or BundleConfig()
     cfg.check()
     with blas_threads(cfg.blas_threads):
         return _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixed_photos, alpha, progress,
-                              cancelled, camera)
+                              cancelled, camera, gnss)
 
 
 def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixed_photos, alpha, progress,
-                   cancelled, camera=None) -> BundleResult:
+                   cancelled, camera=None, gnss=None) -> BundleResult:
     t0 = time.perf_counter()
     alpha = cfg.snooping_alpha if cfg.snooping_alpha is not None else alpha
     max_it = cfg.max_iterations or 30
@@ -389,11 +417,13 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
     if not np.isfinite(offset).all():
         offset = np.nan_to_num(offset)
 
-    prob = _Problem(obs, control, prior_eo, cam_fixed, offset, ctrl_fixed, camera)
+    prob = _Problem(obs, control, prior_eo, cam_fixed, offset, ctrl_fixed, camera, gnss)
     eo = eo0.copy()
     eo[:, :3] -= offset
     X = pts0 - offset
-    t = camera.start() if camera is not None else np.zeros(0)
+    t = np.zeros(prob.n_border)  # the border: camera parameters, then the GNSS lever arm and strip parameters
+    if camera is not None:
+        t[:camera.n] = camera.start()
 
     ctrl_any = np.isfinite(control.sigma)
     used = active0.copy()
@@ -673,7 +703,7 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
         "photos": n_cam, "points": int(np.count_nonzero(pt_used)), "unknowns": n_unknown,
         "observations": n_observation, "image_observations": int(np.count_nonzero(use_obs)) * 2,
         "control_observations": int(np.count_nonzero(prob.ctrl_weight[pt_used] > 0)),
-        "prior_eo_observations": int(np.count_nonzero(prob.prior_weight > 0)),
+        "prior_eo_observations": int(np.count_nonzero(prob.direct_active)),
         "images_per_photo": dict(zip(ids_c, np.bincount(obs.photo_index[use_obs], minlength=n_cam).tolist())),
         "removed": len(removed), "iterations": total_it,
     }
@@ -828,7 +858,7 @@ def _counts(prob: _Problem, use_obs: np.ndarray, pt_used: np.ndarray) -> tuple[i
     n_unknown = prob.cam_fixed.size - np.count_nonzero(prob.cam_fixed) + 3 * np.count_nonzero(pt_used) \
         - np.count_nonzero(prob.ctrl_fixed[pt_used]) + np.count_nonzero(prob.border_keep)
     n_observation = 2 * np.count_nonzero(use_obs) + np.count_nonzero(prob.ctrl_weight[pt_used] > 0) \
-        + np.count_nonzero(prob.prior_weight > 0)
+        + np.count_nonzero(prob.direct_active)
     return n_unknown, n_observation
 
 
@@ -885,9 +915,12 @@ def _check_datum(prob: _Problem, use_obs: np.ndarray, pt_used: np.ndarray, warni
     n_xy = np.bincount(lab, weights=ctrl[in_comp, 0] & ctrl[in_comp, 1], minlength=n_cam)
     n_z = np.bincount(lab, weights=ctrl[in_comp, 2], minlength=n_cam)
     ok = (n_xy >= 2) & (n_z >= 3)
-    if prob.cam_fixed.any() or prob.prior is not None:
+    if prob.cam_fixed.any() or prob.direct is not None:
         held = np.bincount(cam_label, weights=prob.cam_fixed.all(axis=1), minlength=n_cam)
-        prior_any = np.bincount(cam_label, weights=(prob.prior_weight > 0).any(axis=1), minlength=n_cam)
+        positioned = np.zeros(n_cam, bool)  # photos with an observed projection centre
+        is_position = np.array([label.split()[0] in ("X0", "Y0", "Z0") for _, label in prob.direct_labels], bool)
+        positioned[prob.direct_photo[is_position & prob.direct_active]] = True
+        prior_any = np.bincount(cam_label, weights=positioned, minlength=n_cam)
         ok |= (held > 0) | (prior_any >= 3) | (held + prior_any >= 2)
     bad = ~ok & (np.bincount(cam_label, minlength=n_cam) > 0)
     if bad.any():
@@ -916,24 +949,27 @@ def _prepared_system(prob: _Problem, use_obs, pt_used, weight_factor):
     else:
         keep = None
     ctrl_w_eff = np.where(pt_fixed, 1.0, np.where(pt_used[:, None], prob.ctrl_weight, 0.0))
-    cam_w_eff = np.where(prob.cam_fixed, 1.0, prob.prior_weight)
+    cam_w_eff = prob.cam_fixed.astype(float)
     if system is prob.small:  # zero direct weights are left out
         system.prepare(sqrt_weight, keep, ctrl_w_eff if ctrl_w_eff.any() else None,
                        cam_w_eff if cam_w_eff.any() else None)
-    elif prob.n_border:
+    elif prob.bordered:
         system.prepare(sqrt_weight, keep, ctrl_w_eff, cam_w_eff, prob.border_keep)
     else:
         system.prepare(sqrt_weight, keep, ctrl_w_eff, cam_w_eff)
     return system, weight, sqrt_weight, pt_fixed
 
 
-def _linearise(prob: _Problem, system, rows, v, pv, cv) -> None:
-    """Give the system the rows of one linearisation (with camera unknowns: the rows and the border partials)."""
-    if prob.n_border:
+def _linearise(prob: _Problem, system, rows, v, pv, direct: Optional[DirectRows]) -> None:
+    """Give the system the rows of one linearisation (with camera unknowns: the rows and the border partials;
+    the direct observations of the orientation, if any)."""
+    if prob.camera is not None:
         J, A_t = rows
-        system.linearise(J, v, pv, cv, A_t)
+        system.linearise(J, v, pv, None, A_t, direct)
+    elif prob.bordered:
+        system.linearise(rows, v, pv, None, None, direct)
     else:
-        system.linearise(rows, v, pv, cv)
+        system.linearise(rows, v, pv, None)
 
 
 def _gauss_newton(prob: _Problem, eo, X, use_obs, pt_used, weight_factor, max_it, tol, history, label,
@@ -944,21 +980,23 @@ def _gauss_newton(prob: _Problem, eo, X, use_obs, pt_used, weight_factor, max_it
     ``t``: the border unknowns (camera parameters), if any.
     """
     system, weight, sqrt_weight, pt_fixed = _prepared_system(prob, use_obs, pt_used, weight_factor)
-    bordered = bool(prob.n_border)
-    t = np.zeros(0) if t is None else t
+    bordered = prob.bordered
+    t = np.zeros(prob.n_border) if t is None else t
     ctrl_w_cost = np.where(pt_used[:, None], prob.ctrl_weight, 0.0)
-    direct = prob.has_ctrl_weight or prob.prior is not None
+    direct = prob.has_ctrl_weight or prob.direct is not None
     all_used = bool(use_obs.all())
 
     def evaluate(eo_, X_, t_):
         """Residuals, the partials there (a function: computed only if they are needed), v'Pv (inf: invalid)."""
-        v, depth, jacobian = prob.residuals(eo_, X_, t_) if bordered else prob.residuals(eo_, X_)
-        pv, cv = prob.direct_residuals(eo_, X_)
+        v, depth, jacobian = prob.residuals(eo_, X_, t_) if prob.camera is not None else prob.residuals(eo_, X_)
+        pv, cv = prob.direct_residuals(eo_, X_, t_)
         vw = v * sqrt_weight
         c = float(np.vdot(vw, vw))
         if direct:
             pv = np.where(pt_used[:, None], pv, 0.0)
-            c += float(np.vdot(ctrl_w_cost * pv, pv) + np.vdot(prob.prior_weight * cv, cv))
+            c += float(np.vdot(ctrl_w_cost * pv, pv))
+            if cv is not None:
+                c += float(np.vdot(cv.weight * cv.v, cv.v))
         if not math.isfinite(c) or ((depth if all_used else depth[use_obs]) >= 0).any():
             c = float("inf")
         return v, jacobian, pv, cv, c
@@ -977,8 +1015,7 @@ def _gauss_newton(prob: _Problem, eo, X, use_obs, pt_used, weight_factor, max_it
     for it in range(1, max_it + 1):
         if cancelled and cancelled():
             raise SolveError("bundle: cancelled")
-        _linearise(prob, system, jacobian(), v, np.where(pt_fixed, 0.0, pv) if direct else None,
-                   np.where(prob.cam_fixed, 0.0, cv) if direct else None)
+        _linearise(prob, system, jacobian(), v, np.where(pt_fixed, 0.0, pv) if direct else None, cv)
         accepted = False
         dt = t
         for _ in range(12):
@@ -1038,8 +1075,9 @@ def _bordered_normal(prob: _Problem, sol: dict, use_obs, pt_used, weight_factor)
     """The bordered system linearised at the solution ``sol`` and solved once: (system, weight, its square root,
     held point coordinates, rows J, border partials A_t, (factor of S, V^-1, BorderSolution))."""
     system, weight, sqrt_weight, pt_fixed = _prepared_system(prob, use_obs, pt_used, weight_factor)
-    J, A_t = sol["jacobian"]()
-    system.linearise(J, sol["v"], np.zeros((prob.n_pt, 3)), np.zeros((prob.n_cam, 6)), A_t)
+    rows = sol["jacobian"]()
+    J, A_t = rows if prob.camera is not None else (rows, None)
+    system.linearise(J, sol["v"], np.zeros((prob.n_pt, 3)), None, A_t, sol.get("cv"))
     try:
         *_, solved = system.solve_full(0.0)
     except SingularBorder as exc:
@@ -1054,15 +1092,16 @@ def _hold_undeterminable(prob: _Problem, eo, X, t, use_obs, pt_used, weight_fact
     """Determinability of the camera parameters at the start (``core.calibration_tests``): each one's information
     left after the orientations, the points and the parameters before it; those below ``tolerance`` are held
     at their given values (``prob.border_keep``) and named in a warning. Returns the Determinability list."""
-    v, _, jacobian = prob.residuals(eo, X, t)
-    sol = {"v": v, "jacobian": jacobian}
+    v, _, jacobian = prob.residuals(eo, X, t) if prob.camera is not None else prob.residuals(eo, X)
+    sol = {"v": v, "jacobian": jacobian, "cv": prob.direct_residuals(eo, X, t)[1]}
     *_, (_, _, border) = _bordered_normal(prob, sol, use_obs, pt_used, weight_factor)
-    names = prob.camera.names()
+    names = prob.border_names
     det = determinability_reduced(names, border.D, border.C_diagonal, tolerance)
     for d in det:
         if not d.determinable:
             prob.border_keep[names.index(d.name)] = False
-            warnings.append(f"self-calibration: {d.line()}; held at its given value")
+            warnings.append(f"{'self-calibration' if ':' in d.name else 'GNSS'}: {d.line()}; held at its given "
+                            "value")
     return det
 
 
@@ -1079,17 +1118,18 @@ def _statistics(prob: _Problem, sol: dict, use_obs, pt_used, weight_factor, alph
     weight = sol["weight"]
     pt_fixed = prob.ctrl_fixed | ~pt_used[:, None]
     A_t = border = None
-    if prob.n_border:
+    if prob.bordered:
         system, _, _, _, J, A_t, (factor, Vinv, border) = _bordered_normal(prob, sol, use_obs, pt_used, weight_factor)
         nb = system.nb
-        A_t = A_t * prob.border_keep
+        if A_t is not None:
+            A_t = A_t * prob.border_keep
     else:
         J = sol["jacobian"]()  # the partials at the solution
     Ac = J[:, :, :6] * (~prob.cam_fixed).astype(float)[prob.cam][:, None, :]
     Ap = J[:, :, 6:] * (~pt_fixed).astype(float)[prob.pt][:, None, :]
     if border is None:
         ctrl_w_eff = np.where(pt_fixed, 1.0, np.where(pt_used[:, None], prob.ctrl_weight, 0.0))
-        cam_w_eff = np.where(prob.cam_fixed, 1.0, prob.prior_weight)
+        cam_w_eff = prob.cam_fixed.astype(float)
         nb = normal_blocks(st, Ac, Ap, weight, sol["v"], ctrl_w_eff, np.zeros_like(ctrl_w_eff), cam_w_eff,
                            np.zeros_like(cam_w_eff))
         try:
@@ -1108,7 +1148,7 @@ def _statistics(prob: _Problem, sol: dict, use_obs, pt_used, weight_factor, alph
     redundancy = n_observation - n_unknown
     v = sol["v"]
     vtpv = float(np.sum(weight * v * v) + np.sum(np.where(pt_used[:, None], prob.ctrl_weight, 0) * sol["pv"] ** 2)
-                 + np.sum(prob.prior_weight * sol["cv"] ** 2))
+                 + (np.sum(sol["cv"].weight * sol["cv"].v ** 2) if sol["cv"] is not None else 0.0))
     sigma0 = math.sqrt(vtpv / redundancy) if redundancy > 0 else float("nan")
     r = np.where(use_obs[:, None], 1.0 - weight * q_obs, np.nan)
     r = np.where(np.isfinite(r), np.clip(r, 0.0, 1.0), np.nan)
@@ -1125,6 +1165,10 @@ def _statistics(prob: _Problem, sol: dict, use_obs, pt_used, weight_factor, alph
     if border is not None:
         keep = prob.border_keep
         out["Qtt"] = cov.border * keep[:, None] * keep[None, :]
+    if sol["cv"] is not None:  # the direct observations of the orientation: redundancy numbers
+        rows = dataclasses.replace(sol["cv"], at=sol["cv"].at * prob.border_keep)
+        q = direct_cofactor(cov, rows)
+        out["direct_r"] = np.where(prob.direct_active, np.clip(1.0 - prob.direct_weight * q, 0.0, 1.0), np.nan)
     return out
 
 
@@ -1276,13 +1320,9 @@ def _run(project: Project, cfg: BundleConfig, method: str, progress, cancelled) 
     unknown_fixed = [p for p in cfg.fixed_photos if p not in ids]
     if unknown_fixed:
         raise SolveError("bundle: fixed_photos names unknown photo(s) " + ", ".join(unknown_fixed), unknown_fixed)
-    prior = None
-    if cfg.prior_eo_sigma is not None:
+    prior, gnss = _direct_observations(project, ids, cfg)
+    if cfg.prior_eo_sigma is not None or gnss is not None:
         values = _eo_array({p.id: p.approx_eo for p in project.photos if p.approx_eo is not None}, ids)
-        s = np.array(cfg.prior_eo_sigma, float)
-        s = np.concatenate([s[:3], np.radians(s[3:])])
-        sig = np.where(np.isfinite(values).all(axis=1)[:, None], s[None, :], np.nan)
-        prior = PriorEO(np.nan_to_num(values), sig)
         if eo0 is None and np.isfinite(values).all():
             eo0 = values
     if fixed.any() and eo0 is None:
@@ -1293,12 +1333,13 @@ def _run(project: Project, cfg: BundleConfig, method: str, progress, cancelled) 
     fallback_note = None
     try:
         res = bundle_adjust(obs, eo0, pts0, control, cfg, prior, fixed, settings.snooping_alpha, progress, cancelled,
-                            camera)
+                            camera, gnss)
     except SolveError as exc:
         if "behind photo" not in str(exc):
             raise
         cause = _behind_cause(project, source, exc.photos)
-        if not (cfg.initial == "auto" and source == "triplet strip solution" and prior is None and not fixed.any()):
+        if not (cfg.initial == "auto" and source == "triplet strip solution" and prior is None and gnss is None
+                and not fixed.any()):
             raise SolveError(f"{exc}: {cause}", exc.photos) from None
         # the automatic choice of the triplet start failed: start from the control instead, and say so
         fallback_note = f"the triplet start put points behind photo(s) {', '.join(exc.photos)} ({cause}); " \
@@ -1307,7 +1348,7 @@ def _run(project: Project, cfg: BundleConfig, method: str, progress, cancelled) 
         source = "similarity start"
         try:
             res = bundle_adjust(obs, None, None, control, cfg, prior, fixed, settings.snooping_alpha, progress,
-                                cancelled, camera)
+                                cancelled, camera, gnss)
         except SolveError as exc2:
             raise SolveError(f"{exc2} (after {fallback_note})", exc2.photos or exc.photos) from None
 
@@ -1349,6 +1390,49 @@ def _run(project: Project, cfg: BundleConfig, method: str, progress, cancelled) 
             report.warnings += [w for w in c.warnings if "held at its given value" not in w]
         report.warnings += camera.notes
     return report
+
+
+def _direct_observations(project: Project, ids: list[str], cfg: BundleConfig):
+    """(PriorEO or None, GnssObservations or None) of the config: ``gnss`` as given, or the projection centres
+    of an OPK file (``gnss_opk``) or of the photos' approximate orientation with the ``prior_eo_sigma`` (m, deg),
+    the lever arm and the strip model; an angle sigma > 0 makes the angles INS attitudes. Elements with sigma 0
+    are held (PriorEO); without positive position sigmas the positive ones are single elements (PriorEO)."""
+    from . import gnss as gnss_module
+
+    gnss = cfg.gnss
+    s = None if cfg.prior_eo_sigma is None else np.array(cfg.prior_eo_sigma, float)
+    if gnss is None and cfg.gnss_opk is not None and s is None:
+        s = np.array(gnss_module.DEFAULT_POSITION_SIGMA_M + (0.0, 0.0, 0.0))
+    if s is None:
+        return None, gnss
+    if s.shape == (3,):  # the projection centres only
+        s = np.concatenate([s, np.full(3, np.nan)])
+    if s.shape != (6,) or (s < 0).any():
+        raise SolveError(f"bundle: prior_eo_sigma must be three or six sigmas >= 0 (X Y Z m[, omega phi kappa deg]; "
+                         f"nan: not observed, 0: held), got {cfg.prior_eo_sigma!r}")
+    values = _eo_array({p.id: p.approx_eo for p in project.photos if p.approx_eo is not None}, ids)
+    rest = s.copy()
+    if gnss is None and (s[:3] > 0).all():
+        attitude = tuple(s[3:]) if (s[3:] > 0).all() else None  # (nan > 0 is false)
+        kw = dict(sigma_m=tuple(s[:3]), attitude_sigma_deg=attitude, lever_arm_m=cfg.gnss_lever_arm_m,
+                  drift=cfg.gnss_drift)
+        try:
+            if cfg.gnss_opk is not None:
+                gnss = gnss_module.from_opk(cfg.gnss_opk, project, **kw)
+            else:
+                gnss = gnss_module.from_approx_eo(project, photos=ids, **kw)
+        except ValueError as exc:
+            raise SolveError(f"bundle: GNSS: {exc}") from None
+        gnss.estimate_lever_arm = cfg.gnss_estimate_lever_arm
+        rest[:3] = np.nan
+        if attitude is not None:
+            rest[3:] = np.nan
+    rest = np.where(rest > 0, rest, np.where(rest == 0, 0.0, np.nan))
+    if not np.isfinite(rest).any():
+        return None, gnss
+    rest[3:] = np.radians(rest[3:])
+    sig = np.where(np.isfinite(values).all(axis=1)[:, None], rest[None, :], np.nan)
+    return PriorEO(np.nan_to_num(values), sig), gnss
 
 
 def _behind_cause(project: Project, source: str, photos: list[str]) -> str:

@@ -225,3 +225,113 @@ def from_opk(path, project: Project, sigma_m: Sequence[float] = DEFAULT_POSITION
     if not recs:
         raise FormatError(f"{path}: no image name matches a photo of the project")
     return GnssObservations(records=recs, lever_arm_m=tuple(float(v) for v in lever_arm_m), drift=drift)
+
+
+# -- the rows of the bundle ------------------------------------------------------------------------
+EO_ELEMENTS = ("X0", "Y0", "Z0", "omega", "phi", "kappa")
+
+
+@dataclass
+class DirectEO:
+    """Every direct observation of the photos' orientation in a bundle, one row each: GNSS positions (with
+    the lever arm and the strip shift/drift, :class:`GnssObservations`), their INS attitudes, and single
+    elements observed directly (``elements``: photo row, element 0-5, value (m or rad), sigma).
+
+    The extra unknowns (the lever arm if estimated, then the strip parameters) are border columns
+    ``border_start ..`` of the bundle's reduced system. Positions are in the bundle's local frame
+    (``offset`` subtracted from the ground system).
+    """
+
+    n_photos: int
+    gnss: Optional[GnssObservations] = None
+    gnss_photo: np.ndarray = field(default_factory=lambda: np.zeros(0, int))  # (records,) photo rows
+    element_photo: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    element_index: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    element_value: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    element_sigma: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    border_start: int = 0
+    offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    @property
+    def n_parameters(self) -> int:
+        """Border unknowns of the GNSS model: the lever arm (if estimated), the strip shifts and drifts."""
+        if self.gnss is None:
+            return 0
+        return (3 if self.gnss.estimate_lever_arm else 0) + self.gnss.n_strip_parameters
+
+    def parameter_names(self) -> list[str]:
+        return [] if self.gnss is None else ["GNSS " + n for n in self.gnss.parameter_names()]
+
+    def labels(self) -> list[tuple[int, str]]:
+        """(photo row, what) of every row, in row order: positions, attitudes, elements."""
+        out = []
+        if self.gnss is not None:
+            for k in self.gnss_photo:
+                out += [(int(k), f"{a} (GNSS)") for a in ("X0", "Y0", "Z0")]
+            for i, r in enumerate(self.gnss.records):
+                if r.attitude_deg is not None:
+                    out += [(int(self.gnss_photo[i]), f"{a} (INS)") for a in ("omega", "phi", "kappa")]
+        out += [(int(k), f"{EO_ELEMENTS[e]} (prior)") for k, e in zip(self.element_photo, self.element_index)]
+        return out
+
+    @property
+    def n_rows(self) -> int:
+        return len(self.labels())
+
+    def sigmas(self) -> np.ndarray:
+        """(R,) the a-priori sigma of every row (m or rad)."""
+        parts = []
+        if self.gnss is not None:
+            parts.append(np.array([r.sigma_m for r in self.gnss.records], float).reshape(-1))
+            att = [np.radians(r.attitude_sigma_deg) for r in self.gnss.records if r.attitude_deg is not None]
+            parts.append(np.array(att, float).reshape(-1))
+        parts.append(np.asarray(self.element_sigma, float))
+        return np.concatenate(parts) if parts else np.zeros(0)
+
+    def rows(self, eo: np.ndarray, border: np.ndarray, border_size: int):
+        """(photo (R,), a (R, 6), at (R, border_size), v (R,) observed minus computed) at ``eo`` (local frame)
+        and the border unknowns ``border`` (the whole vector)."""
+        photo, a, at, v = [], [], [], []
+        if self.gnss is not None:
+            g = self.gnss
+            col = self.border_start
+            lever = None
+            if g.estimate_lever_arm:
+                lever = border[col:col + 3]
+                col += 3
+            strip = border[col:col + g.n_strip_parameters]
+            eo_g = np.array(eo, float)
+            eo_g[:, :3] += self.offset
+            ev = g.evaluate(eo_g, self.gnss_photo, lever, strip)
+            n = len(g.records)
+            photo.append(np.repeat(self.gnss_photo, 3))
+            a.append(ev.d_eo.reshape(-1, 6))
+            atp = np.zeros((n, 3, border_size))
+            c = self.border_start
+            if g.estimate_lever_arm:
+                atp[:, :, c:c + 3] = ev.d_lever
+                c += 3
+            atp[:, :, c:c + g.n_strip_parameters] = ev.d_strip
+            at.append(atp.reshape(3 * n, border_size))
+            v.append(-ev.v_position.reshape(-1))
+            rows = ev.attitude_rows
+            if len(rows):
+                photo.append(np.repeat(self.gnss_photo[rows], 3))
+                ai = np.zeros((len(rows), 3, 6))
+                ai[:, [0, 1, 2], [3, 4, 5]] = 1.0
+                a.append(ai.reshape(-1, 6))
+                at.append(np.zeros((3 * len(rows), border_size)))
+                v.append(-ev.v_attitude.reshape(-1))
+        if len(self.element_photo):
+            photo.append(self.element_photo)
+            ae = np.zeros((len(self.element_photo), 6))
+            ae[np.arange(len(ae)), self.element_index] = 1.0
+            a.append(ae)
+            at.append(np.zeros((len(ae), border_size)))
+            d = self.element_value - np.asarray(eo, float)[self.element_photo, self.element_index]
+            ang = self.element_index >= 3
+            d[ang] = (d[ang] + math.pi) % (2 * math.pi) - math.pi
+            v.append(d)
+        if not photo:
+            return np.zeros(0, int), np.zeros((0, 6)), np.zeros((0, border_size)), np.zeros(0)
+        return np.concatenate(photo), np.concatenate(a), np.concatenate(at), np.concatenate(v)

@@ -440,7 +440,7 @@ def covariance_blocks(st: Structure, factor: Factor, nb: NormalBlocks, Vinv: np.
     Qct = Qtt = Qtp = None
     if border is not None:
         P = border.D.shape[0]
-        Zc = border.Z.reshape(-1, CAM, P)
+        Zc = border.Z.reshape(st.n_cam, CAM, P)
         Qtt = border.Dinv
         ZD = Zc @ Qtt
         Qb = Qb + ZD[st.block_row] @ Zc[st.block_col].transpose(0, 2, 1)
@@ -451,7 +451,8 @@ def covariance_blocks(st: Structure, factor: Factor, nb: NormalBlocks, Vinv: np.
     if border is not None:
         Wt = border.Wt
         Z = Z + Qct[st.cam] @ Wt[st.pt]
-        Zt = (st.sum_by_pt @ (Qct[st.cam].transpose(0, 2, 1) @ nb.W).reshape(len(st.cam), -1)).reshape(-1, P, PT)
+        Zt = (st.sum_by_pt @ (Qct[st.cam].transpose(0, 2, 1) @ nb.W).reshape(len(st.cam), P * PT)
+              ).reshape(st.n_pt, P, PT)
         Zt = Zt + Qtt[None] @ Wt
     Vi = Vinv[st.pt]
     Qcp = -np.einsum("nij,njk->nik", Z, Vi)
@@ -548,8 +549,8 @@ class SingularBorder(SingularSystem):
 def border_blocks(st: Structure, Jw: np.ndarray, Atw: np.ndarray, vw: np.ndarray) -> BorderBlocks:
     """Border blocks from the weighted rows ``Jw (n,2,9)``, border partials ``Atw (n,2,P)`` and ``vw (n,2)``."""
     n, _, P = Atw.shape
-    B = (st.sum_by_cam @ (Jw[:, :, :CAM].transpose(0, 2, 1) @ Atw).reshape(n, CAM * P)).reshape(-1, CAM, P)
-    Wt = (st.sum_by_pt @ (Atw.transpose(0, 2, 1) @ Jw[:, :, CAM:]).reshape(n, P * PT)).reshape(-1, P, PT)
+    B = (st.sum_by_cam @ (Jw[:, :, :CAM].transpose(0, 2, 1) @ Atw).reshape(n, CAM * P)).reshape(st.n_cam, CAM, P)
+    Wt = (st.sum_by_pt @ (Atw.transpose(0, 2, 1) @ Jw[:, :, CAM:]).reshape(n, P * PT)).reshape(st.n_pt, P, PT)
     C = np.einsum("nap,naq->pq", Atw, Atw)
     g = np.einsum("nap,na->p", Atw, vw)
     return BorderBlocks(np.ascontiguousarray(B), C, g, np.ascontiguousarray(Wt))
@@ -572,12 +573,12 @@ def reduce_border(st: Structure, nb: NormalBlocks, bb: BorderBlocks, Vinv: np.nd
     """The border after the points are eliminated: B (6 n_cam, P), C (P, P), its right-hand side (P,)."""
     P = bb.C.shape[0]
     Bred = bb.B - (st.sum_by_cam @ (Y @ bb.Wt[st.pt].transpose(0, 2, 1)).reshape(len(st.cam), CAM * P)
-                   ).reshape(-1, CAM, P)
+                   ).reshape(st.n_cam, CAM, P)
     Yt = bb.Wt @ Vinv  # (n_pt, P, 3)
     C = bb.C * (1.0 + damping * np.eye(P)) if damping else bb.C
     Cred = C - np.einsum("pai,pbi->ab", Yt, bb.Wt)
     gred = bb.g - np.einsum("pai,pi->a", Yt, nb.g_p)
-    return Bred.reshape(-1, P), 0.5 * (Cred + Cred.T), gred
+    return Bred.reshape(st.n_cam * CAM, P), 0.5 * (Cred + Cred.T), gred
 
 
 def solve_border(factor: Factor, Bred: np.ndarray, Cred: np.ndarray, rhs_c: np.ndarray, rhs_t: np.ndarray):

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .model import GroundPoint
+from .model import Camera, GroundPoint
 from .synthetic import CONTROL_SIGMA_M, SyntheticError, SyntheticStrip, make_strip
 
 HEIGHT_SIGMA_M = 0.1
@@ -116,3 +116,40 @@ def make_block(n_strips: int = 4, n_photos: int = 25, seed: int = 0, sidelap: fl
     layout = BlockLayout(n_strips, n_photos, int(full.sum()), int(height.sum()), int(check.sum()),
                          int(len(ids) - full.sum() - height.sum() - check.sum()))
     return s, layout
+
+
+def with_camera_error(strip: SyntheticStrip, dc_mm: float = 0.020, principal_point_mm=(0.010, -0.015),
+                      k1: float = 0.0, p=(0.0, 0.0)) -> Camera:
+    """Re-image ``strip`` (measurements in fiducial-frame mm) with a camera that differs from the project's:
+    camera constant ``c + dc_mm``, principal point ``principal_point_mm``, radial ``k1`` and decentering ``p``
+    (the project's convention, distorted minus ideal). The project keeps its nominal camera and the
+    measurements keep their noise, so a self-calibrating bundle should recover the true camera, which is
+    returned (``truth_image`` is updated to the true camera's noise-free images).
+    """
+    from dataclasses import replace
+
+    from .camera_model import Brown, parameters_from_camera
+
+    nominal = strip.camera
+    if any(m.unit != "mm" for ph in strip.project.photos for m in ph.points()):
+        raise SyntheticError("with_camera_error: the measurements must be fiducial-frame mm (no pixel_size_mm)")
+    true = replace(nominal, focal_mm=nominal.focal_mm + dc_mm,
+                   principal_point_mm=(nominal.principal_point_mm[0] + principal_point_mm[0],
+                                       nominal.principal_point_mm[1] + principal_point_mm[1]),
+                   distortion=replace(nominal.distortion, k1=nominal.distortion.k1 + k1,
+                                      p1=nominal.distortion.p1 + p[0], p2=nominal.distortion.p2 + p[1]))
+    model = Brown()
+    theta_nominal, _ = parameters_from_camera(model, nominal)
+    theta_true, _ = parameters_from_camera(model, true)
+    for ph in strip.project.photos:
+        ms = ph.points()
+        if not ms:
+            continue
+        truth = np.array([strip.truth_image[(ph.id, m.point_id)] for m in ms])
+        noise = np.array([[m.x, m.y] for m in ms]) - truth
+        ideal = model.ideal(truth, theta_nominal)[0] * (true.focal_mm / nominal.focal_mm)  # the same rays
+        new_truth = model.observed(ideal, theta_true)[0]
+        for m, t, e in zip(ms, new_truth, noise):
+            m.x, m.y = float(t[0] + e[0]), float(t[1] + e[1])
+            strip.truth_image[(ph.id, m.point_id)] = t
+    return true

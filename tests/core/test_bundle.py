@@ -281,8 +281,9 @@ def test_schur_solution_and_covariance_match_a_dense_reference():
     st = prob.st
     v, A_c, A_p, _ = prob.linearise(eo, X)
     weight = np.repeat((1 / prob.sigma[:, :1] ** 2), 2, axis=1)
-    pv, cv = prob.direct_residuals(eo, X)
-    nb = normal_blocks(st, A_c, A_p, weight, v, prob.ctrl_weight, pv, prob.prior_weight, cv)
+    pv, _ = prob.direct_residuals(eo, X)
+    no_prior = np.zeros((prob.n_cam, 6))
+    nb = normal_blocks(st, A_c, A_p, weight, v, prob.ctrl_weight, pv, no_prior, no_prior)
     blocks, rhs, Vinv, _ = reduced_system(st, nb)
     factor = Factor(st, blocks)
     dc = factor.solve(rhs)
@@ -348,8 +349,9 @@ def test_band_selected_inverse_matches_column_solves():
     st = prob.st
     v, A_c, A_p, _ = prob.linearise(eo, X)
     weight = np.repeat((1 / prob.sigma[:, :1] ** 2), 2, axis=1)
-    pv, cv = prob.direct_residuals(eo, X)
-    nb = normal_blocks(st, A_c, A_p, weight, v, prob.ctrl_weight, pv, prob.prior_weight, cv)
+    pv, _ = prob.direct_residuals(eo, X)
+    no_prior = np.zeros((prob.n_cam, 6))
+    nb = normal_blocks(st, A_c, A_p, weight, v, prob.ctrl_weight, pv, no_prior, no_prior)
     blocks, _, _, _ = reduced_system(st, nb)
     f = F(st, blocks)
     assert f.cb is not None

@@ -34,8 +34,9 @@ def test_blocked_selected_inverse_equals_the_dense_inverse_on_a_block(shape, blo
     st = prob.st
     v, A_c, A_p, _ = prob.linearise(eo, X)
     weight = 1.0 / prob.sigma ** 2
-    pv, cv = prob.direct_residuals(eo, X)
-    nb = normal_blocks(st, A_c, A_p, weight, v, prob.ctrl_weight, pv, prob.prior_weight, cv)
+    pv, _ = prob.direct_residuals(eo, X)
+    no_prior = np.zeros((prob.n_cam, 6))
+    nb = normal_blocks(st, A_c, A_p, weight, v, prob.ctrl_weight, pv, no_prior, no_prior)
     blocks, _, Vinv, _ = reduced_system(st, nb)
     factor = Factor(st, blocks)
     assert factor.cb is not None and factor.N > 2 * 48  # the band path, several blocks of the recurrence

@@ -92,14 +92,14 @@ def test_small_system_step_equals_sparse_system_step():
     cam_fixed[0] = True
     prob = _Problem(obs, ctrl, None, cam_fixed, offset)
     v, J, _ = prob.jacobian(eo, X)
-    pv, cv = prob.direct_residuals(eo, X)
+    pv, _ = prob.direct_residuals(eo, X)
     sw = np.sqrt(1 / prob.sigma ** 2)
     keep = np.concatenate([~cam_fixed[prob.cam], np.ones((obs.n, 3), bool)], axis=1).astype(float)[:, None, :]
     cam_w = np.where(cam_fixed, 1.0, 0.0)
     results = []
     for system in (SmallSystem(prob.n_cam, prob.n_pt, prob.cam, prob.pt), SparseSystem(prob.st)):
         system.prepare(sw, keep, prob.ctrl_weight, cam_w)
-        system.linearise(J, v, pv, np.zeros_like(cv))
+        system.linearise(J, v, pv, np.zeros_like(cam_w))
         results.append([system.solve(lam) for lam in (0.0, 1e-2)])
     for (dc_a, dp_a), (dc_b, dp_b) in zip(*results):
         scale = max(np.abs(dc_b).max(), np.abs(dp_b).max())
