@@ -41,8 +41,8 @@ from .observations import ImageObservations, collect
 from .self_calibration import CAMERA_MODELS, CameraUnknowns, camera_unknowns, estimated_cameras
 from .calibration_tests import determinability_reduced
 from .gnss import DRIFT_MODELS, DirectEO, GnssObservations
-from .report import (FLAG_BLUNDER, FLAG_INACTIVE, ControlTest, ObservationResiduals, PointResidual, SolveError,
-                     SolveReport)
+from .report import (FLAG_BLUNDER, FLAG_INACTIVE, ControlTest, ObservationResiduals, OrientationTest, PointResidual,
+                     SolveError, SolveReport)
 from .solve import register
 from . import sparse_normal
 from .sparse_normal import (BorderedSystem, DirectRows, SingularBorder, SingularSystem, SmallSystem, SparseSystem, Structure,
@@ -202,7 +202,10 @@ class BundleResult:
     border_t: Optional[np.ndarray] = None  # (P,) the border unknowns (self-calibration: the free camera parameters)
     border_cov: Optional[np.ndarray] = None  # (P, P) their covariance (sigma0^2 Q_tt; 0 rows for held ones)
     border_keep: Optional[np.ndarray] = None  # (P,) false: held (not determinable by the block)
+    border_names: list = dataclasses.field(default_factory=list)  # (P,) "camera:parameter", "GNSS ..."
     border_determinability: list = dataclasses.field(default_factory=list)  # core.calibration_tests.Determinability
+    direct: Optional[dict] = None  # direct observations of the orientation (GNSS/INS, prior EO): per row photo index,
+    #                                label, v (m / rad, observed minus adjusted), sigma, r, w, mdb, flagged
 
 
 class _Problem:
@@ -505,6 +508,8 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
     ctrl_sigma = np.where(prob.ctrl_weight > 0, control.sigma, np.nan)
     ctrl_flagged = np.zeros((n_pt, 3), bool)
     ctrl_removed_w = np.full((n_pt, 3), np.nan)
+    direct_flagged = np.zeros(len(prob.direct_sigma), bool)
+    direct_removed_w = np.full(len(prob.direct_sigma), np.nan)
     sigma_image_um = float(np.median(obs.sigma_mm)) * 1e3 if obs.n else None
     snoop_info: dict = {}
     test_name = "w"
@@ -520,6 +525,7 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
         cap = max(1, int(math.ceil(cfg.max_snooping_fraction * n_observations)))
         neighbours = _photo_neighbourhoods(prob)
         protected = np.zeros((n_pt, 3), bool)  # control coordinates the datum needs
+        protected_direct = np.zeros(len(prob.direct_sigma), bool)  # GNSS positions the datum needs
         blocked_pt = np.zeros(n_pt, bool)  # near a removal since the redundancy numbers were computed
         blocked_cam = np.zeros(n_cam, bool)
         state = {"stale": False, "rounds": 0, "full": 0, "cap_reached": False}
@@ -542,8 +548,10 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
                 w_ctl[protected] = np.nan
                 if not cfg.snoop_control:
                     w_ctl[:] = np.nan
+                w_dir = _direct_test_values(prob, sol, stats, test_name, sigma0_now)
+                w_dir[protected_direct] = np.nan
                 picks = _independent_outliers(prob, w_img, w_ctl, crit, use_obs, pt_used, blocked_pt, blocked_cam,
-                                              neighbours)
+                                              neighbours, w_dir)
                 if picks and (len(removed) >= cap or n_rounds >= cfg.max_snooping_rounds):
                     cap_reached = True
                     break
@@ -569,6 +577,15 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
                         blunder[i] = True
                         log.info("data snooping: removing %s on photo %s (%s = %.2f)", removed[-1]["point"],
                                  removed[-1]["photo"], test_name, wv)
+                    elif kind == "direct":
+                        k, what = prob.direct_labels[idx]
+                        removed.append({"photo": ids_c[k], "point": "", "axis": what, "direct": what,
+                                        test_name: float(wv), "w": float(wv), "v": float(sol["cv"].v[idx]),
+                                        "round": n_rounds, "by": "data snooping"})
+                        prob.direct_active[idx] = False
+                        direct_flagged[idx] = True
+                        direct_removed_w[idx] = wv
+                        log.info("data snooping: removing %s of photo %s (%s = %.2f)", what, ids_c[k], test_name, wv)
                     else:
                         j = idx
                         removed.append({"control": ids_p[j], "photo": "", "point": ids_p[j], "axis": "XYZ"[ax],
@@ -588,6 +605,21 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
                     warnings.append("after removing blunders, point(s) "
                                     + ", ".join(ids_p[j] for j in np.flatnonzero(lost))
                                     + " are no longer determined and were left out")
+                round_direct = [(idx, wv) for kind, idx, ax, wv in picks if kind == "direct"]
+                if round_direct:
+                    try:
+                        _check_datum(prob, used & pt_used[obs.point_index], pt_used, [])
+                    except SolveError as exc:  # keep what the datum needs
+                        for idx, wv in round_direct:
+                            prob.direct_active[idx] = True
+                            direct_flagged[idx] = False
+                            direct_removed_w[idx] = np.nan
+                            protected_direct[idx] = True
+                            k, what = prob.direct_labels[idx]
+                            warnings.append(f"photo {ids_c[k]} {what} fails data snooping ({test_name} = {wv:.1f}) "
+                                            f"but is kept: without it {exc}")
+                        removed[:] = [d for d in removed if not ("direct" in d and protected_direct[
+                            _direct_index(prob, ids_c, d)])]
                 round_ctrl = [(idx, ax, wv) for kind, idx, ax, wv in picks if kind == "control"]
                 if round_ctrl:
                     try:
@@ -649,8 +681,10 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
             use_obs = used & pt_used[obs.point_index]
             w_img, w_ctl = _test_values(prob, sol, stats, use_obs, pt_used, test_name, stats["sigma0"])
             crit = _critical(test_name, alpha, stats["redundancy"])
+            w_dir = _direct_test_values(prob, sol, stats, test_name, stats["sigma0"])
             left = int(np.count_nonzero(np.nan_to_num(np.abs(w_img)).max(axis=1) > crit)) \
-                + int(np.count_nonzero(np.nan_to_num(np.abs(w_ctl)) > crit))
+                + int(np.count_nonzero(np.nan_to_num(np.abs(w_ctl)) > crit)) \
+                + int(np.count_nonzero(np.nan_to_num(np.abs(w_dir)) > crit))
             warnings.append(f"data snooping stopped at its cap: {len(removed)} observations removed (at most "
                             f"{cfg.max_snooping_fraction:.0%} of {n_observations} observations, or "
                             f"{cfg.max_snooping_rounds} rounds); {left} still exceed the critical value -- check "
@@ -666,7 +700,7 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
     pv = sol["pv"]
     n_unknown, n_observation = _counts(prob, use_obs, pt_used)
     redundancy = n_observation - n_unknown
-    control_w = control_mdb = global_test = None
+    control_w = control_mdb = global_test = direct_r = direct_w = direct_mdb = None
     if stats is not None:
         sigma0 = stats["sigma0"]
         r, mdb = stats["r"], stats["mdb"]
@@ -681,6 +715,12 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
         global_test = reliability.global_test(sigma0, int(redundancy), cfg.global_alpha, sigma_image_um)
         if global_test is not None and not global_test.passed:
             warnings.append(global_test.line())
+        if prob.direct is not None:
+            direct_r = stats["direct_r"]
+            direct_w = np.where(direct_flagged, direct_removed_w,
+                                _direct_test_values(prob, sol, stats, test_name, sigma0))
+            direct_mdb = reliability.minimal_detectable_blunder(prob.direct_sigma, np.nan_to_num(direct_r), alpha)
+            direct_mdb[~np.isfinite(direct_r)] = np.nan
     else:
         vtpv = sol["cost"]  # v'Pv at the solution (no robust factors without statistics)
         sigma0 = math.sqrt(vtpv / redundancy) if redundancy > 0 else float("nan")
@@ -712,7 +752,9 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
                         flagged_axes, removed, cam_cov, point_cov, control_v, control_r, counts, history, warnings,
                         time.perf_counter() - t0, weight_factor if cfg.robust else None, ctrl_sigma, control_w,
                         control_mdb, ctrl_flagged, global_test, snoop_info, border_t=t, border_cov=border_cov,
-                        border_keep=prob.border_keep.copy(), border_determinability=determinability)
+                        border_keep=prob.border_keep.copy(), border_determinability=determinability,
+                        border_names=list(prob.border_names),
+                        direct=_direct_result(prob, sol, direct_r, direct_w, direct_mdb, direct_flagged))
 
 
 def _choose_test(requested: str, gt) -> tuple[str, str]:
@@ -765,6 +807,31 @@ def _test_values(prob: "_Problem", sol: dict, stats: dict, use_obs, pt_used, tes
     return w_img, w_ctl
 
 
+def _direct_test_values(prob: "_Problem", sol: dict, stats: dict, test: str, sigma0: float) -> np.ndarray:
+    """Test statistics (R,) of the direct observations of the orientation (nan: removed or none)."""
+    if prob.direct is None or sol.get("cv") is None:
+        return np.zeros(0)
+    r = np.nan_to_num(stats.get("direct_r", np.zeros(len(prob.direct_sigma))))
+    w = reliability.standardised_residuals(sol["cv"].v, prob.direct_sigma, r)
+    w = np.where(prob.direct_active, w, np.nan)
+    return w / sigma0 if test == "tau" else w
+
+
+def _direct_index(prob: "_Problem", ids_c: list[str], removal: dict) -> int:
+    return next(i for i, (k, what) in enumerate(prob.direct_labels)
+                if ids_c[k] == removal["photo"] and what == removal["direct"])
+
+
+def _direct_result(prob: "_Problem", sol: dict, r, w, mdb, flagged) -> Optional[dict]:
+    if prob.direct is None:
+        return None
+    n = len(prob.direct_sigma)
+    nan = np.full(n, np.nan)
+    return {"photo": prob.direct_photo.copy(), "label": [what for _, what in prob.direct_labels],
+            "v": sol["cv"].v.copy(), "sigma": prob.direct_sigma.copy(), "r": nan if r is None else r,
+            "w": nan if w is None else w, "mdb": nan if mdb is None else mdb, "flagged": flagged.copy()}
+
+
 def _photo_neighbourhoods(prob: "_Problem"):
     """(n_cam, n_cam) CSR: photo l is in the neighbourhood of photo k when they share a point (k with itself)."""
     st = prob.st
@@ -772,13 +839,15 @@ def _photo_neighbourhoods(prob: "_Problem"):
 
 
 def _independent_outliers(prob: "_Problem", w_img, w_ctl, critical, use_obs, pt_used, blocked_pt, blocked_cam,
-                          neighbours) -> list[tuple[str, int, int, float]]:
+                          neighbours, w_dir=None) -> list[tuple[str, int, int, float]]:
     """The outliers of one snooping round: image points and control coordinates above ``critical``, the
     largest first, each taken only if it shares no point and no photo's neighbourhood with one taken before
     (in this round or since the redundancy numbers were computed: ``blocked_pt``/``blocked_cam``, updated).
 
-    Image point and control coordinate compete on equal terms: of a point's observations only the
-    largest statistic is removed. Returns (kind "image"|"control", index, axis, statistic).
+    Image point, control coordinate and direct observation of a photo (``w_dir``: GNSS/INS) compete on
+    equal terms: of a point's observations only the largest statistic is removed, and a photo's direct
+    observation blocks the photo's neighbourhood. Returns (kind "image"|"control"|"direct", index, axis,
+    statistic).
     """
     a_img = np.abs(np.nan_to_num(w_img))
     ax_img = np.argmax(a_img, axis=1)
@@ -786,10 +855,13 @@ def _independent_outliers(prob: "_Problem", w_img, w_ctl, critical, use_obs, pt_
     cand_i = np.flatnonzero((s_img > critical) & use_obs)
     a_ctl = np.abs(np.nan_to_num(w_ctl))
     cand_c = np.argwhere(a_ctl > critical)
-    if not len(cand_i) and not len(cand_c):
+    a_dir = np.abs(np.nan_to_num(w_dir)) if w_dir is not None else np.zeros(0)
+    cand_d = np.flatnonzero(a_dir > critical)
+    if not len(cand_i) and not len(cand_c) and not len(cand_d):
         return []
-    kinds = np.concatenate([np.zeros(len(cand_i), int), np.ones(len(cand_c), int)])
-    scores = np.concatenate([s_img[cand_i], a_ctl[cand_c[:, 0], cand_c[:, 1]] if len(cand_c) else np.zeros(0)])
+    kinds = np.concatenate([np.zeros(len(cand_i), int), np.ones(len(cand_c), int), np.full(len(cand_d), 2)])
+    scores = np.concatenate([s_img[cand_i], a_ctl[cand_c[:, 0], cand_c[:, 1]] if len(cand_c) else np.zeros(0),
+                             a_dir[cand_d]])
     order = np.argsort(-scores, kind="stable")
     indptr, indices = neighbours.indptr, neighbours.indices
     picks = []
@@ -801,6 +873,14 @@ def _independent_outliers(prob: "_Problem", w_img, w_ctl, critical, use_obs, pt_
                 continue
             photos = [k]
             picks.append(("image", i, int(ax_img[i]), float(w_img[i, ax_img[i]])))
+        elif kinds[o] == 2:
+            d = int(cand_d[o - len(cand_i) - len(cand_c)])
+            k = int(prob.direct_photo[d])
+            if blocked_cam[k]:
+                continue
+            picks.append(("direct", d, 0, float(w_dir[d])))
+            blocked_cam[indices[indptr[k]:indptr[k + 1]]] = True
+            continue
         else:
             j, a = (int(x) for x in cand_c[o - len(cand_i)])
             photos = np.unique(prob.cam[(prob.pt == j) & use_obs]).tolist()
@@ -1382,6 +1462,13 @@ def _run(project: Project, cfg: BundleConfig, method: str, progress, cancelled) 
             check_res.append(PointResidual(pid, "check", float(Xc[j, 0] - g.X), float(Xc[j, 1] - g.Y),
                                            float(Xc[j, 2] - g.Z), int(rays[j])))
     report = _report(project, method, cfg, obs, res, control, check_res, warnings, source)
+    n_camera = camera.n if camera is not None else 0
+    if res.border_t is not None and len(res.border_t) > n_camera:  # the GNSS lever arm and strip parameters
+        sig = np.sqrt(np.maximum(np.diag(res.border_cov), 0.0)) if res.border_cov is not None else \
+            np.full(len(res.border_t), np.nan)
+        report.details["gnss_parameters"] = {
+            name: (float(res.border_t[i]), float(sig[i])) for i, name in enumerate(res.border_names)
+            if i >= n_camera}
     if camera is not None:
         report.cameras = estimated_cameras(camera, res.border_t, None if res.border_cov is None else res.border_cov,
                                            1.0, res.border_keep, res.redundancy, res.border_determinability)
@@ -1519,10 +1606,25 @@ def _report(project, method, cfg, obs, res: BundleResult, control, check_res, wa
                 float(res.control_r[j, a]), float(res.control_w[j, a]), float(res.control_mdb[j, a]),
                 bool(res.control_flagged[j, a])))
         details["critical_value"] = res.snooping.get("critical")
+    orientation_tests = []
+    if res.direct is not None:
+        d = res.direct
+        for i, (k, what) in enumerate(zip(d["photo"], d["label"])):
+            angle = what.split()[0] in ("omega", "phi", "kappa")
+            f = math.degrees(1.0) if angle else 1.0
+            orientation_tests.append(OrientationTest(
+                ids_c[k], what, float(d["v"][i] * f), float(d["sigma"][i] * f), float(d["r"][i]), float(d["w"][i]),
+                float(d["mdb"][i] * f), "deg" if angle else "m", bool(d["flagged"][i])))
+        rms = {}
+        for t in orientation_tests:
+            if not t.flagged:
+                rms.setdefault(t.element, []).append(t.v)
+        details["orientation_rms"] = {e: float(np.sqrt(np.mean(np.square(v)))) for e, v in rms.items()}
     usable = res.converged and np.isfinite(res.sigma0)
     return SolveReport(
         method=method, usable=bool(usable), message=res.message, sigma0=res.sigma0, iterations=res.iterations,
         converged=res.converged, redundancy=res.redundancy, solve_seconds=res.seconds, photos=photos, points=points,
         point_roles=roles, residuals=resid, control_residuals=control_res, check_residuals=check_res,
         photo_sigmas=photo_sigmas, point_sigmas=point_sigmas, counts=res.counts, details=details, warnings=warnings,
-        global_test=res.global_test, control_tests=control_tests, snooping=res.snooping)
+        global_test=res.global_test, control_tests=control_tests, snooping=res.snooping,
+        orientation_tests=orientation_tests)

@@ -11,6 +11,9 @@ History:
   2  measurements carry ``source`` ("manual" or "automatic"), and automatic ones their
      matching ``correlation`` and ``match_sigma_px`` (core.auto); version 1 measurements
      were all placed by hand.
+  3  settings of self-calibration (``interior``, ``camera_model``, ``calibrate``) and of GNSS/INS
+     observations (``prior_eo_sigma``, ``gnss_lever_arm_m``, ``gnss_drift``); a version-2 file has none
+     of them and solves as before (fixed camera, no GNSS).
 
 To change the format: bump ``CURRENT_VERSION``, register a ``@migration(old)``
 function, and add ``tests/fixtures/project_v<old>.json`` written by the old code.
@@ -21,7 +24,7 @@ import copy
 from typing import Callable
 from .errors import TripletError
 
-CURRENT_VERSION = 2
+CURRENT_VERSION = 3
 
 
 class MigrationError(TripletError):
@@ -81,4 +84,10 @@ def _measurement_source(doc: dict) -> dict:
                 m.setdefault("source", "manual")
                 m.setdefault("correlation", None)
                 m.setdefault("match_sigma_px", None)
+    return doc
+
+
+@migration(2)
+def _self_calibration_settings(doc: dict) -> dict:
+    """2 -> 3: nothing to change -- the new settings are optional and default to the version-2 behaviour."""
     return doc

@@ -171,6 +171,27 @@ SNOOPING_TESTS = get_args(SnoopingTest)
 ROBUST_CHOICES = get_args(RobustMethod)
 START_CHOICES = get_args(StartMethod)
 CHECK_POINT_CHOICES = get_args(CheckPointUse)
+InteriorChoice = Literal["fixed", "self-calibration"]
+CameraModelChoice = Literal["brown", "dbat1", "dbat2", "dbat3", "dbat4", "dbat5", "ebner"]
+GnssDrift = Literal["none", "shift", "shift+drift"]
+
+
+def number_list(text: str, sizes: tuple[int, ...], name: str, non_negative: bool = True) -> Optional[tuple[float, ...]]:
+    """A setting of comma-separated numbers ("0.05, 0.05, 0.1"; "" or "none": None), with one of ``sizes``
+    counts; "nan" for an element not given. Raises ValueError naming the setting and the problem."""
+    t = (text or "").strip()
+    if t.lower() in ("", "none"):
+        return None
+    parts = [p for p in t.replace(";", ",").replace(" ", ",").split(",") if p]
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        raise ValueError(f"{name}: {text!r} is not a list of numbers") from None
+    if len(values) not in sizes:
+        raise ValueError(f"{name}: {len(values)} numbers, expected {' or '.join(map(str, sizes))}")
+    if non_negative and any(v < 0 for v in values):
+        raise ValueError(f"{name}: {text!r} has a negative value")
+    return values
 
 
 @dataclass
@@ -199,6 +220,14 @@ class Settings:
     #                                   lowered automatically to what the control along the strip determines
     terrain_height_m: Optional[float] = None  # mean terrain height above the datum (refraction, curvature)
     flying_height_m: Optional[float] = None  # above the datum, for photos without approximate Z0 (refraction)
+    interior: InteriorChoice = "fixed"  # bundle: the camera "fixed", or "self-calibration" (its parameters estimated)
+    camera_model: CameraModelChoice = "brown"  # self-calibration: "brown" (the Camera's fields c, x0, y0, k1-k3,
+    #                                            p1, p2), DBAT's backward models "dbat1".."dbat5", "ebner" (12 APs)
+    calibrate: str = "c,pp,k1"  # self-calibration: the parameters estimated, comma-separated ("pp": principal point)
+    prior_eo_sigma: str = ""  # bundle GNSS/INS: sigmas of the photos' approximate orientation as observations,
+    #                           "sX,sY,sZ[,s_omega,s_phi,s_kappa]" (m, deg; nan: not observed); "" none
+    gnss_lever_arm_m: str = "0,0,0"  # GNSS antenna minus projection centre in the image axes x, y, z (m)
+    gnss_drift: GnssDrift = "none"  # per-strip GNSS errors as unknowns: "none", "shift", "shift+drift"
 
 
 class ChangeKind(str, enum.Enum):

@@ -28,6 +28,7 @@ from typing import Any, Optional
 from . import atomic, migrations
 from .model import (
     IO_MODELS,
+    number_list,
     MEASUREMENT_KINDS,
     MEASUREMENT_SOURCES,
     METHODS,
@@ -564,6 +565,15 @@ class _Validator:
             self.bad("settings.max_iterations", "must be at least 1")
         if s.strip_polynomial_degree not in (0, 1, 2, 3):
             self.bad("settings.strip_polynomial_degree", "must be 0, 1, 2 or 3")
+        for name, sizes, non_negative in (("prior_eo_sigma", (3, 6), True), ("gnss_lever_arm_m", (3,), False)):
+            try:
+                number_list(getattr(s, name), sizes, name, non_negative)
+            except ValueError as exc:
+                self.bad(f"settings.{name}", str(exc).split(": ", 1)[1])
+                setattr(s, name, getattr(Settings, name))
+        if not [p for p in s.calibrate.split(",") if p.strip()]:
+            self.bad("settings.calibrate", "names no camera parameter (e.g. \"c,pp,k1\")")
+            s.calibrate = Settings.calibrate
         return s
 
     def camera(self, c, where) -> Optional[Camera]:

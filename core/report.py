@@ -116,6 +116,26 @@ class ControlTest:
 
 
 @dataclass
+class OrientationTest:
+    """One direct observation of a photo's orientation (a GNSS position, an INS attitude, a prior element)
+    tested like any other observation: ``v`` observed minus adjusted in ``unit`` (m, or degrees for angles)."""
+
+    photo_id: str
+    element: str  # e.g. "Z0 (GNSS)", "kappa (INS)", "X0 (prior)"
+    v: float
+    sigma: float
+    r: float
+    w: float
+    mdb: float
+    unit: str = "m"
+    flagged: bool = False
+
+    def as_json(self) -> dict:
+        return {"photo": self.photo_id, "element": self.element, "v": self.v, "sigma": self.sigma, "r": self.r,
+                "w": self.w, "mdb": self.mdb, "unit": self.unit, "flagged": self.flagged}
+
+
+@dataclass
 class SolveReport:
     method: str
     usable: bool
@@ -141,6 +161,7 @@ class SolveReport:
     # snooping: {"test": "w"|"tau", "alpha": .., "critical": .., "removed": n, "reason": "why this test"}
     snooping: dict[str, Any] = field(default_factory=dict)
     cameras: list[Any] = field(default_factory=list)  # self-calibration: core.self_calibration.EstimatedCamera each
+    orientation_tests: list[OrientationTest] = field(default_factory=list)  # GNSS/INS and prior EO observations
 
     @property
     def flagged_control(self) -> list[tuple[str, str]]:

@@ -12,7 +12,7 @@ import importlib
 from typing import Callable, Optional
 
 from .methods import REGISTRY
-from .model import METHODS, Project
+from .model import METHODS, Project, number_list
 from .report import SolveError, SolveReport
 
 METHOD_MODULES = {m.name: f"{__package__}.{m.module}" for m in REGISTRY.values()}
@@ -53,7 +53,8 @@ def config_from_settings(project: Project, method: str):
     """The typed config of ``method`` from the project's settings (the CLI's expert options and the GUI's
     settings land there): a ``StripConfig`` for pairs/triplets/quads, a ``BundleConfig`` for the bundle
     (snooping on/off and level, robust down-weighting, the initial values, check points as ties or
-    independent; fields the BundleConfig does not have are left to its defaults)."""
+    independent, self-calibration (interior, camera_model, calibrate) and GNSS/INS (prior_eo_sigma, lever arm,
+    strip drift); fields the BundleConfig does not have are left to its defaults)."""
     s = project.settings
     if method == "bundle":
         from .bundle import BundleConfig
@@ -67,6 +68,15 @@ def config_from_settings(project: Project, method: str):
         for name in ("snooping_test", "test"):  # the w/tau choice, where the bundle offers it
             if name in fields:
                 kw[name] = getattr(s, "snooping_test", "auto")
+        # self-calibration and GNSS/INS (validated on loading; a bad value set by hand is a SolveError here)
+        try:
+            prior = number_list(s.prior_eo_sigma, (3, 6), "settings.prior_eo_sigma")
+            lever = number_list(s.gnss_lever_arm_m, (3,), "settings.gnss_lever_arm_m", non_negative=False)
+        except ValueError as exc:
+            raise SolveError(str(exc)) from None
+        kw.update(interior=s.interior, camera_model=s.camera_model,
+                  calibrate=tuple(p.strip() for p in s.calibrate.split(",") if p.strip()),
+                  prior_eo_sigma=prior, gnss_lever_arm_m=lever or (0.0, 0.0, 0.0), gnss_drift=s.gnss_drift)
         return BundleConfig(**{k: v for k, v in kw.items() if k in fields})
     from .strip import METHOD_K, StripConfig
 

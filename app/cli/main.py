@@ -23,6 +23,7 @@ import sys
 from pathlib import Path
 from triplet_at.core.errors import TripletError
 from triplet_at.core.methods import METHODS
+from triplet_at.core.model import number_list
 
 EXTRA_COMMANDS = []  # modules with add_commands(subparsers): registered below when present
 
@@ -102,6 +103,22 @@ def apply_solve_options(project, args) -> list[str]:
     if getattr(args, "no_snooping", False):
         s.snooping = False
         changes.append("snooping=False")
+    if getattr(args, "self_calibrate", None):
+        s.interior, s.calibrate = "self-calibration", args.self_calibrate
+        changes += ["interior=self-calibration", f"calibrate={args.self_calibrate}"]
+    for option, name in (("camera_model", "camera_model"), ("prior_eo_sigma", "prior_eo_sigma"),
+                         ("lever_arm", "gnss_lever_arm_m"), ("gnss_drift", "gnss_drift")):
+        value = getattr(args, option, None)
+        if value is not None:
+            setattr(s, name, value)
+            changes.append(f"{name}={value}")
+    for option, name, sizes, non_negative in (("prior_eo_sigma", "--prior-eo-sigma", (3, 6), True),
+                                              ("lever_arm", "--lever-arm", (3,), False)):
+        if getattr(args, option, None) is not None:
+            try:
+                number_list(getattr(args, option), sizes, name, non_negative)
+            except ValueError as exc:
+                raise CliError(str(exc)) from None
     if args.image_sigma_um is not None and args.image_sigma_um <= 0:
         raise CliError(f"--image-sigma-um {args.image_sigma_um:g}: must be positive")
     if args.alpha is not None and not 0 < args.alpha < 1:
@@ -126,7 +143,15 @@ def _cmd_solve(args) -> int:
         notes.append(f"--start {args.start} applies to the bundle only")
     try:
         with time_limit(args.max_seconds) as cancelled:
-            report = solve_project(project, args.method, cancelled=cancelled)
+            config = None
+            if args.gnss_opk:
+                if args.method != "bundle":
+                    raise CliError("--gnss-opk applies to the bundle only (--method bundle)")
+                from triplet_at.core.solve import config_from_settings
+
+                config = config_from_settings(project, "bundle")
+                config.gnss_opk = args.gnss_opk
+            report = solve_project(project, args.method, config=config, cancelled=cancelled)
     except SolveTimeout as exc:
         raise CliError(str(exc)) from None
     out = sys.stderr if args.json else sys.stdout
@@ -240,6 +265,21 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--robust", choices=["huber", "danish"], help="bundle: robust down-weighting before the snooping")
     x.add_argument("--start", choices=["auto", "triplets", "similarity", "approximate"],
                    help="bundle: initial values (auto: approximate orientation if given, else a similarity start)")
+    x.add_argument("--self-calibrate", metavar="PARAMS",
+                   help="bundle: estimate the camera with the block, e.g. c,pp,k1 (the camera model's names; pp: "
+                        "principal point; all)")
+    x.add_argument("--camera-model", choices=["brown", "dbat1", "dbat2", "dbat3", "dbat4", "dbat5", "ebner"],
+                   help="bundle self-calibration model: brown (the camera's c, x0, y0, k1-k3, p1, p2; default), "
+                        "DBAT's backward models dbat1-dbat5, ebner (12 additional parameters)")
+    x.add_argument("--prior-eo-sigma", metavar="SX,SY,SZ[,SO,SP,SK]",
+                   help="bundle GNSS/INS: the photos' approximate orientation as observations with these sigmas "
+                        "(m, deg; nan: not observed); 'none' switches them off")
+    x.add_argument("--lever-arm", metavar="X,Y,Z", help="GNSS antenna minus projection centre, image axes (m)")
+    x.add_argument("--gnss-drift", choices=["none", "shift", "shift+drift"],
+                   help="per-strip GNSS shift (and drift) as unknowns")
+    x.add_argument("--gnss-opk", metavar="FILE",
+                   help="bundle GNSS/INS: the observed orientations from an omega-phi-kappa file instead of the "
+                        "photos' approximate orientation (sigmas: --prior-eo-sigma; not stored with --save)")
     x.add_argument("--check-points", choices=["ties", "independent"],
                    help="check points' images tie the photos (ties) or stay out of the adjustment and are "
                         "intersected afterwards (independent)")

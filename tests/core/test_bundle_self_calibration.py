@@ -12,6 +12,7 @@ import sys
 from functools import lru_cache
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -62,6 +63,8 @@ def test_dbat_report_statistics_of_the_camera():
     assert all(t.significant for t in cam.tests) and not cam.held
     assert all(d.determinable for d in cam.determinability) and len(cam.determinability) == 9
     assert any("K2 and K3 correlate at -97.9 %" in w for w in solved(3).warnings)
+    # the redundancy numbers (with the camera's border terms in every cofactor) sum to the redundancy
+    assert float(np.nansum(solved(3).residuals.r)) == pytest.approx(3725, rel=1e-8)
     # the write-back: the project's camera with the estimated constant, principal point (y up) and distortion
     assert cam.camera.focal_mm == pytest.approx(cam.value("c"))
     assert cam.camera.principal_point_mm[1] == pytest.approx(-cam.value("py"))

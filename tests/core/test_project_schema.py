@@ -54,11 +54,12 @@ def test_bundled_samples_conform(validator):
 
 
 def test_v1_fixture_conforms(validator):
-    doc = json.loads((FIXTURES / "project_v1.json").read_text(encoding="utf-8"))
-    assert problems(_validator_of(doc), doc) == []
-    if (FIXTURES / "project_v2.json").exists():
-        doc = json.loads((FIXTURES / "project_v2.json").read_text(encoding="utf-8"))
-        assert problems(validator, doc) == []
+    """Every version's fixture conforms to the schema of its version (the current one included)."""
+    for path in sorted(FIXTURES.glob("project_v*.json")):
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        assert problems(_validator_of(doc), doc) == [], path.name
+    doc = json.loads((FIXTURES / f"project_v{migrations.CURRENT_VERSION}.json").read_text(encoding="utf-8"))
+    assert problems(validator, doc) == []
 
 
 def test_freshly_saved_projects_conform(validator, tmp_path):
