@@ -278,6 +278,7 @@ def html_report(project: Project, report: SolveReport, comparison: Optional[list
     if report.details.get("count_table"):  # the paper's table for a typical window of the actual data
         parts.append(f"<p><b>The paper's count table</b></p><pre>{_e(report.details['count_table'])}</pre>")
     parts.append(_global_test_html(report))
+    parts.append(_cameras_html(report))
     if report.warnings:
         parts.append("<p><b>Warnings</b></p><ul>" + "".join(f"<li>{_e(w)}</li>" for w in report.warnings[:50]) + "</ul>")
 
@@ -301,6 +302,7 @@ def html_report(project: Project, report: SolveReport, comparison: Optional[list
         parts.append(_table(["point", "role", "rays", "dX (m)", "dY (m)", "dZ (m)"], rows, text_cols=2))
 
     parts.append(_control_tests_html(report))
+    parts.append(_orientation_tests_html(report))
 
     # charts
     w = dg.finite_w(report)
@@ -389,6 +391,52 @@ def _global_test_html(report: SolveReport) -> str:
                                                           if "removed_control" in sn else "")),
                  ("why this test", sn.get("reason", ""))]
     return "<h2>Global test and data snooping</h2>" + _table(["", ""], rows, text_cols=2, cls="kv")
+
+
+def _cameras_html(report: SolveReport) -> str:
+    """Self-calibration: every estimated camera with its sigmas, the t-test of each change from the given value,
+    the correlations above 95 % and the parameters held as not determinable."""
+    out = []
+    for cam in report.cameras:
+        tests = {t.name: t for t in cam.tests}
+        rows = []
+        for n, u, v, s in zip(cam.names, cam.units, cam.values, cam.sigmas):
+            if n in cam.estimated:
+                t = tests.get(n)
+                rows.append((n, u, f"{v:.8g}", f"{s:.3g}", f"{t.value:+.3g}" if t else "—", _f(t.t if t else None, 1),
+                             "significant" if t and t.significant else "not significant"))
+            elif n in cam.held:
+                rows.append((n, u, f"{v:.8g}", "—", "—", "—", "held: not determinable by this block"))
+        out.append(f"<h2>Estimated camera {_e(cam.camera_id)} ({_e(cam.model)})</h2>"
+                   + _table(["parameter", "unit", "value", "σ", "change from given", "t", "test"], rows,
+                            ["" if r[-1] == "significant" else "warn" for r in rows], text_cols=2))
+        if cam.correlations:
+            out.append("<p><b>Correlations above 95 %</b></p>" + _table(
+                ["first", "second", "ρ (%)"], [(c.first, c.second, _f(100 * c.rho, 1)) for c in cam.correlations],
+                text_cols=2))
+        if cam.notes:
+            out.append("<ul>" + "".join(f"<li>{_e(n)}</li>" for n in cam.notes) + "</ul>")
+    return "".join(out)
+
+
+def _orientation_tests_html(report: SolveReport) -> str:
+    """The GNSS/INS (and prior) observations of the photos' orientation, tested like any observation."""
+    tests = report.orientation_tests
+    if not tests:
+        return ""
+    name = "τ" if (report.snooping or {}).get("test") == "tau" else "w"
+    ordered = sorted(tests, key=lambda t: (not t.flagged, -abs(t.w) if np.isfinite(t.w) else 0.0))
+    shown = ordered[:200]
+    rows = [(t.photo_id, t.element, t.unit, _f(t.v), _f(t.sigma), _f(t.r, 3), _f(t.w, 2), _f(t.mdb),
+             "rejected" if t.flagged else "") for t in shown]
+    rms = ", ".join(f"{e} {v:.3f}" for e, v in report.details.get("orientation_rms", {}).items())
+    gnss = report.details.get("gnss_parameters") or {}
+    extra = ("<p><b>GNSS parameters</b></p>" + _table(["parameter", "value", "σ"], [
+        (n, _f(v, 4), _f(s, 4)) for n, (v, s) in gnss.items()])) if gnss else ""
+    return (f"<h2>GNSS/INS observations tested ({len(tests)}; flagged: {sum(t.flagged for t in tests)})</h2>"
+            f"<p>RMS of v: {_e(rms)}" + (f"; the {len(shown)} largest shown" if len(shown) < len(tests) else "")
+            + "</p>" + _table(["photo", "element", "unit", "v = observed − adjusted", "σ", "r", name, "MDB", "flag"],
+                              rows, ["blunder" if t.flagged else "" for t in shown], text_cols=3) + extra)
 
 
 def _control_tests_html(report: SolveReport) -> str:

@@ -212,9 +212,23 @@ class SolveReport:
             crit = f", critical {s['critical']:.2f}" if isinstance(s.get("critical"), (int, float)) else ""
             lines.append(f"  data snooping: {s['test']}-test{crit}, {s.get('removed', 0)} removed: "
                          f"{s.get('reason', '')}")
+        for cam in self.cameras:  # self-calibration: the estimated camera with sigmas, tests, correlations
+            lines += ["  " + line for line in cam.lines()]
+        if self.orientation_tests:
+            lines.append("  " + self.orientation_line())
         for w in self.warnings[:10]:
             lines.append(f"  warning: {w}")
         return "\n".join(lines)
+
+    def orientation_line(self) -> str:
+        """One line on the direct observations of the orientation (GNSS/INS): RMS of v per element, flagged."""
+        rms = self.details.get("orientation_rms", {})
+        flagged = [t for t in self.orientation_tests if t.flagged]
+        parts = ", ".join(f"{e} {v:.3f}" for e, v in rms.items())
+        text = f"GNSS/INS observations: {len(self.orientation_tests)}, RMS of v {parts}"
+        if flagged:
+            text += "; flagged " + ", ".join(f"{t.photo_id}/{t.element}" for t in flagged[:8])
+        return text
 
     def summary(self) -> dict:
         """JSON-ready summary (the `summary.json` contract plus counts)."""
@@ -234,6 +248,8 @@ class SolveReport:
             "flagged": [list(f) for f in self.residuals.flagged_axes],
             "flagged_control": [list(f) for f in self.flagged_control],
             "control_tests": [c.as_json() for c in self.control_tests],
+            "orientation_tests": [t.as_json() for t in self.orientation_tests],
+            "cameras": [c.as_json() for c in self.cameras],
             "global_test": self.global_test.as_json() if self.global_test else None,
             "snooping": self.snooping,
             "counts": self.counts,

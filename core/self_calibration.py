@@ -183,7 +183,7 @@ class EstimatedCamera:
     sigmas: list[float]  # 0 for a held parameter
     estimated: list[str]  # the parameters estimated
     held: list[str]  # requested but not determinable by this block: held at the given values
-    tests: list[calibration_tests.ParameterTest]
+    tests: list[calibration_tests.ParameterTest]  # t-test of each estimated parameter's change from its given value
     correlations: list[calibration_tests.Correlation]  # |rho| > 95 % among the camera's parameters
     determinability: list[calibration_tests.Determinability]
     camera: Camera  # the estimated camera in the project's convention (``camera_from_parameters``)
@@ -200,8 +200,8 @@ class EstimatedCamera:
         out = [f"camera {self.camera_id}: {d.line()}; held at its given value" for d in self.determinability
                if not d.determinable]
         out += [f"camera {self.camera_id}: {c.line()}" for c in self.correlations]
-        out += [f"camera {self.camera_id}: {t.name} is not significant (t = {t.t:.2f} < {t.critical:.2f})"
-                for t in self.tests if not t.significant]
+        out += [f"camera {self.camera_id}: the change of {t.name} from its given value is not significant "
+                f"(t = {t.t:.2f} < {t.critical:.2f})" for t in self.tests if not t.significant]
         return out
 
     def lines(self) -> list[str]:
@@ -210,7 +210,7 @@ class EstimatedCamera:
         for n, u, v, s in zip(self.names, self.units, self.values, self.sigmas):
             if n in self.estimated:
                 t = next(x for x in self.tests if x.name == n)
-                out.append(f"  {n:>3} = {v:.6g} {u} +- {s:.3g}  t = {t.t:.1f}"
+                out.append(f"  {n:>3} = {v:.6g} {u} +- {s:.3g}  change {t.value:+.3g}, t = {t.t:.1f}"
                            + ("" if t.significant else " (not significant)"))
             elif n in self.held:
                 out.append(f"  {n:>3} = {v:.6g} {u}  held: not determinable by this block")
@@ -245,8 +245,10 @@ def estimated_cameras(unknowns: CameraUnknowns, t: np.ndarray, Qtt: Optional[np.
             for n, s in zip(est, np.sqrt(np.maximum(np.diag(cov), 0.0))):
                 sig[names.index(n)] = s
         units = list(p.model.units)
-        est_values = [th[names.index(n)] for n in est]
-        tests = calibration_tests.significance_tests(est, est_values, cov, alpha, redundancy,
+        # the t-test of each estimated parameter's change from its given value (the certificate's c and
+        # principal point, additional parameters given as 0): is the correction significant?
+        change = [th[names.index(n)] - p.values[names.index(n)] for n in est]
+        tests = calibration_tests.significance_tests(est, change, cov, alpha, redundancy,
                                                      [units[names.index(n)] for n in est]) if Qtt is not None else []
         corr = calibration_tests.high_correlations(est, cov) if Qtt is not None else []
         det = [d for d, c in zip(determinability, range(unknowns.n)) if c in set(cols.tolist())]
@@ -257,4 +259,30 @@ def estimated_cameras(unknowns: CameraUnknowns, t: np.ndarray, Qtt: Optional[np.
         out.append(EstimatedCamera(p.camera_id, p.model.label, names, units, [float(v) for v in th],
                                    [float(s) for s in sig], est, [n for n, c in zip(free, cols) if not keep[c]], tests,
                                    corr, det, written, notes))
+    return out
+
+
+def write_back_command(report):
+    """The undoable command (``core.commands``) that writes the estimated cameras of a self-calibrating
+    solve (``report.cameras``) into the project: one ``SetCamera`` per camera, in a ``Macro``; None
+    without estimated cameras. What the project's Camera cannot hold is in each camera's ``notes``."""
+    from .commands import Macro, SetCamera
+
+    if not getattr(report, "cameras", None):
+        return None
+    return Macro([SetCamera(c.camera_id, c.camera) for c in report.cameras],
+                 label="write the calibrated camera(s) " + ", ".join(c.camera_id for c in report.cameras))
+
+
+def calibrated_project(project, report):
+    """``project`` with the estimated cameras of ``report`` (a copy), or ``project`` itself without any: for
+    the exporters, whose refined image coordinates and camera constants then carry the calibration."""
+    import copy
+
+    if not getattr(report, "cameras", None):
+        return project
+    out = copy.copy(project)
+    out.cameras = dict(project.cameras)
+    for c in report.cameras:
+        out.cameras[c.camera_id] = c.camera
     return out

@@ -61,11 +61,12 @@ def time_limit(seconds: Optional[float]):
             signal.signal(signal.SIGALRM, old)
 
 
-def store_results(path, loaded: dict, method: str, summary: dict, settings=None):
+def store_results(path, loaded: dict, method: str, summary: dict, settings=None, commands=()):
     """Store ``summary`` as the ``method`` results of the project file ``path`` (locked
     read-modify-write); ProjectFileError if its data changed since it was ``loaded``
     (``core.project_file.content_without_results`` of the solved project). ``settings``: the
-    settings the solve ran with (the expert options of ``solve``), stored with the results."""
+    settings the solve ran with (the expert options of ``solve``), stored with the results; ``commands``:
+    further ``core.commands`` applied with them (e.g. the calibrated cameras written back)."""
     from triplet_at.core.commands import SetResults
     from triplet_at.core.project_file import ProjectChangedError, content_without_results, update_project
 
@@ -76,5 +77,7 @@ def store_results(path, loaded: dict, method: str, summary: dict, settings=None)
         if settings is not None:
             fresh.settings = copy.deepcopy(settings)
         SetResults(method, summary).do(fresh)
+        for command in commands:
+            command.do(fresh)
 
     return update_project(path, change)

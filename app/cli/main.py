@@ -168,12 +168,18 @@ def _cmd_solve(args) -> int:
     if args.export:
         from triplet_at.core.export import export_solution
 
-        written = export_solution(project, report, args.export)
+        from triplet_at.core.self_calibration import calibrated_project
+
+        written = export_solution(calibrated_project(project, report), report, args.export)
         print(f"exported {', '.join(p.name for p in written)} to {args.export}", file=out)
     if args.save:
         # the settings of this solve go with its results (compare-and-swap against the file as loaded)
-        store_results(args.project, loaded, args.method, report.summary(), settings=project.settings)
-        print(f"saved the results in {args.project}", file=out)
+        from triplet_at.core.self_calibration import write_back_command
+
+        write_back = write_back_command(report)  # self-calibration: the estimated cameras go into the project
+        store_results(args.project, loaded, args.method, report.summary(), settings=project.settings,
+                      commands=[write_back] if write_back else [])
+        print(f"saved the results in {args.project}" + (f" ({write_back.text})" if write_back else ""), file=out)
     return 0 if report.usable else 1
 
 
@@ -201,6 +207,20 @@ def _test_lines(report) -> str:
                          + ("rejected" if c.flagged else ""))
         if len(tests) > 12:
             lines.append(f"    ... {len(tests) - 12} more (summary.json, the report)")
+    eo_tests = sorted(report.orientation_tests, key=lambda t: (not t.flagged, -abs(t.w) if t.w == t.w else 0.0))
+    if eo_tests:
+        name = "tau" if sn.get("test") == "tau" else "w"
+        lines.append(f"  GNSS/INS observations tested: {len(eo_tests)}, flagged {sum(t.flagged for t in eo_tests)}")
+        lines.append(f"    {'photo':<12s}{'element':>12s}{'v':>10s}{'sigma':>9s}{'unit':>5s}{'r':>7s}{name:>8s}"
+                     f"{'MDB':>9s}  flag")
+        for t in eo_tests[:12]:
+            w = f"{t.w:8.2f}" if t.w == t.w else f"{'-':>8s}"
+            mdb = f"{t.mdb:9.3f}" if t.mdb == t.mdb else f"{'-':>9s}"
+            r = f"{t.r:7.3f}" if t.r == t.r else f"{'-':>7s}"
+            lines.append(f"    {t.photo_id:<12s}{t.element:>12s}{t.v:10.3f}{t.sigma:9.3f}{t.unit:>5s}{r}{w}{mdb}  "
+                         + ("rejected" if t.flagged else ""))
+        if len(eo_tests) > 12:
+            lines.append(f"    ... {len(eo_tests) - 12} more (summary.json, the report)")
     return "\n".join(lines)
 
 

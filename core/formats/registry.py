@@ -54,7 +54,10 @@ class FormatEntry:
             return checked_import(self.function(source, into=into, **options), source)
 
     def write(self, project: Project, report, out, **options):
-        return self.function(project, report, out, **self._checked(options))
+        """Write ``project`` (with the cameras a self-calibrating ``report`` estimated) to ``out``."""
+        from ..self_calibration import calibrated_project
+
+        return self.function(calibrated_project(project, report), report, out, **self._checked(options))
 
     def _checked(self, options: dict) -> dict:
         unknown = [k for k in options if k not in self.options]

@@ -101,3 +101,32 @@ def test_independent_check_points_in_the_strip_methods():
     assert len(indep.residuals) < len(tied.residuals)  # their images are not in the adjustment
     assert all(q not in {p for p in indep.residuals.point_ids} for q, g in s.project.points.items() if g.role == "check")
     assert max(indep.check_rmse_m) < 0.4
+
+
+def test_self_calibration_and_gnss_from_the_command_line(tmp_path, capsys):
+    """solve --self-calibrate ... --prior-eo-sigma ...: the settings, the camera and GNSS tables in the output,
+    --save writes the estimated camera into the project with the results; a bad sigma list is one line."""
+    sys.path.insert(0, str(ROOT / "tests" / "core"))
+    from test_bundle_gnss_selfcal_synthetic import gnss_block
+
+    from triplet_at.core.synthetic_block import with_camera_error
+
+    s = gnss_block(3, 10)
+    true = with_camera_error(s, 0.020, (0.010, -0.015), k1=-4e-9)
+    path = tmp_path / "block.tat"
+    save_project(s.project, path)
+    args = ["solve", str(path), "--method", "bundle", "--self-calibrate", "c,pp,k1", "--prior-eo-sigma",
+            "0.05,0.05,0.05", "--start", "approximate"]
+    assert main(args + ["--save"]) == 0
+    out = capsys.readouterr().out
+    assert "interior=self-calibration, calibrate=c,pp,k1, prior_eo_sigma=0.05,0.05,0.05" in out
+    assert "camera synthetic (Brown (project convention)):" in out and "GNSS/INS observations tested: 90" in out
+    assert "(write the calibrated camera(s) synthetic)" in out
+    saved = load_project(path)
+    cam = saved.cameras["synthetic"]
+    assert cam.focal_mm == pytest.approx(true.focal_mm, abs=0.01) and cam.focal_mm != 152.0
+    assert saved.settings.interior == "self-calibration" and saved.settings.prior_eo_sigma == "0.05,0.05,0.05"
+    stored = saved.results["bundle"]
+    assert stored["cameras"][0]["estimated"] == ["c", "x0", "y0", "k1"] and len(stored["orientation_tests"]) == 90
+    assert main(["solve", str(path), "--method", "bundle", "--prior-eo-sigma", "0.05,x"]) == 1
+    assert "--prior-eo-sigma: '0.05,x' is not a list of numbers" in capsys.readouterr().err

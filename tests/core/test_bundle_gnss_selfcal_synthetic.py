@@ -160,3 +160,23 @@ def test_redundancy_numbers_sum_to_the_redundancy(case):
           "shift+drift": dict(SELFCAL_GNSS, gnss_drift="shift+drift")}[case]
     rep = run(s.project, BundleConfig(snooping=False, **kw))
     assert _redundancy_sum(rep) == pytest.approx(rep.redundancy, rel=1e-6)
+
+
+def test_reports_show_the_camera_and_the_gnss_tests(tmp_path):
+    from triplet_at.core.html_report import write_html_report
+
+    s = gnss_block(3, 10)
+    with_camera_error(s, 0.020, (0.010, -0.015), k1=K1)
+    rep = run(s.project, BundleConfig(**SELFCAL_GNSS))
+    text = rep.brief()
+    assert "camera synthetic (Brown (project convention)):" in text and "GNSS/INS observations: 90" in text
+    assert any(line.strip().startswith("c = 152.0") and "t = " in line for line in text.splitlines())
+    summary = rep.summary()
+    assert summary["cameras"][0]["parameters"]["c"]["sigma"] == pytest.approx(rep.cameras[0].sigma("c"))
+    assert len(summary["orientation_tests"]) == 90
+    html = write_html_report(tmp_path / "r.html", s.project, rep).read_text(encoding="utf-8")
+    assert "Estimated camera synthetic" in html and "GNSS/INS observations tested (90; flagged: " in html
+    strip = gnss_block(1, 12)
+    held = run(strip.project, BundleConfig(interior="self-calibration", calibrate=("c", "pp", "k1")))
+    html = write_html_report(tmp_path / "s.html", strip.project, held).read_text(encoding="utf-8")
+    assert html.count("held: not determinable by this block") == 3

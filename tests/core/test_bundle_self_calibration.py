@@ -57,10 +57,16 @@ def test_bundle_reproduces_dbat_camera_calibration(model):
 
 
 def test_dbat_report_statistics_of_the_camera():
-    """DBAT warns of K2-K3 at -97.9 %; every parameter is significant and determinable on the sheet."""
+    """DBAT warns of K2-K3 at -97.9 %; every parameter is determinable on the sheet; the t-tests of the changes
+    from PhotoModeler's camera: c (-8.3 um, t 7.9), px, K1-K3 and the aspect are significant; py and the
+    decentering P1, P2 differ from PhotoModeler's insignificantly."""
     cam, = solved(3).cameras
     assert [(c.first, c.second, round(100 * c.rho, 1)) for c in cam.correlations] == [("K2", "K3", -97.9)]
-    assert all(t.significant for t in cam.tests) and not cam.held
+    t = {x.name: x for x in cam.tests}
+    assert t["c"].value == pytest.approx(7.457 - 7.4653, abs=1e-5) and t["c"].significant
+    assert [n for n in t if t[n].significant] == ["c", "px", "K1", "K2", "K3", "as"]
+    assert t["K2"].t == pytest.approx(20.7, abs=0.1)
+    assert not cam.held
     assert all(d.determinable for d in cam.determinability) and len(cam.determinability) == 9
     assert any("K2 and K3 correlate at -97.9 %" in w for w in solved(3).warnings)
     # the redundancy numbers (with the camera's border terms in every cofactor) sum to the redundancy
@@ -108,3 +114,34 @@ def comparison_table() -> str:
 
 if __name__ == "__main__":
     print(comparison_table())
+
+
+def test_write_back_is_an_undoable_command_and_reaches_the_exports(tmp_path):
+    import copy
+
+    from triplet_at.core.commands import CommandStack
+    from triplet_at.core.formats.registry import EXPORTERS
+    from triplet_at.core.self_calibration import calibrated_project, write_back_command
+
+    project = dbat_project()
+    rep = solved(2)
+    before = copy.deepcopy(project.cameras)
+    stack = CommandStack(project)
+    stack.push(write_back_command(rep))
+    cam = project.cameras["camera"]
+    est = rep.cameras[0]
+    assert cam.focal_mm == pytest.approx(est.value("c")) and cam.principal_point_mm[0] == pytest.approx(est.value("px"))
+    assert cam.distortion.k1 == pytest.approx(-est.value("K1")) and cam.pixel_size_mm == before["camera"].pixel_size_mm
+    after = copy.deepcopy(project.cameras)
+    stack.undo()
+    assert project.cameras == before
+    stack.redo()
+    assert project.cameras == after
+    assert write_back_command(run(dbat_project(), BundleConfig(initial="approx", snooping=False))) is None
+    # COLMAP's PINHOLE camera carries the estimated constant and principal point (pixels)
+    written = EXPORTERS["colmap"].write(dbat_project(), rep, tmp_path / "colmap")
+    line = next(x for x in (tmp_path / "colmap" / "cameras.txt").read_text().splitlines() if not x.startswith("#"))
+    fx, cx = float(line.split()[4]), float(line.split()[6])
+    assert fx == pytest.approx(est.value("c") / cam.pixel_size_mm, rel=1e-9) and written
+    assert cx == pytest.approx(calibrated_project(dbat_project(), rep).cameras["camera"].principal_point_mm[0]
+                               / cam.pixel_size_mm, abs=1.0)
