@@ -262,16 +262,18 @@ def estimated_cameras(unknowns: CameraUnknowns, t: np.ndarray, Qtt: Optional[np.
     return out
 
 
-def write_back_command(report):
+def write_back_command(report, camera_ids: Optional[Sequence[str]] = None):
     """The undoable command (``core.commands``) that writes the estimated cameras of a self-calibrating
-    solve (``report.cameras``) into the project: one ``SetCamera`` per camera, in a ``Macro``; None
-    without estimated cameras. What the project's Camera cannot hold is in each camera's ``notes``."""
+    solve (``report.cameras``; only ``camera_ids`` if given) into the project: one ``SetCamera`` per camera,
+    in a ``Macro``; None without estimated cameras. What the project's Camera cannot hold is in each
+    camera's ``notes``."""
     from .commands import Macro, SetCamera
 
-    if not getattr(report, "cameras", None):
+    cams = [c for c in getattr(report, "cameras", None) or [] if camera_ids is None or c.camera_id in camera_ids]
+    if not cams:
         return None
-    return Macro([SetCamera(c.camera_id, c.camera) for c in report.cameras],
-                 label="write the calibrated camera(s) " + ", ".join(c.camera_id for c in report.cameras))
+    return Macro([SetCamera(c.camera_id, c.camera) for c in cams],
+                 label="write the calibrated camera(s) " + ", ".join(c.camera_id for c in cams))
 
 
 def calibrated_project(project, report):

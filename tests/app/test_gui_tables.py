@@ -199,3 +199,36 @@ def test_tables_keep_the_current_cell_and_ground_points_take_pasted_rows(sxb, qt
     assert pmodel.setData(pmodel.index(r, 2), "1234.5")
     qtbot.wait(20)
     assert pmodel.rows[pview.currentIndex().row()] == key and pview.currentIndex().column() == 2
+
+
+def test_camera_dock_shows_the_self_calibration_and_writes_it_back(window, qtbot):
+    """After a self-calibrating bundle the dock shows the estimated camera; its button writes it into the
+    project in one undoable step."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "core"))
+    from test_bundle_gnss_selfcal_synthetic import SELFCAL_GNSS, gnss_block
+
+    from triplet_at.core.bundle import BundleConfig, run
+    from triplet_at.core.synthetic_block import with_camera_error
+
+    s = gnss_block(3, 10)
+    with_camera_error(s, 0.020, (0.010, -0.015), k1=-4e-9)
+    c = window.controller
+    c.replace_project(s.project, None)
+    panel = window.camera
+    assert not panel.use_estimated.isVisibleTo(panel)
+    report = run(c.project, BundleConfig(**SELFCAL_GNSS))
+    c.store_report("bundle", report)
+    qtbot.waitUntil(lambda: panel.use_estimated.isVisibleTo(panel))
+    assert "c = 152.0" in panel.estimated.text() and "+-" in panel.estimated.text()
+    est = report.cameras[0]
+    panel.use_estimated.click()
+    cam = c.project.cameras["synthetic"]
+    assert cam.focal_mm == pytest.approx(est.value("c")) and cam.principal_point_mm == pytest.approx(
+        (est.value("x0"), est.value("y0")))
+    qtbot.waitUntil(lambda: panel.edits["focal"].text() == f"{est.value('c'):.12g}")
+    assert not panel.use_estimated.isEnabled()
+    c.stack.undo()
+    assert c.project.cameras["synthetic"].focal_mm == 152.0

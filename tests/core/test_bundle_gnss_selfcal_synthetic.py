@@ -148,7 +148,7 @@ def _redundancy_sum(rep):
     return r_img + r_ctl + r_dir
 
 
-@pytest.mark.parametrize("case", ["self-calibration", "gnss", "both", "shift+drift"])
+@pytest.mark.parametrize("case", ["self-calibration", "gnss", "both", "shift+drift", "ebner"])
 def test_redundancy_numbers_sum_to_the_redundancy(case):
     """sum(r) = n - u holds only when the cofactors of every observation include the border terms
     (camera parameters, GNSS strip parameters) exactly: a check of the bordered covariance."""
@@ -157,9 +157,14 @@ def test_redundancy_numbers_sum_to_the_redundancy(case):
     kw = {"self-calibration": dict(interior="self-calibration", calibrate=("k1", "k2", "p1")),
           "gnss": dict(prior_eo_sigma=(0.05, 0.05, 0.05, 0.01, 0.01, 0.02), initial="approx"),
           "both": SELFCAL_GNSS,
-          "shift+drift": dict(SELFCAL_GNSS, gnss_drift="shift+drift")}[case]
+          "shift+drift": dict(SELFCAL_GNSS, gnss_drift="shift+drift"),
+          "ebner": dict(SELFCAL_GNSS, camera_model="ebner", calibrate=("c", "pp", "all"))}[case]
     rep = run(s.project, BundleConfig(snooping=False, **kw))
     assert _redundancy_sum(rep) == pytest.approx(rep.redundancy, rel=1e-6)
+    if case == "ebner":  # c, x0, y0 and Ebner's b1..b12; what the block cannot separate is held and named
+        cam, = rep.cameras
+        assert len(cam.estimated) + len(cam.held) == 15 and "b1" in cam.estimated
+        assert any("Ebner" in n for n in cam.notes)
 
 
 def test_reports_show_the_camera_and_the_gnss_tests(tmp_path):

@@ -1,5 +1,9 @@
 """The camera: focal length, principal point, pixel size, fiducials and distortion.
 
+After a self-calibrating bundle (this session's report) the estimated camera of the current
+camera id is shown under the fields -- values with sigmas, the t-tests, correlations and the
+parameters held -- with a button that writes it into the project (one undoable command).
+
 Each field is validated when it is left (Enter or focus out) and changed through a
 ``SetAttributes`` command on ``camera:<id>``, so camera edits are undoable like any
 other. Fiducial coordinates (calibrated, mm in the fiducial frame) are edited in
@@ -9,7 +13,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from PySide6.QtCore import QTimer, Signal
+from PySide6.QtCore import Qt, QTimer, Signal
 from PySide6.QtWidgets import (
     QAbstractItemView,
     QComboBox,
@@ -24,6 +28,7 @@ from PySide6.QtWidgets import (
 )
 
 from triplet_at.core.commands import SetAttributes
+from triplet_at.core.self_calibration import write_back_command
 
 from triplet_at.app.view.numeric_entry import EntryError, parse_number, parse_point_id
 from triplet_at.app.gui.widgets import RefreshLater, button_row, compact_table, panel_layout, problem_label
@@ -74,8 +79,17 @@ class CameraPanel(QWidget):
         self.add_fid.clicked.connect(self.add_fiducial)
         self.del_fid.clicked.connect(self.remove_fiducial)
         self.status = problem_label()
+        self.estimated = QLabel()  # the self-calibration's estimate of this camera (session report)
+        self.estimated.setObjectName("camera_estimated")
+        self.estimated.setWordWrap(True)
+        self.estimated.setTextInteractionFlags(self.estimated.textInteractionFlags() | Qt.TextSelectableByMouse)
+        self.use_estimated = QPushButton("Use the estimated camera")
+        self.use_estimated.setToolTip("write the self-calibration's values into this camera (undoable)")
+        self.use_estimated.clicked.connect(self.apply_estimate)
         lay = panel_layout(self)
         lay.addLayout(form)
+        lay.addWidget(self.estimated)
+        lay.addWidget(self.use_estimated)
         lay.addWidget(QLabel("Calibrated fiducials"))
         lay.addWidget(self.fiducials, 1)
         lay.addLayout(button_row(self.add_fid, self.del_fid, self.edit_button))
@@ -83,6 +97,7 @@ class CameraPanel(QWidget):
         self._filling = False
         self._refresh_later = RefreshLater(self.refresh, self)
         controller.project_replaced.connect(self.reload_cameras)
+        controller.report_changed.connect(self.refresh)
         controller.document_changed.connect(self._on_change)
         self.reload_cameras()
 
@@ -121,7 +136,28 @@ class CameraPanel(QWidget):
                 self.fiducials.insertRow(r)
                 for col, text in enumerate((fid, f"{x:.4f}", f"{y:.4f}")):
                     self.fiducials.setItem(r, col, QTableWidgetItem(text))
+        est = self.estimate()
+        self.estimated.setVisible(est is not None)
+        self.use_estimated.setVisible(est is not None)
+        if est is not None:
+            self.estimated.setText("Self-calibration (last solve):\n" + "\n".join(
+                line.strip() for line in est.lines()[1:]))
+            self.use_estimated.setEnabled(est.camera != cam)
         self._filling = False
+
+    def estimate(self):
+        """The current camera's estimate in this session's self-calibrating report, or None."""
+        cam = self.camera()
+        report = getattr(self.controller, "report", None)
+        if cam is None or report is None:
+            return None
+        return next((c for c in getattr(report, "cameras", []) if c.camera_id == cam.id), None)
+
+    def apply_estimate(self) -> None:
+        cam = self.camera()
+        command = write_back_command(self.controller.report, [cam.id]) if cam is not None else None
+        if command is not None:
+            self.controller.push(command)
 
     @staticmethod
     def _values(cam) -> dict:
