@@ -419,13 +419,18 @@ def _cameras_html(report: SolveReport) -> str:
     return "".join(out)
 
 
+def _test_order(report: SolveReport, tests):
+    """The test's symbol (w or tau) and the tested observations flagged first, then by |w|."""
+    name = "τ" if (report.snooping or {}).get("test") == "tau" else "w"
+    return name, sorted(tests, key=lambda t: (not t.flagged, -abs(t.w) if np.isfinite(t.w) else 0.0))
+
+
 def _orientation_tests_html(report: SolveReport) -> str:
     """The GNSS/INS (and prior) observations of the photos' orientation, tested like any observation."""
     tests = report.orientation_tests
     if not tests:
         return ""
-    name = "τ" if (report.snooping or {}).get("test") == "tau" else "w"
-    ordered = sorted(tests, key=lambda t: (not t.flagged, -abs(t.w) if np.isfinite(t.w) else 0.0))
+    name, ordered = _test_order(report, tests)
     shown = ordered[:200]
     rows = [(t.photo_id, t.element, t.unit, _f(t.v), _f(t.sigma), _f(t.r, 3), _f(t.w, 2), _f(t.mdb),
              "rejected" if t.flagged else "") for t in shown]
@@ -444,8 +449,7 @@ def _control_tests_html(report: SolveReport) -> str:
     tests = report.control_tests
     if not tests:
         return ""
-    name = "τ" if (report.snooping or {}).get("test") == "tau" else "w"
-    ordered = sorted(tests, key=lambda c: (not c.flagged, -abs(c.w) if np.isfinite(c.w) else 0.0))
+    name, ordered = _test_order(report, tests)
     rows = [(c.point_id, c.axis, _f(c.v_m), _f(c.sigma_m), _f(c.r, 3), _f(c.w, 2), _f(c.mdb_m),
              "rejected" if c.flagged else "") for c in ordered]
     flagged = ", ".join(f"{p}/{a}" for p, a in report.flagged_control) or "none"

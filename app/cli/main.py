@@ -195,33 +195,37 @@ def _test_lines(report) -> str:
         lines.append(f"  snooping: {sn.get('test', 'w')}-test, alpha {sn.get('alpha', 0):g}"
                      + (f", critical value {crit:.2f}" if isinstance(crit, (int, float)) else "")
                      + f", removed {sn.get('removed', 0)}; {sn.get('reason', '')}")
-    tests = sorted(report.control_tests, key=lambda c: (not c.flagged, -abs(c.w) if c.w == c.w else 0.0))
-    if tests:
-        name = "tau" if sn.get("test") == "tau" else "w"
-        lines.append(f"  control coordinates tested: {len(tests)}, flagged {len(report.flagged_control)}")
-        lines.append(f"    {'point':<12s}{'axis':>5s}{'v (m)':>11s}{'sigma (m)':>11s}{'r':>7s}{name:>8s}{'MDB (m)':>10s}  flag")
-        for c in tests[:12]:
-            w = f"{c.w:8.2f}" if c.w == c.w else f"{'-':>8s}"
-            mdb = f"{c.mdb_m:10.3f}" if c.mdb_m == c.mdb_m else f"{'-':>10s}"
-            lines.append(f"    {c.point_id:<12s}{c.axis:>5s}{c.v_m:11.3f}{c.sigma_m:11.3f}{c.r:7.3f}{w}{mdb}  "
-                         + ("rejected" if c.flagged else ""))
-        if len(tests) > 12:
-            lines.append(f"    ... {len(tests) - 12} more (summary.json, the report)")
-    eo_tests = sorted(report.orientation_tests, key=lambda t: (not t.flagged, -abs(t.w) if t.w == t.w else 0.0))
-    if eo_tests:
-        name = "tau" if sn.get("test") == "tau" else "w"
-        lines.append(f"  GNSS/INS observations tested: {len(eo_tests)}, flagged {sum(t.flagged for t in eo_tests)}")
-        lines.append(f"    {'photo':<12s}{'element':>12s}{'v':>10s}{'sigma':>9s}{'unit':>5s}{'r':>7s}{name:>8s}"
-                     f"{'MDB':>9s}  flag")
-        for t in eo_tests[:12]:
-            w = f"{t.w:8.2f}" if t.w == t.w else f"{'-':>8s}"
-            mdb = f"{t.mdb:9.3f}" if t.mdb == t.mdb else f"{'-':>9s}"
-            r = f"{t.r:7.3f}" if t.r == t.r else f"{'-':>7s}"
-            lines.append(f"    {t.photo_id:<12s}{t.element:>12s}{t.v:10.3f}{t.sigma:9.3f}{t.unit:>5s}{r}{w}{mdb}  "
-                         + ("rejected" if t.flagged else ""))
-        if len(eo_tests) > 12:
-            lines.append(f"    ... {len(eo_tests) - 12} more (summary.json, the report)")
+    name = "tau" if sn.get("test") == "tau" else "w"
+
+    def num(v, fmt, width):
+        return f"{v:{width}{fmt}}" if v == v else f"{'-':>{width}s}"
+
+    lines += _tested_table(
+        f"control coordinates tested: {len(report.control_tests)}, flagged {len(report.flagged_control)}",
+        f"    {'point':<12s}{'axis':>5s}{'v (m)':>11s}{'sigma (m)':>11s}{'r':>7s}{name:>8s}{'MDB (m)':>10s}  flag",
+        report.control_tests,
+        lambda c: (f"    {c.point_id:<12s}{c.axis:>5s}{c.v_m:11.3f}{c.sigma_m:11.3f}{c.r:7.3f}{num(c.w, '.2f', 8)}"
+                   f"{num(c.mdb_m, '.3f', 10)}  "))
+    lines += _tested_table(
+        f"GNSS/INS observations tested: {len(report.orientation_tests)}, "
+        f"flagged {sum(t.flagged for t in report.orientation_tests)}",
+        f"    {'photo':<12s}{'element':>12s}{'v':>10s}{'sigma':>9s}{'unit':>5s}{'r':>7s}{name:>8s}{'MDB':>9s}  flag",
+        report.orientation_tests,
+        lambda t: (f"    {t.photo_id:<12s}{t.element:>12s}{t.v:10.3f}{t.sigma:9.3f}{t.unit:>5s}{num(t.r, '.3f', 7)}"
+                   f"{num(t.w, '.2f', 8)}{num(t.mdb, '.3f', 9)}  "))
     return "\n".join(lines)
+
+
+def _tested_table(title: str, header: str, tests, row, shown: int = 12) -> list[str]:
+    """The lines of a table of tested observations (control coordinates, GNSS/INS): flagged ones first, then
+    by |w|; ``row(test)`` the text of one, "rejected" appended when flagged."""
+    if not tests:
+        return []
+    ordered = sorted(tests, key=lambda c: (not c.flagged, -abs(c.w) if c.w == c.w else 0.0))
+    lines = [f"  {title}", header] + [row(c) + ("rejected" if c.flagged else "") for c in ordered[:shown]]
+    if len(ordered) > shown:
+        lines.append(f"    ... {len(ordered) - shown} more (summary.json, the report)")
+    return lines
 
 
 def _cmd_gui(args) -> int:

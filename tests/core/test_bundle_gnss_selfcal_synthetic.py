@@ -185,3 +185,13 @@ def test_reports_show_the_camera_and_the_gnss_tests(tmp_path):
     held = run(strip.project, BundleConfig(interior="self-calibration", calibrate=("c", "pp", "k1")))
     html = write_html_report(tmp_path / "s.html", strip.project, held).read_text(encoding="utf-8")
     assert html.count("held: not determinable by this block") == 3
+
+
+def test_independent_check_points_are_intersected_with_the_estimated_camera():
+    s = gnss_block(3, 10, seed=4)
+    with_camera_error(s, 0.020, (0.010, -0.015), k1=K1)
+    calibrated = run(s.project, BundleConfig(**dict(SELFCAL_GNSS, check_points_as_ties=False)))
+    nominal = run(s.project, BundleConfig(prior_eo_sigma=(0.05, 0.05, 0.05), initial="approx",
+                                          check_points_as_ties=False))
+    assert len(calibrated.check_residuals) == len(nominal.check_residuals) > 40
+    assert calibrated.check_rmse_m[2] < 0.8 * nominal.check_rmse_m[2]
