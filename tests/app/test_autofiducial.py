@@ -176,7 +176,7 @@ def test_hand_measurements_win_and_the_command_undoes(synthetic):
 def test_schema_2_migration_marks_old_measurements_manual():
     doc = json.loads((FIXTURES / "project_v1.json").read_text())
     new = migrations.migrate(doc)
-    assert new["schema_version"] == 2
+    assert new["schema_version"] == migrations.CURRENT_VERSION
     assert all(m["source"] == "manual" for ph in new["photos"] for m in ph["measurements"])
     p2 = load_project(FIXTURES / "project_v2.json")
     auto = [m for ph in p2.photos for m in ph.measurements if m.automatic]
