@@ -174,3 +174,15 @@ def project_from_pmexport(export: PMExport, control=(), name: str = "") -> Proje
         project.points[str(pid)] = GroundPoint(id=str(pid), X=X, Y=Y, Z=Z, sigma_m=tuple(sig) if sig else (0.0, 0.0, 0.0),
                                                role="control", name=pname)
     return project
+
+
+def read(source, into=None, control=None) -> Project:
+    """Importer entry (``core.formats.registry``): the project of a PhotoModeler full-project export, with
+    the DBAT control file ``control`` ('id, name, X, Y, Z[, sX, sY, sZ]') as control points."""
+    from .photomodeler import read_dbat_control
+
+    if into is not None:
+        raise FormatError(f"{source}: a PhotoModeler project export builds a whole project; import it as a new "
+                          "project (without --into)")
+    rows = read_dbat_control(control) if control else ()
+    return project_from_pmexport(read_pmexport(source), rows, name=Path(source).stem)

@@ -1,7 +1,7 @@
 """The exchange formats, self-describing, for the CLI and the GUI's File -> Import / Export menus.
 
 ``IMPORTERS`` and ``EXPORTERS`` map a format name (``patb``, ``opk``, ``colmap``,
-``control-csv``, ``photomodeler``) to a :class:`FormatEntry`:
+``control-csv``, ``photomodeler``, ``pmexport`` (import only)) to a :class:`FormatEntry`:
 
 * importers: ``entry.read(source, into=None, **options) -> Project``. ``read``
   never modifies ``into``: it returns a *new* project, ``into`` with the file's
@@ -90,7 +90,7 @@ def parse_option(entry: FormatEntry, key: str, text: str):
 
 
 def _entries() -> tuple[dict[str, FormatEntry], dict[str, FormatEntry]]:
-    from . import colmap, control_csv, opk, patb, photomodeler
+    from . import colmap, control_csv, opk, patb, photomodeler, pmexport
 
     matrix = ("text", "rotation matrix in the .ori: image_to_object (PAT-B, default) or object_to_image")
     unit = ("text", "unit of the image coordinates: mm (default) or um")
@@ -118,6 +118,12 @@ def _entries() -> tuple[dict[str, FormatEntry], dict[str, FormatEntry]]:
             options={"photo_names": ("list", "photo ids of PhotoModeler's photos 1, 2, ... (comma separated)"),
                      "camera": ("text", "camera JSON file (as import-csv reads) for a new project"),
                      "control": ("text", "DBAT control file 'id, name, X, Y, Z[, sX, sY, sZ]'")}),
+        "pmexport": FormatEntry(
+            "pmexport", "PhotoModeler full project export (camera, orientations, marks; DBAT's *-pmexport.txt)",
+            "PhotoModeler project export (*.txt)", pmexport.read,
+            merges="builds a project (one camera, photos with their orientation as approximate orientation, marks)",
+            options={"control": ("text", "DBAT control file 'id, name, X, Y, Z[, sX, sY, sZ]' (fixed without "
+                                         "sigmas)")}),
     }
     exporters = {
         "patb": FormatEntry("patb", "PAT-B image coordinates, control and orientation", "PAT-B (*.im *.con *.ori)",

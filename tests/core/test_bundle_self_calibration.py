@@ -20,13 +20,25 @@ from test_camera_model_dbat import DATA, MODELS, PARAMS, dbat_report, half_unit 
 
 from triplet_at.core.bundle import BundleConfig, run  # noqa: E402
 from triplet_at.core.formats.photomodeler import read_dbat_control  # noqa: E402
+from triplet_at.core.formats.registry import IMPORTERS  # noqa: E402
 from triplet_at.core.formats.pmexport import project_from_pmexport, read_pmexport  # noqa: E402
 from triplet_at.core.report import SolveError  # noqa: E402
 
 
 def dbat_project():
-    return project_from_pmexport(read_pmexport(DATA / "camcal-pmexport.txt"),
-                                 read_dbat_control(DATA / "camcal-fixed.txt"))
+    """The product's import: ``triplet-at import pmexport camcal-pmexport.txt --set control=camcal-fixed.txt``."""
+    return IMPORTERS["pmexport"].read(DATA / "camcal-pmexport.txt", control=str(DATA / "camcal-fixed.txt"))
+
+
+def test_the_import_is_the_export_read_by_hand():
+    project = dbat_project()
+    direct = project_from_pmexport(read_pmexport(DATA / "camcal-pmexport.txt"),
+                                   read_dbat_control(DATA / "camcal-fixed.txt"))
+    assert project.cameras == direct.cameras and [p.id for p in project.photos] == [p.id for p in direct.photos]
+    assert len(project.photos) == 21 and sum(len(p.points()) for p in project.photos) == 2074
+    assert sorted(g.id for g in project.control_points()) == ["1001", "1002", "1003", "1004"]
+    cam = project.cameras["camera"]
+    assert cam.principal_point_mm == (3.6173, -2.6128) and cam.distortion.k1 == -0.00498
 
 
 def dbat_config(model: int, **kw) -> BundleConfig:
