@@ -17,7 +17,7 @@ from triplet_at.core.samples import strasbourg_project
 
 def test_entries_describe_themselves():
     assert set(EXPORTERS) == {"patb", "opk", "colmap", "control-csv", "photomodeler"}
-    assert set(IMPORTERS) == {"patb", "opk", "control-csv", "photomodeler"}
+    assert set(IMPORTERS) == {"patb", "opk", "control-csv", "photomodeler", "pmexport"}
     for table in (IMPORTERS, EXPORTERS):
         for name, e in table.items():
             assert e.name == name and e.description and e.file_filter and callable(e.function)
