@@ -16,6 +16,14 @@ and minimal detectable blunder; Baarda's data snooping removes the worst image p
 and re-adjusts until no standardised residual exceeds the critical value. A robust
 option (Huber or a Danish-type weight function) can down-weight before snooping.
 
+Self-calibration (``interior="self-calibration"``, ``core.self_calibration``): the cameras'
+parameters (``camera_model``, ``calibrate``) are unknowns beside the photos -- a border of the
+reduced camera system (``sparse_normal.BorderedSystem``) -- and the observations are the measured
+coordinates before the camera's correction; what the block cannot determine is held and named.
+GNSS/INS (``prior_eo_sigma``, ``gnss_opk``, ``gnss``; ``core.gnss``): observed projection centres
+with a lever arm and per-strip shift/drift (border unknowns) and attitudes, as rows tested and
+snooped like the image points and the control.
+
 Arrays: EO (n_photos, 6) as (X0, Y0, Z0 m, omega, phi, kappa radians); photo
 coordinates and sigmas in mm; residuals reported in um. Angles of reports in degrees.
 """
@@ -263,8 +271,8 @@ class _Problem:
             self.ctrl_weight = np.zeros((self.n_pt, 3))
         self.ctrl_xyz0 = np.where(np.isfinite(self.ctrl_xyz), self.ctrl_xyz, 0.0)
         self._st: Optional[Structure] = None
-        self._zero_pv, self._zero_cv = np.zeros((self.n_pt, 3)), np.zeros((self.n_cam, 6))  # read-only zeros
-        self._zero_pv.flags.writeable = self._zero_cv.flags.writeable = False
+        self._zero_pv = np.zeros((self.n_pt, 3))  # read-only zeros
+        self._zero_pv.flags.writeable = False
         # small problems: the dense-block reduced camera system (the sparse structure only for the statistics)
         self.small = (SmallSystem(self.n_cam, self.n_pt, self.cam, self.pt)
                       if self.n_cam <= sparse_normal.SMALL_PROBLEM_PHOTOS and not self.bordered else None)
@@ -458,15 +466,17 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
         warnings.append(f"{len(names)} point(s) with a single ray and no control are not determined and left out: "
                         + ", ".join(names[:10]) + (" ..." if len(names) > 10 else ""))
     _check_datum(prob, used & pt_used[obs.point_index], pt_used, warnings)
-    determinability: list = []
-    if prob.n_border:  # camera parameters the block cannot determine are held and named, not estimated from noise
-        determinability = _hold_undeterminable(prob, eo, X, t, used & pt_used[obs.point_index], pt_used,
-                                               weight_factor, cfg.determinability_tolerance, warnings)
+    determinability: list = []  # of the border unknowns, at the first linearisation (_gauss_newton)
 
     def adjust(label):
         nonlocal eo, X, t, total_it, converged, message
         use_obs = used & pt_used[obs.point_index]
-        sol = _gauss_newton(prob, eo, X, use_obs, pt_used, weight_factor, max_it, tol, history, label, cancelled, t)
+        # the first adjustment tests the camera parameters' determinability: those the block cannot determine
+        # are held and named, not estimated from noise
+        determine = (cfg.determinability_tolerance, warnings, determinability) \
+            if prob.n_border and label == "initial" else None
+        sol = _gauss_newton(prob, eo, X, use_obs, pt_used, weight_factor, max_it, tol, history, label, cancelled, t,
+                            determine)
         eo, X, t = sol["eo"], sol["X"], sol["t"]
         total_it += sol["iterations"]
         # the solution is the last adjustment's: an earlier one that did not converge (e.g. pulled by a gross
@@ -1053,11 +1063,12 @@ def _linearise(prob: _Problem, system, rows, v, pv, direct: Optional[DirectRows]
 
 
 def _gauss_newton(prob: _Problem, eo, X, use_obs, pt_used, weight_factor, max_it, tol, history, label,
-                  cancelled=None, t=None) -> dict:
+                  cancelled=None, t=None, determine=None) -> dict:
     """Iterate to convergence; Levenberg-Marquardt damping only when a Gauss-Newton step fails.
 
     Converged when the relative decrease of v'Pv falls below ``tol`` or the largest correction below 1e-12.
-    ``t``: the border unknowns (camera parameters), if any.
+    ``t``: the border unknowns (camera parameters), if any; ``determine`` (tolerance, warnings, list to fill):
+    test their determinability at the first linearisation (``_determinability``).
     """
     system, weight, sqrt_weight, pt_fixed = _prepared_system(prob, use_obs, pt_used, weight_factor)
     bordered = prob.bordered
@@ -1096,6 +1107,11 @@ def _gauss_newton(prob: _Problem, eo, X, use_obs, pt_used, weight_factor, max_it
         if cancelled and cancelled():
             raise SolveError("bundle: cancelled")
         _linearise(prob, system, jacobian(), v, np.where(pt_fixed, 0.0, pv) if direct else None, cv)
+        if determine is not None and it == 1:
+            try:
+                determine[2][:] = _determinability(prob, system, determine[0], determine[1])
+            except SingularSystem as exc:
+                raise _datum_error(prob, exc) from None
         accepted = False
         dt = t
         for _ in range(12):
@@ -1167,21 +1183,22 @@ def _bordered_normal(prob: _Problem, sol: dict, use_obs, pt_used, weight_factor)
     return system, weight, sqrt_weight, pt_fixed, J, A_t, solved
 
 
-def _hold_undeterminable(prob: _Problem, eo, X, t, use_obs, pt_used, weight_factor, tolerance: float,
-                         warnings: list[str]) -> list:
-    """Determinability of the camera parameters at the start (``core.calibration_tests``): each one's information
-    left after the orientations, the points and the parameters before it; those below ``tolerance`` are held
-    at their given values (``prob.border_keep``) and named in a warning. Returns the Determinability list."""
-    v, _, jacobian = prob.residuals(eo, X, t) if prob.camera is not None else prob.residuals(eo, X)
-    sol = {"v": v, "jacobian": jacobian, "cv": prob.direct_residuals(eo, X, t)[1]}
-    *_, (_, _, border) = _bordered_normal(prob, sol, use_obs, pt_used, weight_factor)
+def _determinability(prob: _Problem, system: BorderedSystem, tolerance: float, warnings: list[str]) -> list:
+    """Determinability of the border unknowns (camera, GNSS parameters) at the first linearisation
+    (``core.calibration_tests``): each one's information left after the orientations, the points and the
+    parameters before it; those below ``tolerance`` are held at their given values from now on
+    (``prob.border_keep``, the system) and named in a warning. Returns the Determinability list."""
+    D, C_diagonal = system.border_information()
     names = prob.border_names
-    det = determinability_reduced(names, border.D, border.C_diagonal, tolerance)
+    det = determinability_reduced(names, D, C_diagonal, tolerance)
+    held = np.array([not d.determinable for d in det], bool)
     for d in det:
         if not d.determinable:
-            prob.border_keep[names.index(d.name)] = False
             warnings.append(f"{'self-calibration' if ':' in d.name else 'GNSS'}: {d.line()}; held at its given "
                             "value")
+    if held.any():
+        prob.border_keep &= ~held
+        system.hold(held)
     return det
 
 
@@ -1485,6 +1502,7 @@ def _direct_observations(project: Project, ids: list[str], cfg: BundleConfig):
     the lever arm and the strip model; an angle sigma > 0 makes the angles INS attitudes. Elements with sigma 0
     are held (PriorEO); without positive position sigmas the positive ones are single elements (PriorEO)."""
     from . import gnss as gnss_module
+    from .formats import FormatError
 
     gnss = cfg.gnss
     s = None if cfg.prior_eo_sigma is None else np.array(cfg.prior_eo_sigma, float)
@@ -1508,7 +1526,7 @@ def _direct_observations(project: Project, ids: list[str], cfg: BundleConfig):
                 gnss = gnss_module.from_opk(cfg.gnss_opk, project, **kw)
             else:
                 gnss = gnss_module.from_approx_eo(project, photos=ids, **kw)
-        except ValueError as exc:
+        except (ValueError, FormatError) as exc:
             raise SolveError(f"bundle: GNSS: {exc}") from None
         gnss.estimate_lever_arm = cfg.gnss_estimate_lever_arm
         rest[:3] = np.nan

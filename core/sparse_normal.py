@@ -583,7 +583,9 @@ def reduce_border(st: Structure, nb: NormalBlocks, bb: BorderBlocks, Vinv: np.nd
 
 def solve_border(factor: Factor, Bred: np.ndarray, Cred: np.ndarray, rhs_c: np.ndarray, rhs_t: np.ndarray):
     """(dc, dt, Z, D) of the bordered system [[S, B], [B^T, C]] [dc, dt] = [rhs_c, rhs_t] with S factorised."""
-    Z = factor.solve(Bred)
+    P = Bred.shape[1]
+    X = factor.solve(np.column_stack([Bred, rhs_c]))  # one solve for the border's columns and the right-hand side
+    Z, x_c = X[:, :P], X[:, P]
     D = Cred - Bred.T @ Z
     D = 0.5 * (D + D.T)
     diag = np.diag(D).copy()
@@ -597,7 +599,7 @@ def solve_border(factor: Factor, Bred: np.ndarray, Cred: np.ndarray, rhs_c: np.n
     if len(bad):
         raise SingularBorder("the border (camera / GNSS parameters) is (nearly) singular", [int(i) for i in bad])
     dt = np.linalg.solve(D, rhs_t - Z.T @ rhs_c)
-    dc = factor.solve(rhs_c) - Z @ dt
+    dc = x_c - Z @ dt
     return dc, dt, Z, D
 
 
@@ -642,6 +644,7 @@ class BorderedSystem(SparseSystem):
         super().__init__(st)
         self.n_border = n_border
         self.bb: Optional[BorderBlocks] = None
+        self._reduced_cache = None  # (damping, factor of S, rhs, V^-1, Y) of the current linearisation
 
     def prepare(self, sqrt_weight, keep, point_weight, cam_weight, border_keep: Optional[np.ndarray] = None) -> None:
         """As ``SparseSystem.prepare``; ``border_keep (P,)`` false for border unknowns held at their values."""
@@ -660,12 +663,41 @@ class BorderedSystem(SparseSystem):
         self.bb = border_blocks(self.st, Jk * sw[:, :, None], At * sw[:, :, None], v * sw)
         if direct is not None and len(direct.photo):  # held photos: the caller zeroes their partials
             add_direct_rows(self.nb, self.bb, dataclasses.replace(direct, at=direct.at * self.border_keep))
-        held = ~self.border_keep
+        self._reduced_cache = None
+        self._hold_blocks(~self.border_keep)
+
+    def _hold_blocks(self, held: np.ndarray) -> None:
+        """Border unknowns ``held`` out of the border blocks: their rows and columns zero, their diagonal 1."""
         if held.any():
-            self.bb.C[held, :] = 0.0
-            self.bb.C[:, held] = 0.0
-            self.bb.C[held, held] = 1.0
-            self.bb.g[held] = 0.0
+            bb = self.bb
+            bb.B[:, :, held] = 0.0
+            bb.Wt[:, held, :] = 0.0
+            bb.C[held, :] = 0.0
+            bb.C[:, held] = 0.0
+            bb.C[held, held] = 1.0
+            bb.g[held] = 0.0
+
+    def hold(self, held: np.ndarray) -> None:
+        """Hold the border unknowns ``held`` (P,) from now on, in the current linearisation too (the photo
+        system S does not depend on the border: its factorisation is kept)."""
+        held = np.asarray(held, bool)
+        self.border_keep = self.border_keep & ~held
+        self._hold_blocks(held)
+
+    def _reduced(self, damping: float):
+        """(factor of S, its right-hand side, V^-1, Y) at ``damping``, factorised once per linearisation."""
+        c = self._reduced_cache
+        if c is None or c[0] != damping:
+            blocks, rhs, Vinv, Y = reduced_system(self.st, self.nb, damping)
+            c = self._reduced_cache = (damping, Factor(self.st, blocks), rhs, Vinv, Y)
+        return c[1:]
+
+    def border_information(self) -> tuple[np.ndarray, np.ndarray]:
+        """(D, diag C): the border's normal matrix with the photos and points eliminated, and the diagonal of
+        its own normal matrix (``core.calibration_tests.determinability_reduced``); no check of D."""
+        factor, _, Vinv, Y = self._reduced(0.0)
+        Bred, Cred, _ = reduce_border(self.st, self.nb, self.bb, Vinv, Y, 0.0)
+        return Cred - Bred.T @ factor.solve(Bred), np.diag(self.bb.C).copy()
 
     def solve(self, damping: float):
         """Corrections (dc (6 n_cam,), dp (n_pt, 3), dt (P,)); raises SingularSystem / SingularBorder."""
@@ -675,9 +707,8 @@ class BorderedSystem(SparseSystem):
     def solve_full(self, damping: float):
         """``solve`` and the ``BorderSolution`` (for the covariance at the solution)."""
         st, nb, bb = self.st, self.nb, self.bb
-        blocks, rhs, Vinv, Y = reduced_system(st, nb, damping)
+        factor, rhs, Vinv, Y = self._reduced(damping)
         Bred, Cred, gred = reduce_border(st, nb, bb, Vinv, Y, damping)
-        factor = Factor(st, blocks)
         dc, dt, Z, D = solve_border(factor, Bred, Cred, rhs, gred)
         dp = back_substitute(st, nb, Vinv, dc) - np.einsum("pij,pkj,k->pi", Vinv, bb.Wt, dt)
         sol = BorderSolution(Z, D, np.linalg.inv(D), bb.Wt, np.diag(bb.C).copy())

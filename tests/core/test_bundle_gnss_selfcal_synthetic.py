@@ -15,6 +15,7 @@ import pytest
 from triplet_at.core.bundle import BundleConfig, run
 from triplet_at.core.geometry import rotation_matrix
 from triplet_at.core.model import ExteriorOrientation, GroundPoint
+from triplet_at.core.report import SolveError
 from triplet_at.core.synthetic_block import make_block, with_camera_error
 
 K1 = -4e-9  # mm^-2: -13.5 um at r = 150 mm
@@ -195,3 +196,20 @@ def test_independent_check_points_are_intersected_with_the_estimated_camera():
                                           check_points_as_ties=False))
     assert len(calibrated.check_residuals) == len(nominal.check_residuals) > 40
     assert calibrated.check_rmse_m[2] < 0.8 * nominal.check_rmse_m[2]
+
+
+def test_gnss_from_an_opk_file(tmp_path):
+    """The observed centres from an omega-phi-kappa file (gnss_opk) instead of approx_eo: the same solution."""
+    from triplet_at.core.formats.registry import EXPORTERS
+
+    s = gnss_block(3, 10)
+    opk, = EXPORTERS["opk"].write(s.project, None, tmp_path / "gnss.txt")
+    from_approx = run(s.project, BundleConfig(prior_eo_sigma=(0.05, 0.05, 0.05), initial="approx"))
+    for p in s.project.photos:
+        p.approx_eo = None
+    from_opk = run(s.project, BundleConfig(prior_eo_sigma=(0.05, 0.05, 0.05), gnss_opk=str(opk)))
+    assert len(from_opk.orientation_tests) == 90
+    np.testing.assert_allclose(from_opk.check_rmse_m, from_approx.check_rmse_m, rtol=1e-3)
+    with pytest.raises(SolveError, match="GNSS"):
+        (tmp_path / "other.txt").write_text("# PhotoID, X, Y, Z, Omega, Phi, Kappa\nnone, 1, 2, 3, 0, 0, 0\n")
+        run(s.project, BundleConfig(prior_eo_sigma=(0.05, 0.05, 0.05), gnss_opk=str(tmp_path / "other.txt")))
