@@ -16,6 +16,14 @@ and minimal detectable blunder; Baarda's data snooping removes the worst image p
 and re-adjusts until no standardised residual exceeds the critical value. A robust
 option (Huber or a Danish-type weight function) can down-weight before snooping.
 
+Self-calibration (``interior="self-calibration"``, ``core.self_calibration``): the cameras'
+parameters (``camera_model``, ``calibrate``) are unknowns beside the photos -- a border of the
+reduced camera system (``sparse_normal.BorderedSystem``) -- and the observations are the measured
+coordinates before the camera's correction; what the block cannot determine is held and named.
+GNSS/INS (``prior_eo_sigma``, ``gnss_opk``, ``gnss``; ``core.gnss``): observed projection centres
+with a lever arm and per-strip shift/drift (border unknowns) and attitudes, as rows tested and
+snooped like the image points and the control.
+
 Arrays: EO (n_photos, 6) as (X0, Y0, Z0 m, omega, phi, kappa radians); photo
 coordinates and sigmas in mm; residuals reported in um. Angles of reports in degrees.
 """
@@ -38,12 +46,17 @@ from .bundle_start import automatic_start, intersect
 from .geometry import collinearity_jacobian, collinearity_staged
 from .model import CONTROL_ROLES, ExteriorOrientation, Project
 from .observations import ImageObservations, collect
-from .report import (FLAG_BLUNDER, FLAG_INACTIVE, ControlTest, ObservationResiduals, PointResidual, SolveError,
-                     SolveReport)
+from .self_calibration import CAMERA_MODELS, CameraUnknowns, camera_unknowns, estimated_cameras
+from .calibration_tests import determinability_reduced
+from .gnss import DRIFT_MODELS, DirectEO, GnssObservations
+from .report import (FLAG_BLUNDER, FLAG_INACTIVE, ControlTest, ObservationResiduals, OrientationTest, PointResidual,
+                     SolveError, SolveReport)
 from .solve import register
 from . import sparse_normal
-from .sparse_normal import (SingularSystem, SmallSystem, SparseSystem, Structure, build_structure, covariance_blocks,
-                            Factor, normal_blocks, observation_cofactor, reduced_system)
+from .sparse_normal import (BorderedSystem, DirectRows, SingularBorder, SingularSystem, SmallSystem, SparseSystem, Structure,
+                            build_structure, covariance_blocks, direct_cofactor, Factor, normal_blocks,
+                            observation_cofactor,
+                            reduced_system)
 
 log = logging.getLogger(__name__)
 
@@ -51,6 +64,7 @@ EO_NAMES = ("X0", "Y0", "Z0", "omega", "phi", "kappa")
 ROBUST_METHODS = (None, "huber", "danish")
 INITIAL_SOURCES = ("auto", "given", "approx", "similarity", "triplets")  # "approximate" is read as "approx"
 SNOOPING_TESTS = ("auto", "w", "tau")
+INTERIOR_CHOICES = ("fixed", "self-calibration")
 CORRELATION_LIMIT = 0.95
 NEXT_STEP_MARGIN = 1e-3  # stop when the extrapolated next decrease of v'Pv is below this x the tolerance
 
@@ -62,8 +76,21 @@ class BundleConfig:
     use_control: bool = True  # control points as weighted/fixed observations (sigma per axis from the points)
     control_sigma_m: Optional[tuple[Optional[float], Optional[float], Optional[float]]] = None  # override sigmas
     fixed_photos: tuple[str, ...] = ()  # photos whose exterior orientation is held (datum without control)
-    prior_eo_sigma: Optional[tuple[float, float, float, float, float, float]] = None  # GNSS/INS: sigmas (m, deg) of photos' approx_eo
-    interior: str = "fixed"  # interior orientation: only "fixed" (self-calibration would add camera blocks)
+    prior_eo_sigma: Optional[tuple[float, ...]] = None  # GNSS/INS: 3 or 6 sigmas (m, deg; nan: not observed) of
+    #   the photos' approx_eo (or gnss_opk): positions > 0 observed projection centres (lever arm, strip model),
+    #   angles > 0 INS attitudes; 0 holds the element
+    gnss: Optional[GnssObservations] = None  # observed projection centres / attitudes (core.gnss), as given
+    gnss_opk: Optional[str] = None  # GNSS/INS from an omega-phi-kappa file (sigmas: prior_eo_sigma) instead of approx_eo
+    gnss_lever_arm_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # antenna minus projection centre, image axes
+    gnss_estimate_lever_arm: bool = False  # the lever arm as unknowns (border of the reduced system)
+    gnss_drift: str = "none"  # per-strip GNSS errors as unknowns: "none", "shift", "shift+drift"
+    interior: str = "fixed"  # "fixed", or "self-calibration": the cameras' parameters are unknowns (a border of the
+    #                         reduced system, core.self_calibration)
+    camera_model: str = "brown"  # self-calibration: "brown" (the project's Camera), "dbat1".."dbat5", "ebner"
+    calibrate: tuple[str, ...] = ("c", "pp", "k1")  # self-calibration: the parameters estimated (the model's names,
+    #                                                 "pp" for the principal point, "all")
+    calibrate_cameras: tuple[str, ...] = ()  # self-calibration: the cameras calibrated (empty: every camera used)
+    determinability_tolerance: float = 1e-4  # a camera parameter with less information (1 - R^2) is held, not estimated
     max_iterations: Optional[int] = None  # Gauss-Newton iterations per adjustment
     tolerance: Optional[float] = None  # converged when the relative change of v'Pv falls below this
     snooping: bool = True  # data snooping of image points and control coordinates together, iterative
@@ -88,8 +115,20 @@ class BundleConfig:
     #                                    out of the adjustment entirely and intersected afterwards
 
     def check(self) -> None:
-        if self.interior != "fixed":
-            raise SolveError(f"bundle: interior orientation {self.interior!r} is not supported (only 'fixed')")
+        if self.interior not in INTERIOR_CHOICES:
+            raise SolveError(f"bundle: interior must be one of {', '.join(INTERIOR_CHOICES)} (got {self.interior!r})")
+        if self.interior == "self-calibration":
+            if self.camera_model not in CAMERA_MODELS:
+                raise SolveError(f"bundle: camera_model must be one of {', '.join(CAMERA_MODELS)} "
+                                 f"(got {self.camera_model!r})")
+            if isinstance(self.calibrate, str):
+                self.calibrate = tuple(p for p in self.calibrate.replace(";", ",").split(",") if p.strip())
+            if not self.calibrate:
+                raise SolveError("bundle: self-calibration with no camera parameter to estimate (calibrate is empty)")
+        if self.gnss_drift not in DRIFT_MODELS:
+            raise SolveError(f"bundle: gnss_drift must be one of {', '.join(DRIFT_MODELS)} (got {self.gnss_drift!r})")
+        if len(tuple(self.gnss_lever_arm_m)) != 3 or not all(math.isfinite(float(v)) for v in self.gnss_lever_arm_m):
+            raise SolveError(f"bundle: gnss_lever_arm_m must be three numbers (m), got {self.gnss_lever_arm_m!r}")
         if self.robust not in ROBUST_METHODS:
             raise SolveError(f"bundle: robust must be one of None, 'huber', 'danish' (got {self.robust!r})")
         if self.initial == "approximate":
@@ -168,14 +207,23 @@ class BundleResult:
     control_flagged: Optional[np.ndarray] = None  # (n_pt, 3) bool: removed by data snooping
     global_test: Optional[object] = None  # core.report.GlobalTest of the final adjustment
     snooping: dict = dataclasses.field(default_factory=dict)  # test, alpha, critical, removed, reason, ...
+    border_t: Optional[np.ndarray] = None  # (P,) the border unknowns (self-calibration: the free camera parameters)
+    border_cov: Optional[np.ndarray] = None  # (P, P) their covariance (sigma0^2 Q_tt; 0 rows for held ones)
+    border_keep: Optional[np.ndarray] = None  # (P,) false: held (not determinable by the block)
+    border_names: list = dataclasses.field(default_factory=list)  # (P,) "camera:parameter", "GNSS ..."
+    border_determinability: list = dataclasses.field(default_factory=list)  # core.calibration_tests.Determinability
+    direct: Optional[dict] = None  # direct observations of the orientation (GNSS/INS, prior EO): per row photo index,
+    #                                label, v (m / rad, observed minus adjusted), sigma, r, w, mdb, flagged
 
 
 class _Problem:
     """One adjustment problem in a local frame (coordinates minus ``offset``)."""
 
     def __init__(self, obs: ImageObservations, control: ControlObservations, prior: Optional[PriorEO],
-                 cam_fixed: np.ndarray, offset: np.ndarray, ctrl_fixed: Optional[np.ndarray] = None):
+                 cam_fixed: np.ndarray, offset: np.ndarray, ctrl_fixed: Optional[np.ndarray] = None,
+                 camera: Optional[CameraUnknowns] = None, gnss: Optional[GnssObservations] = None):
         self.obs = obs
+        self.camera = camera  # self-calibration: the cameras' parameters, the first border unknowns
         self.n_cam = len(obs.photo_ids)
         self.n_pt = len(obs.point_ids)
         self.cam = obs.photo_index
@@ -189,17 +237,32 @@ class _Problem:
         self.ctrl_fixed = control.fixed if ctrl_fixed is None else ctrl_fixed  # (n_pt, 3) held coordinates
         self.ctrl_xyz = control.xyz - offset
         self.cam_fixed = cam_fixed
-        self.prior = prior
+        # direct observations of the orientation (GNSS/INS, prior EO): rows of the bordered system
+        n_camera = camera.n if camera is not None else 0
+        direct = DirectEO(self.n_cam, border_start=n_camera, offset=np.asarray(offset, float))
+        if gnss is not None:
+            direct.gnss = gnss
+            try:
+                direct.gnss_photo = gnss.photo_index(obs.photo_ids)
+            except ValueError as exc:
+                raise SolveError(f"bundle: {exc}") from None
         if prior is not None:
-            pv = prior.values.copy()
-            pv[:, :3] -= offset
-            self.prior_values = pv
-            self.prior_weight = np.where(np.isfinite(prior.sigma) & (prior.sigma > 0),
-                                         1.0 / np.where(prior.sigma > 0, prior.sigma, 1.0) ** 2, 0.0)
+            observed = np.isfinite(prior.sigma) & (prior.sigma > 0)
+            k, e = np.nonzero(observed)
+            direct.element_photo, direct.element_index = k, e
+            direct.element_value = prior.values[k, e] - np.where(e < 3, np.asarray(offset)[np.minimum(e, 2)], 0.0)
+            direct.element_sigma = prior.sigma[k, e]
             self.cam_fixed = cam_fixed | (np.isfinite(prior.sigma) & (prior.sigma == 0))
-        else:
-            self.prior_values = np.zeros((self.n_cam, 6))
-            self.prior_weight = np.zeros((self.n_cam, 6))
+        self.direct = direct if direct.n_rows else None
+        self.direct_labels = direct.labels()
+        self.direct_photo = np.array([k for k, _ in self.direct_labels], int)
+        self.direct_sigma = direct.sigmas()
+        self.direct_weight = 1.0 / self.direct_sigma ** 2 if len(self.direct_sigma) else np.zeros(0)
+        self.direct_active = np.ones(len(self.direct_sigma), bool)  # false: removed by data snooping
+        self.border_names = (camera.names() if camera is not None else []) + direct.parameter_names()
+        self.n_border = len(self.border_names)
+        self.bordered = camera is not None or self.direct is not None
+        self.border_keep = np.ones(self.n_border, bool)  # false: held (not determinable)
         weighted = control.weighted
         self.has_ctrl_weight = bool(weighted.any())
         if self.has_ctrl_weight:
@@ -208,11 +271,11 @@ class _Problem:
             self.ctrl_weight = np.zeros((self.n_pt, 3))
         self.ctrl_xyz0 = np.where(np.isfinite(self.ctrl_xyz), self.ctrl_xyz, 0.0)
         self._st: Optional[Structure] = None
-        self._zero_pv, self._zero_cv = np.zeros((self.n_pt, 3)), np.zeros((self.n_cam, 6))  # read-only zeros
-        self._zero_pv.flags.writeable = self._zero_cv.flags.writeable = False
+        self._zero_pv = np.zeros((self.n_pt, 3))  # read-only zeros
+        self._zero_pv.flags.writeable = False
         # small problems: the dense-block reduced camera system (the sparse structure only for the statistics)
         self.small = (SmallSystem(self.n_cam, self.n_pt, self.cam, self.pt)
-                      if self.n_cam <= sparse_normal.SMALL_PROBLEM_PHOTOS else None)
+                      if self.n_cam <= sparse_normal.SMALL_PROBLEM_PHOTOS and not self.bordered else None)
 
     @property
     def st(self) -> Structure:
@@ -222,7 +285,10 @@ class _Problem:
         return self._st
 
     def system(self):
-        """The linear system of the Gauss-Newton steps: dense blocks for a small problem, sparse otherwise."""
+        """The linear system of the Gauss-Newton steps: dense blocks for a small problem, sparse otherwise,
+        bordered by the camera parameters when they are unknowns."""
+        if self.bordered:
+            return BorderedSystem(self.st, self.n_border)
         return self.small if self.small is not None else SparseSystem(self.st)
 
     # -- model -----------------------------------------------------------------
@@ -231,31 +297,45 @@ class _Problem:
         xy, J, w = collinearity_jacobian(eo, X[self.pt], self.cam, self.focal)
         return self.xy - xy, J, w
 
-    def residuals(self, eo: np.ndarray, X: np.ndarray):
-        """Residuals v = l - f(x) (n, 2), depth w (n,) and a function returning the rows J (n, 2, 9) there."""
-        xy, w, jacobian = collinearity_staged(eo, X[self.pt], self.cam, self.focal)
-        return self.xy - xy, w, jacobian
+    def residuals(self, eo: np.ndarray, X: np.ndarray, t: Optional[np.ndarray] = None):
+        """Residuals v = l - f(x) (n, 2), depth w (n,) and a function returning the rows J (n, 2, 9) there --
+        with camera unknowns the rows and the border partials A_t (n, 2, P): the observations l are then the
+        ideal coordinates of the measured ones at the camera parameters ``t``."""
+        if self.camera is None:
+            xy, w, jacobian = collinearity_staged(eo, X[self.pt], self.cam, self.focal)
+            return self.xy - xy, w, jacobian
+        focal = self.camera.focal(t)[self.cam]
+        ideal, d_ideal, c_col = self.camera.observed(t, self.n_border)
+        xy, w, collinearity_rows = collinearity_staged(eo, X[self.pt], self.cam, focal)
+
+        def jacobian():
+            A_t = np.negative(d_ideal)
+            has = np.flatnonzero(c_col >= 0)
+            A_t[has, :, c_col[has]] += xy[has] / focal[has, None]  # d collinearity / dc = xy / c
+            return collinearity_rows(), A_t
+
+        return ideal - xy, w, jacobian
 
     def linearise(self, eo: np.ndarray, X: np.ndarray):
         """Residuals v = l - f(x) (n, 2) and partials A_c (n,2,6), A_p (n,2,3); depth w (n,)."""
         v, J, w = self.jacobian(eo, X)
         return v, J[:, :, :6], J[:, :, 6:], w
 
-    def direct_residuals(self, eo: np.ndarray, X: np.ndarray):
-        """Control (n_pt,3) and prior-EO (n_cam,6) residuals, given minus current (0 where unweighted)."""
+    def direct_residuals(self, eo: np.ndarray, X: np.ndarray, t: Optional[np.ndarray] = None):
+        """Control (n_pt,3) residuals, given minus current (0 where unweighted), and the direct observations
+        of the orientation (``DirectRows``: GNSS/INS, prior EO; None without any) at ``eo`` and the border ``t``."""
         if self.has_ctrl_weight:
             pv = np.where(self.ctrl_weight > 0, self.ctrl_xyz0 - X, 0.0)
         else:
             pv = self._zero_pv
-        if self.prior is None:
-            return pv, self._zero_cv
-        cv = self.prior_values - eo
-        cv[:, 3:] = (cv[:, 3:] + np.pi) % (2 * np.pi) - np.pi
-        cv = np.where(self.prior_weight > 0, cv, 0.0)
-        return pv, cv
-
-    def cost(self, v, weight, pv, cv) -> float:
-        return float(np.sum(weight * v * v) + np.sum(self.ctrl_weight * pv * pv) + np.sum(self.prior_weight * cv * cv))
+        if self.direct is None:
+            return pv, None
+        t = np.zeros(self.n_border) if t is None else t
+        photo, a, at, v = self.direct.rows(eo, t, self.n_border)
+        held = self.cam_fixed[photo]
+        if held.any():
+            a = np.where(held, 0.0, a)
+        return pv, DirectRows(photo, a, at, v, np.where(self.direct_active, self.direct_weight, 0.0))
 
 
 def _robust_factor(u: np.ndarray, method: str, k: float) -> np.ndarray:
@@ -282,24 +362,28 @@ def bundle_adjust(obs: ImageObservations, initial_eo: Optional[np.ndarray] = Non
                   config: Optional[BundleConfig] = None, prior_eo: Optional[PriorEO] = None,
                   fixed_photos: Optional[np.ndarray] = None, alpha: float = 0.001,
                   progress: Optional[Callable[[float, str], None]] = None,
-                  cancelled: Optional[Callable[[], bool]] = None) -> BundleResult:
+                  cancelled: Optional[Callable[[], bool]] = None,
+                  camera: Optional[CameraUnknowns] = None, gnss: Optional[GnssObservations] = None) -> BundleResult:
     """Adjust ``obs`` (photo coordinates in mm) from the given or an automatic start.
 
     ``initial_eo`` (n_cam, 6) in radians and ``initial_points`` (n_pt, 3) (nan rows:
     to be intersected); ``control`` the direct observations of ground coordinates;
     ``fixed_photos`` (n_cam,) bool holds photos; ``alpha`` the snooping level when the
     config leaves it None. Raises SolveError with the reason when the problem has a
-    datum defect, a photo cannot be started, or the adjustment diverges.
+    datum defect, a photo cannot be started, or the adjustment diverges. ``camera``: the cameras'
+    parameters as unknowns (self-calibration, ``core.self_calibration.camera_unknowns``); ``gnss``: observed
+    projection centres (and attitudes) with lever arm and strip shift/drift (``core.gnss``); ``prior_eo``:
+    single elements of the orientation observed directly.
     """
     cfg = config or BundleConfig()
     cfg.check()
     with blas_threads(cfg.blas_threads):
         return _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixed_photos, alpha, progress,
-                              cancelled)
+                              cancelled, camera, gnss)
 
 
 def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixed_photos, alpha, progress,
-                   cancelled) -> BundleResult:
+                   cancelled, camera=None, gnss=None) -> BundleResult:
     t0 = time.perf_counter()
     alpha = cfg.snooping_alpha if cfg.snooping_alpha is not None else alpha
     max_it = cfg.max_iterations or 30
@@ -344,10 +428,13 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
     if not np.isfinite(offset).all():
         offset = np.nan_to_num(offset)
 
-    prob = _Problem(obs, control, prior_eo, cam_fixed, offset, ctrl_fixed)
+    prob = _Problem(obs, control, prior_eo, cam_fixed, offset, ctrl_fixed, camera, gnss)
     eo = eo0.copy()
     eo[:, :3] -= offset
     X = pts0 - offset
+    t = np.zeros(prob.n_border)  # the border: camera parameters, then the GNSS lever arm and strip parameters
+    if camera is not None:
+        t[:camera.n] = camera.start()
 
     ctrl_any = np.isfinite(control.sigma)
     used = active0.copy()
@@ -379,12 +466,18 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
         warnings.append(f"{len(names)} point(s) with a single ray and no control are not determined and left out: "
                         + ", ".join(names[:10]) + (" ..." if len(names) > 10 else ""))
     _check_datum(prob, used & pt_used[obs.point_index], pt_used, warnings)
+    determinability: list = []  # of the border unknowns, at the first linearisation (_gauss_newton)
 
     def adjust(label):
-        nonlocal eo, X, total_it, converged, message
+        nonlocal eo, X, t, total_it, converged, message
         use_obs = used & pt_used[obs.point_index]
-        sol = _gauss_newton(prob, eo, X, use_obs, pt_used, weight_factor, max_it, tol, history, label, cancelled)
-        eo, X = sol["eo"], sol["X"]
+        # the first adjustment tests the camera parameters' determinability: those the block cannot determine
+        # are held and named, not estimated from noise
+        determine = (cfg.determinability_tolerance, warnings, determinability) \
+            if prob.n_border and label == "initial" else None
+        sol = _gauss_newton(prob, eo, X, use_obs, pt_used, weight_factor, max_it, tol, history, label, cancelled, t,
+                            determine)
+        eo, X, t = sol["eo"], sol["X"], sol["t"]
         total_it += sol["iterations"]
         # the solution is the last adjustment's: an earlier one that did not converge (e.g. pulled by a gross
         # error that snooping then removed) is a warning
@@ -425,6 +518,8 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
     ctrl_sigma = np.where(prob.ctrl_weight > 0, control.sigma, np.nan)
     ctrl_flagged = np.zeros((n_pt, 3), bool)
     ctrl_removed_w = np.full((n_pt, 3), np.nan)
+    direct_flagged = np.zeros(len(prob.direct_sigma), bool)
+    direct_removed_w = np.full(len(prob.direct_sigma), np.nan)
     sigma_image_um = float(np.median(obs.sigma_mm)) * 1e3 if obs.n else None
     snoop_info: dict = {}
     test_name = "w"
@@ -440,6 +535,7 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
         cap = max(1, int(math.ceil(cfg.max_snooping_fraction * n_observations)))
         neighbours = _photo_neighbourhoods(prob)
         protected = np.zeros((n_pt, 3), bool)  # control coordinates the datum needs
+        protected_direct = np.zeros(len(prob.direct_sigma), bool)  # GNSS positions the datum needs
         blocked_pt = np.zeros(n_pt, bool)  # near a removal since the redundancy numbers were computed
         blocked_cam = np.zeros(n_cam, bool)
         state = {"stale": False, "rounds": 0, "full": 0, "cap_reached": False}
@@ -462,8 +558,10 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
                 w_ctl[protected] = np.nan
                 if not cfg.snoop_control:
                     w_ctl[:] = np.nan
+                w_dir = _direct_test_values(prob, sol, stats, test_name, sigma0_now)
+                w_dir[protected_direct] = np.nan
                 picks = _independent_outliers(prob, w_img, w_ctl, crit, use_obs, pt_used, blocked_pt, blocked_cam,
-                                              neighbours)
+                                              neighbours, w_dir)
                 if picks and (len(removed) >= cap or n_rounds >= cfg.max_snooping_rounds):
                     cap_reached = True
                     break
@@ -489,6 +587,15 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
                         blunder[i] = True
                         log.info("data snooping: removing %s on photo %s (%s = %.2f)", removed[-1]["point"],
                                  removed[-1]["photo"], test_name, wv)
+                    elif kind == "direct":
+                        k, what = prob.direct_labels[idx]
+                        removed.append({"photo": ids_c[k], "point": "", "axis": what, "direct": what,
+                                        test_name: float(wv), "w": float(wv), "v": float(sol["cv"].v[idx]),
+                                        "round": n_rounds, "by": "data snooping"})
+                        prob.direct_active[idx] = False
+                        direct_flagged[idx] = True
+                        direct_removed_w[idx] = wv
+                        log.info("data snooping: removing %s of photo %s (%s = %.2f)", what, ids_c[k], test_name, wv)
                     else:
                         j = idx
                         removed.append({"control": ids_p[j], "photo": "", "point": ids_p[j], "axis": "XYZ"[ax],
@@ -508,6 +615,21 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
                     warnings.append("after removing blunders, point(s) "
                                     + ", ".join(ids_p[j] for j in np.flatnonzero(lost))
                                     + " are no longer determined and were left out")
+                round_direct = [(idx, wv) for kind, idx, ax, wv in picks if kind == "direct"]
+                if round_direct:
+                    try:
+                        _check_datum(prob, used & pt_used[obs.point_index], pt_used, [])
+                    except SolveError as exc:  # keep what the datum needs
+                        for idx, wv in round_direct:
+                            prob.direct_active[idx] = True
+                            direct_flagged[idx] = False
+                            direct_removed_w[idx] = np.nan
+                            protected_direct[idx] = True
+                            k, what = prob.direct_labels[idx]
+                            warnings.append(f"photo {ids_c[k]} {what} fails data snooping ({test_name} = {wv:.1f}) "
+                                            f"but is kept: without it {exc}")
+                        removed[:] = [d for d in removed if not ("direct" in d and protected_direct[
+                            _direct_index(prob, ids_c, d)])]
                 round_ctrl = [(idx, ax, wv) for kind, idx, ax, wv in picks if kind == "control"]
                 if round_ctrl:
                     try:
@@ -569,8 +691,10 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
             use_obs = used & pt_used[obs.point_index]
             w_img, w_ctl = _test_values(prob, sol, stats, use_obs, pt_used, test_name, stats["sigma0"])
             crit = _critical(test_name, alpha, stats["redundancy"])
+            w_dir = _direct_test_values(prob, sol, stats, test_name, stats["sigma0"])
             left = int(np.count_nonzero(np.nan_to_num(np.abs(w_img)).max(axis=1) > crit)) \
-                + int(np.count_nonzero(np.nan_to_num(np.abs(w_ctl)) > crit))
+                + int(np.count_nonzero(np.nan_to_num(np.abs(w_ctl)) > crit)) \
+                + int(np.count_nonzero(np.nan_to_num(np.abs(w_dir)) > crit))
             warnings.append(f"data snooping stopped at its cap: {len(removed)} observations removed (at most "
                             f"{cfg.max_snooping_fraction:.0%} of {n_observations} observations, or "
                             f"{cfg.max_snooping_rounds} rounds); {left} still exceed the critical value -- check "
@@ -586,7 +710,7 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
     pv = sol["pv"]
     n_unknown, n_observation = _counts(prob, use_obs, pt_used)
     redundancy = n_observation - n_unknown
-    control_w = control_mdb = global_test = None
+    control_w = control_mdb = global_test = direct_r = direct_w = direct_mdb = None
     if stats is not None:
         sigma0 = stats["sigma0"]
         r, mdb = stats["r"], stats["mdb"]
@@ -601,6 +725,12 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
         global_test = reliability.global_test(sigma0, int(redundancy), cfg.global_alpha, sigma_image_um)
         if global_test is not None and not global_test.passed:
             warnings.append(global_test.line())
+        if prob.direct is not None:
+            direct_r = stats["direct_r"]
+            direct_w = np.where(direct_flagged, direct_removed_w,
+                                _direct_test_values(prob, sol, stats, test_name, sigma0))
+            direct_mdb = reliability.minimal_detectable_blunder(prob.direct_sigma, np.nan_to_num(direct_r), alpha)
+            direct_mdb[~np.isfinite(direct_r)] = np.nan
     else:
         vtpv = sol["cost"]  # v'Pv at the solution (no robust factors without statistics)
         sigma0 = math.sqrt(vtpv / redundancy) if redundancy > 0 else float("nan")
@@ -610,6 +740,9 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
         cam_cov = point_cov = None
         control_r = np.empty((n_pt, 3))
         control_r.fill(np.nan)
+    border_cov = None
+    if prob.n_border and stats is not None:
+        border_cov = stats["Qtt"] * sigma0 ** 2
     eo_out = eo.copy()
     eo_out[:, :3] += offset
     eo_out[:, 3:] = (eo_out[:, 3:] + np.pi) % (2 * np.pi) - np.pi
@@ -620,7 +753,7 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
         "photos": n_cam, "points": int(np.count_nonzero(pt_used)), "unknowns": n_unknown,
         "observations": n_observation, "image_observations": int(np.count_nonzero(use_obs)) * 2,
         "control_observations": int(np.count_nonzero(prob.ctrl_weight[pt_used] > 0)),
-        "prior_eo_observations": int(np.count_nonzero(prob.prior_weight > 0)),
+        "prior_eo_observations": int(np.count_nonzero(prob.direct_active)),
         "images_per_photo": dict(zip(ids_c, np.bincount(obs.photo_index[use_obs], minlength=n_cam).tolist())),
         "removed": len(removed), "iterations": total_it,
     }
@@ -628,7 +761,10 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
                         message or ("converged" if converged else "not converged"), v, r, w, mdb, use_obs, blunder,
                         flagged_axes, removed, cam_cov, point_cov, control_v, control_r, counts, history, warnings,
                         time.perf_counter() - t0, weight_factor if cfg.robust else None, ctrl_sigma, control_w,
-                        control_mdb, ctrl_flagged, global_test, snoop_info)
+                        control_mdb, ctrl_flagged, global_test, snoop_info, border_t=t, border_cov=border_cov,
+                        border_keep=prob.border_keep.copy(), border_determinability=determinability,
+                        border_names=list(prob.border_names),
+                        direct=_direct_result(prob, sol, direct_r, direct_w, direct_mdb, direct_flagged))
 
 
 def _choose_test(requested: str, gt) -> tuple[str, str]:
@@ -681,6 +817,31 @@ def _test_values(prob: "_Problem", sol: dict, stats: dict, use_obs, pt_used, tes
     return w_img, w_ctl
 
 
+def _direct_test_values(prob: "_Problem", sol: dict, stats: dict, test: str, sigma0: float) -> np.ndarray:
+    """Test statistics (R,) of the direct observations of the orientation (nan: removed or none)."""
+    if prob.direct is None or sol.get("cv") is None:
+        return np.zeros(0)
+    r = np.nan_to_num(stats.get("direct_r", np.zeros(len(prob.direct_sigma))))
+    w = reliability.standardised_residuals(sol["cv"].v, prob.direct_sigma, r)
+    w = np.where(prob.direct_active, w, np.nan)
+    return w / sigma0 if test == "tau" else w
+
+
+def _direct_index(prob: "_Problem", ids_c: list[str], removal: dict) -> int:
+    return next(i for i, (k, what) in enumerate(prob.direct_labels)
+                if ids_c[k] == removal["photo"] and what == removal["direct"])
+
+
+def _direct_result(prob: "_Problem", sol: dict, r, w, mdb, flagged) -> Optional[dict]:
+    if prob.direct is None:
+        return None
+    n = len(prob.direct_sigma)
+    nan = np.full(n, np.nan)
+    return {"photo": prob.direct_photo.copy(), "label": [what for _, what in prob.direct_labels],
+            "v": sol["cv"].v.copy(), "sigma": prob.direct_sigma.copy(), "r": nan if r is None else r,
+            "w": nan if w is None else w, "mdb": nan if mdb is None else mdb, "flagged": flagged.copy()}
+
+
 def _photo_neighbourhoods(prob: "_Problem"):
     """(n_cam, n_cam) CSR: photo l is in the neighbourhood of photo k when they share a point (k with itself)."""
     st = prob.st
@@ -688,13 +849,15 @@ def _photo_neighbourhoods(prob: "_Problem"):
 
 
 def _independent_outliers(prob: "_Problem", w_img, w_ctl, critical, use_obs, pt_used, blocked_pt, blocked_cam,
-                          neighbours) -> list[tuple[str, int, int, float]]:
+                          neighbours, w_dir=None) -> list[tuple[str, int, int, float]]:
     """The outliers of one snooping round: image points and control coordinates above ``critical``, the
     largest first, each taken only if it shares no point and no photo's neighbourhood with one taken before
     (in this round or since the redundancy numbers were computed: ``blocked_pt``/``blocked_cam``, updated).
 
-    Image point and control coordinate compete on equal terms: of a point's observations only the
-    largest statistic is removed. Returns (kind "image"|"control", index, axis, statistic).
+    Image point, control coordinate and direct observation of a photo (``w_dir``: GNSS/INS) compete on
+    equal terms: of a point's observations only the largest statistic is removed, and a photo's direct
+    observation blocks the photo's neighbourhood. Returns (kind "image"|"control"|"direct", index, axis,
+    statistic).
     """
     a_img = np.abs(np.nan_to_num(w_img))
     ax_img = np.argmax(a_img, axis=1)
@@ -702,10 +865,13 @@ def _independent_outliers(prob: "_Problem", w_img, w_ctl, critical, use_obs, pt_
     cand_i = np.flatnonzero((s_img > critical) & use_obs)
     a_ctl = np.abs(np.nan_to_num(w_ctl))
     cand_c = np.argwhere(a_ctl > critical)
-    if not len(cand_i) and not len(cand_c):
+    a_dir = np.abs(np.nan_to_num(w_dir)) if w_dir is not None else np.zeros(0)
+    cand_d = np.flatnonzero(a_dir > critical)
+    if not len(cand_i) and not len(cand_c) and not len(cand_d):
         return []
-    kinds = np.concatenate([np.zeros(len(cand_i), int), np.ones(len(cand_c), int)])
-    scores = np.concatenate([s_img[cand_i], a_ctl[cand_c[:, 0], cand_c[:, 1]] if len(cand_c) else np.zeros(0)])
+    kinds = np.concatenate([np.zeros(len(cand_i), int), np.ones(len(cand_c), int), np.full(len(cand_d), 2)])
+    scores = np.concatenate([s_img[cand_i], a_ctl[cand_c[:, 0], cand_c[:, 1]] if len(cand_c) else np.zeros(0),
+                             a_dir[cand_d]])
     order = np.argsort(-scores, kind="stable")
     indptr, indices = neighbours.indptr, neighbours.indices
     picks = []
@@ -717,6 +883,14 @@ def _independent_outliers(prob: "_Problem", w_img, w_ctl, critical, use_obs, pt_
                 continue
             photos = [k]
             picks.append(("image", i, int(ax_img[i]), float(w_img[i, ax_img[i]])))
+        elif kinds[o] == 2:
+            d = int(cand_d[o - len(cand_i) - len(cand_c)])
+            k = int(prob.direct_photo[d])
+            if blocked_cam[k]:
+                continue
+            picks.append(("direct", d, 0, float(w_dir[d])))
+            blocked_cam[indices[indptr[k]:indptr[k + 1]]] = True
+            continue
         else:
             j, a = (int(x) for x in cand_c[o - len(cand_i)])
             photos = np.unique(prob.cam[(prob.pt == j) & use_obs]).tolist()
@@ -772,9 +946,9 @@ def _wave_refiner(obs: ImageObservations, control: ControlObservations):
 
 def _counts(prob: _Problem, use_obs: np.ndarray, pt_used: np.ndarray) -> tuple[int, int]:
     n_unknown = prob.cam_fixed.size - np.count_nonzero(prob.cam_fixed) + 3 * np.count_nonzero(pt_used) \
-        - np.count_nonzero(prob.ctrl_fixed[pt_used])
+        - np.count_nonzero(prob.ctrl_fixed[pt_used]) + np.count_nonzero(prob.border_keep)
     n_observation = 2 * np.count_nonzero(use_obs) + np.count_nonzero(prob.ctrl_weight[pt_used] > 0) \
-        + np.count_nonzero(prob.prior_weight > 0)
+        + np.count_nonzero(prob.direct_active)
     return n_unknown, n_observation
 
 
@@ -831,9 +1005,12 @@ def _check_datum(prob: _Problem, use_obs: np.ndarray, pt_used: np.ndarray, warni
     n_xy = np.bincount(lab, weights=ctrl[in_comp, 0] & ctrl[in_comp, 1], minlength=n_cam)
     n_z = np.bincount(lab, weights=ctrl[in_comp, 2], minlength=n_cam)
     ok = (n_xy >= 2) & (n_z >= 3)
-    if prob.cam_fixed.any() or prob.prior is not None:
+    if prob.cam_fixed.any() or prob.direct is not None:
         held = np.bincount(cam_label, weights=prob.cam_fixed.all(axis=1), minlength=n_cam)
-        prior_any = np.bincount(cam_label, weights=(prob.prior_weight > 0).any(axis=1), minlength=n_cam)
+        positioned = np.zeros(n_cam, bool)  # photos with an observed projection centre
+        is_position = np.array([label.split()[0] in ("X0", "Y0", "Z0") for _, label in prob.direct_labels], bool)
+        positioned[prob.direct_photo[is_position & prob.direct_active]] = True
+        prior_any = np.bincount(cam_label, weights=positioned, minlength=n_cam)
         ok |= (held > 0) | (prior_any >= 3) | (held + prior_any >= 2)
     bad = ~ok & (np.bincount(cam_label, minlength=n_cam) > 0)
     if bad.any():
@@ -845,12 +1022,9 @@ def _check_datum(prob: _Problem, use_obs: np.ndarray, pt_used: np.ndarray, warni
             "orientation)", names)
 
 
-def _gauss_newton(prob: _Problem, eo, X, use_obs, pt_used, weight_factor, max_it, tol, history, label,
-                  cancelled=None) -> dict:
-    """Iterate to convergence; Levenberg-Marquardt damping only when a Gauss-Newton step fails.
-
-    Converged when the relative decrease of v'Pv falls below ``tol`` or the largest correction below 1e-12.
-    """
+def _prepared_system(prob: _Problem, use_obs, pt_used, weight_factor):
+    """The linear system of one adjustment with its weights set: (system, weight (n, 2), its square root, held
+    point coordinates (n_pt, 3))."""
     system = prob.system()
     weight = np.where(use_obs[:, None], weight_factor / prob.sigma ** 2, 0.0)
     sqrt_weight = np.sqrt(weight)
@@ -865,30 +1039,60 @@ def _gauss_newton(prob: _Problem, eo, X, use_obs, pt_used, weight_factor, max_it
     else:
         keep = None
     ctrl_w_eff = np.where(pt_fixed, 1.0, np.where(pt_used[:, None], prob.ctrl_weight, 0.0))
-    cam_w_eff = np.where(prob.cam_fixed, 1.0, prob.prior_weight)
+    cam_w_eff = prob.cam_fixed.astype(float)
     if system is prob.small:  # zero direct weights are left out
         system.prepare(sqrt_weight, keep, ctrl_w_eff if ctrl_w_eff.any() else None,
                        cam_w_eff if cam_w_eff.any() else None)
+    elif prob.bordered:
+        system.prepare(sqrt_weight, keep, ctrl_w_eff, cam_w_eff, prob.border_keep)
     else:
         system.prepare(sqrt_weight, keep, ctrl_w_eff, cam_w_eff)
+    return system, weight, sqrt_weight, pt_fixed
+
+
+def _linearise(prob: _Problem, system, rows, v, pv, direct: Optional[DirectRows]) -> None:
+    """Give the system the rows of one linearisation (with camera unknowns: the rows and the border partials;
+    the direct observations of the orientation, if any)."""
+    if prob.camera is not None:
+        J, A_t = rows
+        system.linearise(J, v, pv, None, A_t, direct)
+    elif prob.bordered:
+        system.linearise(rows, v, pv, None, None, direct)
+    else:
+        system.linearise(rows, v, pv, None)
+
+
+def _gauss_newton(prob: _Problem, eo, X, use_obs, pt_used, weight_factor, max_it, tol, history, label,
+                  cancelled=None, t=None, determine=None) -> dict:
+    """Iterate to convergence; Levenberg-Marquardt damping only when a Gauss-Newton step fails.
+
+    Converged when the relative decrease of v'Pv falls below ``tol`` or the largest correction below 1e-12.
+    ``t``: the border unknowns (camera parameters), if any; ``determine`` (tolerance, warnings, list to fill):
+    test their determinability at the first linearisation (``_determinability``).
+    """
+    system, weight, sqrt_weight, pt_fixed = _prepared_system(prob, use_obs, pt_used, weight_factor)
+    bordered = prob.bordered
+    t = np.zeros(prob.n_border) if t is None else t
     ctrl_w_cost = np.where(pt_used[:, None], prob.ctrl_weight, 0.0)
-    direct = prob.has_ctrl_weight or prob.prior is not None
+    direct = prob.has_ctrl_weight or prob.direct is not None
     all_used = bool(use_obs.all())
 
-    def evaluate(eo_, X_):
+    def evaluate(eo_, X_, t_):
         """Residuals, the partials there (a function: computed only if they are needed), v'Pv (inf: invalid)."""
-        v, depth, jacobian = prob.residuals(eo_, X_)
-        pv, cv = prob.direct_residuals(eo_, X_)
+        v, depth, jacobian = prob.residuals(eo_, X_, t_) if prob.camera is not None else prob.residuals(eo_, X_)
+        pv, cv = prob.direct_residuals(eo_, X_, t_)
         vw = v * sqrt_weight
         c = float(np.vdot(vw, vw))
         if direct:
             pv = np.where(pt_used[:, None], pv, 0.0)
-            c += float(np.vdot(ctrl_w_cost * pv, pv) + np.vdot(prob.prior_weight * cv, cv))
+            c += float(np.vdot(ctrl_w_cost * pv, pv))
+            if cv is not None:
+                c += float(np.vdot(cv.weight * cv.v, cv.v))
         if not math.isfinite(c) or ((depth if all_used else depth[use_obs]) >= 0).any():
             c = float("inf")
         return v, jacobian, pv, cv, c
 
-    v, jacobian, pv, cv, cost = evaluate(eo, X)
+    v, jacobian, pv, cv, cost = evaluate(eo, X, t)
     if not np.isfinite(cost):
         behind = np.flatnonzero(prob.jacobian(eo, X)[2] >= 0)
         where = sorted({prob.obs.photo_ids[prob.cam[i]] for i in behind})[:10]
@@ -902,12 +1106,22 @@ def _gauss_newton(prob: _Problem, eo, X, use_obs, pt_used, weight_factor, max_it
     for it in range(1, max_it + 1):
         if cancelled and cancelled():
             raise SolveError("bundle: cancelled")
-        system.linearise(jacobian(), v, np.where(pt_fixed, 0.0, pv) if direct else None,
-                         np.where(prob.cam_fixed, 0.0, cv) if direct else None)
+        _linearise(prob, system, jacobian(), v, np.where(pt_fixed, 0.0, pv) if direct else None, cv)
+        if determine is not None and it == 1:
+            try:
+                determine[2][:] = _determinability(prob, system, determine[0], determine[1])
+            except SingularSystem as exc:
+                raise _datum_error(prob, exc) from None
         accepted = False
+        dt = t
         for _ in range(12):
             try:
-                dc, dp = system.solve(lam)
+                if bordered:
+                    dc, dp, dt = system.solve(lam)
+                else:
+                    dc, dp = system.solve(lam)
+            except SingularBorder as exc:
+                raise _border_error(prob, exc) from None
             except SingularSystem as exc:
                 if lam == 0.0 and exc.parameters:
                     raise _datum_error(prob, exc) from None
@@ -915,7 +1129,8 @@ def _gauss_newton(prob: _Problem, eo, X, use_obs, pt_used, weight_factor, max_it
                 continue
             eo_n = eo + dc.reshape(-1, 6)
             X_n = X + dp
-            v_n, jacobian_n, pv_n, cv_n, cost_n = evaluate(eo_n, X_n)
+            t_n = t + dt if bordered else t
+            v_n, jacobian_n, pv_n, cv_n, cost_n = evaluate(eo_n, X_n, t_n)
             if cost_n <= cost * (1 + 1e-12) + 1e-300:
                 accepted = True
                 break
@@ -925,7 +1140,9 @@ def _gauss_newton(prob: _Problem, eo, X, use_obs, pt_used, weight_factor, max_it
             break
         rel = (cost - cost_n) / max(cost_n, 1e-300)
         step = max(float(np.abs(dc).max()) if dc.size else 0.0, float(np.abs(dp).max()) if dp.size else 0.0)
-        eo, X, v, jacobian, pv, cv, cost = eo_n, X_n, v_n, jacobian_n, pv_n, cv_n, cost_n
+        if bordered and dt.size:
+            step = max(step, float(np.abs(dt).max()))
+        eo, X, t, v, jacobian, pv, cv, cost = eo_n, X_n, t_n, v_n, jacobian_n, pv_n, cv_n, cost_n
         history.append({"stage": label, "iteration": it, "vtpv": cost, "relative_change": rel, "max_step": step,
                         "damping": lam})
         lam = 0.0 if lam <= 1e-3 else lam / 10
@@ -939,8 +1156,50 @@ def _gauss_newton(prob: _Problem, eo, X, use_obs, pt_used, weight_factor, max_it
             break
     else:
         message = f"{label}: not converged in {max_it} iterations (last relative change of v'Pv {rel:.2e})"
-    return {"eo": eo, "X": X, "v": v, "jacobian": jacobian, "pv": pv, "cv": cv,
+    return {"eo": eo, "X": X, "t": t, "v": v, "jacobian": jacobian, "pv": pv, "cv": cv,
             "cost": cost, "iterations": it, "converged": converged, "message": message, "weight": weight}
+
+
+def _border_error(prob: _Problem, exc: SingularBorder) -> SolveError:
+    names = prob.camera.names() if prob.camera is not None else []
+    bad = ", ".join(names[i] for i in exc.border if i < len(names)) or "the camera parameters"
+    return SolveError(f"bundle: self-calibration: {bad} not determined by this block (singular); estimate fewer "
+                      "camera parameters or add control / convergent photos")
+
+
+def _bordered_normal(prob: _Problem, sol: dict, use_obs, pt_used, weight_factor):
+    """The bordered system linearised at the solution ``sol`` and solved once: (system, weight, its square root,
+    held point coordinates, rows J, border partials A_t, (factor of S, V^-1, BorderSolution))."""
+    system, weight, sqrt_weight, pt_fixed = _prepared_system(prob, use_obs, pt_used, weight_factor)
+    rows = sol["jacobian"]()
+    J, A_t = rows if prob.camera is not None else (rows, None)
+    system.linearise(J, sol["v"], np.zeros((prob.n_pt, 3)), None, A_t, sol.get("cv"))
+    try:
+        *_, solved = system.solve_full(0.0)
+    except SingularBorder as exc:
+        raise _border_error(prob, exc) from None
+    except SingularSystem as exc:
+        raise _datum_error(prob, exc) from None
+    return system, weight, sqrt_weight, pt_fixed, J, A_t, solved
+
+
+def _determinability(prob: _Problem, system: BorderedSystem, tolerance: float, warnings: list[str]) -> list:
+    """Determinability of the border unknowns (camera, GNSS parameters) at the first linearisation
+    (``core.calibration_tests``): each one's information left after the orientations, the points and the
+    parameters before it; those below ``tolerance`` are held at their given values from now on
+    (``prob.border_keep``, the system) and named in a warning. Returns the Determinability list."""
+    D, C_diagonal = system.border_information()
+    names = prob.border_names
+    det = determinability_reduced(names, D, C_diagonal, tolerance)
+    held = np.array([not d.determinable for d in det], bool)
+    for d in det:
+        if not d.determinable:
+            warnings.append(f"{'self-calibration' if ':' in d.name else 'GNSS'}: {d.line()}; held at its given "
+                            "value")
+    if held.any():
+        prob.border_keep &= ~held
+        system.hold(held)
+    return det
 
 
 def _datum_error(prob: _Problem, exc: SingularSystem) -> SolveError:
@@ -955,30 +1214,38 @@ def _statistics(prob: _Problem, sol: dict, use_obs, pt_used, weight_factor, alph
     st = prob.st
     weight = sol["weight"]
     pt_fixed = prob.ctrl_fixed | ~pt_used[:, None]
-    J = sol["jacobian"]()  # the partials at the solution
+    A_t = border = None
+    if prob.bordered:
+        system, _, _, _, J, A_t, (factor, Vinv, border) = _bordered_normal(prob, sol, use_obs, pt_used, weight_factor)
+        nb = system.nb
+        if A_t is not None:
+            A_t = A_t * prob.border_keep
+    else:
+        J = sol["jacobian"]()  # the partials at the solution
     Ac = J[:, :, :6] * (~prob.cam_fixed).astype(float)[prob.cam][:, None, :]
     Ap = J[:, :, 6:] * (~pt_fixed).astype(float)[prob.pt][:, None, :]
-    ctrl_w_eff = np.where(pt_fixed, 1.0, np.where(pt_used[:, None], prob.ctrl_weight, 0.0))
-    cam_w_eff = np.where(prob.cam_fixed, 1.0, prob.prior_weight)
-    nb = normal_blocks(st, Ac, Ap, weight, sol["v"], ctrl_w_eff, np.zeros_like(ctrl_w_eff), cam_w_eff,
-                       np.zeros_like(cam_w_eff))
-    try:
-        blocks, _, Vinv, _ = reduced_system(st, nb, 0.0)
-        factor = Factor(st, blocks)
-    except SingularSystem as exc:
-        raise _datum_error(prob, exc) from None
-    cov = covariance_blocks(st, factor, nb, Vinv)
+    if border is None:
+        ctrl_w_eff = np.where(pt_fixed, 1.0, np.where(pt_used[:, None], prob.ctrl_weight, 0.0))
+        cam_w_eff = prob.cam_fixed.astype(float)
+        nb = normal_blocks(st, Ac, Ap, weight, sol["v"], ctrl_w_eff, np.zeros_like(ctrl_w_eff), cam_w_eff,
+                           np.zeros_like(cam_w_eff))
+        try:
+            blocks, _, Vinv, _ = reduced_system(st, nb, 0.0)
+            factor = Factor(st, blocks)
+        except SingularSystem as exc:
+            raise _datum_error(prob, exc) from None
+    cov = covariance_blocks(st, factor, nb, Vinv, border)
     Qcc, Qpp = cov.cam.copy(), cov.point.copy()
     # fixed parameters: no variance
     cf = prob.cam_fixed
     Qcc = Qcc * (~cf)[:, :, None] * (~cf)[:, None, :]
     Qpp = Qpp * (~pt_fixed)[:, :, None] * (~pt_fixed)[:, None, :]
-    q_obs = observation_cofactor(st, Ac, Ap, cov)
+    q_obs = observation_cofactor(st, Ac, Ap, cov, A_t)
     n_unknown, n_observation = _counts(prob, use_obs, pt_used)
     redundancy = n_observation - n_unknown
     v = sol["v"]
     vtpv = float(np.sum(weight * v * v) + np.sum(np.where(pt_used[:, None], prob.ctrl_weight, 0) * sol["pv"] ** 2)
-                 + np.sum(prob.prior_weight * sol["cv"] ** 2))
+                 + (np.sum(sol["cv"].weight * sol["cv"].v ** 2) if sol["cv"] is not None else 0.0))
     sigma0 = math.sqrt(vtpv / redundancy) if redundancy > 0 else float("nan")
     r = np.where(use_obs[:, None], 1.0 - weight * q_obs, np.nan)
     r = np.where(np.isfinite(r), np.clip(r, 0.0, 1.0), np.nan)
@@ -990,8 +1257,16 @@ def _statistics(prob: _Problem, sol: dict, use_obs, pt_used, weight_factor, alph
     mdb[~use_obs] = np.nan
     qp_diag = np.einsum("pii->pi", Qpp)
     control_r = np.where((prob.ctrl_weight > 0) & pt_used[:, None], 1.0 - prob.ctrl_weight * qp_diag, np.nan)
-    return {"Qcc": Qcc, "Qpp": Qpp, "r": r, "w_apriori": w_apriori, "mdb": mdb, "sigma0": sigma0,
-            "redundancy": redundancy, "control_r": control_r}
+    out = {"Qcc": Qcc, "Qpp": Qpp, "r": r, "w_apriori": w_apriori, "mdb": mdb, "sigma0": sigma0,
+           "redundancy": redundancy, "control_r": control_r}
+    if border is not None:
+        keep = prob.border_keep
+        out["Qtt"] = cov.border * keep[:, None] * keep[None, :]
+    if sol["cv"] is not None:  # the direct observations of the orientation: redundancy numbers
+        rows = dataclasses.replace(sol["cv"], at=sol["cv"].at * prob.border_keep)
+        q = direct_cofactor(cov, rows)
+        out["direct_r"] = np.where(prob.direct_active, np.clip(1.0 - prob.direct_weight * q, 0.0, 1.0), np.nan)
+    return out
 
 
 def correlations(cov: np.ndarray, names: tuple[str, ...], limit: float = CORRELATION_LIMIT):
@@ -1142,25 +1417,26 @@ def _run(project: Project, cfg: BundleConfig, method: str, progress, cancelled) 
     unknown_fixed = [p for p in cfg.fixed_photos if p not in ids]
     if unknown_fixed:
         raise SolveError("bundle: fixed_photos names unknown photo(s) " + ", ".join(unknown_fixed), unknown_fixed)
-    prior = None
-    if cfg.prior_eo_sigma is not None:
+    prior, gnss = _direct_observations(project, ids, cfg)
+    if cfg.prior_eo_sigma is not None or gnss is not None:
         values = _eo_array({p.id: p.approx_eo for p in project.photos if p.approx_eo is not None}, ids)
-        s = np.array(cfg.prior_eo_sigma, float)
-        s = np.concatenate([s[:3], np.radians(s[3:])])
-        sig = np.where(np.isfinite(values).all(axis=1)[:, None], s[None, :], np.nan)
-        prior = PriorEO(np.nan_to_num(values), sig)
         if eo0 is None and np.isfinite(values).all():
             eo0 = values
     if fixed.any() and eo0 is None:
         raise SolveError("bundle: fixed photos need initial orientations (approx_eo or initial_eo)")
+    camera = None
+    if cfg.interior == "self-calibration":
+        camera = camera_unknowns(project.cameras, obs, cfg.camera_model, cfg.calibrate, cfg.calibrate_cameras)
     fallback_note = None
     try:
-        res = bundle_adjust(obs, eo0, pts0, control, cfg, prior, fixed, settings.snooping_alpha, progress, cancelled)
+        res = bundle_adjust(obs, eo0, pts0, control, cfg, prior, fixed, settings.snooping_alpha, progress, cancelled,
+                            camera, gnss)
     except SolveError as exc:
         if "behind photo" not in str(exc):
             raise
         cause = _behind_cause(project, source, exc.photos)
-        if not (cfg.initial == "auto" and source == "triplet strip solution" and prior is None and not fixed.any()):
+        if not (cfg.initial == "auto" and source == "triplet strip solution" and prior is None and gnss is None
+                and not fixed.any()):
             raise SolveError(f"{exc}: {cause}", exc.photos) from None
         # the automatic choice of the triplet start failed: start from the control instead, and say so
         fallback_note = f"the triplet start put points behind photo(s) {', '.join(exc.photos)} ({cause}); " \
@@ -1169,7 +1445,7 @@ def _run(project: Project, cfg: BundleConfig, method: str, progress, cancelled) 
         source = "similarity start"
         try:
             res = bundle_adjust(obs, None, None, control, cfg, prior, fixed, settings.snooping_alpha, progress,
-                                cancelled)
+                                cancelled, camera, gnss)
         except SolveError as exc2:
             raise SolveError(f"{exc2} (after {fallback_note})", exc2.photos or exc.photos) from None
 
@@ -1188,7 +1464,12 @@ def _run(project: Project, cfg: BundleConfig, method: str, progress, cancelled) 
             check_res.append(PointResidual(pid, "check", float(d[0]), float(d[1]), float(d[2]), int(rays[j])))
     elif obs_check.any():
         co = all_obs.select(obs_check & all_obs.active)
-        Xc, rays = intersect(co.xy_mm, co.photo_index, co.point_index, len(all_obs.point_ids), res.eo, all_obs.focal_mm)
+        xy_c, focal_c = co.xy_mm, all_obs.focal_mm
+        if camera is not None:  # the check points' images refined with the estimated cameras
+            check_camera = camera_unknowns(project.cameras, co, cfg.camera_model, cfg.calibrate, cfg.calibrate_cameras)
+            xy_c = check_camera.observed(res.border_t, camera.n)[0]
+            focal_c = check_camera.focal(res.border_t)
+        Xc, rays = intersect(xy_c, co.photo_index, co.point_index, len(all_obs.point_ids), res.eo, focal_c)
         for j in np.flatnonzero(is_check):
             pid = all_obs.point_ids[j]
             g = project.points[pid]
@@ -1197,7 +1478,66 @@ def _run(project: Project, cfg: BundleConfig, method: str, progress, cancelled) 
                 continue
             check_res.append(PointResidual(pid, "check", float(Xc[j, 0] - g.X), float(Xc[j, 1] - g.Y),
                                            float(Xc[j, 2] - g.Z), int(rays[j])))
-    return _report(project, method, cfg, obs, res, control, check_res, warnings, source)
+    report = _report(project, method, cfg, obs, res, control, check_res, warnings, source)
+    n_camera = camera.n if camera is not None else 0
+    if res.border_t is not None and len(res.border_t) > n_camera:  # the GNSS lever arm and strip parameters
+        sig = np.sqrt(np.maximum(np.diag(res.border_cov), 0.0)) if res.border_cov is not None else \
+            np.full(len(res.border_t), np.nan)
+        report.details["gnss_parameters"] = {
+            name: (float(res.border_t[i]), float(sig[i])) for i, name in enumerate(res.border_names)
+            if i >= n_camera}
+    if camera is not None:
+        report.cameras = estimated_cameras(camera, res.border_t, None if res.border_cov is None else res.border_cov,
+                                           1.0, res.border_keep, res.redundancy, res.border_determinability)
+        report.details["cameras"] = [c.as_json() for c in report.cameras]
+        for c in report.cameras:
+            report.warnings += [w for w in c.warnings if "held at its given value" not in w]
+        report.warnings += camera.notes
+    return report
+
+
+def _direct_observations(project: Project, ids: list[str], cfg: BundleConfig):
+    """(PriorEO or None, GnssObservations or None) of the config: ``gnss`` as given, or the projection centres
+    of an OPK file (``gnss_opk``) or of the photos' approximate orientation with the ``prior_eo_sigma`` (m, deg),
+    the lever arm and the strip model; an angle sigma > 0 makes the angles INS attitudes. Elements with sigma 0
+    are held (PriorEO); without positive position sigmas the positive ones are single elements (PriorEO)."""
+    from . import gnss as gnss_module
+    from .formats import FormatError
+
+    gnss = cfg.gnss
+    s = None if cfg.prior_eo_sigma is None else np.array(cfg.prior_eo_sigma, float)
+    if gnss is None and cfg.gnss_opk is not None and s is None:
+        s = np.array(gnss_module.DEFAULT_POSITION_SIGMA_M + (0.0, 0.0, 0.0))
+    if s is None:
+        return None, gnss
+    if s.shape == (3,):  # the projection centres only
+        s = np.concatenate([s, np.full(3, np.nan)])
+    if s.shape != (6,) or (s < 0).any():
+        raise SolveError(f"bundle: prior_eo_sigma must be three or six sigmas >= 0 (X Y Z m[, omega phi kappa deg]; "
+                         f"nan: not observed, 0: held), got {cfg.prior_eo_sigma!r}")
+    values = _eo_array({p.id: p.approx_eo for p in project.photos if p.approx_eo is not None}, ids)
+    rest = s.copy()
+    if gnss is None and (s[:3] > 0).all():
+        attitude = tuple(s[3:]) if (s[3:] > 0).all() else None  # (nan > 0 is false)
+        kw = dict(sigma_m=tuple(s[:3]), attitude_sigma_deg=attitude, lever_arm_m=cfg.gnss_lever_arm_m,
+                  drift=cfg.gnss_drift)
+        try:
+            if cfg.gnss_opk is not None:
+                gnss = gnss_module.from_opk(cfg.gnss_opk, project, **kw)
+            else:
+                gnss = gnss_module.from_approx_eo(project, photos=ids, **kw)
+        except (ValueError, FormatError) as exc:
+            raise SolveError(f"bundle: GNSS: {exc}") from None
+        gnss.estimate_lever_arm = cfg.gnss_estimate_lever_arm
+        rest[:3] = np.nan
+        if attitude is not None:
+            rest[3:] = np.nan
+    rest = np.where(rest > 0, rest, np.where(rest == 0, 0.0, np.nan))
+    if not np.isfinite(rest).any():
+        return None, gnss
+    rest[3:] = np.radians(rest[3:])
+    sig = np.where(np.isfinite(values).all(axis=1)[:, None], rest[None, :], np.nan)
+    return PriorEO(np.nan_to_num(values), sig), gnss
 
 
 def _behind_cause(project: Project, source: str, photos: list[str]) -> str:
@@ -1284,10 +1624,25 @@ def _report(project, method, cfg, obs, res: BundleResult, control, check_res, wa
                 float(res.control_r[j, a]), float(res.control_w[j, a]), float(res.control_mdb[j, a]),
                 bool(res.control_flagged[j, a])))
         details["critical_value"] = res.snooping.get("critical")
+    orientation_tests = []
+    if res.direct is not None:
+        d = res.direct
+        for i, (k, what) in enumerate(zip(d["photo"], d["label"])):
+            angle = what.split()[0] in ("omega", "phi", "kappa")
+            f = math.degrees(1.0) if angle else 1.0
+            orientation_tests.append(OrientationTest(
+                ids_c[k], what, float(d["v"][i] * f), float(d["sigma"][i] * f), float(d["r"][i]), float(d["w"][i]),
+                float(d["mdb"][i] * f), "deg" if angle else "m", bool(d["flagged"][i])))
+        rms = {}
+        for t in orientation_tests:
+            if not t.flagged:
+                rms.setdefault(t.element, []).append(t.v)
+        details["orientation_rms"] = {e: float(np.sqrt(np.mean(np.square(v)))) for e, v in rms.items()}
     usable = res.converged and np.isfinite(res.sigma0)
     return SolveReport(
         method=method, usable=bool(usable), message=res.message, sigma0=res.sigma0, iterations=res.iterations,
         converged=res.converged, redundancy=res.redundancy, solve_seconds=res.seconds, photos=photos, points=points,
         point_roles=roles, residuals=resid, control_residuals=control_res, check_residuals=check_res,
         photo_sigmas=photo_sigmas, point_sigmas=point_sigmas, counts=res.counts, details=details, warnings=warnings,
-        global_test=res.global_test, control_tests=control_tests, snooping=res.snooping)
+        global_test=res.global_test, control_tests=control_tests, snooping=res.snooping,
+        orientation_tests=orientation_tests)

@@ -116,6 +116,26 @@ class ControlTest:
 
 
 @dataclass
+class OrientationTest:
+    """One direct observation of a photo's orientation (a GNSS position, an INS attitude, a prior element)
+    tested like any other observation: ``v`` observed minus adjusted in ``unit`` (m, or degrees for angles)."""
+
+    photo_id: str
+    element: str  # e.g. "Z0 (GNSS)", "kappa (INS)", "X0 (prior)"
+    v: float
+    sigma: float
+    r: float
+    w: float
+    mdb: float
+    unit: str = "m"
+    flagged: bool = False
+
+    def as_json(self) -> dict:
+        return {"photo": self.photo_id, "element": self.element, "v": self.v, "sigma": self.sigma, "r": self.r,
+                "w": self.w, "mdb": self.mdb, "unit": self.unit, "flagged": self.flagged}
+
+
+@dataclass
 class SolveReport:
     method: str
     usable: bool
@@ -140,6 +160,8 @@ class SolveReport:
     control_tests: list[ControlTest] = field(default_factory=list)
     # snooping: {"test": "w"|"tau", "alpha": .., "critical": .., "removed": n, "reason": "why this test"}
     snooping: dict[str, Any] = field(default_factory=dict)
+    cameras: list[Any] = field(default_factory=list)  # self-calibration: core.self_calibration.EstimatedCamera each
+    orientation_tests: list[OrientationTest] = field(default_factory=list)  # GNSS/INS and prior EO observations
 
     @property
     def flagged_control(self) -> list[tuple[str, str]]:
@@ -190,9 +212,23 @@ class SolveReport:
             crit = f", critical {s['critical']:.2f}" if isinstance(s.get("critical"), (int, float)) else ""
             lines.append(f"  data snooping: {s['test']}-test{crit}, {s.get('removed', 0)} removed: "
                          f"{s.get('reason', '')}")
+        for cam in self.cameras:  # self-calibration: the estimated camera with sigmas, tests, correlations
+            lines += ["  " + line for line in cam.lines()]
+        if self.orientation_tests:
+            lines.append("  " + self.orientation_line())
         for w in self.warnings[:10]:
             lines.append(f"  warning: {w}")
         return "\n".join(lines)
+
+    def orientation_line(self) -> str:
+        """One line on the direct observations of the orientation (GNSS/INS): RMS of v per element, flagged."""
+        rms = self.details.get("orientation_rms", {})
+        flagged = [t for t in self.orientation_tests if t.flagged]
+        parts = ", ".join(f"{e} {v:.3f}" for e, v in rms.items())
+        text = f"GNSS/INS observations: {len(self.orientation_tests)}, RMS of v {parts}"
+        if flagged:
+            text += "; flagged " + ", ".join(f"{t.photo_id}/{t.element}" for t in flagged[:8])
+        return text
 
     def summary(self) -> dict:
         """JSON-ready summary (the `summary.json` contract plus counts)."""
@@ -212,6 +248,8 @@ class SolveReport:
             "flagged": [list(f) for f in self.residuals.flagged_axes],
             "flagged_control": [list(f) for f in self.flagged_control],
             "control_tests": [c.as_json() for c in self.control_tests],
+            "orientation_tests": [t.as_json() for t in self.orientation_tests],
+            "cameras": [c.as_json() for c in self.cameras],
             "global_test": self.global_test.as_json() if self.global_test else None,
             "snooping": self.snooping,
             "counts": self.counts,

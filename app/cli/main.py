@@ -23,6 +23,7 @@ import sys
 from pathlib import Path
 from triplet_at.core.errors import TripletError
 from triplet_at.core.methods import METHODS
+from triplet_at.core.model import number_list
 
 EXTRA_COMMANDS = []  # modules with add_commands(subparsers): registered below when present
 
@@ -102,6 +103,22 @@ def apply_solve_options(project, args) -> list[str]:
     if getattr(args, "no_snooping", False):
         s.snooping = False
         changes.append("snooping=False")
+    if getattr(args, "self_calibrate", None):
+        s.interior, s.calibrate = "self-calibration", args.self_calibrate
+        changes += ["interior=self-calibration", f"calibrate={args.self_calibrate}"]
+    for option, name in (("camera_model", "camera_model"), ("prior_eo_sigma", "prior_eo_sigma"),
+                         ("lever_arm", "gnss_lever_arm_m"), ("gnss_drift", "gnss_drift")):
+        value = getattr(args, option, None)
+        if value is not None:
+            setattr(s, name, value)
+            changes.append(f"{name}={value}")
+    for option, name, sizes, non_negative in (("prior_eo_sigma", "--prior-eo-sigma", (3, 6), True),
+                                              ("lever_arm", "--lever-arm", (3,), False)):
+        if getattr(args, option, None) is not None:
+            try:
+                number_list(getattr(args, option), sizes, name, non_negative)
+            except ValueError as exc:
+                raise CliError(str(exc)) from None
     if args.image_sigma_um is not None and args.image_sigma_um <= 0:
         raise CliError(f"--image-sigma-um {args.image_sigma_um:g}: must be positive")
     if args.alpha is not None and not 0 < args.alpha < 1:
@@ -126,7 +143,15 @@ def _cmd_solve(args) -> int:
         notes.append(f"--start {args.start} applies to the bundle only")
     try:
         with time_limit(args.max_seconds) as cancelled:
-            report = solve_project(project, args.method, cancelled=cancelled)
+            config = None
+            if args.gnss_opk:
+                if args.method != "bundle":
+                    raise CliError("--gnss-opk applies to the bundle only (--method bundle)")
+                from triplet_at.core.solve import config_from_settings
+
+                config = config_from_settings(project, "bundle")
+                config.gnss_opk = args.gnss_opk
+            report = solve_project(project, args.method, config=config, cancelled=cancelled)
     except SolveTimeout as exc:
         raise CliError(str(exc)) from None
     out = sys.stderr if args.json else sys.stdout
@@ -143,12 +168,18 @@ def _cmd_solve(args) -> int:
     if args.export:
         from triplet_at.core.export import export_solution
 
-        written = export_solution(project, report, args.export)
+        from triplet_at.core.self_calibration import calibrated_project
+
+        written = export_solution(calibrated_project(project, report), report, args.export)
         print(f"exported {', '.join(p.name for p in written)} to {args.export}", file=out)
     if args.save:
         # the settings of this solve go with its results (compare-and-swap against the file as loaded)
-        store_results(args.project, loaded, args.method, report.summary(), settings=project.settings)
-        print(f"saved the results in {args.project}", file=out)
+        from triplet_at.core.self_calibration import write_back_command
+
+        write_back = write_back_command(report)  # self-calibration: the estimated cameras go into the project
+        store_results(args.project, loaded, args.method, report.summary(), settings=project.settings,
+                      commands=[write_back] if write_back else [])
+        print(f"saved the results in {args.project}" + (f" ({write_back.text})" if write_back else ""), file=out)
     return 0 if report.usable else 1
 
 
@@ -164,19 +195,37 @@ def _test_lines(report) -> str:
         lines.append(f"  snooping: {sn.get('test', 'w')}-test, alpha {sn.get('alpha', 0):g}"
                      + (f", critical value {crit:.2f}" if isinstance(crit, (int, float)) else "")
                      + f", removed {sn.get('removed', 0)}; {sn.get('reason', '')}")
-    tests = sorted(report.control_tests, key=lambda c: (not c.flagged, -abs(c.w) if c.w == c.w else 0.0))
-    if tests:
-        name = "tau" if sn.get("test") == "tau" else "w"
-        lines.append(f"  control coordinates tested: {len(tests)}, flagged {len(report.flagged_control)}")
-        lines.append(f"    {'point':<12s}{'axis':>5s}{'v (m)':>11s}{'sigma (m)':>11s}{'r':>7s}{name:>8s}{'MDB (m)':>10s}  flag")
-        for c in tests[:12]:
-            w = f"{c.w:8.2f}" if c.w == c.w else f"{'-':>8s}"
-            mdb = f"{c.mdb_m:10.3f}" if c.mdb_m == c.mdb_m else f"{'-':>10s}"
-            lines.append(f"    {c.point_id:<12s}{c.axis:>5s}{c.v_m:11.3f}{c.sigma_m:11.3f}{c.r:7.3f}{w}{mdb}  "
-                         + ("rejected" if c.flagged else ""))
-        if len(tests) > 12:
-            lines.append(f"    ... {len(tests) - 12} more (summary.json, the report)")
+    name = "tau" if sn.get("test") == "tau" else "w"
+
+    def num(v, fmt, width):
+        return f"{v:{width}{fmt}}" if v == v else f"{'-':>{width}s}"
+
+    lines += _tested_table(
+        f"control coordinates tested: {len(report.control_tests)}, flagged {len(report.flagged_control)}",
+        f"    {'point':<12s}{'axis':>5s}{'v (m)':>11s}{'sigma (m)':>11s}{'r':>7s}{name:>8s}{'MDB (m)':>10s}  flag",
+        report.control_tests,
+        lambda c: (f"    {c.point_id:<12s}{c.axis:>5s}{c.v_m:11.3f}{c.sigma_m:11.3f}{c.r:7.3f}{num(c.w, '.2f', 8)}"
+                   f"{num(c.mdb_m, '.3f', 10)}  "))
+    lines += _tested_table(
+        f"GNSS/INS observations tested: {len(report.orientation_tests)}, "
+        f"flagged {sum(t.flagged for t in report.orientation_tests)}",
+        f"    {'photo':<12s}{'element':>12s}{'v':>10s}{'sigma':>9s}{'unit':>5s}{'r':>7s}{name:>8s}{'MDB':>9s}  flag",
+        report.orientation_tests,
+        lambda t: (f"    {t.photo_id:<12s}{t.element:>12s}{t.v:10.3f}{t.sigma:9.3f}{t.unit:>5s}{num(t.r, '.3f', 7)}"
+                   f"{num(t.w, '.2f', 8)}{num(t.mdb, '.3f', 9)}  "))
     return "\n".join(lines)
+
+
+def _tested_table(title: str, header: str, tests, row, shown: int = 12) -> list[str]:
+    """The lines of a table of tested observations (control coordinates, GNSS/INS): flagged ones first, then
+    by |w|; ``row(test)`` the text of one, "rejected" appended when flagged."""
+    if not tests:
+        return []
+    ordered = sorted(tests, key=lambda c: (not c.flagged, -abs(c.w) if c.w == c.w else 0.0))
+    lines = [f"  {title}", header] + [row(c) + ("rejected" if c.flagged else "") for c in ordered[:shown]]
+    if len(ordered) > shown:
+        lines.append(f"    ... {len(ordered) - shown} more (summary.json, the report)")
+    return lines
 
 
 def _cmd_gui(args) -> int:
@@ -240,6 +289,21 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--robust", choices=["huber", "danish"], help="bundle: robust down-weighting before the snooping")
     x.add_argument("--start", choices=["auto", "triplets", "similarity", "approximate"],
                    help="bundle: initial values (auto: approximate orientation if given, else a similarity start)")
+    x.add_argument("--self-calibrate", metavar="PARAMS",
+                   help="bundle: estimate the camera with the block, e.g. c,pp,k1 (the camera model's names; pp: "
+                        "principal point; all)")
+    x.add_argument("--camera-model", choices=["brown", "dbat1", "dbat2", "dbat3", "dbat4", "dbat5", "ebner"],
+                   help="bundle self-calibration model: brown (the camera's c, x0, y0, k1-k3, p1, p2; default), "
+                        "DBAT's backward models dbat1-dbat5, ebner (12 additional parameters)")
+    x.add_argument("--prior-eo-sigma", metavar="SX,SY,SZ[,SO,SP,SK]",
+                   help="bundle GNSS/INS: the photos' approximate orientation as observations with these sigmas "
+                        "(m, deg; nan: not observed); 'none' switches them off")
+    x.add_argument("--lever-arm", metavar="X,Y,Z", help="GNSS antenna minus projection centre, image axes (m)")
+    x.add_argument("--gnss-drift", choices=["none", "shift", "shift+drift"],
+                   help="per-strip GNSS shift (and drift) as unknowns")
+    x.add_argument("--gnss-opk", metavar="FILE",
+                   help="bundle GNSS/INS: the observed orientations from an omega-phi-kappa file instead of the "
+                        "photos' approximate orientation (sigmas: --prior-eo-sigma; not stored with --save)")
     x.add_argument("--check-points", choices=["ties", "independent"],
                    help="check points' images tie the photos (ties) or stay out of the adjustment and are "
                         "intersected afterwards (independent)")
