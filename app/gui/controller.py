@@ -444,13 +444,24 @@ class ProjectController(QObject):
         self.report_changed.emit()
 
     def store_quietly(self, method: str, report) -> None:
-        """Store an automatic re-solve's summary in the document, not as an undo step (it follows
-        from the edit that is on the stack); the document counts as modified."""
-        from triplet_at.core.solve_state import stamp
+        """Store an automatic re-solve's summary in the document, not as an undo step of its own:
+        it belongs to the edit on top of the stack that caused it (undoing that edit brings back
+        the result stored before). A stored result solved from this very state is kept as it is
+        (same input, same solution): so undoing back to the saved state leaves the document clean."""
+        from triplet_at.core.solve_state import DIGEST_KEY, stamp
 
-        self.project.results[method] = stamp(self.project, report.summary())
-        self._results_unsaved = True
-        self.project.events.emit(Change(ChangeKind.RESULTS_CHANGED))
+        summary = stamp(self.project, report.summary())
+        stored = self.project.results.get(method)
+        if isinstance(stored, dict) and stored.get(DIGEST_KEY) == summary[DIGEST_KEY]:
+            return
+        if self.stack.isClean():  # the file holds another result for this state: modified until saved
+            self._results_unsaved = True
+        top = self.stack.command(self.stack.index() - 1) if self.stack.index() > 0 else None
+        if isinstance(top, CoreUndoCommand):
+            top.attach_result(method, summary)
+        else:
+            self.project.results[method] = summary
+            self.project.events.emit(Change(ChangeKind.RESULTS_CHANGED))
         self.modified_changed.emit(self.is_modified())
 
     def result_states(self) -> dict:

@@ -81,3 +81,32 @@ def test_reopening_restores_the_method_and_the_residual_tables(window, qtbot, tm
     assert c.report.method == "pairs" and abs(c.report.sigma0 - rep.sigma0) < 1e-9
     qtbot.waitUntil(lambda: window.analysis.residuals.models["observations"].rowCount() == n_rows, timeout=5000)
     assert not window.isWindowModified(), "restoring the shown solve is not an edit"
+
+
+def test_undoing_back_to_the_saved_state_after_a_re_solve_is_unmodified(window, qtbot, tmp_path):
+    """The re-solve's stored result belongs to the edit that caused it: undoing the edit brings
+    back the saved result, and the window is no longer marked modified."""
+    from triplet_at.core.commands import SetMeasurementActive
+
+    _s, path = _open_strip(window, qtbot, tmp_path)
+    c = window.controller
+    resolver = window.analysis.resolver
+    first = _solve(window, qtbot, "triplets")
+    assert window.save() and not window.isWindowModified()
+    saved = load_project(path).results["triplets"]
+    photo = c.project.photos[2]
+    assert c.push(SetMeasurementActive([(photo.id, photo.points()[0].point_id)], False))
+    qtbot.waitUntil(lambda: c.report is not first and not resolver.is_running() and not resolver.timer.isActive(),
+                    timeout=30000)
+    edited = c.project.results["triplets"]
+    assert edited["input_digest"] != saved["input_digest"] and window.isWindowModified()
+    runs = resolver.runs
+    c.stack.undo()
+    qtbot.waitUntil(lambda: resolver.runs > runs and not resolver.is_running() and not resolver.timer.isActive(),
+                    timeout=30000)
+    assert c.project.results["triplets"] == saved, "undo brings back the saved result"
+    assert not c.is_modified() and not window.isWindowModified()
+    c.stack.redo()  # and redo brings back the re-solve's result
+    qtbot.waitUntil(lambda: resolver.runs > runs + 1 and not resolver.is_running() and not resolver.timer.isActive(),
+                    timeout=30000)
+    assert c.project.results["triplets"]["input_digest"] == edited["input_digest"] and window.isWindowModified()
