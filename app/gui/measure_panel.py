@@ -19,7 +19,7 @@ from triplet_at.app.gui.photo_view import PhotoView, PointMark
 
 from triplet_at.app.gui.plain_text import elide, is_file, plain
 from triplet_at.app.view.prediction import mm_to_pixel, pixel_to_mm_function, predict
-from triplet_at.app.gui.widgets import RefreshLater
+from triplet_at.app.gui.widgets import RefreshLater, strip_number
 
 log = logging.getLogger(__name__)
 
@@ -180,7 +180,7 @@ class MeasurePanel(QWidget):
         pane.view.set_enhancement(self.enhancements.get(pane.photo_id))
         current = " (current)" if self.triplet and pane.photo_id == c.current_photo_id else ""
         missing = "" if exists else ("  — image missing: " + elide(photo.image or "none")) if photo.image else "  — no image"
-        pane.title.setText(f"Photo {photo.id}  · strip {photo.strip} #{photo.position}{current}{missing}")
+        pane.title.setText(f"Photo {photo.id}  · strip {strip_number(photo.strip)} #{strip_number(photo.position)}{current}{missing}")
 
     def refresh(self) -> None:
         c = self.controller

@@ -38,7 +38,7 @@ from triplet_at.core import diagnostics as dg
 from triplet_at.core.commands import SetMeasurementActive
 
 from triplet_at.app.gui.plain_text import plain
-from triplet_at.app.gui.widgets import RefreshLater, compact_table, panel_layout
+from triplet_at.app.gui.widgets import RefreshLater, compact_table, panel_layout, strip_number
 
 log = logging.getLogger(__name__)
 
@@ -211,7 +211,7 @@ class PointModel(RowTableModel):
 
 class PhotoModel(RowTableModel):
     columns = [
-        Column("photo", lambda p: p.photo), Column("strip", lambda p: p.strip, 0),
+        Column("photo", lambda p: p.photo), Column("strip", lambda p: strip_number(p.strip), 0),
         Column("#", lambda p: p.position, 0), Column("points", lambda p: p.points, 0, "active image points"),
         Column("vᵀPv %", lambda p: 100 * p.share, 1, "the photo's share of the weighted square sum of residuals"),
         Column("local σ0", lambda p: p.sigma0, 3, "sqrt(sum (v/σ)² / sum r) over the photo's observations"),

@@ -24,7 +24,7 @@ from PySide6.QtWidgets import (
 from triplet_at.core.commands import SetStripOrder
 from triplet_at.core.model import Project
 
-from triplet_at.app.gui.widgets import button_row, problem_label, ok_cancel_layout
+from triplet_at.app.gui.widgets import button_row, ok_cancel_layout, problem_label, strip_label
 
 ID_ROLE = Qt.ItemDataRole.UserRole
 
@@ -111,7 +111,7 @@ class StripOrderEditor(QWidget):
             i += 1
         for k in range(t.topLevelItemCount()):
             top = t.topLevelItem(k)
-            top.setText(0, f"Strip {k + 1}  ({top.childCount()} photos)")
+            top.setText(0, f"{strip_label(k)}  ({top.childCount()} photos)")  # the index SetStripOrder gives it
             top.setExpanded(True)
         t.resizeColumnToContents(0)
 

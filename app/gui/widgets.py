@@ -17,6 +17,17 @@ from triplet_at.app.view.numeric_entry import EntryError
 PROBLEM_COLOUR = "#c0392b"
 
 
+def strip_number(index: int) -> int:
+    """The number an operator reads for the project file's 0-based strip index (or a photo's
+    position in its strip): counted from 1, the same in every window."""
+    return int(index) + 1
+
+
+def strip_label(index: int) -> str:
+    """'Strip 1' for the file's strip index 0."""
+    return f"Strip {strip_number(index)}"
+
+
 def compact_table(view, resize_mode: QHeaderView.ResizeMode) -> None:
     """No row numbers, 20 px rows, the columns sized by ``resize_mode`` (a QTableView or QTableWidget)."""
     view.verticalHeader().setVisible(False)

@@ -13,7 +13,7 @@ from PySide6.QtWidgets import QAbstractItemView, QTreeWidget, QTreeWidgetItem, Q
 from triplet_at.core.report import stored_solution
 
 from triplet_at.app.gui.plain_text import tip
-from triplet_at.app.gui.widgets import RefreshLater, panel_layout
+from triplet_at.app.gui.widgets import RefreshLater, panel_layout, strip_label, strip_number
 
 COLUMNS = ["Photo", "Fiducials", "Points", "Oriented", "Image"]
 
@@ -48,7 +48,7 @@ class StripPanel(QWidget):
         stored = set(stored_solution(c.project.results)[1]) if c.report is None else set()
         missing = {pid for pid, _ in c.missing_images()}
         for strip in c.project.strips():
-            top = QTreeWidgetItem([f"Strip {strip[0].strip}", "", str(sum(len(p.points()) for p in strip)), "", ""])
+            top = QTreeWidgetItem([strip_label(strip[0].strip), "", str(sum(len(p.points()) for p in strip)), "", ""])
             top.setFlags(top.flags() & ~Qt.ItemFlag.ItemIsSelectable)
             self.tree.addTopLevelItem(top)
             for p in strip:
@@ -67,7 +67,7 @@ class StripPanel(QWidget):
                 img = "missing" if p.id in missing else ("" if p.image else "none")
                 item = QTreeWidgetItem([p.id, fid_text, str(len(p.points())), ori, img or "ok"])
                 item.setData(0, Qt.ItemDataRole.UserRole, p.id)
-                item.setToolTip(0, tip(f"photo {p.id}, strip {p.strip}, position {p.position}, image {p.image}"))
+                item.setToolTip(0, tip(f"photo {p.id}, strip {strip_number(p.strip)}, photo {strip_number(p.position)} of the strip, image {p.image}"))
                 if p.id in missing:
                     item.setForeground(4, QBrush(QColor("#c0392b")))
                 top.addChild(item)
