@@ -49,10 +49,29 @@ BLUNDER_COLOUR = (192, 0, 0)
 UNCHECKED_COLOUR = (150, 150, 150)
 
 
+class _PlotTitle(pg.LabelItem):
+    """A plot's title that does not set the plot's minimum width: a long title reaches over the
+    axis and the legend's margin instead of widening the plot past its dock (where it is cut)."""
+
+    def sizeHint(self, hint, constraint):  # noqa: N802 - Qt's name
+        size = super().sizeHint(hint, constraint)
+        if hint == Qt.SizeHint.MinimumSize:
+            size.setWidth(0)
+        return size
+
+    def updateMin(self) -> None:  # noqa: N802 - pyqtgraph's name
+        super().updateMin()
+        self.setMinimumWidth(0)
+
+
 def _plot_widget(title: str, xlabel: str = "", ylabel: str = "") -> pg.PlotWidget:
     w = pg.PlotWidget(background="w")
-    w.setTitle(title, color="#222", size="10pt")
     pi = w.getPlotItem()
+    pi.layout.removeItem(pi.titleLabel)
+    pi.titleLabel.setParentItem(None)
+    pi.titleLabel = _PlotTitle("", size="11pt", parent=pi)
+    pi.layout.addItem(pi.titleLabel, 0, 1)
+    w.setTitle(title, color="#222", size="10pt")
     for side, label in (("bottom", xlabel), ("left", ylabel)):
         ax = pi.getAxis(side)
         ax.setPen(pg.mkPen("#666"))
@@ -62,6 +81,31 @@ def _plot_widget(title: str, xlabel: str = "", ylabel: str = "") -> pg.PlotWidge
             pi.setLabel(side, label, color="#333")
     pi.showGrid(x=True, y=True, alpha=0.2)
     return w
+
+
+LEGEND_GAP_PX = 6  # between the plot area (its right edge) and the legend
+
+
+def _legend_outside(plot: pg.PlotWidget) -> pg.LegendItem:
+    """The plot's legend, in a margin right of the plot area, so that it never covers data
+    (``_fit_legend`` sizes the margin after a redraw). Plots drawn with ``name=`` enter it."""
+    pi = plot.getPlotItem()
+    legend = pg.LegendItem(offset=None, labelTextColor="#222", brush=pg.mkBrush(255, 255, 255, 230),
+                           pen=pg.mkPen("#bbb"))
+    legend.setParentItem(pi)
+    pi.legend = legend
+    return legend
+
+
+def _fit_legend(plot: pg.PlotWidget) -> None:
+    """Make room right of the plot area for the legend as it is now (no room and no frame when empty)."""
+    pi = plot.getPlotItem()
+    legend = pi.legend
+    legend.updateSize()
+    width = legend.boundingRect().width() + LEGEND_GAP_PX if legend.items else 0.0
+    pi.layout.setContentsMargins(1, 1, 1 + width, 1)
+    legend.anchor(itemPos=(1, 0), parentPos=(1, 0), offset=(-2, 30))  # top right, below the title (its size now)
+    legend.setVisible(bool(legend.items))
 
 
 def _bucket(absw: float, crit: float) -> int:
@@ -100,7 +144,7 @@ class PhotoResidualPlot(QWidget):
         self.photo_id = ""
         self.plot = _plot_widget("", "x (mm)", "y (mm)")
         self.plot.setAspectLocked(True)
-        self.plot.addLegend(offset=(5, 5), labelTextColor="#222", brush=pg.mkBrush(255, 255, 255, 200))
+        _legend_outside(self.plot)
         lay = QVBoxLayout(self)
         lay.setContentsMargins(0, 0, 0, 0)
         lay.addWidget(self.plot)
@@ -141,10 +185,13 @@ class PhotoResidualPlot(QWidget):
         self.redraw()
 
     def redraw(self) -> None:
+        self._draw()
+        _fit_legend(self.plot)
+
+    def _draw(self) -> None:
         pi = self.plot.getPlotItem()
         pi.clear()
-        if pi.legend is not None:
-            pi.legend.clear()
+        pi.legend.clear()
         self.drawn = {}
         self._shown_points = []
         project = getattr(self, "_project", None)
@@ -353,17 +400,20 @@ class CheckErrorPlot(QWidget):
     def __init__(self, parent=None):
         super().__init__(parent)
         self.plot = _plot_widget("Check-point errors", "distance along the flight line (m)", "error (m)")
-        self.plot.addLegend(offset=(5, 5), labelTextColor="#222", brush=pg.mkBrush(255, 255, 255, 200))
+        _legend_outside(self.plot)
         lay = QVBoxLayout(self)
         lay.setContentsMargins(0, 0, 0, 0)
         lay.addWidget(self.plot)
         self.errors: list = []
 
     def set_report(self, project, report) -> None:
+        self._draw(report)
+        _fit_legend(self.plot)
+
+    def _draw(self, report) -> None:
         pi = self.plot.getPlotItem()
         pi.clear()
-        if pi.legend is not None:
-            pi.legend.clear()
+        pi.legend.clear()
         self.errors = dg.check_errors_along_strip(report) if report is not None else []
         if not self.errors:
             self.plot.setTitle("Check-point errors: no check points" if report is not None else
@@ -388,7 +438,7 @@ class MethodComparisonPlot(QWidget):
     def __init__(self, parent=None):
         super().__init__(parent)
         self.rmse_plot = _plot_widget("Check-point RMSE", "", "RMSE (m)")
-        self.rmse_plot.addLegend(offset=(5, 5), labelTextColor="#222", brush=pg.mkBrush(255, 255, 255, 200))
+        _legend_outside(self.rmse_plot)
         self.time_plot = _plot_widget("Solve time", "", "time (ms)")
         self.button = QPushButton("Compare all methods")
         self.button.setToolTip("Solve with pairs, triplets, quadruplets and the bundle in the background")
@@ -412,11 +462,13 @@ class MethodComparisonPlot(QWidget):
 
     def set_results(self, results) -> None:
         self.results = list(results or [])
+        self._draw()
+        _fit_legend(self.rmse_plot)
+
+    def _draw(self) -> None:
         for p in (self.rmse_plot, self.time_plot):
-            pi = p.getPlotItem()
-            pi.clear()
-            if pi.legend is not None:
-                pi.legend.clear()
+            p.getPlotItem().clear()
+        self.rmse_plot.getPlotItem().legend.clear()
         if not self.results:
             self.note.setText("No comparison yet.")
             return

@@ -111,3 +111,85 @@ def test_analysis_plots_follow_the_current_photo(qtbot, strip, reports, tmp_path
     img = plots.grab().toImage()
     assert img.width() > 800
     plots.grab().save(str(tmp_path / "plots.png"))
+
+
+def _data_under_legend(plot) -> list:
+    """The drawn data (points of every curve and scatter, corners and tops of every bar) that lie
+    in the plot area and under the legend, in scene coordinates."""
+    import pyqtgraph as pg
+    from PySide6.QtCore import QPointF, QRectF
+
+    pi = plot.getPlotItem()
+    vb = pi.getViewBox()
+    legend = pi.legend
+    assert legend is not None and legend.isVisible() and legend.items, "a legend to look at"
+    box = legend.mapRectToScene(legend.boundingRect())
+    area = vb.sceneBoundingRect()
+    points = []
+    for item in pi.listDataItems():
+        xs, ys = item.getData()
+        points += [(float(x), float(y)) for x, y in zip(xs if xs is not None else [], ys if ys is not None else [])]
+    for item in vb.addedItems:
+        if isinstance(item, pg.BarGraphItem):
+            o = item.opts
+            for x, h in zip(np.broadcast_to(o["x"], np.shape(o["height"])), o["height"]):
+                w = float(o["width"])
+                points += [(x - w / 2, h), (x, h), (x + w / 2, h), (x - w / 2, 0.0), (x + w / 2, 0.0)]
+                r = QRectF(vb.mapViewToScene(QPointF(x - w / 2, h)), vb.mapViewToScene(QPointF(x + w / 2, 0.0)))
+                if box.intersects(r.normalized() & area):
+                    points.append(("bar", x, h))
+    hits = []
+    for p in points:
+        if p[0] == "bar":
+            hits.append(p)
+            continue
+        s = vb.mapViewToScene(QPointF(*p))
+        if np.isfinite(p).all() and area.contains(s) and box.contains(s):
+            hits.append(p)
+    return hits
+
+
+def test_legends_never_cover_data(qtbot, strip, reports):
+    """Every plot with a legend, at a dock's size, on a case where the legend at the plot area's top
+    left used to cover data (the photo's corner points and frame, the first method's bars)."""
+    from PySide6.QtWidgets import QApplication
+
+    from triplet_at.app.gui.plots import CheckErrorPlot, MethodComparisonPlot, PhotoResidualPlot, photo_coordinates
+
+    xy = photo_coordinates(strip.project)
+    plots = []
+    for mode, photo in (("residuals", "1-02"), ("reliability", "1-05"), ("residuals", "1-01")):
+        p = PhotoResidualPlot(mode)
+        p.set_data(strip.project, reports["pairs" if mode == "reliability" else "triplets"], photo, xy)
+        plots.append((p, p.plot))
+    ce = CheckErrorPlot()
+    ce.set_report(strip.project, reports["triplets"])
+    plots.append((ce, ce.plot))
+    mc = MethodComparisonPlot()
+    mc.set_results(compare_methods(strip.project, methods=("pairs", "triplets")))
+    plots.append((mc, mc.rmse_plot))
+    for widget, plot in plots:
+        qtbot.addWidget(widget)
+        widget.resize(520, 380)
+        widget.show()
+        qtbot.waitExposed(widget)
+    QApplication.processEvents()
+    for widget, plot in plots:
+        covered = _data_under_legend(plot)
+        assert not covered, f"{type(widget).__name__}: the legend covers {covered[:5]}"
+        # and the legend is inside the widget, not cut off at its right edge
+        legend = plot.getPlotItem().legend
+        right = plot.mapFromScene(legend.mapRectToScene(legend.boundingRect()).topRight()).x()
+        assert right <= plot.width() + 1, type(widget).__name__
+
+
+def test_a_legend_whose_plot_has_no_data_takes_no_room(qtbot, strip, reports):
+    from triplet_at.app.gui.plots import CheckErrorPlot
+
+    ce = CheckErrorPlot()
+    qtbot.addWidget(ce)
+    ce.set_report(strip.project, reports["triplets"])
+    pi = ce.plot.getPlotItem()
+    assert pi.legend.isVisible() and pi.layout.getContentsMargins()[2] > 20
+    ce.set_report(strip.project, None)
+    assert not pi.legend.isVisible() and pi.layout.getContentsMargins()[2] <= 1
