@@ -4,7 +4,7 @@
 ground point with coordinates -- control not yet measured at all), the photos on which
 ``app.prediction.predict`` puts it inside the frame but that hold no measurement of it: ties
 with fewer rays than the photos can give, control not yet measured where it is predicted.
-``WorkListPanel`` (the "To measure" dock) shows them, control first; a double-click (or
+``WorkListPanel`` (the "To measure" dock) shows them, control first; Enter, a double-click (or
 Drive to) makes the point current on the first photo missing it and centres every pane.
 """
 from __future__ import annotations
@@ -68,7 +68,7 @@ class WorkListPanel(QWidget):
         self.table.horizontalHeader().setStretchLastSection(False)
         self.table.setEditTriggers(QTableWidget.EditTrigger.NoEditTriggers)
         self.table.setSelectionBehavior(QTableWidget.SelectionBehavior.SelectRows)
-        self.table.cellDoubleClicked.connect(lambda r, _c: self.drive_to(r))
+        self.table.activated.connect(lambda index: self.drive_to(index.row()))  # Enter or a double-click
         self.drive_button = QPushButton("Drive to")
         self.drive_button.clicked.connect(lambda: self.drive_to(self.table.currentRow()))
         lay = panel_layout(self)
