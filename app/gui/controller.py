@@ -30,6 +30,7 @@ from triplet_at.core.commands import (
     SetResults,
     STRUCTURE_CHANGES,
 )
+from triplet_at.core.formats.lines import measurement_kind
 from triplet_at.core.model import Change, ChangeKind, Measurement, Photo, Project
 from triplet_at.core.project_file import (
     ProjectChangedError,
@@ -284,9 +285,8 @@ class ProjectController(QObject):
         if not point_id:
             point_id = self.next_free_point_id()
             self.set_current_point(point_id)
-        role = self.project.point_role(point_id)
-        kind = "check" if role == "check" else "control" if role in ("control", "horizontal", "vertical") else "tie"
-        m = Measurement(point_id=point_id, x=float(x), y=float(y), unit="px", kind=kind)
+        m = Measurement(point_id=point_id, x=float(x), y=float(y), unit="px",
+                        kind=measurement_kind(self.project.point_role(point_id)))
         return self.push(AddMeasurement(photo_id, m))
 
     def next_fiducial(self, photo_id: str) -> Optional[str]:

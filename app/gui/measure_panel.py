@@ -15,8 +15,10 @@ from typing import Optional
 from PySide6.QtCore import Qt, QTimer, Signal
 from PySide6.QtWidgets import QHBoxLayout, QInputDialog, QLabel, QSizePolicy, QSplitter, QVBoxLayout, QWidget
 
-from triplet_at.app.gui.photo_view import PhotoView, PointMark
+from triplet_at.core.formats.lines import measurement_kind
 
+from triplet_at.app.gui.docks.point_table import shown_kind
+from triplet_at.app.gui.photo_view import PhotoView, PointMark
 from triplet_at.app.gui.plain_text import elide, is_file, plain
 from triplet_at.app.view.prediction import mm_to_pixel, pixel_to_mm_function, predict
 from triplet_at.app.gui.widgets import RefreshLater, strip_number
@@ -222,7 +224,8 @@ class MeasurePanel(QWidget):
                     continue
                 x, y = mm_to_pixel(to_mm, [[m.x, m.y]])[0]
             vector = residuals.get(m.point_id) if not fid else None
-            marks.append(PointMark(point_id=m.point_id, x=float(x), y=float(y), kind=m.kind, active=m.active,
+            marks.append(PointMark(point_id=m.point_id, x=float(x), y=float(y), kind=shown_kind(c.project, m),
+                                   active=m.active,
                                    selected=(not fid and m.point_id == c.current_point_id),
                                    residual_px=vector[:2] if vector else None,
                                    residual_colour=vector[2] if vector else None,
@@ -230,8 +233,7 @@ class MeasurePanel(QWidget):
         if c.mode == "fiducial":
             marks += self._predicted_fiducials(photo)
         if predicted_xy is not None and photo.find(c.current_point_id, "tie") is None:
-            role = c.project.point_role(c.current_point_id)
-            kind = "check" if role == "check" else "tie" if role == "tie" else "control"
+            kind = measurement_kind(c.project.point_role(c.current_point_id))
             marks.append(PointMark(point_id=c.current_point_id, x=predicted_xy[0], y=predicted_xy[1], kind=kind,
                                    predicted=True, selected=True))
         return marks

@@ -225,3 +225,37 @@ def test_rename_from_table_and_refused_edit(window, qtbot, synthetic_photo):
         c.stack.undo()
     m = photo.find(pid)
     assert m.active and m.sigma_um is None and m.x != 123.25
+
+
+def test_a_tie_renamed_to_a_control_point_is_shown_as_control(window, qtbot):
+    """The marks and the image-point table show a measurement as its point's role (what the solve
+    reads), not the kind it was stored with: an automatic tie renamed to a control id is control."""
+    from PySide6.QtCore import Qt
+
+    from triplet_at.core.commands import SetGroundPoint
+    from triplet_at.core.model import GroundPoint, Measurement
+    from triplet_at.core.samples import strasbourg_project
+
+    c = window.controller
+    project = strasbourg_project(with_images=False)
+    photo = project.photo("8937")
+    photo.measurements.append(Measurement("A00057", 1000.0, 2000.0, unit="px", kind="tie"))
+    project.points["GCP9"] = GroundPoint("GCP9", 1.0, 2.0, 3.0, (0.05, 0.05, 0.1), "control")
+    c.replace_project(project, None)
+    c.set_current_photo(photo.id)
+    c.confirm = lambda question: True
+    assert c.rename(None, "A00057", "GCP9"), c.last_refusal
+    assert photo.find("GCP9").kind == "tie", "the stored kind is left as it was"
+    window.measure.refresh()
+    mark = next(m for m in window.measure.view_for(photo.id).marks() if m.point_id == "GCP9")
+    assert mark.kind == "control"
+    model = window.points.model
+    qtbot.waitUntil(lambda: "GCP9" in [r[0] for r in model.rows], timeout=3000)
+    row = [r[0] for r in model.rows].index("GCP9")
+    assert model.index(row, 5).data() == "control"
+    # the role changed in the ground-points table: every view follows
+    assert c.push(SetGroundPoint("GCP9", GroundPoint("GCP9", 1.0, 2.0, 3.0, (0.05, 0.05, 0.1), "check")))
+    window.measure.refresh()
+    assert next(m for m in window.measure.view_for(photo.id).marks() if m.point_id == "GCP9").kind == "check"
+    qtbot.waitUntil(lambda: model.index([r[0] for r in model.rows].index("GCP9"), 5).data() == "check", timeout=3000)
+    assert not model.flags(model.index(row, 5)) & Qt.ItemFlag.ItemIsEditable, "edited as the ground point's role"

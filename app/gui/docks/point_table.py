@@ -1,6 +1,8 @@
 """The point table of the current photo: typed or pasted coordinates, validated cell by cell.
 
-Columns: point, x, y, unit, sigma (um, blank = the project's), kind, active. An edit
+Columns: point, x, y, unit, sigma (um, blank = the project's), kind, active. The kind of
+a point's measurement is its ground point's role (what the solve uses; edited in the
+ground-points table), whatever the measurement was stored with. An edit
 is checked (``app.numeric_entry``) and becomes a command through the controller; a
 refused value leaves the cell as it was and says why under the table. Rows
 ``point x y [sigma_um] [kind]`` pasted (Ctrl+V) or typed in the entry line are added
@@ -24,13 +26,20 @@ from PySide6.QtWidgets import (
 )
 
 from triplet_at.core.commands import AddMeasurement, Macro, MoveMeasurement, SetMeasurementActive
+from triplet_at.core.formats.lines import measurement_kind
 from triplet_at.core.model import Measurement
 
 from triplet_at.app.gui.plain_text import plain
-from triplet_at.app.view.numeric_entry import EntryError, parse_kind, parse_number, parse_point_id, parse_rows, parse_unit
+from triplet_at.app.view.numeric_entry import EntryError, parse_number, parse_point_id, parse_rows, parse_unit
 from triplet_at.app.gui.widgets import reload_keeping_cell, CheckedTableModel, RefreshLater, compact_table, panel_layout, problem_label
 
 COLUMNS = ["Point", "x", "y", "Unit", "σ (µm)", "Kind", "Active"]
+def shown_kind(project, m: Measurement) -> str:
+    """What a measurement is shown as: a fiducial, or its point's role as the solve reads it
+    (control, check or tie; a renamed or re-imported point keeps no stale kind)."""
+    return "fiducial" if m.kind == "fiducial" else measurement_kind(project.point_role(m.point_id))
+
+
 KIND_COLOURS = {"control": "#c0392b", "check": "#2471a3", "tie": "#1e8449", "fiducial": "#7d3c98"}
 
 
@@ -91,6 +100,8 @@ class PointTableModel(CheckedTableModel):
         f = Qt.ItemFlag.ItemIsEnabled | Qt.ItemFlag.ItemIsSelectable
         if index.column() == 6:
             return f | Qt.ItemFlag.ItemIsUserCheckable
+        if index.column() == 5:  # the ground point's role: edited in the ground-points table
+            return f
         return f | Qt.ItemFlag.ItemIsEditable
 
     def data(self, index, role=Qt.ItemDataRole.DisplayRole):
@@ -109,7 +120,7 @@ class PointTableModel(CheckedTableModel):
             if col == 4:
                 return "" if m.sigma_um is None else f"{m.sigma_um:g}"
             if col == 5:
-                return m.kind
+                return shown_kind(self.controller.project, m)
             return None
         if role == Qt.ItemDataRole.CheckStateRole and col == 6:
             return Qt.CheckState.Checked if m.active else Qt.CheckState.Unchecked
@@ -117,7 +128,7 @@ class PointTableModel(CheckedTableModel):
             if not m.active:
                 return QBrush(QColor("#909090"))
             if col in (0, 5):
-                return QBrush(QColor(KIND_COLOURS.get(m.kind, "#000000")))
+                return QBrush(QColor(KIND_COLOURS.get(shown_kind(self.controller.project, m), "#000000")))
         if role == Qt.ItemDataRole.TextAlignmentRole and col in (1, 2, 4):
             return int(Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter)
         return None
@@ -152,11 +163,6 @@ class PointTableModel(CheckedTableModel):
         if col == 4:
             sigma = parse_number(text, "sigma (um)", allow_empty=True, positive=True)
             return sigma != m.sigma_um and c.edit_measurement(self.photo_id, pid, fid, sigma_um=sigma)
-        if col == 5:
-            kind = parse_kind(text)
-            if (kind == "fiducial") != fid:
-                raise EntryError("kind: a point cannot become a fiducial or the reverse (delete and re-measure)")
-            return kind != m.kind and c.edit_measurement(self.photo_id, pid, fid, kind=kind)
         return False
 
 
