@@ -19,6 +19,7 @@ from PySide6.QtWidgets import QDockWidget, QFileDialog
 from triplet_at.app.gui.plots import AnalysisPlots
 from triplet_at.app.gui.residuals_panel import ResidualsPanel
 from triplet_at.app.gui.solve_worker import SolveRunner
+from triplet_at.app.gui.widgets import scrolled
 
 log = logging.getLogger(__name__)
 
@@ -248,7 +249,7 @@ def install_analysis_docks(window, controller) -> Analysis:
                                       ("model3dDock", "3D model", a.model3d, B)):
         dock = QDockWidget(title, window)
         dock.setObjectName(name)
-        dock.setWidget(_scrolled(widget))  # the docks must not raise the window's minimum size
+        dock.setWidget(scrolled(widget))  # the docks must not raise the window's minimum size
         window.addDockWidget(area, dock)
         docks[name] = dock
         made.append(dock)
@@ -340,17 +341,6 @@ def bring_results_forward(window, fraction: float = 0.42) -> None:
     if analysis is not None:  # the keyboard goes to the table: arrows choose a row, Space rejects it
         panel = analysis.residuals
         panel.views[panel.TABLES[panel.tabs.currentIndex()]].setFocus(Qt.FocusReason.OtherFocusReason)
-
-
-def _scrolled(widget):
-    from PySide6.QtWidgets import QScrollArea
-
-    area = QScrollArea()
-    area.setWidget(widget)
-    area.setWidgetResizable(True)
-    area.setFrameShape(QScrollArea.Shape.NoFrame)
-    area.setMinimumSize(120, 80)
-    return area
 
 
 def _add_menu_actions(window, a: Analysis, docks) -> bool:

@@ -213,9 +213,9 @@ def install_auto_tools(window) -> QDockWidget:
     split = QSplitter(Qt.Orientation.Vertical)
     split.addWidget(window.auto_panel)
     split.addWidget(window.auto_review)
-    from triplet_at.app.gui.main_window import _scrolled  # the column it shares keeps its height: the panel scrolls instead
+    from triplet_at.app.gui.widgets import scrolled  # the column it shares keeps its height: the panel scrolls instead
 
-    dock = window._dock("autoDock", "Automatic measurement", _scrolled(split), Qt.DockWidgetArea.RightDockWidgetArea, "Alt+9")
+    dock = window._dock("autoDock", "Automatic measurement", scrolled(split), Qt.DockWidgetArea.RightDockWidgetArea, "Alt+9")
     # hidden until asked for (the menu actions, View, Alt+9): the default layout stays as it is; when shown it
     # takes a tab behind the camera dock so that the right column keeps its height
     behind = window.docks.get("cameraDock")

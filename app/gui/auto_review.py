@@ -23,7 +23,7 @@ import numpy as np
 from PySide6.QtCore import QEvent, QPointF, Qt
 from PySide6.QtGui import QColor, QImage, QPainter, QPen, QPixmap
 from PySide6.QtWidgets import (QAbstractItemView, QDoubleSpinBox, QHBoxLayout, QHeaderView, QLabel, QPushButton,
-                               QTableWidget, QTableWidgetItem, QWidget)
+                               QScrollArea, QTableWidget, QTableWidgetItem, QWidget)
 
 from triplet_at.core.commands import AddMeasurement, Macro, RemoveMeasurement
 
@@ -177,9 +177,19 @@ class ReviewQueue(QWidget):
         lay.addWidget(self.count_label)
         lay.addWidget(self.table, 1)
         self.chips_row = QHBoxLayout()
+        self.chips_row.setContentsMargins(0, 0, 0, 0)
         chips = QWidget()
         chips.setLayout(self.chips_row)
-        lay.addWidget(chips)
+        # the chips side by side in a strip that scrolls sideways: a point with many rays must not
+        # widen the dock past its column (the buttons would be cut off)
+        self.chips_area = QScrollArea()
+        self.chips_area.setWidget(chips)
+        self.chips_area.setWidgetResizable(True)
+        self.chips_area.setFrameShape(QScrollArea.Shape.NoFrame)
+        self.chips_area.setVerticalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
+        self.chips_area.setFixedHeight((2 * CHIP_HALF_PX + 1) * CHIP_ZOOM
+                                       + self.chips_area.horizontalScrollBar().sizeHint().height() + 4)
+        lay.addWidget(self.chips_area)
         buttons = QHBoxLayout()
         self.btn_accept = QPushButton("Accept (A)")
         self.btn_reject = QPushButton("Reject (R)")

@@ -22,7 +22,6 @@ from PySide6.QtWidgets import (
     QMainWindow,
     QMessageBox,
     QPushButton,
-    QScrollArea,
     QVBoxLayout,
     QWidget,
 )
@@ -39,6 +38,7 @@ from triplet_at.app.gui.docks.results import ResultsPanel
 from triplet_at.app.gui.docks.strip import StripPanel
 from triplet_at.app.gui.measure_panel import MeasurePanel
 from triplet_at.app.gui.plain_text import elide, plain, tip
+from triplet_at.app.gui.widgets import scrolled
 from triplet_at.app.view.prediction import pixel_to_mm_function
 
 log = logging.getLogger(__name__)
@@ -165,7 +165,7 @@ class MainWindow(QMainWindow):
         self._dock("historyDock", "Undo history", self.history, L, "Alt+8")
         self._dock("pointsDock", "Image points", self.points, R, "Alt+2")
         self._dock("groundDock", "Ground points", self.ground, R, "Alt+3")
-        self._dock("cameraDock", "Camera", _scrolled(self.camera), R, "Alt+4")
+        self._dock("cameraDock", "Camera", scrolled(self.camera), R, "Alt+4")
         self._dock("interiorDock", "Interior orientation", self.interior, R, "Alt+5")
         from triplet_at.app.gui.enhancement import EnhancementPanel
 
@@ -812,15 +812,6 @@ class MainWindow(QMainWindow):
         self.save_layout()
         self.log_panel.detach()
         event.accept()
-
-
-def _scrolled(widget: QWidget) -> QScrollArea:
-    """A tall panel in a scroll area, so that it does not set the window's minimum height."""
-    area = QScrollArea()
-    area.setWidget(widget)
-    area.setWidgetResizable(True)
-    area.setFrameShape(QScrollArea.Shape.NoFrame)
-    return area
 
 
 def _mtime(path: Path) -> str:

@@ -10,7 +10,8 @@ from __future__ import annotations
 from typing import Callable, Sequence
 
 from PySide6.QtCore import QAbstractTableModel, QModelIndex, QObject, Qt, QTimer, Signal
-from PySide6.QtWidgets import QDialog, QDialogButtonBox, QHBoxLayout, QHeaderView, QLabel, QVBoxLayout, QWidget
+from PySide6.QtWidgets import (QDialog, QDialogButtonBox, QHBoxLayout, QHeaderView, QLabel, QScrollArea, QVBoxLayout,
+                               QWidget)
 
 from triplet_at.app.view.numeric_entry import EntryError
 
@@ -40,6 +41,16 @@ def panel_layout(panel: QWidget) -> QVBoxLayout:
     lay = QVBoxLayout(panel)
     lay.setContentsMargins(2, 2, 2, 2)
     return lay
+
+
+def scrolled(widget: QWidget) -> QScrollArea:
+    """A tall panel in a scroll area, so that a dock does not raise the window's minimum size."""
+    area = QScrollArea()
+    area.setWidget(widget)
+    area.setWidgetResizable(True)
+    area.setFrameShape(QScrollArea.Shape.NoFrame)
+    area.setMinimumSize(120, 80)
+    return area
 
 
 def problem_label() -> QLabel:

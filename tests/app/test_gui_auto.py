@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PySide6.QtCore import Qt
+from PySide6.QtWidgets import QApplication
 
 from triplet_at.core.auto.images import ArrayImage
 from triplet_at.core.model import Measurement
@@ -174,3 +175,25 @@ def test_queue_puts_large_solve_residuals_first(opened):
 
     items = automatic_points(w.controller.project, Report())
     assert [it.point_id for it in items] == ["A1", "A3", "A2"] and items[0].max_w == 5.0
+
+
+def test_the_chips_of_a_point_with_many_rays_do_not_widen_the_dock(opened, qtbot):
+    """Three rays' chips (147 px each) side by side are wider than the dock's column: they scroll
+    sideways in their strip, and the panel keeps the dock's width (its buttons are not cut off)."""
+    w = opened
+    q = w.auto_review
+    q.chip_source = lambda photo, x, y, half: np.full((2 * half + 1, 2 * half + 1), 128, np.uint8)
+    _add_automatic_points(w)
+    dock = w.docks["autoDock"]
+    dock.show()
+    dock.raise_()
+    qtbot.waitUntil(lambda: not q.schedule_refresh.pending, timeout=2000)
+    q.table.setCurrentCell(0, 0)
+    assert len(q.chip_labels()) == 3
+    area = dock.widget()
+    qtbot.waitUntil(lambda: area.viewport().width() > 0, timeout=2000)
+    assert area.viewport().width() < 3 * (2 * 24 + 1) * 3, "the case: the chips are wider than the dock"
+    QApplication.processEvents()
+    assert area.widget().minimumSizeHint().width() <= area.viewport().width()
+    assert area.horizontalScrollBar().maximum() == 0, "the panel does not scroll sideways"
+    assert q.btn_bulk.mapTo(area.viewport(), q.btn_bulk.rect().topRight()).x() <= area.viewport().width()
