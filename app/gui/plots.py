@@ -34,7 +34,7 @@ from triplet_at.core import diagnostics as dg
 from triplet_at.core.reliability import R_UNCHECKED
 
 from triplet_at.app.gui.plain_text import plain, tip
-from triplet_at.app.gui.widgets import panel_layout
+from triplet_at.app.gui.widgets import panel_layout, window_label
 
 log = logging.getLogger(__name__)
 
@@ -388,8 +388,7 @@ class WindowSigmaPlot(QWidget):
         pi.addItem(pg.InfiniteLine(1.0, angle=0, pen=pg.mkPen("#555", style=Qt.PenStyle.DashLine)))
         ax = pi.getAxis("bottom")
         step = max(1, len(rows) // 10)
-        ax.setTicks([[(int(i), "-".join(rows[i - 1].photos[::max(1, len(rows[i - 1].photos) - 1)]))
-                      for i in x[::step]]])
+        ax.setTicks([[(int(i), window_label(rows[i - 1].photos, short=True)) for i in x[::step]]])
         self.plot.setTitle(f"σ0 per window along the strip ({report.method}; orange: σ0 > 1.5 or rejections)",
                            color="#222")
 

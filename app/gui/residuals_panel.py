@@ -38,7 +38,7 @@ from triplet_at.core import diagnostics as dg
 from triplet_at.core.commands import SetMeasurementActive
 
 from triplet_at.app.gui.plain_text import plain
-from triplet_at.app.gui.widgets import RefreshLater, compact_table, panel_layout, strip_number
+from triplet_at.app.gui.widgets import RefreshLater, compact_table, panel_layout, strip_number, window_label
 
 log = logging.getLogger(__name__)
 
@@ -231,13 +231,13 @@ class PhotoModel(RowTableModel):
 
 class WindowModel(RowTableModel):
     columns = [
-        Column("#", lambda w: w.index, 0), Column("photos", lambda w: "-".join(w.photos)),
+        Column("#", lambda w: w.index, 0), Column("photos", lambda w: window_label(w.photos)),
         Column("σ0", lambda w: w.sigma0, 3), Column("redundancy", lambda w: w.redundancy, 0),
         Column("iterations", lambda w: w.iterations, 0), Column("rejected", lambda w: w.rejected, 0),
         Column("join RMS m", lambda w: w.join_rms_m, 3, "discrepancies of the next window fitted onto the strip"),
         Column("join max m", lambda w: w.join_max_m, 3),
         Column("join RMS model", lambda w: w.join_rms_model, 5, "the same in model units (base = 1)"),
-        Column("next", lambda w: "-".join(w.next_photos)),
+        Column("next", lambda w: window_label(w.next_photos)),
     ]
 
     def build(self, project, report):

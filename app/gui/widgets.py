@@ -43,6 +43,15 @@ def panel_layout(panel: QWidget) -> QVBoxLayout:
     return lay
 
 
+def window_label(photo_ids, short: bool = False) -> str:
+    """A window's photos for an operator: '1-02, 1-03, 1-04' ('1-02 … 1-04' when ``short``); photo ids
+    often hold hyphens, so a hyphen cannot join them."""
+    ids = [str(p) for p in photo_ids]
+    if short and len(ids) > 2:
+        return f"{ids[0]} … {ids[-1]}"
+    return ", ".join(ids)
+
+
 def scrolled(widget: QWidget) -> QScrollArea:
     """A tall panel in a scroll area, so that a dock does not raise the window's minimum size."""
     area = QScrollArea()

@@ -45,6 +45,9 @@ def test_window_sigma_and_check_errors(qtbot, strip, reports):
     qtbot.addWidget(ws)
     ws.set_report(strip.project, rep)
     assert len(ws.values) == 8 and np.allclose(ws.values, [w["sigma0"] for w in rep.details["windows"]])
+    ticks = [t for _, t in ws.plot.getPlotItem().getAxis("bottom")._tickLevels[0]]
+    first = rep.details["windows"][0]["photos"]
+    assert ticks[0] == f"{first[0]} … {first[-1]}", ticks  # ids with hyphens: not joined by a hyphen
     ce = CheckErrorPlot()
     qtbot.addWidget(ce)
     ce.set_report(strip.project, rep)

@@ -51,6 +51,10 @@ def test_counts_of_the_four_tables(panel, controller):
     # join discrepancies: every window but the last has one, in metres
     joins = _column(panel.proxies["windows"], 6, Qt.ItemDataRole.UserRole + 1)
     assert all(0 < j < 2 for j in joins[:-1]) and math.isnan(joins[-1])  # the last: none (—)
+    # a window's photos are told apart although their ids hold hyphens: "1-01, 1-02, 1-03", not "1-01-1-02-1-03"
+    first = _column(panel.proxies["windows"], 1)[0]
+    ids = rep.details["windows"][0]["photos"]
+    assert first == ", ".join(ids) and all("-" in i for i in ids)
 
 
 def test_sorting_is_numeric_and_the_flagged_filter_keeps_the_blunders(panel, controller):
