@@ -43,12 +43,30 @@ class _PhotoPane(QWidget):
         # a long title (current, image missing) must not widen its pane: the triplet shares the width equally
         self.title.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
         self.view = PhotoView(self)
+        # the residual vectors' legend on the header line, beside the title: over the image it would hide marks
+        self.legend = plain(QLabel())
+        self.legend.setObjectName("residualLegend")
+        self.legend.setStyleSheet("QLabel#residualLegend { color: #444; padding: 2px 4px; }")
+        self.legend.setAlignment(Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter)
+        self.legend.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
+        header = QHBoxLayout()
+        header.setContentsMargins(0, 0, 0, 0)
+        header.addWidget(self.title, 1)
+        header.addWidget(self.legend, 1)
         lay = QVBoxLayout(self)
         lay.setContentsMargins(0, 0, 0, 0)
         lay.setSpacing(0)
-        lay.addWidget(self.title)
+        lay.addLayout(header)
         lay.addWidget(self.view, 1)
         self._image_key = None
+
+    def show_legend(self) -> None:
+        """The legend of what the view draws now (none without residual vectors), short in a narrow pane."""
+        self.legend.setText(self.view.residual_legend(0.55 * self.width()))
+
+    def resizeEvent(self, event):  # noqa: N802 - Qt's name
+        super().resizeEvent(event)
+        self.show_legend()
 
 
 class MeasurePanel(QWidget):
@@ -195,6 +213,7 @@ class MeasurePanel(QWidget):
         for pane in self.panes:
             if not pane.photo_id:
                 pane.view.set_marks([])
+                pane.show_legend()
                 continue
             try:
                 photo = c.project.photo(pane.photo_id)
@@ -203,6 +222,7 @@ class MeasurePanel(QWidget):
                 return
             self._load_image(pane)
             pane.view.set_marks(self.marks_for(photo, predicted.get(photo.id)))
+            pane.show_legend()
 
     def marks_for(self, photo, predicted_xy=None) -> list[PointMark]:
         """The marks of one photo: points (or fiducials in fiducial mode), residuals, the prediction."""

@@ -114,7 +114,6 @@ class PhotoView(QWidget):
         self._residual_scale = 50.0  # screen px per px of residual
         self.enhancement = None  # app.enhancement.Enhancement of the display, None: the pixels as they are
         self.legend_px_per_um = 0.0  # the vectors' scale the legend names (0: screen px per image px)
-        self.legend_rect = QRectF()  # where the last paint put the legend (empty: none drawn)
         self.loupe = Loupe()
         self._cursor: Optional[QPointF] = None  # widget position of the cursor (pixel centre)
         self._space_down = False
@@ -539,8 +538,6 @@ class PhotoView(QWidget):
         self._paint_marks(painter, ox, oy, s, labels=False)
 
     def _paint_marks(self, painter: QPainter, ox: float, oy: float, s: float, labels: bool = True) -> None:
-        if labels:  # the view itself, not the loupe
-            self.legend_rect = QRectF()
         if not self._marks:
             return
         painter.save()
@@ -552,8 +549,6 @@ class PhotoView(QWidget):
         W, H = self.width(), self.height()
         preview = self._drag_preview
         ordered = sorted(self._marks, key=lambda m: (m.selected, m.active, not m.predicted))
-        residuals_drawn = False
-        drawn: list[QPointF] = []  # screen positions of what was drawn (the legend keeps off them)
         for m in ordered:
             x, y = (preview[1], preview[2]) if preview and preview[0] == m.point_id and not m.predicted else (m.x, m.y)
             px, py = (x - ox) * s, (y - oy) * s
@@ -563,13 +558,9 @@ class PhotoView(QWidget):
             colour = KIND_COLOURS.get(m.kind, KIND_COLOURS["tie"]) if m.active else INACTIVE_COLOUR
             if m.residual_px is not None and self._residual_scale > 0 and not m.predicted:
                 self._paint_residual(painter, m, c, font if labels else None)
-                residuals_drawn = True
                 # where the solution puts the point: measured + residual, at true scale
                 a = QPointF(c.x() + m.residual_px[0] * s, c.y() + m.residual_px[1] * s)
                 _draw_cross(painter, a, m.residual_colour or RESIDUAL_COLOUR)
-                drawn += [a, QPointF(c.x() + m.residual_px[0] * self._residual_scale,
-                                     c.y() + m.residual_px[1] * self._residual_scale)]
-            drawn.append(c)
             r = 9.0 if m.selected else 7.0
             path = _mark_path(m.kind, c, r)
             if m.selected:
@@ -599,29 +590,20 @@ class PhotoView(QWidget):
                 painter.setPen(QPen(QColor(0, 0, 0, 230), 3.0))
                 painter.drawPath(tp)
                 painter.fillPath(tp, SELECTED_HALO if m.selected else colour)
-        if residuals_drawn and labels:
-            self.legend_rect = self._paint_legend(painter, font, drawn)
         painter.restore()
 
-    def _paint_legend(self, painter: QPainter, font: QFont, drawn: list[QPointF]) -> QRectF:
-        """Which is which: the measured mark, the adjusted position, the vector's scale; in the first
-        corner (bottom left, bottom right, top right, top left) where it covers none of the ``drawn``
-        positions (a mark's radius around each), else at the bottom left. Returns its rectangle."""
-        painter.setFont(font)
-        fm = painter.fontMetrics()
+    def residual_legend(self, width_px: Optional[float] = None) -> str:
+        """Which is which, for a line outside the image (the pane's header, where it covers nothing):
+        the measured mark, the adjusted position, the vectors' scale; '' when no vector is drawn.
+        The short form when the full one is wider than ``width_px``."""
+        if self._residual_scale <= 0 or not any(m.residual_px is not None and not m.predicted for m in self._marks):
+            return ""
         scale = (f"{self.legend_px_per_um:.3g} screen px per µm" if self.legend_px_per_um
                  else f"× {self._residual_scale:.3g}")
         text = f"○ measured   × adjusted (true scale)   → residual, {scale}"
-        if fm.horizontalAdvance(text) + 24 > self.width():  # a narrow pane of the triplet: the short form
+        if width_px is not None and self.fontMetrics().horizontalAdvance(text) + 12 > width_px:
             text = f"○ meas.  × adj.  → v {scale.replace(' screen px per µm', ' px/µm')}"
-        w, h = fm.horizontalAdvance(text) + 12, fm.height() + 6
-        W, H = self.width(), self.height()
-        corners = [QRectF(x, y, w, h) for x, y in ((6, H - h - 6), (W - w - 6, H - h - 6), (W - w - 6, 6), (6, 6))]
-        box = next((b for b in corners if not any(b.adjusted(-10, -10, 10, 10).contains(p) for p in drawn)), corners[0])
-        painter.fillRect(box, QColor(0, 0, 0, 160))
-        painter.setPen(QColor(235, 235, 235))
-        painter.drawText(box, int(Qt.AlignmentFlag.AlignCenter), text)
-        return box
+        return text
 
     def _paint_residual(self, painter: QPainter, m: PointMark, c: QPointF, font: Optional[QFont]) -> None:
         """The residual vector of a mark, ``residual_scale`` screen px per image px, cut at

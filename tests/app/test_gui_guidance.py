@@ -84,17 +84,16 @@ def test_next_and_previous_flagged_and_the_adjusted_positions(synthetic, qtbot):
         assert w.step_flagged(+1) == items[1]
         assert w.step_flagged(-1) == items[0]
     assert w.step_flagged(-1) == items[-1], "it wraps round"
-    # the photo shows the adjusted position and a legend: render and look for the legend's text box
+    # the photo shows the adjusted position, and a legend says which is which -- on the pane's header
+    # line, outside the image, where it covers no mark
     view = w.measure.view_for(c.current_photo_id)
+    pane = next(p for p in w.measure.panes if p.view is view)
     marks = [m for m in view.marks() if m.residual_px is not None]
     assert marks, "residual vectors after the solve"
-    with_vectors = view.grab().toImage()
+    assert "adj" in pane.legend.text() and "µm" in pane.legend.text()
+    assert pane.legend.isVisible() and not pane.legend.geometry().intersects(view.geometry())
     w.measure.set_residual_px_per_um(0.0)  # vectors off: no legend
-    without = view.grab().toImage()
-    h = with_vectors.height()
-    changed = sum(with_vectors.pixelColor(x, y) != without.pixelColor(x, y)
-                  for x in range(8, min(300, with_vectors.width() - 1), 3) for y in range(h - 24, h - 8, 2))
-    assert changed > 40, "the legend (measured / adjusted / residual scale) is drawn at the bottom left"
+    assert pane.legend.text() == ""
 
 
 def test_solution_tables_show_the_adjusted_points_and_orientations_with_sigmas(synthetic, qtbot):

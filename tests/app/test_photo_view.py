@@ -476,33 +476,19 @@ def test_clicking_a_target_on_a_rendered_synthetic_photo_lands_within_half_a_pix
     assert np.hypot(x - tx, y - ty) < 0.5, (x - tx, y - ty)
 
 
-def test_the_residual_legend_keeps_off_the_marks(qtbot):
-    """The legend (measured / adjusted / scale) goes to the first corner with no mark under it: a
-    point measured at the bottom left moves it, marks in every corner leave it at the bottom left."""
+def test_the_residual_legend_names_the_vectors_only_when_drawn(qtbot):
+    """The legend text (for the pane's header, outside the image): none without vectors, the short
+    form in a narrow pane."""
     view = PhotoView()
     qtbot.addWidget(view)
-    view.resize(500, 400)
-    view.show()
-    qtbot.waitExposed(view)
+    view.set_marks([PointMark("P1", 100.0, 100.0, "tie")])
     view.set_residual_scale(20.0)
-
-    def marks_at(*screen):
-        out = []
-        for k, (sx, sy) in enumerate(screen):
-            x, y = view.widget_to_image(sx, sy)
-            out.append(PointMark(f"P{k}", x, y, "tie", residual_px=(0.3, -0.2)))
-        view.set_marks(out)
-        view.grab()  # paint
-        return [QPointF(*view.image_to_widget(m.x, m.y)) for m in out]
-
-    free = marks_at((250, 200))
-    assert not view.legend_rect.isEmpty() and view.legend_rect.left() < 20 and view.legend_rect.bottom() > 380
-    assert not any(view.legend_rect.contains(p) for p in free)
-    corner = marks_at((250, 200), (30, 390))  # a point under where the legend was
-    assert not any(view.legend_rect.adjusted(-5, -5, 5, 5).contains(p) for p in corner), view.legend_rect
-    assert view.legend_rect.bottom() > 380, "the next corner along the bottom"
-    marks_at((30, 390), (470, 390), (470, 10), (30, 10))
-    assert view.legend_rect.left() < 20 and view.legend_rect.bottom() > 380, "no free corner: the bottom left"
+    assert view.residual_legend() == "", "no vector drawn"
+    view.set_marks([PointMark("P1", 100.0, 100.0, "tie", residual_px=(0.3, -0.2))])
+    view.legend_px_per_um = 5.0
+    full = view.residual_legend(2000)
+    assert "measured" in full and "adjusted" in full and "5 screen px per µm" in full
+    short = view.residual_legend(120)
+    assert "5 px/µm" in short and len(short) < len(full)
     view.set_residual_scale(0.0)
-    view.grab()
-    assert view.legend_rect.isEmpty(), "no vectors, no legend"
+    assert view.residual_legend() == "", "vectors off"
