@@ -62,7 +62,7 @@ class _PhotoPane(QWidget):
 
     def show_legend(self) -> None:
         """The legend of what the view draws now (none without residual vectors), short in a narrow pane."""
-        self.legend.setText(self.view.residual_legend(0.55 * self.width()))
+        self.legend.setText(self.view.residual_legend(0.5 * self.width() - 8))  # the half of the line beside the title
 
     def resizeEvent(self, event):  # noqa: N802 - Qt's name
         super().resizeEvent(event)
