@@ -94,6 +94,7 @@ def _legend_outside(plot: pg.PlotWidget) -> pg.LegendItem:
                            pen=pg.mkPen("#bbb"))
     legend.setParentItem(pi)
     pi.legend = legend
+    pi.geometryChanged.connect(lambda: _fit_legend(plot))  # a dock resized: columns and margin again
     return legend
 
 
@@ -101,7 +102,12 @@ def _fit_legend(plot: pg.PlotWidget) -> None:
     """Make room right of the plot area for the legend as it is now (no room and no frame when empty)."""
     pi = plot.getPlotItem()
     legend = pi.legend
+    legend.setColumnCount(1)
     legend.updateSize()
+    room = pi.geometry().height() - 34  # below the title
+    if legend.items and room > 20 and legend.boundingRect().height() > room:  # a low dock: side by side columns
+        legend.setColumnCount(min(len(legend.items), math.ceil(legend.boundingRect().height() / room)))
+        legend.updateSize()
     width = legend.boundingRect().width() + LEGEND_GAP_PX if legend.items else 0.0
     pi.layout.setContentsMargins(1, 1, 1 + width, 1)
     legend.anchor(itemPos=(1, 0), parentPos=(1, 0), offset=(-2, 30))  # top right, below the title (its size now)

@@ -196,3 +196,27 @@ def test_a_legend_whose_plot_has_no_data_takes_no_room(qtbot, strip, reports):
     assert pi.legend.isVisible() and pi.layout.getContentsMargins()[2] > 20
     ce.set_report(strip.project, None)
     assert not pi.legend.isVisible() and pi.layout.getContentsMargins()[2] <= 1
+
+
+def test_in_a_low_dock_the_legend_takes_columns_and_stays_whole(qtbot, strip, reports):
+    """Six entries do not fit the height of a low dock: the legend goes to two or more columns, is
+    seen whole (inside the widget) and still covers no data."""
+    from PySide6.QtWidgets import QApplication
+
+    from triplet_at.app.gui.plots import PhotoResidualPlot
+
+    p = PhotoResidualPlot("reliability")
+    qtbot.addWidget(p)
+    p.set_data(strip.project, reports["pairs"], "1-05")
+    p.resize(900, 400)
+    p.show()
+    qtbot.waitExposed(p)
+    QApplication.processEvents()
+    legend = p.plot.getPlotItem().legend
+    assert legend.columnCount == 1 and len(legend.items) >= 4
+    p.resize(900, 150)
+    QApplication.processEvents()
+    box = p.plot.mapFromScene(legend.mapRectToScene(legend.boundingRect())).boundingRect()
+    assert legend.columnCount >= 2
+    assert box.bottom() <= p.plot.height() + 1 and box.right() <= p.plot.width() + 1, box
+    assert not _data_under_legend(p.plot)
