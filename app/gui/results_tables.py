@@ -45,6 +45,9 @@ def _table(columns: list[str]) -> QTableWidget:
     compact_table(t, QHeaderView.ResizeMode.ResizeToContents)
     t.horizontalHeader().setStretchLastSection(False)
     t.setEditTriggers(QTableWidget.EditTrigger.NoEditTriggers)
+    # no column sorted until the operator clicks one (Qt's default indicator, the first column descending,
+    # would list the points Z to A and the photos against the flight order)
+    t.horizontalHeader().setSortIndicator(-1, Qt.SortOrder.AscendingOrder)
     t.setSortingEnabled(True)
     return t
 

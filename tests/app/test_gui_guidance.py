@@ -6,7 +6,7 @@ import shutil
 from pathlib import Path
 
 import pytest
-from PySide6.QtCore import QPointF
+from PySide6.QtCore import QPointF, Qt
 
 from triplet_at.core.samples import SYNTHETIC_PROJECT
 
@@ -218,3 +218,20 @@ def test_a_click_on_a_point_in_the_residual_plot_selects_it_everywhere(synthetic
     w.measure.refresh()
     assert any(m.selected and m.point_id == pid for m in w.measure.view_for(plot.photo_id).marks()), \
         "the photo view shows it selected"
+
+
+def test_solution_tables_list_points_by_id_and_photos_in_flight_order(synthetic, qtbot):
+    """Until the operator clicks a header: the adjusted points A to Z, the photos as flown."""
+    from triplet_at.core.solve import solve_project
+
+    w, c = synthetic, synthetic.controller
+    c.report = solve_project(c.project, "triplets")
+    c.report_changed.emit()
+    qtbot.waitUntil(lambda: w.solution.photos.rowCount() == 10, timeout=5000)
+    pts, ph = w.solution.points, w.solution.photos
+    ids = [pts.item(r, 0).text() for r in range(pts.rowCount())]
+    assert ids == sorted(ids) and len(ids) > 10
+    flown = [p.id for strip in c.project.strips() for p in strip]
+    assert [ph.item(r, 0).text() for r in range(ph.rowCount())] == flown
+    ph.sortItems(0, Qt.SortOrder.DescendingOrder)  # a header clicked: sorted as asked
+    assert [ph.item(r, 0).text() for r in range(ph.rowCount())] == sorted(flown, reverse=True)
