@@ -13,7 +13,7 @@ import math
 from typing import Optional
 
 from PySide6.QtCore import Qt, QTimer, Signal
-from PySide6.QtWidgets import QHBoxLayout, QInputDialog, QLabel, QSizePolicy, QSplitter, QVBoxLayout, QWidget
+from PySide6.QtWidgets import QInputDialog, QLabel, QSizePolicy, QSplitter, QVBoxLayout, QWidget
 
 from triplet_at.core.formats.lines import measurement_kind
 
@@ -43,30 +43,12 @@ class _PhotoPane(QWidget):
         # a long title (current, image missing) must not widen its pane: the triplet shares the width equally
         self.title.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
         self.view = PhotoView(self)
-        # the residual vectors' legend on the header line, beside the title: over the image it would hide marks
-        self.legend = plain(QLabel())
-        self.legend.setObjectName("residualLegend")
-        self.legend.setStyleSheet("QLabel#residualLegend { color: #444; padding: 2px 4px; }")
-        self.legend.setAlignment(Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter)
-        self.legend.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
-        header = QHBoxLayout()
-        header.setContentsMargins(0, 0, 0, 0)
-        header.addWidget(self.title, 1)
-        header.addWidget(self.legend, 1)
         lay = QVBoxLayout(self)
         lay.setContentsMargins(0, 0, 0, 0)
         lay.setSpacing(0)
-        lay.addLayout(header)
+        lay.addWidget(self.title)
         lay.addWidget(self.view, 1)
         self._image_key = None
-
-    def show_legend(self) -> None:
-        """The legend of what the view draws now (none without residual vectors), short in a narrow pane."""
-        self.legend.setText(self.view.residual_legend(0.5 * self.width() - 8))  # the half of the line beside the title
-
-    def resizeEvent(self, event):  # noqa: N802 - Qt's name
-        super().resizeEvent(event)
-        self.show_legend()
 
 
 class MeasurePanel(QWidget):
@@ -90,9 +72,18 @@ class MeasurePanel(QWidget):
             self._connect(pane)
             self.splitter.addWidget(pane)
             self.panes.append(pane)
-        lay = QHBoxLayout(self)
+        # the residual vectors' legend: one line under the panes (they share the vectors' scale), not
+        # over an image, where it would hide marks; shown while vectors are drawn
+        self.legend = plain(QLabel())
+        self.legend.setObjectName("residualLegend")
+        self.legend.setStyleSheet("QLabel#residualLegend { color: #333; padding: 1px 4px; }")
+        self.legend.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
+        self.legend.hide()
+        lay = QVBoxLayout(self)
         lay.setContentsMargins(0, 0, 0, 0)
-        lay.addWidget(self.splitter)
+        lay.setSpacing(0)
+        lay.addWidget(self.splitter, 1)
+        lay.addWidget(self.legend)
         self.schedule_refresh = RefreshLater(self.refresh, self)  # the many change events of a drag: one redraw
         self._shown: tuple = ()
         controller.document_changed.connect(lambda _c: self.schedule_refresh())
@@ -213,7 +204,6 @@ class MeasurePanel(QWidget):
         for pane in self.panes:
             if not pane.photo_id:
                 pane.view.set_marks([])
-                pane.show_legend()
                 continue
             try:
                 photo = c.project.photo(pane.photo_id)
@@ -222,7 +212,18 @@ class MeasurePanel(QWidget):
                 return
             self._load_image(pane)
             pane.view.set_marks(self.marks_for(photo, predicted.get(photo.id)))
-            pane.show_legend()
+        self.show_legend()
+
+    def resizeEvent(self, event):  # noqa: N802 - Qt's name: the long or the short legend
+        super().resizeEvent(event)
+        self.show_legend()
+
+    def show_legend(self) -> None:
+        """The legend of the vectors drawn in the panes shown (hidden when none is)."""
+        text = next((t for t in (p.view.residual_legend(self.width() - 12) for p in self.panes
+                                 if p.photo_id and not p.isHidden()) if t), "")
+        self.legend.setText(text)
+        self.legend.setVisible(bool(text))
 
     def marks_for(self, photo, predicted_xy=None) -> list[PointMark]:
         """The marks of one photo: points (or fiducials in fiducial mode), residuals, the prediction."""

@@ -6,7 +6,7 @@ import shutil
 from pathlib import Path
 
 import pytest
-from PySide6.QtCore import QPointF, Qt
+from PySide6.QtCore import QPoint, QPointF, QRect, Qt
 
 from triplet_at.core.samples import SYNTHETIC_PROJECT
 
@@ -84,16 +84,20 @@ def test_next_and_previous_flagged_and_the_adjusted_positions(synthetic, qtbot):
         assert w.step_flagged(+1) == items[1]
         assert w.step_flagged(-1) == items[0]
     assert w.step_flagged(-1) == items[-1], "it wraps round"
-    # the photo shows the adjusted position, and a legend says which is which -- on the pane's header
-    # line, outside the image, where it covers no mark
+    # the photo shows the adjusted position, and a legend says which is which -- on a line under the
+    # panes, outside the images, where it covers no mark
     view = w.measure.view_for(c.current_photo_id)
-    pane = next(p for p in w.measure.panes if p.view is view)
     marks = [m for m in view.marks() if m.residual_px is not None]
     assert marks, "residual vectors after the solve"
-    assert "adj" in pane.legend.text() and "µm" in pane.legend.text()
-    assert pane.legend.isVisible() and not pane.legend.geometry().intersects(view.geometry())
+    legend = w.measure.legend
+    assert "adjusted" in legend.text() and "µm" in legend.text(), "the full form: the line is the panel's width"
+    assert legend.isVisible()
+    for pane in w.measure.panes:
+        if pane.isVisible():
+            area = QRect(pane.view.mapTo(w.measure, QPoint(0, 0)), pane.view.size())
+            assert not legend.geometry().intersects(area), "the legend is outside every photo"
     w.measure.set_residual_px_per_um(0.0)  # vectors off: no legend
-    assert pane.legend.text() == ""
+    assert legend.text() == "" and not legend.isVisible()
 
 
 def test_solution_tables_show_the_adjusted_points_and_orientations_with_sigmas(synthetic, qtbot):
