@@ -18,6 +18,7 @@ from PySide6.QtWidgets import (QComboBox, QDockWidget, QFormLayout, QGroupBox, Q
                                QListWidget, QListWidgetItem, QProgressBar, QPushButton, QSpinBox, QWidget)
 
 from triplet_at.app.gui.auto_review import ReviewQueue
+from triplet_at.app.gui.plain_text import tip
 from triplet_at.app.gui.solve_worker import SolveRunner
 from triplet_at.app.gui.widgets import panel_layout, problem_label
 
@@ -95,6 +96,8 @@ class AutoPanel(QWidget):
         lay.addWidget(self.problem)
         lay.addWidget(QLabel("Photos to review (click to show):"))
         self.review_list = QListWidget()
+        self.review_list.setWordWrap(True)  # the reason is the end of a long line: read whole, not cut at the dock
+        self.review_list.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
         self.review_list.itemClicked.connect(lambda item: controller.set_current_photo(item.data(Qt.ItemDataRole.UserRole)))
         lay.addWidget(self.review_list, 1)
 
@@ -180,16 +183,15 @@ class AutoPanel(QWidget):
         self.status.setText(run.brief())
         self.review_list.clear()
         if what == "fiducials":
-            for res in run.needing_review():
-                item = QListWidgetItem(res.line())
-                item.setData(Qt.ItemDataRole.UserRole, res.photo_id)
-                self.review_list.addItem(item)
+            lines = [(res.line(), res.photo_id) for res in run.needing_review()]
         else:
-            for text in run.problems:
-                pid = text.split(":")[0].replace("photos ", "").replace("photo ", "").split(" and ")[0]
-                item = QListWidgetItem(text)
-                item.setData(Qt.ItemDataRole.UserRole, pid)
-                self.review_list.addItem(item)
+            lines = [(text, text.split(":")[0].replace("photos ", "").replace("photo ", "").split(" and ")[0])
+                     for text in run.problems]
+        for text, pid in lines:
+            item = QListWidgetItem(text)
+            item.setData(Qt.ItemDataRole.UserRole, pid)
+            item.setToolTip(tip(text))
+            self.review_list.addItem(item)
         self.finished.emit(what, run)
 
     def wait(self, ms: int = 10000) -> bool:

@@ -98,6 +98,10 @@ def test_a_bad_photo_is_listed_for_review(opened, qtbot):
     assert panel.review_list.count() == 1
     item = panel.review_list.item(0)
     assert "1-03" in item.text() and "matches none" in item.text()
+    # the reason ends a long line: the list wraps it in the dock's width (no sideways scrolling), and
+    # the tooltip holds it whole
+    assert panel.review_list.wordWrap() and "matches none" in item.toolTip()
+    assert panel.review_list.horizontalScrollBar().maximum() == 0
     panel.review_list.itemClicked.emit(item)
     assert w.controller.current_photo_id == "1-03"
 
