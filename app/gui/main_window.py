@@ -798,6 +798,9 @@ class MainWindow(QMainWindow):
             self.stale_label.setToolTip("")
         else:
             self.stale_label.setText("")
+        # as wide as its text: a crowded status bar (a long solve text) must not cut "current" or "STALE"
+        self.stale_label.setMinimumWidth(max(120, self.stale_label.fontMetrics().horizontalAdvance(
+            self.stale_label.text()) + 8))
         self.results.show_results()
 
     # ------------------------------------------------------------------ closing

@@ -110,3 +110,15 @@ def test_undoing_back_to_the_saved_state_after_a_re_solve_is_unmodified(window, 
     qtbot.waitUntil(lambda: resolver.runs > runs + 1 and not resolver.is_running() and not resolver.timer.isActive(),
                     timeout=30000)
     assert c.project.results["triplets"]["input_digest"] == edited["input_digest"] and window.isWindowModified()
+
+
+def test_the_stored_solve_state_is_never_cut_in_a_crowded_status_bar(window, qtbot, tmp_path):
+    _s, _path = _open_strip(window, qtbot, tmp_path)
+    _solve(window, qtbot, "pairs")
+    label = window.stale_label
+    qtbot.waitUntil(lambda: label.text() == "stored solve: current", timeout=3000)
+    window.solve_label.setText("restoring triplets " + "and a long status " * 4)  # the status bar crowded
+    window.cursor_label.setText("1-01: col 2383.47  row 38.57 px  x 238.347  y -3.857 mm  next fiducial: F3")
+    window.resize(1100, 800)
+    qtbot.wait(50)
+    assert label.width() >= label.fontMetrics().horizontalAdvance(label.text())
