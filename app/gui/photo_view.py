@@ -114,6 +114,7 @@ class PhotoView(QWidget):
         self._residual_scale = 50.0  # screen px per px of residual
         self.enhancement = None  # app.enhancement.Enhancement of the display, None: the pixels as they are
         self.legend_px_per_um = 0.0  # the vectors' scale the legend names (0: screen px per image px)
+        self.label_texts: list[str] = []  # what the last paint wrote beside the marks
         self.loupe = Loupe()
         self._cursor: Optional[QPointF] = None  # widget position of the cursor (pixel centre)
         self._space_down = False
@@ -549,7 +550,20 @@ class PhotoView(QWidget):
         W, H = self.width(), self.height()
         preview = self._drag_preview
         ordered = sorted(self._marks, key=lambda m: (m.selected, m.active, not m.predicted))
-        for m in ordered:
+        # measurements at one place (within half an image pixel: a duplicate, e.g. one target found twice):
+        # one label, the top mark's, that says how many more lie under it, instead of labels over each other
+        under: dict[int, int] = {}  # index in ordered of the top mark of a place -> how many lie under it
+        hidden: set[int] = set()
+        places: dict[tuple[int, int], list[int]] = {}
+        for i, m in enumerate(ordered):
+            if not m.predicted:
+                places.setdefault((round(2 * m.x), round(2 * m.y)), []).append(i)
+        for group in places.values():
+            if len(group) > 1:
+                under[group[-1]] = len(group) - 1
+                hidden.update(group[:-1])
+        texts: list[str] = []
+        for i, m in enumerate(ordered):
             x, y = (preview[1], preview[2]) if preview and preview[0] == m.point_id and not m.predicted else (m.x, m.y)
             px, py = (x - ox) * s, (y - oy) * s
             if not (-60 <= px <= W + 60 and -60 <= py <= H + 60):
@@ -583,13 +597,16 @@ class PhotoView(QWidget):
                     painter.setPen(QPen(*colour_w))
                     for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
                         painter.drawLine(QPointF(px + 2 * dx, py + 2 * dy), QPointF(px + (r - 1) * dx, py + (r - 1) * dy))
-            if labels:
-                text = m.point_id + ("?" if m.predicted else "")
+            if labels and i not in hidden:
+                text = m.point_id + ("?" if m.predicted else "") + (f" (+{under[i]} here)" if i in under else "")
+                texts.append(text)
                 tp = QPainterPath()
                 tp.addText(QPointF(px + r + 3, py - r + 2), bold if m.selected else font, text)
                 painter.setPen(QPen(QColor(0, 0, 0, 230), 3.0))
                 painter.drawPath(tp)
                 painter.fillPath(tp, SELECTED_HALO if m.selected else colour)
+        if labels:
+            self.label_texts = texts
         painter.restore()
 
     def residual_legend(self, width_px: Optional[float] = None) -> str:

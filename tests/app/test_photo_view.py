@@ -492,3 +492,20 @@ def test_the_residual_legend_names_the_vectors_only_when_drawn(qtbot):
     assert "5 px/µm" in short and len(short) < len(full)
     view.set_residual_scale(0.0)
     assert view.residual_legend() == "", "vectors off"
+
+
+def test_marks_at_one_place_get_one_label_that_counts_them(qtbot):
+    """Three measurements on one target (a duplicate found twice by matching): one readable label
+    'P3 (+2 here)' instead of three written over each other; a point a pixel away keeps its own."""
+    view = PhotoView()
+    qtbot.addWidget(view)
+    view.resize(400, 300)
+    view.show()
+    qtbot.waitExposed(view)
+    view.set_marks([PointMark("P1", 500.0, 500.0, "tie"), PointMark("P2", 500.1, 499.9, "tie"),
+                    PointMark("P3", 500.0, 500.0, "control"), PointMark("Q", 501.5, 500.0, "tie")])
+    view.grab()
+    assert sorted(view.label_texts) == ["P3 (+2 here)", "Q"]
+    view.set_marks([PointMark("P1", 500.0, 500.0, "tie"), PointMark("P2", 500.0, 500.0, "tie", selected=True)])
+    view.grab()
+    assert view.label_texts == ["P2 (+1 here)"], "the selected one is on top and names the place"
