@@ -30,6 +30,7 @@ from triplet_at.core.commands import (
     SetResults,
     STRUCTURE_CHANGES,
 )
+from triplet_at.core.formats.lines import measurement_kind
 from triplet_at.core.model import Change, ChangeKind, Measurement, Photo, Project
 from triplet_at.core.project_file import (
     ProjectChangedError,
@@ -284,9 +285,8 @@ class ProjectController(QObject):
         if not point_id:
             point_id = self.next_free_point_id()
             self.set_current_point(point_id)
-        role = self.project.point_role(point_id)
-        kind = "check" if role == "check" else "control" if role in ("control", "horizontal", "vertical") else "tie"
-        m = Measurement(point_id=point_id, x=float(x), y=float(y), unit="px", kind=kind)
+        m = Measurement(point_id=point_id, x=float(x), y=float(y), unit="px",
+                        kind=measurement_kind(self.project.point_role(point_id)))
         return self.push(AddMeasurement(photo_id, m))
 
     def next_fiducial(self, photo_id: str) -> Optional[str]:
@@ -444,13 +444,24 @@ class ProjectController(QObject):
         self.report_changed.emit()
 
     def store_quietly(self, method: str, report) -> None:
-        """Store an automatic re-solve's summary in the document, not as an undo step (it follows
-        from the edit that is on the stack); the document counts as modified."""
-        from triplet_at.core.solve_state import stamp
+        """Store an automatic re-solve's summary in the document, not as an undo step of its own:
+        it belongs to the edit on top of the stack that caused it (undoing that edit brings back
+        the result stored before). A stored result solved from this very state is kept as it is
+        (same input, same solution): so undoing back to the saved state leaves the document clean."""
+        from triplet_at.core.solve_state import DIGEST_KEY, stamp
 
-        self.project.results[method] = stamp(self.project, report.summary())
-        self._results_unsaved = True
-        self.project.events.emit(Change(ChangeKind.RESULTS_CHANGED))
+        summary = stamp(self.project, report.summary())
+        stored = self.project.results.get(method)
+        if isinstance(stored, dict) and stored.get(DIGEST_KEY) == summary[DIGEST_KEY]:
+            return
+        if self.stack.isClean():  # the file holds another result for this state: modified until saved
+            self._results_unsaved = True
+        top = self.stack.command(self.stack.index() - 1) if self.stack.index() > 0 else None
+        if isinstance(top, CoreUndoCommand):
+            top.attach_result(method, summary)
+        else:
+            self.project.results[method] = summary
+            self.project.events.emit(Change(ChangeKind.RESULTS_CHANGED))
         self.modified_changed.emit(self.is_modified())
 
     def result_states(self) -> dict:

@@ -13,13 +13,15 @@ import math
 from typing import Optional
 
 from PySide6.QtCore import Qt, QTimer, Signal
-from PySide6.QtWidgets import QHBoxLayout, QInputDialog, QLabel, QSizePolicy, QSplitter, QVBoxLayout, QWidget
+from PySide6.QtWidgets import QInputDialog, QLabel, QSizePolicy, QSplitter, QVBoxLayout, QWidget
 
+from triplet_at.core.formats.lines import measurement_kind
+
+from triplet_at.app.gui.docks.point_table import shown_kind
 from triplet_at.app.gui.photo_view import PhotoView, PointMark
-
 from triplet_at.app.gui.plain_text import elide, is_file, plain
 from triplet_at.app.view.prediction import mm_to_pixel, pixel_to_mm_function, predict
-from triplet_at.app.gui.widgets import RefreshLater
+from triplet_at.app.gui.widgets import RefreshLater, strip_number
 
 log = logging.getLogger(__name__)
 
@@ -70,9 +72,18 @@ class MeasurePanel(QWidget):
             self._connect(pane)
             self.splitter.addWidget(pane)
             self.panes.append(pane)
-        lay = QHBoxLayout(self)
+        # the residual vectors' legend: one line under the panes (they share the vectors' scale), not
+        # over an image, where it would hide marks; shown while vectors are drawn
+        self.legend = plain(QLabel())
+        self.legend.setObjectName("residualLegend")
+        self.legend.setStyleSheet("QLabel#residualLegend { color: #333; padding: 1px 4px; }")
+        self.legend.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
+        self.legend.hide()
+        lay = QVBoxLayout(self)
         lay.setContentsMargins(0, 0, 0, 0)
-        lay.addWidget(self.splitter)
+        lay.setSpacing(0)
+        lay.addWidget(self.splitter, 1)
+        lay.addWidget(self.legend)
         self.schedule_refresh = RefreshLater(self.refresh, self)  # the many change events of a drag: one redraw
         self._shown: tuple = ()
         controller.document_changed.connect(lambda _c: self.schedule_refresh())
@@ -180,7 +191,7 @@ class MeasurePanel(QWidget):
         pane.view.set_enhancement(self.enhancements.get(pane.photo_id))
         current = " (current)" if self.triplet and pane.photo_id == c.current_photo_id else ""
         missing = "" if exists else ("  — image missing: " + elide(photo.image or "none")) if photo.image else "  — no image"
-        pane.title.setText(f"Photo {photo.id}  · strip {photo.strip} #{photo.position}{current}{missing}")
+        pane.title.setText(f"Photo {photo.id}  · strip {strip_number(photo.strip)} #{strip_number(photo.position)}{current}{missing}")
 
     def refresh(self) -> None:
         c = self.controller
@@ -201,6 +212,18 @@ class MeasurePanel(QWidget):
                 return
             self._load_image(pane)
             pane.view.set_marks(self.marks_for(photo, predicted.get(photo.id)))
+        self.show_legend()
+
+    def resizeEvent(self, event):  # noqa: N802 - Qt's name: the long or the short legend
+        super().resizeEvent(event)
+        self.show_legend()
+
+    def show_legend(self) -> None:
+        """The legend of the vectors drawn in the panes shown (hidden when none is)."""
+        text = next((t for t in (p.view.residual_legend(self.width() - 12) for p in self.panes
+                                 if p.photo_id and not p.isHidden()) if t), "")
+        self.legend.setText(text)
+        self.legend.setVisible(bool(text))
 
     def marks_for(self, photo, predicted_xy=None) -> list[PointMark]:
         """The marks of one photo: points (or fiducials in fiducial mode), residuals, the prediction."""
@@ -222,7 +245,8 @@ class MeasurePanel(QWidget):
                     continue
                 x, y = mm_to_pixel(to_mm, [[m.x, m.y]])[0]
             vector = residuals.get(m.point_id) if not fid else None
-            marks.append(PointMark(point_id=m.point_id, x=float(x), y=float(y), kind=m.kind, active=m.active,
+            marks.append(PointMark(point_id=m.point_id, x=float(x), y=float(y), kind=shown_kind(c.project, m),
+                                   active=m.active,
                                    selected=(not fid and m.point_id == c.current_point_id),
                                    residual_px=vector[:2] if vector else None,
                                    residual_colour=vector[2] if vector else None,
@@ -230,8 +254,7 @@ class MeasurePanel(QWidget):
         if c.mode == "fiducial":
             marks += self._predicted_fiducials(photo)
         if predicted_xy is not None and photo.find(c.current_point_id, "tie") is None:
-            role = c.project.point_role(c.current_point_id)
-            kind = "check" if role == "check" else "tie" if role == "tie" else "control"
+            kind = measurement_kind(c.project.point_role(c.current_point_id))
             marks.append(PointMark(point_id=c.current_point_id, x=predicted_xy[0], y=predicted_xy[1], kind=kind,
                                    predicted=True, selected=True))
         return marks

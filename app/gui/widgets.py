@@ -10,11 +10,23 @@ from __future__ import annotations
 from typing import Callable, Sequence
 
 from PySide6.QtCore import QAbstractTableModel, QModelIndex, QObject, Qt, QTimer, Signal
-from PySide6.QtWidgets import QDialog, QDialogButtonBox, QHBoxLayout, QHeaderView, QLabel, QVBoxLayout, QWidget
+from PySide6.QtWidgets import (QDialog, QDialogButtonBox, QHBoxLayout, QHeaderView, QLabel, QScrollArea, QVBoxLayout,
+                               QWidget)
 
 from triplet_at.app.view.numeric_entry import EntryError
 
 PROBLEM_COLOUR = "#c0392b"
+
+
+def strip_number(index: int) -> int:
+    """The number an operator reads for the project file's 0-based strip index (or a photo's
+    position in its strip): counted from 1, the same in every window."""
+    return int(index) + 1
+
+
+def strip_label(index: int) -> str:
+    """'Strip 1' for the file's strip index 0."""
+    return f"Strip {strip_number(index)}"
 
 
 def compact_table(view, resize_mode: QHeaderView.ResizeMode) -> None:
@@ -29,6 +41,25 @@ def panel_layout(panel: QWidget) -> QVBoxLayout:
     lay = QVBoxLayout(panel)
     lay.setContentsMargins(2, 2, 2, 2)
     return lay
+
+
+def window_label(photo_ids, short: bool = False) -> str:
+    """A window's photos for an operator: '1-02, 1-03, 1-04' ('1-02 … 1-04' when ``short``); photo ids
+    often hold hyphens, so a hyphen cannot join them."""
+    ids = [str(p) for p in photo_ids]
+    if short and len(ids) > 2:
+        return f"{ids[0]} … {ids[-1]}"
+    return ", ".join(ids)
+
+
+def scrolled(widget: QWidget) -> QScrollArea:
+    """A tall panel in a scroll area, so that a dock does not raise the window's minimum size."""
+    area = QScrollArea()
+    area.setWidget(widget)
+    area.setWidgetResizable(True)
+    area.setFrameShape(QScrollArea.Shape.NoFrame)
+    area.setMinimumSize(120, 80)
+    return area
 
 
 def problem_label() -> QLabel:

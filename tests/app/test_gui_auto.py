@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PySide6.QtCore import Qt
+from PySide6.QtWidgets import QApplication
 
 from triplet_at.core.auto.images import ArrayImage
 from triplet_at.core.model import Measurement
@@ -97,6 +98,10 @@ def test_a_bad_photo_is_listed_for_review(opened, qtbot):
     assert panel.review_list.count() == 1
     item = panel.review_list.item(0)
     assert "1-03" in item.text() and "matches none" in item.text()
+    # the reason ends a long line: the list wraps it in the dock's width (no sideways scrolling), and
+    # the tooltip holds it whole
+    assert panel.review_list.wordWrap() and "matches none" in item.toolTip()
+    assert panel.review_list.horizontalScrollBar().maximum() == 0
     panel.review_list.itemClicked.emit(item)
     assert w.controller.current_photo_id == "1-03"
 
@@ -193,3 +198,25 @@ def test_check_of_hand_measurements_lists_the_photo_at_fault_and_changes_nothing
     next(i for i in items if i.data(Qt.ItemDataRole.UserRole) == "1-08").setSelected(True)
     panel.review_list.itemClicked.emit(next(i for i in items if i.data(Qt.ItemDataRole.UserRole) == "1-08"))
     assert w.controller.current_photo_id == "1-08"
+
+
+def test_the_chips_of_a_point_with_many_rays_do_not_widen_the_dock(opened, qtbot):
+    """Three rays' chips (147 px each) side by side are wider than the dock's column: they scroll
+    sideways in their strip, and the panel keeps the dock's width (its buttons are not cut off)."""
+    w = opened
+    q = w.auto_review
+    q.chip_source = lambda photo, x, y, half: np.full((2 * half + 1, 2 * half + 1), 128, np.uint8)
+    _add_automatic_points(w)
+    dock = w.docks["autoDock"]
+    dock.show()
+    dock.raise_()
+    qtbot.waitUntil(lambda: not q.schedule_refresh.pending, timeout=2000)
+    q.table.setCurrentCell(0, 0)
+    assert len(q.chip_labels()) == 3
+    area = dock.widget()
+    qtbot.waitUntil(lambda: area.viewport().width() > 0, timeout=2000)
+    assert area.viewport().width() < 3 * (2 * 24 + 1) * 3, "the case: the chips are wider than the dock"
+    QApplication.processEvents()
+    assert area.widget().minimumSizeHint().width() <= area.viewport().width()
+    assert area.horizontalScrollBar().maximum() == 0, "the panel does not scroll sideways"
+    assert q.btn_bulk.mapTo(area.viewport(), q.btn_bulk.rect().topRight()).x() <= area.viewport().width()

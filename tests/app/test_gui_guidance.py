@@ -6,7 +6,7 @@ import shutil
 from pathlib import Path
 
 import pytest
-from PySide6.QtCore import QPointF
+from PySide6.QtCore import QPoint, QPointF, QRect, Qt
 
 from triplet_at.core.samples import SYNTHETIC_PROJECT
 
@@ -84,17 +84,20 @@ def test_next_and_previous_flagged_and_the_adjusted_positions(synthetic, qtbot):
         assert w.step_flagged(+1) == items[1]
         assert w.step_flagged(-1) == items[0]
     assert w.step_flagged(-1) == items[-1], "it wraps round"
-    # the photo shows the adjusted position and a legend: render and look for the legend's text box
+    # the photo shows the adjusted position, and a legend says which is which -- on a line under the
+    # panes, outside the images, where it covers no mark
     view = w.measure.view_for(c.current_photo_id)
     marks = [m for m in view.marks() if m.residual_px is not None]
     assert marks, "residual vectors after the solve"
-    with_vectors = view.grab().toImage()
+    legend = w.measure.legend
+    assert "adjusted" in legend.text() and "µm" in legend.text(), "the full form: the line is the panel's width"
+    assert legend.isVisible()
+    for pane in w.measure.panes:
+        if pane.isVisible():
+            area = QRect(pane.view.mapTo(w.measure, QPoint(0, 0)), pane.view.size())
+            assert not legend.geometry().intersects(area), "the legend is outside every photo"
     w.measure.set_residual_px_per_um(0.0)  # vectors off: no legend
-    without = view.grab().toImage()
-    h = with_vectors.height()
-    changed = sum(with_vectors.pixelColor(x, y) != without.pixelColor(x, y)
-                  for x in range(8, min(300, with_vectors.width() - 1), 3) for y in range(h - 24, h - 8, 2))
-    assert changed > 40, "the legend (measured / adjusted / residual scale) is drawn at the bottom left"
+    assert legend.text() == "" and not legend.isVisible()
 
 
 def test_solution_tables_show_the_adjusted_points_and_orientations_with_sigmas(synthetic, qtbot):
@@ -219,3 +222,20 @@ def test_a_click_on_a_point_in_the_residual_plot_selects_it_everywhere(synthetic
     w.measure.refresh()
     assert any(m.selected and m.point_id == pid for m in w.measure.view_for(plot.photo_id).marks()), \
         "the photo view shows it selected"
+
+
+def test_solution_tables_list_points_by_id_and_photos_in_flight_order(synthetic, qtbot):
+    """Until the operator clicks a header: the adjusted points A to Z, the photos as flown."""
+    from triplet_at.core.solve import solve_project
+
+    w, c = synthetic, synthetic.controller
+    c.report = solve_project(c.project, "triplets")
+    c.report_changed.emit()
+    qtbot.waitUntil(lambda: w.solution.photos.rowCount() == 10, timeout=5000)
+    pts, ph = w.solution.points, w.solution.photos
+    ids = [pts.item(r, 0).text() for r in range(pts.rowCount())]
+    assert ids == sorted(ids) and len(ids) > 10
+    flown = [p.id for strip in c.project.strips() for p in strip]
+    assert [ph.item(r, 0).text() for r in range(ph.rowCount())] == flown
+    ph.sortItems(0, Qt.SortOrder.DescendingOrder)  # a header clicked: sorted as asked
+    assert [ph.item(r, 0).text() for r in range(ph.rowCount())] == sorted(flown, reverse=True)
