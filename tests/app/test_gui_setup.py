@@ -8,12 +8,15 @@ positions the operator aims at on the photos (the targets' true image positions,
 ``core.synthetic`` rendered them). Nothing is loaded from a project file: the project is
 built through the wizard, the fiducials and points are measured by clicks on the photo
 view and by typed values in the image-points table, and the solve runs from the Solve
-action. Screenshots of every dialog are written to resources/setup/ (the README shows them).
+action. Screenshots of every dialog are rendered; with TRIPLET_AT_UPDATE_SCREENSHOTS=1 they are written to
+resources/setup/ (the README shows them), otherwise to a temporary folder, so a test run leaves the checkout as it was.
 """
 from __future__ import annotations
 
 import json
+import os
 import struct
+import tempfile
 import time
 from pathlib import Path
 
@@ -25,7 +28,8 @@ from PySide6.QtGui import QDropEvent
 
 ROOT = Path(__file__).resolve().parents[2]
 SYNTHETIC = ROOT / "resources" / "synthetic"
-SHOTS = ROOT / "resources" / "setup"
+SHOTS = (ROOT / "resources" / "setup" if os.environ.get("TRIPLET_AT_UPDATE_SCREENSHOTS") == "1"
+         else Path(tempfile.gettempdir()) / "triplet-at-setup-shots")
 PHOTOS = ["1-01", "1-02", "1-03"]
 
 # the camera's calibration certificate (resources/synthetic/README.md): fiducials as printed
@@ -58,7 +62,9 @@ def _control_csv(path: Path, truth) -> Path:
 def _shot(widget, name: str) -> None:
     """A screenshot of a dialog for the README (rendered offscreen with grab())."""
     SHOTS.mkdir(parents=True, exist_ok=True)
-    widget.grab().save(str(SHOTS / f"{name}.png"))
+    image = widget.grab().toImage()
+    assert not image.isNull() and image.width() > 100 and image.height() > 100, f"{name}: empty rendering"
+    assert image.save(str(SHOTS / f"{name}.png"))
 
 
 def _type(qtbot, field, text: str) -> None:
