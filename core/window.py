@@ -476,6 +476,31 @@ class _Groups:
         return out
 
 
+class _Stacks:
+    """Sums of products ``A_i^T B_i`` over the rows i of every group as one batched matrix product: the
+    rows of each group laid out in a zero-padded stack (n groups, largest group, ...), so the sums run
+    in BLAS instead of over a (rows, a, b) array of products (the layout is reused every iteration)."""
+
+    def __init__(self, index: np.ndarray, n: int):
+        index = np.asarray(index, np.intp)
+        counts = np.bincount(index, minlength=n)
+        order = np.argsort(index, kind="stable")
+        start = np.r_[0, np.cumsum(counts)[:-1]]
+        self.pos = np.empty(len(index), np.intp)
+        self.pos[order] = np.arange(len(index)) - start[index[order]]
+        self.index, self.n, self.size = index, n, int(counts.max(initial=0))
+
+    def stack(self, A: np.ndarray) -> np.ndarray:
+        """(m, r, a) rows -> (n, size * r, a), zeros where a group has fewer rows."""
+        out = np.zeros((self.n, self.size) + A.shape[1:])
+        out[self.index, self.pos] = A
+        return out.reshape(self.n, self.size * A.shape[1], A.shape[2])
+
+    def gram(self, A: np.ndarray, B: np.ndarray) -> np.ndarray:
+        """(n, a, b): the sum of A_i^T B_i (A (m, r, a), B (m, r, b)) over the rows of every group."""
+        return _T(self.stack(A)) @ self.stack(B)
+
+
 def _normals(batch: WindowBatch, eo, pts, wgt, groups):
     """Linearise at (eo, pts) and form the reduced normal equations of every window:
     N_red = N_oo - sum_p N_op N_pp^-1 N_po (model points eliminated), with the datum applied."""
@@ -489,27 +514,25 @@ def _normals(batch: WindowBatch, eo, pts, wgt, groups):
                                                  rotation=R[win, slot], rotation_derivatives=dR[win, slot])
     v = batch.xy - xy_c
     Jo = np.concatenate([d_cen, d_ang], axis=2)  # (n, 2, 6): X0 Y0 Z0 omega phi kappa
-    WJoT = _T(Jo) * wgt[:, None, None]  # (n, 6, 2)
+    WJo = Jo * wgt[:, None, None]  # (n, 2, 6)
     WJpT = _T(Jp) * wgt[:, None, None]
     P = len(batch.pt_window)
-    # observations are sorted by point and points by window: sums are contiguous segments
-    per_point_slot = np.zeros((P, k, 6, 7))
-    per_point_slot[pt, slot, :, :6] = WJoT @ Jo
-    per_point_slot[pt, slot, :, 6] = (WJoT @ v[..., None])[..., 0]
-    Nd_bo = groups["pw"].sum(per_point_slot)  # (W, k, 6, 7)
+    # the photos' own blocks and right-hand sides, summed by (window, slot): (W, k, 6, 7)
+    Nd_bo = groups["slot"].gram(WJo, np.concatenate([Jo, v[..., None]], axis=2)).reshape(W, k, 6, 7)
     Npp = groups["pt"].sum(WJpT @ Jp)  # (P, 3, 3)
-    B = WJoT @ Jp  # (n, 6, 3)
+    B = _T(WJo) @ Jp  # (n, 6, 3)
     bp = groups["pt"].sum((WJpT @ v[..., None])[..., 0])
     Bfull = np.zeros((P, k, 6, 3))
     Bfull[pt, slot] = B  # one image of a point per slot
     Bfull = Bfull.reshape(P, K6, 3)
     Qp = inv3(Npp)
     BQ = Bfull @ Qp  # (P, K6, 3)
-    N = np.zeros((W, K6, K6))
+    # the points eliminated: sum over the window's points of BQ [B^T | b_p], one product per window
+    red = groups["pw"].gram(_T(BQ), np.concatenate([_T(Bfull), bp[:, :, None]], axis=2))  # (W, K6, K6 + 1)
+    N = -red[..., :K6]
     for s_ in range(k):
-        N[:, 6 * s_:6 * s_ + 6, 6 * s_:6 * s_ + 6] = Nd_bo[:, s_, :, :6]
-    N -= groups["pw"].sum(BQ @ _T(Bfull))
-    rhs = Nd_bo[..., 6].reshape(W, K6) - groups["pw"].sum((BQ @ bp[..., None])[..., 0])
+        N[:, 6 * s_:6 * s_ + 6, 6 * s_:6 * s_ + 6] += Nd_bo[:, s_, :, :6]
+    rhs = Nd_bo[..., 6].reshape(W, K6) - red[..., K6]
     fixed = groups["fixed"]
     N = np.where(fixed[:, :, None] | fixed[:, None, :], 0.0, N)
     idx = np.arange(K6)
@@ -534,7 +557,8 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
     else:
         eo, pts = start["eo"].copy(), start["points"].copy()
     win, slot, pt = batch.win, batch.slot, batch.pt
-    groups = {"pt": _Groups(pt, P), "pw": _Groups(batch.pt_window, W), "fixed": fixed}
+    groups = {"pt": _Groups(pt, P), "pw": _Stacks(batch.pt_window, W), "slot": _Stacks(win * k + slot, W * k),
+              "fixed": fixed}
     converged = np.zeros(W, bool)
     last_step = np.zeros(W)  # the largest correction of each window's last iteration (model units / rad)
     iterations = 0
@@ -707,6 +731,12 @@ def _initial_points(batch: WindowBatch, eo: np.ndarray) -> np.ndarray:
     return pts
 
 
+def _segments(group: np.ndarray, n: int) -> list[slice]:
+    """Slices of the items of every group 0..n-1 in ``group`` (sorted ascending)."""
+    bounds = np.searchsorted(group, np.arange(n + 1))
+    return [slice(a, b) for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist())]
+
+
 def _finish(obs, batch, config, state, rejected, seconds, rejected_axis, rejected_w, found) -> WindowRun:
     k = batch.k
     W = len(batch.photos)
@@ -739,20 +769,26 @@ def _finish(obs, batch, config, state, rejected, seconds, rejected_axis, rejecte
     windows = []
     notes: list[str] = []
     fixed = datum_mask(k)
+    unknowns = (~fixed).sum(axis=1)
+    # per window: its model points of the solution (>= 2 rays), images per slot, rejected rows
+    model_pts = np.flatnonzero(rays_all >= 2)
+    pts_of = _segments(batch.pt_window[model_pts], W)
+    images = np.bincount(batch.win[use] * k + batch.slot[use], minlength=W * k).reshape(W, k)
+    rej_rows = np.flatnonzero(rejected)
+    rej_of = _segments(batch.win[rej_rows], W)
+    photo_names = np.array(obs.photo_ids, dtype=object)
+    point_names = np.array(obs.point_ids, dtype=object)
     for wi in range(W):
-        sel = np.nonzero((batch.pt_window == wi) & (rays_all >= 2))[0]  # the model points of the solution
-        osel = batch.win == wi
-        ids = [obs.photo_ids[p] for p in batch.photos[wi]]
+        seg = pts_of[wi]
+        sel = model_pts[seg]  # the model points of the solution
+        ids = photo_names[batch.photos[wi]].tolist()
         rays = rays_all[sel]
-        counts = []
-        for sl in range(k):
-            counts.append({"photo": ids[sl], "unknowns": int((~fixed[sl]).sum()),
-                           "images": int((osel & use & (batch.slot == sl)).sum()),
-                           "equations": int(2 * (osel & use & (batch.slot == sl)).sum())})
+        counts = [{"photo": ids[sl], "unknowns": int(unknowns[sl]), "images": int(images[wi, sl]),
+                   "equations": int(2 * images[wi, sl])} for sl in range(k)]
         quarter = int(round(np.degrees(theta[wi]) / 90.0)) % 2  # a quarter turn swaps x and y
         rej = [(obs.photo_ids[obs.photo_index[batch.obs_index[i]]], obs.point_ids[batch.pt_global[batch.pt[i]]],
                 "xy"[rejected_axis[i] ^ quarter], float(rejected_w[i]))
-               for i in np.nonzero(osel & rejected)[0]]
+               for i in rej_rows[rej_of[wi]]]
         conv = bool(state["converged"][wi])
         msg = ""
         if state["diverged"][wi]:
@@ -773,7 +809,7 @@ def _finish(obs, batch, config, state, rejected, seconds, rejected_axis, rejecte
         windows.append(WindowSolution(
             index=wi, photo_ids=ids, kind=WINDOW_NAMES.get(k, f"{k}-window"), converged=conv,
             iterations=int(state["iterations"]), sigma0=float(state["sigma0"][wi]),
-            redundancy=int(state["redundancy"][wi]), eo=eo_true[wi], point_ids=[obs.point_ids[g] for g in batch.pt_global[sel]],
+            redundancy=int(state["redundancy"][wi]), eo=eo_true[wi], point_ids=point_names[batch.pt_global[sel]].tolist(),
             points=state["points"][sel], point_rays=rays, counts=counts, message=msg, rejected=rej,
             model_turn_deg=float(np.degrees(theta[wi]))))
     quarter_obs = (np.round(np.degrees(theta[batch.win]) / 90.0).astype(int) % 2).astype(np.int8)
