@@ -50,7 +50,10 @@ from typing import Optional
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.linalg import solve_triangular
+from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dpotri as _potri
+from scipy.linalg.lapack import dpotrs as _potrs
+from scipy.linalg.lapack import dtrtrs as _trtrs
 
 from .batched import inv3, sum_by
 from .geometry import rotation_matrix
@@ -218,7 +221,8 @@ class LevelSystem:
 
     def factor(self, buf: np.ndarray, names=None):
         """Block LDL^T: D~_0 = D_0, G_i = D~_i^-1 B_i, D~_{i+1} = D_{i+1} - B_i^T G_i; every D~_i kept as
-        the Cholesky factor of its Jacobi-scaled form (C_i, d_i)."""
+        the Cholesky factor of its Jacobi-scaled form (C_i, d_i). With Y_i = C_i^-1 diag(d_i)^-1 B_i,
+        B_i^T G_i = Y_i^T Y_i (a symmetric product) and G_i = diag(d_i)^-1 C_i^-T Y_i."""
         D, B = self.blocks(buf)
         L = self.n_levels
         Dinv, G = [None] * L, [None] * max(L - 1, 0)
@@ -227,21 +231,19 @@ class LevelSystem:
             # Jacobi scaling keeps the Cholesky test meaningful across the parameters' units
             d = np.sqrt(np.abs(np.diagonal(Dt)))
             d[d == 0] = 1.0
-            try:
-                C = np.linalg.cholesky(Dt / d[:, None] / d[None, :])
-                if np.diagonal(C).min() < 1e-7:
-                    raise np.linalg.LinAlgError
-            except np.linalg.LinAlgError:
+            C, info = _potrf(Dt / d[:, None] / d[None, :], lower=1, clean=1)
+            if info != 0 or np.diagonal(C).min() < 1e-7:
                 models = self.order[self.vstart[i] // NP: self.vstart[i] // NP + self.sizes[i]]
                 shown = ", ".join(str(names[m]) if names is not None else str(m) for m in models[:6])
                 raise SolveError("model adjustment: the similarities of the models are not determined near "
                                  f"{shown}: too little control (a block needs 3 full control points, or 2 with "
                                  "X and Y and 3 heights) or a model with too few points common with its "
-                                 "neighbours") from None
+                                 "neighbours")
             Dinv[i] = (C, d)
             if i < L - 1:
-                G[i] = _cho_apply(C, d, B[i])
-                Dt = D[i + 1] - B[i].T @ G[i]
+                Y = _trtrs(C, B[i] / d[:, None], lower=1)[0]
+                G[i] = _trtrs(C, Y, lower=1, trans=1)[0] / d[:, None]
+                Dt = D[i + 1] - Y.T @ Y
         return Dinv, G
 
     def solve(self, fac, rhs: np.ndarray) -> np.ndarray:
@@ -268,11 +270,11 @@ class LevelSystem:
         L = self.n_levels
         Z = np.zeros(self.size)
         zd, zo = self.blocks(Z)
-        zd[L - 1][:] = _cho_apply(*Dinv[L - 1], np.eye(self.n[L - 1]))
+        zd[L - 1][:] = _cho_inverse(*Dinv[L - 1])
         for i in range(L - 2, -1, -1):
             GZ = G[i] @ zd[i + 1]
             zo[i][:] = -GZ
-            zd[i][:] = _cho_apply(*Dinv[i], np.eye(self.n[i])) + GZ @ G[i].T
+            zd[i][:] = _cho_inverse(*Dinv[i]) + GZ @ G[i].T
         return Z
 
 
@@ -281,11 +283,16 @@ CHORD_LIMIT_M = 1.0  # the normal matrix is kept for the next iteration only aft
 
 
 def _cho_apply(C, d, X):
-    """D~^-1 X for D~ = diag(d) C C^T diag(d)."""
-    Y = X / (d[:, None] if X.ndim == 2 else d)
-    Y = solve_triangular(C, Y, lower=True, check_finite=False)
-    Y = solve_triangular(C, Y, lower=True, trans="T", check_finite=False)
-    return Y / (d[:, None] if X.ndim == 2 else d)
+    """D~^-1 X for D~ = diag(d) C C^T diag(d) (LAPACK directly: the levels of a strip are many and small)."""
+    dd = d[:, None] if X.ndim == 2 else d
+    return _potrs(C, X / dd, lower=1)[0] / dd
+
+
+def _cho_inverse(C, d):
+    """D~^-1, full (symmetric), from its factor."""
+    inv = _potri(C, lower=1)[0]
+    inv = np.tril(inv) + np.tril(inv, -1).T
+    return inv / d[:, None] / d[None, :]
 
 
 def _bfs_levels(adj: sp.csr_matrix, position: np.ndarray, width: Optional[float] = None) -> np.ndarray:
