@@ -696,41 +696,56 @@ def _window_rows(obs, wrun):
 def window_covariances(obs, wrun) -> list[tuple[np.ndarray, np.ndarray]]:
     """The covariance (model units^2, a-priori sigma0 = 1) of every window's model points (P, 3, 3)
     and projection centres (k, 3, 3), from the window's own least squares, S-transformed to the
-    model's inner datum (as :func:`window_covariances_dense`, which it equals), without the window's
-    full inverse: the points are eliminated (3 x 3 blocks), the reduced orientation system inverted
-    (Q, 6k x 6k), and the coordinates' covariance is C = D + F Q F^T (D the points' own blocks, F their
-    and the centres' couplings to the orientation); the S-transformation S C S^T needs only H^T C
-    (7 x n), so only the 3 x 3 diagonal blocks are ever formed."""
+    model's inner datum (as :func:`window_covariances_dense`, which it equals): see
+    :func:`window_covariance_blocks`."""
+    if not wrun.windows:
+        return []
+    CS, n_pt = window_covariance_blocks(obs, wrun)
+    Pm = CS.shape[1] - wrun.k
+    return [(CS[wi, :n_pt[wi]], CS[wi, Pm:]) for wi in range(len(n_pt))]
+
+
+def window_covariance_blocks(obs, wrun) -> tuple[np.ndarray, np.ndarray]:
+    """The 3 x 3 covariance blocks of :func:`window_covariances`, all windows padded to the largest:
+    (W, Pm + k, 3, 3) -- the points (the first ``n_pt[w]`` of Pm), then the k centres -- and n_pt.
+
+    Without the window's full inverse: the points are eliminated (3 x 3 blocks), the reduced
+    orientation system inverted (Q, 6k x 6k), and the coordinates' covariance is C = D + F Q F^T (D the
+    points' own blocks, F their and the centres' couplings to the orientation); the S-transformation
+    S C S^T needs only H^T C (7 x n), so only the 3 x 3 diagonal blocks are ever formed. The sums over
+    a window's points are batched matrix products (one per window)."""
     from .geometry import collinearity, rotation_matrix_derivatives
     from .window import datum_mask
 
     k = wrun.k
-    if not wrun.windows:
-        return []
     W, n_pt, Pm, win, oi, pl, slot, eo, pts = _window_rows(obs, wrun)
     K6 = 6 * k
-    ang = eo[win, slot, 3:]
-    _, d_ang, d_cen, d_pt, _ = collinearity(pts[win, pl], eo[win, slot, :3], ang, obs.focal_mm[obs.photo_index[oi]],
-                                            rotation=rotation_matrix(ang),
-                                            rotation_derivatives=rotation_matrix_derivatives(ang))
+    ang_ws = eo[..., 3:]  # (W, k, 3): rotations per photo of a window, gathered to the rows
+    _, d_ang, d_cen, d_pt, _ = collinearity(pts[win, pl], eo[win, slot, :3], None, obs.focal_mm[obs.photo_index[oi]],
+                                            rotation=rotation_matrix(ang_ws)[win, slot],
+                                            rotation_derivatives=rotation_matrix_derivatives(ang_ws)[win, slot])
     Jo = np.concatenate([d_cen, d_ang], axis=2)  # (n, 2, 6)
     wgt = 1.0 / obs.sigma_mm[oi] ** 2
     JoT = np.transpose(Jo, (0, 2, 1)) * wgt[:, None, None]
     oo = JoT @ Jo  # (n, 6, 6)
     op = JoT @ d_pt  # (n, 6, 3)
-    pp = np.einsum("nai,naj->nij", d_pt, d_pt) * wgt[:, None, None]
+    pp = (np.transpose(d_pt, (0, 2, 1)) * wgt[:, None, None]) @ d_pt
     r6 = 6 * slot[:, None] + np.arange(6)
     flat = (win[:, None, None] * K6 + r6[:, :, None]) * K6 + r6[:, None, :]
     N_oo = np.bincount(flat.ravel(), weights=oo.ravel(), minlength=W * K6 * K6).reshape(W, K6, K6)
     wp = win * Pm + pl
-    flat = ((wp[:, None, None] * K6 + r6[:, :, None]) * 3 + np.arange(3)[None, None, :])
-    N_op = np.bincount(flat.ravel(), weights=op.ravel(), minlength=W * Pm * K6 * 3).reshape(W, Pm, K6, 3)
+    N_op = np.zeros((W * Pm, k, 6, 3))
+    N_op[wp, slot] = op  # one image of a point per photo of the window
+    N_op = N_op.reshape(W, Pm, K6, 3)
     N_pp = sum_by(pp, wp, W * Pm)
     valid_p = np.arange(Pm)[None, :] < n_pt[:, None]
     N_pp[~valid_p.ravel()] = np.eye(3)
     Qp = inv3(N_pp).reshape(W, Pm, 3, 3) * valid_p[..., None, None]
     NQ = N_op @ Qp  # (W, Pm, 6k, 3)
-    N_red = N_oo - np.einsum("wpai,wpbi->wab", NQ, N_op)
+    # sum over the points: (W, 6k, 3 Pm) @ (W, 3 Pm, 6k)
+    NQ_w = np.transpose(NQ, (0, 2, 1, 3)).reshape(W, K6, 3 * Pm)
+    Nop_w = np.transpose(N_op, (0, 2, 1, 3)).reshape(W, K6, 3 * Pm)
+    N_red = N_oo - NQ_w @ np.transpose(Nop_w, (0, 2, 1))
     fixed = np.broadcast_to(datum_mask(k).ravel(), (W, K6))
     N_red = np.where(fixed[:, :, None] | fixed[:, None, :], 0.0, N_red)
     idx = np.arange(K6)
@@ -753,16 +768,20 @@ def window_covariances(obs, wrun) -> list[tuple[np.ndarray, np.ndarray]]:
     H[..., 1:4] = -_skew(x)
     H[..., 4:] = np.eye(3) * valid[..., None, None]
     Ht = np.transpose(H, (0, 1, 3, 2))  # (W, Nn, 7, 3)
-    FQ = F @ Q[:, None]  # (W, Nn, 3, 6k)
+    F2 = F.reshape(W, Nn * 3, K6)  # the rows of all coordinates of a window
+    H2 = H.reshape(W, Nn * 3, NP)
+    FQ = (F2 @ Q).reshape(W, Nn, 3, K6)
     Cii = D + FQ @ np.transpose(F, (0, 1, 3, 2))
-    HF = np.einsum("wnai,wnaj->wij", H, F)  # (W, 7, 6k)
-    K = Ht @ D + np.einsum("wij,wnaj->wnia", HF @ Q, F)  # (W, Nn, 7, 3): the blocks of H^T C
-    T = np.einsum("wnia,wnaj->wij", K, H)  # H^T C H
-    Minv = np.linalg.inv(np.einsum("wnai,wnaj->wij", H, H))
-    HM = H @ Minv[:, None]  # (W, Nn, 3, 7)
+    HF = np.transpose(H2, (0, 2, 1)) @ F2  # (W, 7, 6k)
+    # K = H^T C in blocks (W, Nn, 7, 3): H_n^T D_n + (H^T F Q) F_n^T
+    K = Ht @ D + np.transpose((F2 @ np.transpose(HF @ Q, (0, 2, 1))).reshape(W, Nn, 3, NP), (0, 1, 3, 2))
+    T = np.transpose(K, (0, 2, 1, 3)).reshape(W, NP, Nn * 3) @ H2  # H^T C H
+    Minv = np.linalg.inv(np.transpose(H2, (0, 2, 1)) @ H2)
+    HM = (H2 @ Minv).reshape(W, Nn, 3, NP)
     HMK = HM @ K
-    CS = Cii - HMK - np.transpose(HMK, (0, 1, 3, 2)) + HM @ T[:, None] @ np.transpose(HM, (0, 1, 3, 2))
-    return [(CS[wi, :n_pt[wi]], CS[wi, Pm:]) for wi in range(W)]
+    HMT = (H2 @ Minv @ T).reshape(W, Nn, 3, NP)
+    CS = Cii - HMK - np.transpose(HMK, (0, 1, 3, 2)) + HMT @ np.transpose(HM, (0, 1, 3, 2))
+    return CS, n_pt
 
 
 def window_covariances_dense(obs, wrun) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -840,19 +859,28 @@ def window_covariances_dense(obs, wrun) -> list[tuple[np.ndarray, np.ndarray]]:
     return [(diag[wi, :n_pt[wi]], diag[wi, Pm:]) for wi in range(W)]
 
 
-def model_sigmas(points: np.ndarray, rays: np.ndarray, centres: np.ndarray, focal_mm: float,
+def model_sigmas(points: np.ndarray, rays: np.ndarray, window: np.ndarray, centres: np.ndarray, focal_mm: np.ndarray,
                  sigma_image_mm: float) -> tuple[np.ndarray, np.ndarray]:
-    """A-priori sigmas (model units) of a window's model points (P, 3) and centres (k, 3): see the
-    module docstring (image sigma x photo scale, depth-dependent in Z)."""
-    zc = centres[:, 2].mean()
-    depth = np.maximum(zc - points[:, 2], 1e-6)
-    m = depth / focal_mm  # model units per mm of image
+    """A-priori sigmas (model units) of the windows' model points (n, 3; ``window`` (n,) their window,
+    sorted) and centres (W, k, 3), ``focal_mm`` (W,) per window: see the module docstring (image sigma x
+    photo scale, depth-dependent in Z)."""
+    W = len(centres)
+    zc = centres[:, :, 2].mean(axis=1)
+    depth = np.maximum(zc[window] - points[:, 2], 1e-6)
+    m = depth / focal_mm[window]  # model units per mm of image
     n = np.maximum(rays, 2).astype(float)
     s_xy = m * sigma_image_mm / np.sqrt(n)
     s_z = (depth / (n - 1)) * m * sigma_image_mm * np.sqrt(12.0 * (n - 1) / (n * (n + 1)))
     pts = np.column_stack([s_xy, s_xy, s_z])
-    mc = float(np.median(depth)) / focal_mm if len(depth) else 1.0
-    cen = np.full((len(centres), 3), mc * sigma_image_mm)
+    # the centres: the median depth of the window's points at the photo scale
+    cnt = np.bincount(window, minlength=W)
+    start = np.r_[0, np.cumsum(cnt)[:-1]]
+    d = depth[np.lexsort((depth, window))]
+    mid = start + cnt // 2
+    lo = np.where(cnt % 2 == 0, mid - 1, mid)
+    med = np.where(cnt > 0, 0.5 * (d[np.minimum(lo, len(d) - 1)] + d[np.minimum(mid, len(d) - 1)]), focal_mm)
+    mc = med / focal_mm
+    cen = np.broadcast_to((mc * sigma_image_mm)[:, None, None], centres.shape).copy()
     return pts, cen
 
 
@@ -865,33 +893,37 @@ def build_problem(project, obs, wrun, strips_windows: list[list[int]], config: M
 
     wins = wrun.windows
     M = len(wins)
-    focal = {p: f for p, f in zip(obs.photo_ids, obs.focal_mm)}
+    focal = dict(zip(obs.photo_ids, obs.focal_mm))
     sigma_img = float(np.median(obs.sigma_mm)) if obs.n else 0.005
-    # ground points: model points and projection centres
-    gid: dict[str, int] = {}
-    rows_w, rows_g, rows_x, rows_s, rows_k = [], [], [], [], []
-    centroid = np.zeros((M, 3))
-    for wi, w in enumerate(wins):
-        cen = w.eo[:, :3]
-        ps, cs = model_sigmas(w.points, w.point_rays, cen, float(np.median([focal[p] for p in w.photo_ids])),
-                              sigma_img)
-        xyz = np.concatenate([w.points, cen])
-        names = list(w.point_ids) + [CENTRE_PREFIX + p for p in w.photo_ids]
-        centroid[wi] = xyz.mean(axis=0)
-        for q in names:
-            if q not in gid:
-                gid[q] = len(gid)
-        rows_w.append(np.full(len(names), wi))
-        rows_g.append(np.array([gid[q] for q in names]))
-        rows_x.append(xyz - centroid[wi])
-        rows_s.append(np.concatenate([ps, cs]))
-        # variance-component groups: points with 2 / 3 / 4+ rays, centres; plan / height
-        rows_k.append(np.r_[np.clip(np.asarray(w.point_rays), 2, 4) - 2, np.full(len(cen), 3)])
-    mw = np.concatenate(rows_w)
-    mg = np.concatenate(rows_g)
-    mx = np.concatenate(rows_x)
-    msig = np.concatenate(rows_s)
-    mgroup = np.concatenate(rows_k).astype(np.intp)
+    # the rows: every window's model points, then its projection centres
+    k = wrun.k
+    n_pt = np.array([len(w.point_ids) for w in wins])
+    pw = np.repeat(np.arange(M), n_pt)
+    mpts = np.concatenate([w.points for w in wins])
+    rays = np.concatenate([w.point_rays for w in wins]).astype(int)
+    cen = np.stack([w.eo[:, :3] for w in wins])  # (M, k, 3)
+    focal_w = np.median(np.array([[focal[p] for p in w.photo_ids] for w in wins]), axis=1)
+    ps, cs = model_sigmas(mpts, rays, pw, cen, focal_w, sigma_img)
+    n_rows = n_pt + k
+    first = np.r_[0, np.cumsum(n_rows)[:-1]]  # the first row of every window
+    row_pt = np.arange(len(pw)) + k * pw  # the rows of the points (the centres follow each window's points)
+    row_cen = (first + n_pt)[:, None] + np.arange(k)  # (M, k)
+    mw = np.repeat(np.arange(M), n_rows)
+    xyz = np.zeros((len(mw), 3))
+    xyz[row_pt] = mpts
+    xyz[row_cen.ravel()] = cen.reshape(-1, 3)
+    msig = np.zeros((len(mw), 3))
+    msig[row_pt] = ps
+    msig[row_cen.ravel()] = cs.reshape(-1, 3)
+    centroid = np.stack([np.bincount(mw, weights=xyz[:, i], minlength=M) for i in range(3)], axis=1) / n_rows[:, None]
+    mx = xyz - centroid[mw]
+    # ground points: model points and projection centres, numbered in the order first seen
+    names = [q for w in wins for q in (*w.point_ids, *(CENTRE_PREFIX + p for p in w.photo_ids))]
+    gid: dict[str, int] = {q: i for i, q in enumerate(dict.fromkeys(names))}
+    mg = np.array([gid[q] for q in names], np.intp)
+    # variance-component groups: points with 2 / 3 / 4+ rays, centres
+    mgroup = np.full(len(mw), 3, np.intp)
+    mgroup[row_pt] = np.clip(rays, 2, 4) - 2
     group_names = ["points 2 rays", "points 3 rays", "points 4+ rays", "centres"]
     ground_ids = list(gid)
     G = len(ground_ids)
@@ -929,8 +961,10 @@ def build_problem(project, obs, wrun, strips_windows: list[list[int]], config: M
         Xg[miss] = sc[mw[o], None] * (Rm[mw[o]] @ mx[o][..., None])[..., 0] + tm[mw[o]]
     # weights: the model covariance (model units) into the ground system with the start similarity
     if config.weights == "window":
-        cov = window_covariances(obs, wrun)
-        Cm = np.concatenate([np.concatenate([c_p, c_c]) for c_p, c_c in cov])
+        CS, n_pt = window_covariance_blocks(obs, wrun)
+        Pm = CS.shape[1] - wrun.k
+        valid = np.concatenate([np.arange(Pm)[None, :] < n_pt[:, None], np.ones((len(n_pt), wrun.k), bool)], axis=1)
+        Cm = CS[valid]  # every window's points, then its centres
     elif config.weights == "simple":
         Cm = np.zeros((len(msig), 3, 3))
         Cm[:, [0, 1, 2], [0, 1, 2]] = msig ** 2
