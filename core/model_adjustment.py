@@ -714,17 +714,15 @@ def window_covariance_blocks(obs, wrun) -> tuple[np.ndarray, np.ndarray]:
     points' own blocks, F their and the centres' couplings to the orientation); the S-transformation
     S C S^T needs only H^T C (7 x n), so only the 3 x 3 diagonal blocks are ever formed. The sums over
     a window's points are batched matrix products (one per window)."""
-    from .geometry import collinearity, rotation_matrix_derivatives
+    from .geometry import collinearity_jacobian
     from .window import datum_mask
 
     k = wrun.k
     W, n_pt, Pm, win, oi, pl, slot, eo, pts = _window_rows(obs, wrun)
     K6 = 6 * k
-    ang_ws = eo[..., 3:]  # (W, k, 3): rotations per photo of a window, gathered to the rows
-    _, d_ang, d_cen, d_pt, _ = collinearity(pts[win, pl], eo[win, slot, :3], None, obs.focal_mm[obs.photo_index[oi]],
-                                            rotation=rotation_matrix(ang_ws)[win, slot],
-                                            rotation_derivatives=rotation_matrix_derivatives(ang_ws)[win, slot])
-    Jo = np.concatenate([d_cen, d_ang], axis=2)  # (n, 2, 6)
+    _, J, _ = collinearity_jacobian(eo.reshape(W * k, 6), pts[win, pl], win * k + slot,
+                                    obs.focal_mm[obs.photo_index[oi]])
+    Jo, d_pt = J[..., :6], J[..., 6:]  # (n, 2, 6), (n, 2, 3)
     wgt = 1.0 / obs.sigma_mm[oi] ** 2
     JoT = np.transpose(Jo, (0, 2, 1)) * wgt[:, None, None]
     oo = JoT @ Jo  # (n, 6, 6)
@@ -1005,10 +1003,15 @@ def _start_points(project, wrun, strips_windows, ctrl, cxyz, cW, config, warning
     placed = [False] * len(models)
     fits = [None] * len(models)
     tie_w = 1.0 / config.start_tie_sigma_m ** 2
+    n_ctrl_of = [len(m.points.keys() & cindex.keys()) for m in models]
+
+    def mean_of(q):
+        v = known[q]
+        return v[0] if len(v) == 1 else np.mean(v, axis=0)
+
     for _ in range(len(models)):
         def score(i):
-            m = models[i]
-            return sum(1 for q in m.points if q in cindex) * 10 + sum(1 for q in m.points if q in known)
+            return n_ctrl_of[i] * 10 + len(models[i].points.keys() & known.keys())
         cand = [i for i in range(len(models)) if not placed[i]]
         si = max(cand, key=score)
         m = models[si]
@@ -1022,13 +1025,13 @@ def _start_points(project, wrun, strips_windows, ctrl, cxyz, cW, config, warning
                 n_ctrl += 1
             elif q in known:
                 src.append(x)
-                dst.append(np.mean(known[q], axis=0))
+                dst.append(mean_of(q))
                 Ws.append(np.full(3, tie_w))
         centres = {CENTRE_PREFIX + p: c for p, c in m.centres.items()}
         for q, x in centres.items():
             if q in known:
                 src.append(x)
-                dst.append(np.mean(known[q], axis=0))
+                dst.append(mean_of(q))
                 Ws.append(np.full(3, tie_w))
         if len(src) < 3:
             raise SolveError(f"too little control to place the strip {m.photo_ids[0]}..{m.photo_ids[-1]}: it sees "
@@ -1056,7 +1059,7 @@ def _start_points(project, wrun, strips_windows, ctrl, cxyz, cW, config, warning
         ties = {"points": len(multi), "rms_m": (np.sqrt((dev ** 2).mean(axis=0)) * np.sqrt(2)).tolist(),
                 "worst": worst, "worst_m": float(np.ptp(multi[worst], axis=0).max()),
                 "sigma_m": [config.start_tie_sigma_m] * 3, "stage": "start (before the model adjustment)"}
-    return _Positions({q: i for i, q in enumerate(names)}, np.array([np.mean(known[q], axis=0) for q in names]),
+    return _Positions({q: i for i, q in enumerate(names)}, np.array([mean_of(q) for q in names]),
                       models, fits, ties)
 
 

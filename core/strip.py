@@ -143,13 +143,14 @@ def chain_windows(run: WindowRun, window_ids: list[int]) -> StripModel:
         mx = np.zeros(J)
         np.maximum.at(mx, grp, norm)
         starts = np.r_[0, np.cumsum(cnt)[:-1]]
-        by_join = np.argsort(grp, kind="stable")
+        by_join = np.argsort(grp, kind="stable").tolist()
+        label_list, d_list = labels.tolist(), d_strip.tolist()
+        starts, cnt, n_c, rms, mx, sc_list = starts.tolist(), cnt.tolist(), n_c.tolist(), rms.tolist(), mx.tolist(), sc.tolist()
         for j in range(J):
             rows = by_join[starts[j]:starts[j] + cnt[j]]
-            joins.append(Join(index=window_ids[j + 1], photos=wins[j + 1].photo_ids, common_centres=int(n_c[j]),
-                              common_points=int(cnt[j] - n_c[j]), rms_model=float(rms[j]), max_model=float(mx[j]),
-                              scale=float(sc[j]),
-                              discrepancies={str(labels[r]): d_strip[r].tolist() for r in rows}))
+            joins.append(Join(index=window_ids[j + 1], photos=wins[j + 1].photo_ids, common_centres=n_c[j],
+                              common_points=cnt[j] - n_c[j], rms_model=rms[j], max_model=mx[j], scale=sc_list[j],
+                              discrepancies={label_list[r]: d_list[r] for r in rows}))
     # every window's points and centres into the strip, averaged
     P = T_scale[pw, None] * (T_R[pw] @ xyz[..., None])[..., 0] + T_t[pw]
     cnt_g = np.bincount(gid, minlength=G)

@@ -34,7 +34,7 @@ import numpy as np
 
 from .errors import TripletError
 from .batched import inv3
-from .geometry import angles_from_matrix, collinearity, rotation_matrix, rotation_matrix_derivatives
+from .geometry import angles_from_matrix, collinearity_jacobian, rotation_matrix
 from .observations import ImageObservations
 from .reliability import (R_UNCHECKED, critical_value, minimal_detectable_blunder, standardised_residuals,
                           tau_critical_value)
@@ -508,12 +508,10 @@ def _normals(batch: WindowBatch, eo, pts, wgt, groups):
     W = len(batch.photos)
     K6 = 6 * k
     win, slot, pt = batch.win, batch.slot, batch.pt
-    R = rotation_matrix(eo[..., 3:])
-    dR = rotation_matrix_derivatives(eo[..., 3:])
-    xy_c, d_ang, d_cen, Jp, depth = collinearity(pts[pt], eo[win, slot, :3], None, batch.focal,
-                                                 rotation=R[win, slot], rotation_derivatives=dR[win, slot])
+    xy_c, J, depth = collinearity_jacobian(eo.reshape(W * k, 6), pts[pt], win * k + slot, batch.focal)
     v = batch.xy - xy_c
-    Jo = np.concatenate([d_cen, d_ang], axis=2)  # (n, 2, 6): X0 Y0 Z0 omega phi kappa
+    Jo = J[..., :6]  # (n, 2, 6): X0 Y0 Z0 omega phi kappa
+    Jp = J[..., 6:]
     WJo = Jo * wgt[:, None, None]  # (n, 2, 6)
     WJpT = _T(Jp) * wgt[:, None, None]
     P = len(batch.pt_window)
