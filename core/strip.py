@@ -42,6 +42,10 @@ class StripConfig:
     max_control_rejected_fraction: float = 0.25  # snooping removes at most this share of the control coordinates
     check_points_as_ties: bool = True  # check points' images tie the windows; False: left out of the windows
     #                                    and intersected from the resected photos afterwards (independent check)
+    blas_threads: Optional[int] = 1  # BLAS threads during the solve (None: as inherited). One: the products are
+    #                                  many and small (per window, per level); with OpenBLAS on both cores the
+    #                                  triplets took 14-23 s instead of 1.4-1.5 s on the 20 x 50 and 10 x 50 blocks
+    #                                  of benchmarks/bench_block.py, and 2.8 s instead of 1.5 s on a 1000-photo strip
     fit: str = "models"  # models -> ground: "models" (all models adjusted together, core.model_adjustment)
     #                      or "cantilever" (the paper's C&GS chain, 7-parameter fit and polynomial per strip)
 
@@ -401,9 +405,16 @@ def apply_fit(fit: ControlFit, model_xyz: np.ndarray) -> np.ndarray:
 def run(project: Project, config: Optional[StripConfig] = None, method: str = "triplets", progress=None,
         cancelled=None) -> SolveReport:
     """Orient the project's strips by windows of k photos, chain, fit to control, resect."""
+    from .bundle import blas_threads
+
+    config = config or StripConfig.from_project(project, METHOD_K[method])
+    with blas_threads(config.blas_threads):
+        return _run(project, config, method, progress, cancelled)
+
+
+def _run(project: Project, config: StripConfig, method: str, progress, cancelled) -> SolveReport:
     t0 = time.perf_counter()
     k = METHOD_K[method]
-    config = config or StripConfig.from_project(project, k)
 
     def step(frac, text):
         if cancelled is not None and cancelled():
