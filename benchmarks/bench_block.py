@@ -18,8 +18,19 @@ of the whole stage (refinement, windows, models -> ground, resection, report; wa
 process's CPU time, the fairer figure on a shared machine), sigma0, the check
 RMSE X/Y/Z and its ratio to the bundle's; ``--memory`` repeats each run under tracemalloc for the
 peak. The bundle (``core.bundle``, no snooping, no statistics) starts from the triplet solution.
-Ceres is not run here (``benchmarks/bench_bundle.py`` compares the bundle with it on strips).
-``--blunders N`` plants N gross errors in image x (the x-parallax) on tie and check images.
+Ceres (pycolmap's bundle adjuster, ``pip install .[bench]``; skipped with a message when it is
+missing) starts from the same triplet solution on the same image observations, one thread, the
+full control points held fixed (our bundle weights them), height control and check points as
+ties; its time is that of ``BundleAdjuster.solve`` (``benchmarks/bench_bundle.py``), and the
+column "/ Ceres" is every method's CPU time divided by it.
+
+``--blunders N`` plants N gross errors of ``--blunder-um`` (default 100 um) in image x -- the
+x-parallax, along the flight -- on random tie and check images (one a photo), and adds a table of
+what each method's data snooping did with them (``--snoop-bundle``: the bundle with snooping too):
+planted errors named (the image rejected in x), wrong rejections (images rejected that were not
+planted), model points and control removed by the model stage (and how many of those model points
+carry a planted image), and the check RMSE after snooping beside that of the same block without
+the errors.
 """
 from __future__ import annotations
 
@@ -58,7 +69,9 @@ def main():
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--blunders", type=int, default=0, help="plant this many gross errors in image x (along the flight)")
-    ap.add_argument("--blunder-um", type=float, default=40.0)
+    ap.add_argument("--blunder-um", type=float, default=100.0)
+    ap.add_argument("--snoop-bundle", action="store_true", help="with --blunders: the bundle with data snooping too")
+    ap.add_argument("--no-ceres", action="store_true")
     args = ap.parse_args()
     _limit_threads(args.threads)
     import numpy as np  # noqa: F401  (after the thread limit)
@@ -75,7 +88,7 @@ def main():
     print(f"threads {args.threads}; sidelap {args.sidelap}; {args.blunders} x-blunders of {args.blunder_um:g} um; "
           f"{'same direction' if args.same_direction else 'alternating directions'}; seed {args.seed}")
     head = (f"{'case':<12s} {'method':<9s} {'fit':<10s} {'s':>7s} {'cpu s':>7s} {'MB':>7s} {'sigma0':>7s} "
-            f"{'check RMSE X/Y/Z (m)':>22s} {'/ bundle X/Y/Z':>17s}  note")
+            f"{'check RMSE X/Y/Z (m)':>22s} {'/ bundle X/Y/Z':>17s} {'/ Ceres':>7s}  note")
     for name, kw in cases:
         block, layout = _block(kw, args)
         print(f"\n{name}: {layout.line()}")
@@ -91,22 +104,36 @@ def main():
         if not args.no_bundle:
             bundle = _run_bundle(block.project, start, args.memory)
             rows.append(("bundle", "-", bundle))
+        ceres = None
+        if not args.no_ceres and start is not None:
+            ceres = _run_ceres(block.project, start)
+            if "error" not in ceres:
+                rows.append(("Ceres", "-", ceres))
         for m, fit, r in rows:
-            print(_line(name, m, fit, r, bundle))
+            print(_line(name, m, fit, r, bundle, ceres))
+        if ceres is not None and "error" in ceres:
+            print(f"Ceres: {ceres['error']}")
+        if args.blunders:
+            clean, _ = make_clean_block(kw, args)
+            _blunder_table(name, block, clean, methods, args)
     if args.memory_strip:
         block, layout = _block(dict(n_strips=1, n_photos=args.memory_strip, perimeter_every=10, height_every=10), args)
         print(f"\nstrip {args.memory_strip}: {layout.line()}")
         print(head)
         r = _run_strip(block.project, "triplets", "models", True)
-        print(_line(f"strip {args.memory_strip}", "triplets", "models", r, None))
+        print(_line(f"strip {args.memory_strip}", "triplets", "models", r, None, None))
+
+
+def make_clean_block(kw, args):
+    from triplet_at.core.synthetic_block import make_block
+
+    return make_block(seed=args.seed, sidelap=args.sidelap, alternate_directions=not args.same_direction, **kw)
 
 
 def _block(kw, args):
     import numpy as np
 
-    from triplet_at.core.synthetic_block import make_block
-
-    block, layout = make_block(seed=args.seed, sidelap=args.sidelap, alternate_directions=not args.same_direction, **kw)
+    block, layout = make_clean_block(kw, args)
     if args.blunders:  # x-parallax errors: along the flight (photo x), on random tie/check images
         rng = np.random.default_rng(1000 + args.seed)
         photos = block.project.photos
@@ -116,6 +143,40 @@ def _block(kw, args):
             m.x += args.blunder_um * 1e-3 * rng.choice([-1, 1])
             block.blunders.append((ph.id, m.point_id, "x", args.blunder_um))
     return block, layout
+
+
+def _blunder_table(name, block, clean, methods, args):
+    """What every method's data snooping did with the planted x-errors (one row a method)."""
+    from triplet_at.core.bundle import BundleConfig
+    from triplet_at.core.report import SolveError
+    from triplet_at.core.solve import solve_project
+
+    planted = {(ph, pt) for ph, pt, _, _ in block.blunders}
+    planted_points = {pt for _, pt in planted}
+    print(f"\n{name}: {len(planted)} planted errors of {args.blunder_um:g} um in image x (along the flight)")
+    print(f"{'method':<9s} {'named':>6s} {'other axis':>10s} {'wrong':>6s} {'model pts':>9s} {'of planted':>10s} "
+          f"{'control':>7s} {'check RMSE X/Y/Z (m)':>22s} {'clean X/Y/Z (m)':>22s}")
+    runs = list(methods) + (["bundle"] if args.snoop_bundle else [])
+    for m in runs:
+        cfg = BundleConfig() if m == "bundle" else None  # the bundle: statistics and snooping as the user gets them
+        try:
+            rep = solve_project(block.project, m, cfg)
+            ref = solve_project(clean.project, m, BundleConfig() if m == "bundle" else None)
+        except SolveError as exc:
+            print(f"{m:<9s} failed: {str(exc)[:80]}")
+            continue
+        flagged = {(ph, pt): ax for ph, pt, ax in rep.residuals.flagged_axes}
+        named = sum(1 for key in planted if flagged.get(key) == "x")
+        other = sum(1 for key in planted if key in flagged and flagged[key] != "x")
+        wrong = sum(1 for key in flagged if key not in planted)
+        ma = rep.details.get("model_adjustment") or {}
+        removed = ma.get("rejected", [])
+        model_pts = [r_ for r_ in removed if r_["kind"] == "model"]
+        on_planted = sum(1 for r_ in model_pts if r_["point"] in planted_points)
+        n_control = sum(1 for r_ in removed if r_["kind"] == "control") if ma else len(rep.flagged_control)
+        rm, rc = rep.check_rmse_m, ref.check_rmse_m
+        print(f"{m:<9s} {named:>6d} {other:>10d} {wrong:>6d} {len(model_pts):>9d} {on_planted:>10d} {n_control:>7d} "
+              f"{rm[0]:8.3f}/{rm[1]:6.3f}/{rm[2]:6.3f} {rc[0]:8.3f}/{rc[1]:6.3f}/{rc[2]:6.3f}")
 
 
 def _warm_up():
@@ -186,15 +247,50 @@ def _run_bundle(project, start, memory):
             "note": f"{rep.iterations} iterations from the triplet solution, no statistics"}
 
 
-def _line(name, method, fit, r, bundle):
+def _run_ceres(project, start):
+    """pycolmap's bundle adjustment (Ceres) from the triplet solution: solve time, check RMSE."""
+    import numpy as np
+
+    try:
+        import pycolmap  # noqa: F401
+    except ImportError:
+        return {"error": "pycolmap is not installed (pip install .[bench]): no Ceres comparison"}
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_bundle import run_ceres
+
+    from triplet_at.core.observations import collect
+
+    obs = collect(project)
+    ids = obs.photo_ids
+    if any(p not in start.photos for p in ids):
+        return {"error": "the triplet solution has no orientation for every photo: no Ceres comparison"}
+    eo0 = np.array([[*start.photos[p].as_tuple()[:3], *np.radians(start.photos[p].as_tuple()[3:])] for p in ids])
+    X0 = np.array([start.points.get(q, np.full(3, np.nan)) for q in obs.point_ids], float)
+    obs = obs.select(obs.active & np.isfinite(X0[obs.point_index]).all(axis=1))
+    given = {q: np.array([g.X, g.Y, g.Z], float) for q, g in project.points.items()
+             if g.role == "control" and g.has_xyz()}
+    is_ctrl = np.array([q in given for q in obs.point_ids])
+    for j in np.flatnonzero(is_ctrl):
+        X0[j] = given[obs.point_ids[j]]
+    seconds, eo, X, setup = run_ceres(obs, is_ctrl, eo0, X0)
+    checks = [(j, q) for j, q in enumerate(obs.point_ids) if project.point_role(q) == "check" and project.points[q].has_xyz()]
+    d = np.array([X[j] - [project.points[q].X, project.points[q].Y, project.points[q].Z] for j, q in checks])
+    rmse = np.sqrt(np.nanmean(d ** 2, axis=0)).tolist()
+    return {"seconds": seconds, "cpu": seconds, "peak": None, "sigma0": float("nan"), "rmse": rmse,
+            "note": f"solve {seconds:.2f} s (+ {setup:.2f} s building its problem), from the triplet solution, "
+                    "control held"}
+
+
+def _line(name, method, fit, r, bundle, ceres):
     if "error" in r:
         return f"{name:<12s} {method:<9s} {fit:<10s} failed: {r['error']}"
     rm = r["rmse"]
     ratio = "" if bundle is None or "rmse" not in bundle or method == "bundle" else \
         "/".join(f"{a / b:.2f}" for a, b in zip(rm, bundle["rmse"]))
+    to_ceres = "" if ceres is None or "error" in ceres or method == "Ceres" else f"{r['cpu'] / ceres['seconds']:7.1f}"
     peak = f"{r['peak']:7.0f}" if r.get("peak") is not None else f"{'-':>7s}"
     return (f"{name:<12s} {method:<9s} {fit:<10s} {r['seconds']:7.2f} {r['cpu']:7.2f} {peak} {r['sigma0']:7.3f} "
-            f"{rm[0]:7.3f}/{rm[1]:6.3f}/{rm[2]:6.3f} {ratio:>17s}  {r['note']}")
+            f"{rm[0]:7.3f}/{rm[1]:6.3f}/{rm[2]:6.3f} {ratio:>17s} {to_ceres:>7s}  {r['note']}")
 
 
 if __name__ == "__main__":
