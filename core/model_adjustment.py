@@ -89,7 +89,10 @@ class ModelAdjustmentConfig:
     #                  (the strip's snooping test: with tau the a-priori sigmas' scale decides nothing)
     max_snooping_rounds: int = 10  # rounds (each removes every independent observation above the critical value)
     variance_components: int = 0  # iterations of the variance-component estimation of the model-row groups (0: off)
-    start_tie_sigma_m: float = 0.5  # start: weight of points placed by another strip when fitting a strip
+    start_tie_sigma: float = 10.0  # start: a point placed by another strip weighs, in the fit of a strip, as a
+    #                                control coordinate with this many times the median control sigma (a ratio,
+    #                                so the start -- and the models' weights, turned by it -- scale with the
+    #                                a-priori sigmas; 0.5 m for the usual 5 cm control)
     polynomial_degree: int = 3  # start: polynomial strip correction of the cantilever chain (lowered as needed)
     shared_images: float = 1.0  # the models' covariances x (1 + this x (k - 1)): every image of a strip is in k
     #                             windows, so the models together hold it k times; 1 counts it once (0: as if
@@ -629,7 +632,9 @@ def _snoop(prob: ModelProblem, st: dict, mwt, cwt, model_used, control_used, cri
         return w
 
     cand = [(rank(c),) + c[1:] for c in cand]
-    cand.sort(key=lambda x: -x[0])
+    # the largest |w| first; values equal to 10 digits (the two model coordinates of a point in two models,
+    # fully correlated) in row order, not in the order their rounding happens to give
+    cand.sort(key=lambda x: -float(f"{x[0]:.10g}"))
     cand = [c for c in cand if c[0] >= SNOOP_RATIO * cand[0][0]]
     models_of_point: dict[int, set] = {}
     for o, (w, g) in enumerate(zip(prob.mw, prob.mg)):
@@ -991,6 +996,13 @@ class _Positions:
     ties: Optional[dict] = None  # how the placed strips agreed at their shared points (before the adjustment)
 
 
+def start_tie_sigma_m(control_weights: np.ndarray, config: ModelAdjustmentConfig) -> float:
+    """The sigma (m) of a point placed by another strip in the start's fit of a strip: ``start_tie_sigma`` x
+    the median sigma of the control coordinates (weights (n, 3), 0 where not controlled)."""
+    w = control_weights[control_weights > 0]
+    return config.start_tie_sigma * (float(np.median(1.0 / np.sqrt(w))) if w.size else 0.05)
+
+
 def _start_points(project, wrun, strips_windows, ctrl, cxyz, cW, config, warnings) -> _Positions:
     """Ground start positions of every point and centre: each strip's cantilever chain fitted
     (similarity + polynomial) to its control and to the points of strips already placed, the
@@ -1002,7 +1014,8 @@ def _start_points(project, wrun, strips_windows, ctrl, cxyz, cW, config, warning
     cindex = {q: i for i, q in enumerate(ctrl)}
     placed = [False] * len(models)
     fits = [None] * len(models)
-    tie_w = 1.0 / config.start_tie_sigma_m ** 2
+    tie_sigma = start_tie_sigma_m(cW, config)
+    tie_w = 1.0 / tie_sigma ** 2
     n_ctrl_of = [len(m.points.keys() & cindex.keys()) for m in models]
 
     def mean_of(q):
@@ -1058,7 +1071,7 @@ def _start_points(project, wrun, strips_windows, ctrl, cxyz, cW, config, warning
         worst = max(multi, key=lambda q: float(np.ptp(multi[q], axis=0).max()))
         ties = {"points": len(multi), "rms_m": (np.sqrt((dev ** 2).mean(axis=0)) * np.sqrt(2)).tolist(),
                 "worst": worst, "worst_m": float(np.ptp(multi[worst], axis=0).max()),
-                "sigma_m": [config.start_tie_sigma_m] * 3, "stage": "start (before the model adjustment)"}
+                "sigma_m": [tie_sigma] * 3, "stage": "start (before the model adjustment)"}
     return _Positions({q: i for i, q in enumerate(names)}, np.array([mean_of(q) for q in names]),
                       models, fits, ties)
 

@@ -263,3 +263,47 @@ def test_window_covariances_equal_the_dense_inverse(k):
         assert np.abs(fp - dp).max() < 1e-9 * np.abs(dp).max() and np.abs(fc - dc).max() < 1e-9 * np.abs(dc).max()
         # inner datum: the similarity's seven directions carry no variance
         assert np.all(np.linalg.eigvalsh(fp) > -1e-12 * np.abs(fp).max())
+
+
+def test_statistics_scale_with_a_common_scaling_of_all_a_priori_sigmas():
+    """All a-priori sigmas (image and control) x 10, the data unchanged: the solution is the same, every w
+    of the model stage is w / 10 (Baarda's w is v over its a-priori sigma), Pope's tau (w over the estimated
+    sigma0) and therefore the tau-test's decisions are identical -- in the windows and in the model stage.
+    (The start's tie weight once was a fixed 0.5 m: the start, and the models' weights turned by it,
+    then moved with the scale of the control sigmas.)"""
+    import triplet_at.core.model_adjustment as ma
+    from triplet_at.core.synthetic_cases import set_image_sigma
+
+    block, _ = make_block(4, 25, seed=1)
+    base = block.project.settings.image_sigma_um
+    solutions, reports = [], []
+    original = ma.adjust
+
+    def keep(prob, cfg=None):
+        sol = original(prob, cfg)
+        solutions.append((prob, sol))
+        return sol
+
+    ma.adjust = keep
+    try:
+        for factor in (1.0, 10.0):
+            set_image_sigma(block, base * factor, control_factor=factor)
+            cfg = StripConfig.from_project(block.project, 3)
+            cfg.window.test = "tau"
+            reports.append(solve_project(block.project, "triplets", cfg))
+            set_image_sigma(block, base, control_factor=1.0 / factor)
+    finally:
+        ma.adjust = original
+    (p1, s1), (p2, s2) = solutions
+    r1, r2 = reports
+    assert s1.rejected and r1.residuals.flagged_axes  # there are decisions to compare
+    assert [(r["point"], r["axis"], r["kind"]) for r in s1.rejected] == \
+        [(r["point"], r["axis"], r["kind"]) for r in s2.rejected]
+    assert r1.residuals.flagged_axes == r2.residuals.flagged_axes
+    np.testing.assert_allclose(s2.points, s1.points, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(p2.mp * 100.0, p1.mp, rtol=1e-9, atol=1e-12 * np.abs(p1.mp).max())
+    np.testing.assert_allclose(10.0 * s2.w_model, s1.w_model, rtol=1e-8, atol=1e-8)
+    np.testing.assert_allclose(10.0 * s2.w_control, s1.w_control, rtol=1e-8, atol=1e-8)
+    np.testing.assert_allclose(s2.w_model / s2.sigma0, s1.w_model / s1.sigma0, rtol=1e-8, atol=1e-8)
+    np.testing.assert_allclose(10.0 * r2.residuals.w, r1.residuals.w, rtol=1e-8, atol=1e-8)
+    assert np.isclose(10.0 * s2.sigma0, s1.sigma0, rtol=1e-10)
