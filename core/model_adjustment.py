@@ -52,7 +52,6 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.linalg.lapack import dpotri as _potri
-from scipy.linalg.lapack import dpotrs as _potrs
 from scipy.linalg.lapack import dtrtrs as _trtrs
 
 from .batched import inv3, sum_by
@@ -224,11 +223,12 @@ class LevelSystem:
 
     def factor(self, buf: np.ndarray, names=None):
         """Block LDL^T: D~_0 = D_0, G_i = D~_i^-1 B_i, D~_{i+1} = D_{i+1} - B_i^T G_i; every D~_i kept as
-        the Cholesky factor of its Jacobi-scaled form (C_i, d_i). With Y_i = C_i^-1 diag(d_i)^-1 B_i,
-        B_i^T G_i = Y_i^T Y_i (a symmetric product) and G_i = diag(d_i)^-1 C_i^-T Y_i."""
+        the Cholesky factor of its Jacobi-scaled form, D~_i = diag(d_i) C_i C_i^T diag(d_i), and B_i as
+        Y_i = C_i^-1 diag(d_i)^-1 B_i: then B_i^T G_i = Y_i^T Y_i (a symmetric product) and
+        G_i = diag(d_i)^-1 C_i^-T Y_i (formed only for the selected inverse)."""
         D, B = self.blocks(buf)
         L = self.n_levels
-        Dinv, G = [None] * L, [None] * max(L - 1, 0)
+        Dinv, Y = [None] * L, [None] * max(L - 1, 0)
         Dt = D[0].copy() if L else None
         for i in range(L):
             # Jacobi scaling keeps the Cholesky test meaningful across the parameters' units
@@ -244,24 +244,29 @@ class LevelSystem:
                                  "neighbours")
             Dinv[i] = (C, d)
             if i < L - 1:
-                Y = _trtrs(C, B[i] / d[:, None], lower=1)[0]
-                G[i] = _trtrs(C, Y, lower=1, trans=1)[0] / d[:, None]
-                Dt = D[i + 1] - Y.T @ Y
-        return Dinv, G
+                Y[i] = _trtrs(C, B[i] / d[:, None], lower=1)[0]
+                Dt = D[i + 1] - Y[i].T @ Y[i]
+        return Dinv, Y
 
     def solve(self, fac, rhs: np.ndarray) -> np.ndarray:
-        """x for S x = rhs, rhs (M * 7,) in model order."""
-        Dinv, G = fac
+        """x for S x = rhs, rhs (M * 7,) in model order: forward u_i = C_i^-1 (y_i / d_i),
+        y_{i+1} -= Y_i^T u_i; backward x_i = diag(d_i)^-1 C_i^-T (u_i - Y_i x_{i+1})."""
+        Dinv, Y = fac
         y = rhs.reshape(-1, NP)[self.order].ravel()
         L = self.n_levels
         seg = [slice(self.vstart[i], self.vstart[i] + self.n[i]) for i in range(L)]
-        y = y.copy()
-        for i in range(L - 1):
-            y[seg[i + 1]] -= G[i].T @ y[seg[i]]
+        u = [None] * L
+        for i in range(L):
+            C, d = Dinv[i]
+            yi = y[seg[i]]
+            if i:
+                yi = yi - Y[i - 1].T @ u[i - 1]
+            u[i] = _trtrs(C, yi / d, lower=1)[0]
         x = np.empty_like(y)
-        x[seg[L - 1]] = _cho_apply(*Dinv[L - 1], y[seg[L - 1]])
-        for i in range(L - 2, -1, -1):
-            x[seg[i]] = _cho_apply(*Dinv[i], y[seg[i]]) - G[i] @ x[seg[i + 1]]
+        for i in range(L - 1, -1, -1):
+            C, d = Dinv[i]
+            t = u[i] if i == L - 1 else u[i] - Y[i] @ x[seg[i + 1]]
+            x[seg[i]] = _trtrs(C, t, lower=1, trans=1)[0] / d
         out = np.empty_like(x)
         out.reshape(-1, NP)[self.order] = x.reshape(-1, NP)
         return out
@@ -269,26 +274,22 @@ class LevelSystem:
     def selected_inverse(self, fac) -> np.ndarray:
         """The inverse on the level blocks (diagonal and first off-diagonal), same buffer layout:
         Z_LL = D~_L^-1, Z_i,i+1 = -G_i Z_i+1,i+1, Z_ii = D~_i^-1 + G_i Z_i+1,i+1 G_i^T."""
-        Dinv, G = fac
+        Dinv, Y = fac
         L = self.n_levels
         Z = np.zeros(self.size)
         zd, zo = self.blocks(Z)
         zd[L - 1][:] = _cho_inverse(*Dinv[L - 1])
         for i in range(L - 2, -1, -1):
-            GZ = G[i] @ zd[i + 1]
+            C, d = Dinv[i]
+            G = _trtrs(C, Y[i], lower=1, trans=1)[0] / d[:, None]
+            GZ = G @ zd[i + 1]
             zo[i][:] = -GZ
-            zd[i][:] = _cho_inverse(*Dinv[i]) + GZ @ G[i].T
+            zd[i][:] = _cho_inverse(C, d) + GZ @ G.T
         return Z
 
 
 FINAL_LINEARISATION_M = 1e-3  # below this change (m) the normal matrix is renewed for the last steps
 CHORD_LIMIT_M = 1.0  # the normal matrix is kept for the next iteration only after a step below this (m)
-
-
-def _cho_apply(C, d, X):
-    """D~^-1 X for D~ = diag(d) C C^T diag(d) (LAPACK directly: the levels of a strip are many and small)."""
-    dd = d[:, None] if X.ndim == 2 else d
-    return _potrs(C, X / dd, lower=1)[0] / dd
 
 
 def _cho_inverse(C, d):
@@ -355,6 +356,7 @@ class _Adjuster:
         self.flat, self.keep = self.levels.flat_index(wa, wb)
         ii = np.arange(M)
         self.flat_diag, _ = self.levels.flat_index(ii, ii)
+        self.flat_all = np.concatenate([self.flat_diag.ravel(), self.flat.ravel()])  # the normal matrix's entries
 
     def _positions(self) -> np.ndarray:
         """Every model's position along the long axis of the block (start values)."""
@@ -408,10 +410,9 @@ class _Adjuster:
         Wm = -JtP  # (n, 7, 3): the block of (model, point)
         # reduced system S = U - sum W V^-1 W^T over pairs on a point; rhs = b_w - sum W V^-1 b_g
         WV = Wm @ Vinv[p.mg]
-        buf = np.zeros(self.levels.size)
-        buf += np.bincount(self.flat_diag.ravel(), weights=sum_by(U, p.mw, M).ravel(), minlength=self.levels.size)
         blocks = -(WV[self.pa[self.keep]] @ np.transpose(Wm[self.pb[self.keep]], (0, 2, 1)))
-        buf += np.bincount(self.flat.ravel(), weights=blocks.ravel(), minlength=self.levels.size)
+        buf = np.bincount(self.flat_all, weights=np.concatenate([sum_by(U, p.mw, M).ravel(), blocks.ravel()]),
+                          minlength=self.levels.size)
         rhs = sum_by(bw, p.mw, M) - sum_by((WV @ bg[p.mg][..., None])[..., 0], p.mw, M)
         return dict(buf=buf, rhs=rhs.ravel(), Vinv=Vinv, bg=bg, Wm=Wm, WV=WV, determined=determined)
 

@@ -539,6 +539,17 @@ def _normals(batch: WindowBatch, eo, pts, wgt, groups):
     return dict(v=v, Jo=Jo, Jp=Jp, depth=depth, N=N, rhs=rhs, Qp=Qp, BQ=BQ, Bfull=Bfull, bp=bp)
 
 
+SUBSET_SHARE = 0.5  # an iteration solves only the windows not yet converged once they are this share or fewer
+
+
+def _solver_groups(batch: WindowBatch) -> dict:
+    """The groupings the normal equations sum over (reused every iteration)."""
+    k, W = batch.k, len(batch.photos)
+    return {"pt": _Groups(batch.pt, len(batch.pt_window)), "pw": _Stacks(batch.pt_window, W),
+            "slot": _Stacks(batch.win * k + batch.slot, W * k),
+            "fixed": np.broadcast_to(datum_mask(k).ravel(), (W, 6 * k))}
+
+
 def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
     k = batch.k
     W = len(batch.photos)
@@ -554,15 +565,21 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
         pts = _initial_points(batch, eo)
     else:
         eo, pts = start["eo"].copy(), start["points"].copy()
-    win, slot, pt = batch.win, batch.slot, batch.pt
-    groups = {"pt": _Groups(pt, P), "pw": _Stacks(batch.pt_window, W), "slot": _Stacks(win * k + slot, W * k),
-              "fixed": fixed}
+    groups = _solver_groups(batch)
     converged = np.zeros(W, bool)
     last_step = np.zeros(W)  # the largest correction of each window's last iteration (model units / rad)
     iterations = 0
+    # the windows still iterated (all at first; once most have converged, only the others, as a sub-batch)
+    todo, sub, sub_pts, sub_wgt, sub_groups = np.arange(W), batch, np.arange(P), wgt, groups
     for it in range(config.max_iterations):
         iterations = it + 1
-        ne = _normals(batch, eo, pts, wgt, groups)
+        still = np.flatnonzero(~converged)
+        if len(still) <= SUBSET_SHARE * len(todo):
+            todo = still
+            sub, rows, sub_pts = _sub_batch(batch, todo)
+            sub_wgt, sub_groups = wgt[rows], _solver_groups(sub)
+        Wc = len(todo)
+        ne = _normals(sub, eo[todo], pts[sub_pts], sub_wgt, sub_groups)
         N, rhs = ne["N"], ne["rhs"]
         with np.errstate(all="ignore"):
             bad = ~np.isfinite(N).all(axis=(1, 2)) | ~np.isfinite(rhs).all(axis=1)
@@ -572,29 +589,31 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
                 d_eo = np.linalg.solve(N, rhs[..., None])[..., 0]
             except np.linalg.LinAlgError:  # a singular window: solve one by one, the singular ones give nan
                 d_eo = np.full_like(rhs, np.nan)
-                for w_ in range(W):
+                for w_ in range(Wc):
                     try:
                         d_eo[w_] = np.linalg.solve(N[w_], rhs[w_])
                     except np.linalg.LinAlgError:
                         pass
         d_eo[bad] = np.nan
-        Bt_d = (_T(ne["Bfull"]) @ d_eo[batch.pt_window][..., None])[..., 0]
+        Bt_d = (_T(ne["Bfull"]) @ d_eo[sub.pt_window][..., None])[..., 0]
         d_pt_ = (ne["Qp"] @ (ne["bp"] - Bt_d)[..., None])[..., 0]
-        d_eo = np.where(converged[:, None], 0.0, d_eo)
-        d_pt_ = np.where(converged[batch.pt_window, None], 0.0, d_pt_)
-        eo += d_eo.reshape(W, k, 6)
-        pts += d_pt_
+        done = converged[todo]
+        d_eo = np.where(done[:, None], 0.0, d_eo)
+        d_pt_ = np.where(done[sub.pt_window, None], 0.0, d_pt_)
+        eo[todo] += d_eo.reshape(Wc, k, 6)
+        pts[sub_pts] += d_pt_
         step = np.abs(d_eo).max(axis=1)
-        np.fmax.at(step, batch.pt_window, np.abs(d_pt_).max(axis=1))
+        np.fmax.at(step, sub.pt_window, np.abs(d_pt_).max(axis=1))
         diverged = ~np.isfinite(step) | (step > 1e3)
         if diverged.any():  # freeze a diverged window (reported), keep the others going
-            converged |= diverged
-            eo[diverged] = np.nan
-        last_step = np.where(converged, last_step, step)
-        converged |= step < max(config.tolerance, 1e-12) * 1e3  # corrections at 1e-7 level: converged
+            done |= diverged
+            eo[todo[diverged]] = np.nan
+        last_step[todo] = np.where(done, last_step[todo], step)
+        converged[todo] = done | (step < max(config.tolerance, 1e-12) * 1e3)  # corrections at 1e-7 level
         if converged.all():
             break
     # residuals and statistics at the solution
+    win, slot, pt = batch.win, batch.slot, batch.pt
     ne = _normals(batch, eo, pts, wgt, groups)
     v, Jo, Jp, depth, N = ne["v"], ne["Jo"], ne["Jp"], ne["depth"], ne["N"]
     finite = np.isfinite(N).all(axis=(1, 2))
