@@ -40,3 +40,28 @@ def inv3(m: np.ndarray) -> np.ndarray:
     ok = np.isfinite(det) & (det > 1e-12 * scale)
     inv[~ok] = 0.0
     return inv
+
+
+class GroupStack:
+    """Sums of products ``A_i^T B_i`` over the rows i of every group as one batched matrix product: the
+    rows of each group laid out in a zero-padded stack (n groups, largest group, ...), so the sums run
+    in BLAS instead of over a (rows, a, b) array of products (the layout is reused every iteration)."""
+
+    def __init__(self, index: np.ndarray, n: int):
+        index = np.asarray(index, np.intp)
+        counts = np.bincount(index, minlength=n)
+        order = np.argsort(index, kind="stable")
+        start = np.r_[0, np.cumsum(counts)[:-1]]
+        self.pos = np.empty(len(index), np.intp)
+        self.pos[order] = np.arange(len(index)) - start[index[order]]
+        self.index, self.n, self.size = index, n, int(counts.max(initial=0))
+
+    def stack(self, A: np.ndarray) -> np.ndarray:
+        """(m, r, a) rows -> (n, size * r, a), zeros where a group has fewer rows."""
+        out = np.zeros((self.n, self.size) + A.shape[1:])
+        out[self.index, self.pos] = A
+        return out.reshape(self.n, self.size * A.shape[1], A.shape[2])
+
+    def gram(self, A: np.ndarray, B: np.ndarray) -> np.ndarray:
+        """(n, a, b): the sum of A_i^T B_i (A (m, r, a), B (m, r, b)) over the rows of every group."""
+        return np.swapaxes(self.stack(A), -1, -2) @ self.stack(B)

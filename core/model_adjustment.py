@@ -54,7 +54,7 @@ from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.linalg.lapack import dpotri as _potri
 from scipy.linalg.lapack import dtrtrs as _trtrs
 
-from .batched import inv3, sum_by
+from .batched import GroupStack, inv3, sum_by
 from .geometry import rotation_matrix
 from .reliability import (
     R_UNCHECKED,
@@ -89,9 +89,9 @@ class ModelAdjustmentConfig:
     max_snooping_rounds: int = 10  # rounds (each removes every independent observation above the critical value)
     variance_components: int = 0  # iterations of the variance-component estimation of the model-row groups (0: off)
     start_tie_sigma: float = 10.0  # start: a point placed by another strip weighs, in the fit of a strip, as a
-    #                                control coordinate with this many times the median control sigma (a ratio,
-    #                                so the start -- and the models' weights, turned by it -- scale with the
-    #                                a-priori sigmas; 0.5 m for the usual 5 cm control)
+    #                                control coordinate with this many times the median planimetric control
+    #                                sigma (a ratio, so the start -- and the models' weights, turned by it --
+    #                                scale with the a-priori sigmas; 0.5 m for the usual 5 cm control)
     polynomial_degree: int = 3  # start: polynomial strip correction of the cantilever chain (lowered as needed)
     shared_images: float = 1.0  # the models' covariances x (1 + this x (k - 1)): every image of a strip is in k
     #                             windows, so the models together hold it k times; 1 counts it once (0: as if
@@ -731,12 +731,12 @@ def window_covariance_blocks(obs, wrun) -> tuple[np.ndarray, np.ndarray]:
     Jo, d_pt = J[..., :6], J[..., 6:]  # (n, 2, 6), (n, 2, 3)
     wgt = 1.0 / obs.sigma_mm[oi] ** 2
     JoT = np.transpose(Jo, (0, 2, 1)) * wgt[:, None, None]
-    oo = JoT @ Jo  # (n, 6, 6)
     op = JoT @ d_pt  # (n, 6, 3)
     pp = (np.transpose(d_pt, (0, 2, 1)) * wgt[:, None, None]) @ d_pt
-    r6 = 6 * slot[:, None] + np.arange(6)
-    flat = (win[:, None, None] * K6 + r6[:, :, None]) * K6 + r6[:, None, :]
-    N_oo = np.bincount(flat.ravel(), weights=oo.ravel(), minlength=W * K6 * K6).reshape(W, K6, K6)
+    oo = GroupStack(win * k + slot, W * k).gram(np.transpose(JoT, (0, 2, 1)), Jo).reshape(W, k, 6, 6)
+    N_oo = np.zeros((W, K6, K6))
+    for s_ in range(k):
+        N_oo[:, 6 * s_:6 * s_ + 6, 6 * s_:6 * s_ + 6] = oo[:, s_]
     wp = win * Pm + pl
     N_op = np.zeros((W * Pm, k, 6, 3))
     N_op[wp, slot] = op  # one image of a point per photo of the window
@@ -999,8 +999,11 @@ class _Positions:
 
 def start_tie_sigma_m(control_weights: np.ndarray, config: ModelAdjustmentConfig) -> float:
     """The sigma (m) of a point placed by another strip in the start's fit of a strip: ``start_tie_sigma`` x
-    the median sigma of the control coordinates (weights (n, 3), 0 where not controlled)."""
-    w = control_weights[control_weights > 0]
+    the median sigma of the planimetric control coordinates (of all control coordinates where there is no
+    planimetric control); ``control_weights`` (n, 3), 0 where not controlled."""
+    w = control_weights[:, :2][control_weights[:, :2] > 0]
+    if not w.size:
+        w = control_weights[control_weights > 0]
     return config.start_tie_sigma * (float(np.median(1.0 / np.sqrt(w))) if w.size else 0.05)
 
 

@@ -8,8 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .batched import sum_by
-from .geometry import collinearity, rotation_matrix, rotation_matrix_derivatives
+from .batched import GroupStack
+from .geometry import collinearity_jacobian
 
 
 @dataclass
@@ -32,16 +32,13 @@ def resect(photo: np.ndarray, xy_mm: np.ndarray, points: np.ndarray, focal_mm: n
     w = np.ones(len(photo)) if sigma_mm is None else 1.0 / np.asarray(sigma_mm, float) ** 2
     converged = np.zeros(m, bool)
     it = 0
+    groups = GroupStack(photo, m)
     for it in range(1, max_iterations + 1):
-        R = rotation_matrix(eo[:, 3:])
-        dR = rotation_matrix_derivatives(eo[:, 3:])
-        xy_c, d_ang, d_cen, _, _ = collinearity(points, eo[photo, :3], None, focal_mm[photo],
-                                                rotation=R[photo], rotation_derivatives=dR[photo])
+        xy_c, J, _ = collinearity_jacobian(eo, points, photo, focal_mm[photo])
         v = xy_mm - xy_c
-        J = np.concatenate([d_cen, d_ang], axis=2)
-        WJ = J * w[:, None, None]
-        N = sum_by(np.einsum("nki,nkj->nij", WJ, J), photo, m)
-        b = sum_by(np.einsum("nki,nk->ni", WJ, v), photo, m)
+        J = J[..., :6]  # X0 Y0 Z0 omega phi kappa
+        Nb = groups.gram(J * w[:, None, None], np.concatenate([J, v[..., None]], axis=2))  # (m, 6, 7): N | b
+        N, b = Nb[..., :6], Nb[..., 6]
         N[:, range(6), range(6)] += 1e-12  # keeps a photo without points solvable (it is reported)
         dx = np.linalg.solve(N, b[..., None])[..., 0]
         dx[converged] = 0.0
@@ -49,12 +46,10 @@ def resect(photo: np.ndarray, xy_mm: np.ndarray, points: np.ndarray, focal_mm: n
         converged |= np.abs(dx).max(axis=1) < tolerance
         if converged.all():
             break
-    R = rotation_matrix(eo[:, 3:])
-    xy_c, d_ang, d_cen, _, _ = collinearity(points, eo[photo, :3], None, focal_mm[photo], rotation=R[photo],
-                                            rotation_derivatives=rotation_matrix_derivatives(eo[:, 3:])[photo])
+    xy_c, J, _ = collinearity_jacobian(eo, points, photo, focal_mm[photo])
     v = xy_mm - xy_c
-    J = np.concatenate([d_cen, d_ang], axis=2)
-    N = sum_by(np.einsum("nki,nkj->nij", J * w[:, None, None], J), photo, m)
+    J = J[..., :6]
+    N = groups.gram(J * w[:, None, None], J)
     nobs = np.bincount(photo, minlength=m)
     red = 2 * nobs - 6
     vv = np.bincount(photo, weights=(w[:, None] * v * v).sum(1), minlength=m)

@@ -336,7 +336,7 @@ def _fit_similarity_and_polynomial(model_xyz, ground, W, plan, T: Similarity, po
     The polynomial's own dependence on the position is neglected in the Jacobian (it changes
     millimetres over kilometres), which the iteration absorbs.
     """
-    from .geometry import rotation_matrix, rotation_matrix_derivatives
+    from .geometry import rotation_matrix, rotation_with_derivatives
 
     d = poly.degree
     n = len(model_xyz)
@@ -352,8 +352,7 @@ def _fit_similarity_and_polynomial(model_xyz, ground, W, plan, T: Similarity, po
     cd = np.zeros(d + 3)
     y = model_xyz @ R0.T
     for _ in range(iterations):
-        Ma = rotation_matrix(ang)
-        dMa = rotation_matrix_derivatives(ang)
+        Ma, *dMa = rotation_with_derivatives(ang[None])[0]  # M and its three derivatives
         tg = np.exp(ls) * y @ Ma + t
         poly.ab, poly.cd = ab, cd
         pred = tg + poly.correction(tg)

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import TripletError
-from .batched import inv3
+from .batched import GroupStack, inv3
 from .geometry import angles_from_matrix, collinearity_jacobian, rotation_matrix
 from .observations import ImageObservations
 from .reliability import (R_UNCHECKED, critical_value, minimal_detectable_blunder, standardised_residuals,
@@ -476,31 +476,6 @@ class _Groups:
         return out
 
 
-class _Stacks:
-    """Sums of products ``A_i^T B_i`` over the rows i of every group as one batched matrix product: the
-    rows of each group laid out in a zero-padded stack (n groups, largest group, ...), so the sums run
-    in BLAS instead of over a (rows, a, b) array of products (the layout is reused every iteration)."""
-
-    def __init__(self, index: np.ndarray, n: int):
-        index = np.asarray(index, np.intp)
-        counts = np.bincount(index, minlength=n)
-        order = np.argsort(index, kind="stable")
-        start = np.r_[0, np.cumsum(counts)[:-1]]
-        self.pos = np.empty(len(index), np.intp)
-        self.pos[order] = np.arange(len(index)) - start[index[order]]
-        self.index, self.n, self.size = index, n, int(counts.max(initial=0))
-
-    def stack(self, A: np.ndarray) -> np.ndarray:
-        """(m, r, a) rows -> (n, size * r, a), zeros where a group has fewer rows."""
-        out = np.zeros((self.n, self.size) + A.shape[1:])
-        out[self.index, self.pos] = A
-        return out.reshape(self.n, self.size * A.shape[1], A.shape[2])
-
-    def gram(self, A: np.ndarray, B: np.ndarray) -> np.ndarray:
-        """(n, a, b): the sum of A_i^T B_i (A (m, r, a), B (m, r, b)) over the rows of every group."""
-        return _T(self.stack(A)) @ self.stack(B)
-
-
 def _normals(batch: WindowBatch, eo, pts, wgt, groups):
     """Linearise at (eo, pts) and form the reduced normal equations of every window:
     N_red = N_oo - sum_p N_op N_pp^-1 N_po (model points eliminated), with the datum applied."""
@@ -545,8 +520,8 @@ SUBSET_SHARE = 0.5  # an iteration solves only the windows not yet converged onc
 def _solver_groups(batch: WindowBatch) -> dict:
     """The groupings the normal equations sum over (reused every iteration)."""
     k, W = batch.k, len(batch.photos)
-    return {"pt": _Groups(batch.pt, len(batch.pt_window)), "pw": _Stacks(batch.pt_window, W),
-            "slot": _Stacks(batch.win * k + batch.slot, W * k),
+    return {"pt": _Groups(batch.pt, len(batch.pt_window)), "pw": GroupStack(batch.pt_window, W),
+            "slot": GroupStack(batch.win * k + batch.slot, W * k),
             "fixed": np.broadcast_to(datum_mask(k).ravel(), (W, 6 * k))}
 
 
