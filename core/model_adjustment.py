@@ -50,6 +50,7 @@ from typing import Optional
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse import csgraph
 from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.linalg.lapack import dpotri as _potri
 from scipy.linalg.lapack import dtrtrs as _trtrs
@@ -313,13 +314,11 @@ def _bfs_levels(adj: sp.csr_matrix, position: np.ndarray, width: Optional[float]
         p = position[free]
         frontier = np.zeros(M, bool)
         frontier[free[p <= p.min() + 1e-9 + width]] = True
-        lv = base
-        while frontier.any():
-            level[frontier] = lv
-            reach = adj @ frontier.astype(float)
-            frontier = (reach > 0) & (level < 0)
-            lv += 1
-        base = lv
+        # breadth-first hops from the frontier (a multi-source shortest path with unit lengths)
+        hops = csgraph.dijkstra(adj, indices=np.flatnonzero(frontier), unweighted=True, min_only=True)
+        reached = np.isfinite(hops) & (level < 0)
+        level[reached] = base + hops[reached].astype(np.intp)
+        base = int(level.max()) + 1
     return level
 
 
@@ -555,7 +554,7 @@ def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha, linearised=None) -> d
     pb_all = np.r_[pb, pa[other]]
     Z_all = np.concatenate([Zab, np.transpose(Zab[other], (0, 2, 1))])
     g = p.mg[pa_all]
-    WVn = Wm @ Vinv[p.mg]  # (n, 7, 3): W_og V_g^-1 for every model row
+    WVn = ne["WV"]  # (n, 7, 3): W_og V_g^-1 for every model row
     ZW = Z_all @ WVn[pb_all]  # (k, 7, 3): Z_ab W_bg V^-1
     # Q_gg = V^-1 + V^-1 sum_ab W_ag^T Z_ab W_bg V^-1
     Qgg = sum_by(np.transpose(WVn[pa_all], (0, 2, 1)) @ ZW, g, A.G) + Vinv
@@ -1108,11 +1107,12 @@ def solve_models(project, obs, wrun, strips_windows, method, strip_config, t0, w
             centres_g[q[len(CENTRE_PREFIX):]] = sol.points[i]
         else:
             ground[q] = sol.points[i]
+    M_all = rotation_matrix(np.stack([w.eo[:, 3:] for w in wins])) @ np.transpose(sol.rotation, (0, 2, 1))[:, None]
+    ref = 0 if wrun.k == 2 else 1
     for wi, w in enumerate(wins):
-        M = rotation_matrix(w.eo[:, 3:])
         for s_, p in enumerate(w.photo_ids):
-            if p not in rot_g or s_ == (0 if wrun.k == 2 else 1):  # the window's reference photo preferred
-                rot_g[p] = M[s_] @ sol.rotation[wi].T
+            if p not in rot_g or s_ == ref:  # the window's reference photo preferred
+                rot_g[p] = M_all[wi, s_]
     if step:
         step(0.85, "resection")
     eo_ground, res_info = _resect_all(project, obs, ground, centres_g, rot_g, warnings)

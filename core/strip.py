@@ -928,14 +928,17 @@ def _resect_all(project, obs: ImageObservations, ground, centres_g, rotations_g,
 
     ids = obs.photo_ids
     start = np.zeros((len(ids), 6))
-    have = np.array([obs.point_ids[j] in ground for j in obs.point_index]) & obs.active
-    pts = np.array([ground.get(obs.point_ids[j], np.zeros(3)) for j in obs.point_index])
-    oriented = np.zeros(len(ids), bool)
+    known = np.array([q in ground for q in obs.point_ids], bool)
+    xyz = np.array([ground.get(q, np.zeros(3)) for q in obs.point_ids], float).reshape(-1, 3)
+    have = known[obs.point_index] & obs.active
+    pts = xyz[obs.point_index]
+    oriented = np.array([p in centres_g for p in ids], bool)
+    if oriented.any():
+        placed = [p for p in ids if p in centres_g]
+        start[oriented, :3] = np.array([centres_g[p] for p in placed])
+        start[oriented, 3:] = angles_from_matrix(np.stack([rotations_g[p] for p in placed]))
     for i, p in enumerate(ids):
-        if p in centres_g:
-            start[i, :3] = centres_g[p]
-            start[i, 3:] = angles_from_matrix(rotations_g[p])
-            oriented[i] = True
+        if oriented[i]:
             continue
         rows = np.flatnonzero(have & (obs.photo_index == i))
         strip = next(s for s in project.strips() if any(ph.id == p for ph in s))
@@ -1021,19 +1024,17 @@ def _report(project, obs, wrun: WindowRun, models, fits, ground, eo_ground, res_
     w[ok] = wrun.w[best[ok]]
     r[ok] = wrun.r[best[ok]]
     mdb[ok] = wrun.mdb_mm[best[ok]] * 1e3
-    flags = []
-    flagged = []
+    photo_of = np.array(obs.photo_ids, dtype=object)[obs.photo_index].tolist()
+    point_of = np.array(obs.point_ids, dtype=object)[obs.point_index].tolist()
+    flags = np.where(~obs.active, FLAG_INACTIVE, np.where(rejected_any, FLAG_BLUNDER, "")).tolist()
+    # the axis of every rejected observation: from its first rejected row
+    rej_rows = np.flatnonzero(wrun.rejected)
+    first_rej = {}
+    for row in rej_rows[::-1].tolist():
+        first_rej[int(wrun.obs_index[row])] = row
+    flagged = [(photo_of[i], point_of[i], "xy"[int(wrun.rejected_axis[first_rej[i]])])
+               for i in np.flatnonzero(obs.active & rejected_any).tolist()]
     crit = critical_value(config.window.alpha)
-    for i in range(n_obs):
-        ph, pt = obs.key(i)
-        if not obs.active[i]:
-            flags.append(FLAG_INACTIVE)
-        elif rejected_any[i]:
-            flags.append(FLAG_BLUNDER)
-            rows = np.nonzero((wrun.obs_index == i) & wrun.rejected)[0]
-            flagged.append((ph, pt, "xy"[int(wrun.rejected_axis[rows[0]])]))
-        else:
-            flags.append("")
     for ph, pt, wmax in wrun.suspects:
         warnings.append(f"suspect: {pt} on photo {ph} (|w| {wmax:.1f} above {crit:.2f}) was not rejected: "
                         f"without it a photo of a {WINDOW_NAMES[k]} would keep fewer than "
@@ -1049,7 +1050,7 @@ def _report(project, obs, wrun: WindowRun, models, fits, ground, eo_ground, res_
                 warnings.append(f"point {pt}: an error detected in {WINDOW_NAMES[k]} {'-'.join(w_.photo_ids)} "
                                 f"(|w| {wmax:.1f}, {axis}); rejected on photo {ph}, but with three rays the photo at "
                                 f"fault cannot be told: check {pt} on {', '.join(seen)}")
-    residuals = ObservationResiduals([obs.key(i)[0] for i in range(n_obs)], [obs.key(i)[1] for i in range(n_obs)],
+    residuals = ObservationResiduals(photo_of, point_of,
                                      v, w, r, flags, flagged, mdb)
     roles = {q: project.point_role(q) for q in obs.point_ids}
     for q in project.points:

@@ -637,8 +637,11 @@ def equilibrated_condition(N: np.ndarray) -> np.ndarray:
     with np.errstate(all="ignore"):
         scale = np.where(d > 0, 1.0 / np.sqrt(d), 0.0)
     Ns = N * scale[..., :, None] * scale[..., None, :]
-    out = np.linalg.cond(Ns)
-    return np.where((d > 0).all(axis=-1), out, np.inf)
+    # N is symmetric: its singular values are the moduli of its eigenvalues
+    ev = np.abs(np.linalg.eigvalsh(Ns))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = ev.max(axis=-1) / ev.min(axis=-1)
+    return np.where((d > 0).all(axis=-1), np.where(np.isnan(out), np.inf, out), np.inf)
 
 
 ITERATION_CAP_ACCEPT = 1e-5  # at the iteration cap a window whose last change is below this (model units / rad) is kept
@@ -723,10 +726,9 @@ def _initial_points(batch: WindowBatch, eo: np.ndarray) -> np.ndarray:
     return pts
 
 
-def _segments(group: np.ndarray, n: int) -> list[slice]:
-    """Slices of the items of every group 0..n-1 in ``group`` (sorted ascending)."""
-    bounds = np.searchsorted(group, np.arange(n + 1))
-    return [slice(a, b) for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist())]
+def _bounds(group: np.ndarray, n: int) -> list[int]:
+    """Where the items of every group 0..n-1 start in ``group`` (sorted ascending), and the end: n + 1 values."""
+    return np.searchsorted(group, np.arange(n + 1)).tolist()
 
 
 def _finish(obs, batch, config, state, rejected, seconds, rejected_axis, rejected_w, found) -> WindowRun:
@@ -764,14 +766,14 @@ def _finish(obs, batch, config, state, rejected, seconds, rejected_axis, rejecte
     unknowns = (~fixed).sum(axis=1)
     # per window: its model points of the solution (>= 2 rays), images per slot, rejected rows
     model_pts = np.flatnonzero(rays_all >= 2)
-    pts_of = _segments(batch.pt_window[model_pts], W)
+    pts_of = _bounds(batch.pt_window[model_pts], W)
     images = np.bincount(batch.win[use] * k + batch.slot[use], minlength=W * k).reshape(W, k)
     rej_rows = np.flatnonzero(rejected)
-    rej_of = _segments(batch.win[rej_rows], W)
+    rej_of = _bounds(batch.win[rej_rows], W)
     photo_names = np.array(obs.photo_ids, dtype=object)
     point_names = np.array(obs.point_ids, dtype=object)
     for wi in range(W):
-        seg = pts_of[wi]
+        seg = slice(pts_of[wi], pts_of[wi + 1])
         sel = model_pts[seg]  # the model points of the solution
         ids = photo_names[batch.photos[wi]].tolist()
         rays = rays_all[sel]
@@ -780,7 +782,7 @@ def _finish(obs, batch, config, state, rejected, seconds, rejected_axis, rejecte
         quarter = int(round(np.degrees(theta[wi]) / 90.0)) % 2  # a quarter turn swaps x and y
         rej = [(obs.photo_ids[obs.photo_index[batch.obs_index[i]]], obs.point_ids[batch.pt_global[batch.pt[i]]],
                 "xy"[rejected_axis[i] ^ quarter], float(rejected_w[i]))
-               for i in rej_rows[rej_of[wi]]]
+               for i in rej_rows[rej_of[wi]:rej_of[wi + 1]]]
         conv = bool(state["converged"][wi])
         msg = ""
         if state["diverged"][wi]:
