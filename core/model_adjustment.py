@@ -355,7 +355,16 @@ class _Adjuster:
         self.flat, self.keep = self.levels.flat_index(wa, wb)
         ii = np.arange(M)
         self.flat_diag, _ = self.levels.flat_index(ii, ii)
-        self.flat_all = np.concatenate([self.flat_diag.ravel(), self.flat.ravel()])  # the normal matrix's entries
+        # the point pairs stored, sorted by their pair of models: the Schur blocks of a model pair are summed
+        # over its common points first (segments), then scattered once per model pair
+        ka, kb = self.pa[self.keep], self.pb[self.keep]
+        key = prob.mw[ka].astype(np.int64) * M + prob.mw[kb]
+        self.pair_order = np.argsort(key, kind="stable")
+        sk = key[self.pair_order]
+        self.pair_starts = np.flatnonzero(np.r_[True, sk[1:] != sk[:-1]]) if len(sk) else np.zeros(0, np.intp)
+        flat_models, _ = self.levels.flat_index(sk[self.pair_starts] // M, sk[self.pair_starts] % M)
+        self.pa_sorted, self.pb_sorted = ka[self.pair_order], kb[self.pair_order]
+        self.flat_all = np.concatenate([self.flat_diag.ravel(), flat_models.ravel()])  # the normal matrix's entries
 
     def _positions(self) -> np.ndarray:
         """Every model's position along the long axis of the block (start values)."""
@@ -409,7 +418,8 @@ class _Adjuster:
         Wm = -JtP  # (n, 7, 3): the block of (model, point)
         # reduced system S = U - sum W V^-1 W^T over pairs on a point; rhs = b_w - sum W V^-1 b_g
         WV = Wm @ Vinv[p.mg]
-        blocks = -(WV[self.pa[self.keep]] @ np.transpose(Wm[self.pb[self.keep]], (0, 2, 1)))
+        blocks = WV[self.pa_sorted] @ np.transpose(Wm[self.pb_sorted], (0, 2, 1))  # (pairs, 7, 7)
+        blocks = -np.add.reduceat(blocks, self.pair_starts, axis=0) if len(blocks) else blocks
         buf = np.bincount(self.flat_all, weights=np.concatenate([sum_by(U, p.mw, M).ravel(), blocks.ravel()]),
                           minlength=self.levels.size)
         rhs = sum_by(bw, p.mw, M) - sum_by((WV @ bg[p.mg][..., None])[..., 0], p.mw, M)
@@ -543,7 +553,7 @@ def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha, linearised=None) -> d
         ne = A.normals(e, J, ec, mwt, cwt)
         fac = A.levels.factor(ne["buf"], p.model_names or None)
     Z = A.levels.selected_inverse(fac)
-    Vinv, Wm = ne["Vinv"], ne["Wm"]
+    Vinv = ne["Vinv"]
     # Z blocks of the stored pairs (a, b); pairs not stored are transposes of stored ones
     keep = A.keep
     pa, pb = A.pa[keep], A.pb[keep]
