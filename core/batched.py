@@ -14,6 +14,14 @@ def sum_by(values: np.ndarray, index: np.ndarray, n: int) -> np.ndarray:
     return out.reshape((n,) + shape)
 
 
+def skew(y: np.ndarray) -> np.ndarray:
+    """The cross-product matrices [y]x of vectors y (..., 3): [y]x z = y x z."""
+    S = np.zeros(y.shape[:-1] + (3, 3))
+    S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -y[..., 2], y[..., 1], -y[..., 0]
+    S[..., 1, 0], S[..., 2, 0], S[..., 2, 1] = y[..., 2], -y[..., 1], y[..., 0]
+    return S
+
+
 def inverse_3x3_symmetric(V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Inverses of symmetric 3x3 matrices (m, 3, 3) by cofactors (5x faster than np.linalg.inv on many),
     and their determinants; the caller decides what a non-positive determinant means."""

@@ -55,7 +55,7 @@ from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.linalg.lapack import dpotri as _potri
 from scipy.linalg.lapack import dtrtrs as _trtrs
 
-from .batched import GroupStack, inv3, sum_by
+from .batched import inv3, skew, sum_by
 from .geometry import rotation_matrix
 from .reliability import (
     R_UNCHECKED,
@@ -323,13 +323,6 @@ def _bfs_levels(adj: sp.csr_matrix, position: np.ndarray, width: Optional[float]
 
 
 # ----------------------------------------------------------------------------- the adjustment
-def _skew(y: np.ndarray) -> np.ndarray:
-    S = np.zeros(y.shape[:-1] + (3, 3))
-    S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -y[..., 2], y[..., 1], -y[..., 0]
-    S[..., 1, 0], S[..., 2, 0], S[..., 2, 1] = y[..., 2], -y[..., 1], y[..., 0]
-    return S
-
-
 def _pairs(mg: np.ndarray, G: int):
     """All ordered pairs (o_a, o_b) of model rows on the same ground point (including o_a == o_b)."""
     order = np.argsort(mg, kind="stable")
@@ -391,7 +384,7 @@ class _Adjuster:
         e = y + t[p.mw] - X[p.mg]  # computed minus "observed" ground position: e = -v
         J = np.empty((len(e), 3, NP))
         J[:, :, 0] = y
-        J[:, :, 1:4] = -_skew(y)
+        J[:, :, 1:4] = -skew(y)
         J[:, :, 4:] = np.eye(3)
         ec = np.where(p.cp > 0, X[p.cg] - p.cx, 0.0)
         return e, J, ec
@@ -435,7 +428,7 @@ class _Adjuster:
 
 def _update(s, R, t, X, d, dX):
     s = s * np.exp(d[:, 0])
-    R = (np.eye(3) + _skew(d[:, 1:4])) @ R
+    R = (np.eye(3) + skew(d[:, 1:4])) @ R
     U, _, Vt = np.linalg.svd(R)  # back to a rotation
     R = U @ Vt
     return s, R, t + d[:, 4:], X + dX
@@ -708,95 +701,6 @@ def _window_rows(obs, wrun):
     return W, n_pt, Pm, win, oi, pl, slot, eo, pts
 
 
-def window_covariances(obs, wrun) -> list[tuple[np.ndarray, np.ndarray]]:
-    """The covariance (model units^2, a-priori sigma0 = 1) of every window's model points (P, 3, 3)
-    and projection centres (k, 3, 3), from the window's own least squares, S-transformed to the
-    model's inner datum (as :func:`window_covariances_dense`, which it equals): see
-    :func:`window_covariance_blocks`."""
-    if not wrun.windows:
-        return []
-    CS, n_pt = window_covariance_blocks(obs, wrun)
-    Pm = CS.shape[1] - wrun.k
-    return [(CS[wi, :n_pt[wi]], CS[wi, Pm:]) for wi in range(len(n_pt))]
-
-
-def window_covariance_blocks(obs, wrun) -> tuple[np.ndarray, np.ndarray]:
-    """The 3 x 3 covariance blocks of :func:`window_covariances`, all windows padded to the largest:
-    (W, Pm + k, 3, 3) -- the points (the first ``n_pt[w]`` of Pm), then the k centres -- and n_pt.
-
-    Without the window's full inverse: the points are eliminated (3 x 3 blocks), the reduced
-    orientation system inverted (Q, 6k x 6k), and the coordinates' covariance is C = D + F Q F^T (D the
-    points' own blocks, F their and the centres' couplings to the orientation); the S-transformation
-    S C S^T needs only H^T C (7 x n), so only the 3 x 3 diagonal blocks are ever formed. The sums over
-    a window's points are batched matrix products (one per window)."""
-    from .geometry import collinearity_jacobian
-    from .window import datum_mask
-
-    k = wrun.k
-    W, n_pt, Pm, win, oi, pl, slot, eo, pts = _window_rows(obs, wrun)
-    K6 = 6 * k
-    _, J, _ = collinearity_jacobian(eo.reshape(W * k, 6), pts[win, pl], win * k + slot,
-                                    obs.focal_mm[obs.photo_index[oi]])
-    Jo, d_pt = J[..., :6], J[..., 6:]  # (n, 2, 6), (n, 2, 3)
-    wgt = 1.0 / obs.sigma_mm[oi] ** 2
-    JoT = np.transpose(Jo, (0, 2, 1)) * wgt[:, None, None]
-    op = JoT @ d_pt  # (n, 6, 3)
-    pp = (np.transpose(d_pt, (0, 2, 1)) * wgt[:, None, None]) @ d_pt
-    oo = GroupStack(win * k + slot, W * k).gram(np.transpose(JoT, (0, 2, 1)), Jo).reshape(W, k, 6, 6)
-    N_oo = np.zeros((W, K6, K6))
-    for s_ in range(k):
-        N_oo[:, 6 * s_:6 * s_ + 6, 6 * s_:6 * s_ + 6] = oo[:, s_]
-    wp = win * Pm + pl
-    N_op = np.zeros((W * Pm, k, 6, 3))
-    N_op[wp, slot] = op  # one image of a point per photo of the window
-    N_op = N_op.reshape(W, Pm, K6, 3)
-    N_pp = sum_by(pp, wp, W * Pm)
-    valid_p = np.arange(Pm)[None, :] < n_pt[:, None]
-    N_pp[~valid_p.ravel()] = np.eye(3)
-    Qp = inv3(N_pp).reshape(W, Pm, 3, 3) * valid_p[..., None, None]
-    NQ = N_op @ Qp  # (W, Pm, 6k, 3)
-    # sum over the points: (W, 6k, 3 Pm) @ (W, 3 Pm, 6k)
-    NQ_w = np.transpose(NQ, (0, 2, 1, 3)).reshape(W, K6, 3 * Pm)
-    Nop_w = np.transpose(N_op, (0, 2, 1, 3)).reshape(W, K6, 3 * Pm)
-    N_red = N_oo - NQ_w @ np.transpose(Nop_w, (0, 2, 1))
-    fixed = np.broadcast_to(datum_mask(k).ravel(), (W, K6))
-    N_red = np.where(fixed[:, :, None] | fixed[:, None, :], 0.0, N_red)
-    idx = np.arange(K6)
-    N_red[:, idx, idx] = np.where(fixed, 1.0, N_red[:, idx, idx])
-    Q = np.linalg.inv(N_red)
-    Q = np.where(fixed[:, :, None] | fixed[:, None, :], 0.0, Q)
-    Nn = Pm + k
-    F = np.zeros((W, Nn, 3, K6))
-    F[:, :Pm] = np.transpose(NQ, (0, 1, 3, 2))  # A_p = Qp N_po
-    for s_ in range(k):
-        F[:, Pm + s_, :, 6 * s_:6 * s_ + 3] = -np.eye(3)
-    D = np.zeros((W, Nn, 3, 3))
-    D[:, :Pm] = Qp
-    xyz = np.concatenate([pts, eo[:, :, :3]], axis=1)  # (W, Nn, 3)
-    valid = np.concatenate([valid_p, np.ones((W, k), bool)], axis=1)
-    cen = (xyz * valid[..., None]).sum(axis=1) / valid.sum(axis=1)[:, None]
-    x = (xyz - cen[:, None, :]) * valid[..., None]
-    H = np.zeros((W, Nn, 3, NP))
-    H[..., 0] = x
-    H[..., 1:4] = -_skew(x)
-    H[..., 4:] = np.eye(3) * valid[..., None, None]
-    Ht = np.transpose(H, (0, 1, 3, 2))  # (W, Nn, 7, 3)
-    F2 = F.reshape(W, Nn * 3, K6)  # the rows of all coordinates of a window
-    H2 = H.reshape(W, Nn * 3, NP)
-    FQ = (F2 @ Q).reshape(W, Nn, 3, K6)
-    Cii = D + FQ @ np.transpose(F, (0, 1, 3, 2))
-    HF = np.transpose(H2, (0, 2, 1)) @ F2  # (W, 7, 6k)
-    # K = H^T C in blocks (W, Nn, 7, 3): H_n^T D_n + (H^T F Q) F_n^T
-    K = Ht @ D + np.transpose((F2 @ np.transpose(HF @ Q, (0, 2, 1))).reshape(W, Nn, 3, NP), (0, 1, 3, 2))
-    T = np.transpose(K, (0, 2, 1, 3)).reshape(W, NP, Nn * 3) @ H2  # H^T C H
-    Minv = np.linalg.inv(np.transpose(H2, (0, 2, 1)) @ H2)
-    HM = (H2 @ Minv).reshape(W, Nn, 3, NP)
-    HMK = HM @ K
-    HMT = (H2 @ Minv @ T).reshape(W, Nn, 3, NP)
-    CS = Cii - HMK - np.transpose(HMK, (0, 1, 3, 2)) + HMT @ np.transpose(HM, (0, 1, 3, 2))
-    return CS, n_pt
-
-
 def window_covariances_dense(obs, wrun) -> list[tuple[np.ndarray, np.ndarray]]:
     """The covariance (model units^2, a-priori sigma0 = 1) of every window's model points (P, 3, 3)
     and projection centres (k, 3, 3), from the window's own least squares: all collinearity
@@ -808,32 +712,10 @@ def window_covariances_dense(obs, wrun) -> list[tuple[np.ndarray, np.ndarray]]:
     from .window import datum_mask
 
     k = wrun.k
-    wins = wrun.windows
-    W = len(wins)
-    if W == 0:
+    if not wrun.windows:
         return []
-    n_pt = np.array([len(w.point_ids) for w in wins])
-    Pm = int(n_pt.max())
+    W, n_pt, Pm, win, oi, pl, slot, eo, pts = _window_rows(obs, wrun)
     u = 6 * k + 3 * Pm
-    pid = {q: i for i, q in enumerate(obs.point_ids)}
-    phid = {p: i for i, p in enumerate(obs.photo_ids)}
-    photos = np.array([[phid[p] for p in w.photo_ids] for w in wins])  # (W, k)
-    # the model point of every window row
-    keys = np.concatenate([wi * len(obs.point_ids) + np.array([pid[q] for q in w.point_ids], np.int64)
-                           for wi, w in enumerate(wins)])
-    local = np.concatenate([np.arange(len(w.point_ids)) for w in wins])
-    order = np.argsort(keys)
-    win, oi = wrun.win, wrun.obs_index
-    rk = win.astype(np.int64) * len(obs.point_ids) + obs.point_index[oi]
-    pos = np.minimum(np.searchsorted(keys[order], rk), len(keys) - 1)
-    hit = keys[order][pos] == rk
-    use = hit & ~wrun.rejected & ~wrun.inactive
-    win, oi, pl = win[use], oi[use], local[order[pos[use]]]
-    slot = np.argmax(photos[win] == obs.photo_index[oi][:, None], axis=1)
-    eo = np.stack([w.eo for w in wins])  # (W, k, 6)
-    pts = np.zeros((W, Pm, 3))
-    for wi, w in enumerate(wins):
-        pts[wi, :len(w.point_ids)] = w.points
     ang = eo[win, slot, 3:]
     _, d_ang, d_cen, d_pt, _ = collinearity(pts[win, pl], eo[win, slot, :3], ang, obs.focal_mm[obs.photo_index[oi]],
                                             rotation=rotation_matrix(ang),
@@ -861,7 +743,7 @@ def window_covariances_dense(obs, wrun) -> list[tuple[np.ndarray, np.ndarray]]:
     x = (xyz - cen[:, None, :]) * valid[..., None]
     H = np.zeros((W, Pm + k, 3, NP))
     H[..., 0] = x
-    H[..., 1:4] = -_skew(x)
+    H[..., 1:4] = -skew(x)
     H[..., 4:] = np.eye(3) * valid[..., None, None]
     H = H.reshape(W, 3 * (Pm + k), NP)
     HtH = np.transpose(H, (0, 2, 1)) @ H
@@ -974,7 +856,10 @@ def build_problem(project, obs, wrun, strips_windows: list[list[int]], config: M
         Xg[miss] = sc[mw[o], None] * (Rm[mw[o]] @ mx[o][..., None])[..., 0] + tm[mw[o]]
     # weights: the model covariance (model units) into the ground system with the start similarity
     if config.weights == "window":
-        CS, n_pt = window_covariance_blocks(obs, wrun)
+        if wrun.model_covariances is None:
+            raise ValueError("model adjustment: the windows were oriented without their model covariances "
+                             "(WindowConfig.model_covariances)")
+        CS, n_pt = wrun.model_covariances, np.array([len(w.point_ids) for w in wins])  # the windows' own
         Pm = CS.shape[1] - wrun.k
         valid = np.concatenate([np.arange(Pm)[None, :] < n_pt[:, None], np.ones((len(n_pt), wrun.k), bool)], axis=1)
         Cm = CS[valid]  # every window's points, then its centres

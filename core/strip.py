@@ -8,6 +8,7 @@ Registered in ``core.solve`` as the methods ``pairs`` (k = 2), ``triplets``
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from dataclasses import dataclass, field
@@ -443,8 +444,9 @@ def _run(project: Project, config: StripConfig, method: str, progress, cancelled
     if not windows:
         raise SolveError(f"no {WINDOW_NAMES[k]} can be formed (the strips have fewer than {k} photos)")
     step(0.1, f"orienting {len(windows)} {WINDOW_NAMES[k]}s")
+    wcfg = dataclasses.replace(config.window, model_covariances=config.fit == "models")  # the models' weights
     try:
-        wrun = orient_windows(obs, windows, config.window)
+        wrun = orient_windows(obs, windows, wcfg)
     except WindowError as exc:
         raise SolveError(str(exc), exc.photos) from None
     failed = [w for w in wrun.windows if not w.ok]

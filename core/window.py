@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import TripletError
-from .batched import GroupStack, inv3
+from .batched import GroupStack, inv3, skew
 from .geometry import angles_from_matrix, collinearity_jacobian, rotation_matrix
 from .observations import ImageObservations
 from .reliability import (R_UNCHECKED, critical_value, minimal_detectable_blunder, standardised_residuals,
@@ -74,6 +74,8 @@ class WindowConfig:
     max_snooping_rounds: int = 30  # rounds of data snooping (each re-solves only the windows it changed)
     test: str = "w"  # "w": Baarda's w-test (a-priori sigma); "tau": Pope's tau-test (each window's sigma0)
     max_rejected_fraction: float = 0.05  # data snooping removes at most this share of the image points
+    model_covariances: bool = False  # also every model's covariance in its inner datum (the model adjustment's
+    #                                  weights: core.window.inner_datum_covariances), from the final solution
 
 
 @dataclass
@@ -155,6 +157,8 @@ class WindowRun:
     snooping_notes: list = field(default_factory=list)  # caps reached: what was left untested (for warnings)
     iteration_notes: list = field(default_factory=list)  # windows accepted at the iteration cap, with the last change
     critical_values: np.ndarray = None  # (W,) the critical value of the test in every window
+    model_covariances: np.ndarray = None  # (W, Pm + k, 3, 3) with config.model_covariances: every window's model
+    #                                       points (in WindowSolution.points order, padded), then its centres
 
 
 class WindowError(TripletError):
@@ -373,8 +377,9 @@ def _critical_values(config: WindowConfig, state: dict) -> np.ndarray:
     return np.atleast_1d(tau_critical_value(config.alpha, red))
 
 
-_PER_WINDOW = ("eo", "sigma0", "redundancy", "converged", "cond", "bad_depth", "diverged", "last_step")
+_PER_WINDOW = ("eo", "sigma0", "redundancy", "converged", "cond", "bad_depth", "diverged", "last_step", "Qoo")
 _PER_OBSERVATION = ("v", "r", "q", "w", "use")
+_PER_POINT = ("points", "Qp", "BQ")
 
 
 def _sub_batch(batch: WindowBatch, windows: np.ndarray):
@@ -398,7 +403,8 @@ def _merge_state(state: dict, sub: dict, windows, rows, pts_sel) -> None:
         state[key][windows] = sub[key]
     for key in _PER_OBSERVATION:
         state[key][rows] = sub[key]
-    state["points"][pts_sel] = sub["points"]
+    for key in _PER_POINT:
+        state[key][pts_sel] = sub[key]
     state["iterations"] = max(state["iterations"], sub["iterations"])
 
 
@@ -622,7 +628,53 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
     ok = np.isfinite(eo).all(axis=(1, 2)) & finite
     return dict(eo=eo, points=pts, v=v, r=r, q=q, w=w, use=use, sigma0=sigma0, redundancy=redundancy,
                 converged=converged & ~bad_depth & ok, diverged=~ok,
-                iterations=iterations, cond=cond, bad_depth=bad_depth, last_step=last_step)
+                iterations=iterations, cond=cond, bad_depth=bad_depth, last_step=last_step,
+                Qoo=Qoo, Qp=ne["Qp"], BQ=BQ)
+
+
+def inner_datum_covariances(Qp: np.ndarray, NQ: np.ndarray, Q: np.ndarray, xyz: np.ndarray,
+                            valid: np.ndarray) -> np.ndarray:
+    """The 3 x 3 covariance blocks of every window's model points and projection centres, S-transformed to
+    the model's inner datum (the 7 similarity directions removed: the minimum-trace solution over its points
+    and centres), padded (W, Pm + k, 3, 3): points first, then the k centres.
+
+    From the window's own least squares with the points eliminated: ``Qp`` (W, Pm, 3, 3) the points' own
+    blocks N_pp^-1 (0 where padded), ``NQ`` (W, Pm, 6k, 3) = N_op N_pp^-1, ``Q`` (W, 6k, 6k) the inverse of
+    the reduced orientation system (0 on the datum); ``xyz`` (W, Pm + k, 3) the coordinates, ``valid``
+    (W, Pm + k) which are real. The coordinates' covariance is C = D + F Q F^T (D the points' own blocks,
+    F their and the centres' couplings to the orientation); S C S^T needs only H^T C (7 x n), so only the
+    3 x 3 diagonal blocks are ever formed, with one batched product per window for every sum."""
+    W, Pm = Qp.shape[:2]
+    K6 = Q.shape[1]
+    k = K6 // 6
+    Nn = Pm + k
+    F = np.zeros((W, Nn, 3, K6))
+    F[:, :Pm] = np.transpose(NQ, (0, 1, 3, 2))  # A_p = Qp N_po
+    for s_ in range(k):
+        F[:, Pm + s_, :, 6 * s_:6 * s_ + 3] = -np.eye(3)
+    D = np.zeros((W, Nn, 3, 3))
+    D[:, :Pm] = Qp
+    cen = (xyz * valid[..., None]).sum(axis=1) / valid.sum(axis=1)[:, None]
+    x = (xyz - cen[:, None, :]) * valid[..., None]
+    H = np.zeros((W, Nn, 3, 7))
+    H[..., 0] = x
+    H[..., 1:4] = -skew(x)
+    H[..., 4:] = np.eye(3) * valid[..., None, None]
+    Ht = np.transpose(H, (0, 1, 3, 2))  # (W, Nn, 7, 3)
+    F2 = F.reshape(W, Nn * 3, K6)  # the rows of all coordinates of a window
+    H2 = H.reshape(W, Nn * 3, 7)
+    FQ = (F2 @ Q).reshape(W, Nn, 3, K6)
+    Cii = D + FQ @ np.transpose(F, (0, 1, 3, 2))
+    HF = np.transpose(H2, (0, 2, 1)) @ F2  # (W, 7, 6k)
+    # K = H^T C in blocks (W, Nn, 7, 3): H_n^T D_n + (H^T F Q) F_n^T
+    K = Ht @ D + np.transpose((F2 @ np.transpose(HF @ Q, (0, 2, 1))).reshape(W, Nn, 3, 7), (0, 1, 3, 2))
+    T = np.transpose(K, (0, 2, 1, 3)).reshape(W, 7, Nn * 3) @ H2  # H^T C H
+    Minv = np.linalg.inv(np.transpose(H2, (0, 2, 1)) @ H2)
+    HM = (H2 @ Minv).reshape(W, Nn, 3, 7)
+    HMK = HM @ K
+    HMT = (H2 @ Minv @ T).reshape(W, Nn, 3, 7)
+    CS = Cii - HMK - np.transpose(HMK, (0, 1, 3, 2)) + HMT @ np.transpose(HM, (0, 1, 3, 2))
+    return CS
 
 
 def equilibrated_condition(N: np.ndarray) -> np.ndarray:
@@ -807,6 +859,28 @@ def _finish(obs, batch, config, state, rejected, seconds, rejected_axis, rejecte
             points=state["points"][sel], point_rays=rays, counts=counts, message=msg, rejected=rej,
             model_turn_deg=float(np.degrees(theta[wi]))))
     quarter_obs = (np.round(np.degrees(theta[batch.win]) / 90.0).astype(int) % 2).astype(np.int8)
+    cov = _model_covariances(batch, state, model_pts, pts_of) if config.model_covariances else None
     return WindowRun(k=k, windows=windows, obs_index=batch.obs_index, win=batch.win, v_mm=v_true, r=r, w=w_true,
                      mdb_mm=mdb, rejected=rejected, rejected_axis=rejected_axis ^ quarter_obs, inactive=inactive,
-                     seconds=seconds, r_flight=r_flight, found=found, iteration_notes=notes)
+                     seconds=seconds, r_flight=r_flight, found=found, iteration_notes=notes, model_covariances=cov)
+
+
+def _model_covariances(batch: WindowBatch, state: dict, model_pts: np.ndarray, bounds: list[int]) -> np.ndarray:
+    """Every window's model covariance in its inner datum (:func:`inner_datum_covariances`) from the
+    cofactors of its final solution: the model points (``model_pts``, by window, ``bounds``) then the centres."""
+    k, W = batch.k, len(batch.photos)
+    counts = np.diff(bounds)
+    Pm = int(counts.max(initial=0))
+    pw = batch.pt_window[model_pts]
+    local = np.arange(len(model_pts)) - np.repeat(np.asarray(bounds[:-1]), counts)
+    Qp = np.zeros((W, Pm, 3, 3))
+    Qp[pw, local] = state["Qp"][model_pts]
+    NQ = np.zeros((W, Pm, 6 * k, 3))
+    NQ[pw, local] = state["BQ"][model_pts]
+    xyz = np.zeros((W, Pm + k, 3))
+    xyz[pw, local] = state["points"][model_pts]
+    xyz[:, Pm:] = state["eo"][..., :3]
+    valid = np.zeros((W, Pm + k), bool)
+    valid[pw, local] = True
+    valid[:, Pm:] = True
+    return inner_datum_covariances(Qp, NQ, state["Qoo"], xyz, valid)

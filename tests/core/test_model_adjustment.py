@@ -249,20 +249,28 @@ def test_pairs_and_quads_through_the_same_machinery(method):
 
 @pytest.mark.parametrize("k", [2, 3, 4])
 def test_window_covariances_equal_the_dense_inverse(k):
-    """The models' covariances by point elimination equal those from each window's full inverse."""
-    from triplet_at.core.model_adjustment import window_covariances, window_covariances_dense
+    """The models' covariances the window solver returns from its own final solution (points eliminated,
+    the inner datum by the S-transformation of the diagonal blocks only) equal those from each window's
+    full inverse -- with a blunder, so that data snooping re-solves some windows first."""
+    from triplet_at.core.model_adjustment import window_covariances_dense
     from triplet_at.core.observations import collect
     from triplet_at.core.window import WindowConfig, orient_windows, strip_windows
 
     s, _ = make_block(2, 7, seed=9)
+    tie = next(m for m in s.project.photos[3].points() if s.project.point_role(m.point_id) == "tie")
+    tie.y += 0.08  # 80 um across the flight (y-parallax: found by pairs too)
     obs = collect(s.project)
     wins = [w for st in s.project.strips() for w in strip_windows([obs.photo_ids.index(p.id) for p in st], k)]
-    run = orient_windows(obs, wins, WindowConfig(k=k))
-    fast, dense = window_covariances(obs, run), window_covariances_dense(obs, run)
-    for (fp, fc), (dp, dc) in zip(fast, dense):
-        assert np.abs(fp - dp).max() < 1e-9 * np.abs(dp).max() and np.abs(fc - dc).max() < 1e-9 * np.abs(dc).max()
+    run = orient_windows(obs, wins, WindowConfig(k=k, model_covariances=True))
+    assert run.rejected.any()
+    dense = window_covariances_dense(obs, run)
+    Pm = run.model_covariances.shape[1] - k
+    for wi, (dp, dc) in enumerate(dense):
+        own_p, own_c = run.model_covariances[wi, :len(dp)], run.model_covariances[wi, Pm:]
+        assert np.abs(own_p - dp).max() < 1e-9 * np.abs(dp).max() and np.abs(own_c - dc).max() < 1e-9 * np.abs(dc).max()
+        assert not run.model_covariances[wi, len(dp):Pm].any()  # padding
         # inner datum: the similarity's seven directions carry no variance
-        assert np.all(np.linalg.eigvalsh(fp) > -1e-12 * np.abs(fp).max())
+        assert np.all(np.linalg.eigvalsh(own_p) > -1e-12 * np.abs(own_p).max())
 
 
 def test_statistics_scale_with_a_common_scaling_of_all_a_priori_sigmas():
