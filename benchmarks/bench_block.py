@@ -28,7 +28,8 @@ column "/ Ceres" is every method's CPU time divided by it.
 x-parallax, along the flight -- on random tie and check images (one a photo), and adds a table of
 what each method's data snooping did with them (``--snoop-bundle``: the bundle with snooping too):
 planted errors named (the image rejected in x), wrong rejections (images rejected that were not
-planted), model points and control removed by the model stage (and how many of those model points
+planted; "same pt": of those, images of a planted point on another photo -- with three rays an
+x-parallax error shows equally on all three), model points and control removed by the model stage (and how many of those model points
 carry a planted image), and the check RMSE after snooping beside that of the same block without
 the errors.
 """
@@ -154,8 +155,8 @@ def _blunder_table(name, block, clean, methods, args):
     planted = {(ph, pt) for ph, pt, _, _ in block.blunders}
     planted_points = {pt for _, pt in planted}
     print(f"\n{name}: {len(planted)} planted errors of {args.blunder_um:g} um in image x (along the flight)")
-    print(f"{'method':<9s} {'named':>6s} {'other axis':>10s} {'wrong':>6s} {'model pts':>9s} {'of planted':>10s} "
-          f"{'control':>7s} {'check RMSE X/Y/Z (m)':>22s} {'clean X/Y/Z (m)':>22s}")
+    print(f"{'method':<9s} {'named':>6s} {'other axis':>10s} {'wrong':>6s} {'same pt':>7s} {'model pts':>9s} "
+          f"{'of planted':>10s} {'control':>7s} {'check RMSE X/Y/Z (m)':>22s} {'clean X/Y/Z (m)':>22s}")
     runs = list(methods) + (["bundle"] if args.snoop_bundle else [])
     for m in runs:
         cfg = BundleConfig() if m == "bundle" else None  # the bundle: statistics and snooping as the user gets them
@@ -169,13 +170,15 @@ def _blunder_table(name, block, clean, methods, args):
         named = sum(1 for key in planted if flagged.get(key) == "x")
         other = sum(1 for key in planted if key in flagged and flagged[key] != "x")
         wrong = sum(1 for key in flagged if key not in planted)
+        same_point = sum(1 for key in flagged if key not in planted and key[1] in planted_points)
         ma = rep.details.get("model_adjustment") or {}
         removed = ma.get("rejected", [])
         model_pts = [r_ for r_ in removed if r_["kind"] == "model"]
         on_planted = sum(1 for r_ in model_pts if r_["point"] in planted_points)
         n_control = sum(1 for r_ in removed if r_["kind"] == "control") if ma else len(rep.flagged_control)
         rm, rc = rep.check_rmse_m, ref.check_rmse_m
-        print(f"{m:<9s} {named:>6d} {other:>10d} {wrong:>6d} {len(model_pts):>9d} {on_planted:>10d} {n_control:>7d} "
+        print(f"{m:<9s} {named:>6d} {other:>10d} {wrong:>6d} {same_point:>7d} {len(model_pts):>9d} {on_planted:>10d} "
+              f"{n_control:>7d} "
               f"{rm[0]:8.3f}/{rm[1]:6.3f}/{rm[2]:6.3f} {rc[0]:8.3f}/{rc[1]:6.3f}/{rc[2]:6.3f}")
 
 
