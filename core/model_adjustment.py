@@ -50,9 +50,12 @@ from typing import Optional
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.linalg import solve_triangular
+from scipy.sparse import csgraph
+from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dpotri as _potri
+from scipy.linalg.lapack import dtrtrs as _trtrs
 
-from .batched import inv3, sum_by
+from .batched import inv3, skew, sum_by
 from .geometry import rotation_matrix
 from .reliability import (
     R_UNCHECKED,
@@ -86,7 +89,10 @@ class ModelAdjustmentConfig:
     #                  (the strip's snooping test: with tau the a-priori sigmas' scale decides nothing)
     max_snooping_rounds: int = 10  # rounds (each removes every independent observation above the critical value)
     variance_components: int = 0  # iterations of the variance-component estimation of the model-row groups (0: off)
-    start_tie_sigma_m: float = 0.5  # start: weight of points placed by another strip when fitting a strip
+    start_tie_sigma: float = 10.0  # start: a point placed by another strip weighs, in the fit of a strip, as a
+    #                                control coordinate with this many times the median planimetric control
+    #                                sigma (a ratio, so the start -- and the models' weights, turned by it --
+    #                                scale with the a-priori sigmas; 0.5 m for the usual 5 cm control)
     polynomial_degree: int = 3  # start: polynomial strip correction of the cantilever chain (lowered as needed)
     shared_images: float = 1.0  # the models' covariances x (1 + this x (k - 1)): every image of a strip is in k
     #                             windows, so the models together hold it k times; 1 counts it once (0: as if
@@ -218,45 +224,50 @@ class LevelSystem:
 
     def factor(self, buf: np.ndarray, names=None):
         """Block LDL^T: D~_0 = D_0, G_i = D~_i^-1 B_i, D~_{i+1} = D_{i+1} - B_i^T G_i; every D~_i kept as
-        the Cholesky factor of its Jacobi-scaled form (C_i, d_i)."""
+        the Cholesky factor of its Jacobi-scaled form, D~_i = diag(d_i) C_i C_i^T diag(d_i), and B_i as
+        Y_i = C_i^-1 diag(d_i)^-1 B_i: then B_i^T G_i = Y_i^T Y_i (a symmetric product) and
+        G_i = diag(d_i)^-1 C_i^-T Y_i (formed only for the selected inverse)."""
         D, B = self.blocks(buf)
         L = self.n_levels
-        Dinv, G = [None] * L, [None] * max(L - 1, 0)
+        Dinv, Y = [None] * L, [None] * max(L - 1, 0)
         Dt = D[0].copy() if L else None
         for i in range(L):
             # Jacobi scaling keeps the Cholesky test meaningful across the parameters' units
             d = np.sqrt(np.abs(np.diagonal(Dt)))
             d[d == 0] = 1.0
-            try:
-                C = np.linalg.cholesky(Dt / d[:, None] / d[None, :])
-                if np.diagonal(C).min() < 1e-7:
-                    raise np.linalg.LinAlgError
-            except np.linalg.LinAlgError:
+            C, info = _potrf(Dt / d[:, None] / d[None, :], lower=1, clean=1)
+            if info != 0 or np.diagonal(C).min() < 1e-7:
                 models = self.order[self.vstart[i] // NP: self.vstart[i] // NP + self.sizes[i]]
                 shown = ", ".join(str(names[m]) if names is not None else str(m) for m in models[:6])
                 raise SolveError("model adjustment: the similarities of the models are not determined near "
                                  f"{shown}: too little control (a block needs 3 full control points, or 2 with "
                                  "X and Y and 3 heights) or a model with too few points common with its "
-                                 "neighbours") from None
+                                 "neighbours")
             Dinv[i] = (C, d)
             if i < L - 1:
-                G[i] = _cho_apply(C, d, B[i])
-                Dt = D[i + 1] - B[i].T @ G[i]
-        return Dinv, G
+                Y[i] = _trtrs(C, B[i] / d[:, None], lower=1)[0]
+                Dt = D[i + 1] - Y[i].T @ Y[i]
+        return Dinv, Y
 
     def solve(self, fac, rhs: np.ndarray) -> np.ndarray:
-        """x for S x = rhs, rhs (M * 7,) in model order."""
-        Dinv, G = fac
+        """x for S x = rhs, rhs (M * 7,) in model order: forward u_i = C_i^-1 (y_i / d_i),
+        y_{i+1} -= Y_i^T u_i; backward x_i = diag(d_i)^-1 C_i^-T (u_i - Y_i x_{i+1})."""
+        Dinv, Y = fac
         y = rhs.reshape(-1, NP)[self.order].ravel()
         L = self.n_levels
         seg = [slice(self.vstart[i], self.vstart[i] + self.n[i]) for i in range(L)]
-        y = y.copy()
-        for i in range(L - 1):
-            y[seg[i + 1]] -= G[i].T @ y[seg[i]]
+        u = [None] * L
+        for i in range(L):
+            C, d = Dinv[i]
+            yi = y[seg[i]]
+            if i:
+                yi = yi - Y[i - 1].T @ u[i - 1]
+            u[i] = _trtrs(C, yi / d, lower=1)[0]
         x = np.empty_like(y)
-        x[seg[L - 1]] = _cho_apply(*Dinv[L - 1], y[seg[L - 1]])
-        for i in range(L - 2, -1, -1):
-            x[seg[i]] = _cho_apply(*Dinv[i], y[seg[i]]) - G[i] @ x[seg[i + 1]]
+        for i in range(L - 1, -1, -1):
+            C, d = Dinv[i]
+            t = u[i] if i == L - 1 else u[i] - Y[i] @ x[seg[i + 1]]
+            x[seg[i]] = _trtrs(C, t, lower=1, trans=1)[0] / d
         out = np.empty_like(x)
         out.reshape(-1, NP)[self.order] = x.reshape(-1, NP)
         return out
@@ -264,15 +275,17 @@ class LevelSystem:
     def selected_inverse(self, fac) -> np.ndarray:
         """The inverse on the level blocks (diagonal and first off-diagonal), same buffer layout:
         Z_LL = D~_L^-1, Z_i,i+1 = -G_i Z_i+1,i+1, Z_ii = D~_i^-1 + G_i Z_i+1,i+1 G_i^T."""
-        Dinv, G = fac
+        Dinv, Y = fac
         L = self.n_levels
         Z = np.zeros(self.size)
         zd, zo = self.blocks(Z)
-        zd[L - 1][:] = _cho_apply(*Dinv[L - 1], np.eye(self.n[L - 1]))
+        zd[L - 1][:] = _cho_inverse(*Dinv[L - 1])
         for i in range(L - 2, -1, -1):
-            GZ = G[i] @ zd[i + 1]
+            C, d = Dinv[i]
+            G = _trtrs(C, Y[i], lower=1, trans=1)[0] / d[:, None]
+            GZ = G @ zd[i + 1]
             zo[i][:] = -GZ
-            zd[i][:] = _cho_apply(*Dinv[i], np.eye(self.n[i])) + GZ @ G[i].T
+            zd[i][:] = _cho_inverse(C, d) + GZ @ G.T
         return Z
 
 
@@ -280,12 +293,11 @@ FINAL_LINEARISATION_M = 1e-3  # below this change (m) the normal matrix is renew
 CHORD_LIMIT_M = 1.0  # the normal matrix is kept for the next iteration only after a step below this (m)
 
 
-def _cho_apply(C, d, X):
-    """D~^-1 X for D~ = diag(d) C C^T diag(d)."""
-    Y = X / (d[:, None] if X.ndim == 2 else d)
-    Y = solve_triangular(C, Y, lower=True, check_finite=False)
-    Y = solve_triangular(C, Y, lower=True, trans="T", check_finite=False)
-    return Y / (d[:, None] if X.ndim == 2 else d)
+def _cho_inverse(C, d):
+    """D~^-1, full (symmetric), from its factor."""
+    inv = _potri(C, lower=1)[0]
+    inv = np.tril(inv) + np.tril(inv, -1).T
+    return inv / d[:, None] / d[None, :]
 
 
 def _bfs_levels(adj: sp.csr_matrix, position: np.ndarray, width: Optional[float] = None) -> np.ndarray:
@@ -302,24 +314,15 @@ def _bfs_levels(adj: sp.csr_matrix, position: np.ndarray, width: Optional[float]
         p = position[free]
         frontier = np.zeros(M, bool)
         frontier[free[p <= p.min() + 1e-9 + width]] = True
-        lv = base
-        while frontier.any():
-            level[frontier] = lv
-            reach = adj @ frontier.astype(float)
-            frontier = (reach > 0) & (level < 0)
-            lv += 1
-        base = lv
+        # breadth-first hops from the frontier (a multi-source shortest path with unit lengths)
+        hops = csgraph.dijkstra(adj, indices=np.flatnonzero(frontier), unweighted=True, min_only=True)
+        reached = np.isfinite(hops) & (level < 0)
+        level[reached] = base + hops[reached].astype(np.intp)
+        base = int(level.max()) + 1
     return level
 
 
 # ----------------------------------------------------------------------------- the adjustment
-def _skew(y: np.ndarray) -> np.ndarray:
-    S = np.zeros(y.shape[:-1] + (3, 3))
-    S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -y[..., 2], y[..., 1], -y[..., 0]
-    S[..., 1, 0], S[..., 2, 0], S[..., 2, 1] = y[..., 2], -y[..., 1], y[..., 0]
-    return S
-
-
 def _pairs(mg: np.ndarray, G: int):
     """All ordered pairs (o_a, o_b) of model rows on the same ground point (including o_a == o_b)."""
     order = np.argsort(mg, kind="stable")
@@ -345,6 +348,16 @@ class _Adjuster:
         self.flat, self.keep = self.levels.flat_index(wa, wb)
         ii = np.arange(M)
         self.flat_diag, _ = self.levels.flat_index(ii, ii)
+        # the point pairs stored, sorted by their pair of models: the Schur blocks of a model pair are summed
+        # over its common points first (segments), then scattered once per model pair
+        ka, kb = self.pa[self.keep], self.pb[self.keep]
+        key = prob.mw[ka].astype(np.int64) * M + prob.mw[kb]
+        self.pair_order = np.argsort(key, kind="stable")
+        sk = key[self.pair_order]
+        self.pair_starts = np.flatnonzero(np.r_[True, sk[1:] != sk[:-1]]) if len(sk) else np.zeros(0, np.intp)
+        flat_models, _ = self.levels.flat_index(sk[self.pair_starts] // M, sk[self.pair_starts] % M)
+        self.pa_sorted, self.pb_sorted = ka[self.pair_order], kb[self.pair_order]
+        self.flat_all = np.concatenate([self.flat_diag.ravel(), flat_models.ravel()])  # the normal matrix's entries
 
     def _positions(self) -> np.ndarray:
         """Every model's position along the long axis of the block (start values)."""
@@ -371,7 +384,7 @@ class _Adjuster:
         e = y + t[p.mw] - X[p.mg]  # computed minus "observed" ground position: e = -v
         J = np.empty((len(e), 3, NP))
         J[:, :, 0] = y
-        J[:, :, 1:4] = -_skew(y)
+        J[:, :, 1:4] = -skew(y)
         J[:, :, 4:] = np.eye(3)
         ec = np.where(p.cp > 0, X[p.cg] - p.cx, 0.0)
         return e, J, ec
@@ -398,10 +411,10 @@ class _Adjuster:
         Wm = -JtP  # (n, 7, 3): the block of (model, point)
         # reduced system S = U - sum W V^-1 W^T over pairs on a point; rhs = b_w - sum W V^-1 b_g
         WV = Wm @ Vinv[p.mg]
-        buf = np.zeros(self.levels.size)
-        buf += np.bincount(self.flat_diag.ravel(), weights=sum_by(U, p.mw, M).ravel(), minlength=self.levels.size)
-        blocks = -(WV[self.pa[self.keep]] @ np.transpose(Wm[self.pb[self.keep]], (0, 2, 1)))
-        buf += np.bincount(self.flat.ravel(), weights=blocks.ravel(), minlength=self.levels.size)
+        blocks = WV[self.pa_sorted] @ np.transpose(Wm[self.pb_sorted], (0, 2, 1))  # (pairs, 7, 7)
+        blocks = -np.add.reduceat(blocks, self.pair_starts, axis=0) if len(blocks) else blocks
+        buf = np.bincount(self.flat_all, weights=np.concatenate([sum_by(U, p.mw, M).ravel(), blocks.ravel()]),
+                          minlength=self.levels.size)
         rhs = sum_by(bw, p.mw, M) - sum_by((WV @ bg[p.mg][..., None])[..., 0], p.mw, M)
         return dict(buf=buf, rhs=rhs.ravel(), Vinv=Vinv, bg=bg, Wm=Wm, WV=WV, determined=determined)
 
@@ -415,7 +428,7 @@ class _Adjuster:
 
 def _update(s, R, t, X, d, dX):
     s = s * np.exp(d[:, 0])
-    R = (np.eye(3) + _skew(d[:, 1:4])) @ R
+    R = (np.eye(3) + skew(d[:, 1:4])) @ R
     U, _, Vt = np.linalg.svd(R)  # back to a rotation
     R = U @ Vt
     return s, R, t + d[:, 4:], X + dX
@@ -533,7 +546,7 @@ def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha, linearised=None) -> d
         ne = A.normals(e, J, ec, mwt, cwt)
         fac = A.levels.factor(ne["buf"], p.model_names or None)
     Z = A.levels.selected_inverse(fac)
-    Vinv, Wm = ne["Vinv"], ne["Wm"]
+    Vinv = ne["Vinv"]
     # Z blocks of the stored pairs (a, b); pairs not stored are transposes of stored ones
     keep = A.keep
     pa, pb = A.pa[keep], A.pb[keep]
@@ -544,7 +557,7 @@ def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha, linearised=None) -> d
     pb_all = np.r_[pb, pa[other]]
     Z_all = np.concatenate([Zab, np.transpose(Zab[other], (0, 2, 1))])
     g = p.mg[pa_all]
-    WVn = Wm @ Vinv[p.mg]  # (n, 7, 3): W_og V_g^-1 for every model row
+    WVn = ne["WV"]  # (n, 7, 3): W_og V_g^-1 for every model row
     ZW = Z_all @ WVn[pb_all]  # (k, 7, 3): Z_ab W_bg V^-1
     # Q_gg = V^-1 + V^-1 sum_ab W_ag^T Z_ab W_bg V^-1
     Qgg = sum_by(np.transpose(WVn[pa_all], (0, 2, 1)) @ ZW, g, A.G) + Vinv
@@ -622,7 +635,9 @@ def _snoop(prob: ModelProblem, st: dict, mwt, cwt, model_used, control_used, cri
         return w
 
     cand = [(rank(c),) + c[1:] for c in cand]
-    cand.sort(key=lambda x: -x[0])
+    # the largest |w| first; values equal to 10 digits (the two model coordinates of a point in two models,
+    # fully correlated) in row order, not in the order their rounding happens to give
+    cand.sort(key=lambda x: -float(f"{x[0]:.10g}"))
     cand = [c for c in cand if c[0] >= SNOOP_RATIO * cand[0][0]]
     models_of_point: dict[int, set] = {}
     for o, (w, g) in enumerate(zip(prob.mw, prob.mg)):
@@ -686,78 +701,6 @@ def _window_rows(obs, wrun):
     return W, n_pt, Pm, win, oi, pl, slot, eo, pts
 
 
-def window_covariances(obs, wrun) -> list[tuple[np.ndarray, np.ndarray]]:
-    """The covariance (model units^2, a-priori sigma0 = 1) of every window's model points (P, 3, 3)
-    and projection centres (k, 3, 3), from the window's own least squares, S-transformed to the
-    model's inner datum (as :func:`window_covariances_dense`, which it equals), without the window's
-    full inverse: the points are eliminated (3 x 3 blocks), the reduced orientation system inverted
-    (Q, 6k x 6k), and the coordinates' covariance is C = D + F Q F^T (D the points' own blocks, F their
-    and the centres' couplings to the orientation); the S-transformation S C S^T needs only H^T C
-    (7 x n), so only the 3 x 3 diagonal blocks are ever formed."""
-    from .geometry import collinearity, rotation_matrix_derivatives
-    from .window import datum_mask
-
-    k = wrun.k
-    if not wrun.windows:
-        return []
-    W, n_pt, Pm, win, oi, pl, slot, eo, pts = _window_rows(obs, wrun)
-    K6 = 6 * k
-    ang = eo[win, slot, 3:]
-    _, d_ang, d_cen, d_pt, _ = collinearity(pts[win, pl], eo[win, slot, :3], ang, obs.focal_mm[obs.photo_index[oi]],
-                                            rotation=rotation_matrix(ang),
-                                            rotation_derivatives=rotation_matrix_derivatives(ang))
-    Jo = np.concatenate([d_cen, d_ang], axis=2)  # (n, 2, 6)
-    wgt = 1.0 / obs.sigma_mm[oi] ** 2
-    JoT = np.transpose(Jo, (0, 2, 1)) * wgt[:, None, None]
-    oo = JoT @ Jo  # (n, 6, 6)
-    op = JoT @ d_pt  # (n, 6, 3)
-    pp = np.einsum("nai,naj->nij", d_pt, d_pt) * wgt[:, None, None]
-    r6 = 6 * slot[:, None] + np.arange(6)
-    flat = (win[:, None, None] * K6 + r6[:, :, None]) * K6 + r6[:, None, :]
-    N_oo = np.bincount(flat.ravel(), weights=oo.ravel(), minlength=W * K6 * K6).reshape(W, K6, K6)
-    wp = win * Pm + pl
-    flat = ((wp[:, None, None] * K6 + r6[:, :, None]) * 3 + np.arange(3)[None, None, :])
-    N_op = np.bincount(flat.ravel(), weights=op.ravel(), minlength=W * Pm * K6 * 3).reshape(W, Pm, K6, 3)
-    N_pp = sum_by(pp, wp, W * Pm)
-    valid_p = np.arange(Pm)[None, :] < n_pt[:, None]
-    N_pp[~valid_p.ravel()] = np.eye(3)
-    Qp = inv3(N_pp).reshape(W, Pm, 3, 3) * valid_p[..., None, None]
-    NQ = N_op @ Qp  # (W, Pm, 6k, 3)
-    N_red = N_oo - np.einsum("wpai,wpbi->wab", NQ, N_op)
-    fixed = np.broadcast_to(datum_mask(k).ravel(), (W, K6))
-    N_red = np.where(fixed[:, :, None] | fixed[:, None, :], 0.0, N_red)
-    idx = np.arange(K6)
-    N_red[:, idx, idx] = np.where(fixed, 1.0, N_red[:, idx, idx])
-    Q = np.linalg.inv(N_red)
-    Q = np.where(fixed[:, :, None] | fixed[:, None, :], 0.0, Q)
-    Nn = Pm + k
-    F = np.zeros((W, Nn, 3, K6))
-    F[:, :Pm] = np.transpose(NQ, (0, 1, 3, 2))  # A_p = Qp N_po
-    for s_ in range(k):
-        F[:, Pm + s_, :, 6 * s_:6 * s_ + 3] = -np.eye(3)
-    D = np.zeros((W, Nn, 3, 3))
-    D[:, :Pm] = Qp
-    xyz = np.concatenate([pts, eo[:, :, :3]], axis=1)  # (W, Nn, 3)
-    valid = np.concatenate([valid_p, np.ones((W, k), bool)], axis=1)
-    cen = (xyz * valid[..., None]).sum(axis=1) / valid.sum(axis=1)[:, None]
-    x = (xyz - cen[:, None, :]) * valid[..., None]
-    H = np.zeros((W, Nn, 3, NP))
-    H[..., 0] = x
-    H[..., 1:4] = -_skew(x)
-    H[..., 4:] = np.eye(3) * valid[..., None, None]
-    Ht = np.transpose(H, (0, 1, 3, 2))  # (W, Nn, 7, 3)
-    FQ = F @ Q[:, None]  # (W, Nn, 3, 6k)
-    Cii = D + FQ @ np.transpose(F, (0, 1, 3, 2))
-    HF = np.einsum("wnai,wnaj->wij", H, F)  # (W, 7, 6k)
-    K = Ht @ D + np.einsum("wij,wnaj->wnia", HF @ Q, F)  # (W, Nn, 7, 3): the blocks of H^T C
-    T = np.einsum("wnia,wnaj->wij", K, H)  # H^T C H
-    Minv = np.linalg.inv(np.einsum("wnai,wnaj->wij", H, H))
-    HM = H @ Minv[:, None]  # (W, Nn, 3, 7)
-    HMK = HM @ K
-    CS = Cii - HMK - np.transpose(HMK, (0, 1, 3, 2)) + HM @ T[:, None] @ np.transpose(HM, (0, 1, 3, 2))
-    return [(CS[wi, :n_pt[wi]], CS[wi, Pm:]) for wi in range(W)]
-
-
 def window_covariances_dense(obs, wrun) -> list[tuple[np.ndarray, np.ndarray]]:
     """The covariance (model units^2, a-priori sigma0 = 1) of every window's model points (P, 3, 3)
     and projection centres (k, 3, 3), from the window's own least squares: all collinearity
@@ -769,32 +712,10 @@ def window_covariances_dense(obs, wrun) -> list[tuple[np.ndarray, np.ndarray]]:
     from .window import datum_mask
 
     k = wrun.k
-    wins = wrun.windows
-    W = len(wins)
-    if W == 0:
+    if not wrun.windows:
         return []
-    n_pt = np.array([len(w.point_ids) for w in wins])
-    Pm = int(n_pt.max())
+    W, n_pt, Pm, win, oi, pl, slot, eo, pts = _window_rows(obs, wrun)
     u = 6 * k + 3 * Pm
-    pid = {q: i for i, q in enumerate(obs.point_ids)}
-    phid = {p: i for i, p in enumerate(obs.photo_ids)}
-    photos = np.array([[phid[p] for p in w.photo_ids] for w in wins])  # (W, k)
-    # the model point of every window row
-    keys = np.concatenate([wi * len(obs.point_ids) + np.array([pid[q] for q in w.point_ids], np.int64)
-                           for wi, w in enumerate(wins)])
-    local = np.concatenate([np.arange(len(w.point_ids)) for w in wins])
-    order = np.argsort(keys)
-    win, oi = wrun.win, wrun.obs_index
-    rk = win.astype(np.int64) * len(obs.point_ids) + obs.point_index[oi]
-    pos = np.minimum(np.searchsorted(keys[order], rk), len(keys) - 1)
-    hit = keys[order][pos] == rk
-    use = hit & ~wrun.rejected & ~wrun.inactive
-    win, oi, pl = win[use], oi[use], local[order[pos[use]]]
-    slot = np.argmax(photos[win] == obs.photo_index[oi][:, None], axis=1)
-    eo = np.stack([w.eo for w in wins])  # (W, k, 6)
-    pts = np.zeros((W, Pm, 3))
-    for wi, w in enumerate(wins):
-        pts[wi, :len(w.point_ids)] = w.points
     ang = eo[win, slot, 3:]
     _, d_ang, d_cen, d_pt, _ = collinearity(pts[win, pl], eo[win, slot, :3], ang, obs.focal_mm[obs.photo_index[oi]],
                                             rotation=rotation_matrix(ang),
@@ -822,7 +743,7 @@ def window_covariances_dense(obs, wrun) -> list[tuple[np.ndarray, np.ndarray]]:
     x = (xyz - cen[:, None, :]) * valid[..., None]
     H = np.zeros((W, Pm + k, 3, NP))
     H[..., 0] = x
-    H[..., 1:4] = -_skew(x)
+    H[..., 1:4] = -skew(x)
     H[..., 4:] = np.eye(3) * valid[..., None, None]
     H = H.reshape(W, 3 * (Pm + k), NP)
     HtH = np.transpose(H, (0, 2, 1)) @ H
@@ -833,19 +754,28 @@ def window_covariances_dense(obs, wrun) -> list[tuple[np.ndarray, np.ndarray]]:
     return [(diag[wi, :n_pt[wi]], diag[wi, Pm:]) for wi in range(W)]
 
 
-def model_sigmas(points: np.ndarray, rays: np.ndarray, centres: np.ndarray, focal_mm: float,
+def model_sigmas(points: np.ndarray, rays: np.ndarray, window: np.ndarray, centres: np.ndarray, focal_mm: np.ndarray,
                  sigma_image_mm: float) -> tuple[np.ndarray, np.ndarray]:
-    """A-priori sigmas (model units) of a window's model points (P, 3) and centres (k, 3): see the
-    module docstring (image sigma x photo scale, depth-dependent in Z)."""
-    zc = centres[:, 2].mean()
-    depth = np.maximum(zc - points[:, 2], 1e-6)
-    m = depth / focal_mm  # model units per mm of image
+    """A-priori sigmas (model units) of the windows' model points (n, 3; ``window`` (n,) their window,
+    sorted) and centres (W, k, 3), ``focal_mm`` (W,) per window: see the module docstring (image sigma x
+    photo scale, depth-dependent in Z)."""
+    W = len(centres)
+    zc = centres[:, :, 2].mean(axis=1)
+    depth = np.maximum(zc[window] - points[:, 2], 1e-6)
+    m = depth / focal_mm[window]  # model units per mm of image
     n = np.maximum(rays, 2).astype(float)
     s_xy = m * sigma_image_mm / np.sqrt(n)
     s_z = (depth / (n - 1)) * m * sigma_image_mm * np.sqrt(12.0 * (n - 1) / (n * (n + 1)))
     pts = np.column_stack([s_xy, s_xy, s_z])
-    mc = float(np.median(depth)) / focal_mm if len(depth) else 1.0
-    cen = np.full((len(centres), 3), mc * sigma_image_mm)
+    # the centres: the median depth of the window's points at the photo scale
+    cnt = np.bincount(window, minlength=W)
+    start = np.r_[0, np.cumsum(cnt)[:-1]]
+    d = depth[np.lexsort((depth, window))]
+    mid = start + cnt // 2
+    lo = np.where(cnt % 2 == 0, mid - 1, mid)
+    med = np.where(cnt > 0, 0.5 * (d[np.minimum(lo, len(d) - 1)] + d[np.minimum(mid, len(d) - 1)]), focal_mm)
+    mc = med / focal_mm
+    cen = np.broadcast_to((mc * sigma_image_mm)[:, None, None], centres.shape).copy()
     return pts, cen
 
 
@@ -858,33 +788,37 @@ def build_problem(project, obs, wrun, strips_windows: list[list[int]], config: M
 
     wins = wrun.windows
     M = len(wins)
-    focal = {p: f for p, f in zip(obs.photo_ids, obs.focal_mm)}
+    focal = dict(zip(obs.photo_ids, obs.focal_mm))
     sigma_img = float(np.median(obs.sigma_mm)) if obs.n else 0.005
-    # ground points: model points and projection centres
-    gid: dict[str, int] = {}
-    rows_w, rows_g, rows_x, rows_s, rows_k = [], [], [], [], []
-    centroid = np.zeros((M, 3))
-    for wi, w in enumerate(wins):
-        cen = w.eo[:, :3]
-        ps, cs = model_sigmas(w.points, w.point_rays, cen, float(np.median([focal[p] for p in w.photo_ids])),
-                              sigma_img)
-        xyz = np.concatenate([w.points, cen])
-        names = list(w.point_ids) + [CENTRE_PREFIX + p for p in w.photo_ids]
-        centroid[wi] = xyz.mean(axis=0)
-        for q in names:
-            if q not in gid:
-                gid[q] = len(gid)
-        rows_w.append(np.full(len(names), wi))
-        rows_g.append(np.array([gid[q] for q in names]))
-        rows_x.append(xyz - centroid[wi])
-        rows_s.append(np.concatenate([ps, cs]))
-        # variance-component groups: points with 2 / 3 / 4+ rays, centres; plan / height
-        rows_k.append(np.r_[np.clip(np.asarray(w.point_rays), 2, 4) - 2, np.full(len(cen), 3)])
-    mw = np.concatenate(rows_w)
-    mg = np.concatenate(rows_g)
-    mx = np.concatenate(rows_x)
-    msig = np.concatenate(rows_s)
-    mgroup = np.concatenate(rows_k).astype(np.intp)
+    # the rows: every window's model points, then its projection centres
+    k = wrun.k
+    n_pt = np.array([len(w.point_ids) for w in wins])
+    pw = np.repeat(np.arange(M), n_pt)
+    mpts = np.concatenate([w.points for w in wins])
+    rays = np.concatenate([w.point_rays for w in wins]).astype(int)
+    cen = np.stack([w.eo[:, :3] for w in wins])  # (M, k, 3)
+    focal_w = np.median(np.array([[focal[p] for p in w.photo_ids] for w in wins]), axis=1)
+    ps, cs = model_sigmas(mpts, rays, pw, cen, focal_w, sigma_img)
+    n_rows = n_pt + k
+    first = np.r_[0, np.cumsum(n_rows)[:-1]]  # the first row of every window
+    row_pt = np.arange(len(pw)) + k * pw  # the rows of the points (the centres follow each window's points)
+    row_cen = (first + n_pt)[:, None] + np.arange(k)  # (M, k)
+    mw = np.repeat(np.arange(M), n_rows)
+    xyz = np.zeros((len(mw), 3))
+    xyz[row_pt] = mpts
+    xyz[row_cen.ravel()] = cen.reshape(-1, 3)
+    msig = np.zeros((len(mw), 3))
+    msig[row_pt] = ps
+    msig[row_cen.ravel()] = cs.reshape(-1, 3)
+    centroid = np.stack([np.bincount(mw, weights=xyz[:, i], minlength=M) for i in range(3)], axis=1) / n_rows[:, None]
+    mx = xyz - centroid[mw]
+    # ground points: model points and projection centres, numbered in the order first seen
+    names = [q for w in wins for q in (*w.point_ids, *(CENTRE_PREFIX + p for p in w.photo_ids))]
+    gid: dict[str, int] = {q: i for i, q in enumerate(dict.fromkeys(names))}
+    mg = np.array([gid[q] for q in names], np.intp)
+    # variance-component groups: points with 2 / 3 / 4+ rays, centres
+    mgroup = np.full(len(mw), 3, np.intp)
+    mgroup[row_pt] = np.clip(rays, 2, 4) - 2
     group_names = ["points 2 rays", "points 3 rays", "points 4+ rays", "centres"]
     ground_ids = list(gid)
     G = len(ground_ids)
@@ -922,8 +856,13 @@ def build_problem(project, obs, wrun, strips_windows: list[list[int]], config: M
         Xg[miss] = sc[mw[o], None] * (Rm[mw[o]] @ mx[o][..., None])[..., 0] + tm[mw[o]]
     # weights: the model covariance (model units) into the ground system with the start similarity
     if config.weights == "window":
-        cov = window_covariances(obs, wrun)
-        Cm = np.concatenate([np.concatenate([c_p, c_c]) for c_p, c_c in cov])
+        if wrun.model_covariances is None:
+            raise ValueError("model adjustment: the windows were oriented without their model covariances "
+                             "(WindowConfig.model_covariances)")
+        CS, n_pt = wrun.model_covariances, np.array([len(w.point_ids) for w in wins])  # the windows' own
+        Pm = CS.shape[1] - wrun.k
+        valid = np.concatenate([np.arange(Pm)[None, :] < n_pt[:, None], np.ones((len(n_pt), wrun.k), bool)], axis=1)
+        Cm = CS[valid]  # every window's points, then its centres
     elif config.weights == "simple":
         Cm = np.zeros((len(msig), 3, 3))
         Cm[:, [0, 1, 2], [0, 1, 2]] = msig ** 2
@@ -952,6 +891,16 @@ class _Positions:
     ties: Optional[dict] = None  # how the placed strips agreed at their shared points (before the adjustment)
 
 
+def start_tie_sigma_m(control_weights: np.ndarray, config: ModelAdjustmentConfig) -> float:
+    """The sigma (m) of a point placed by another strip in the start's fit of a strip: ``start_tie_sigma`` x
+    the median sigma of the planimetric control coordinates (of all control coordinates where there is no
+    planimetric control); ``control_weights`` (n, 3), 0 where not controlled."""
+    w = control_weights[:, :2][control_weights[:, :2] > 0]
+    if not w.size:
+        w = control_weights[control_weights > 0]
+    return config.start_tie_sigma * (float(np.median(1.0 / np.sqrt(w))) if w.size else 0.05)
+
+
 def _start_points(project, wrun, strips_windows, ctrl, cxyz, cW, config, warnings) -> _Positions:
     """Ground start positions of every point and centre: each strip's cantilever chain fitted
     (similarity + polynomial) to its control and to the points of strips already placed, the
@@ -963,11 +912,17 @@ def _start_points(project, wrun, strips_windows, ctrl, cxyz, cW, config, warning
     cindex = {q: i for i, q in enumerate(ctrl)}
     placed = [False] * len(models)
     fits = [None] * len(models)
-    tie_w = 1.0 / config.start_tie_sigma_m ** 2
+    tie_sigma = start_tie_sigma_m(cW, config)
+    tie_w = 1.0 / tie_sigma ** 2
+    n_ctrl_of = [len(m.points.keys() & cindex.keys()) for m in models]
+
+    def mean_of(q):
+        v = known[q]
+        return v[0] if len(v) == 1 else np.mean(v, axis=0)
+
     for _ in range(len(models)):
         def score(i):
-            m = models[i]
-            return sum(1 for q in m.points if q in cindex) * 10 + sum(1 for q in m.points if q in known)
+            return n_ctrl_of[i] * 10 + len(models[i].points.keys() & known.keys())
         cand = [i for i in range(len(models)) if not placed[i]]
         si = max(cand, key=score)
         m = models[si]
@@ -981,13 +936,13 @@ def _start_points(project, wrun, strips_windows, ctrl, cxyz, cW, config, warning
                 n_ctrl += 1
             elif q in known:
                 src.append(x)
-                dst.append(np.mean(known[q], axis=0))
+                dst.append(mean_of(q))
                 Ws.append(np.full(3, tie_w))
         centres = {CENTRE_PREFIX + p: c for p, c in m.centres.items()}
         for q, x in centres.items():
             if q in known:
                 src.append(x)
-                dst.append(np.mean(known[q], axis=0))
+                dst.append(mean_of(q))
                 Ws.append(np.full(3, tie_w))
         if len(src) < 3:
             raise SolveError(f"too little control to place the strip {m.photo_ids[0]}..{m.photo_ids[-1]}: it sees "
@@ -1014,8 +969,8 @@ def _start_points(project, wrun, strips_windows, ctrl, cxyz, cW, config, warning
         worst = max(multi, key=lambda q: float(np.ptp(multi[q], axis=0).max()))
         ties = {"points": len(multi), "rms_m": (np.sqrt((dev ** 2).mean(axis=0)) * np.sqrt(2)).tolist(),
                 "worst": worst, "worst_m": float(np.ptp(multi[worst], axis=0).max()),
-                "sigma_m": [config.start_tie_sigma_m] * 3, "stage": "start (before the model adjustment)"}
-    return _Positions({q: i for i, q in enumerate(names)}, np.array([np.mean(known[q], axis=0) for q in names]),
+                "sigma_m": [tie_sigma] * 3, "stage": "start (before the model adjustment)"}
+    return _Positions({q: i for i, q in enumerate(names)}, np.array([mean_of(q) for q in names]),
                       models, fits, ties)
 
 
@@ -1047,11 +1002,12 @@ def solve_models(project, obs, wrun, strips_windows, method, strip_config, t0, w
             centres_g[q[len(CENTRE_PREFIX):]] = sol.points[i]
         else:
             ground[q] = sol.points[i]
+    M_all = rotation_matrix(np.stack([w.eo[:, 3:] for w in wins])) @ np.transpose(sol.rotation, (0, 2, 1))[:, None]
+    ref = 0 if wrun.k == 2 else 1
     for wi, w in enumerate(wins):
-        M = rotation_matrix(w.eo[:, 3:])
         for s_, p in enumerate(w.photo_ids):
-            if p not in rot_g or s_ == (0 if wrun.k == 2 else 1):  # the window's reference photo preferred
-                rot_g[p] = M[s_] @ sol.rotation[wi].T
+            if p not in rot_g or s_ == ref:  # the window's reference photo preferred
+                rot_g[p] = M_all[wi, s_]
     if step:
         step(0.85, "resection")
     eo_ground, res_info = _resect_all(project, obs, ground, centres_g, rot_g, warnings)

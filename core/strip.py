@@ -8,6 +8,7 @@ Registered in ``core.solve`` as the methods ``pairs`` (k = 2), ``triplets``
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from dataclasses import dataclass, field
@@ -42,6 +43,10 @@ class StripConfig:
     max_control_rejected_fraction: float = 0.25  # snooping removes at most this share of the control coordinates
     check_points_as_ties: bool = True  # check points' images tie the windows; False: left out of the windows
     #                                    and intersected from the resected photos afterwards (independent check)
+    blas_threads: Optional[int] = 1  # BLAS threads during the solve (None: as inherited). One: the products are
+    #                                  many and small (per window, per level); with OpenBLAS on both cores the
+    #                                  triplets took 14-23 s instead of 1.4-1.5 s on the 20 x 50 and 10 x 50 blocks
+    #                                  of benchmarks/bench_block.py, and 2.8 s instead of 1.5 s on a 1000-photo strip
     fit: str = "models"  # models -> ground: "models" (all models adjusted together, core.model_adjustment)
     #                      or "cantilever" (the paper's C&GS chain, 7-parameter fit and polynomial per strip)
 
@@ -143,13 +148,14 @@ def chain_windows(run: WindowRun, window_ids: list[int]) -> StripModel:
         mx = np.zeros(J)
         np.maximum.at(mx, grp, norm)
         starts = np.r_[0, np.cumsum(cnt)[:-1]]
-        by_join = np.argsort(grp, kind="stable")
+        by_join = np.argsort(grp, kind="stable").tolist()
+        label_list, d_list = labels.tolist(), d_strip.tolist()
+        starts, cnt, n_c, rms, mx, sc_list = starts.tolist(), cnt.tolist(), n_c.tolist(), rms.tolist(), mx.tolist(), sc.tolist()
         for j in range(J):
             rows = by_join[starts[j]:starts[j] + cnt[j]]
-            joins.append(Join(index=window_ids[j + 1], photos=wins[j + 1].photo_ids, common_centres=int(n_c[j]),
-                              common_points=int(cnt[j] - n_c[j]), rms_model=float(rms[j]), max_model=float(mx[j]),
-                              scale=float(sc[j]),
-                              discrepancies={str(labels[r]): d_strip[r].tolist() for r in rows}))
+            joins.append(Join(index=window_ids[j + 1], photos=wins[j + 1].photo_ids, common_centres=n_c[j],
+                              common_points=cnt[j] - n_c[j], rms_model=rms[j], max_model=mx[j], scale=sc_list[j],
+                              discrepancies={label_list[r]: d_list[r] for r in rows}))
     # every window's points and centres into the strip, averaged
     P = T_scale[pw, None] * (T_R[pw] @ xyz[..., None])[..., 0] + T_t[pw]
     cnt_g = np.bincount(gid, minlength=G)
@@ -331,7 +337,7 @@ def _fit_similarity_and_polynomial(model_xyz, ground, W, plan, T: Similarity, po
     The polynomial's own dependence on the position is neglected in the Jacobian (it changes
     millimetres over kilometres), which the iteration absorbs.
     """
-    from .geometry import rotation_matrix, rotation_matrix_derivatives
+    from .geometry import rotation_matrix, rotation_with_derivatives
 
     d = poly.degree
     n = len(model_xyz)
@@ -347,8 +353,7 @@ def _fit_similarity_and_polynomial(model_xyz, ground, W, plan, T: Similarity, po
     cd = np.zeros(d + 3)
     y = model_xyz @ R0.T
     for _ in range(iterations):
-        Ma = rotation_matrix(ang)
-        dMa = rotation_matrix_derivatives(ang)
+        Ma, *dMa = rotation_with_derivatives(ang[None])[0]  # M and its three derivatives
         tg = np.exp(ls) * y @ Ma + t
         poly.ab, poly.cd = ab, cd
         pred = tg + poly.correction(tg)
@@ -400,9 +405,16 @@ def apply_fit(fit: ControlFit, model_xyz: np.ndarray) -> np.ndarray:
 def run(project: Project, config: Optional[StripConfig] = None, method: str = "triplets", progress=None,
         cancelled=None) -> SolveReport:
     """Orient the project's strips by windows of k photos, chain, fit to control, resect."""
+    from .bundle import blas_threads
+
+    config = config or StripConfig.from_project(project, METHOD_K[method])
+    with blas_threads(config.blas_threads):
+        return _run(project, config, method, progress, cancelled)
+
+
+def _run(project: Project, config: StripConfig, method: str, progress, cancelled) -> SolveReport:
     t0 = time.perf_counter()
     k = METHOD_K[method]
-    config = config or StripConfig.from_project(project, k)
 
     def step(frac, text):
         if cancelled is not None and cancelled():
@@ -432,8 +444,9 @@ def run(project: Project, config: Optional[StripConfig] = None, method: str = "t
     if not windows:
         raise SolveError(f"no {WINDOW_NAMES[k]} can be formed (the strips have fewer than {k} photos)")
     step(0.1, f"orienting {len(windows)} {WINDOW_NAMES[k]}s")
+    wcfg = dataclasses.replace(config.window, model_covariances=config.fit == "models")  # the models' weights
     try:
-        wrun = orient_windows(obs, windows, config.window)
+        wrun = orient_windows(obs, windows, wcfg)
     except WindowError as exc:
         raise SolveError(str(exc), exc.photos) from None
     failed = [w for w in wrun.windows if not w.ok]
@@ -917,14 +930,17 @@ def _resect_all(project, obs: ImageObservations, ground, centres_g, rotations_g,
 
     ids = obs.photo_ids
     start = np.zeros((len(ids), 6))
-    have = np.array([obs.point_ids[j] in ground for j in obs.point_index]) & obs.active
-    pts = np.array([ground.get(obs.point_ids[j], np.zeros(3)) for j in obs.point_index])
-    oriented = np.zeros(len(ids), bool)
+    known = np.array([q in ground for q in obs.point_ids], bool)
+    xyz = np.array([ground.get(q, np.zeros(3)) for q in obs.point_ids], float).reshape(-1, 3)
+    have = known[obs.point_index] & obs.active
+    pts = xyz[obs.point_index]
+    oriented = np.array([p in centres_g for p in ids], bool)
+    if oriented.any():
+        placed = [p for p in ids if p in centres_g]
+        start[oriented, :3] = np.array([centres_g[p] for p in placed])
+        start[oriented, 3:] = angles_from_matrix(np.stack([rotations_g[p] for p in placed]))
     for i, p in enumerate(ids):
-        if p in centres_g:
-            start[i, :3] = centres_g[p]
-            start[i, 3:] = angles_from_matrix(rotations_g[p])
-            oriented[i] = True
+        if oriented[i]:
             continue
         rows = np.flatnonzero(have & (obs.photo_index == i))
         strip = next(s for s in project.strips() if any(ph.id == p for ph in s))
@@ -1010,19 +1026,17 @@ def _report(project, obs, wrun: WindowRun, models, fits, ground, eo_ground, res_
     w[ok] = wrun.w[best[ok]]
     r[ok] = wrun.r[best[ok]]
     mdb[ok] = wrun.mdb_mm[best[ok]] * 1e3
-    flags = []
-    flagged = []
+    photo_of = np.array(obs.photo_ids, dtype=object)[obs.photo_index].tolist()
+    point_of = np.array(obs.point_ids, dtype=object)[obs.point_index].tolist()
+    flags = np.where(~obs.active, FLAG_INACTIVE, np.where(rejected_any, FLAG_BLUNDER, "")).tolist()
+    # the axis of every rejected observation: from its first rejected row
+    rej_rows = np.flatnonzero(wrun.rejected)
+    first_rej = {}
+    for row in rej_rows[::-1].tolist():
+        first_rej[int(wrun.obs_index[row])] = row
+    flagged = [(photo_of[i], point_of[i], "xy"[int(wrun.rejected_axis[first_rej[i]])])
+               for i in np.flatnonzero(obs.active & rejected_any).tolist()]
     crit = critical_value(config.window.alpha)
-    for i in range(n_obs):
-        ph, pt = obs.key(i)
-        if not obs.active[i]:
-            flags.append(FLAG_INACTIVE)
-        elif rejected_any[i]:
-            flags.append(FLAG_BLUNDER)
-            rows = np.nonzero((wrun.obs_index == i) & wrun.rejected)[0]
-            flagged.append((ph, pt, "xy"[int(wrun.rejected_axis[rows[0]])]))
-        else:
-            flags.append("")
     for ph, pt, wmax in wrun.suspects:
         warnings.append(f"suspect: {pt} on photo {ph} (|w| {wmax:.1f} above {crit:.2f}) was not rejected: "
                         f"without it a photo of a {WINDOW_NAMES[k]} would keep fewer than "
@@ -1038,7 +1052,7 @@ def _report(project, obs, wrun: WindowRun, models, fits, ground, eo_ground, res_
                 warnings.append(f"point {pt}: an error detected in {WINDOW_NAMES[k]} {'-'.join(w_.photo_ids)} "
                                 f"(|w| {wmax:.1f}, {axis}); rejected on photo {ph}, but with three rays the photo at "
                                 f"fault cannot be told: check {pt} on {', '.join(seen)}")
-    residuals = ObservationResiduals([obs.key(i)[0] for i in range(n_obs)], [obs.key(i)[1] for i in range(n_obs)],
+    residuals = ObservationResiduals(photo_of, point_of,
                                      v, w, r, flags, flagged, mdb)
     roles = {q: project.point_role(q) for q in obs.point_ids}
     for q in project.points:

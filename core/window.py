@@ -33,8 +33,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import TripletError
-from .batched import inv3
-from .geometry import angles_from_matrix, collinearity, rotation_matrix, rotation_matrix_derivatives
+from .batched import GroupStack, inv3, skew
+from .geometry import angles_from_matrix, collinearity_jacobian, rotation_matrix
 from .observations import ImageObservations
 from .reliability import (R_UNCHECKED, critical_value, minimal_detectable_blunder, standardised_residuals,
                           tau_critical_value)
@@ -74,6 +74,8 @@ class WindowConfig:
     max_snooping_rounds: int = 30  # rounds of data snooping (each re-solves only the windows it changed)
     test: str = "w"  # "w": Baarda's w-test (a-priori sigma); "tau": Pope's tau-test (each window's sigma0)
     max_rejected_fraction: float = 0.05  # data snooping removes at most this share of the image points
+    model_covariances: bool = False  # also every model's covariance in its inner datum (the model adjustment's
+    #                                  weights: core.window.inner_datum_covariances), from the final solution
 
 
 @dataclass
@@ -155,6 +157,8 @@ class WindowRun:
     snooping_notes: list = field(default_factory=list)  # caps reached: what was left untested (for warnings)
     iteration_notes: list = field(default_factory=list)  # windows accepted at the iteration cap, with the last change
     critical_values: np.ndarray = None  # (W,) the critical value of the test in every window
+    model_covariances: np.ndarray = None  # (W, Pm + k, 3, 3) with config.model_covariances: every window's model
+    #                                       points (in WindowSolution.points order, padded), then its centres
 
 
 class WindowError(TripletError):
@@ -373,8 +377,9 @@ def _critical_values(config: WindowConfig, state: dict) -> np.ndarray:
     return np.atleast_1d(tau_critical_value(config.alpha, red))
 
 
-_PER_WINDOW = ("eo", "sigma0", "redundancy", "converged", "cond", "bad_depth", "diverged", "last_step")
+_PER_WINDOW = ("eo", "sigma0", "redundancy", "converged", "cond", "bad_depth", "diverged", "last_step", "Qoo")
 _PER_OBSERVATION = ("v", "r", "q", "w", "use")
+_PER_POINT = ("points", "Qp", "BQ")
 
 
 def _sub_batch(batch: WindowBatch, windows: np.ndarray):
@@ -398,7 +403,8 @@ def _merge_state(state: dict, sub: dict, windows, rows, pts_sel) -> None:
         state[key][windows] = sub[key]
     for key in _PER_OBSERVATION:
         state[key][rows] = sub[key]
-    state["points"][pts_sel] = sub["points"]
+    for key in _PER_POINT:
+        state[key][pts_sel] = sub[key]
     state["iterations"] = max(state["iterations"], sub["iterations"])
 
 
@@ -483,39 +489,46 @@ def _normals(batch: WindowBatch, eo, pts, wgt, groups):
     W = len(batch.photos)
     K6 = 6 * k
     win, slot, pt = batch.win, batch.slot, batch.pt
-    R = rotation_matrix(eo[..., 3:])
-    dR = rotation_matrix_derivatives(eo[..., 3:])
-    xy_c, d_ang, d_cen, Jp, depth = collinearity(pts[pt], eo[win, slot, :3], None, batch.focal,
-                                                 rotation=R[win, slot], rotation_derivatives=dR[win, slot])
+    xy_c, J, depth = collinearity_jacobian(eo.reshape(W * k, 6), pts[pt], win * k + slot, batch.focal)
     v = batch.xy - xy_c
-    Jo = np.concatenate([d_cen, d_ang], axis=2)  # (n, 2, 6): X0 Y0 Z0 omega phi kappa
-    WJoT = _T(Jo) * wgt[:, None, None]  # (n, 6, 2)
+    Jo = J[..., :6]  # (n, 2, 6): X0 Y0 Z0 omega phi kappa
+    Jp = J[..., 6:]
+    WJo = Jo * wgt[:, None, None]  # (n, 2, 6)
     WJpT = _T(Jp) * wgt[:, None, None]
     P = len(batch.pt_window)
-    # observations are sorted by point and points by window: sums are contiguous segments
-    per_point_slot = np.zeros((P, k, 6, 7))
-    per_point_slot[pt, slot, :, :6] = WJoT @ Jo
-    per_point_slot[pt, slot, :, 6] = (WJoT @ v[..., None])[..., 0]
-    Nd_bo = groups["pw"].sum(per_point_slot)  # (W, k, 6, 7)
+    # the photos' own blocks and right-hand sides, summed by (window, slot): (W, k, 6, 7)
+    Nd_bo = groups["slot"].gram(WJo, np.concatenate([Jo, v[..., None]], axis=2)).reshape(W, k, 6, 7)
     Npp = groups["pt"].sum(WJpT @ Jp)  # (P, 3, 3)
-    B = WJoT @ Jp  # (n, 6, 3)
+    B = _T(WJo) @ Jp  # (n, 6, 3)
     bp = groups["pt"].sum((WJpT @ v[..., None])[..., 0])
     Bfull = np.zeros((P, k, 6, 3))
     Bfull[pt, slot] = B  # one image of a point per slot
     Bfull = Bfull.reshape(P, K6, 3)
     Qp = inv3(Npp)
     BQ = Bfull @ Qp  # (P, K6, 3)
-    N = np.zeros((W, K6, K6))
+    # the points eliminated: sum over the window's points of BQ [B^T | b_p], one product per window
+    red = groups["pw"].gram(_T(BQ), np.concatenate([_T(Bfull), bp[:, :, None]], axis=2))  # (W, K6, K6 + 1)
+    N = -red[..., :K6]
     for s_ in range(k):
-        N[:, 6 * s_:6 * s_ + 6, 6 * s_:6 * s_ + 6] = Nd_bo[:, s_, :, :6]
-    N -= groups["pw"].sum(BQ @ _T(Bfull))
-    rhs = Nd_bo[..., 6].reshape(W, K6) - groups["pw"].sum((BQ @ bp[..., None])[..., 0])
+        N[:, 6 * s_:6 * s_ + 6, 6 * s_:6 * s_ + 6] += Nd_bo[:, s_, :, :6]
+    rhs = Nd_bo[..., 6].reshape(W, K6) - red[..., K6]
     fixed = groups["fixed"]
     N = np.where(fixed[:, :, None] | fixed[:, None, :], 0.0, N)
     idx = np.arange(K6)
     N[:, idx, idx] = np.where(fixed, 1.0, N[:, idx, idx])
     rhs = np.where(fixed, 0.0, rhs)
     return dict(v=v, Jo=Jo, Jp=Jp, depth=depth, N=N, rhs=rhs, Qp=Qp, BQ=BQ, Bfull=Bfull, bp=bp)
+
+
+SUBSET_SHARE = 0.5  # an iteration solves only the windows not yet converged once they are this share or fewer
+
+
+def _solver_groups(batch: WindowBatch) -> dict:
+    """The groupings the normal equations sum over (reused every iteration)."""
+    k, W = batch.k, len(batch.photos)
+    return {"pt": _Groups(batch.pt, len(batch.pt_window)), "pw": GroupStack(batch.pt_window, W),
+            "slot": GroupStack(batch.win * k + batch.slot, W * k),
+            "fixed": np.broadcast_to(datum_mask(k).ravel(), (W, 6 * k))}
 
 
 def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
@@ -533,14 +546,21 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
         pts = _initial_points(batch, eo)
     else:
         eo, pts = start["eo"].copy(), start["points"].copy()
-    win, slot, pt = batch.win, batch.slot, batch.pt
-    groups = {"pt": _Groups(pt, P), "pw": _Groups(batch.pt_window, W), "fixed": fixed}
+    groups = _solver_groups(batch)
     converged = np.zeros(W, bool)
     last_step = np.zeros(W)  # the largest correction of each window's last iteration (model units / rad)
     iterations = 0
+    # the windows still iterated (all at first; once most have converged, only the others, as a sub-batch)
+    todo, sub, sub_pts, sub_wgt, sub_groups = np.arange(W), batch, np.arange(P), wgt, groups
     for it in range(config.max_iterations):
         iterations = it + 1
-        ne = _normals(batch, eo, pts, wgt, groups)
+        still = np.flatnonzero(~converged)
+        if len(still) <= SUBSET_SHARE * len(todo):
+            todo = still
+            sub, rows, sub_pts = _sub_batch(batch, todo)
+            sub_wgt, sub_groups = wgt[rows], _solver_groups(sub)
+        Wc = len(todo)
+        ne = _normals(sub, eo[todo], pts[sub_pts], sub_wgt, sub_groups)
         N, rhs = ne["N"], ne["rhs"]
         with np.errstate(all="ignore"):
             bad = ~np.isfinite(N).all(axis=(1, 2)) | ~np.isfinite(rhs).all(axis=1)
@@ -550,29 +570,31 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
                 d_eo = np.linalg.solve(N, rhs[..., None])[..., 0]
             except np.linalg.LinAlgError:  # a singular window: solve one by one, the singular ones give nan
                 d_eo = np.full_like(rhs, np.nan)
-                for w_ in range(W):
+                for w_ in range(Wc):
                     try:
                         d_eo[w_] = np.linalg.solve(N[w_], rhs[w_])
                     except np.linalg.LinAlgError:
                         pass
         d_eo[bad] = np.nan
-        Bt_d = (_T(ne["Bfull"]) @ d_eo[batch.pt_window][..., None])[..., 0]
+        Bt_d = (_T(ne["Bfull"]) @ d_eo[sub.pt_window][..., None])[..., 0]
         d_pt_ = (ne["Qp"] @ (ne["bp"] - Bt_d)[..., None])[..., 0]
-        d_eo = np.where(converged[:, None], 0.0, d_eo)
-        d_pt_ = np.where(converged[batch.pt_window, None], 0.0, d_pt_)
-        eo += d_eo.reshape(W, k, 6)
-        pts += d_pt_
+        done = converged[todo]
+        d_eo = np.where(done[:, None], 0.0, d_eo)
+        d_pt_ = np.where(done[sub.pt_window, None], 0.0, d_pt_)
+        eo[todo] += d_eo.reshape(Wc, k, 6)
+        pts[sub_pts] += d_pt_
         step = np.abs(d_eo).max(axis=1)
-        np.fmax.at(step, batch.pt_window, np.abs(d_pt_).max(axis=1))
+        np.fmax.at(step, sub.pt_window, np.abs(d_pt_).max(axis=1))
         diverged = ~np.isfinite(step) | (step > 1e3)
         if diverged.any():  # freeze a diverged window (reported), keep the others going
-            converged |= diverged
-            eo[diverged] = np.nan
-        last_step = np.where(converged, last_step, step)
-        converged |= step < max(config.tolerance, 1e-12) * 1e3  # corrections at 1e-7 level: converged
+            done |= diverged
+            eo[todo[diverged]] = np.nan
+        last_step[todo] = np.where(done, last_step[todo], step)
+        converged[todo] = done | (step < max(config.tolerance, 1e-12) * 1e3)  # corrections at 1e-7 level
         if converged.all():
             break
     # residuals and statistics at the solution
+    win, slot, pt = batch.win, batch.slot, batch.pt
     ne = _normals(batch, eo, pts, wgt, groups)
     v, Jo, Jp, depth, N = ne["v"], ne["Jo"], ne["Jp"], ne["depth"], ne["N"]
     finite = np.isfinite(N).all(axis=(1, 2))
@@ -606,7 +628,53 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
     ok = np.isfinite(eo).all(axis=(1, 2)) & finite
     return dict(eo=eo, points=pts, v=v, r=r, q=q, w=w, use=use, sigma0=sigma0, redundancy=redundancy,
                 converged=converged & ~bad_depth & ok, diverged=~ok,
-                iterations=iterations, cond=cond, bad_depth=bad_depth, last_step=last_step)
+                iterations=iterations, cond=cond, bad_depth=bad_depth, last_step=last_step,
+                Qoo=Qoo, Qp=ne["Qp"], BQ=BQ)
+
+
+def inner_datum_covariances(Qp: np.ndarray, NQ: np.ndarray, Q: np.ndarray, xyz: np.ndarray,
+                            valid: np.ndarray) -> np.ndarray:
+    """The 3 x 3 covariance blocks of every window's model points and projection centres, S-transformed to
+    the model's inner datum (the 7 similarity directions removed: the minimum-trace solution over its points
+    and centres), padded (W, Pm + k, 3, 3): points first, then the k centres.
+
+    From the window's own least squares with the points eliminated: ``Qp`` (W, Pm, 3, 3) the points' own
+    blocks N_pp^-1 (0 where padded), ``NQ`` (W, Pm, 6k, 3) = N_op N_pp^-1, ``Q`` (W, 6k, 6k) the inverse of
+    the reduced orientation system (0 on the datum); ``xyz`` (W, Pm + k, 3) the coordinates, ``valid``
+    (W, Pm + k) which are real. The coordinates' covariance is C = D + F Q F^T (D the points' own blocks,
+    F their and the centres' couplings to the orientation); S C S^T needs only H^T C (7 x n), so only the
+    3 x 3 diagonal blocks are ever formed, with one batched product per window for every sum."""
+    W, Pm = Qp.shape[:2]
+    K6 = Q.shape[1]
+    k = K6 // 6
+    Nn = Pm + k
+    F = np.zeros((W, Nn, 3, K6))
+    F[:, :Pm] = np.transpose(NQ, (0, 1, 3, 2))  # A_p = Qp N_po
+    for s_ in range(k):
+        F[:, Pm + s_, :, 6 * s_:6 * s_ + 3] = -np.eye(3)
+    D = np.zeros((W, Nn, 3, 3))
+    D[:, :Pm] = Qp
+    cen = (xyz * valid[..., None]).sum(axis=1) / valid.sum(axis=1)[:, None]
+    x = (xyz - cen[:, None, :]) * valid[..., None]
+    H = np.zeros((W, Nn, 3, 7))
+    H[..., 0] = x
+    H[..., 1:4] = -skew(x)
+    H[..., 4:] = np.eye(3) * valid[..., None, None]
+    Ht = np.transpose(H, (0, 1, 3, 2))  # (W, Nn, 7, 3)
+    F2 = F.reshape(W, Nn * 3, K6)  # the rows of all coordinates of a window
+    H2 = H.reshape(W, Nn * 3, 7)
+    FQ = (F2 @ Q).reshape(W, Nn, 3, K6)
+    Cii = D + FQ @ np.transpose(F, (0, 1, 3, 2))
+    HF = np.transpose(H2, (0, 2, 1)) @ F2  # (W, 7, 6k)
+    # K = H^T C in blocks (W, Nn, 7, 3): H_n^T D_n + (H^T F Q) F_n^T
+    K = Ht @ D + np.transpose((F2 @ np.transpose(HF @ Q, (0, 2, 1))).reshape(W, Nn, 3, 7), (0, 1, 3, 2))
+    T = np.transpose(K, (0, 2, 1, 3)).reshape(W, 7, Nn * 3) @ H2  # H^T C H
+    Minv = np.linalg.inv(np.transpose(H2, (0, 2, 1)) @ H2)
+    HM = (H2 @ Minv).reshape(W, Nn, 3, 7)
+    HMK = HM @ K
+    HMT = (H2 @ Minv @ T).reshape(W, Nn, 3, 7)
+    CS = Cii - HMK - np.transpose(HMK, (0, 1, 3, 2)) + HMT @ np.transpose(HM, (0, 1, 3, 2))
+    return CS
 
 
 def equilibrated_condition(N: np.ndarray) -> np.ndarray:
@@ -621,8 +689,11 @@ def equilibrated_condition(N: np.ndarray) -> np.ndarray:
     with np.errstate(all="ignore"):
         scale = np.where(d > 0, 1.0 / np.sqrt(d), 0.0)
     Ns = N * scale[..., :, None] * scale[..., None, :]
-    out = np.linalg.cond(Ns)
-    return np.where((d > 0).all(axis=-1), out, np.inf)
+    # N is symmetric: its singular values are the moduli of its eigenvalues
+    ev = np.abs(np.linalg.eigvalsh(Ns))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = ev.max(axis=-1) / ev.min(axis=-1)
+    return np.where((d > 0).all(axis=-1), np.where(np.isnan(out), np.inf, out), np.inf)
 
 
 ITERATION_CAP_ACCEPT = 1e-5  # at the iteration cap a window whose last change is below this (model units / rad) is kept
@@ -707,6 +778,11 @@ def _initial_points(batch: WindowBatch, eo: np.ndarray) -> np.ndarray:
     return pts
 
 
+def _bounds(group: np.ndarray, n: int) -> list[int]:
+    """Where the items of every group 0..n-1 start in ``group`` (sorted ascending), and the end: n + 1 values."""
+    return np.searchsorted(group, np.arange(n + 1)).tolist()
+
+
 def _finish(obs, batch, config, state, rejected, seconds, rejected_axis, rejected_w, found) -> WindowRun:
     k = batch.k
     W = len(batch.photos)
@@ -739,20 +815,26 @@ def _finish(obs, batch, config, state, rejected, seconds, rejected_axis, rejecte
     windows = []
     notes: list[str] = []
     fixed = datum_mask(k)
+    unknowns = (~fixed).sum(axis=1)
+    # per window: its model points of the solution (>= 2 rays), images per slot, rejected rows
+    model_pts = np.flatnonzero(rays_all >= 2)
+    pts_of = _bounds(batch.pt_window[model_pts], W)
+    images = np.bincount(batch.win[use] * k + batch.slot[use], minlength=W * k).reshape(W, k)
+    rej_rows = np.flatnonzero(rejected)
+    rej_of = _bounds(batch.win[rej_rows], W)
+    photo_names = np.array(obs.photo_ids, dtype=object)
+    point_names = np.array(obs.point_ids, dtype=object)
     for wi in range(W):
-        sel = np.nonzero((batch.pt_window == wi) & (rays_all >= 2))[0]  # the model points of the solution
-        osel = batch.win == wi
-        ids = [obs.photo_ids[p] for p in batch.photos[wi]]
+        seg = slice(pts_of[wi], pts_of[wi + 1])
+        sel = model_pts[seg]  # the model points of the solution
+        ids = photo_names[batch.photos[wi]].tolist()
         rays = rays_all[sel]
-        counts = []
-        for sl in range(k):
-            counts.append({"photo": ids[sl], "unknowns": int((~fixed[sl]).sum()),
-                           "images": int((osel & use & (batch.slot == sl)).sum()),
-                           "equations": int(2 * (osel & use & (batch.slot == sl)).sum())})
+        counts = [{"photo": ids[sl], "unknowns": int(unknowns[sl]), "images": int(images[wi, sl]),
+                   "equations": int(2 * images[wi, sl])} for sl in range(k)]
         quarter = int(round(np.degrees(theta[wi]) / 90.0)) % 2  # a quarter turn swaps x and y
         rej = [(obs.photo_ids[obs.photo_index[batch.obs_index[i]]], obs.point_ids[batch.pt_global[batch.pt[i]]],
                 "xy"[rejected_axis[i] ^ quarter], float(rejected_w[i]))
-               for i in np.nonzero(osel & rejected)[0]]
+               for i in rej_rows[rej_of[wi]:rej_of[wi + 1]]]
         conv = bool(state["converged"][wi])
         msg = ""
         if state["diverged"][wi]:
@@ -773,10 +855,32 @@ def _finish(obs, batch, config, state, rejected, seconds, rejected_axis, rejecte
         windows.append(WindowSolution(
             index=wi, photo_ids=ids, kind=WINDOW_NAMES.get(k, f"{k}-window"), converged=conv,
             iterations=int(state["iterations"]), sigma0=float(state["sigma0"][wi]),
-            redundancy=int(state["redundancy"][wi]), eo=eo_true[wi], point_ids=[obs.point_ids[g] for g in batch.pt_global[sel]],
+            redundancy=int(state["redundancy"][wi]), eo=eo_true[wi], point_ids=point_names[batch.pt_global[sel]].tolist(),
             points=state["points"][sel], point_rays=rays, counts=counts, message=msg, rejected=rej,
             model_turn_deg=float(np.degrees(theta[wi]))))
     quarter_obs = (np.round(np.degrees(theta[batch.win]) / 90.0).astype(int) % 2).astype(np.int8)
+    cov = _model_covariances(batch, state, model_pts, pts_of) if config.model_covariances else None
     return WindowRun(k=k, windows=windows, obs_index=batch.obs_index, win=batch.win, v_mm=v_true, r=r, w=w_true,
                      mdb_mm=mdb, rejected=rejected, rejected_axis=rejected_axis ^ quarter_obs, inactive=inactive,
-                     seconds=seconds, r_flight=r_flight, found=found, iteration_notes=notes)
+                     seconds=seconds, r_flight=r_flight, found=found, iteration_notes=notes, model_covariances=cov)
+
+
+def _model_covariances(batch: WindowBatch, state: dict, model_pts: np.ndarray, bounds: list[int]) -> np.ndarray:
+    """Every window's model covariance in its inner datum (:func:`inner_datum_covariances`) from the
+    cofactors of its final solution: the model points (``model_pts``, by window, ``bounds``) then the centres."""
+    k, W = batch.k, len(batch.photos)
+    counts = np.diff(bounds)
+    Pm = int(counts.max(initial=0))
+    pw = batch.pt_window[model_pts]
+    local = np.arange(len(model_pts)) - np.repeat(np.asarray(bounds[:-1]), counts)
+    Qp = np.zeros((W, Pm, 3, 3))
+    Qp[pw, local] = state["Qp"][model_pts]
+    NQ = np.zeros((W, Pm, 6 * k, 3))
+    NQ[pw, local] = state["BQ"][model_pts]
+    xyz = np.zeros((W, Pm + k, 3))
+    xyz[pw, local] = state["points"][model_pts]
+    xyz[:, Pm:] = state["eo"][..., :3]
+    valid = np.zeros((W, Pm + k), bool)
+    valid[pw, local] = True
+    valid[:, Pm:] = True
+    return inner_datum_covariances(Qp, NQ, state["Qoo"], xyz, valid)

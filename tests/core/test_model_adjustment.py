@@ -249,17 +249,69 @@ def test_pairs_and_quads_through_the_same_machinery(method):
 
 @pytest.mark.parametrize("k", [2, 3, 4])
 def test_window_covariances_equal_the_dense_inverse(k):
-    """The models' covariances by point elimination equal those from each window's full inverse."""
-    from triplet_at.core.model_adjustment import window_covariances, window_covariances_dense
+    """The models' covariances the window solver returns from its own final solution (points eliminated,
+    the inner datum by the S-transformation of the diagonal blocks only) equal those from each window's
+    full inverse -- with a blunder, so that data snooping re-solves some windows first."""
+    from triplet_at.core.model_adjustment import window_covariances_dense
     from triplet_at.core.observations import collect
     from triplet_at.core.window import WindowConfig, orient_windows, strip_windows
 
     s, _ = make_block(2, 7, seed=9)
+    tie = next(m for m in s.project.photos[3].points() if s.project.point_role(m.point_id) == "tie")
+    tie.y += 0.08  # 80 um across the flight (y-parallax: found by pairs too)
     obs = collect(s.project)
     wins = [w for st in s.project.strips() for w in strip_windows([obs.photo_ids.index(p.id) for p in st], k)]
-    run = orient_windows(obs, wins, WindowConfig(k=k))
-    fast, dense = window_covariances(obs, run), window_covariances_dense(obs, run)
-    for (fp, fc), (dp, dc) in zip(fast, dense):
-        assert np.abs(fp - dp).max() < 1e-9 * np.abs(dp).max() and np.abs(fc - dc).max() < 1e-9 * np.abs(dc).max()
+    run = orient_windows(obs, wins, WindowConfig(k=k, model_covariances=True))
+    assert run.rejected.any()
+    dense = window_covariances_dense(obs, run)
+    Pm = run.model_covariances.shape[1] - k
+    for wi, (dp, dc) in enumerate(dense):
+        own_p, own_c = run.model_covariances[wi, :len(dp)], run.model_covariances[wi, Pm:]
+        assert np.abs(own_p - dp).max() < 1e-9 * np.abs(dp).max() and np.abs(own_c - dc).max() < 1e-9 * np.abs(dc).max()
+        assert not run.model_covariances[wi, len(dp):Pm].any()  # padding
         # inner datum: the similarity's seven directions carry no variance
-        assert np.all(np.linalg.eigvalsh(fp) > -1e-12 * np.abs(fp).max())
+        assert np.all(np.linalg.eigvalsh(own_p) > -1e-12 * np.abs(own_p).max())
+
+
+def test_statistics_scale_with_a_common_scaling_of_all_a_priori_sigmas():
+    """All a-priori sigmas (image and control) x 10, the data unchanged: the solution is the same, every w
+    of the model stage is w / 10 (Baarda's w is v over its a-priori sigma), Pope's tau (w over the estimated
+    sigma0) and therefore the tau-test's decisions are identical -- in the windows and in the model stage.
+    (The start's tie weight once was a fixed 0.5 m: the start, and the models' weights turned by it,
+    then moved with the scale of the control sigmas.)"""
+    import triplet_at.core.model_adjustment as ma
+    from triplet_at.core.synthetic_cases import set_image_sigma
+
+    block, _ = make_block(4, 25, seed=1)
+    base = block.project.settings.image_sigma_um
+    solutions, reports = [], []
+    original = ma.adjust
+
+    def keep(prob, cfg=None):
+        sol = original(prob, cfg)
+        solutions.append((prob, sol))
+        return sol
+
+    ma.adjust = keep
+    try:
+        for factor in (1.0, 10.0):
+            set_image_sigma(block, base * factor, control_factor=factor)
+            cfg = StripConfig.from_project(block.project, 3)
+            cfg.window.test = "tau"
+            reports.append(solve_project(block.project, "triplets", cfg))
+            set_image_sigma(block, base, control_factor=1.0 / factor)
+    finally:
+        ma.adjust = original
+    (p1, s1), (p2, s2) = solutions
+    r1, r2 = reports
+    assert s1.rejected and r1.residuals.flagged_axes  # there are decisions to compare
+    assert [(r["point"], r["axis"], r["kind"]) for r in s1.rejected] == \
+        [(r["point"], r["axis"], r["kind"]) for r in s2.rejected]
+    assert r1.residuals.flagged_axes == r2.residuals.flagged_axes
+    np.testing.assert_allclose(s2.points, s1.points, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(p2.mp * 100.0, p1.mp, rtol=1e-9, atol=1e-12 * np.abs(p1.mp).max())
+    np.testing.assert_allclose(10.0 * s2.w_model, s1.w_model, rtol=1e-8, atol=1e-8)
+    np.testing.assert_allclose(10.0 * s2.w_control, s1.w_control, rtol=1e-8, atol=1e-8)
+    np.testing.assert_allclose(s2.w_model / s2.sigma0, s1.w_model / s1.sigma0, rtol=1e-8, atol=1e-8)
+    np.testing.assert_allclose(10.0 * r2.residuals.w, r1.residuals.w, rtol=1e-8, atol=1e-8)
+    assert np.isclose(10.0 * s2.sigma0, s1.sigma0, rtol=1e-10)
