@@ -13,8 +13,6 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from triplet_at.core.auto.fiducials import AutoError  # a ValueError: one line on stderr, exit 1 (also under python -m triplet_at)
-
 
 def _opener(project_path: Path):
     """photo -> ImageSource (the image pyramid, built in this thread on first use)."""
@@ -56,7 +54,9 @@ class _Progress:
 
 
 def _cmd_fiducials(args) -> int:
-    from triplet_at.core.auto.fiducials import FiducialConfig, fiducial_commands, measure_fiducials
+    # core.auto is imported by its commands only (its matching pulls in scipy.signal/ndimage: ~1 s of start-up);
+    # AutoError is a ValueError: one line on stderr, exit 1
+    from triplet_at.core.auto.fiducials import AutoError, FiducialConfig, fiducial_commands, measure_fiducials
     from triplet_at.core.auto.templates import draw_template
     from triplet_at.core.project_file import load_project, save_project
 
