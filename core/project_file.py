@@ -146,7 +146,70 @@ def project_to_dict(project: Project) -> dict:
 
 
 def dumps(project: Project) -> str:
-    return json.dumps(project_to_dict(project), indent=1, ensure_ascii=False, allow_nan=False) + "\n"
+    """The text of a project file: ``project_to_dict`` as JSON (no NaN: ValueError), laid out by ``json_text``."""
+    return json_text(project_to_dict(project)) + "\n"
+
+
+INLINE_CHARS = 240  # a container whose JSON is at most this long is written on one line
+_CONTAINERS = (dict, list, tuple)
+_encode = json.JSONEncoder(ensure_ascii=False, allow_nan=False).encode  # the C encoder (no indent)
+
+
+def json_text(value) -> str:
+    """JSON of ``value`` with one-space indentation, except that a container of scalars (and lists of
+    scalars) that fits in ``INLINE_CHARS`` is one line, and a list of such records (the measurements of
+    a photo, the points) has one record a line: readable and diffable, and written mostly by the C encoder
+    (``json.dumps(indent=...)`` runs in Python: 2-3x slower on a large project). Same value as
+    ``json.dumps(value)``; NaN or infinity raise ValueError."""
+    out: list[str] = []
+    _write_json(value, 0, out)
+    return "".join(out)
+
+
+def _flat(value) -> bool:
+    """A container of scalars and of lists of scalars."""
+    for y in (value.values() if type(value) is dict else value):
+        ty = type(y)
+        if ty is dict:
+            return False
+        if (ty is list or ty is tuple) and any(type(z) in _CONTAINERS for z in y):
+            return False
+    return True
+
+
+def _write_json(v, indent: int, out: list[str]) -> None:
+    t = type(v)
+    if t not in _CONTAINERS:
+        out.append(_encode(v))
+        return
+    if not v:
+        out.append("{}" if t is dict else "[]")
+        return
+    pad = "\n" + " " * (indent + 1)
+    if len(v) <= 64 and _flat(v):
+        text = _encode(v)
+        if len(text) <= INLINE_CHARS:
+            out.append(text)
+            return
+    if t is not dict and type(v[0]) is dict and _flat(v[0]) and all(type(x) is dict for x in v):
+        text = _encode(v)  # records, one a line: split where one ends and the next begins ...
+        if text.count("}, {") == len(v) - 1:  # ... when no string holds that sequence
+            out.append("[" + pad + text[1:-1].replace("}, {", "}," + pad + "{") + "\n" + " " * indent + "]")
+            return
+    out.append("{" if t is dict else "[")
+    sep = pad
+    if t is dict:
+        for k, x in v.items():
+            key = _encode(k) if type(k) is str else json.dumps({k: 0}, ensure_ascii=False)[1:-4]  # json's key rules
+            out.append(sep + key + ": ")
+            _write_json(x, indent + 1, out)
+            sep = "," + pad
+    else:
+        for x in v:
+            out.append(sep)
+            _write_json(x, indent + 1, out)
+            sep = "," + pad
+    out.append("\n" + " " * indent + ("}" if t is dict else "]"))
 
 
 class ProjectChangedError(ProjectFileError):
@@ -159,11 +222,15 @@ _UNSET = object()
 def file_fingerprint(path) -> Optional[str]:
     """The SHA-256 of a file's bytes (None when there is no file): what a save compares against."""
     try:
-        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+        return _fingerprint(Path(path).read_bytes())
     except FileNotFoundError:
         return None
     except OSError as exc:
         raise ProjectFileError(path, [f"cannot read: {exc.strerror or exc}"]) from None
+
+
+def _fingerprint(raw: bytes) -> str:
+    return hashlib.sha256(raw).hexdigest()
 
 
 @contextmanager
@@ -255,11 +322,20 @@ def _write_project_text(text: str, path: Path, keep_backup: bool) -> None:
     atomic.fsync_folder(folder)
 
 
-def update_project(path, change, timeout_s: float = 60.0) -> Project:
+def update_project(path, change, timeout_s: float = 60.0, known: Optional[tuple[str, Project]] = None) -> Project:
     """Read, ``change(project)`` and save ``path`` under the folder lock, so that two programs
-    updating one file (two ``solve --save``) each keep the other's change. The saved project."""
+    updating one file (two ``solve --save``) each keep the other's change. The saved project.
+
+    ``known``: (fingerprint, project) -- a project this program read from ``path`` when the file had
+    that fingerprint (``load_project_with_fingerprint``). While the file still has it, ``change`` gets
+    that project instead of a fresh read: the file's bytes are the ones read, so reading and validating
+    them again (most of the time of a save of a large project) would only build the same project."""
     with project_lock(path, timeout_s):
-        project = load_project(path)
+        project = None
+        if known is not None and known[0] is not None and file_fingerprint(path) == known[0]:
+            project = known[1]
+        if project is None:
+            project = load_project(path)
         change(project)
         try:
             text = dumps(project)
@@ -280,6 +356,12 @@ def content_without_results(project: Project) -> dict:
 # --------------------------------------------------------------------------- read
 def load_project(path) -> Project:
     """Read, migrate and validate a project file; raise ProjectFileError listing every problem."""
+    return load_project_with_fingerprint(path, fingerprint=False)[0]
+
+
+def load_project_with_fingerprint(path, fingerprint: bool = True) -> tuple[Project, Optional[str]]:
+    """``load_project`` and the ``file_fingerprint`` of the very bytes it read (None unless
+    ``fingerprint``): what a later compare-and-swap (``update_project(known=...)``) compares against."""
     path = Path(path)
     try:
         size = path.stat().st_size
@@ -295,7 +377,7 @@ def load_project(path) -> Project:
     gc_was_on = gc.isenabled()
     gc.disable()  # a large document is millions of small objects: no collector passes while they are built
     try:
-        return loads(raw, path)
+        return loads(raw, path), (_fingerprint(raw) if fingerprint else None)
     finally:
         if gc_was_on:
             gc.enable()

@@ -5,9 +5,10 @@
   and, as a backstop inside a long stage, an alarm that interrupts the main thread a
   little after the deadline; either ends in ``SolveTimeout`` (one line, nothing written).
 * ``store_results(path, loaded, method, summary)`` reads the project again under the
-  folder lock, checks that its data (all but the stored results) is still what was
-  solved, adds the results and saves: two ``solve --save`` at once both keep their
-  results, and a project edited meanwhile is not overwritten by an outdated solve.
+  folder lock (unless the file's bytes are still those the solve read), checks that its
+  data (all but the stored results) is still what was solved, adds the results and saves:
+  two ``solve --save`` at once both keep their results, and a project edited meanwhile is
+  not overwritten by an outdated solve.
 """
 from __future__ import annotations
 
@@ -61,20 +62,27 @@ def time_limit(seconds: Optional[float]):
             signal.signal(signal.SIGALRM, old)
 
 
-def store_results(path, loaded: dict, method: str, summary: dict, settings=None):
+def store_results(path, loaded: dict, method: str, summary: dict, settings=None, solved=None):
     """Store ``summary`` as the ``method`` results of the project file ``path`` (locked
     read-modify-write); ProjectFileError if its data changed since it was ``loaded``
     (``core.project_file.content_without_results`` of the solved project). ``settings``: the
-    settings the solve ran with (the expert options of ``solve``), stored with the results."""
+    settings the solve ran with (the expert options of ``solve``), stored with the results.
+
+    ``solved``: (fingerprint, project) -- the solved project itself and the fingerprint of the file
+    it was loaded from (``load_project_with_fingerprint``): while the file is unchanged, that project is
+    stored (its data checked against ``loaded`` all the same) and the file is not read again."""
     from triplet_at.core.commands import SetResults
     from triplet_at.core.project_file import ProjectChangedError, content_without_results, update_project
 
     def change(fresh):
-        if content_without_results(fresh) != loaded:
+        now = content_without_results(fresh)
+        if solved is not None and fresh is solved[1] and settings is not None:
+            now["settings"] = loaded.get("settings")  # its settings are this solve's, stored below
+        if now != loaded:
             raise ProjectChangedError(path, ["changed on disk while it was being solved; the results are not "
                                              "saved (solve again)"])
         if settings is not None:
             fresh.settings = copy.deepcopy(settings)
         SetResults(method, summary).do(fresh)
 
-    return update_project(path, change)
+    return update_project(path, change, known=solved)

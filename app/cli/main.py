@@ -110,13 +110,13 @@ def apply_solve_options(project, args) -> list[str]:
 
 
 def _cmd_solve(args) -> int:
-    from triplet_at.core.project_file import load_project
+    from triplet_at.core.project_file import content_without_results, load_project_with_fingerprint
     from triplet_at.core.solve import solve_project
 
     from triplet_at.app.cli.guard import SolveTimeout, store_results, time_limit
-    from triplet_at.core.project_file import content_without_results
 
-    project = load_project(args.project)
+    project, fingerprint = load_project_with_fingerprint(args.project, fingerprint=args.save)
+    args.method = args.method or project.settings.method
     loaded = content_without_results(project) if args.save else None  # --save: compare-and-swap
     changes = apply_solve_options(project, args)
     notes = []
@@ -147,7 +147,8 @@ def _cmd_solve(args) -> int:
         print(f"exported {', '.join(p.name for p in written)} to {args.export}", file=out)
     if args.save:
         # the settings of this solve go with its results (compare-and-swap against the file as loaded)
-        store_results(args.project, loaded, args.method, report.summary(), settings=project.settings)
+        store_results(args.project, loaded, args.method, report.summary(), settings=project.settings,
+                      solved=(fingerprint, project))
         print(f"saved the results in {args.project}", file=out)
     return 0 if report.usable else 1
 
@@ -275,10 +276,6 @@ def main(argv=None) -> int:
 
 def _run(args) -> int:
     try:
-        if getattr(args, "method", "unset") is None:
-            from triplet_at.core.project_file import load_project
-
-            args.method = load_project(args.project).settings.method
         return args.func(args)
     except BrokenPipeError:
         raise

@@ -326,3 +326,27 @@ def test_input_over_the_size_limit_is_refused(tmp_path, monkeypatch):
     monkeypatch.setattr(lines, "MAX_INPUT_BYTES", 5)
     with pytest.raises(FormatError, match="huge.txt: 0.0 GB is far larger than any real input"):
         importer("opk").read(f, into=load_project(SAMPLE))
+
+
+def test_solve_save_of_the_solved_project_still_refuses_an_edit_meanwhile(tmp_path):
+    from triplet_at.app.cli.guard import store_results
+    from triplet_at.core.project_file import content_without_results, load_project_with_fingerprint
+
+    p = tmp_path / "p.tat"
+    shutil.copy(SAMPLE, p)
+    solved, fingerprint = load_project_with_fingerprint(p)
+    loaded = content_without_results(solved)
+    solved.settings.image_sigma_um = 7.0  # an expert option of this solve: stored with its results
+    edited = load_project(p)
+    edited.points[next(iter(edited.points))].X = 1.0
+    save_project(edited, p)
+    with pytest.raises(ProjectChangedError, match="changed on disk while it was being solved"):
+        store_results(p, loaded, "triplets", {"usable": True}, settings=solved.settings, solved=(fingerprint, solved))
+    assert "triplets" not in load_project(p).results
+    solved, fingerprint = load_project_with_fingerprint(p)
+    loaded = content_without_results(solved)
+    solved.settings.image_sigma_um = 7.0
+    store_results(p, loaded, "triplets", {"usable": True}, settings=solved.settings, solved=(fingerprint, solved))
+    back = load_project(p)
+    assert back.results["triplets"] == {"usable": True} and back.settings.image_sigma_um == 7.0
+    assert back.points[next(iter(back.points))].X == 1.0

@@ -223,3 +223,40 @@ def test_the_fast_path_of_the_loader_reads_what_the_full_check_reads():
         full = _Validator().measurement(dict(rec), "m")
         assert fast is not None and full is not None and fast == full
         assert {f.name for f in dataclasses.fields(Measurement)} <= set(dataclasses.asdict(fast))
+
+
+def test_saved_text_is_the_document_with_one_record_a_line():
+    from triplet_at.core.project_file import json_text, project_to_dict
+
+    p = strasbourg_project()
+    p.photos[0].measurements[0].point_id = 'a"}, {"b'  # the record separator inside a string
+    text = dumps(p)
+    doc = project_to_dict(p)
+    assert json.loads(text) == json.loads(json.dumps(doc))
+    lines = text.splitlines()
+    m = p.photos[1].measurements[0]
+    record = json.dumps(project_to_dict(p)["photos"][1]["measurements"][0], ensure_ascii=False)
+    assert sum(line.strip().rstrip(",") == record for line in lines) == 1, "a measurement is one line"
+    assert f'"point": "{m.point_id}"' in record
+    assert '  "image_sigma_um": ' in text, "the settings (too long for a line) have one key a line"
+    assert loads(text) == p
+    for value in ({"k": [1, {"a": None}], 2: 1.5, True: "é"}, [[1, 2]] * 50, [{"x": "}, {"}] * 3, [], {}):
+        assert json.loads(json_text(value)) == json.loads(json.dumps(value))
+    with pytest.raises(ValueError):
+        json_text({"x": [float("nan")]})
+
+
+def test_update_with_a_known_project_reads_the_file_only_when_it_changed(tmp_path):
+    from triplet_at.core.project_file import load_project_with_fingerprint, update_project
+
+    path = tmp_path / "p.tat"
+    save_project(strasbourg_project(), path)
+    project, fingerprint = load_project_with_fingerprint(path)
+    seen = []
+    update_project(path, seen.append, known=(fingerprint, project))
+    assert seen[-1] is project, "the file is unchanged: the project read before is updated"
+    other = load_project(path)
+    other.name = "edited elsewhere"
+    save_project(other, path)
+    update_project(path, seen.append, known=(fingerprint, project))
+    assert seen[-1] is not project and seen[-1].name == "edited elsewhere", "changed on disk: read again"
