@@ -1,0 +1,223 @@
+"""The whole user-facing command, timed as a user runs it: ``triplet-at solve P --method bundle``
+(statistics and data snooping, the defaults) and the same with ``--save`` (issue 14).
+
+    .venv/bin/python benchmarks/bench_cli.py                       # strip of 1000 photos and the 20 x 50 block
+    .venv/bin/python benchmarks/bench_cli.py --cases strip1000 --runs 9
+    .venv/bin/python benchmarks/bench_cli.py --start triplets      # no approximate orientation: triplet start
+
+The project files are written once (``core.synthetic_block.make_block``, as ``bench_block.py``
+lays out blocks and strips: 60 % forward / 30 % side overlap, alternating flight directions, the
+9-point layout plus extra ties, full control on the perimeter and height control inside, 5 um
+image noise, surveyed control with noise at its sigma; with ``--start approx``, the default, every
+photo has an approximate orientation as from GNSS/INS) into ``--folder`` and reused while they exist.
+
+For every case it prints
+
+* the whole process, from outside: ``farm-bench`` (several runs, min / median / max of CPU and wall
+  seconds and peak memory; quote the median) when it is on PATH, else the same figures measured here
+  from the children's resource usage;
+* a breakdown: the import time of the real command (``python -X importtime``, by package), then, in
+  a fresh process that does what the command does, step by step, the CPU seconds of: building the
+  parser, loading the project, the snapshot ``--save`` compares against, the adjustment alone (no
+  statistics), the statistics (a solve without snooping minus the adjustment), the snooping (the full
+  solve minus the one without snooping), the printed report, and ``--save`` (the summary and the
+  locked read-compare-write of the project file).
+
+Goals (issue 14): the 1000-photo strip <= 1 s, the 20 x 50 block <= 5 s, for the whole command.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import resource
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+CASES = {  # name -> make_block keywords (bench_block's layout: strips with control every 10 photos)
+    "strip1000": dict(n_strips=1, n_photos=1000, perimeter_every=10, height_every=10),
+    "strip300": dict(n_strips=1, n_photos=300, perimeter_every=10, height_every=10),
+    "4x25": dict(n_strips=4, n_photos=25),
+    "20x50": dict(n_strips=20, n_photos=50),
+}
+GOALS_S = {"strip1000": 1.0, "20x50": 5.0}
+
+
+def project_file(folder: Path, name: str, seed: int, start: str, rewrite: bool) -> Path:
+    """The project file of case ``name`` in ``folder``, written (once) from ``make_block``."""
+    path = folder / f"{name}-seed{seed}-{start}.tat"
+    if path.exists() and not rewrite:
+        return path
+    sys.path.insert(0, str(ROOT))
+    from triplet_at.core.project_file import save_project
+    from triplet_at.core.synthetic_block import make_block
+
+    block, layout = make_block(seed=seed, control_noise=True, with_approximations=(start == "approx"), **CASES[name])
+    folder.mkdir(parents=True, exist_ok=True)
+    save_project(block.project, path, keep_backup=False)
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB): {layout.line()}")
+    return path
+
+
+def cli_command(path: Path, save: bool) -> list[str]:
+    return [sys.executable, "-m", "triplet_at", "solve", str(path), "--method", "bundle"] + (["--save"] if save else [])
+
+
+def whole_process(command: list[str], runs: int) -> list[str]:
+    """farm-bench's figures of ``command`` (its lines of cpu, wall and peak), or our own."""
+    farm = shutil.which("farm-bench")
+    if farm:
+        p = subprocess.run([farm, "-n", str(runs), "--timeout", str(max(100, 30 * runs)), "--", *command],
+                           capture_output=True, text=True, cwd=ROOT)
+        lines = [ln for ln in p.stdout.splitlines() if re.match(r"\S+ (cpu s|wall s|peak MiB|exit)", ln)
+                 or "median" in ln]
+        return lines or [f"farm-bench failed: {p.stderr.strip()[-300:]}"]
+    cpu, wall = [], []
+    subprocess.run(command, capture_output=True, cwd=ROOT)  # warm-up (file cache)
+    for _ in range(runs):
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t = time.perf_counter()
+        p = subprocess.run(command, capture_output=True, cwd=ROOT)
+        wall.append(time.perf_counter() - t)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu.append(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
+        if p.returncode not in (0, 1):
+            return [f"exit {p.returncode}: {p.stderr.decode()[-300:]}"]
+    return [f"{'':<10s}{'min':>8s}{'median':>8s}{'max':>8s}   (farm-bench not on PATH: measured here, {runs} runs)",
+            *(f"{name:<10s}" + "".join(f"{f(v):8.3f}" for f in (min, statistics.median, max))
+              for name, v in (("cpu s", cpu), ("wall s", wall)))]
+
+
+def import_breakdown(command: list[str]) -> list[str]:
+    """``python -X importtime`` of the real command: the total and the largest packages (self times summed)."""
+    p = subprocess.run([command[0], "-X", "importtime", *command[1:]], capture_output=True, text=True, cwd=ROOT)
+    per_package: dict[str, int] = {}
+    for line in p.stderr.splitlines():
+        m = re.match(r"import time:\s+(\d+) \|\s+\d+ \|(\s*)(\S+)", line)
+        if not m:
+            continue
+        name = m.group(3)
+        top = name.split(".")[0]
+        key = ".".join(name.split(".")[:3]) if top == "triplet_at" else ".".join(name.split(".")[:2]) \
+            if top == "scipy" else top
+        per_package[key] = per_package.get(key, 0) + int(m.group(1))
+    total = sum(per_package.values()) / 1e6
+    top = sorted(per_package.items(), key=lambda kv: -kv[1])[:10]
+    return [f"imports (-X importtime, one run, wall): {total:.3f} s; largest: "
+            + ", ".join(f"{k} {v / 1e6:.3f}" for k, v in top)]
+
+
+def child_breakdown(path: str, save_copy: str) -> None:
+    """In a fresh process: the steps of ``solve --method bundle --save``, one by one (CPU s; JSON on stdout)."""
+    clock = time.process_time
+    steps = {}
+    t = clock()
+    from triplet_at.app.cli.main import _test_lines, build_parser
+
+    import triplet_at.core.bundle  # noqa: F401  (the solver's imports, as the command pays them)
+    from triplet_at.app.cli.guard import store_results
+    from triplet_at.core.project_file import content_without_results, load_project_with_fingerprint
+    from triplet_at.core.solve import config_from_settings, solve_project
+
+    steps["imports"] = clock() - t
+    t = clock()
+    build_parser().parse_args(["solve", path, "--method", "bundle"])
+    steps["parser"] = clock() - t
+    t = clock()
+    project, fingerprint = load_project_with_fingerprint(path)
+    steps["load"] = clock() - t
+    t = clock()
+    loaded = content_without_results(project)
+    steps["--save snapshot"] = clock() - t
+    cfg = config_from_settings(project, "bundle")
+    times = {}
+    for name, change in (("adjustment", dict(statistics=False)), ("statistics", dict(snooping=False)), ("full", {})):
+        c = config_from_settings(project, "bundle")
+        for k, v in change.items():
+            setattr(c, k, v)
+        t = clock()
+        report = solve_project(project, "bundle", c)
+        times[name] = clock() - t
+    steps["adjustment"] = times["adjustment"]
+    steps["statistics"] = times["statistics"] - times["adjustment"]
+    steps["snooping"] = times["full"] - times["statistics"]
+    t = clock()
+    report.brief()
+    _test_lines(report)
+    steps["report"] = clock() - t
+    t = clock()
+    store_results(save_copy, loaded, "bundle", report.summary(), settings=project.settings,
+                  solved=(fingerprint, project))
+    steps["--save"] = clock() - t
+    snooping = report.snooping or {}
+    print(json.dumps({"steps": steps, "removed": snooping.get("removed"), "statistics_computed":
+                      snooping.get("statistics_computed"), "iterations": report.iterations,
+                      "photos": len(project.photos), "config": str(cfg.initial)}))
+
+
+def breakdown(path: Path) -> list[str]:
+    with tempfile.TemporaryDirectory() as d:
+        copy = Path(d) / path.name
+        shutil.copy(path, copy)
+        p = subprocess.run([sys.executable, __file__, "--child", str(path), str(copy)], capture_output=True,
+                           text=True, cwd=ROOT)
+    if p.returncode:
+        return [f"breakdown failed: {p.stderr.strip()[-500:]}"]
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    steps = out["steps"]
+    total = sum(steps.values())
+    return [f"steps in one process (CPU s; {out['iterations']} iterations, {out['removed']} removed by snooping, "
+            f"statistics computed {out['statistics_computed']} x): "
+            + ", ".join(f"{k} {v:.3f}" for k, v in steps.items()) + f"; sum {total:.3f}"]
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--cases", default="strip1000,20x50", help=f"comma separated, of {', '.join(CASES)}")
+    ap.add_argument("--runs", type=int, default=5, help="whole-process runs per command (farm-bench -n)")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--start", choices=["approx", "triplets"], default="approx",
+                    help="approx: photos with an approximate orientation (GNSS/INS); triplets: none, the bundle "
+                         "starts from the triplet solution")
+    ap.add_argument("--folder", default=os.path.join(tempfile.gettempdir(), "triplet_at_bench_cli"),
+                    help="where the project files are written once")
+    ap.add_argument("--rewrite", action="store_true", help="write the project files again")
+    ap.add_argument("--no-save", action="store_true", help="skip the --save command")
+    ap.add_argument("--no-breakdown", action="store_true")
+    ap.add_argument("--child", nargs=2, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child:
+        return child_breakdown(*args.child)
+    names = [c for c in args.cases.split(",") if c]
+    unknown = [c for c in names if c not in CASES]
+    if unknown:
+        ap.error(f"unknown case(s) {', '.join(unknown)} (one of {', '.join(CASES)})")
+    env_threads = os.environ.get("OPENBLAS_NUM_THREADS", "as inherited")
+    print(f"triplet-at solve --method bundle, whole process; start {args.start}; OpenBLAS threads {env_threads}")
+    for name in names:
+        path = project_file(Path(args.folder), name, args.seed, args.start, args.rewrite)
+        goal = f" (goal <= {GOALS_S[name]:g} s)" if name in GOALS_S else ""
+        print(f"\n{name}{goal}: solve {path.name} --method bundle")
+        for line in whole_process(cli_command(path, False), args.runs):
+            print("  " + line)
+        if not args.no_save:
+            with tempfile.TemporaryDirectory() as d:
+                copy = Path(d) / path.name
+                shutil.copy(path, copy)
+                print("  with --save (on a copy):")
+                for line in whole_process(cli_command(copy, True), args.runs):
+                    print("  " + line)
+        if not args.no_breakdown:
+            for line in import_breakdown(cli_command(path, False)) + breakdown(path):
+                print("  " + line)
+
+
+if __name__ == "__main__":
+    main()
