@@ -16,6 +16,7 @@ Qt is imported only by the `gui` command.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
 import os
@@ -110,12 +111,24 @@ def apply_solve_options(project, args) -> list[str]:
 
 
 def _cmd_solve(args) -> int:
-    from triplet_at.core.project_file import content_without_results, load_project_with_fingerprint
+    from triplet_at.core.project_file import load_project_with_fingerprint
+
+    project, fingerprint = load_project_with_fingerprint(args.project, fingerprint=args.save)
+    # the document lives as long as the command: the collector's passes (a third of a second on a large
+    # block) need not walk its objects again and again
+    gc.freeze()
+    try:
+        return _solve_loaded(args, project, fingerprint)
+    finally:
+        gc.unfreeze()
+
+
+def _solve_loaded(args, project, fingerprint) -> int:
+    from triplet_at.core.project_file import content_without_results
     from triplet_at.core.solve import solve_project
 
     from triplet_at.app.cli.guard import SolveTimeout, store_results, time_limit
 
-    project, fingerprint = load_project_with_fingerprint(args.project, fingerprint=args.save)
     args.method = args.method or project.settings.method
     loaded = content_without_results(project) if args.save else None  # --save: compare-and-swap
     changes = apply_solve_options(project, args)
@@ -134,8 +147,9 @@ def _cmd_solve(args) -> int:
         print(f"settings for this solve: {', '.join(changes)}", file=out)
     for n in notes:
         print(f"note: {n}", file=out)
+    summary = report.summary() if args.json or args.save else None
     if args.json:
-        json.dump(report.summary(), sys.stdout, indent=1)
+        json.dump(summary, sys.stdout, indent=1)
         print()
     else:
         print(report.brief())
@@ -147,7 +161,7 @@ def _cmd_solve(args) -> int:
         print(f"exported {', '.join(p.name for p in written)} to {args.export}", file=out)
     if args.save:
         # the settings of this solve go with its results (compare-and-swap against the file as loaded)
-        store_results(args.project, loaded, args.method, report.summary(), settings=project.settings,
+        store_results(args.project, loaded, args.method, summary, settings=project.settings,
                       solved=(fingerprint, project))
         print(f"saved the results in {args.project}", file=out)
     return 0 if report.usable else 1
