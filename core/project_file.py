@@ -710,7 +710,9 @@ class _Validator:
         photo = Photo(id=pid, camera_id=cam, image=image, strip=strip, position=position, approx_eo=eo)
         seen = set()
         for j, m in enumerate(self.lst(ph, "measurements", f"{where}.measurements", required=False)):
-            mm = self.measurement(m, f"{where}.measurements[{j}]")
+            mm = _clean_measurement(m)  # the common case, without a location string for it
+            if mm is None:
+                mm = self.measurement(m, f"{where}.measurements[{j}]")
             if mm is not None:
                 key = (mm.point_id, mm.kind == "fiducial")
                 if key in seen:
@@ -720,9 +722,7 @@ class _Validator:
         return photo
 
     def measurement(self, m, where) -> Optional[Measurement]:
-        fast = _clean_measurement(m)  # the common case without building a location string for every field
-        if fast is not None:
-            return fast
+        """The measurement of record ``m``, every field checked (``photo`` tries ``_clean_measurement`` first)."""
         if not isinstance(m, dict):
             self.bad(where, "not an object")
             return None
@@ -786,6 +786,9 @@ class _Validator:
                            name=self.string(g, "name", f"{where}.name", required=False))
 
 
+_INF = math.inf
+
+
 def _finite(v) -> bool:
     return type(v) is float and math.isfinite(v)
 
@@ -796,25 +799,25 @@ _ROLE_NEEDS = {"control": (0, 1, 2), "check": (0, 1, 2), "horizontal": (0, 1), "
 def _clean_measurement(m) -> Optional[Measurement]:
     """The measurement of a record that the full check would pass without a problem, else None
     (then ``_Validator.measurement`` looks at it field by field). Only a speed-up: it accepts a
-    subset of what the full check accepts and builds the same Measurement."""
+    subset of what the full check accepts and builds the same Measurement. (A comparison with
+    nan is false, so ``-inf < x < inf`` is the finiteness test of a float.)"""
     if type(m) is not dict:
         return None
-    pid, x, y, unit = m.get("point"), m.get("x"), m.get("y"), m.get("unit")
-    sigma, active, kind = m.get("sigma_um"), m.get("active", True), m.get("kind", "tie")
-    if not (type(pid) is str and pid.strip() and _finite(x) and _finite(y) and unit in UNITS
-            and type(active) is bool and type(kind) is str and kind in MEASUREMENT_KINDS):
+    get = m.get
+    pid, x, y, unit = get("point"), get("x"), get("y"), get("unit")
+    sigma, active, kind = get("sigma_um"), get("active", True), get("kind", "tie")
+    source, corr, msig = get("source", "manual"), get("correlation"), get("match_sigma_px")
+    if not (type(pid) is str and type(x) is float and -_INF < x < _INF and type(y) is float and -_INF < y < _INF
+            and unit in UNITS and type(active) is bool and type(kind) is str and kind in MEASUREMENT_KINDS
+            and type(source) is str and source in MEASUREMENT_SOURCES and pid.strip()):
         return None
-    if sigma is not None and not (_finite(sigma) and 0 < sigma <= MAX_SIGMA_UM):
+    if sigma is not None and not (type(sigma) is float and 0 < sigma <= MAX_SIGMA_UM):
         return None
-    source, corr, msig = m.get("source", "manual"), m.get("correlation"), m.get("match_sigma_px")
-    if not (type(source) is str and source in MEASUREMENT_SOURCES):
+    if corr is not None and not (type(corr) is float and -1.0 <= corr <= 1.0):
         return None
-    if corr is not None and not (_finite(corr) and -1.0 <= corr <= 1.0):
+    if msig is not None and not (type(msig) is float and 0 < msig < _INF):
         return None
-    if msig is not None and not (_finite(msig) and msig > 0):
-        return None
-    return Measurement(point_id=pid, x=x, y=y, unit=unit, sigma_um=sigma, active=active, kind=kind,
-                       source=source, correlation=corr, match_sigma_px=msig)
+    return Measurement(pid, x, y, unit, sigma, active, kind, source, corr, msig)
 
 
 def _clean_point(g) -> Optional[GroundPoint]:

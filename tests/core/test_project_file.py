@@ -223,6 +223,18 @@ def test_the_fast_path_of_the_loader_reads_what_the_full_check_reads():
         full = _Validator().measurement(dict(rec), "m")
         assert fast is not None and full is not None and fast == full
         assert {f.name for f in dataclasses.fields(Measurement)} <= set(dataclasses.asdict(fast))
+    # what the shortcut leaves to the full check: integers, nan, a sigma out of range, an unknown kind
+    for rec, problem in (({"point": "P3", "x": 5, "y": 6, "unit": "px"}, None),
+                         ({"point": "P4", "x": float("nan"), "y": 6.0, "unit": "px"}, "x: not a finite number"),
+                         ({"point": "P5", "x": 1.0, "y": 6.0, "unit": "px", "sigma_um": 0.0}, "sigma_um: must be positive"),
+                         ({"point": "P6", "x": 1.0, "y": 6.0, "unit": "px", "kind": "gcp"}, "kind: 'gcp' is not one of")):
+        v = _Validator()
+        assert _clean_measurement(rec) is None
+        full = v.measurement(rec, "m")
+        if problem is None:
+            assert full == Measurement("P3", 5.0, 6.0, "px") and not v.problems
+        else:
+            assert full is None and len(v.problems) == 1 and problem in v.problems[0], v.problems
 
 
 def test_saved_text_is_the_document_with_one_record_a_line():
