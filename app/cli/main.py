@@ -22,10 +22,13 @@ import logging
 import os
 import sys
 from pathlib import Path
+from typing import Optional
+
 from triplet_at.core.errors import TripletError
 from triplet_at.core.methods import METHODS
 
 EXTRA_COMMANDS = []  # modules with add_commands(subparsers): registered below when present
+OWN_COMMANDS = ("gui", "info", "import-csv", "solve")  # the commands of this module
 
 
 class CliError(TripletError):
@@ -203,7 +206,10 @@ def _cmd_gui(args) -> int:
     return run_gui(project, screenshot=args.screenshot, solve=args.solve, photo=args.photo, triplet=args.triplet)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: Optional[str] = None) -> argparse.ArgumentParser:
+    """The parser of every command; with ``command``, the one about to run, one of ``OWN_COMMANDS``: the
+    parser of this module's commands only (the others' modules, the exchange formats among them, are not
+    imported for a ``solve``)."""
     ap = argparse.ArgumentParser(prog="triplet-at", description="Aerotriangulation by triplets (Mikhail 1961).")
     from triplet_at import __version__
 
@@ -260,6 +266,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "intersected afterwards (independent)")
     s.set_defaults(func=_cmd_solve)
 
+    if command in OWN_COMMANDS:
+        return ap
     from triplet_at.app.cli import auto, interchange, report  # fiducials, autotie; import / export FORMAT; report
 
     for module in [*EXTRA_COMMANDS, auto, interchange, report]:
@@ -269,7 +277,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    ap = build_parser()
+    ap = build_parser(next((a for a in argv if not a.startswith("-")), None))
     args = ap.parse_args(argv or ["gui"])
     if args.command is None:
         args = ap.parse_args(["gui"])

@@ -38,3 +38,25 @@ def test_a_user_error_is_one_line(tmp_path, capsys):
     assert main(["info", str(bad)]) == 1
     err = capsys.readouterr().err
     assert err.startswith("triplet-at: error: ") and err.count("\n") == 1
+
+
+def test_solve_imports_only_what_it_uses(tmp_path):
+    """The start-up of ``solve``: not the automatic measurement (scipy.signal, ndimage, stats), not the
+    exchange formats, not Qt -- they cost more than the solve of a large strip."""
+    import shutil
+
+    from triplet_at.core.samples import SYNTHETIC_PROJECT
+
+    p = tmp_path / "p.tat"
+    shutil.copy(SYNTHETIC_PROJECT, p)
+    code = ("import sys\nfrom triplet_at.app.cli import main\n"
+            f"code = main(['solve', {str(p)!r}, '--method', 'bundle', '--save'])\n"
+            "heavy = ('scipy.signal', 'scipy.ndimage', 'scipy.stats', 'scipy.optimize', 'triplet_at.core.auto', "
+            "'triplet_at.core.formats.registry', 'PySide6', 'pyvista', 'pyproj')\n"
+            "print(code, sorted(m for m in sys.modules if m.startswith(heavy)))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().splitlines()[-1] == "0 []"
+    ap = build_parser()  # the full parser still has every command
+    sub = next(a for a in ap._actions if a.dest == "command")
+    assert {"solve", "info", "import", "export", "report", "fiducials", "autotie"} <= set(sub.choices)
