@@ -150,7 +150,12 @@ def _solve_loaded(args, project, fingerprint) -> int:
         print(f"settings for this solve: {', '.join(changes)}", file=out)
     for n in notes:
         print(f"note: {n}", file=out)
-    summary = report.summary() if args.json or args.save else None
+    summary = None
+    if args.json or args.save:
+        from triplet_at.core.solve_state import stamp
+
+        # with the input digest of what was solved, as the GUI stores it: 'info' and the GUI tell current from stale
+        summary = stamp(project, report.summary()) if args.save else report.summary()
     if args.json:
         json.dump(summary, sys.stdout, indent=1)
         print()

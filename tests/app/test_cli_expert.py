@@ -101,3 +101,20 @@ def test_independent_check_points_in_the_strip_methods():
     assert len(indep.residuals) < len(tied.residuals)  # their images are not in the adjustment
     assert all(q not in {p for p in indep.residuals.point_ids} for q, g in s.project.points.items() if g.role == "check")
     assert max(indep.check_rmse_m) < 0.4
+
+
+def test_results_saved_by_solve_are_current_until_the_document_changes(tmp_path, capsys):
+    import json
+
+    s = make_strip(6, seed=5)
+    path = tmp_path / "s.tat"
+    save_project(s.project, path)
+    assert main(["solve", str(path), "--method", "triplets", "--image-sigma-um", "4", "--save"]) == 0
+    capsys.readouterr()
+    assert main(["info", str(path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["stored_results_stale"] == {"triplets": False}
+    p = load_project(path)
+    p.photos[0].points()[0].x += 0.01
+    save_project(p, path)
+    assert main(["info", str(path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["stored_results_stale"] == {"triplets": True}
