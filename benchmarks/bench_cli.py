@@ -18,7 +18,8 @@ For every case it prints
   from the children's resource usage;
 * a breakdown: the import time of the real command (``python -X importtime``, by package), then, in
   a fresh process that does what the command does, step by step, the CPU seconds of: building the
-  parser, loading the project, the snapshot ``--save`` compares against, the adjustment alone (no
+  parser, loading the project, the snapshot ``--save`` compares against, the triplet strip solution
+  that starts the bundle (with ``--start triplets``), the adjustment alone (no
   statistics), the statistics (a solve without snooping minus the adjustment), the snooping (the full
   solve minus the one without snooping), the printed report, and ``--save`` (the summary and the
   locked read-compare-write of the project file).
@@ -137,11 +138,21 @@ def child_breakdown(path: str, save_copy: str) -> None:
     loaded = content_without_results(project)
     steps["--save snapshot"] = clock() - t
     cfg = config_from_settings(project, "bundle")
+    start = None
+    if cfg.initial == "auto" and any(ph.approx_eo is None for ph in project.photos):
+        from triplet_at.core.bundle import blas_threads
+
+        t = clock()  # the bundle's automatic start: the triplet strip solution, timed once, given to the three
+        with blas_threads(cfg.blas_threads):  # as inside the bundle's stage
+            start = solve_project(project, "triplets")
+        steps["start (triplets)"] = clock() - t
     times = {}
     for name, change in (("adjustment", dict(statistics=False)), ("statistics", dict(snooping=False)), ("full", {})):
         c = config_from_settings(project, "bundle")
         for k, v in change.items():
             setattr(c, k, v)
+        if start is not None:
+            c.initial_eo, c.initial_points = dict(start.photos), dict(start.points)
         t = clock()
         report = solve_project(project, "bundle", c)
         times[name] = clock() - t

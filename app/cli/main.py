@@ -117,6 +117,11 @@ def _cmd_solve(args) -> int:
     from triplet_at.core.project_file import load_project_with_fingerprint
 
     project, fingerprint = load_project_with_fingerprint(args.project, fingerprint=args.save)
+    args.method = args.method or project.settings.method
+    if args.method == "bundle" and "numpy" not in sys.modules:
+        # the bundle runs on one BLAS thread (BundleConfig.blas_threads, its triplet start too): said before numpy
+        # and scipy load their OpenBLAS, neither starts a pool of threads (a few tens of ms of every start-up)
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     # the document lives as long as the command: the collector's passes (a third of a second on a large
     # block) need not walk its objects again and again
     gc.freeze()
@@ -132,7 +137,6 @@ def _solve_loaded(args, project, fingerprint) -> int:
 
     from triplet_at.app.cli.guard import SolveTimeout, store_results, time_limit
 
-    args.method = args.method or project.settings.method
     loaded = content_without_results(project) if args.save else None  # --save: compare-and-swap
     changes = apply_solve_options(project, args)
     notes = []

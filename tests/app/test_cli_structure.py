@@ -2,6 +2,7 @@
 choices from the registry, user errors as one line."""
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -53,10 +54,14 @@ def test_solve_imports_only_what_it_uses(tmp_path):
             f"code = main(['solve', {str(p)!r}, '--method', 'bundle', '--save'])\n"
             "heavy = ('scipy.signal', 'scipy.ndimage', 'scipy.stats', 'scipy.optimize', 'triplet_at.core.auto', "
             "'triplet_at.core.formats.registry', 'PySide6', 'pyvista', 'pyproj')\n"
-            "print(code, sorted(m for m in sys.modules if m.startswith(heavy)))\n")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+            "from threadpoolctl import threadpool_info\n"
+            "print(code, sorted(m for m in sys.modules if m.startswith(heavy)), "
+            "sorted({i['num_threads'] for i in threadpool_info() if i['user_api'] == 'blas'}))\n")
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
     assert r.returncode == 0, r.stderr
-    assert r.stdout.strip().splitlines()[-1] == "0 []"
+    # ... and the bundle's one BLAS thread chosen before numpy started a pool of them
+    assert r.stdout.strip().splitlines()[-1] == "0 [] [1]"
     ap = build_parser()  # the full parser still has every command
     sub = next(a for a in ap._actions if a.dest == "command")
     assert {"solve", "info", "import", "export", "report", "fiducials", "autotie"} <= set(sub.choices)
