@@ -81,6 +81,20 @@ def summation_operator(groups: np.ndarray, n_groups: int, order: Optional[np.nda
 
 
 @dataclass
+class PairSums:
+    """How the per-pair products of the Schur complement are summed into the S blocks, each unordered pair
+    once: block (l, k) of S is block (k, l) transposed, so a pair of observations i < j of one point (on
+    photos k, l) is multiplied once, summed into (k, l) and, transposed, into (l, k); an observation with
+    itself into its photo's diagonal block (k, k). A third fewer products than all ordered pairs."""
+
+    first: np.ndarray  # (n_u,) observation i of each pair i < j
+    second: np.ndarray  # (n_u,) observation j
+    into: object  # (nB, n_u) sums into block (k, l)
+    into_transposed: object  # (nB, n_u) sums into block (l, k)
+    diagonal: object  # (nB, n) each observation into its photo's diagonal block
+
+
+@dataclass
 class Structure:
     """Index arrays of one adjustment problem, computed once and reused every iteration.
 
@@ -100,7 +114,7 @@ class Structure:
     diag_block: np.ndarray  # (n_cam,) index of block (k, k)
     sum_by_cam: object  # (n_cam, n) sums per photo (dense or CSR)
     sum_by_pt: object  # (n_pt, n) sums per point
-    sum_by_block: object  # (nB, n_pairs) sums per S block
+    pair_sums: PairSums  # the pairs' products into the S blocks
     perm: np.ndarray  # (n_cam,) position of each photo in the elimination order
     scalar_perm: np.ndarray  # (6 n_cam,) position of each scalar unknown of S in the elimination order
     band: Optional[tuple[np.ndarray, np.ndarray, int]]  # (flat index into band storage, flat source index, kd)
@@ -136,7 +150,10 @@ def build_structure(n_cam: int, n_pt: int, cam: np.ndarray, pt: np.ndarray) -> S
     nB = len(uniq)
     sum_by_cam = summation_operator(cam, n_cam)
     sum_by_pt = summation_operator(pt, n_pt, order)
-    sum_by_block = summation_operator(pair_block, nB)
+    upper = first < second
+    transposed = np.searchsorted(uniq, cam[second[upper]] * n_cam + cam[first[upper]])  # block (l, k)
+    pair_sums = PairSums(first[upper], second[upper], summation_operator(pair_block[upper], nB),
+                         summation_operator(transposed, nB), summation_operator(diag_block[cam], nB))
 
     # elimination order of the photos: reverse Cuthill-McKee on the block graph (small problems keep theirs)
     if n_cam >= RCM_MIN_PHOTOS:
@@ -161,7 +178,7 @@ def build_structure(n_cam: int, n_pt: int, cam: np.ndarray, pt: np.ndarray) -> S
         dst = ((gi - gj).ravel()[src]) * N + gj.ravel()[src]
         band = (dst, src, kd)
     st = Structure(n_cam, n_pt, cam, pt, first, second, pair_block, block_row, block_col, diag_block,
-                   sum_by_cam, sum_by_pt, sum_by_block, perm, scalar_perm, band)
+                   sum_by_cam, sum_by_pt, pair_sums, perm, scalar_perm, band)
     if band is None:
         rows = (block_row * CAM)[:, None, None] + a[None]
         cols = (block_col * CAM)[:, None, None] + b[None]
@@ -384,8 +401,12 @@ def reduced_system(st: Structure, nb: NormalBlocks, damping: float = 0.0):
     Vinv = inverse_3x3_symmetric(V)
     Y = nb.W @ Vinv[st.pt]
     Wt = np.ascontiguousarray(nb.W.transpose(0, 2, 1))  # contiguous: the gathers and products are 4x faster
-    contrib = Y[st.pair_first] @ Wt[st.pair_second]
-    blocks = -(st.sum_by_block @ contrib.reshape(-1, 36)).reshape(-1, CAM, CAM)
+    ps = st.pair_sums
+    contrib = Y[ps.first] @ Wt[ps.second]  # Y_i W_j^T of the pairs i < j; Y_j W_i^T is its transpose
+    sums = ps.into @ contrib.reshape(-1, 36)
+    sums += ps.into_transposed @ contrib.transpose(0, 2, 1).reshape(-1, 36)
+    sums += ps.diagonal @ (Y @ Wt).reshape(-1, 36)
+    blocks = -sums.reshape(-1, CAM, CAM)
     blocks[st.diag_block] += U
     rhs = nb.g_c - st.sum_by_cam @ (Y @ nb.g_p[st.pt][:, :, None])[:, :, 0]
     return blocks, rhs.ravel(), Vinv, Y
