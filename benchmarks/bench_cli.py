@@ -129,7 +129,7 @@ def child_breakdown(path: str, save_copy: str) -> None:
 
     steps["imports"] = clock() - t
     t = clock()
-    build_parser().parse_args(["solve", path, "--method", "bundle"])
+    build_parser("solve").parse_args(["solve", path, "--method", "bundle"])  # as main() builds it
     steps["parser"] = clock() - t
     t = clock()
     project, fingerprint = load_project_with_fingerprint(path)
@@ -177,8 +177,10 @@ def breakdown(path: Path) -> list[str]:
     with tempfile.TemporaryDirectory() as d:
         copy = Path(d) / path.name
         shutil.copy(path, copy)
+        env = dict(os.environ)
+        env.setdefault("OPENBLAS_NUM_THREADS", "1")  # as solve --method bundle sets it before numpy is imported
         p = subprocess.run([sys.executable, __file__, "--child", str(path), str(copy)], capture_output=True,
-                           text=True, cwd=ROOT)
+                           text=True, cwd=ROOT, env=env)
     if p.returncode:
         return [f"breakdown failed: {p.stderr.strip()[-500:]}"]
     out = json.loads(p.stdout.strip().splitlines()[-1])
@@ -210,8 +212,8 @@ def main():
     unknown = [c for c in names if c not in CASES]
     if unknown:
         ap.error(f"unknown case(s) {', '.join(unknown)} (one of {', '.join(CASES)})")
-    env_threads = os.environ.get("OPENBLAS_NUM_THREADS", "as inherited")
-    print(f"triplet-at solve --method bundle, whole process; start {args.start}; OpenBLAS threads {env_threads}")
+    threads = os.environ.get("OPENBLAS_NUM_THREADS", "1 (the command's choice for the bundle)")
+    print(f"triplet-at solve --method bundle, whole process; start {args.start}; OpenBLAS threads {threads}")
     for name in names:
         path = project_file(Path(args.folder), name, args.seed, args.start, args.rewrite)
         goal = f" (goal <= {GOALS_S[name]:g} s)" if name in GOALS_S else ""
