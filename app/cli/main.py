@@ -16,16 +16,20 @@ Qt is imported only by the `gui` command.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
 import os
 import sys
 from pathlib import Path
+from typing import Optional
+
 from triplet_at.core.errors import TripletError
 from triplet_at.core.methods import METHODS
 from triplet_at.core.model import number_list
 
 EXTRA_COMMANDS = []  # modules with add_commands(subparsers): registered below when present
+OWN_COMMANDS = ("gui", "info", "import-csv", "solve")  # the commands of this module
 
 
 class CliError(TripletError):
@@ -127,13 +131,29 @@ def apply_solve_options(project, args) -> list[str]:
 
 
 def _cmd_solve(args) -> int:
-    from triplet_at.core.project_file import load_project
+    from triplet_at.core.project_file import load_project_with_fingerprint
+
+    project, fingerprint = load_project_with_fingerprint(args.project, fingerprint=args.save)
+    args.method = args.method or project.settings.method
+    if args.method == "bundle" and "numpy" not in sys.modules:
+        # the bundle runs on one BLAS thread (BundleConfig.blas_threads, its triplet start too): said before numpy
+        # and scipy load their OpenBLAS, neither starts a pool of threads (a few tens of ms of every start-up)
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    # the document lives as long as the command: the collector's passes (a third of a second on a large
+    # block) need not walk its objects again and again
+    gc.freeze()
+    try:
+        return _solve_loaded(args, project, fingerprint)
+    finally:
+        gc.unfreeze()
+
+
+def _solve_loaded(args, project, fingerprint) -> int:
+    from triplet_at.core.project_file import content_without_results
     from triplet_at.core.solve import solve_project
 
     from triplet_at.app.cli.guard import SolveTimeout, store_results, time_limit
-    from triplet_at.core.project_file import content_without_results
 
-    project = load_project(args.project)
     loaded = content_without_results(project) if args.save else None  # --save: compare-and-swap
     changes = apply_solve_options(project, args)
     notes = []
@@ -159,8 +179,17 @@ def _cmd_solve(args) -> int:
         print(f"settings for this solve: {', '.join(changes)}", file=out)
     for n in notes:
         print(f"note: {n}", file=out)
+    summary = None
+    if args.json or args.save:
+        from triplet_at.core.self_calibration import calibrated_project
+        from triplet_at.core.solve_state import stamp
+
+        # with the input digest of what was solved, as the GUI stores it: 'info' and the GUI tell current from
+        # stale; a self-calibration's cameras are written back with the results, so its digest is of the project
+        # with them
+        summary = stamp(calibrated_project(project, report), report.summary()) if args.save else report.summary()
     if args.json:
-        json.dump(report.summary(), sys.stdout, indent=1)
+        json.dump(summary, sys.stdout, indent=1)
         print()
     else:
         print(report.brief())
@@ -177,8 +206,8 @@ def _cmd_solve(args) -> int:
         from triplet_at.core.self_calibration import write_back_command
 
         write_back = write_back_command(report)  # self-calibration: the estimated cameras go into the project
-        store_results(args.project, loaded, args.method, report.summary(), settings=project.settings,
-                      commands=[write_back] if write_back else [])
+        store_results(args.project, loaded, args.method, summary, settings=project.settings,
+                      commands=[write_back] if write_back else [], solved=(fingerprint, project))
         print(f"saved the results in {args.project}" + (f" ({write_back.text})" if write_back else ""), file=out)
     return 0 if report.usable else 1
 
@@ -237,7 +266,10 @@ def _cmd_gui(args) -> int:
     return run_gui(project, screenshot=args.screenshot, solve=args.solve, photo=args.photo, triplet=args.triplet)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: Optional[str] = None) -> argparse.ArgumentParser:
+    """The parser of every command; with ``command``, the one about to run, one of ``OWN_COMMANDS``: the
+    parser of this module's commands only (the others' modules, the exchange formats among them, are not
+    imported for a ``solve``)."""
     ap = argparse.ArgumentParser(prog="triplet-at", description="Aerotriangulation by triplets (Mikhail 1961).")
     from triplet_at import __version__
 
@@ -309,6 +341,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "intersected afterwards (independent)")
     s.set_defaults(func=_cmd_solve)
 
+    if command in OWN_COMMANDS:
+        return ap
     from triplet_at.app.cli import auto, interchange, report  # fiducials, autotie; import / export FORMAT; report
 
     for module in [*EXTRA_COMMANDS, auto, interchange, report]:
@@ -318,7 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    ap = build_parser()
+    ap = build_parser(next((a for a in argv if not a.startswith("-")), None))
     args = ap.parse_args(argv or ["gui"])
     if args.command is None:
         args = ap.parse_args(["gui"])
@@ -339,10 +373,6 @@ def main(argv=None) -> int:
 
 def _run(args) -> int:
     try:
-        if getattr(args, "method", "unset") is None:
-            from triplet_at.core.project_file import load_project
-
-            args.method = load_project(args.project).settings.method
         return args.func(args)
     except BrokenPipeError:
         raise

@@ -128,5 +128,24 @@ def test_self_calibration_and_gnss_from_the_command_line(tmp_path, capsys):
     assert saved.settings.interior == "self-calibration" and saved.settings.prior_eo_sigma == "0.05,0.05,0.05"
     stored = saved.results["bundle"]
     assert stored["cameras"][0]["estimated"] == ["c", "x0", "y0", "k1"] and len(stored["orientation_tests"]) == 90
+    assert main(["info", str(path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["stored_results_stale"] == {"bundle": False}
     assert main(["solve", str(path), "--method", "bundle", "--prior-eo-sigma", "0.05,x"]) == 1
     assert "--prior-eo-sigma: '0.05,x' is not a list of numbers" in capsys.readouterr().err
+
+
+def test_results_saved_by_solve_are_current_until_the_document_changes(tmp_path, capsys):
+    import json
+
+    s = make_strip(6, seed=5)
+    path = tmp_path / "s.tat"
+    save_project(s.project, path)
+    assert main(["solve", str(path), "--method", "triplets", "--image-sigma-um", "4", "--save"]) == 0
+    capsys.readouterr()
+    assert main(["info", str(path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["stored_results_stale"] == {"triplets": False}
+    p = load_project(path)
+    p.photos[0].points()[0].x += 0.01
+    save_project(p, path)
+    assert main(["info", str(path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["stored_results_stale"] == {"triplets": True}
