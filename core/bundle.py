@@ -540,10 +540,12 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
         blocked_cam = np.zeros(n_cam, bool)
         state = {"stale": False, "rounds": 0, "full": 0, "cap_reached": False}
 
-        def snoop(test_name: str) -> int:
-            """Rounds of removals with one test until no independent outlier is left; the count removed."""
-            nonlocal stats, sol, pt_used
-            n_before = len(removed)
+        def snoop() -> None:
+            """Rounds of removals until no independent outlier is left. Under "auto" each round first runs the
+            global test on the current sigma0 (v'Pv of the last adjustment, no factorisation) and takes
+            its test from it (``_round_test``): a blunder that inflates sigma0 makes only the rounds up to its
+            removal use tau."""
+            nonlocal stats, sol, pt_used, test_name
             stale = state["stale"]  # redundancy numbers from before the last removals (valid away from them)
             n_rounds, n_full, cap_reached = state["rounds"], state["full"], False
             while True:
@@ -553,6 +555,9 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
                 redundancy_now = _counts(prob, use_obs, pt_used)
                 redundancy_now = redundancy_now[1] - redundancy_now[0]
                 sigma0_now = math.sqrt(max(sol["cost"], 0.0) / redundancy_now) if redundancy_now > 0 else float("nan")
+                if cfg.snooping_test == "auto":
+                    gt_now = reliability.global_test(sigma0_now, redundancy_now, cfg.global_alpha, sigma_image_um)
+                    test_name = _round_test(gt_now)
                 crit = _critical(test_name, alpha, redundancy_now)
                 w_img, w_ctl = _test_values(prob, sol, stats, use_obs, pt_used, test_name, sigma0_now)
                 w_ctl[protected] = np.nan
@@ -576,6 +581,7 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
                         continue
                     break
                 n_rounds += 1
+                per_test[test_name] = per_test.get(test_name, 0) + len(picks)
                 for kind, idx, ax, wv in picks:
                     if kind == "image":
                         i = idx
@@ -652,37 +658,9 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
                 sol = adjust(f"snooping {n_rounds}")
                 stale = True
             state.update(stale=stale, rounds=n_rounds, full=n_full, cap_reached=state["cap_reached"] or cap_reached)
-            return len(removed) - n_before
 
-        if cfg.snooping_test == "auto" and gt0 is not None and not gt0.passed and gt0.statistic > gt0.upper:
-            # the global test rejects: gross errors or a wrong a-priori sigma? Pope's tau-test (sigma0 estimated)
-            # first; if the global test then accepts the a-priori sigma, Baarda's w-test for what remains
-            n_tau = snoop("tau")
-            stats_now = stats if not state["stale"] else _statistics(prob, sol, used & pt_used[obs.point_index],
-                                                                     pt_used, weight_factor, alpha)
-            if state["stale"]:
-                stats, state["stale"], state["full"] = stats_now, False, state["full"] + 1
-            gt1 = reliability.global_test(stats["sigma0"], stats["redundancy"], cfg.global_alpha, sigma_image_um)
-            if gt1 is not None and gt1.passed:
-                n_w = snoop("w")
-                test_name = "w"
-                snoop_info["reason"] = (
-                    f"the global test rejected the a-priori sigma before snooping (sigma0 {gt0.sigma0:.3f}); Pope's "
-                    f"tau-test with the estimated sigma0 removed {n_tau} observation(s), after which the global test "
-                    f"accepts it (sigma0 {gt1.sigma0:.3f}): the remaining rounds used Baarda's w-test with the "
-                    f"a-priori sigma ({n_w} removed)")
-            else:
-                test_name = "tau"
-                snoop_info["reason"] = (
-                    f"the global test rejects the a-priori sigma (sigma0 {gt0.sigma0:.3f} before snooping, "
-                    f"{gt1.sigma0 if gt1 else float('nan'):.3f} after {n_tau} removal(s)"
-                    + (f"; the data suggest an image sigma of {gt1.suggested_sigma_image_um:.2f} um" if gt1 and
-                       gt1.suggested_sigma_image_um else "") + "): Pope's tau-test with the estimated sigma0, so "
-                    "that observations are judged by the precision the data show, not by an a-priori sigma the "
-                    "global test does not confirm")
-            snoop_info["test"] = test_name
-        else:
-            snoop(test_name)
+        per_test: dict[str, int] = {}  # removals by test
+        snoop()
         stale, n_rounds, n_full, cap_reached = state["stale"], state["rounds"], state["full"], state["cap_reached"]
         if stale:
             stats = _statistics(prob, sol, used & pt_used[obs.point_index], pt_used, weight_factor, alpha)
@@ -700,7 +678,12 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
                             f"{cfg.max_snooping_rounds} rounds); {left} still exceed the critical value -- check "
                             "the a-priori sigmas (global test) and the measurements")
         snoop_info.update({"removed": len(removed), "rounds": n_rounds, "statistics_computed": n_full + 1,
-                           "cap": cap, "cap_reached": cap_reached})
+                           "cap": cap, "cap_reached": cap_reached, "removed_by_test": per_test})
+        if cfg.snooping_test == "auto" and gt0 is not None:
+            gt1 = reliability.global_test(stats["sigma0"], stats["redundancy"], cfg.global_alpha, sigma_image_um)
+            test_name = _round_test(gt1)
+            snoop_info["test"] = test_name
+            snoop_info["reason"] = _auto_reason(gt0, gt1, per_test)
     if cfg.statistics:
         snoop_info["critical"] = _critical(test_name, alpha, stats["redundancy"])
 
@@ -786,10 +769,55 @@ def _choose_test(requested: str, gt) -> tuple[str, str]:
         return "tau", f"Pope's tau-test with the estimated sigma0, as requested; {state}"
     if gt.passed:
         return "w", f"{state}: Baarda's w-test with the a-priori sigma"
-    if gt.statistic < gt.lower:  # sigma0 too small: the a-priori sigma is pessimistic, no sign of gross errors
-        return "w", (f"{state}: sigma0 is below the lower bound (the a-priori sigma is pessimistic), so Baarda's "
-                     "w-test with the a-priori sigma, which then removes less rather than more")
+    if _round_test(gt) == "w":
+        return "w", f"{state}: {_PESSIMISTIC}"
     return "tau", f"{state}: Pope's tau-test with the estimated sigma0"
+
+
+_PESSIMISTIC = ("sigma0 is below the lower bound (the a-priori sigma is pessimistic), so Baarda's w-test with the "
+                "a-priori sigma, which then removes less rather than more")
+
+
+def _round_test(gt) -> str:
+    """The test of one snooping round under "auto", from the global test on the current sigma0.
+
+    Pope's tau (sigma0 estimated) only while v'Pv is above the upper bound (gross errors or an optimistic
+    a-priori sigma); Baarda's w with the a-priori sigma while the global test accepts it, and also below
+    the lower bound: a sigma0 under 1 is no sign of gross errors, and tau there would judge the sound
+    observations by a sigma0 that shrinks with every removal (each round's removals shave the tail of
+    the residuals, and sigma0 falls further).
+    """
+    return "tau" if gt is not None and gt.statistic > gt.upper else "w"
+
+
+def _auto_reason(gt0, gt1, per_test: dict) -> str:
+    """Why "auto" snooping used the tests it used: the global test before, the removals by test, and after."""
+    def sigma0_line(gt):
+        return (f"sigma0 {gt.sigma0:.3f}" + (f", the data suggest an image sigma of {gt.suggested_sigma_image_um:.2f} "
+                                             "um" if gt.suggested_sigma_image_um and not gt.passed else ""))
+
+    text = (f"the global test, re-run every round, {'accepts' if gt0.passed else 'rejects'} the a-priori sigma "
+            f"before snooping (sigma0 {gt0.sigma0:.3f})")
+    used = []
+    if per_test.get("tau"):
+        used.append(f"Pope's tau-test with the estimated sigma0 while it rejected it as too optimistic "
+                    f"({per_test['tau']} removed)")
+    if per_test.get("w"):
+        used.append(f"Baarda's w-test with the a-priori sigma while it did not ({per_test['w']} removed)")
+    text += "; " + ("; ".join(used) if used else "no observation failed its test")
+    if gt1 is None:
+        return text
+    if gt1.passed:
+        return text + f"; after snooping it accepts the a-priori sigma ({sigma0_line(gt1)})"
+    if _round_test(gt1) == "tau":
+        return text + (f"; after snooping it still rejects the a-priori sigma ({sigma0_line(gt1)}): the a-priori "
+                       "sigma looks too optimistic, so Pope's tau-test with the estimated sigma0 judged the "
+                       "observations by the precision the data show")
+    text += f"; after snooping {sigma0_line(gt1)}: {_PESSIMISTIC}"
+    if gt1.suggested_sigma_image_um:
+        text += (f" (and misses blunders it would find with the image sigma the data suggest, "
+                 f"{gt1.suggested_sigma_image_um:.2f} um: solve again with it to test at that precision)")
+    return text
 
 
 def _critical(test: str, alpha: float, redundancy: int) -> float:

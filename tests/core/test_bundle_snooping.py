@@ -55,6 +55,8 @@ def test_global_test_rejects_a_sigma_half_the_true_one_and_tau_keeps_the_sound_o
     assert not gt.passed and gt.statistic > gt.upper
     assert 8.5 < gt.suggested_sigma_image_um < 11.5  # ~2 x the a-priori 5 um
     assert auto.snooping["test"] == "tau" and "rejects the a-priori sigma" in auto.snooping["reason"]
+    assert "looks too optimistic" in auto.snooping["reason"] and 1.7 < auto.sigma0 < 2.3
+    assert set(auto.snooping["removed_by_test"]) <= {"tau"}  # every round: the global test keeps rejecting
     n_w, n_tau = len(w.details["removed"]), len(tau.details["removed"])
     assert n_tau <= 3 and n_w >= 10 * max(n_tau, 1)
     assert len(auto.details["removed"]) == n_tau
@@ -127,3 +129,85 @@ def test_auto_keeps_the_w_test_when_sigma0_is_below_the_lower_bound():
     assert rep.global_test is not None and rep.global_test.statistic < rep.global_test.lower
     assert rep.snooping["test"] == "w" and "below the lower bound" in rep.snooping["reason"]
     assert not rep.flagged_control and rep.snooping["removed"] == 0
+
+
+def _strip_with_one_blunder(seed=5, image_sigma_um=5.0, student_t_um=None, n_photos=15, n_strips=2):
+    """Two strips with one 150 um blunder; N(0, image_sigma_um) noise, or (``student_t_um``) noise of
+    that scale drawn from Student's t with 3 degrees of freedom: heavy tails like automatic ties' (a few
+    rays at 4-6 sigma among sound ones). The a-priori image sigma is 5 um."""
+    s = make_strip(n_photos, n_strips=n_strips, seed=seed, extra_points=True, with_fiducials=False,
+                   with_approximations=True, control_noise=True, n_blunders=1, blunder_um=150.0,
+                   image_sigma_um=0.01 if student_t_um else image_sigma_um)
+    s.project.settings.image_sigma_um = 5.0
+    if student_t_um:
+        rng = np.random.default_rng(seed + 11)
+        for photo in s.project.photos:
+            for m in photo.measurements:  # fiducial-frame mm
+                m.x += student_t_um * rng.standard_t(3) * 1e-3
+                m.y += student_t_um * rng.standard_t(3) * 1e-3
+    return s
+
+
+def _all_sigmas_scaled(project, factor):
+    project.settings.image_sigma_um *= factor
+    for g in project.points.values():
+        g.sigma_m = tuple(None if v is None else v * factor for v in g.sigma_m)
+    return project
+
+
+def _removals(rep):
+    return [(d["photo"], d["point"], d["axis"]) for d in rep.details["removed"]]
+
+
+def test_one_blunder_among_many_good_observations_is_the_one_removed():
+    """The blunder makes the global test reject (sigma0 1.6): tau while it does, Baarda's w once it is out."""
+    s = _strip_with_one_blunder()
+    rep = solve_project(s.project, "bundle")
+    before = rep.snooping["global_test_before"]
+    assert before["statistic"] > before["upper"]
+    (photo, point, axis, _), = s.blunders
+    assert _removals(rep) == [(photo, point, axis)]
+    assert 0.9 < rep.sigma0 < 1.1 and rep.global_test.passed
+    assert rep.snooping["removed_by_test"] == {"tau": 1} and rep.snooping["test"] == "w"
+    assert "re-run every round" in rep.snooping["reason"] and "accepts the a-priori sigma" in rep.snooping["reason"]
+
+
+def test_a_blunder_that_inflates_sigma0_sets_off_no_avalanche_of_removals():
+    """Heavy-tailed sound rays and a priori sigma a little pessimistic, as with automatic ties: once the blunder
+    is out sigma0 is 0.81, below the global test's lower bound. Tau kept on there (sigma0 shrinking with every
+    removal) removed 7; "auto" goes back to the w-test and decides what the w-test decides."""
+    s = _strip_with_one_blunder(seed=6, student_t_um=2.5, n_photos=20, n_strips=3)
+    auto = solve_project(s.project, "bundle")
+    w = solve_project(s.project, "bundle", BundleConfig(snooping_test="w"))
+    (photo, point, axis, _), = s.blunders
+    assert auto.snooping["global_test_before"]["sigma0"] > 1.15
+    assert _removals(auto)[0] == (photo, point, axis)
+    assert sorted(_removals(auto)) == sorted(_removals(w)) and len(_removals(auto)) <= 3
+    assert auto.snooping["removed_by_test"]["tau"] == 1
+    assert auto.sigma0 == pytest.approx(w.sigma0, rel=1e-6) and auto.global_test.statistic < auto.global_test.lower
+    assert "pessimistic" in auto.snooping["reason"]
+
+
+@pytest.mark.parametrize("case", ["one blunder", "sigma twice the a-priori"])
+def test_auto_decides_the_same_with_all_a_priori_sigmas_divided_by_10(case):
+    """Scale-free where the a-priori sigmas are optimistic: divided by 10 (images and control) the global test
+    rejects every round and tau decides what w and tau decided (tau = w / sigma0 with sigma0 ~ 1 there)."""
+    make = _strip_with_one_blunder if case == "one blunder" else _block_with_sigma_twice_the_apriori
+    rep = solve_project(make().project, "bundle")
+    small = solve_project(_all_sigmas_scaled(make().project, 0.1), "bundle")
+    assert _removals(small) == _removals(rep)
+    assert small.sigma0 == pytest.approx(10 * rep.sigma0, rel=1e-6)
+    assert set(small.snooping["removed_by_test"]) <= {"tau"}
+    assert np.allclose(small.check_rmse_m, rep.check_rmse_m, atol=1e-6)
+
+
+def test_auto_says_when_all_a_priori_sigmas_are_10_times_pessimistic():
+    """Multiplied by 10 the sigmas make the w-test blind to the blunder (w 1.3): not scale-free on that side
+    (a sigma0 under 1 keeps w, see _round_test), but the global test, the reason and the suggested sigma say it."""
+    s = _strip_with_one_blunder()
+    rep = solve_project(_all_sigmas_scaled(s.project, 10.0), "bundle")
+    gt = rep.global_test
+    assert gt.statistic < gt.lower and 1.2 < gt.suggested_sigma_image_um / 5.0 < 2.0  # 8 um of the a-priori 50
+    assert rep.snooping["test"] == "w" and "pessimistic" in rep.snooping["reason"]
+    assert f"{gt.suggested_sigma_image_um:.2f} um: solve again with it" in rep.snooping["reason"]
+    assert any("global test REJECTED" in w for w in rep.warnings)
