@@ -538,16 +538,17 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
         protected_direct = np.zeros(len(prob.direct_sigma), bool)  # GNSS positions the datum needs
         blocked_pt = np.zeros(n_pt, bool)  # near a removal since the redundancy numbers were computed
         blocked_cam = np.zeros(n_cam, bool)
-        state = {"stale": False, "rounds": 0, "full": 0, "cap_reached": False}
+        per_test: dict[str, int] = {}  # removals by test
 
-        def snoop() -> None:
-            """Rounds of removals until no independent outlier is left. Under "auto" each round first runs the
-            global test on the current sigma0 (v'Pv of the last adjustment, no factorisation) and takes
-            its test from it (``_round_test``): a blunder that inflates sigma0 makes only the rounds up to its
-            removal use tau."""
+        def snoop() -> tuple[bool, int, int, bool]:
+            """Rounds of removals until no independent outlier is left; (stale, rounds, statistics, cap reached).
+
+            Under "auto" each round first runs the global test on the current sigma0 (v'Pv of the last
+            adjustment, no factorisation) and takes its test from it (``_round_test``): a blunder that
+            inflates sigma0 makes only the rounds up to its removal use tau."""
             nonlocal stats, sol, pt_used, test_name
-            stale = state["stale"]  # redundancy numbers from before the last removals (valid away from them)
-            n_rounds, n_full, cap_reached = state["rounds"], state["full"], False
+            stale = False  # redundancy numbers from before the last removals (valid away from them)
+            n_rounds, n_full, cap_reached = 0, 0, False
             while True:
                 if cancelled and cancelled():
                     raise SolveError("bundle: cancelled")
@@ -657,11 +658,9 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
                     progress(min(0.9, 0.1 + 0.8 * len(removed) / cap), f"bundle: data snooping, {len(removed)} removed")
                 sol = adjust(f"snooping {n_rounds}")
                 stale = True
-            state.update(stale=stale, rounds=n_rounds, full=n_full, cap_reached=state["cap_reached"] or cap_reached)
+            return stale, n_rounds, n_full, cap_reached
 
-        per_test: dict[str, int] = {}  # removals by test
-        snoop()
-        stale, n_rounds, n_full, cap_reached = state["stale"], state["rounds"], state["full"], state["cap_reached"]
+        stale, n_rounds, n_full, cap_reached = snoop()
         if stale:
             stats = _statistics(prob, sol, used & pt_used[obs.point_index], pt_used, weight_factor, alpha)
             n_full += 1
