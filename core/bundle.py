@@ -12,8 +12,9 @@ adjustment and are intersected from the adjusted photos afterwards.
 Statistics: sigma0 a posteriori, redundancy, the cofactor blocks of every photo and
 point (diagonal blocks of the inverse from the Schur structure), correlations above
 95 %, and per image coordinate the residual, redundancy number, standardised residual
-and minimal detectable blunder; Baarda's data snooping removes the worst image point
-and re-adjusts until no standardised residual exceeds the critical value. A robust
+and minimal detectable blunder; data snooping removes the worst image points (and control
+coordinates) and re-adjusts until no test statistic exceeds the critical value: Baarda's w, Pope's
+tau, or (auto) the one the global test on the current sigma0 picks each round. A robust
 option (Huber or a Danish-type weight function) can down-weight before snooping.
 
 Self-calibration (``interior="self-calibration"``, ``core.self_calibration``): the cameras'
@@ -96,7 +97,8 @@ class BundleConfig:
     snooping: bool = True  # data snooping of image points and control coordinates together, iterative
     snooping_alpha: Optional[float] = None  # significance level of one test (default project.settings.snooping_alpha)
     snooping_test: str = "auto"  # "w": Baarda's w (a-priori sigma), "tau": Pope's tau (sigma0 a posteriori),
-    #                              "auto": w while the global test accepts the a-priori sigma, tau when it rejects it
+    #                              "auto": the global test before every round, tau while v'Pv is above its upper
+    #                              bound, w while it accepts the a-priori sigma or is below (_round_test)
     global_alpha: float = 0.05  # significance level of the global (chi-square) test of sigma0
     max_snooping_rounds: int = 50  # rounds of removals (each round removes every independent outlier at once)
     snoop_control: bool = True  # control coordinates may be removed by snooping (False: tested and reported only)
