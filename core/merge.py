@@ -5,6 +5,7 @@ other."""
 from __future__ import annotations
 
 import copy
+import dataclasses
 
 import numpy as np
 
@@ -37,13 +38,13 @@ def merge_projects(base: Project, piece: Project) -> Project:
                     k += 1
                 cam.id = f"{cam.id}-{k}"
             new.cameras.setdefault(cam.id, cam)
-            q = copy.deepcopy(p)
+            q = p.copy()
             q.camera_id = cam.id
             new.photos.append(q)
             index.setdefault(q.id, q)
             continue
         if p.approx_eo is not None:
-            target.approx_eo = copy.deepcopy(p.approx_eo)
+            target.approx_eo = dataclasses.replace(p.approx_eo)
         if p.image and not target.image:
             target.image = p.image
         dx = dy = 0.0
@@ -53,7 +54,7 @@ def merge_projects(base: Project, piece: Project) -> Project:
             dx, dy = pp_new[0] - pp_piece[0], pp_new[1] - pp_piece[1]
         incoming = []
         for m in p.measurements:
-            m = copy.deepcopy(m)
+            m = m.copy()
             if m.unit == "mm":
                 m.x, m.y = m.x + dx, m.y + dy
                 if m.kind != "fiducial":
@@ -69,7 +70,7 @@ def merge_projects(base: Project, piece: Project) -> Project:
         target.measurements = [o for o in target.measurements
                                if (o.point_id, o.kind == "fiducial") not in last] + list(last.values())
     for g in piece.points.values():
-        new.points[g.id] = copy.deepcopy(g)
+        new.points[g.id] = g.copy()
     from .formats.lines import measurement_kind
 
     for _, m in new.iter_measurements():

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import operator
 from dataclasses import dataclass, field
 from typing import Callable, Iterable, Iterator, Literal, Optional, get_args
 
@@ -97,9 +98,10 @@ class ExteriorOrientation:
         return (self.X0, self.Y0, self.Z0, self.omega_deg, self.phi_deg, self.kappa_deg)
 
 
-@dataclass
+@dataclass(slots=True)
 class Measurement:
-    """One image of a point (or fiducial) on one photo."""
+    """One image of a point (or fiducial) on one photo. Slots: a large import holds millions of them
+    (half the memory and the time to build)."""
 
     point_id: str
     x: float
@@ -116,8 +118,12 @@ class Measurement:
     def automatic(self) -> bool:
         return self.source == "automatic"
 
+    def copy(self) -> "Measurement":
+        """A copy (every field is immutable: as deep as ``copy.deepcopy``, a fraction of its time)."""
+        return Measurement(*_MEASUREMENT_FIELDS(self))
 
-@dataclass
+
+@dataclass(slots=True)
 class Photo:
     """One photograph of a strip."""
 
@@ -142,8 +148,14 @@ class Photo:
     def fiducials(self) -> list[Measurement]:
         return [m for m in self.measurements if m.kind == "fiducial"]
 
+    def copy(self) -> "Photo":
+        """A deep copy (its orientation and measurements copied too)."""
+        eo = dataclasses.replace(self.approx_eo) if self.approx_eo is not None else None
+        return Photo(self.id, self.camera_id, self.image, self.strip, self.position, eo,
+                     [Measurement(*f) for f in map(_MEASUREMENT_FIELDS, self.measurements)])
 
-@dataclass
+
+@dataclass(slots=True)
 class GroundPoint:
     """A ground point: control, check or tie.
 
@@ -161,6 +173,10 @@ class GroundPoint:
 
     def has_xyz(self) -> bool:
         return self.X is not None and self.Y is not None and self.Z is not None
+
+    def copy(self) -> "GroundPoint":
+        """A copy (every field is immutable, ``sigma_m`` a tuple: as deep as ``copy.deepcopy``)."""
+        return GroundPoint(*_POINT_FIELDS(self))
 
 
 SnoopingTest = Literal["auto", "w", "tau"]
@@ -317,12 +333,19 @@ class Project:
         }
 
     def copy(self) -> "Project":
-        """A deep copy without the event listeners."""
+        """A deep copy without the event listeners: photos, measurements and points by their own
+        ``copy`` (``copy.deepcopy`` of a large import's millions of measurements took seconds)."""
         from copy import deepcopy
 
-        state = {f.name: deepcopy(getattr(self, f.name)) for f in dataclasses.fields(self) if f.name != "events"}
-        new = Project(**state)
-        return new
+        return Project(name=self.name, control_crs=self.control_crs, cameras=deepcopy(self.cameras),
+                       photos=[p.copy() for p in self.photos],
+                       points={k: g.copy() for k, g in self.points.items()},
+                       settings=dataclasses.replace(self.settings), results=deepcopy(self.results))
+
+
+# every field of a measurement (of a ground point), in order: the copies' one C-level call
+_MEASUREMENT_FIELDS = operator.attrgetter(*(f.name for f in dataclasses.fields(Measurement)))
+_POINT_FIELDS = operator.attrgetter(*(f.name for f in dataclasses.fields(GroundPoint)))
 
 
 def _controlled(g: GroundPoint) -> bool:
