@@ -735,6 +735,33 @@ def _clean_measurement(m) -> Optional[Measurement]:
                        source=source, correlation=corr, match_sigma_px=msig)
 
 
+def clean_measurements(measurements) -> bool:
+    """True when every Measurement of a photo's list would pass the loader's check without a problem
+    and no point is measured twice on it (``_Validator.photo``), looked at field by field over the
+    whole list: what lets an import of millions of measurements be validated in C-level passes.
+    Only a speed-up, as ``_clean_measurement``: False sends the photo through the full check."""
+    from operator import attrgetter
+
+    if not measurements:
+        return True
+    ids, xs, ys, actives = (list(map(attrgetter(f), measurements)) for f in ("point_id", "x", "y", "active"))
+    if not (set(map(type, ids)) == {str} and all(map(str.strip, ids)) and set(map(type, xs)) == {float}
+            and set(map(type, ys)) == {float} and set(map(type, actives)) == {bool}
+            and math.isfinite(sum(xs)) and math.isfinite(sum(ys))):  # a sum is finite only if every term is
+        return False
+    # the other fields take few distinct values: each combination goes through the record check once
+    rest = attrgetter("unit", "sigma_um", "kind", "source", "correlation", "match_sigma_px")
+    combinations = set(map(rest, measurements))
+    for unit, sigma, kind, source, corr, msig in combinations:
+        record = {"point": "p", "x": 0.0, "y": 0.0, "unit": unit, "sigma_um": sigma, "active": True, "kind": kind,
+                  "source": source, "correlation": corr, "match_sigma_px": msig}
+        if _clean_measurement(record) is None:
+            return False
+    if any(c[2] == "fiducial" for c in combinations):
+        return len(set(zip(ids, (m.kind == "fiducial" for m in measurements)))) == len(ids)
+    return len(set(ids)) == len(ids)
+
+
 def _clean_point(g) -> Optional[GroundPoint]:
     """As ``_clean_measurement``, for a ground point."""
     if type(g) is not dict:
@@ -753,6 +780,32 @@ def _clean_point(g) -> Optional[GroundPoint]:
     if any(xyz[i] is None for i in _ROLE_NEEDS[role]):
         return None
     return GroundPoint(id=gid, X=xyz[0], Y=xyz[1], Z=xyz[2], sigma_m=tuple(sig), role=role, name=name)
+
+
+def clean_points(points) -> bool:
+    """As ``clean_measurements``, for a project's GroundPoints: True when each would pass the loader's
+    check without a problem and no id is given twice; False sends them through the full check."""
+    from operator import attrgetter
+
+    points = list(points)
+    if not points:
+        return True
+    ids = list(map(attrgetter("id"), points))
+    coords = [v for v in (g.X for g in points) if v is not None] + [v for v in (g.Y for g in points) if v is not None] \
+        + [v for v in (g.Z for g in points) if v is not None]
+    if not (set(map(type, ids)) == {str} and all(ids) and len(set(ids)) == len(ids)
+            and set(map(type, coords)) <= {float} and math.isfinite(sum(coords))):
+        return False
+    # roles, sigmas, names and which coordinates are given take few distinct values: each once through the record check
+    if not set(map(type, map(attrgetter("sigma_m"), points))) <= {tuple}:
+        return False
+    rest = {(g.role, g.X is None, g.Y is None, g.Z is None, g.sigma_m, g.name) for g in points}
+    for role, no_x, no_y, no_z, sigma, name in rest:
+        record = {"id": "p", "role": role, "X": None if no_x else 0.0, "Y": None if no_y else 0.0,
+                  "Z": None if no_z else 0.0, "sigma_m": list(sigma), "name": name}
+        if _clean_point(record) is None:
+            return False
+    return True
 
 
 def load_or_none(path) -> tuple[Optional[Project], Optional[str]]:
