@@ -44,11 +44,19 @@ def reader_errors(source):
 
 
 def checked_import(project: Project, source) -> Project:
-    """``project`` if the loader would accept it, else FormatError with the loader's problems named."""
-    from ..project_file import ProjectFileError, validate_project
+    """``project`` if the loader would accept it, else FormatError with the loader's problems named.
+    A photo whose measurements pass ``clean_measurements`` (column by column) goes through the loader's
+    check without them, and the points without the points when they pass ``clean_points``: the same
+    verdict in a fraction of the time for millions of measurements."""
+    import dataclasses
 
+    from ..project_file import ProjectFileError, clean_measurements, clean_points, validate_project
+
+    shell = dataclasses.replace(project, photos=[
+        dataclasses.replace(p, measurements=[]) if clean_measurements(p.measurements) else p for p in project.photos],
+        points={} if clean_points(project.points.values()) else project.points)
     try:
-        validate_project(project, source)
+        validate_project(shell, source)
     except ProjectFileError as exc:
         raise FormatError([f"{source}: the import would give a project that cannot be loaded: {p}"
                            for p in exc.problems]) from None

@@ -4,6 +4,7 @@ and pixel <-> photo-coordinate conversions (no Qt)."""
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path, PurePath
 from typing import Iterator, Optional
 
@@ -91,9 +92,10 @@ def csv_rows(text: str):
     return csv.reader(io.StringIO(text))
 
 
-def read_lines(path) -> list[tuple[int, str]]:
-    """(line number from 1, text without the newline) of a UTF-8 text file; FormatError if unreadable."""
-    return list(enumerate(read_text(path).splitlines(), 1))
+def read_lines(path, text: Optional[str] = None) -> list[tuple[int, str]]:
+    """(line number from 1, text without the newline) of a UTF-8 text file (or of its ``text`` when
+    already read); FormatError if unreadable."""
+    return list(enumerate((read_text(path) if text is None else text).splitlines(), 1))
 
 
 def data_lines(path, comments: Optional[list[str]] = None) -> Iterator[tuple[int, str]]:
@@ -110,12 +112,81 @@ def data_lines(path, comments: Optional[list[str]] = None) -> Iterator[tuple[int
         yield lineno, s
 
 
-def field_lines(path) -> Iterator[tuple[int, str, list[str]]]:
-    """(line number, 'file:line', whitespace-separated fields) of the non-blank lines."""
-    for lineno, text in read_lines(path):
+def field_lines(path, text: Optional[str] = None) -> Iterator[tuple[int, str, list[str]]]:
+    """(line number, 'file:line', whitespace-separated fields) of the non-blank lines (of ``text``
+    when the file is already read)."""
+    for lineno, text in read_lines(path, text):
         f = text.split()
         if f:
             yield lineno, f"{path}:{lineno}", f
+
+
+# Line breaks of ``str.splitlines`` other than "\n" (and "\r\n"): a text holding one is read the slow way,
+# so that the fast path numbers lines exactly as the line-by-line reader does.
+_OTHER_LINE_BREAKS = ("\r", "\x0b", "\x0c", "\x1c", "\x1d", "\x1e", "\x85", "\u2028", "\u2029")
+
+
+@dataclass
+class Table:
+    """The fields of a text's non-blank lines, flat: what a reader's fast path converts column by
+    column (C-level maps, numpy) instead of one Python step a line. Built by ``table``."""
+
+    tokens: np.ndarray  # every field of every row, in order (an object array of str)
+    lineno: np.ndarray  # the file's line number (from 1) of each row
+    count: np.ndarray  # fields of each row
+    start: np.ndarray  # index in ``tokens`` of each row's first field
+
+    def column(self, j: int, rows=None) -> list[str]:
+        """Field ``j`` of the given rows (a boolean mask or indices; all rows when None), as a list."""
+        start = self.start if rows is None else self.start[rows]
+        return self.tokens[start + j].tolist()
+
+
+FAST_PATH = True  # False: every reader goes line by line (the tests compare the two ways on mutated files)
+
+
+def table(text: str, sep: Optional[str] = None, first_line: int = 1) -> Optional[Table]:
+    """The ``Table`` of ``text`` split at runs of whitespace (``sep`` None, as ``str.split``) or at
+    ``sep`` (fields not stripped, as ``csv.reader`` without quotes gives them); a row is a line that
+    is not blank; ``first_line`` is the file's line number of the text's first line. None when the
+    text has what only the line-by-line reader handles (other line breaks; quotes or NUL with a ``sep``)."""
+    from itertools import chain
+
+    if not FAST_PATH:
+        return None
+    if "\r\n" in text:
+        text = text.replace("\r\n", "\n")
+    if any(c in text for c in _OTHER_LINE_BREAKS) or (sep is not None and ('"' in text or "\x00" in text)):
+        return None
+    lines = text.split("\n")
+    if lines and lines[-1] == "":
+        lines.pop()
+    if sep is None:
+        rows = list(map(str.split, lines))
+        count = np.fromiter(map(len, rows), np.intp, len(rows))
+        keep = np.flatnonzero(count)
+    else:
+        rows = [line.split(sep) for line in lines]
+        count = np.fromiter(map(len, rows), np.intp, len(rows))
+        keep = np.flatnonzero(np.fromiter(map(len, map(str.strip, lines)), np.intp, len(lines)))
+        if len(keep) < len(rows):
+            rows = [rows[k] for k in keep.tolist()]
+    count = count[keep]
+    tokens = np.empty(int(count.sum()), dtype=object)
+    tokens[:] = list(chain.from_iterable(rows))
+    start = np.zeros(len(count), np.intp)
+    np.cumsum(count[:-1], out=start[1:])
+    return Table(tokens, keep + first_line, count, start)
+
+
+def floats(tokens: list[str]) -> Optional[np.ndarray]:
+    """The tokens as finite floats read by ``float`` (as ``number`` reads them), or None when one is
+    not (the line-by-line reader then names it)."""
+    try:
+        values = np.fromiter(map(float, tokens), float, len(tokens))
+    except (ValueError, OverflowError):
+        return None
+    return values if np.isfinite(values).all() else None
 
 
 def is_number(token: str) -> bool:
@@ -176,6 +247,18 @@ def measurement_kind(role: str) -> str:
     if role == "check":
         return "check"
     return "tie"
+
+
+def set_measurement_kinds(piece: Project, into: Optional[Project] = None) -> None:
+    """Each measurement of ``piece``'s photos gets the kind of its point's role in ``piece`` (else in
+    ``into``, else tie). Measurements are read as ties: with no control or check point nothing is visited."""
+    kinds = {g.id: measurement_kind(g.role) for g in (into.points.values() if into is not None else ())}
+    kinds.update((g.id, measurement_kind(g.role)) for g in piece.points.values())
+    if all(kind == "tie" for kind in kinds.values()):
+        kinds = {}
+    for p in piece.photos if kinds else ():
+        for m in p.measurements:
+            m.kind = kinds.get(m.point_id, "tie")
 
 
 def photo_name(photo: Photo) -> str:

@@ -33,6 +33,7 @@ back by the importer. Point ids must be single words.
 from __future__ import annotations
 
 import logging
+from itertools import repeat
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
@@ -44,15 +45,19 @@ from ..geometry import angles_from_matrix, rotation_matrix
 from ..model import Camera, ExteriorOrientation, GroundPoint, Measurement, Photo, Project
 from . import FormatError
 from .lines import (
+    Table,
     check_token,
     data_lines,
     field_lines,
+    floats,
     is_number,
-    measurement_kind,
     number,
     photo_orientations,
     quoted,
+    read_text,
+    set_measurement_kinds,
     shorten,
+    table,
 )
 
 log = logging.getLogger(__name__)
@@ -78,14 +83,20 @@ class ImageBlock:
 
 # --------------------------------------------------------------------------- read
 def read_image_coordinates(path, unit: str = "mm") -> list[ImageBlock]:
-    """The blocks of a PAT-B .im file; FormatError naming file:line of every bad record."""
+    """The blocks of a PAT-B .im file; FormatError naming file:line of every bad record. A clean file
+    is read column by column (``_image_blocks_fast``); any doubt sends it through the line-by-line
+    reader below, which names every problem."""
     path = Path(path)
     scale = _unit_scale(unit)
+    text = read_text(path)
+    fast = _image_blocks_fast(table(text), scale)
+    if fast is not None:
+        return fast
     problems: list[str] = []
     blocks: list[ImageBlock] = []
     current: Optional[ImageBlock] = None
     seen_photos: set[str] = set()
-    for lineno, where, f in field_lines(path):
+    for lineno, where, f in field_lines(path, text):
         if current is None:
             if f[0] == END and len(f) == 1:
                 continue  # end-of-file mark
@@ -128,6 +139,41 @@ def read_image_coordinates(path, unit: str = "mm") -> list[ImageBlock]:
         problems.append(f"{path}:{current.line}: truncated block: photo {shorten(current.photo)} has no -99 end record")
     if problems:
         raise FormatError(problems)
+    return blocks
+
+
+def _image_blocks_fast(t: Optional[Table], scale: float) -> Optional[list[ImageBlock]]:
+    """The blocks of a .im file's ``Table`` when every record is clean (what the line-by-line reader
+    would return without a problem), else None. Rows: a header (photo [c]) after each -99 end
+    record (or first), then point records (point x y) up to the next -99."""
+    if t is None or not len(t.count):
+        return None
+    first = t.tokens[t.start]
+    is_end = first == END
+    after_end = np.r_[True, is_end[:-1]]
+    header, point = ~is_end & after_end, ~is_end & ~after_end
+    if not is_end[-1] or (t.count[is_end] != 1).any() or (t.count[point] != 3).any() \
+            or (t.count[header] > 2).any():
+        return None
+    rows = np.flatnonzero(header)
+    photos = first[rows].tolist()
+    if not all(map(_is_int, photos)) or len(set(photos)) != len(photos):
+        return None
+    problems: list[str] = []
+    focal = [number(t.tokens[t.start[r] + 1], "", "", problems) if t.count[r] == 2 else None for r in rows.tolist()]
+    if problems or any(c is not None and c <= 0 for c in focal):
+        return None
+    xs, ys = floats(t.column(1, point)), floats(t.column(2, point))
+    if xs is None or ys is None:
+        return None
+    ids, xs, ys = first[point].tolist(), (xs * scale).tolist(), (ys * scale).tolist()
+    bounds = np.searchsorted(np.cumsum(header)[point] - 1, np.arange(len(rows) + 1)).tolist()
+    blocks = []
+    for k, (photo, c, line) in enumerate(zip(photos, focal, t.lineno[rows].tolist())):
+        a, b = bounds[k], bounds[k + 1]
+        if len(set(ids[a:b])) != b - a:
+            return None  # a point measured twice: the slow reader names it
+        blocks.append(ImageBlock(photo, c, line, list(map(Measurement, ids[a:b], xs[a:b], ys[a:b], repeat("mm")))))
     return blocks
 
 
@@ -317,7 +363,7 @@ def read(source, into: Optional[Project] = None, focal_mm: Optional[float] = Non
             if c not in cams:
                 cams[c] = Camera(id=f"patb-{len(cams) + 1}", name=f"PAT-B camera c = {c:g} mm", focal_mm=c)
             piece.cameras[cams[c].id] = cams[c]
-            for m in b.measurements:
+            for m in b.measurements if point_names else ():
                 m.point_id = point_names.get(m.point_id, m.point_id)
             ph = Photo(id=pid, camera_id=cams[c].id, position=k, measurements=b.measurements)
             piece.photos.append(ph)
@@ -360,10 +406,7 @@ def read(source, into: Optional[Project] = None, focal_mm: Optional[float] = Non
         if unused:
             log.warning("%s: %d number(s) match no photo or point (%s)", files["map"], len(unused),
                         ", ".join(shorten(n, 12) for n in unused[:5]))
-    for p in piece.photos:
-        for m in p.measurements:
-            m.kind = measurement_kind(piece.point_role(m.point_id) if m.point_id in piece.points else
-                                      (into.point_role(m.point_id) if into is not None else "tie"))
+    set_measurement_kinds(piece, into)
     if into is None:
         return piece
     from ..merge import merge_projects

@@ -201,7 +201,7 @@ def read(source, into=None, photo_names: Optional[Sequence[str]] = None, camera=
     ``camera`` JSON file; ``control`` is an optional DBAT control file.
     """
     from ..model import GroundPoint, Photo, Project
-    from .lines import measurement_kind
+    from .lines import set_measurement_kinds
 
     names = list(photo_names) if photo_names else (preamble_photo_names(source)
                                                   or (into.photo_ids() if into is not None else None))
@@ -229,11 +229,7 @@ def read(source, into=None, photo_names: Optional[Sequence[str]] = None, camera=
         for pid, name, X, Y, Z, sig in read_dbat_control(control):
             piece.points[pid] = GroundPoint(id=pid, name=name, X=X, Y=Y, Z=Z,
                                             sigma_m=sig if sig is not None else (0.0, 0.0, 0.0), role="control")
-    for p in piece.photos:
-        for m in p.measurements:
-            role = piece.point_role(m.point_id) if m.point_id in piece.points else (
-                into.point_role(m.point_id) if into is not None else "tie")
-            m.kind = measurement_kind(role)
+    set_measurement_kinds(piece, into)
     if into is None:
         return piece
     from ..merge import merge_projects
