@@ -18,12 +18,13 @@ from __future__ import annotations
 
 import csv
 import math
+from itertools import repeat
 from pathlib import Path
 from typing import Optional
 
 from ..model import POINT_ROLES, Camera, GroundPoint, Measurement, Photo, Project, Settings
 from . import FormatError
-from .lines import csv_rows, load_json, number, read_text, shorten
+from .lines import csv_rows, floats, load_json, number, read_text, set_measurement_kinds, shorten, table
 
 HEIGHT_ONLY_SIGMA_M = 1000.0
 
@@ -111,13 +112,22 @@ def read_camera(path: Path, problems: list[str]) -> Optional[Camera]:
     return cam if not v.problems else None
 
 
-def read_observations(path: Path, problems: list[str]) -> list[tuple[str, Measurement, int]]:
+OBSERVATION_COLUMNS = (["photo", "point", "x_mm", "y_mm"], ["sigma_um"])
+
+
+def read_observations(path: Path, problems: list[str], principal_point_mm=(0.0, 0.0)) -> list[tuple[str, Measurement, int]]:
+    """(photo, measurement, line) of each observation, stored in the fiducial frame: the file's
+    principal-point-origin coordinates plus ``principal_point_mm``."""
     text = _read_text(path, problems)
     if text is None:
         return []
+    ppx, ppy = principal_point_mm
+    fast = _observations_fast(text, ppx, ppy)
+    if fast is not None:
+        return fast
     out = []
     seen: dict[tuple[str, str], int] = {}
-    for line, rec in _rows(path, text, ["photo", "point", "x_mm", "y_mm"], ["sigma_um"], problems):
+    for line, rec in _rows(path, text, *OBSERVATION_COLUMNS, problems):
         photo, point = rec["photo"][0], rec["point"][0]
         if not photo:
             problems.append(f"{path}:{line}:{rec['photo'][1]}: empty photo id")
@@ -136,8 +146,40 @@ def read_observations(path: Path, problems: list[str]) -> list[tuple[str, Measur
         seen[(photo, point)] = line
         if x is None or y is None or not photo or not point:
             continue
-        out.append((photo, Measurement(point_id=point, x=x, y=y, unit="mm", sigma_um=sigma), line))
+        out.append((photo, Measurement(point_id=point, x=x + ppx, y=y + ppy, unit="mm", sigma_um=sigma), line))
     return out
+
+
+def _observations_fast(text: str, ppx: float, ppy: float) -> Optional[list[tuple[str, Measurement, int]]]:
+    """``read_observations``'s result, column by column, for a clean file whose first line is the
+    header; None otherwise (the line-by-line reader names every problem)."""
+    head, _, body = text.partition("\n")
+    header = [c.strip() for c in head.split(",")]
+    required, optional = OBSERVATION_COLUMNS
+    if '"' in head or "#" in head or not set(required) <= set(header) <= set(required + optional) \
+            or len(set(header)) != len(header):
+        return None
+    t = table(body, ",", 2)
+    if t is None or not len(t.count) or (t.count != len(header)).any():
+        return None
+    col = {h: list(map(str.strip, t.column(j))) for j, h in enumerate(header)}
+    photos, points = col["photo"], col["point"]
+    if not all(photos) or not all(points) or any(p.startswith("#") for p in photos) \
+            or len(set(zip(photos, points))) != len(photos):
+        return None
+    xs, ys = floats(col["x_mm"]), floats(col["y_mm"])
+    if xs is None or ys is None:
+        return None
+    sigmas = [None] * len(photos)
+    if "sigma_um" in col:
+        given = [k for k, v in enumerate(col["sigma_um"]) if v]
+        values = floats([col["sigma_um"][k] for k in given])
+        if values is None or (values <= 0).any():
+            return None
+        for k, v in zip(given, values.tolist()):
+            sigmas[k] = v
+    ms = list(map(Measurement, points, (xs + ppx).tolist(), (ys + ppy).tolist(), repeat("mm"), sigmas))
+    return list(zip(photos, ms, t.lineno.tolist()))
 
 
 def read_control(path: Path, problems: list[str]) -> list[GroundPoint]:
@@ -217,7 +259,7 @@ def _import_csv(observations, control, camera, strip_order, image_sigma_um, name
     problems: list[str] = []
     obs_path, ctl_path, cam_path = Path(observations), Path(control), Path(camera)
     cam = read_camera(cam_path, problems)
-    obs = read_observations(obs_path, problems)
+    obs = read_observations(obs_path, problems, cam.principal_point_mm if cam is not None else (0.0, 0.0))
     ground = read_control(ctl_path, problems)
     order = read_strip_order(Path(strip_order), problems) if strip_order else None
     if image_sigma_um is not None and not (image_sigma_um > 0 and math.isfinite(image_sigma_um)):
@@ -250,22 +292,16 @@ def _import_csv(observations, control, camera, strip_order, image_sigma_um, name
         project.settings.image_sigma_um = float(image_sigma_um)
     cam.id = cam.id or "camera"
     project.cameras[cam.id] = cam
-    ppx, ppy = cam.principal_point_mm
     by_photo: dict[str, Photo] = {}
     for s, ids in enumerate(strips):
         for k, pid in enumerate(ids):
             ph = Photo(id=pid, camera_id=cam.id, strip=s, position=k)
             by_photo[pid] = ph
             project.photos.append(ph)
-    roles = {g.id: g.role for g in ground}
     for pid, m, _ in obs:
-        # stored in the fiducial frame: principal-point origin + the principal point
-        m.x += ppx
-        m.y += ppy
-        role = roles.get(m.point_id, "tie")
-        m.kind = "check" if role == "check" else ("control" if role in ("control", "horizontal", "vertical") else "tie")
         by_photo[pid].measurements.append(m)
     for g in ground:
         project.points[g.id] = g
+    set_measurement_kinds(project)
     project.sort_photos()
     return project

@@ -150,7 +150,7 @@ def table(text: str, sep: Optional[str] = None, first_line: int = 1) -> Optional
     ``sep`` (fields not stripped, as ``csv.reader`` without quotes gives them); a row is a line that
     is not blank; ``first_line`` is the file's line number of the text's first line. None when the
     text has what only the line-by-line reader handles (other line breaks; quotes or NUL with a ``sep``)."""
-    from itertools import chain
+    from itertools import chain, repeat
 
     if not FAST_PATH:
         return None
@@ -166,9 +166,11 @@ def table(text: str, sep: Optional[str] = None, first_line: int = 1) -> Optional
         count = np.fromiter(map(len, rows), np.intp, len(rows))
         keep = np.flatnonzero(count)
     else:
-        rows = [line.split(sep) for line in lines]
+        rows = list(map(str.split, lines, repeat(sep)))
         count = np.fromiter(map(len, rows), np.intp, len(rows))
-        keep = np.flatnonzero(np.fromiter(map(len, map(str.strip, lines)), np.intp, len(lines)))
+        blank = np.fromiter(map(str.isspace, lines), bool, len(lines)) | (count == 1) & \
+            (np.fromiter(map(len, lines), np.intp, len(lines)) == 0)
+        keep = np.flatnonzero(~blank)
         if len(keep) < len(rows):
             rows = [rows[k] for k in keep.tolist()]
     count = count[keep]

@@ -9,13 +9,16 @@ from __future__ import annotations
 
 import csv
 import math
+from itertools import repeat
 from pathlib import Path
 from typing import Optional, Sequence
+
+import numpy as np
 
 from ..atomic import write_atomic
 from ..model import Measurement
 from . import FormatError
-from .lines import csv_rows, data_lines, number, quoted, read_text, shorten
+from .lines import Table, csv_rows, data_lines, floats, number, quoted, read_text, shorten, table
 
 HEADER_START = "Object Point ID"
 
@@ -32,10 +35,14 @@ def read_marks(path, photo_names: Optional[Sequence[str]] = None) -> dict[str, l
         ci, cp, cx, cy = (header.index(h) for h in ("Object Point ID", "Photo #", "X (pixels)", "Y (pixels)"))
     except ValueError as exc:
         raise FormatError(f"{path}:{start + 1}: header lacks a column ({shorten(exc)})") from None
+    body = "\n".join(lines[start + 1:])
+    fast = _marks_fast(table(body, ",", start + 2), (ci, cp, cx, cy), photo_names)
+    if fast is not None:
+        return fast
     problems: list[str] = []
     out: dict[str, list[Measurement]] = {}
     seen: set[tuple[str, str]] = set()
-    rows = csv_rows("\n".join(lines[start + 1:]))
+    rows = csv_rows(body)
     lineno = start + 1
     while True:
         try:
@@ -84,6 +91,42 @@ def read_marks(path, photo_names: Optional[Sequence[str]] = None) -> dict[str, l
         out.setdefault(photo, []).append(Measurement(point_id=pid, x=vals[0], y=vals[1], unit="px"))
     if problems:
         raise FormatError(problems)
+    return out
+
+
+def _marks_fast(t: Optional[Table], columns, photo_names) -> Optional[dict[str, list[Measurement]]]:
+    """``read_marks``'s result from the marks' ``Table`` when every row is clean, else None."""
+    ci, cp, cx, cy = columns
+    if t is None or not len(t.count) or t.count.min() <= max(columns):
+        return None
+    numbers = t.column(cp)
+    if max(map(len, numbers)) >= 20:
+        return None
+    try:
+        nums = np.fromiter(map(int, numbers), np.int64, len(numbers))
+    except ValueError:
+        return None
+    xs, ys, ids = floats(t.column(cx)), floats(t.column(cy)), list(map(str.strip, t.column(ci)))
+    if xs is None or ys is None or not all(ids):
+        return None
+    if photo_names is not None:
+        names = list(photo_names)
+        if len(set(names)) != len(names) or nums.min() < 1 or nums.max() > len(names):
+            return None
+    else:
+        names = None
+    first_rows = np.unique(nums, return_index=True)[1]  # photos in the order of their first mark
+    order = np.argsort(nums, kind="stable")
+    marks = list(map(Measurement, np.array(ids, dtype=object)[order].tolist(), xs[order].tolist(), ys[order].tolist(),
+                     repeat("px")))
+    bounds = np.r_[0, np.cumsum(np.bincount(nums[order] - nums.min()))].tolist()
+    out: dict[str, list[Measurement]] = {}
+    for n in nums[np.sort(first_rows)].tolist():
+        k = n - int(nums.min())
+        group = marks[bounds[k]:bounds[k + 1]]
+        if len({m.point_id for m in group}) != len(group):
+            return None  # a point marked twice on a photo: the line-by-line reader names it
+        out[names[n - 1] if names is not None else str(n)] = group
     return out
 
 
