@@ -1,0 +1,148 @@
+"""Memory before a solve: an estimate of what a method needs for a project, the memory the machine
+(or its cgroup) has available, and a refusal with a message instead of being killed mid-solve.
+
+The estimate follows what the solvers hold at their peak (measured with tracemalloc on synthetic
+strips and blocks, ``tests/core/test_resources.py`` keeps it within a factor of 2):
+
+* per image observation: its Jacobian blocks, weights, residuals and the statistics over them
+  (redundancy numbers, w / tau, the snooping rounds): ``BYTES_PER_OBSERVATION``, scaled by the
+  method (pairs hold fewer windows at a time than triplets, quads more);
+* the reduced camera system and its selected inverse: 6 x 6 blocks over the band that the
+  reverse Cuthill-McKee ordering of the photos gives (photos sharing a point are neighbours),
+  ``BAND_COPIES`` times its storage (band, factor, inverse blocks). A strip has a narrow band,
+  a block one of about two strips.
+"""
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional
+
+from .model import Project
+from .report import SolveError
+
+BYTES_PER_OBSERVATION = 8.7e3  # bundle and triplets, measured (strips of 300 and 1000 photos)
+METHOD_FACTOR = {"pairs": 0.55, "triplets": 1.0, "quads": 1.6, "bundle": 1.0}  # measured on a 10 x 50 block
+BAND_COPIES = 3.7  # band storage, its factor and the selected inverse (10 x 50 and 20 x 50 blocks)
+BASE_BYTES = 2e6  # the working set of any solve, however small
+CAMERA_UNKNOWNS = 6
+
+
+class MemoryLimitError(SolveError):
+    """The chosen method would need more memory than is available; nothing was started."""
+
+
+@dataclass(frozen=True)
+class MemoryEstimate:
+    """What a solve of ``method`` is expected to hold at its peak (bytes), and of what."""
+
+    method: str
+    photos: int
+    points: int
+    observations: int
+    observations_bytes: float  # observations and their statistics
+    camera_system_bytes: float  # the reduced camera system, its factor and selected inverse
+    base_bytes: float = BASE_BYTES
+
+    @property
+    def total_bytes(self) -> float:
+        return self.base_bytes + self.observations_bytes + self.camera_system_bytes
+
+    def line(self) -> str:
+        return (f"{self.method} needs about {size_text(self.total_bytes)} for this project ({self.photos} photos, "
+                f"{self.points} points, {self.observations} image observations: {size_text(self.observations_bytes)} "
+                f"for the observations and their statistics, {size_text(self.camera_system_bytes)} for the reduced "
+                "camera system)")
+
+
+def estimate_memory(project: Project, method: str) -> MemoryEstimate:
+    """The peak memory a solve of ``method`` is expected to need for ``project``."""
+    import numpy as np
+    import scipy.sparse as sp
+    from scipy.sparse import csgraph
+
+    photo_index, point_index = [], []
+    points: dict[str, int] = {}
+    for i, ph in enumerate(project.photos):
+        ids = [m.point_id for m in ph.measurements if m.kind != "fiducial" and m.active]
+        photo_index.extend([i] * len(ids))
+        point_index.extend(points.setdefault(pid, len(points)) for pid in ids)
+    n_photos, n_obs = len(project.photos), len(photo_index)
+    band = 0
+    if n_obs:
+        incidence = sp.csr_matrix((np.ones(n_obs), (photo_index, point_index)), shape=(n_photos, len(points)))
+        graph = (incidence @ incidence.T).tocsr()
+        order = csgraph.reverse_cuthill_mckee(graph, symmetric_mode=True)
+        rank = np.empty_like(order)
+        rank[order] = np.arange(len(order))
+        coo = graph.tocoo()
+        band = int(np.abs(rank[coo.row] - rank[coo.col]).max())
+    factor = METHOD_FACTOR.get(method, 1.0)
+    system = BAND_COPIES * 8.0 * CAMERA_UNKNOWNS ** 2 * n_photos * (band + 1)
+    return MemoryEstimate(method, n_photos, len(points), n_obs, factor * BYTES_PER_OBSERVATION * n_obs,
+                          factor * system)
+
+
+def available_memory_bytes(proc: str = "/proc", cgroup: str = "/sys/fs/cgroup") -> Optional[float]:
+    """The memory a new allocation can have: ``MemAvailable`` of ``/proc/meminfo``, or less when the
+    process's cgroup (v2 ``memory.max``, v1 ``memory/memory.limit_in_bytes``) leaves less; None when
+    neither can be read."""
+    values = []
+    try:
+        m = re.search(r"^MemAvailable:\s+(\d+)\s*kB", Path(proc, "meminfo").read_text(), re.M)
+        if m:
+            values.append(int(m.group(1)) * 1024.0)
+    except OSError:
+        pass
+    for limit_file, usage_file in (("memory.max", "memory.current"),
+                                   ("memory/memory.limit_in_bytes", "memory/memory.usage_in_bytes")):
+        try:
+            limit = Path(cgroup, limit_file).read_text().strip()
+            usage = Path(cgroup, usage_file).read_text().strip()
+        except OSError:
+            continue
+        if limit.isdigit() and usage.isdigit() and int(limit) < 2 ** 60:  # "max" or a huge number: no limit
+            values.append(max(0.0, float(int(limit) - int(usage))))
+        break
+    return min(values) if values else None
+
+
+def parse_size(text: str) -> float:
+    """Bytes of a size such as ``512M``, ``2G``, ``1.5GB`` or ``800000000``; ValueError otherwise."""
+    m = re.fullmatch(r"\s*(\d+(?:\.\d*)?|\.\d+)\s*([kKmMgGtT]?)(?:i?[bB])?\s*", text or "")
+    if not m:
+        raise ValueError(f"{text!r} is not a size (e.g. 512M, 2G)")
+    value = float(m.group(1)) * 1024.0 ** " KMGT".index(m.group(2).upper() or " ")
+    if not math.isfinite(value) or value <= 0:
+        raise ValueError(f"{text!r} is not a positive size")
+    return value
+
+
+def size_text(nbytes: float) -> str:
+    """``1.5 GB``, ``320 MB``, ``12 kB`` (powers of 1024)."""
+    for unit, scale in (("GB", 1024.0 ** 3), ("MB", 1024.0 ** 2), ("kB", 1024.0)):
+        if nbytes >= scale:
+            return f"{nbytes / scale:.3g} {unit}"
+    return f"{nbytes:.0f} B"
+
+
+def check_memory(project: Project, method: str, max_memory_bytes: Optional[float] = None,
+                 available: Optional[float] = None) -> MemoryEstimate:
+    """The estimate, or MemoryLimitError naming the method, the estimate and the memory available
+    (the smaller of ``max_memory_bytes`` and the machine's / cgroup's), with the methods that fit."""
+    est = estimate_memory(project, method)
+    free = available_memory_bytes() if available is None else available
+    limits = [(v, why) for v, why in ((max_memory_bytes, "--max-memory"), (free, "available")) if v is not None]
+    if not limits:
+        return est
+    limit, why = min(limits)
+    if est.total_bytes <= limit:
+        return est
+    others = [(estimate_memory(project, m).total_bytes, m) for m in METHOD_FACTOR if m != method]
+    fitting = [f"{m} (about {size_text(b)})" for b, m in sorted(others) if b <= limit]
+    hint = (f"try method {' or '.join(fitting)}" if fitting else
+            "no method fits: split the block into parts, or solve on a machine with more memory")
+    where = f"--max-memory {size_text(limit)}" if why == "--max-memory" else f"{size_text(limit)} available"
+    raise MemoryLimitError(f"{est.line()}, more than the {where}; not started: {hint}")
