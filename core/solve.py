@@ -28,11 +28,13 @@ def register(method: str):
 
 
 def solve_project(project: Project, method: Optional[str] = None, config=None, progress=None,
-                  cancelled=None) -> SolveReport:
+                  cancelled=None, max_memory_bytes: Optional[float] = None) -> SolveReport:
     """Run ``method`` (default: the project's setting) and return its report.
 
     ``progress(fraction, text)`` is called at stage boundaries; ``cancelled()``
-    returning True stops the solve with a SolveError at the next boundary.
+    returning True stops the solve with a SolveError at the next boundary. A method
+    that would need more memory than is available (or than ``max_memory_bytes``)
+    is not started: ``core.resources.MemoryLimitError`` says what it needs.
     """
     method = method or project.settings.method
     if method not in METHODS:
@@ -41,6 +43,9 @@ def solve_project(project: Project, method: Optional[str] = None, config=None, p
         importlib.import_module(METHOD_MODULES[method])
     if method not in STAGES:
         raise SolveError(f"method {method} is not available in this build")
+    from .resources import check_memory
+
+    check_memory(project, method, max_memory_bytes)
     stage = STAGES[method]
     if config is None:
         config = config_from_settings(project, method)
