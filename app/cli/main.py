@@ -124,9 +124,15 @@ def _cmd_solve(args) -> int:
         notes.append(f"--robust {args.robust} applies to the bundle only; the {args.method} solve ignores it")
     if args.start and args.start != "auto" and args.method != "bundle":
         notes.append(f"--start {args.start} applies to the bundle only")
+    from triplet_at.core.resources import parse_size
+
+    try:
+        max_memory = parse_size(args.max_memory) if args.max_memory is not None else None
+    except ValueError as exc:
+        raise CliError(f"--max-memory: {exc}") from None
     try:
         with time_limit(args.max_seconds) as cancelled:
-            report = solve_project(project, args.method, cancelled=cancelled)
+            report = solve_project(project, args.method, cancelled=cancelled, max_memory_bytes=max_memory)
     except SolveTimeout as exc:
         raise CliError(str(exc)) from None
     out = sys.stderr if args.json else sys.stdout
@@ -229,6 +235,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--export", metavar="DIR")
     s.add_argument("--save", action="store_true", help="store the results in the project file")
     s.add_argument("--max-seconds", type=float, metavar="S", help="stop a solve still running after S seconds")
+    s.add_argument("--max-memory", metavar="SIZE", help="refuse a method whose estimated memory exceeds SIZE "
+                   "(e.g. 2G; always: the memory available)")
     s.add_argument("--json", action="store_true", help="print the summary (summary.json) on stdout, the rest on stderr")
     x = s.add_argument_group("expert options (override the project's settings for this solve; kept with --save)")
     x.add_argument("--image-sigma-um", type=float, metavar="S",
