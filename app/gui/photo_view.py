@@ -748,8 +748,9 @@ class TripletView(QWidget):
             lay = QVBoxLayout(col)
             lay.setContentsMargins(0, 0, 0, 0)
             lay.setSpacing(2)
-            label = QLabel(photo_id, col)
-            label.setTextFormat(Qt.TextFormat.PlainText)  # an id is data, not markup
+            label = QLabel(col)
+            label.setTextFormat(Qt.TextFormat.PlainText)  # an id is data, not markup: plain before the text is set
+            label.setText(photo_id)  # (QLabel(text) renders it as rich text at once, loading its images)
             label.setAlignment(Qt.AlignmentFlag.AlignCenter)
             view = PhotoView(col, cache_dir=self._cache_dir)
             lay.addWidget(label)
