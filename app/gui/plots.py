@@ -9,6 +9,7 @@ residual does: v = observed - computed.
 """
 from __future__ import annotations
 
+import html  # pyqtgraph titles are HTML: ids escaped (never markup Qt would load)
 import logging
 import math
 from typing import Optional
@@ -171,7 +172,7 @@ class PhotoResidualPlot(QWidget):
                 a = np.array(xy)
                 pi.plot(a[:, 0], a[:, 1], pen=None, symbol="o", symbolSize=6, symbolBrush="#b7950b")
             self.drawn["points"] = len(xy)
-            self.plot.setTitle(f"Photo {self.photo_id}: no solve yet", color="#222")
+            self.plot.setTitle(f"Photo {html.escape(self.photo_id)}: no solve yet", color="#222")
             return
         # points by role
         for role, colour in ROLE_COLOURS.items():
@@ -190,11 +191,11 @@ class PhotoResidualPlot(QWidget):
         self._shown_points = [(o.point, float(xy[0]), float(xy[1])) for o, xy in pts]
         if self.mode == "residuals":
             self._draw_vectors(pi, pts, crit)
-            self.plot.setTitle(f"Photo {self.photo_id}: residuals × {self.exaggeration:g} ({report.method})",
+            self.plot.setTitle(f"Photo {html.escape(self.photo_id)}: residuals × {self.exaggeration:g} ({report.method})",
                                color="#222")
         else:
             self._draw_redundancy(pi, pts)
-            self.plot.setTitle(f"Photo {self.photo_id}: redundancy numbers rx (—), ry (|) ({report.method})",
+            self.plot.setTitle(f"Photo {html.escape(self.photo_id)}: redundancy numbers rx (—), ry (|) ({report.method})",
                                color="#222")
         if cam is not None and cam.format_mm:  # the photo, not the longest (rejected) vector
             fw, fh = cam.format_mm
