@@ -24,6 +24,16 @@ if [ ${#missing[@]} -gt 0 ]; then
   fi
 fi
 
+# strace: the test that Qt opens no file named in an id (tests/app/test_qt_file_access.py) traces the GUI
+# with it, and skips without it; not needed to run the program.
+if ! command -v strace >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1; then
+  if [ "$(id -u)" = 0 ]; then
+    { apt-get update -qq && apt-get install -y -qq strace >/dev/null; } || echo "setup: strace not installed (a test will skip)" >&2
+  elif command -v sudo >/dev/null 2>&1; then
+    { sudo apt-get update -qq && sudo apt-get install -y -qq strace >/dev/null; } || echo "setup: strace not installed (a test will skip)" >&2
+  fi
+fi
+
 PY=${PYTHON:-python3}
 if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
