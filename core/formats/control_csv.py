@@ -27,10 +27,23 @@ import re
 from pathlib import Path
 from typing import Optional
 
+import numpy as np
+
 from ..atomic import write_atomic
 from ..model import CONTROL_ROLES, GroundPoint, Measurement, Photo, Project
 from . import FormatError
-from .lines import PhotoMatcher, data_lines, is_number, measurement_pixels, number, photo_name, shorten
+from .lines import (
+    PhotoMatcher,
+    data_lines,
+    data_table,
+    floats,
+    is_number,
+    measurement_pixels,
+    number,
+    photo_name,
+    read_text,
+    shorten,
+)
 
 log = logging.getLogger(__name__)
 
@@ -133,11 +146,15 @@ def read_metashape(path, sigma_m=None) -> tuple[Optional[str], dict[str, GroundP
     """(CRS, points) of a Metashape reference CSV."""
     path = Path(path)
     default = tuple(sigma_m) if sigma_m is not None else (0.0, 0.0, 0.0)
+    text = read_text(path)
+    fast = _metashape_fast(text, default)
+    if fast is not None:
+        return fast
     problems: list[str] = []
     comments: list[str] = []
     points: dict[str, GroundPoint] = {}
     first = True
-    for lineno, s in data_lines(path, comments):
+    for lineno, s in data_lines(path, comments, text):
         where = f"{path}:{lineno}"
         f = [t.strip() for t in s.split(",")] if "," in s else [t.strip() for t in re.split(r"\t| +", s)]
         if first:
@@ -188,10 +205,71 @@ def read_metashape(path, sigma_m=None) -> tuple[Optional[str], dict[str, GroundP
         points[label] = GroundPoint(id=label, X=X, Y=Y, Z=Z, sigma_m=tuple(sig), role=role)
     if problems:
         raise FormatError(problems)
+    return _last_comment_crs(comments), points
+
+
+def _last_comment_crs(comments: list[str]) -> Optional[str]:
     crs: Optional[str] = None
     for c in comments:  # the last comment naming a CRS
         crs = _comment_crs(c) or crs
-    return crs, points
+    return crs
+
+
+METASHAPE_ENABLED = {"1": True, "true": True, "yes": True, "0": False, "false": False, "no": False}
+
+
+def _metashape_fast(text: str, default) -> Optional[tuple[Optional[str], dict[str, GroundPoint]]]:
+    """``read_metashape``'s result column by column for a clean comma-separated file whose rows all
+    have the same number of fields; None otherwise (the line-by-line reader names every problem)."""
+    parsed = data_table(text, ",") if "," in text else None
+    if parsed is None or not len(parsed[0].count):
+        return None
+    t, comments = parsed
+    rows = np.arange(len(t.count))
+    second = t.tokens[t.start[0] + 1].strip() if t.count[0] >= 2 else ""
+    if second and not is_number(second):
+        rows = rows[1:]  # a header row
+    n = int(t.count[rows[0]]) if len(rows) else 0
+    if n not in (4, 7, 8) or (t.count[rows] != n).any():
+        return None
+    col = [list(map(str.strip, t.column(j, rows))) for j in range(n)]
+    labels = col[0]
+    if not all(labels) or len(set(labels)) != len(labels):
+        return None
+    given = [np.array(list(map(bool, c))) for c in col[1:7]] if n >= 7 else \
+        [np.array(list(map(bool, c))) for c in col[1:4]] + [np.zeros(len(labels), bool)] * 3
+    values = []
+    for j in range(6):
+        v = np.full(len(labels), np.nan)
+        if j < n - 1 and given[j].any():
+            parsed_column = floats([x for x, g in zip(col[j + 1], given[j]) if g])
+            if parsed_column is None:
+                return None
+            v[given[j]] = parsed_column
+        values.append(v)
+    if (np.stack(values[3:]) < 0).any():
+        return None
+    gx, gy, gz = given[:3]
+    vertical, horizontal, full = ~gx & ~gy & gz, gx & gy & ~gz, gx & gy & gz
+    if not (vertical | horizontal | full).all():
+        return None
+    enabled = np.ones(len(labels), bool)
+    if n == 8:
+        words = [e.lower() for e in col[7]]
+        if not set(words) <= set(METASHAPE_ENABLED):
+            return None
+        enabled = np.array([METASHAPE_ENABLED[e] for e in words])
+    role = np.where(~enabled, "check", np.where(vertical, "vertical", np.where(horizontal, "horizontal", "control")))
+    # a sigma where the coordinate is given: the file's, else the default; none for check points
+    sig = [np.where(g & enabled, np.where(sg, v, d), np.nan) for g, sg, v, d in zip(given[:3], given[3:], values[3:], default)]
+
+    def listed(v):
+        return [None if x != x else x for x in v.tolist()]
+
+    X, Y, Z = (listed(np.where(g, v, np.nan)) for g, v in zip(given[:3], values[:3]))
+    sigmas = list(zip(*(listed(v) for v in sig)))
+    points = dict(zip(labels, map(GroundPoint, labels, X, Y, Z, sigmas, role.tolist())))
+    return _last_comment_crs(comments), points
 
 
 def read(source, into: Optional[Project] = None, flavour: str = "auto", sigma_m=None) -> Project:

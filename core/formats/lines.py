@@ -98,10 +98,10 @@ def read_lines(path, text: Optional[str] = None) -> list[tuple[int, str]]:
     return list(enumerate((read_text(path) if text is None else text).splitlines(), 1))
 
 
-def data_lines(path, comments: Optional[list[str]] = None) -> Iterator[tuple[int, str]]:
-    """(line number, stripped text) of the lines that are neither blank nor ``#`` comments;
-    the stripped comment lines are appended to ``comments`` when it is given."""
-    for lineno, text in read_lines(path):
+def data_lines(path, comments: Optional[list[str]] = None, text: Optional[str] = None) -> Iterator[tuple[int, str]]:
+    """(line number, stripped text) of the lines that are neither blank nor ``#`` comments (of ``text``
+    when the file is already read); the stripped comment lines are appended to ``comments`` when given."""
+    for lineno, text in read_lines(path, text):
         s = text.strip()
         if not s:
             continue
@@ -179,6 +179,19 @@ def table(text: str, sep: Optional[str] = None, first_line: int = 1) -> Optional
     start = np.zeros(len(count), np.intp)
     np.cumsum(count[:-1], out=start[1:])
     return Table(tokens, keep + first_line, count, start)
+
+
+def data_table(text: str, sep: Optional[str] = None) -> Optional[tuple[Table, list[str]]]:
+    """(``table`` of the lines that are not ``#`` comments, the stripped comment lines) as ``data_lines``
+    sees them, line numbers kept; None where ``table`` declines or a ``#`` is left in a data line."""
+    import re
+
+    comments = re.findall(r"(?m)^[ \t]*(#[^\n]*?)[ \t\r]*$", text) if "#" in text else []
+    body = re.sub(r"(?m)^[ \t]*#[^\n]*$", "", text) if comments else text
+    if "#" in body:
+        return None
+    t = table(body, sep)
+    return (t, comments) if t is not None else None
 
 
 def floats(tokens: list[str]) -> Optional[np.ndarray]:

@@ -20,10 +20,24 @@ import logging
 from pathlib import Path
 from typing import Optional
 
+import numpy as np
+
 from ..atomic import write_atomic
 from ..model import ExteriorOrientation, Project
 from . import FormatError
-from .lines import PhotoMatcher, data_lines, is_number, number, photo_name, photo_orientations, shorten, split_fields
+from .lines import (
+    PhotoMatcher,
+    data_lines,
+    data_table,
+    floats,
+    is_number,
+    number,
+    photo_name,
+    photo_orientations,
+    read_text,
+    shorten,
+    split_fields,
+)
 
 log = logging.getLogger(__name__)
 
@@ -34,12 +48,16 @@ FIELDS = ("X", "Y", "Z", "omega", "phi", "kappa")
 def read_orientations(path) -> tuple[list[tuple[str, ExteriorOrientation, int]], Optional[str]]:
     """([(image name, orientation, line)], CRS or None) of an omega-phi-kappa file."""
     path = Path(path)
+    text = read_text(path)
+    fast = _orientations_fast(text)
+    if fast is not None:
+        return fast
     problems: list[str] = []
     out: list[tuple[str, ExteriorOrientation, int]] = []
     comments: list[str] = []
     seen: dict[str, int] = {}
     first = True
-    for lineno, s in data_lines(path, comments):
+    for lineno, s in data_lines(path, comments, text):
         f = split_fields(s)
         where = f"{path}:{lineno}"
         if first:
@@ -63,12 +81,41 @@ def read_orientations(path) -> tuple[list[tuple[str, ExteriorOrientation, int]],
         out.append((name, ExteriorOrientation(*vals), lineno))
     if problems:
         raise FormatError(problems)
+    return out, _comment_crs(comments)
+
+
+def _comment_crs(comments: list[str]) -> Optional[str]:
+    """The CRS of the last '# CRS: ...' comment."""
     crs = None
-    for c in comments:  # the last '# CRS: ...' comment
+    for c in comments:
         body = c.lstrip("#").strip()
         if body.lower().startswith("crs:"):
             crs = body[4:].strip() or None
-    return out, crs
+    return crs
+
+
+def _orientations_fast(text: str) -> Optional[tuple[list[tuple[str, ExteriorOrientation, int]], Optional[str]]]:
+    """``read_orientations``'s result column by column for a clean file separated by commas on every
+    line or by spaces on every line; None otherwise (the line-by-line reader names every problem)."""
+    sep = "," if "," in text else None
+    if sep is None and "\t" in text:
+        return None
+    parsed = data_table(text, sep)
+    if parsed is None or not len(parsed[0].count):
+        return None
+    t, comments = parsed
+    rows = np.arange(len(t.count))
+    if t.count[0] >= 2 and not is_number(t.tokens[t.start[0] + 1].strip()):
+        rows = rows[1:]  # a header line
+    if not len(rows) or (t.count[rows] < 7).any():
+        return None
+    strip = (lambda col: list(map(str.strip, col))) if sep else (lambda col: col)
+    names = strip(t.column(0, rows))
+    values = [floats(strip(t.column(j, rows))) for j in range(1, 7)]
+    if not all(names) or len(set(names)) != len(names) or any(v is None for v in values):
+        return None
+    eos = list(map(ExteriorOrientation, *(v.tolist() for v in values)))
+    return list(zip(names, eos, t.lineno[rows].tolist())), _comment_crs(comments)
 
 
 def read(source, into: Optional[Project] = None, strict: str = "no") -> Project:

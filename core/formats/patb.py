@@ -181,10 +181,14 @@ def read_control(path, sigma_m: Optional[tuple[float, float, float]] = None) -> 
     """Control and check points of a PAT-B .con file (codes in the module docstring)."""
     path = Path(path)
     sig = tuple(sigma_m) if sigma_m is not None else (0.0, 0.0, 0.0)
+    text = read_text(path)
+    fast = _control_fast(table(text), sig)
+    if fast is not None:
+        return fast
     problems: list[str] = []
     out: list[GroundPoint] = []
     seen: set[str] = set()
-    for _, where, f in field_lines(path):
+    for _, where, f in field_lines(path, text):
         if f[0] == END and len(f) == 1:
             continue
         if len(f) not in (4, 5):
@@ -223,11 +227,15 @@ def read_orientations(path, matrix: str = "image_to_object") -> dict[str, tuple[
     """{photo number: (orientation, line)} of a PAT-B .ori file; the matrix must be a rotation."""
     path = Path(path)
     _check_convention(matrix)
+    text = read_text(path)
+    fast = _orientations_fast(table(text), matrix)
+    if fast is not None:
+        return fast
     problems: list[str] = []
     out: dict[str, tuple[ExteriorOrientation, int]] = {}
     header: Optional[tuple[str, list[float], int]] = None
     elements: list[float] = []
-    for lineno, where, f in field_lines(path):
+    for lineno, where, f in field_lines(path, text):
         if header is None:
             if f[0] == END and len(f) == 1:
                 continue
@@ -272,6 +280,60 @@ def read_orientations(path, matrix: str = "image_to_object") -> dict[str, tuple[
     if problems:
         raise FormatError(problems)
     return out
+
+
+def _control_fast(t: Optional[Table], sig) -> Optional[list[GroundPoint]]:
+    """``read_control``'s points from the .con file's ``Table`` when every record is clean, else None."""
+    if t is None:
+        return None
+    first = t.tokens[t.start]
+    keep = ~((first == END) & (t.count == 1))  # -99 end marks
+    count, start = t.count[keep], t.start[keep]
+    if not len(count) or not ((count == 4) | (count == 5)).all():
+        return None
+    ids = first[keep].tolist()
+    xyz = [floats(t.tokens[start + j].tolist()) for j in (1, 2, 3)]
+    if any(v is None for v in xyz) or len(set(ids)) != len(ids):
+        return None
+    codes = np.full(len(ids), 3)
+    coded = np.flatnonzero(count == 5)
+    written = t.tokens[start[coded] + 4].tolist()
+    known = {c: int(c) for c in written if c.lstrip("+") in {str(k) for k in CODE_ROLES}}
+    if len(known) < len(set(written)):
+        return None
+    codes[coded] = [known[c] for c in written]
+    X, Y, Z = (v.tolist() for v in xyz)
+    for k in np.flatnonzero(codes == 1).tolist():  # horizontal: Z written 0 and ignored
+        Z[k] = None
+    for k in np.flatnonzero(codes == 2).tolist():  # vertical: X Y written 0 and ignored
+        X[k] = Y[k] = None
+    sigmas = {3: sig, 1: (sig[0], sig[1], None), 2: (None, None, sig[2]), 0: (None, None, None)}
+    codes = codes.tolist()
+    return list(map(GroundPoint, ids, X, Y, Z, map(sigmas.get, codes), map(CODE_ROLES.get, codes)))
+
+
+def _orientations_fast(t: Optional[Table], matrix: str) -> Optional[dict[str, tuple[ExteriorOrientation, int]]]:
+    """``read_orientations``'s result from the .ori file's ``Table`` when it is clean and written as
+    PAT-B writes it (per photo a header and rows of 5 and 4 elements), else None."""
+    if t is None or not len(t.count) or len(t.count) % 3 or not (t.count.reshape(-1, 3) == (4, 5, 4)).all():
+        return None
+    heads = t.start[0::3]
+    photos = t.tokens[heads].tolist()
+    if not all(map(_is_int, photos)) or END in photos or len(set(photos)) != len(photos):
+        return None
+    centre = [floats(t.tokens[heads + j].tolist()) for j in (1, 2, 3)]
+    rows = [floats(t.tokens[t.start[k::3] + j].tolist()) for k, n in ((1, 5), (2, 4)) for j in range(n)]
+    if any(v is None for v in centre + rows):
+        return None
+    R = np.stack(rows, axis=-1).reshape(-1, 3, 3)
+    err = np.abs(R @ R.transpose(0, 2, 1) - np.eye(3)).max(axis=(1, 2))
+    if (err > ORTHONORMAL_TOLERANCE).any() or (np.linalg.det(R) < 0).any():
+        return None
+    M = R.transpose(0, 2, 1) if matrix == "image_to_object" else R
+    angles = np.degrees(angles_from_matrix(M)).tolist()
+    lines = t.lineno[0::3].tolist()
+    return {pid: (ExteriorOrientation(x, y, z, *a), line)
+            for pid, x, y, z, a, line in zip(photos, *(c.tolist() for c in centre), angles, lines)}
 
 
 def read_photo_map(path) -> dict[str, str]:
