@@ -24,6 +24,7 @@ from __future__ import annotations
 import logging
 import math
 import re
+from itertools import repeat
 from pathlib import Path
 from typing import Optional
 
@@ -33,6 +34,7 @@ from ..atomic import write_atomic
 from ..model import CONTROL_ROLES, GroundPoint, Measurement, Photo, Project
 from . import FormatError
 from .lines import (
+    OTHER_LINE_BREAKS,
     PhotoMatcher,
     data_lines,
     data_table,
@@ -90,7 +92,11 @@ def read_odm(path, sigma_m=None) -> tuple[Optional[str], dict[str, GroundPoint],
     seen_marks: set[tuple[str, str]] = set()
     unnamed: dict[tuple[int, int, int], list] = {}  # unnamed points in cells of SAME_POINT_M: a linear search
     unnamed_count = [0]
-    for lineno, s in data_lines(path):
+    text = read_text(path)
+    fast = _odm_fast(text, sig)
+    if fast is not None:
+        return fast
+    for lineno, s in data_lines(path, None, text):
         where = f"{path}:{lineno}"
         if crs is None:
             if not _looks_like_crs(s):
@@ -140,6 +146,56 @@ def read_odm(path, sigma_m=None) -> tuple[Optional[str], dict[str, GroundPoint],
     if problems:
         raise FormatError(problems)
     return crs, points, marks
+
+
+def _odm_fast(text: str, sig) -> Optional[tuple[str, dict[str, GroundPoint], list[tuple[str, Measurement, int]]]]:
+    """``read_odm``'s result column by column for a clean gcp_list (tab-separated on every line, or
+    spaces on every line) whose every row names its point; None otherwise (unnamed points, any
+    problem: the line-by-line reader)."""
+    text = text.replace("\r\n", "\n") if "\r" in text else text
+    if any(c in text for c in OTHER_LINE_BREAKS):
+        return None  # numbered by splitlines in the line-by-line reader
+    crs_line, lineno = None, 0
+    for lineno, line in enumerate(text.split("\n", 64)[:64], 1):  # the CRS: the first data line
+        stripped = line.strip()
+        if stripped and not stripped.startswith("#"):
+            crs_line = stripped
+            break
+    if crs_line is None or not _looks_like_crs(crs_line):
+        return None
+    body = text.split("\n", lineno)[-1] if text.count("\n") >= lineno else ""
+    sep = "\t" if "\t" in body else None
+    parsed = data_table(body, sep, first_line=lineno + 1)
+    if parsed is None or not len(parsed[0].count) or (parsed[0].count < 7).any():
+        return None
+    t = parsed[0]
+    if sep is not None:  # fields stripped, and none empty (the reader drops empty ones)
+        t.tokens[:] = list(map(str.strip, t.tokens.tolist()))
+        if not all(t.tokens):
+            return None
+    vals = [floats(t.column(j)) for j in range(5)]
+    if any(v is None for v in vals):
+        return None
+    images, names = t.column(5), t.column(6)
+    if len(set(zip(images, names))) != len(names):
+        return None
+    check = np.zeros(len(names), bool)
+    extra = np.flatnonzero(t.count > 7)
+    check[extra] = [w.lower() == "check" for w in t.column(7, extra)]
+    n = len(names)
+    first = dict(zip(reversed(names), range(n - 1, -1, -1)))  # a point's first row
+    at = np.fromiter(map(first.get, names), np.intp, n)
+    X, Y, Z = vals[:3]
+    if (np.maximum(np.maximum(abs(X - X[at]), abs(Y - Y[at])), abs(Z - Z[at])) > SAME_POINT_M).any():
+        return None
+    rows = sorted(first.values())
+    X, Y, Z, checks = X.tolist(), Y.tolist(), Z.tolist(), check.tolist()
+    points = {names[k]: GroundPoint(names[k], X[k], Y[k], Z[k], (None, None, None) if checks[k] else sig,
+                                    "check" if checks[k] else "control") for k in rows}
+    kinds = ["check" if c else "control" for c in checks]
+    marks = list(map(Measurement, names, vals[3].tolist(), vals[4].tolist(), repeat("px"), repeat(None),
+                     repeat(True), kinds))
+    return _normal_crs(crs_line), points, list(zip(images, marks, t.lineno.tolist()))
 
 
 def read_metashape(path, sigma_m=None) -> tuple[Optional[str], dict[str, GroundPoint]]:
@@ -296,8 +352,9 @@ def read(source, into: Optional[Project] = None, flavour: str = "auto", sigma_m=
         unmatched = []
         by_photo: dict[str, Photo] = {}
         match = PhotoMatcher(into)
+        photo_of = {image: match(image) for image in dict.fromkeys(image for image, _, _ in marks)}
         for image, m, line in marks:
-            photo = match(image)
+            photo = photo_of[image]
             if photo is None:
                 unmatched.append(image)
                 continue

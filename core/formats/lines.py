@@ -123,7 +123,7 @@ def field_lines(path, text: Optional[str] = None) -> Iterator[tuple[int, str, li
 
 # Line breaks of ``str.splitlines`` other than "\n" (and "\r\n"): a text holding one is read the slow way,
 # so that the fast path numbers lines exactly as the line-by-line reader does.
-_OTHER_LINE_BREAKS = ("\r", "\x0b", "\x0c", "\x1c", "\x1d", "\x1e", "\x85", "\u2028", "\u2029")
+OTHER_LINE_BREAKS = ("\r", "\x0b", "\x0c", "\x1c", "\x1d", "\x1e", "\x85", "\u2028", "\u2029")
 
 
 @dataclass
@@ -156,7 +156,7 @@ def table(text: str, sep: Optional[str] = None, first_line: int = 1) -> Optional
         return None
     if "\r\n" in text:
         text = text.replace("\r\n", "\n")
-    if any(c in text for c in _OTHER_LINE_BREAKS) or (sep is not None and ('"' in text or "\x00" in text)):
+    if any(c in text for c in OTHER_LINE_BREAKS) or (sep is not None and ('"' in text or "\x00" in text)):
         return None
     lines = text.split("\n")
     if lines and lines[-1] == "":
@@ -181,7 +181,7 @@ def table(text: str, sep: Optional[str] = None, first_line: int = 1) -> Optional
     return Table(tokens, keep + first_line, count, start)
 
 
-def data_table(text: str, sep: Optional[str] = None) -> Optional[tuple[Table, list[str]]]:
+def data_table(text: str, sep: Optional[str] = None, first_line: int = 1) -> Optional[tuple[Table, list[str]]]:
     """(``table`` of the lines that are not ``#`` comments, the stripped comment lines) as ``data_lines``
     sees them, line numbers kept; None where ``table`` declines or a ``#`` is left in a data line."""
     import re
@@ -190,7 +190,7 @@ def data_table(text: str, sep: Optional[str] = None) -> Optional[tuple[Table, li
     body = re.sub(r"(?m)^[ \t]*#[^\n]*$", "", text) if comments else text
     if "#" in body:
         return None
-    t = table(body, sep)
+    t = table(body, sep, first_line)
     return (t, comments) if t is not None else None
 
 
