@@ -82,6 +82,28 @@ def make_inputs(folder: Path) -> None:
     save_project(p, folder / "project.tat", keep_backup=False)
 
 
+_BASE: dict[str, Path] = {}
+
+
+def base_inputs() -> Path:
+    """A folder with one valid file of every input format (``make_inputs``), made once a session."""
+    if "dir" not in _BASE:
+        import tempfile
+
+        d = Path(tempfile.mkdtemp(prefix="tat-inputs-"))
+        make_inputs(d)
+        _BASE["dir"] = d
+    return _BASE["dir"]
+
+
+def mutation_strategy():
+    """The hypothesis strategy of one mutation: (kind, where, token, rnd) for ``mutate``."""
+    from hypothesis import strategies as st
+
+    return st.tuples(st.sampled_from(MUTATIONS), st.floats(0, 0.999), st.sampled_from(NASTY_TOKENS),
+                     st.integers(0, 10_000))
+
+
 def _into():
     return strasbourg_oriented()
 

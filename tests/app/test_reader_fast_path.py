@@ -9,22 +9,12 @@ from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
 
 from triplet_at.core import model
 from triplet_at.core.formats import lines
-from tests.format_cases import MUTATIONS, NASTY_TOKENS, READERS, make_inputs, mutate
+from tests.format_cases import READERS, base_inputs, mutate, mutation_strategy
 
-_BASE: dict[str, Path] = {}
 FAST_READERS = [n for n in READERS if n not in ("project file", "csv camera", "photomodeler camera")]
-
-
-def base_inputs() -> Path:
-    if "dir" not in _BASE:
-        d = Path(tempfile.mkdtemp(prefix="tat-fast-"))
-        make_inputs(d)
-        _BASE["dir"] = d
-    return _BASE["dir"]
 
 
 def outcome(read, folder: Path):
@@ -50,8 +40,7 @@ def test_valid_input_same_both_ways(reader, monkeypatch):
     assert fast[0] == "project" and fast == slow, reader
 
 
-mutation = st.tuples(st.sampled_from(MUTATIONS), st.floats(0, 0.999), st.sampled_from(NASTY_TOKENS),
-                     st.integers(0, 10_000))
+mutation = mutation_strategy()
 
 
 @pytest.mark.parametrize("reader", FAST_READERS)

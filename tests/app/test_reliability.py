@@ -31,26 +31,16 @@ from triplet_at.core.project_file import (
     validate_project,
 )
 from tests.format_cases import (
-    MUTATIONS,
-    NASTY_TOKENS,
     READERS,
     WRITERS,
+    base_inputs,
     classify,
-    make_inputs,
     mutate,
+    mutation_strategy,
     snapshot,
     stray_temporaries,
 )
 
-_BASE: dict[str, Path] = {}
-
-
-def base_inputs() -> Path:
-    if "dir" not in _BASE:
-        d = Path(tempfile.mkdtemp(prefix="tat-inputs-"))
-        make_inputs(d)
-        _BASE["dir"] = d
-    return _BASE["dir"]
 
 
 def test_every_valid_input_is_accepted():
@@ -58,8 +48,7 @@ def test_every_valid_input_is_accepted():
         assert classify(lambda: case.read(base_inputs())) == ("accepted", ""), name
 
 
-mutation = st.tuples(st.sampled_from(MUTATIONS), st.floats(0, 0.999), st.sampled_from(NASTY_TOKENS),
-                     st.integers(0, 10_000))
+mutation = mutation_strategy()
 
 
 @pytest.mark.parametrize("reader", list(READERS))
