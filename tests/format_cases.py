@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import os
 import re
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -94,6 +95,20 @@ def base_inputs() -> Path:
         make_inputs(d)
         _BASE["dir"] = d
     return _BASE["dir"]
+
+
+@contextmanager
+def mutated_inputs(case: "ReaderCase", mutation):
+    """A temporary copy of ``base_inputs()`` with ``case.file`` mutated by ``mutation``: yields (folder, file)."""
+    import shutil
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp)
+        shutil.copytree(base_inputs(), d, dirs_exist_ok=True)
+        f = d / case.file
+        f.write_bytes(mutate(f.read_bytes(), *mutation))
+        yield d, f
 
 
 def mutation_strategy():

@@ -3,8 +3,6 @@ reader gives: on every valid input and on random mutations of it (hypothesis), t
 or the same message. The fast path only declines; the slow one names every problem."""
 from __future__ import annotations
 
-import shutil
-import tempfile
 from pathlib import Path
 
 import pytest
@@ -12,7 +10,7 @@ from hypothesis import HealthCheck, given, settings
 
 from triplet_at.core import model
 from triplet_at.core.formats import lines
-from tests.format_cases import READERS, base_inputs, mutate, mutation_strategy
+from tests.format_cases import READERS, base_inputs, mutated_inputs, mutation_strategy
 
 FAST_READERS = [n for n in READERS if n not in ("project file", "csv camera", "photomodeler camera")]
 
@@ -49,11 +47,7 @@ mutation = mutation_strategy()
 @given(m=mutation)
 def test_mutated_input_same_both_ways(reader, m, monkeypatch):
     case = READERS[reader]
-    with tempfile.TemporaryDirectory() as tmp:
-        d = Path(tmp)
-        shutil.copytree(base_inputs(), d, dirs_exist_ok=True)
-        f = d / case.file
-        f.write_bytes(mutate(f.read_bytes(), *m))
+    with mutated_inputs(case, m) as (d, _):
         fast, slow = both_ways(case.read, d, monkeypatch)
         assert fast == slow, (reader, m)
 

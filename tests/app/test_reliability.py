@@ -35,7 +35,7 @@ from tests.format_cases import (
     WRITERS,
     base_inputs,
     classify,
-    mutate,
+    mutated_inputs,
     mutation_strategy,
     snapshot,
     stray_temporaries,
@@ -56,17 +56,13 @@ mutation = mutation_strategy()
 @given(m=mutation)
 def test_mutated_input_is_accepted_or_one_clear_line(reader, m):
     case = READERS[reader]
-    with tempfile.TemporaryDirectory() as tmp:
-        d = Path(tmp)
-        shutil.copytree(base_inputs(), d, dirs_exist_ok=True)
-        f = d / case.file
-        f.write_bytes(mutate(f.read_bytes(), *m))
+    with mutated_inputs(case, m) as (d, f):
         result = {}
 
         def run():
             result["project"] = case.read(d)
 
-        kind, msg = classify(run, path_hint=tmp)
+        kind, msg = classify(run, path_hint=str(d))
         assert kind in ("accepted", "clear"), (reader, m[0], msg)
         if kind == "accepted":  # whatever an importer accepts, the loader accepts
             validate_project(result["project"], f)
