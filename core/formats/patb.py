@@ -298,7 +298,8 @@ def _control_fast(t: Optional[Table], sig) -> Optional[list[GroundPoint]]:
     codes = np.full(len(ids), 3)
     coded = np.flatnonzero(count == 5)
     written = t.tokens[start[coded] + 4].tolist()
-    known = {c: int(c) for c in written if c.lstrip("+") in {str(k) for k in CODE_ROLES}}
+    codes_written = {str(k) for k in CODE_ROLES}
+    known = {c: int(c) for c in set(written) if c.lstrip("+") in codes_written}
     if len(known) < len(set(written)):
         return None
     codes[coded] = [known[c] for c in written]
