@@ -83,7 +83,7 @@ class Camera:
     name: str = ""
 
 
-@dataclass
+@dataclass(slots=True)
 class ExteriorOrientation:
     """Projection centre (m, ground system) and omega, phi, kappa (degrees)."""
 
