@@ -168,9 +168,13 @@ CASES = {
 
 
 def _read_ori(path, kw):
+    """An orientation file alone (the importer wants a project with its photos): read in the guard
+    every import runs in (``reader_errors``: the collector paused, as for the other formats)."""
+    from triplet_at.core.formats.guard import reader_errors
     from triplet_at.core.formats.patb import read_orientations
 
-    return read_orientations(path)
+    with reader_errors(path):
+        return read_orientations(path)
 
 
 CASES["patb-ori"] = (make_patb_ori, lambda f, kw: _read_ori(f, kw))
