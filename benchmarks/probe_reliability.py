@@ -338,6 +338,34 @@ def probe_saving() -> None:
         "cases are tests)", "; ".join(notes))
 
 
+def probe_limits() -> None:
+    """Resource limits on a 2 000-photo block (20 strips of 100): the bundle refused under a memory
+    limit it would exceed (the estimate against --max-memory), and stopped by --max-seconds; each one
+    line, the project file unchanged."""
+    from triplet_at.core.project_file import file_fingerprint
+    from triplet_at.core.resources import estimate_memory, size_text
+    from triplet_at.core.synthetic_block import make_block
+
+    block, _ = make_block(20, 100, seed=16)
+    need = estimate_memory(block.project, "bundle").total_bytes
+    with tempfile.TemporaryDirectory() as tmp:
+        p = Path(tmp) / "block.tat"
+        save_project(block.project, p, keep_backup=False)
+        before = file_fingerprint(p)
+        t0 = time.monotonic()
+        refused = _cli(["solve", str(p), "--method", "bundle", "--save", "--max-memory", f"{int(need / 2)}"])
+        t_refused = time.monotonic() - t0
+        t0 = time.monotonic()
+        stopped = _cli(["solve", str(p), "--method", "bundle", "--save", "--max-seconds", "2"])
+        t_stopped = time.monotonic() - t0
+        unchanged = file_fingerprint(p) == before
+    row(f"2 000-photo block, `solve --method bundle --save --max-memory` half the estimate ({size_text(need)})",
+        f"exit {refused[0]} after {t_refused:.1f} s, one line: `{refused[1].replace('triplet-at: error: ', '')[:160]}…`")
+    row("2 000-photo block, `solve --method bundle --save --max-seconds 2`",
+        f"exit {stopped[0]} after {t_stopped:.1f} s: `{stopped[1].replace('triplet-at: error: ', '')[:110]}`; "
+        f"project file unchanged: {unchanged}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", type=int, default=320, help="random mutations per reader")
@@ -345,8 +373,13 @@ def main(argv=None) -> int:
     ap.add_argument("--kills", type=int, default=60)
     ap.add_argument("--rounds", type=int, default=20, help="rounds of two concurrent solve --save")
     ap.add_argument("--seed", type=int, default=16)
+    ap.add_argument("--only", default="", help="run only this probe (limits)")
     args = ap.parse_args(argv)
     rng = random.Random(args.seed)
+    if args.only == "limits":
+        print("| probe | result |\n|---|---|")
+        probe_limits()
+        return 0
     import logging
 
     logging.disable(logging.WARNING)
@@ -362,6 +395,7 @@ def main(argv=None) -> int:
         probe_saving()
     probe_kills(args.kills, rng)
     probe_concurrent(args.rounds)
+    probe_limits()
     return 0
 
 
