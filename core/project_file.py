@@ -785,21 +785,27 @@ def _clean_point(g) -> Optional[GroundPoint]:
 def clean_points(points) -> bool:
     """As ``clean_measurements``, for a project's GroundPoints: True when each would pass the loader's
     check without a problem and no id is given twice; False sends them through the full check."""
-    from operator import attrgetter
+    from itertools import chain, repeat
+    from operator import attrgetter, is_
+
+    import numpy as np
 
     points = list(points)
     if not points:
         return True
     ids = list(map(attrgetter("id"), points))
-    coords = [v for v in (g.X for g in points) if v is not None] + [v for v in (g.Y for g in points) if v is not None] \
-        + [v for v in (g.Z for g in points) if v is not None]
+    X, Y, Z = (list(map(attrgetter(a), points)) for a in ("X", "Y", "Z"))
     if not (set(map(type, ids)) == {str} and all(ids) and len(set(ids)) == len(ids)
-            and set(map(type, coords)) <= {float} and math.isfinite(sum(coords))):
+            and set(map(type, chain(X, Y, Z))) <= {float, type(None)}
+            and set(map(type, map(attrgetter("sigma_m"), points))) <= {tuple}):
+        return False
+    missing = [list(map(is_, c, repeat(None))) for c in (X, Y, Z)]
+    values = np.array(list(chain(X, Y, Z)), dtype=float)  # None as NaN: as many NaN as None, no infinity
+    if np.isinf(values).any() or int(np.isnan(values).sum()) != sum(map(sum, missing)):
         return False
     # roles, sigmas, names and which coordinates are given take few distinct values: each once through the record check
-    if not set(map(type, map(attrgetter("sigma_m"), points))) <= {tuple}:
-        return False
-    rest = {(g.role, g.X is None, g.Y is None, g.Z is None, g.sigma_m, g.name) for g in points}
+    rest = set(zip(map(attrgetter("role"), points), *missing, map(attrgetter("sigma_m"), points),
+                   map(attrgetter("name"), points)))
     for role, no_x, no_y, no_z, sigma, name in rest:
         record = {"id": "p", "role": role, "X": None if no_x else 0.0, "Y": None if no_y else 0.0,
                   "Z": None if no_z else 0.0, "sigma_m": list(sigma), "name": name}
