@@ -267,6 +267,8 @@ def measurement_kind(role: str) -> str:
 def set_measurement_kinds(piece: Project, into: Optional[Project] = None) -> None:
     """Each measurement of ``piece``'s photos gets the kind of its point's role in ``piece`` (else in
     ``into``, else tie). Measurements are read as ties: with no control or check point nothing is visited."""
+    if not any(p.measurements for p in piece.photos):
+        return
     kinds = {g.id: measurement_kind(g.role) for g in (into.points.values() if into is not None else ())}
     kinds.update((g.id, measurement_kind(g.role)) for g in piece.points.values())
     if all(kind == "tie" for kind in kinds.values()):

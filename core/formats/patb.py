@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import logging
 from itertools import repeat
+from operator import attrgetter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
@@ -433,12 +434,14 @@ def read(source, into: Optional[Project] = None, focal_mm: Optional[float] = Non
     if problems:
         raise FormatError(problems)
     if "con" in files:
-        for g in read_control(files["con"], sigma_m):
+        points = read_control(files["con"], sigma_m)
+        for g in points if point_names else ():
             g.id = point_names.get(g.id, g.id)
-            if sigma_m is None and into is not None and g.id in into.points and g.role != "check" \
+        for g in points if sigma_m is None and into is not None and into.points else ():
+            if g.id in into.points and g.role != "check" \
                     and into.points[g.id].role == g.role:  # PAT-B has no sigmas: keep the project's
                 g.sigma_m = into.points[g.id].sigma_m
-            piece.points[g.id] = g
+        piece.points.update(zip(map(attrgetter("id"), points), points))
     if "ori" in files:
         eos = read_orientations(files["ori"], matrix)
         piece_photos = _by_id(piece.photos)
