@@ -115,6 +115,8 @@ def _marks_fast(t: Optional[Table], columns, photo_names) -> Optional[dict[str, 
             return None
     else:
         names = None
+    if len(set(zip(nums.tolist(), ids))) != len(ids):
+        return None  # a point marked twice on a photo: the line-by-line reader names it
     first_rows = np.unique(nums, return_index=True)[1]  # photos in the order of their first mark
     order = np.argsort(nums, kind="stable")
     marks = list(map(Measurement, np.array(ids, dtype=object)[order].tolist(), xs[order].tolist(), ys[order].tolist(),
@@ -123,10 +125,7 @@ def _marks_fast(t: Optional[Table], columns, photo_names) -> Optional[dict[str, 
     out: dict[str, list[Measurement]] = {}
     for n in nums[np.sort(first_rows)].tolist():
         k = n - int(nums.min())
-        group = marks[bounds[k]:bounds[k + 1]]
-        if len({m.point_id for m in group}) != len(group):
-            return None  # a point marked twice on a photo: the line-by-line reader names it
-        out[names[n - 1] if names is not None else str(n)] = group
+        out[names[n - 1] if names is not None else str(n)] = marks[bounds[k]:bounds[k + 1]]
     return out
 
 
