@@ -298,7 +298,7 @@ def _metashape_fast(text: str, default) -> Optional[tuple[Optional[str], dict[st
     for j in range(6):
         v = np.full(len(labels), np.nan)
         if j < n - 1 and given[j].any():
-            parsed_column = floats([x for x, g in zip(col[j + 1], given[j]) if g])
+            parsed_column = floats(col[j + 1] if given[j].all() else [x for x, g in zip(col[j + 1], given[j]) if g])
             if parsed_column is None:
                 return None
             v[given[j]] = parsed_column
@@ -319,8 +319,8 @@ def _metashape_fast(text: str, default) -> Optional[tuple[Optional[str], dict[st
     # a sigma where the coordinate is given: the file's, else the default; none for check points
     sig = [np.where(g & enabled, np.where(sg, v, d), np.nan) for g, sg, v, d in zip(given[:3], given[3:], values[3:], default)]
 
-    def listed(v):
-        return [None if x != x else x for x in v.tolist()]
+    def listed(v):  # NaN (not given) as None
+        return v.tolist() if not np.isnan(v).any() else [None if x != x else x for x in v.tolist()]
 
     X, Y, Z = (listed(np.where(g, v, np.nan)) for g, v in zip(given[:3], values[:3]))
     sigmas = list(zip(*(listed(v) for v in sig)))
