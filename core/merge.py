@@ -5,7 +5,6 @@ other."""
 from __future__ import annotations
 
 import copy
-import dataclasses
 
 import numpy as np
 
@@ -17,7 +16,9 @@ def merge_projects(base: Project, piece: Project) -> Project:
     """A copy of ``base`` with ``piece`` merged: photos matched by id get the piece's
     orientation and measurements (a measurement of the same point replaces the old
     one; fiducial-frame mm are shifted when the cameras' principal points differ),
-    new photos come with their cameras, ground points are added or replaced."""
+    new photos come with their cameras, ground points are added or replaced. The piece's
+    photos, measurements and points move into the result, uncopied: the piece (an importer's,
+    read for this merge) is not used after; ``base`` is left unchanged."""
     new = base.copy()
     if piece.control_crs:
         if new.control_crs and new.control_crs != piece.control_crs:
@@ -38,13 +39,13 @@ def merge_projects(base: Project, piece: Project) -> Project:
                     k += 1
                 cam.id = f"{cam.id}-{k}"
             new.cameras.setdefault(cam.id, cam)
-            q = p.copy()
+            q = p
             q.camera_id = cam.id
             new.photos.append(q)
             index.setdefault(q.id, q)
             continue
         if p.approx_eo is not None:
-            target.approx_eo = dataclasses.replace(p.approx_eo)
+            target.approx_eo = p.approx_eo
         if p.image and not target.image:
             target.image = p.image
         dx = dy = 0.0
@@ -54,7 +55,6 @@ def merge_projects(base: Project, piece: Project) -> Project:
             dx, dy = pp_new[0] - pp_piece[0], pp_new[1] - pp_piece[1]
         incoming = []
         for m in p.measurements:
-            m = m.copy()
             if m.unit == "mm":
                 m.x, m.y = m.x + dx, m.y + dy
                 if m.kind != "fiducial":
@@ -70,7 +70,7 @@ def merge_projects(base: Project, piece: Project) -> Project:
         target.measurements = [o for o in target.measurements
                                if (o.point_id, o.kind == "fiducial") not in last] + list(last.values())
     for g in piece.points.values():
-        new.points[g.id] = g.copy()
+        new.points[g.id] = g
     from .formats.lines import measurement_kind
 
     for _, m in new.iter_measurements():
