@@ -830,6 +830,33 @@ def _clean_measurement(m) -> Optional[Measurement]:
     return Measurement(pid, x, y, unit, sigma, active, kind, source, corr, msig)
 
 
+def clean_measurements(measurements) -> bool:
+    """True when every Measurement of a photo's list would pass the loader's check without a problem
+    and no point is measured twice on it (``_Validator.photo``), looked at field by field over the
+    whole list: what lets an import of millions of measurements be validated in C-level passes.
+    Only a speed-up, as ``_clean_measurement``: False sends the photo through the full check."""
+    from operator import attrgetter
+
+    if not measurements:
+        return True
+    ids, xs, ys, actives = (list(map(attrgetter(f), measurements)) for f in ("point_id", "x", "y", "active"))
+    if not (set(map(type, ids)) == {str} and all(map(str.strip, ids)) and set(map(type, xs)) == {float}
+            and set(map(type, ys)) == {float} and set(map(type, actives)) == {bool}
+            and math.isfinite(sum(xs)) and math.isfinite(sum(ys))):  # a sum is finite only if every term is
+        return False
+    # the other fields take few distinct values: each combination goes through the record check once
+    rest = attrgetter("unit", "sigma_um", "kind", "source", "correlation", "match_sigma_px")
+    combinations = set(map(rest, measurements))
+    for unit, sigma, kind, source, corr, msig in combinations:
+        record = {"point": "p", "x": 0.0, "y": 0.0, "unit": unit, "sigma_um": sigma, "active": True, "kind": kind,
+                  "source": source, "correlation": corr, "match_sigma_px": msig}
+        if _clean_measurement(record) is None:
+            return False
+    if any(c[2] == "fiducial" for c in combinations):
+        return len(set(zip(ids, (m.kind == "fiducial" for m in measurements)))) == len(ids)
+    return len(set(ids)) == len(ids)
+
+
 def _clean_point(g) -> Optional[GroundPoint]:
     """As ``_clean_measurement``, for a ground point."""
     if type(g) is not dict:
@@ -848,6 +875,38 @@ def _clean_point(g) -> Optional[GroundPoint]:
     if any(xyz[i] is None for i in _ROLE_NEEDS[role]):
         return None
     return GroundPoint(id=gid, X=xyz[0], Y=xyz[1], Z=xyz[2], sigma_m=tuple(sig), role=role, name=name)
+
+
+def clean_points(points) -> bool:
+    """As ``clean_measurements``, for a project's GroundPoints: True when each would pass the loader's
+    check without a problem and no id is given twice; False sends them through the full check."""
+    from itertools import chain, repeat
+    from operator import attrgetter, is_
+
+    import numpy as np
+
+    points = list(points)
+    if not points:
+        return True
+    ids = list(map(attrgetter("id"), points))
+    X, Y, Z = (list(map(attrgetter(a), points)) for a in ("X", "Y", "Z"))
+    if not (set(map(type, ids)) == {str} and all(ids) and len(set(ids)) == len(ids)
+            and set(map(type, chain(X, Y, Z))) <= {float, type(None)}
+            and set(map(type, map(attrgetter("sigma_m"), points))) <= {tuple}):
+        return False
+    missing = [list(map(is_, c, repeat(None))) for c in (X, Y, Z)]
+    values = np.array(list(chain(X, Y, Z)), dtype=float)  # None as NaN: as many NaN as None, no infinity
+    if np.isinf(values).any() or int(np.isnan(values).sum()) != sum(map(sum, missing)):
+        return False
+    # roles, sigmas, names and which coordinates are given take few distinct values: each once through the record check
+    rest = set(zip(map(attrgetter("role"), points), *missing, map(attrgetter("sigma_m"), points),
+                   map(attrgetter("name"), points)))
+    for role, no_x, no_y, no_z, sigma, name in rest:
+        record = {"id": "p", "role": role, "X": None if no_x else 0.0, "Y": None if no_y else 0.0,
+                  "Z": None if no_z else 0.0, "sigma_m": list(sigma), "name": name}
+        if _clean_point(record) is None:
+            return False
+    return True
 
 
 def load_or_none(path) -> tuple[Optional[Project], Optional[str]]:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import os
 import re
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -80,6 +81,42 @@ def make_inputs(folder: Path) -> None:
     (folder / "control.csv").write_text("\n".join(ctl) + "\n")
     (folder / "order.txt").write_text("\n".join(ph.id for ph in p.photos) + "\n")
     save_project(p, folder / "project.tat", keep_backup=False)
+
+
+_BASE: dict[str, Path] = {}
+
+
+def base_inputs() -> Path:
+    """A folder with one valid file of every input format (``make_inputs``), made once a session."""
+    if "dir" not in _BASE:
+        import tempfile
+
+        d = Path(tempfile.mkdtemp(prefix="tat-inputs-"))
+        make_inputs(d)
+        _BASE["dir"] = d
+    return _BASE["dir"]
+
+
+@contextmanager
+def mutated_inputs(case: "ReaderCase", mutation):
+    """A temporary copy of ``base_inputs()`` with ``case.file`` mutated by ``mutation``: yields (folder, file)."""
+    import shutil
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp)
+        shutil.copytree(base_inputs(), d, dirs_exist_ok=True)
+        f = d / case.file
+        f.write_bytes(mutate(f.read_bytes(), *mutation))
+        yield d, f
+
+
+def mutation_strategy():
+    """The hypothesis strategy of one mutation: (kind, where, token, rnd) for ``mutate``."""
+    from hypothesis import strategies as st
+
+    return st.tuples(st.sampled_from(MUTATIONS), st.floats(0, 0.999), st.sampled_from(NASTY_TOKENS),
+                     st.integers(0, 10_000))
 
 
 def _into():

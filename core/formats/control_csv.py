@@ -24,13 +24,28 @@ from __future__ import annotations
 import logging
 import math
 import re
+from itertools import repeat
 from pathlib import Path
 from typing import Optional
+
+import numpy as np
 
 from ..atomic import write_atomic
 from ..model import CONTROL_ROLES, GroundPoint, Measurement, Photo, Project
 from . import FormatError
-from .lines import PhotoMatcher, data_lines, is_number, measurement_pixels, number, photo_name, shorten
+from .lines import (
+    OTHER_LINE_BREAKS,
+    PhotoMatcher,
+    data_lines,
+    data_table,
+    floats,
+    is_number,
+    measurement_pixels,
+    number,
+    photo_name,
+    read_text,
+    shorten,
+)
 
 log = logging.getLogger(__name__)
 
@@ -77,7 +92,11 @@ def read_odm(path, sigma_m=None) -> tuple[Optional[str], dict[str, GroundPoint],
     seen_marks: set[tuple[str, str]] = set()
     unnamed: dict[tuple[int, int, int], list] = {}  # unnamed points in cells of SAME_POINT_M: a linear search
     unnamed_count = [0]
-    for lineno, s in data_lines(path):
+    text = read_text(path)
+    fast = _odm_fast(text, sig)
+    if fast is not None:
+        return fast
+    for lineno, s in data_lines(path, None, text):
         where = f"{path}:{lineno}"
         if crs is None:
             if not _looks_like_crs(s):
@@ -129,15 +148,69 @@ def read_odm(path, sigma_m=None) -> tuple[Optional[str], dict[str, GroundPoint],
     return crs, points, marks
 
 
+def _odm_fast(text: str, sig) -> Optional[tuple[str, dict[str, GroundPoint], list[tuple[str, Measurement, int]]]]:
+    """``read_odm``'s result column by column for a clean gcp_list (tab-separated on every line, or
+    spaces on every line) whose every row names its point; None otherwise (unnamed points, any
+    problem: the line-by-line reader)."""
+    text = text.replace("\r\n", "\n") if "\r" in text else text
+    if any(c in text for c in OTHER_LINE_BREAKS):
+        return None  # numbered by splitlines in the line-by-line reader
+    crs_line, lineno = None, 0
+    for lineno, line in enumerate(text.split("\n", 64)[:64], 1):  # the CRS: the first data line
+        stripped = line.strip()
+        if stripped and not stripped.startswith("#"):
+            crs_line = stripped
+            break
+    if crs_line is None or not _looks_like_crs(crs_line):
+        return None
+    body = text.split("\n", lineno)[-1] if text.count("\n") >= lineno else ""
+    sep = "\t" if "\t" in body else None
+    parsed = data_table(body, sep, first_line=lineno + 1)
+    if parsed is None or not len(parsed[0].count) or (parsed[0].count < 7).any():
+        return None
+    t = parsed[0]
+    if sep is not None:  # fields stripped, and none empty (the reader drops empty ones)
+        t.tokens[:] = list(map(str.strip, t.tokens.tolist()))
+        if not all(t.tokens):
+            return None
+    vals = [floats(t.column(j)) for j in range(5)]
+    if any(v is None for v in vals):
+        return None
+    images, names = t.column(5), t.column(6)
+    if len(set(zip(images, names))) != len(names):
+        return None
+    check = np.zeros(len(names), bool)
+    extra = np.flatnonzero(t.count > 7)
+    check[extra] = [w.lower() == "check" for w in t.column(7, extra)]
+    n = len(names)
+    first = dict(zip(reversed(names), range(n - 1, -1, -1)))  # a point's first row
+    at = np.fromiter(map(first.get, names), np.intp, n)
+    X, Y, Z = vals[:3]
+    if (np.maximum(np.maximum(abs(X - X[at]), abs(Y - Y[at])), abs(Z - Z[at])) > SAME_POINT_M).any():
+        return None
+    rows = sorted(first.values())
+    X, Y, Z, checks = X.tolist(), Y.tolist(), Z.tolist(), check.tolist()
+    points = {names[k]: GroundPoint(names[k], X[k], Y[k], Z[k], (None, None, None) if checks[k] else sig,
+                                    "check" if checks[k] else "control") for k in rows}
+    kinds = ["check" if c else "control" for c in checks]
+    marks = list(map(Measurement, names, vals[3].tolist(), vals[4].tolist(), repeat("px"), repeat(None),
+                     repeat(True), kinds))
+    return _normal_crs(crs_line), points, list(zip(images, marks, t.lineno.tolist()))
+
+
 def read_metashape(path, sigma_m=None) -> tuple[Optional[str], dict[str, GroundPoint]]:
     """(CRS, points) of a Metashape reference CSV."""
     path = Path(path)
     default = tuple(sigma_m) if sigma_m is not None else (0.0, 0.0, 0.0)
+    text = read_text(path)
+    fast = _metashape_fast(text, default)
+    if fast is not None:
+        return fast
     problems: list[str] = []
     comments: list[str] = []
     points: dict[str, GroundPoint] = {}
     first = True
-    for lineno, s in data_lines(path, comments):
+    for lineno, s in data_lines(path, comments, text):
         where = f"{path}:{lineno}"
         f = [t.strip() for t in s.split(",")] if "," in s else [t.strip() for t in re.split(r"\t| +", s)]
         if first:
@@ -188,10 +261,71 @@ def read_metashape(path, sigma_m=None) -> tuple[Optional[str], dict[str, GroundP
         points[label] = GroundPoint(id=label, X=X, Y=Y, Z=Z, sigma_m=tuple(sig), role=role)
     if problems:
         raise FormatError(problems)
+    return _last_comment_crs(comments), points
+
+
+def _last_comment_crs(comments: list[str]) -> Optional[str]:
     crs: Optional[str] = None
     for c in comments:  # the last comment naming a CRS
         crs = _comment_crs(c) or crs
-    return crs, points
+    return crs
+
+
+METASHAPE_ENABLED = {"1": True, "true": True, "yes": True, "0": False, "false": False, "no": False}
+
+
+def _metashape_fast(text: str, default) -> Optional[tuple[Optional[str], dict[str, GroundPoint]]]:
+    """``read_metashape``'s result column by column for a clean comma-separated file whose rows all
+    have the same number of fields; None otherwise (the line-by-line reader names every problem)."""
+    parsed = data_table(text, ",") if "," in text else None
+    if parsed is None or not len(parsed[0].count):
+        return None
+    t, comments = parsed
+    rows = np.arange(len(t.count))
+    second = t.tokens[t.start[0] + 1].strip() if t.count[0] >= 2 else ""
+    if second and not is_number(second):
+        rows = rows[1:]  # a header row
+    n = int(t.count[rows[0]]) if len(rows) else 0
+    if n not in (4, 7, 8) or (t.count[rows] != n).any():
+        return None
+    col = [list(map(str.strip, t.column(j, rows))) for j in range(n)]
+    labels = col[0]
+    if not all(labels) or len(set(labels)) != len(labels):
+        return None
+    given = [np.array(list(map(bool, c))) for c in col[1:7]] if n >= 7 else \
+        [np.array(list(map(bool, c))) for c in col[1:4]] + [np.zeros(len(labels), bool)] * 3
+    values = []
+    for j in range(6):
+        v = np.full(len(labels), np.nan)
+        if j < n - 1 and given[j].any():
+            parsed_column = floats(col[j + 1] if given[j].all() else [x for x, g in zip(col[j + 1], given[j]) if g])
+            if parsed_column is None:
+                return None
+            v[given[j]] = parsed_column
+        values.append(v)
+    if (np.stack(values[3:]) < 0).any():
+        return None
+    gx, gy, gz = given[:3]
+    vertical, horizontal, full = ~gx & ~gy & gz, gx & gy & ~gz, gx & gy & gz
+    if not (vertical | horizontal | full).all():
+        return None
+    enabled = np.ones(len(labels), bool)
+    if n == 8:
+        words = [e.lower() for e in col[7]]
+        if not set(words) <= set(METASHAPE_ENABLED):
+            return None
+        enabled = np.array([METASHAPE_ENABLED[e] for e in words])
+    role = np.where(~enabled, "check", np.where(vertical, "vertical", np.where(horizontal, "horizontal", "control")))
+    # a sigma where the coordinate is given: the file's, else the default; none for check points
+    sig = [np.where(g & enabled, np.where(sg, v, d), np.nan) for g, sg, v, d in zip(given[:3], given[3:], values[3:], default)]
+
+    def listed(v):  # NaN (not given) as None
+        return v.tolist() if not np.isnan(v).any() else [None if x != x else x for x in v.tolist()]
+
+    X, Y, Z = (listed(np.where(g, v, np.nan)) for g, v in zip(given[:3], values[:3]))
+    sigmas = list(zip(*(listed(v) for v in sig)))
+    points = dict(zip(labels, map(GroundPoint, labels, X, Y, Z, sigmas, role.tolist())))
+    return _last_comment_crs(comments), points
 
 
 def read(source, into: Optional[Project] = None, flavour: str = "auto", sigma_m=None) -> Project:
@@ -218,8 +352,9 @@ def read(source, into: Optional[Project] = None, flavour: str = "auto", sigma_m=
         unmatched = []
         by_photo: dict[str, Photo] = {}
         match = PhotoMatcher(into)
+        photo_of = {image: match(image) for image in dict.fromkeys(image for image, _, _ in marks)}
         for image, m, line in marks:
-            photo = match(image)
+            photo = photo_of[image]
             if photo is None:
                 unmatched.append(image)
                 continue

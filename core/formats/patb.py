@@ -33,6 +33,8 @@ back by the importer. Point ids must be single words.
 from __future__ import annotations
 
 import logging
+from itertools import repeat
+from operator import attrgetter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
@@ -44,15 +46,19 @@ from ..geometry import angles_from_matrix, rotation_matrix
 from ..model import Camera, ExteriorOrientation, GroundPoint, Measurement, Photo, Project
 from . import FormatError
 from .lines import (
+    Table,
     check_token,
     data_lines,
     field_lines,
+    floats,
     is_number,
-    measurement_kind,
     number,
     photo_orientations,
     quoted,
+    read_text,
+    set_measurement_kinds,
     shorten,
+    table,
 )
 
 log = logging.getLogger(__name__)
@@ -78,14 +84,20 @@ class ImageBlock:
 
 # --------------------------------------------------------------------------- read
 def read_image_coordinates(path, unit: str = "mm") -> list[ImageBlock]:
-    """The blocks of a PAT-B .im file; FormatError naming file:line of every bad record."""
+    """The blocks of a PAT-B .im file; FormatError naming file:line of every bad record. A clean file
+    is read column by column (``_image_blocks_fast``); any doubt sends it through the line-by-line
+    reader below, which names every problem."""
     path = Path(path)
     scale = _unit_scale(unit)
+    text = read_text(path)
+    fast = _image_blocks_fast(table(text), scale)
+    if fast is not None:
+        return fast
     problems: list[str] = []
     blocks: list[ImageBlock] = []
     current: Optional[ImageBlock] = None
     seen_photos: set[str] = set()
-    for lineno, where, f in field_lines(path):
+    for lineno, where, f in field_lines(path, text):
         if current is None:
             if f[0] == END and len(f) == 1:
                 continue  # end-of-file mark
@@ -131,14 +143,53 @@ def read_image_coordinates(path, unit: str = "mm") -> list[ImageBlock]:
     return blocks
 
 
+def _image_blocks_fast(t: Optional[Table], scale: float) -> Optional[list[ImageBlock]]:
+    """The blocks of a .im file's ``Table`` when every record is clean (what the line-by-line reader
+    would return without a problem), else None. Rows: a header (photo [c]) after each -99 end
+    record (or first), then point records (point x y) up to the next -99."""
+    if t is None or not len(t.count):
+        return None
+    first = t.tokens[t.start]
+    is_end = first == END
+    after_end = np.r_[True, is_end[:-1]]
+    header, point = ~is_end & after_end, ~is_end & ~after_end
+    if not is_end[-1] or (t.count[is_end] != 1).any() or (t.count[point] != 3).any() \
+            or (t.count[header] > 2).any():
+        return None
+    rows = np.flatnonzero(header)
+    photos = first[rows].tolist()
+    if not all(map(_is_int, photos)) or len(set(photos)) != len(photos):
+        return None
+    problems: list[str] = []
+    focal = [number(t.tokens[t.start[r] + 1], "", "", problems) if t.count[r] == 2 else None for r in rows.tolist()]
+    if problems or any(c is not None and c <= 0 for c in focal):
+        return None
+    xs, ys = floats(t.column(1, point)), floats(t.column(2, point))
+    if xs is None or ys is None:
+        return None
+    ids, xs, ys = first[point].tolist(), (xs * scale).tolist(), (ys * scale).tolist()
+    bounds = np.searchsorted(np.cumsum(header)[point] - 1, np.arange(len(rows) + 1)).tolist()
+    blocks = []
+    for k, (photo, c, line) in enumerate(zip(photos, focal, t.lineno[rows].tolist())):
+        a, b = bounds[k], bounds[k + 1]
+        if len(set(ids[a:b])) != b - a:
+            return None  # a point measured twice: the slow reader names it
+        blocks.append(ImageBlock(photo, c, line, list(map(Measurement, ids[a:b], xs[a:b], ys[a:b], repeat("mm")))))
+    return blocks
+
+
 def read_control(path, sigma_m: Optional[tuple[float, float, float]] = None) -> list[GroundPoint]:
     """Control and check points of a PAT-B .con file (codes in the module docstring)."""
     path = Path(path)
     sig = tuple(sigma_m) if sigma_m is not None else (0.0, 0.0, 0.0)
+    text = read_text(path)
+    fast = _control_fast(table(text), sig)
+    if fast is not None:
+        return fast
     problems: list[str] = []
     out: list[GroundPoint] = []
     seen: set[str] = set()
-    for _, where, f in field_lines(path):
+    for _, where, f in field_lines(path, text):
         if f[0] == END and len(f) == 1:
             continue
         if len(f) not in (4, 5):
@@ -177,11 +228,15 @@ def read_orientations(path, matrix: str = "image_to_object") -> dict[str, tuple[
     """{photo number: (orientation, line)} of a PAT-B .ori file; the matrix must be a rotation."""
     path = Path(path)
     _check_convention(matrix)
+    text = read_text(path)
+    fast = _orientations_fast(table(text), matrix)
+    if fast is not None:
+        return fast
     problems: list[str] = []
     out: dict[str, tuple[ExteriorOrientation, int]] = {}
     header: Optional[tuple[str, list[float], int]] = None
     elements: list[float] = []
-    for lineno, where, f in field_lines(path):
+    for lineno, where, f in field_lines(path, text):
         if header is None:
             if f[0] == END and len(f) == 1:
                 continue
@@ -226,6 +281,61 @@ def read_orientations(path, matrix: str = "image_to_object") -> dict[str, tuple[
     if problems:
         raise FormatError(problems)
     return out
+
+
+def _control_fast(t: Optional[Table], sig) -> Optional[list[GroundPoint]]:
+    """``read_control``'s points from the .con file's ``Table`` when every record is clean, else None."""
+    if t is None:
+        return None
+    first = t.tokens[t.start]
+    keep = ~((first == END) & (t.count == 1))  # -99 end marks
+    count, start = t.count[keep], t.start[keep]
+    if not len(count) or not ((count == 4) | (count == 5)).all():
+        return None
+    ids = first[keep].tolist()
+    xyz = [floats(t.tokens[start + j].tolist()) for j in (1, 2, 3)]
+    if any(v is None for v in xyz) or len(set(ids)) != len(ids):
+        return None
+    codes = np.full(len(ids), 3)
+    coded = np.flatnonzero(count == 5)
+    written = t.tokens[start[coded] + 4].tolist()
+    codes_written = {str(k) for k in CODE_ROLES}
+    known = {c: int(c) for c in set(written) if c.lstrip("+") in codes_written}
+    if len(known) < len(set(written)):
+        return None
+    codes[coded] = [known[c] for c in written]
+    X, Y, Z = (v.tolist() for v in xyz)
+    for k in np.flatnonzero(codes == 1).tolist():  # horizontal: Z written 0 and ignored
+        Z[k] = None
+    for k in np.flatnonzero(codes == 2).tolist():  # vertical: X Y written 0 and ignored
+        X[k] = Y[k] = None
+    sigmas = {3: sig, 1: (sig[0], sig[1], None), 2: (None, None, sig[2]), 0: (None, None, None)}
+    codes = codes.tolist()
+    return list(map(GroundPoint, ids, X, Y, Z, map(sigmas.get, codes), map(CODE_ROLES.get, codes)))
+
+
+def _orientations_fast(t: Optional[Table], matrix: str) -> Optional[dict[str, tuple[ExteriorOrientation, int]]]:
+    """``read_orientations``'s result from the .ori file's ``Table`` when it is clean and written as
+    PAT-B writes it (per photo a header and rows of 5 and 4 elements), else None."""
+    if t is None or not len(t.count) or len(t.count) % 3 or not (t.count.reshape(-1, 3) == (4, 5, 4)).all():
+        return None
+    heads = t.start[0::3]
+    photos = t.tokens[heads].tolist()
+    if not all(map(_is_int, photos)) or END in photos or len(set(photos)) != len(photos):
+        return None
+    centre = [floats(t.tokens[heads + j].tolist()) for j in (1, 2, 3)]
+    rows = [floats(t.tokens[t.start[k::3] + j].tolist()) for k, n in ((1, 5), (2, 4)) for j in range(n)]
+    if any(v is None for v in centre + rows):
+        return None
+    R = np.stack(rows, axis=-1).reshape(-1, 3, 3)
+    err = np.abs(R @ R.transpose(0, 2, 1) - np.eye(3)).max(axis=(1, 2))
+    if (err > ORTHONORMAL_TOLERANCE).any() or (np.linalg.det(R) < 0).any():
+        return None
+    M = R.transpose(0, 2, 1) if matrix == "image_to_object" else R
+    angles = np.degrees(angles_from_matrix(M)).tolist()
+    lines = t.lineno[0::3].tolist()
+    return {pid: (ExteriorOrientation(x, y, z, *a), line)
+            for pid, x, y, z, a, line in zip(photos, *(c.tolist() for c in centre), angles, lines)}
 
 
 def read_photo_map(path) -> dict[str, str]:
@@ -317,19 +427,21 @@ def read(source, into: Optional[Project] = None, focal_mm: Optional[float] = Non
             if c not in cams:
                 cams[c] = Camera(id=f"patb-{len(cams) + 1}", name=f"PAT-B camera c = {c:g} mm", focal_mm=c)
             piece.cameras[cams[c].id] = cams[c]
-            for m in b.measurements:
+            for m in b.measurements if point_names else ():
                 m.point_id = point_names.get(m.point_id, m.point_id)
             ph = Photo(id=pid, camera_id=cams[c].id, position=k, measurements=b.measurements)
             piece.photos.append(ph)
     if problems:
         raise FormatError(problems)
     if "con" in files:
-        for g in read_control(files["con"], sigma_m):
+        points = read_control(files["con"], sigma_m)
+        for g in points if point_names else ():
             g.id = point_names.get(g.id, g.id)
-            if sigma_m is None and into is not None and g.id in into.points and g.role != "check" \
+        for g in points if sigma_m is None and into is not None and into.points else ():
+            if g.id in into.points and g.role != "check" \
                     and into.points[g.id].role == g.role:  # PAT-B has no sigmas: keep the project's
                 g.sigma_m = into.points[g.id].sigma_m
-            piece.points[g.id] = g
+        piece.points.update(zip(map(attrgetter("id"), points), points))
     if "ori" in files:
         eos = read_orientations(files["ori"], matrix)
         piece_photos = _by_id(piece.photos)
@@ -360,10 +472,7 @@ def read(source, into: Optional[Project] = None, focal_mm: Optional[float] = Non
         if unused:
             log.warning("%s: %d number(s) match no photo or point (%s)", files["map"], len(unused),
                         ", ".join(shorten(n, 12) for n in unused[:5]))
-    for p in piece.photos:
-        for m in p.measurements:
-            m.kind = measurement_kind(piece.point_role(m.point_id) if m.point_id in piece.points else
-                                      (into.point_role(m.point_id) if into is not None else "tie"))
+    set_measurement_kinds(piece, into)
     if into is None:
         return piece
     from ..merge import merge_projects

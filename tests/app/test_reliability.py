@@ -31,26 +31,16 @@ from triplet_at.core.project_file import (
     validate_project,
 )
 from tests.format_cases import (
-    MUTATIONS,
-    NASTY_TOKENS,
     READERS,
     WRITERS,
+    base_inputs,
     classify,
-    make_inputs,
-    mutate,
+    mutated_inputs,
+    mutation_strategy,
     snapshot,
     stray_temporaries,
 )
 
-_BASE: dict[str, Path] = {}
-
-
-def base_inputs() -> Path:
-    if "dir" not in _BASE:
-        d = Path(tempfile.mkdtemp(prefix="tat-inputs-"))
-        make_inputs(d)
-        _BASE["dir"] = d
-    return _BASE["dir"]
 
 
 def test_every_valid_input_is_accepted():
@@ -58,8 +48,7 @@ def test_every_valid_input_is_accepted():
         assert classify(lambda: case.read(base_inputs())) == ("accepted", ""), name
 
 
-mutation = st.tuples(st.sampled_from(MUTATIONS), st.floats(0, 0.999), st.sampled_from(NASTY_TOKENS),
-                     st.integers(0, 10_000))
+mutation = mutation_strategy()
 
 
 @pytest.mark.parametrize("reader", list(READERS))
@@ -67,17 +56,13 @@ mutation = st.tuples(st.sampled_from(MUTATIONS), st.floats(0, 0.999), st.sampled
 @given(m=mutation)
 def test_mutated_input_is_accepted_or_one_clear_line(reader, m):
     case = READERS[reader]
-    with tempfile.TemporaryDirectory() as tmp:
-        d = Path(tmp)
-        shutil.copytree(base_inputs(), d, dirs_exist_ok=True)
-        f = d / case.file
-        f.write_bytes(mutate(f.read_bytes(), *m))
+    with mutated_inputs(case, m) as (d, f):
         result = {}
 
         def run():
             result["project"] = case.read(d)
 
-        kind, msg = classify(run, path_hint=tmp)
+        kind, msg = classify(run, path_hint=str(d))
         assert kind in ("accepted", "clear"), (reader, m[0], msg)
         if kind == "accepted":  # whatever an importer accepts, the loader accepts
             validate_project(result["project"], f)
