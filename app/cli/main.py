@@ -178,7 +178,7 @@ def _solve_loaded(args, project, fingerprint) -> int:
                 config = config_from_settings(project, "bundle")
                 config.gnss_opk = args.gnss_opk
             report = solve_project(project, args.method, config=config, cancelled=cancelled,
-                                       max_memory_bytes=max_memory)
+                                    max_memory_bytes=max_memory)
     except SolveTimeout as exc:
         raise CliError(str(exc)) from None
     out = sys.stderr if args.json else sys.stdout
