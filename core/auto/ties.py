@@ -175,13 +175,21 @@ def _detect(image: np.ndarray, mask: np.ndarray, cfg: TieConfig):
     import cv2
 
     img8 = np.clip(image, 0, 255).astype(np.uint8)
-    sift = cv2.SIFT_create(nfeatures=cfg.features_per_photo)
+    # the precise upscale: SIFT's first octave doubles the image, and OpenCV's default doubling (bilinear, not
+    # centred) puts every keypoint +0.25 px off in x and y -- a bias all rays of a point share
+    sift = cv2.SIFT_create(nfeatures=cfg.features_per_photo, enable_precise_upscale=True)
     kps, desc = sift.detectAndCompute(img8, mask)
     if desc is None or len(kps) == 0:
         return np.zeros((0, 2)), np.zeros((0, 128), np.float32), np.zeros(0)
     xy = np.array([k.pt for k in kps], dtype=np.float64)
     resp = np.array([k.response for k in kps], dtype=np.float64)
     return xy, desc, resp
+
+
+def detection_to_full(xy: np.ndarray, level: int) -> np.ndarray:
+    """OpenCV keypoint positions on level ``level`` (pixel centre at integers) as level-0 image coordinates
+    of ``core.model`` (pixel centre at half-integers; a level-k pixel covers 2^k level-0 pixels)."""
+    return (np.asarray(xy, dtype=np.float64) + 0.5) * 2 ** level
 
 
 def _match_pair(da, db, xa, xb, cfg: TieConfig) -> tuple[np.ndarray, int, Optional[np.ndarray]]:
@@ -371,7 +379,7 @@ def find_tie_points(project: Project, images: Callable[[Photo], ImageSource], co
         # SIFT gives a keypoint with two dominant orientations twice, at the same place: one feature for the
         # chaining (else one point becomes two, with the same rays and twice the weight)
         _, first, same = np.unique(xy, axis=0, return_index=True, return_inverse=True)
-        feats[p.id] = (xy + 0.5, desc, resp, first[same.ravel()])  # OpenCV's pixel centre -> core.model's half-integer
+        feats[p.id] = (detection_to_full(xy, 0), desc, resp, first[same.ravel()])  # level-k coordinates
         sizes[p.id] = src.level_size(0)
         levels[p.id] = k
         sources[p.id] = src

@@ -164,3 +164,37 @@ def test_ties_between_neighbouring_strips_flown_the_other_way():
     e = tie_truth_errors(Joining, strip)
     d = np.hypot(e[:, 0], e[:, 1])
     assert np.sqrt((d ** 2).mean()) < 0.2 and d.max() < 1.0, f"rms {np.sqrt((d ** 2).mean()):.3f} max {d.max():.3f}"
+
+
+def _blobs(shape, rng, n=10):
+    """A grey image of Gaussian blobs at known sub-pixel centres (core.model convention)."""
+    h, w = shape
+    yy, xx = np.mgrid[0:h, 0:w] + 0.5
+    img = np.full(shape, 60.0)
+    truth = []
+    for i in range(n):
+        for j in range(n):
+            cx, cy = (i + 0.5) * w / n + rng.uniform(-1, 1), (j + 0.5) * h / n + rng.uniform(-1, 1)
+            s = rng.uniform(2.5, 4.0)
+            img += 150 * np.exp(-((xx - cx) ** 2 + (yy - cy) ** 2) / (2 * s * s))
+            truth.append((cx, cy))
+    return img, np.array(truth)
+
+
+@pytest.mark.parametrize("level", [0, 1])
+def test_sift_features_have_no_quarter_pixel_bias(level):
+    """OpenCV's SIFT doubles the image for its first octave; without the precise upscale its keypoints lie
+    +0.25 px (of the detection level) off in x and y, and every automatic point (its reference ray) with
+    them. The features, brought to level-0 coordinates, must be unbiased at every detection level."""
+    from triplet_at.core.auto.ties import TieConfig, _detect, detection_to_full
+
+    img, truth = _blobs((1200, 1200), np.random.default_rng(3))
+    src = ArrayImage(img)
+    level_img = src.level(level)
+    xy, _, _ = _detect(level_img, np.full(level_img.shape, 255, np.uint8), TieConfig())
+    full = detection_to_full(xy, level)
+    d = full[:, None, :] - truth[None]
+    e = full - truth[np.argmin((d ** 2).sum(-1), axis=1)]
+    e = e[np.hypot(e[:, 0], e[:, 1]) < 1.5 * 2 ** level]
+    assert len(e) >= 80
+    assert np.all(np.abs(np.median(e, axis=0)) < 0.02), np.median(e, axis=0)
