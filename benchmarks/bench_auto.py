@@ -70,6 +70,31 @@ def tie_truth_errors(run, strip) -> np.ndarray:
     return np.array(out)
 
 
+def target_errors(run, truth: dict) -> np.ndarray:
+    """(n, 2) px errors of the automatic rays (reference rays too) that fall on a rendered target."""
+    out = []
+    for t in run.points:
+        for pid, (x, y) in t.rays.items():
+            for key, (tx, ty) in truth.items():
+                if key.startswith(pid + "/") and abs(x - tx) < 1.5 and abs(y - ty) < 1.5:
+                    out.append((x - tx, y - ty))
+    return np.array(out)
+
+
+def duplicate_rays(run, tol_px: float = 0.5) -> int:
+    """How many pairs of automatic points have rays within ``tol_px`` of each other on one photo."""
+    by_photo: dict[str, list] = {}
+    for t in run.points:
+        for pid, xy in t.rays.items():
+            by_photo.setdefault(pid, []).append(xy)
+    n = 0
+    for xy in by_photo.values():
+        a = np.array(xy)
+        d = np.hypot(a[:, None, 0] - a[None, :, 0], a[:, None, 1] - a[None, :, 1])
+        n += int((d[np.triu_indices(len(a), 1)] < tol_px).sum())
+    return n
+
+
 def synthetic(cfg: TieConfig) -> None:
     from triplet_at.core.solve import solve_project
     from triplet_at.core.synthetic import sample_strip
@@ -87,8 +112,11 @@ def synthetic(cfg: TieConfig) -> None:
     err = [np.hypot(m.x - truth[f"{r.photo_id}/{f}"][0], m.y - truth[f"{r.photo_id}/{f}"][1])
            for r in run.photos for f, m in r.matches.items()]
     print(f"fiducials: {run.brief()}")
+    dxy = np.array([(m.x - truth[f"{r.photo_id}/{f}"][0], m.y - truth[f"{r.photo_id}/{f}"][1])
+                    for r in run.photos for f, m in r.matches.items()])
     print(f"  error vs truth over {len(err)} marks: rms {np.sqrt(np.mean(np.square(err))):.3f} px, "
-          f"max {max(err):.3f} px; {dt / len(run.photos):.2f} s a photo")
+          f"max {max(err):.3f} px, bias x {dxy[:, 0].mean():+.3f} y {dxy[:, 1].mean():+.3f} px; "
+          f"{dt / len(run.photos):.2f} s a photo")
     fiducial_commands(auto, run).do(auto)
     # ties: keep control and check (hand), drop the hand ties
     hand_ties = {pid for pid, g in auto.points.items() if g.role == "tie"} | {
@@ -103,6 +131,13 @@ def synthetic(cfg: TieConfig) -> None:
     print(f"ties: {ties.brief()}; {dt:.1f} s ({ties.seconds})")
     print(f"  error vs truth over {len(d)} matched rays: rms {np.sqrt((d ** 2).mean()):.3f} px "
           f"(x {np.sqrt((e[:, 0] ** 2).mean()):.3f}, y {np.sqrt((e[:, 1] ** 2).mean()):.3f}), max {d.max():.3f} px")
+    on_targets = target_errors(ties, truth)
+    if len(on_targets):
+        print(f"  automatic rays on a target ({len(on_targets)}, within 1.5 px of its rendered centre): bias "
+              f"x {on_targets[:, 0].mean():+.3f} y {on_targets[:, 1].mean():+.3f} px, rms "
+              f"{np.sqrt((on_targets ** 2).sum(axis=1).mean()):.3f} px (reference rays included)")
+    dup = duplicate_rays(ties)
+    print(f"  rays of two automatic points within 0.5 px of each other on one photo: {dup}")
     ids = auto.photo_ids()
     per_triplet = [sum(1 for t in ties.points if set(ids[i:i + 3]) <= set(t.rays)) for i in range(len(ids) - 2)]
     print(f"  points per photo: {ties.per_photo()}; three-ray points per triplet: {per_triplet}")

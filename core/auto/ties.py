@@ -68,6 +68,8 @@ class TieConfig:
     convergence_px: float = 0.01  # LSM stops when the shift update is below this
     lsm_iterations: int = 100  # LSM iterations at most (noisy scans converge slowly, linearly)
     border_mm: float = 3.0  # keep this far inside the film format (with an IO)
+    merge_px: float = 0.5  # two automatic points with rays this close on one photo are one point
+    existing_px: float = 1.0  # an automatic point with a ray this close to a measurement in the project is dropped
 
 
 @dataclass
@@ -112,6 +114,8 @@ class TieRun:
     rejected_rays: int = 0  # rays LSM did not confirm
     candidates: int = 0  # points confirmed by LSM before the final thinning to the density asked
     rejected_why: dict[str, int] = field(default_factory=dict)  # core.matching status -> rays
+    merged: int = 0  # points found twice (by other features of one place, other scales) merged into one
+    already_measured: int = 0  # points dropped because the project measures a point there already
     cancelled: bool = False
     seconds: dict[str, float] = field(default_factory=dict)  # stage -> wall time
 
@@ -132,6 +136,9 @@ class TieRun:
         text = (f"automatic tie points: {len(self.points)} points ({self.three_ray_points()} on three or more "
                 f"photos), {lo}-{hi} per photo; of {self.candidates} candidates confirmed by LSM "
                 f"({self.rejected_rays} rays rejected)")
+        if self.merged or self.already_measured:
+            text += (f"; {self.merged} found twice and merged, {self.already_measured} dropped where the project "
+                     "measures a point already")
         if self.problems:
             text += "; PROBLEMS: " + "; ".join(self.problems)
         return text + (" -- CANCELLED" if self.cancelled else "")
@@ -324,6 +331,69 @@ def _select(rays: list[dict[str, tuple[float, float]]], priority: list[float], s
     return chosen
 
 
+def _near_pairs(rays: list[tuple[str, float, float]], tol_px: float):
+    """Index pairs (i, j) of ``rays`` (photo, x, y) on one photo within ``tol_px`` of each other."""
+    grid: dict[tuple[str, int, int], list[int]] = {}
+    for i, (p, x, y) in enumerate(rays):
+        grid.setdefault((p, int(math.floor(x / tol_px)), int(math.floor(y / tol_px))), []).append(i)
+    for i, (p, x, y) in enumerate(rays):
+        cx, cy = int(math.floor(x / tol_px)), int(math.floor(y / tol_px))
+        for gx in (cx - 1, cx, cx + 1):
+            for gy in (cy - 1, cy, cy + 1):
+                for j in grid.get((p, gx, gy), ()):
+                    if j > i and math.hypot(rays[j][1] - x, rays[j][2] - y) <= tol_px:
+                        yield i, j
+
+
+def merge_duplicate_points(points: list[TiePoint], tol_px: float) -> list[TiePoint]:
+    """Points with rays within ``tol_px`` of each other on a photo joined into one (the first's id and
+    reference); where several give a ray on one photo, the best-correlated ray is kept."""
+    rays = [(p, x, y) for t in points for p, (x, y) in t.rays.items()]
+    owner = [k for k, t in enumerate(points) for _ in t.rays]
+    uf = _UnionFind()
+    for k in range(len(points)):
+        uf.find(k)
+    for i, j in _near_pairs(rays, tol_px):
+        uf.union(owner[i], owner[j])
+    groups: dict[int, list[int]] = {}
+    for k in range(len(points)):
+        groups.setdefault(uf.find(k), []).append(k)
+    out = []
+    for members in sorted(groups.values(), key=min):
+        members.sort()
+        first = points[members[0]]
+        if len(members) == 1:
+            out.append(first)
+            continue
+        merged = TiePoint(first.point_id, first.reference)
+        for k in members:
+            t = points[k]
+            for p, xy in t.rays.items():
+                c = t.correlation.get(p, math.nan)
+                if p not in merged.rays or c > merged.correlation.get(p, -math.inf):
+                    merged.rays[p] = xy
+                    merged.correlation[p] = c
+                    if p in t.sigma_px:
+                        merged.sigma_px[p] = t.sigma_px[p]
+                    else:
+                        merged.sigma_px.pop(p, None)
+        out.append(merged)
+    return out
+
+
+def _drop_measured(project: Project, points: list[TiePoint], tol_px: float) -> list[TiePoint]:
+    """The points none of whose rays lies within ``tol_px`` of a measurement (px) already in the project."""
+    old = [(ph.id, m.x, m.y) for ph in project.photos for m in ph.measurements
+           if m.unit == "px" and m.kind != "fiducial"]
+    if not old:
+        return points
+    rays = old + [(p, x, y) for t in points for p, (x, y) in t.rays.items()]
+    owner = [None] * len(old) + [k for k, t in enumerate(points) for _ in t.rays]
+    taken = {owner[j] if owner[j] is not None else owner[i] for i, j in _near_pairs(rays, tol_px)
+             if (owner[i] is None) != (owner[j] is None)}
+    return [t for k, t in enumerate(points) if k not in taken]
+
+
 def _new_ids(project: Project, n: int, prefix: str = "A") -> list[str]:
     used = set(project.points) | {m.point_id for _, m in project.iter_measurements()}
     out, k = [], 1
@@ -492,6 +562,14 @@ def find_tie_points(project: Project, images: Callable[[Photo], ImageSource], co
         if pt.n_rays >= 2:
             pt.correlation[ref] = min(pt.correlation.values())
             run.points.append(pt)
+    # one place is one point: features of other scales or of a neighbouring pixel that LSM brought onto
+    # one place, and places the project measures already (a hand target, an earlier automatic run)
+    n_before = len(run.points)
+    run.points = merge_duplicate_points(run.points, cfg.merge_px)
+    run.merged = n_before - len(run.points)
+    n_before = len(run.points)
+    run.points = _drop_measured(project, run.points, cfg.existing_px)
+    run.already_measured = n_before - len(run.points)
     # the density asked, now with the refined rays: more rays first, then the weakest ray's correlation
     keep = _select([t.rays for t in run.points], [t.min_correlation for t in run.points], sizes, cfg.areas,
                    cfg.per_area, cfg.max_per_photo)

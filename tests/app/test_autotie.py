@@ -198,3 +198,31 @@ def test_sift_features_have_no_quarter_pixel_bias(level):
     e = e[np.hypot(e[:, 0], e[:, 1]) < 1.5 * 2 ** level]
     assert len(e) >= 80
     assert np.all(np.abs(np.median(e, axis=0)) < 0.02), np.median(e, axis=0)
+
+
+def test_one_place_is_one_point(synthetic, triplet_run):
+    """Features of other scales or neighbouring pixels that least-squares matching brings onto one place are
+    one point (no two automatic points within half a pixel on a photo); a second run adds nothing where the
+    first run's points are, nor where a hand measurement is."""
+    from triplet_at.core.auto.ties import TiePoint, merge_duplicate_points
+
+    rays = [(pid, x, y) for t in triplet_run.points for pid, (x, y) in t.rays.items()]
+    for i, (p, x, y) in enumerate(rays):
+        for q, u, v in rays[i + 1:]:
+            assert p != q or np.hypot(x - u, y - v) > 0.5, (p, x, y, u, v)
+    a = TiePoint("A1", "b", {"a": (10.0, 10.0), "b": (20.0, 20.0)}, {"a": 0.9, "b": 0.9}, {"a": 0.05})
+    b = TiePoint("A2", "b", {"b": (20.2, 20.1), "c": (30.0, 30.0)}, {"b": 0.95, "c": 0.95}, {"c": 0.04})
+    c = TiePoint("A3", "b", {"a": (50.0, 10.0), "b": (60.0, 20.0)}, {"a": 0.9, "b": 0.9}, {"a": 0.05})
+    merged = merge_duplicate_points([a, b, c], 0.5)
+    assert [t.point_id for t in merged] == ["A1", "A3"]
+    assert merged[0].rays == {"a": (10.0, 10.0), "b": (20.2, 20.1), "c": (30.0, 30.0)}
+    project, images = synthetic
+    p = project.copy()
+    tie_commands(p, triplet_run).do(p)
+    pair = TRIPLET[:2]
+    again = find_tie_points(p, lambda ph: images[ph.id], TieConfig(features_per_photo=3000), photo_ids=pair)
+    assert again.already_measured >= sum(1 for t in triplet_run.points if set(pair) <= set(t.rays)) // 2
+    old = [(ph.id, m.x, m.y) for ph in p.photos for m in ph.measurements if m.kind != "fiducial"]
+    for t in again.points:
+        for pid, (x, y) in t.rays.items():
+            assert all(q != pid or np.hypot(x - u, y - v) > 1.0 for q, u, v in old), (t.point_id, pid)
