@@ -15,7 +15,7 @@ from typing import Optional
 import numpy as np
 
 from ..matching import cut_template
-from ..model import Camera, Photo
+from ..model import Camera, Measurement, Photo
 from .images import ImageSource, window
 
 MARK_TYPES = ("cross", "dot", "circle", "dot_in_square")
@@ -112,7 +112,8 @@ def templates_from_photo(source: ImageSource, photo: Photo, camera: Camera, half
                          min_agreement: float = 0.9) -> dict[str, FiducialTemplate]:
     """Templates cut around the fiducials the operator measured on ``photo`` (px).
 
-    Each mark is resampled on a grid centred on its measured sub-pixel position. When every
+    Each mark is resampled on a grid centred on its measured sub-pixel position; with two or more
+    measured, the others are found on the same photo from them (``_cut_predicted``). When every
     mark agrees with their mean (correlation >= ``min_agreement``: one mark type on the whole
     frame) the mean serves for all fiducials, its centre error averaged down by the number
     of marks; otherwise each fiducial keeps its own template. Returns ``{fiducial id: template}``
@@ -133,6 +134,8 @@ def templates_from_photo(source: ImageSource, photo: Photo, camera: Camera, half
             raise TemplateError(f"photo {photo.id}: no mark around fiducial {m.point_id} at ({m.x:.1f}, {m.y:.1f}):"
                                 " the template is flat")
         cuts[m.point_id] = t
+    positions = {m.point_id: (m.x, m.y) for m in measured}
+    cuts.update(_cut_predicted(source, photo, camera, positions, n))
     mean = np.mean(list(cuts.values()), axis=0)
 
     def corr(a, b):
@@ -147,6 +150,50 @@ def templates_from_photo(source: ImageSource, photo: Photo, camera: Camera, half
         common = FiducialTemplate(mean, f"photo {photo.id} (mean of {len(cuts)} marks)")
         for fid in camera.fiducials_mm:
             out.setdefault(fid, common)
+    return out
+
+
+def _cut_predicted(source: ImageSource, photo: Photo, camera: Camera, positions: dict[str, tuple[float, float]],
+                   n: int, min_correlation: float = 0.7) -> dict[str, np.ndarray]:
+    """Templates of the fiducials not measured on ``photo``, cut where they are: the similarity of the
+    measured ones (two suffice) predicts each, the centre of a measured mark (a third of its template: the
+    mark, not its surroundings, which differ from mark to mark) is matched there by NCC + least-squares matching,
+    and the template is cut about the match. A mark not found so keeps none (the mean stands in)."""
+    from ..interior import RefinementError, interior_orientation
+    from ..matching import MatchConfig, transfer_point
+
+    missing = [f for f in camera.fiducials_mm if f not in positions]
+    if len(positions) < 2 or not missing:
+        return {}
+    trial = Photo(photo.id, photo.camera_id)
+    trial.measurements = [Measurement(f, x, y, "px", kind="fiducial") for f, (x, y) in positions.items()]
+    try:
+        io = interior_orientation(camera, trial, "similarity")
+    except RefinementError:
+        return {}
+    core = max(4, n // 3)
+    out = {}
+    for fid in missing:
+        px, py = io.inverse(np.array([camera.fiducials_mm[fid]], dtype=np.float64))[0]
+        nearest = min(math.hypot(px - x, py - y) for x, y in positions.values())
+        radius = int(math.ceil(5 + 0.01 * nearest))  # the scan's affinity, beyond the similarity, grows with distance
+        reach = n + radius + 8
+        win, off = window(source, px - reach, py - reach, px + reach + 1, py + reach + 1)
+        if not win.size:
+            continue
+        best = None
+        for f, (x, y) in positions.items():
+            src, src_off = window(source, x - core - 8, y - core - 8, x + core + 9, y + core + 9)
+            res = transfer_point(src, (x, y), win, (px, py), MatchConfig(half_size_px=core, search_radius_px=radius,
+                                                                          min_correlation=min_correlation),
+                                 offset_from=src_off, offset_to=off)
+            if res.ok and (best is None or res.correlation > best.correlation):
+                best = res
+        if best is None:
+            continue
+        t = cut_template(win, (best.x, best.y), n, offset=off)
+        if t is not None and t.std() >= 1e-3:
+            out[fid] = t
     return out
 
 

@@ -229,3 +229,46 @@ def test_cli_fiducials_prints_rms_and_saves(tmp_path, capsys):
     save_project(q, path, keep_backup=False)
     assert main(["fiducials", str(path), "--photos", "1-03", "-q"]) == 1
     assert "1-03: NOT MEASURED: the template" in capsys.readouterr().out
+
+
+def _marks_with_surroundings(shift, rng):
+    """A 600 x 600 px scan (0.05 mm) of 8 identical crosses, each with a bar of its own in its template's
+    reach (a film edge, a number), shifted by ``shift`` px; returns the camera, the image and the truth."""
+    from scipy import ndimage
+
+    d = 12.0
+    fids = {"F1": (-d, d), "F2": (d, d), "F3": (d, -d), "F4": (-d, -d), "F5": (0.0, d), "F6": (d, 0.0),
+            "F7": (0.0, -d), "F8": (-d, 0.0)}
+    cam = Camera("bars", 100.0, pixel_size_mm=0.05, image_size_px=(600, 600), fiducials_mm=fids)
+    mark = draw_template("cross", 0.05, 1.6, line_mm=0.15).image
+    n = mark.shape[0] // 2
+    img = np.full((600, 600), 40.0)
+    truth = {}
+    for k, (fid, (x, y)) in enumerate(fids.items()):
+        c, r = int(300 + x / 0.05), int(300 - y / 0.05)
+        img[r - n:r + n + 1, c - n:c + n + 1] += 180 * mark
+        a = np.radians(45 * k + 20)
+        for t in range(18, 34):  # a bar of the mark's own surroundings
+            bc, br = int(round(c + t * np.cos(a))), int(round(r - t * np.sin(a)))
+            img[br - 3:br + 4, bc - 3:bc + 4] = 230.0
+        truth[fid] = (c + 0.5 + shift[0], r + 0.5 + shift[1])
+    img = ndimage.shift(img, (shift[1], shift[0]), order=3, mode="nearest") + rng.normal(0, 2, img.shape)
+    return cam, img, truth
+
+
+def test_two_hand_fiducials_are_enough_for_all_templates():
+    """With two fiducials measured by hand the others are predicted on that photo (the similarity of the two),
+    found by a local search and cut from where they are: every mark is found on the other photos, not only
+    the two, even when each mark's surroundings differ (their mean matches none of the others)."""
+    rng = np.random.default_rng(11)
+    cam, img_a, truth_a = _marks_with_surroundings((0.0, 0.0), rng)
+    _, img_b, truth_b = _marks_with_surroundings((2.3, -1.6), rng)
+    proj = Project(cameras={"bars": cam}, photos=[Photo("a", "bars", image="a"), Photo("b", "bars", image="b")])
+    proj.photos[0].measurements = [Measurement(f, *truth_a[f], "px", kind="fiducial") for f in ("F1", "F2")]
+    srcs = {"a": ArrayImage(img_a), "b": ArrayImage(img_b)}
+    run = measure_fiducials(proj, lambda ph: srcs[ph.id], photo_ids=["b"], config=FiducialConfig(search_radius_mm=1))
+    res = run.photos[0]
+    assert res.error is None, res.error
+    assert res.found == list(cam.fiducials_mm), res.line()
+    for fid, (x, y) in truth_b.items():
+        assert np.hypot(res.matches[fid].x - x, res.matches[fid].y - y) < 0.1, (fid, res.matches[fid])
