@@ -8,8 +8,11 @@ For each photo (``measure_fiducials``):
 2. *Coarse*: normalised cross-correlation (``core.matching.ncc_surface``) of the template,
    box-reduced like the image, over a search window of ``search_radius_mm`` on a reduced
    level chosen so that the reduced template still has ``coarse_template_px`` pixels.
-   The quarter turn with the highest total correlation wins (a symmetric layout with a
-   symmetric mark ties: the unrotated scan is kept and the report says so).
+   The quarter turn with the highest total correlation wins. A symmetric layout of a
+   symmetric mark cannot tell the rotation (every turn correlates alike, noise decides):
+   then fiducials measured by hand on the photo decide, else a neighbouring photo of the
+   strip whose rotation is known and the rotation the image content shows between the two
+   (``ties.relative_quarter_turns``); when nothing decides, the photo is listed for review.
 3. *Fine*: at full resolution, NCC in a few pixels around the coarse peak, then the
    project's least-squares matching (``core.matching.transfer_point``: affine shape and
    radiometry, sigma from ``sigma0^2 (J^T J)^-1``).
@@ -87,7 +90,8 @@ class PhotoFiducials:
     camera_id: str
     template: str = ""
     quarter_turns: int = 0  # the scan's rotation found (x 90 deg counter-clockwise)
-    rotation_ambiguous: bool = False  # several rotations correlate equally (symmetric layout and mark)
+    rotation_ambiguous: bool = False  # the marks cannot tell the rotation (symmetric layout and marks, equal scores)
+    rotation_decided_by: str = ""  # what told an ambiguous rotation ("" when nothing did: the photo needs review)
     matches: dict[str, FiducialMatch] = field(default_factory=dict)
     kept_manual: list[str] = field(default_factory=list)  # fiducials measured by hand: kept, not replaced
     io: Optional[InteriorOrientation] = None
@@ -121,6 +125,8 @@ class PhotoFiducials:
             return f"{self.photo_id}: NOT MEASURED: {self.error}"
         rms = f"{self.rms_um:6.2f} um" if self.rms_um is not None else "   -    "
         rot = f" rotated {90 * self.quarter_turns} deg" if self.quarter_turns else ""
+        if self.rotation_ambiguous and self.rotation_decided_by:
+            rot += f" (rotation from {self.rotation_decided_by})"
         text = f"{self.photo_id}: IO rms {rms}, {len(self.found)}/{len(self.matches)} found{rot}"
         if self.missing:
             text += "; not found: " + ", ".join(f"{f} ({self.matches[f].message})" for f in self.missing)
@@ -216,6 +222,55 @@ def _coarse_search(level_image: np.ndarray, level: int, tmpl_small: np.ndarray, 
     return (c0 + j + m + 0.5) * s, (r0 + i + m + 0.5) * s, float(surf[i, j])
 
 
+def _symmetric_turns(camera: Camera, templates: dict[str, FiducialTemplate], first: FiducialTemplate,
+                     tolerance_mm: float, min_correlation: float = 0.98) -> list[int]:
+    """The quarter turns (1..3) that map the fiducial layout onto itself, each mark onto one that looks
+    alike turned (correlation >= ``min_correlation``: the difference is the scan's noise): under them the
+    marks cannot tell the scan's rotation (a symmetric layout of one symmetric mark type)."""
+    fids = list(camera.fiducials_mm)
+    xy = np.array([camera.fiducials_mm[f] for f in fids], dtype=np.float64)
+    xy -= xy.mean(axis=0)
+
+    def alike(a: np.ndarray, b: np.ndarray) -> bool:
+        if a.shape != b.shape:
+            return False
+        a0, b0 = a - a.mean(), b - b.mean()
+        den = math.sqrt(float((a0 * a0).sum() * (b0 * b0).sum()))
+        return den > 0 and float((a0 * b0).sum()) / den >= min_correlation
+
+    out = []
+    for d in (1, 2, 3):
+        turned = xy.copy()
+        for _ in range(d):
+            turned = np.column_stack([-turned[:, 1], turned[:, 0]])  # counter-clockwise, y up (the film frame)
+        ok = True
+        for i, f in enumerate(fids):
+            j = int(np.argmin(np.hypot(*(xy - turned[i]).T)))
+            if (math.hypot(*(xy[j] - turned[i])) > tolerance_mm
+                    or not alike(templates.get(f, first).rotated(d).image, templates.get(fids[j], first).image)):
+                ok = False
+                break
+        if ok:
+            out.append(d)
+    return out
+
+
+def _turn_from_hand(photo: Photo, camera: Camera, size: tuple[int, int], turns: list[int],
+                    radius_px: float) -> Optional[int]:
+    """The one quarter turn of ``turns`` whose nominal positions agree (within ``radius_px``) with the
+    fiducials measured by hand on ``photo`` (at least two), else None."""
+    hand = [m for m in photo.fiducials() if m.unit == "px" and not m.automatic and m.active
+            and m.point_id in camera.fiducials_mm]
+    if len(hand) < 2:
+        return None
+    fits = []
+    for q in turns:
+        nominal = nominal_positions(camera, size, q)
+        if max(math.hypot(m.x - nominal[m.point_id][0], m.y - nominal[m.point_id][1]) for m in hand) <= radius_px:
+            fits.append(q)
+    return fits[0] if len(fits) == 1 else None
+
+
 def _full_resolution_score(source: ImageSource, templates: dict[str, FiducialTemplate], first: FiducialTemplate,
                            coarse: dict[str, tuple[float, float, float]], q: int, level: int) -> float:
     """Sum over the marks of the full-resolution NCC peak near the coarse positions of quarter turn ``q``."""
@@ -246,8 +301,11 @@ def _fine_match(source: ImageSource, template: FiducialTemplate, xy: tuple[float
 
 def measure_photo_fiducials(photo: Photo, camera: Camera, source: ImageSource,
                             templates: dict[str, FiducialTemplate], settings_model: str, warning_um: float,
-                            cfg: FiducialConfig) -> PhotoFiducials:
-    """Find the fiducials of one photo and fit its IO (see the module docstring)."""
+                            cfg: FiducialConfig, turn_hint: Optional[tuple[int, str]] = None) -> PhotoFiducials:
+    """Find the fiducials of one photo and fit its IO (see the module docstring).
+
+    ``turn_hint``: (quarter turns, why) from elsewhere (a neighbouring photo), used only when the marks
+    cannot tell the rotation."""
     t0 = time.perf_counter()
     out = PhotoFiducials(photo.id, camera.id)
     size = source.level_size(0)
@@ -264,6 +322,7 @@ def measure_photo_fiducials(photo: Photo, camera: Camera, source: ImageSource,
     radius_px = radius_mm / camera.pixel_size_mm
     reduced = {}  # (template id, turns) -> reduced array
     candidates = {}
+    coarse_of = {}  # turns -> coarse positions
     for q in turns:
         nominal = nominal_positions(camera, size, q)
         found = {}
@@ -275,6 +334,7 @@ def measure_photo_fiducials(photo: Photo, camera: Camera, source: ImageSource,
             found[fid] = _coarse_search(small_image, level, reduced[key], xy, radius_px)
         score = sum(c for _, _, c in found.values() if not math.isnan(c))
         candidates[q] = (score, found)
+        coarse_of[q] = found
     # a turn must beat the unrotated scan clearly (mean correlation + rotation_margin): with a
     # symmetric layout and mark every turn correlates alike and the ids cannot be told apart
     # turns the coarse level cannot tell apart are compared by NCC at full resolution
@@ -290,9 +350,25 @@ def measure_photo_fiducials(photo: Photo, camera: Camera, source: ImageSource,
     if 0 in candidates and best != 0 and candidates[0][0] >= candidates[best][0] - margin:
         best = 0
     ties = [q for q in candidates if q != best and candidates[q][0] >= candidates[best][0] - margin]
+    # turns under which layout and marks look alike correlate alike whatever the scores say (noise decides)
+    alike = {(best + d) % 4 for d in _symmetric_turns(camera, templates, first, 0.5 * radius_mm)} & set(turns)
+    ambiguous = sorted(set(ties) | alike | {best})
+    if len(ambiguous) > 1:
+        out.rotation_ambiguous = True
+        by_hand = _turn_from_hand(photo, camera, size, ambiguous, radius_px)
+        if by_hand is not None:
+            best, out.rotation_decided_by = by_hand, "the fiducials measured by hand"
+        elif turn_hint is not None and turn_hint[0] in ambiguous:
+            best, out.rotation_decided_by = turn_hint
+        else:
+            best = 0 if 0 in ambiguous else best
+            out.problems.append(
+                "the scan's rotation cannot be told (the marks look alike turned by "
+                + ", ".join(f"{90 * ((q - best) % 4)}" for q in ambiguous if q != best)
+                + f" deg): {90 * best} deg assumed; check that {next(iter(camera.fiducials_mm))} is where the "
+                "camera puts it, or measure two fiducials by hand")
     out.quarter_turns = best
-    out.rotation_ambiguous = bool(ties)
-    coarse = candidates[best][1]
+    coarse = coarse_of[best]
     for fid, (x, y, c) in coarse.items():
         if math.isnan(c):
             out.matches[fid] = FiducialMatch(fid, "out_of_image", "its search window leaves the image")
@@ -381,11 +457,71 @@ def measure_fiducials(project: Project, images: Callable[[Photo], ImageSource],
             result = measure_photo_fiducials(photo, camera, images(photo), templates[camera.id], model, warning, cfg)
         except (AutoError, TemplateError, OSError, ValueError) as exc:
             result = PhotoFiducials(pid, photo.camera_id, error=_strip_photo(str(exc), pid))
-        log.info("%s", result.line())
         run.photos.append(result)
+    _rotations_from_neighbours(project, images, run, templates, model, warning, cfg)
+    for result in run.photos:
+        log.info("%s", result.line())
     if progress is not None:
         progress(len(run.photos), len(ids), "fiducials done")
     return run
+
+
+def _rotations_from_neighbours(project: Project, images: Callable[[Photo], ImageSource], run: FiducialRun,
+                               templates: dict[str, dict[str, FiducialTemplate]], model: str, warning: float,
+                               cfg: FiducialConfig) -> None:
+    """Photos whose marks cannot tell the scan's rotation take it from a neighbour of their strip whose
+    rotation is known (told by its marks, or by fiducials measured by hand), turned by the rotation the
+    image content shows between the two (``ties.relative_quarter_turns``); the rest stay listed for review."""
+    from .ties import relative_quarter_turns
+
+    known: dict[str, int] = {r.photo_id: r.quarter_turns for r in run.photos
+                             if not r.error and (not r.rotation_ambiguous or r.rotation_decided_by)}
+    open_ = {r.photo_id: k for k, r in enumerate(run.photos)
+             if not r.error and r.rotation_ambiguous and not r.rotation_decided_by}
+    if not open_:
+        return
+    for photo in project.photos:  # photos outside the run whose hand-measured fiducials tell their rotation
+        cam = project.cameras.get(photo.camera_id)
+        if photo.id in known or photo.id in open_ or cam is None or not cam.fiducials_mm or not cam.pixel_size_mm:
+            continue
+        hand = sum(1 for m in photo.fiducials() if m.unit == "px" and not m.automatic and m.active)
+        if hand >= 2:
+            try:
+                size = images(photo).level_size(0)
+            except (OSError, ValueError):
+                continue
+            fmt = max(np.ptp(np.array(list(cam.fiducials_mm.values())), axis=0))
+            radius = (cfg.search_radius_mm if cfg.search_radius_mm is not None else max(3.0, 0.05 * fmt)) \
+                / cam.pixel_size_mm
+            q = _turn_from_hand(photo, cam, size, list(cfg.quarter_turns), radius)
+            if q is not None:
+                known[photo.id] = q
+    strip_of = {p.id: (k, i) for k, strip in enumerate(project.strips()) for i, p in enumerate(strip)}
+    strips = project.strips()
+    changed = True
+    while changed and open_:
+        changed = False
+        for pid in list(open_):
+            if pid not in strip_of:
+                continue
+            k, i = strip_of[pid]
+            near = sorted((p for p in strips[k] if p.id in known), key=lambda p: abs(strip_of[p.id][1] - i))
+            for nb in near[:2]:
+                try:
+                    rel = relative_quarter_turns(images(nb), images(project.photo(pid)))
+                except (OSError, ValueError):
+                    rel = None
+                if rel is None:
+                    continue
+                photo = project.photo(pid)
+                hint = ((known[nb.id] + rel) % 4, f"photo {nb.id}'s and the image content")
+                result = measure_photo_fiducials(photo, project.cameras[photo.camera_id], images(photo),
+                                                 templates[photo.camera_id], model, warning, cfg, turn_hint=hint)
+                if result.rotation_decided_by:
+                    run.photos[open_.pop(pid)] = result
+                    known[pid] = result.quarter_turns
+                    changed = True
+                    break
 
 
 def _strip_photo(msg: str, pid: str) -> str:

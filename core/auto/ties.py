@@ -285,6 +285,43 @@ def _transfer_turned(win_ref, xy_ref, off_ref, win, xy_start, off, A: np.ndarray
     return res
 
 
+def relative_quarter_turns(a: ImageSource, b: ImageSource, max_px: int = 800, min_inliers: int = 15,
+                           tolerance_deg: float = 20.0) -> Optional[int]:
+    """The quarter turns (counter-clockwise, as ``np.rot90``) between the scans of two overlapping photos,
+    from SIFT matches on reduced levels (a similarity by RANSAC); None when the matches do not tell (too
+    few, or a rotation more than ``tolerance_deg`` from a quarter turn)."""
+    import cv2
+
+    cfg = TieConfig(features_per_photo=2000)
+    found = []
+    for src in (a, b):
+        k = 0
+        while max(src.level_size(k)) > max_px and min(src.level_size(k + 1)) >= 64:
+            k += 1
+        img = level_grey(src, k)
+        xy, desc, _ = _detect(img, np.full(img.shape, 255, np.uint8), cfg)
+        found.append((detection_to_full(xy, k), desc))
+    (xa, da), (xb, db) = found
+    if len(da) < min_inliers or len(db) < min_inliers:
+        return None
+    knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(da, db, k=2)
+    pairs = [(m.queryIdx, m.trainIdx) for mn in knn if len(mn) == 2 for m, n in [mn] if m.distance < cfg.ratio * n.distance]
+    if len(pairs) < min_inliers:
+        return None
+    idx = np.array(pairs)
+    span = float(max(np.ptp(xa, axis=0).max(), np.ptp(xb, axis=0).max()))
+    M, inl = cv2.estimateAffinePartial2D(xa[idx[:, 0]], xb[idx[:, 1]], method=cv2.RANSAC,
+                                         ransacReprojThreshold=0.01 * span)
+    if M is None or inl is None or int(inl.sum()) < min_inliers:
+        return None
+    # np.rot90 maps (x, y-down) to (y, W - x): linear part [[0, 1], [-1, 0]], an angle of -90 deg here
+    angle = -math.degrees(math.atan2(M[1, 0], M[0, 0]))
+    q = int(round(angle / 90.0))
+    if abs(angle - 90.0 * q) > tolerance_deg:
+        return None
+    return q % 4
+
+
 class _UnionFind:
     def __init__(self) -> None:
         self.parent: dict = {}

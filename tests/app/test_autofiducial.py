@@ -272,3 +272,45 @@ def test_two_hand_fiducials_are_enough_for_all_templates():
     assert res.found == list(cam.fiducials_mm), res.line()
     for fid, (x, y) in truth_b.items():
         assert np.hypot(res.matches[fid].x - x, res.matches[fid].y - y) < 0.1, (fid, res.matches[fid])
+
+
+def _turned_truth(xy, turns, width, height):
+    """Image coordinates after ``np.rot90(image, turns)``: (x, y) -> (y, W - x) per turn."""
+    x, y = xy
+    for _ in range(turns):
+        x, y, width, height = y, width - x, height, width
+    return x, y
+
+
+@pytest.mark.parametrize("turns", [1, 2])
+def test_symmetric_layout_scanned_turned_takes_the_rotation_from_its_neighbour(synthetic, turns):
+    """Eight alike crosses on a square: every quarter turn of a scan correlates alike, so the marks cannot
+    label it. The rotation comes from the neighbouring photo whose hand fiducials tell its own and from
+    the image content between the two; F1 is found where the turned scan puts it."""
+    project, truth, images = synthetic
+    p = _hand_fiducials_only_on_first(project)
+    turned = ArrayImage(np.rot90(images["1-02"].level(0), turns))
+    srcs = dict(images, **{"1-02": turned})
+    run = measure_fiducials(p, lambda ph: srcs[ph.id], photo_ids=["1-02"])
+    res = run.photos[0]
+    assert res.error is None, res.error
+    assert res.quarter_turns == turns and res.rotation_ambiguous and "1-01" in res.rotation_decided_by, res.line()
+    assert not res.needs_review, res.line()
+    for fid, m in res.matches.items():
+        tx, ty = _turned_truth(truth[f"1-02/{fid}"], turns, 2420, 2420)
+        assert np.hypot(m.x - tx, m.y - ty) < 0.1, (fid, m)
+
+
+def test_an_undecidable_rotation_is_listed_for_review(synthetic):
+    """The same turned scan with no neighbour to tell its rotation (and a drawn, symmetric cross): the
+    photo is listed for review with the reason, not silently labelled."""
+    project, truth, images = synthetic
+    cam = project.cameras["synthetic"]
+    p = Project(cameras={cam.id: cam}, photos=[Photo("1-02", cam.id, image="x")])
+    cross = draw_template("cross", 0.1, 3.0, line_mm=0.12, dot_mm=0.5)
+    turned = ArrayImage(np.rot90(images["1-02"].level(0), 1))
+    run = measure_fiducials(p, lambda ph: turned, templates={cam.id: {f: cross for f in cam.fiducials_mm}})
+    res = run.photos[0]
+    assert res.rotation_ambiguous and not res.rotation_decided_by
+    assert res.needs_review and any("rotation cannot be told" in t for t in res.problems), res.line()
+    assert "1-02" in run.brief() and "REVIEW" in res.line()
