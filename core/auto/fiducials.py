@@ -126,7 +126,7 @@ class PhotoFiducials:
         rms = f"{self.rms_um:6.2f} um" if self.rms_um is not None else "   -    "
         rot = f" rotated {90 * self.quarter_turns} deg" if self.quarter_turns else ""
         if self.rotation_ambiguous and self.rotation_decided_by:
-            rot += f" (rotation from {self.rotation_decided_by})"
+            rot += f" (rotation told by {self.rotation_decided_by})"
         text = f"{self.photo_id}: IO rms {rms}, {len(self.found)}/{len(self.matches)} found{rot}"
         if self.missing:
             text += "; not found: " + ", ".join(f"{f} ({self.matches[f].message})" for f in self.missing)
@@ -472,7 +472,14 @@ def _rotations_from_neighbours(project: Project, images: Callable[[Photo], Image
     """Photos whose marks cannot tell the scan's rotation take it from a neighbour of their strip whose
     rotation is known (told by its marks, or by fiducials measured by hand), turned by the rotation the
     image content shows between the two (``ties.relative_quarter_turns``); the rest stay listed for review."""
-    from .ties import relative_quarter_turns
+    from .ties import relative_quarter_turns, rotation_features
+
+    features: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+    def feats(photo: Photo):
+        if photo.id not in features:
+            features[photo.id] = rotation_features(images(photo))
+        return features[photo.id]
 
     known: dict[str, int] = {r.photo_id: r.quarter_turns for r in run.photos
                              if not r.error and (not r.rotation_ambiguous or r.rotation_decided_by)}
@@ -508,13 +515,13 @@ def _rotations_from_neighbours(project: Project, images: Callable[[Photo], Image
             near = sorted((p for p in strips[k] if p.id in known), key=lambda p: abs(strip_of[p.id][1] - i))
             for nb in near[:2]:
                 try:
-                    rel = relative_quarter_turns(images(nb), images(project.photo(pid)))
+                    rel = relative_quarter_turns(feats(nb), feats(project.photo(pid)))
                 except (OSError, ValueError):
                     rel = None
                 if rel is None:
                     continue
                 photo = project.photo(pid)
-                hint = ((known[nb.id] + rel) % 4, f"photo {nb.id}'s and the image content")
+                hint = ((known[nb.id] + rel) % 4, f"photo {nb.id}'s rotation and the image content between the two")
                 result = measure_photo_fiducials(photo, project.cameras[photo.camera_id], images(photo),
                                                  templates[photo.camera_id], model, warning, cfg, turn_hint=hint)
                 if result.rotation_decided_by:

@@ -285,27 +285,30 @@ def _transfer_turned(win_ref, xy_ref, off_ref, win, xy_start, off, A: np.ndarray
     return res
 
 
-def relative_quarter_turns(a: ImageSource, b: ImageSource, max_px: int = 800, min_inliers: int = 15,
-                           tolerance_deg: float = 20.0) -> Optional[int]:
+def rotation_features(source: ImageSource, max_px: int = 600) -> tuple[np.ndarray, np.ndarray]:
+    """SIFT features (level-0 positions, descriptors) of a reduced level whose longer side is at most
+    ``max_px``: enough to tell how two overlapping scans are turned (``relative_quarter_turns``)."""
+    k = 0
+    while max(source.level_size(k)) > max_px and min(source.level_size(k + 1)) >= 64:
+        k += 1
+    img = level_grey(source, k)
+    xy, desc, _ = _detect(img, np.full(img.shape, 255, np.uint8), TieConfig(features_per_photo=2000))
+    return detection_to_full(xy, k), desc
+
+
+def relative_quarter_turns(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray],
+                           min_inliers: int = 15, tolerance_deg: float = 20.0) -> Optional[int]:
     """The quarter turns (counter-clockwise, as ``np.rot90``) between the scans of two overlapping photos,
-    from SIFT matches on reduced levels (a similarity by RANSAC); None when the matches do not tell (too
-    few, or a rotation more than ``tolerance_deg`` from a quarter turn)."""
+    from their ``rotation_features`` (a similarity by RANSAC); None when the matches do not tell (too few,
+    or a rotation more than ``tolerance_deg`` from a quarter turn)."""
     import cv2
 
-    cfg = TieConfig(features_per_photo=2000)
-    found = []
-    for src in (a, b):
-        k = 0
-        while max(src.level_size(k)) > max_px and min(src.level_size(k + 1)) >= 64:
-            k += 1
-        img = level_grey(src, k)
-        xy, desc, _ = _detect(img, np.full(img.shape, 255, np.uint8), cfg)
-        found.append((detection_to_full(xy, k), desc))
-    (xa, da), (xb, db) = found
+    (xa, da), (xb, db) = a, b
     if len(da) < min_inliers or len(db) < min_inliers:
         return None
     knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(da, db, k=2)
-    pairs = [(m.queryIdx, m.trainIdx) for mn in knn if len(mn) == 2 for m, n in [mn] if m.distance < cfg.ratio * n.distance]
+    ratio = TieConfig.ratio
+    pairs = [(m.queryIdx, m.trainIdx) for mn in knn if len(mn) == 2 for m, n in [mn] if m.distance < ratio * n.distance]
     if len(pairs) < min_inliers:
         return None
     idx = np.array(pairs)
