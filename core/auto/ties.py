@@ -5,7 +5,8 @@ For the photos of each strip in flight order (``find_tie_points``):
 1. *Features*: SIFT (OpenCV, ``opencv-python-headless``) on a reduced level of every photo
    (the finest level whose longer side is at most ``detect_max_px``), inside the film
    format (the fiducial marks and the margin are left out through the photo's interior
-   orientation when it has one).
+   orientation when it has one). OpenCV's precise upscale of the first octave: the default
+   one puts every keypoint +0.25 detection-level px off in x and y.
 2. *Matching* of every photo with its next and next-but-one neighbour (the windows of
    the strip): nearest neighbours with Lowe's ratio test, then RANSAC on the fundamental
    matrix (the relative orientation without the camera) keeps the consistent matches.
@@ -19,7 +20,10 @@ For the photos of each strip in flight order (``find_tie_points``):
 5. *Refinement*: each ray is matched to the point's reference ray (on its middle photo)
    at full resolution by the project's NCC + least-squares matching
    (``core.matching.transfer_point``); rays below ``min_correlation`` are dropped, points
-   left with fewer than two rays too.
+   left with fewer than two rays too. Points whose rays LSM brought within ``merge_px`` of
+   each other on a photo (features of other scales or pixels at one place) are merged into
+   one; points within ``existing_px`` of a measurement already in the project (a hand
+   target, an earlier run) are dropped: a hand measurement wins, and no place counts twice.
 
 ``TieRun`` explains itself; ``tie_commands`` adds the points as ordinary tie points whose
 measurements are ``source="automatic"`` with their correlation and LSM sigma.
