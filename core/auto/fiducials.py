@@ -365,7 +365,7 @@ def measure_photo_fiducials(photo: Photo, camera: Camera, source: ImageSource,
             out.problems.append(
                 "the scan's rotation cannot be told (the marks look alike turned by "
                 + ", ".join(f"{90 * ((q - best) % 4)}" for q in ambiguous if q != best)
-                + f" deg): {90 * best} deg assumed; check that {next(iter(camera.fiducials_mm))} is where the "
+                + f" deg): {90 * best} deg assumed; check that fiducial {next(iter(camera.fiducials_mm))} is where the "
                 "camera puts it, or measure two fiducials by hand")
     out.quarter_turns = best
     coarse = coarse_of[best]
