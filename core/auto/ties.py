@@ -5,7 +5,8 @@ For the photos of each strip in flight order (``find_tie_points``):
 1. *Features*: SIFT (OpenCV, ``opencv-python-headless``) on a reduced level of every photo
    (the finest level whose longer side is at most ``detect_max_px``), inside the film
    format (the fiducial marks and the margin are left out through the photo's interior
-   orientation when it has one).
+   orientation when it has one). OpenCV's precise upscale of the first octave: the default
+   one puts every keypoint +0.25 detection-level px off in x and y.
 2. *Matching* of every photo with its next and next-but-one neighbour (the windows of
    the strip): nearest neighbours with Lowe's ratio test, then RANSAC on the fundamental
    matrix (the relative orientation without the camera) keeps the consistent matches.
@@ -19,7 +20,10 @@ For the photos of each strip in flight order (``find_tie_points``):
 5. *Refinement*: each ray is matched to the point's reference ray (on its middle photo)
    at full resolution by the project's NCC + least-squares matching
    (``core.matching.transfer_point``); rays below ``min_correlation`` are dropped, points
-   left with fewer than two rays too.
+   left with fewer than two rays too. Points whose rays LSM brought within ``merge_px`` of
+   each other on a photo (features of other scales or pixels at one place) are merged into
+   one; points within ``existing_px`` of a measurement already in the project (a hand
+   target, an earlier run) are dropped: a hand measurement wins, and no place counts twice.
 
 ``TieRun`` explains itself; ``tie_commands`` adds the points as ordinary tie points whose
 measurements are ``source="automatic"`` with their correlation and LSM sigma.
@@ -68,6 +72,8 @@ class TieConfig:
     convergence_px: float = 0.01  # LSM stops when the shift update is below this
     lsm_iterations: int = 100  # LSM iterations at most (noisy scans converge slowly, linearly)
     border_mm: float = 3.0  # keep this far inside the film format (with an IO)
+    merge_px: float = 0.5  # two automatic points with rays this close on one photo are one point
+    existing_px: float = 1.0  # an automatic point with a ray this close to a measurement in the project is dropped
 
 
 @dataclass
@@ -112,6 +118,8 @@ class TieRun:
     rejected_rays: int = 0  # rays LSM did not confirm
     candidates: int = 0  # points confirmed by LSM before the final thinning to the density asked
     rejected_why: dict[str, int] = field(default_factory=dict)  # core.matching status -> rays
+    merged: int = 0  # points found twice (by other features of one place, other scales) merged into one
+    already_measured: int = 0  # points dropped because the project measures a point there already
     cancelled: bool = False
     seconds: dict[str, float] = field(default_factory=dict)  # stage -> wall time
 
@@ -132,6 +140,9 @@ class TieRun:
         text = (f"automatic tie points: {len(self.points)} points ({self.three_ray_points()} on three or more "
                 f"photos), {lo}-{hi} per photo; of {self.candidates} candidates confirmed by LSM "
                 f"({self.rejected_rays} rays rejected)")
+        if self.merged or self.already_measured:
+            text += (f"; {self.merged} found twice and merged, {self.already_measured} dropped where the project "
+                     "measures a point already")
         if self.problems:
             text += "; PROBLEMS: " + "; ".join(self.problems)
         return text + (" -- CANCELLED" if self.cancelled else "")
@@ -175,13 +186,21 @@ def _detect(image: np.ndarray, mask: np.ndarray, cfg: TieConfig):
     import cv2
 
     img8 = np.clip(image, 0, 255).astype(np.uint8)
-    sift = cv2.SIFT_create(nfeatures=cfg.features_per_photo)
+    # the precise upscale: SIFT's first octave doubles the image, and OpenCV's default doubling (bilinear, not
+    # centred) puts every keypoint +0.25 px off in x and y -- a bias all rays of a point share
+    sift = cv2.SIFT_create(nfeatures=cfg.features_per_photo, enable_precise_upscale=True)
     kps, desc = sift.detectAndCompute(img8, mask)
     if desc is None or len(kps) == 0:
         return np.zeros((0, 2)), np.zeros((0, 128), np.float32), np.zeros(0)
     xy = np.array([k.pt for k in kps], dtype=np.float64)
     resp = np.array([k.response for k in kps], dtype=np.float64)
     return xy, desc, resp
+
+
+def detection_to_full(xy: np.ndarray, level: int) -> np.ndarray:
+    """OpenCV keypoint positions on level ``level`` (pixel centre at integers) as level-0 image coordinates
+    of ``core.model`` (pixel centre at half-integers; a level-k pixel covers 2^k level-0 pixels)."""
+    return (np.asarray(xy, dtype=np.float64) + 0.5) * 2 ** level
 
 
 def _match_pair(da, db, xa, xb, cfg: TieConfig) -> tuple[np.ndarray, int, Optional[np.ndarray]]:
@@ -270,6 +289,46 @@ def _transfer_turned(win_ref, xy_ref, off_ref, win, xy_start, off, A: np.ndarray
     return res
 
 
+def rotation_features(source: ImageSource, max_px: int = 600) -> tuple[np.ndarray, np.ndarray]:
+    """SIFT features (level-0 positions, descriptors) of a reduced level whose longer side is at most
+    ``max_px``: enough to tell how two overlapping scans are turned (``relative_quarter_turns``)."""
+    k = 0
+    while max(source.level_size(k)) > max_px and min(source.level_size(k + 1)) >= 64:
+        k += 1
+    img = level_grey(source, k)
+    xy, desc, _ = _detect(img, np.full(img.shape, 255, np.uint8), TieConfig(features_per_photo=2000))
+    return detection_to_full(xy, k), desc
+
+
+def relative_quarter_turns(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray],
+                           min_inliers: int = 15, tolerance_deg: float = 20.0) -> Optional[int]:
+    """The quarter turns (counter-clockwise, as ``np.rot90``) between the scans of two overlapping photos,
+    from their ``rotation_features`` (a similarity by RANSAC); None when the matches do not tell (too few,
+    or a rotation more than ``tolerance_deg`` from a quarter turn)."""
+    import cv2
+
+    (xa, da), (xb, db) = a, b
+    if len(da) < min_inliers or len(db) < min_inliers:
+        return None
+    knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(da, db, k=2)
+    ratio = TieConfig.ratio
+    pairs = [(m.queryIdx, m.trainIdx) for mn in knn if len(mn) == 2 for m, n in [mn] if m.distance < ratio * n.distance]
+    if len(pairs) < min_inliers:
+        return None
+    idx = np.array(pairs)
+    span = float(max(np.ptp(xa, axis=0).max(), np.ptp(xb, axis=0).max()))
+    M, inl = cv2.estimateAffinePartial2D(xa[idx[:, 0]], xb[idx[:, 1]], method=cv2.RANSAC,
+                                         ransacReprojThreshold=0.01 * span)
+    if M is None or inl is None or int(inl.sum()) < min_inliers:
+        return None
+    # np.rot90 maps (x, y-down) to (y, W - x): linear part [[0, 1], [-1, 0]], an angle of -90 deg here
+    angle = -math.degrees(math.atan2(M[1, 0], M[0, 0]))
+    q = int(round(angle / 90.0))
+    if abs(angle - 90.0 * q) > tolerance_deg:
+        return None
+    return q % 4
+
+
 class _UnionFind:
     def __init__(self) -> None:
         self.parent: dict = {}
@@ -314,6 +373,69 @@ def _select(rays: list[dict[str, tuple[float, float]]], priority: list[float], s
         for p in tr:
             count_photo[p] = count_photo.get(p, 0) + 1
     return chosen
+
+
+def _near_pairs(rays: list[tuple[str, float, float]], tol_px: float):
+    """Index pairs (i, j) of ``rays`` (photo, x, y) on one photo within ``tol_px`` of each other."""
+    grid: dict[tuple[str, int, int], list[int]] = {}
+    for i, (p, x, y) in enumerate(rays):
+        grid.setdefault((p, int(math.floor(x / tol_px)), int(math.floor(y / tol_px))), []).append(i)
+    for i, (p, x, y) in enumerate(rays):
+        cx, cy = int(math.floor(x / tol_px)), int(math.floor(y / tol_px))
+        for gx in (cx - 1, cx, cx + 1):
+            for gy in (cy - 1, cy, cy + 1):
+                for j in grid.get((p, gx, gy), ()):
+                    if j > i and math.hypot(rays[j][1] - x, rays[j][2] - y) <= tol_px:
+                        yield i, j
+
+
+def merge_duplicate_points(points: list[TiePoint], tol_px: float) -> list[TiePoint]:
+    """Points with rays within ``tol_px`` of each other on a photo joined into one (the first's id and
+    reference); where several give a ray on one photo, the best-correlated ray is kept."""
+    rays = [(p, x, y) for t in points for p, (x, y) in t.rays.items()]
+    owner = [k for k, t in enumerate(points) for _ in t.rays]
+    uf = _UnionFind()
+    for k in range(len(points)):
+        uf.find(k)
+    for i, j in _near_pairs(rays, tol_px):
+        uf.union(owner[i], owner[j])
+    groups: dict[int, list[int]] = {}
+    for k in range(len(points)):
+        groups.setdefault(uf.find(k), []).append(k)
+    out = []
+    for members in sorted(groups.values(), key=min):
+        members.sort()
+        first = points[members[0]]
+        if len(members) == 1:
+            out.append(first)
+            continue
+        merged = TiePoint(first.point_id, first.reference)
+        for k in members:
+            t = points[k]
+            for p, xy in t.rays.items():
+                c = t.correlation.get(p, math.nan)
+                if p not in merged.rays or c > merged.correlation.get(p, -math.inf):
+                    merged.rays[p] = xy
+                    merged.correlation[p] = c
+                    if p in t.sigma_px:
+                        merged.sigma_px[p] = t.sigma_px[p]
+                    else:
+                        merged.sigma_px.pop(p, None)
+        out.append(merged)
+    return out
+
+
+def _drop_measured(project: Project, points: list[TiePoint], tol_px: float) -> list[TiePoint]:
+    """The points none of whose rays lies within ``tol_px`` of a measurement (px) already in the project."""
+    old = [(ph.id, m.x, m.y) for ph in project.photos for m in ph.measurements
+           if m.unit == "px" and m.kind != "fiducial"]
+    if not old:
+        return points
+    rays = old + [(p, x, y) for t in points for p, (x, y) in t.rays.items()]
+    owner = [None] * len(old) + [k for k, t in enumerate(points) for _ in t.rays]
+    taken = {owner[j] if owner[j] is not None else owner[i] for i, j in _near_pairs(rays, tol_px)
+             if (owner[i] is None) != (owner[j] is None)}
+    return [t for k, t in enumerate(points) if k not in taken]
 
 
 def _new_ids(project: Project, n: int, prefix: str = "A") -> list[str]:
@@ -371,7 +493,7 @@ def find_tie_points(project: Project, images: Callable[[Photo], ImageSource], co
         # SIFT gives a keypoint with two dominant orientations twice, at the same place: one feature for the
         # chaining (else one point becomes two, with the same rays and twice the weight)
         _, first, same = np.unique(xy, axis=0, return_index=True, return_inverse=True)
-        feats[p.id] = (xy + 0.5, desc, resp, first[same.ravel()])  # OpenCV's pixel centre -> core.model's half-integer
+        feats[p.id] = (detection_to_full(xy, 0), desc, resp, first[same.ravel()])  # level-k coordinates
         sizes[p.id] = src.level_size(0)
         levels[p.id] = k
         sources[p.id] = src
@@ -484,6 +606,14 @@ def find_tie_points(project: Project, images: Callable[[Photo], ImageSource], co
         if pt.n_rays >= 2:
             pt.correlation[ref] = min(pt.correlation.values())
             run.points.append(pt)
+    # one place is one point: features of other scales or of a neighbouring pixel that LSM brought onto
+    # one place, and places the project measures already (a hand target, an earlier automatic run)
+    n_before = len(run.points)
+    run.points = merge_duplicate_points(run.points, cfg.merge_px)
+    run.merged = n_before - len(run.points)
+    n_before = len(run.points)
+    run.points = _drop_measured(project, run.points, cfg.existing_px)
+    run.already_measured = n_before - len(run.points)
     # the density asked, now with the refined rays: more rays first, then the weakest ray's correlation
     keep = _select([t.rays for t in run.points], [t.min_correlation for t in run.points], sizes, cfg.areas,
                    cfg.per_area, cfg.max_per_photo)
