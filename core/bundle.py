@@ -882,6 +882,8 @@ def _independent_outliers(prob: "_Problem", w_img, w_ctl, critical, use_obs, pt_
     """The outliers of one snooping round: image points and control coordinates above ``critical``, the
     largest first, each taken only if it shares no point and no photo's neighbourhood with one taken before
     (in this round or since the redundancy numbers were computed: ``blocked_pt``/``blocked_cam``, updated).
+    A statistic that has to wait (its point or its photo's neighbourhood is taken) makes its point and its
+    photo's neighbourhood wait too: a smaller statistic it may have inflated is never removed in its place.
 
     Image point, control coordinate and direct observation of a photo (``w_dir``: GNSS/INS) compete on
     equal terms: of a point's observations only the largest statistic is removed, and a photo's direct
@@ -909,6 +911,10 @@ def _independent_outliers(prob: "_Problem", w_img, w_ctl, critical, use_obs, pt_
             i = int(cand_i[o])
             j, k = int(prob.pt[i]), int(prob.cam[i])
             if blocked_pt[j] or blocked_cam[k]:
+                # this statistic waits for a later round, and so does everything it may have inflated: the
+                # point's smaller statistics and those of its photo's neighbourhood
+                blocked_pt[j] = True
+                blocked_cam[indices[indptr[k]:indptr[k + 1]]] = True
                 continue
             photos = [k]
             picks.append(("image", i, int(ax_img[i]), float(w_img[i, ax_img[i]])))
@@ -924,6 +930,7 @@ def _independent_outliers(prob: "_Problem", w_img, w_ctl, critical, use_obs, pt_
             j, a = (int(x) for x in cand_c[o - len(cand_i)])
             photos = np.unique(prob.cam[(prob.pt == j) & use_obs]).tolist()
             if blocked_pt[j] or blocked_cam[photos].any():
+                blocked_pt[j] = True
                 continue
             picks.append(("control", j, a, float(w_ctl[j, a])))
         blocked_pt[j] = True

@@ -29,7 +29,7 @@ from typing import Optional, Sequence
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from scipy import stats
+from scipy.special import ndtri, stdtrit  # not scipy.stats: it costs the CLI's start-up a third of a second
 
 DEFAULT_ALPHA = 0.05  # significance level of the parameter t-tests
 CORRELATION_THRESHOLD = 0.95  # |correlation| above which a pair is warned of (DBAT's 95 %)
@@ -114,9 +114,9 @@ def significance_tests(names: Sequence[str], values, covariance, alpha: float = 
     values = np.asarray(values, float)
     sig = np.sqrt(np.diag(np.asarray(covariance, float)))
     if redundancy is not None and redundancy > 0:
-        crit = float(stats.t.ppf(1.0 - alpha / 2.0, redundancy))
+        crit = float(stdtrit(redundancy, 1.0 - alpha / 2.0))  # Student's t quantile
     else:
-        crit = float(stats.norm.ppf(1.0 - alpha / 2.0))
+        crit = float(ndtri(1.0 - alpha / 2.0))  # normal quantile
     units = list(units) if units is not None else [""] * len(names)
     out = []
     for n, v, s, u in zip(names, values, sig, units):

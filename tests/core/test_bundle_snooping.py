@@ -211,3 +211,18 @@ def test_auto_says_when_all_a_priori_sigmas_are_10_times_pessimistic():
     assert rep.snooping["test"] == "w" and "pessimistic" in rep.snooping["reason"]
     assert f"{gt.suggested_sigma_image_um:.2f} um: solve again with it" in rep.snooping["reason"]
     assert any("global test REJECTED" in w for w in rep.warnings)
+
+
+def test_a_point_whose_largest_statistic_waits_loses_no_other_ray_meanwhile():
+    """The bundled synthetic strip: its planted blunders are 1-09C x on 1-08 and 1-06U y on 1-06. In the
+    first round 1-08's neighbourhood is taken by 1-09C, so 1-06U's largest statistic (on 1-06) has to wait;
+    its smaller one on 1-05 used to be removed in its place, then the one on 1-07, and the point was lost.
+    Now the point waits as a whole and the right rays go: exactly the two planted blunders."""
+    from triplet_at.core.project_file import load_project
+    from triplet_at.core.samples import SYNTHETIC_PROJECT
+
+    rep = solve_project(load_project(SYNTHETIC_PROJECT), "bundle")
+    removed = sorted((d["photo"], d["point"], d["axis"]) for d in rep.details["removed"])
+    assert removed == [("1-06", "1-06U", "y"), ("1-08", "1-09C", "x")]
+    assert not any("no longer determined" in w for w in rep.warnings)
+    assert rep.global_test.passed
