@@ -81,6 +81,109 @@ def summation_operator(groups: np.ndarray, n_groups: int, order: Optional[np.nda
     return sp.csr_array((np.ones(n), order, indptr), shape=(n_groups, n))
 
 
+# -- the elimination order of the photos ------------------------------------------------------
+#
+# The band's cost grows with the square of its width, so the photos are ordered to keep every pair
+# of photos that share a point close together. Reverse Cuthill-McKee from one (pseudo-)peripheral
+# photo numbers the photos by breadth-first levels; on a block that is about as wide as it is
+# long in such steps (a 20 x 50 block: 20 strips, 25 steps of two photos along them) the levels
+# from a corner are L-shaped and twice as wide as the block's short side. Started instead from
+# the whole far level of that search (a short side of the block), the levels run straight across
+# the block: the width of two columns of photos across the strips. Both orders are computed and the
+# narrower band (then the smaller envelope) is kept; the order is the graph's, not the photo ids'.
+
+def _distances(graph: sp.csr_matrix, sources: np.ndarray) -> np.ndarray:
+    """Breadth-first steps from the nearest of ``sources`` to every photo (inf: not connected)."""
+    return csgraph.dijkstra(graph, unweighted=True, indices=sources, min_only=True)
+
+
+def _pseudo_peripheral(graph: sp.csr_matrix, start: int) -> tuple[int, np.ndarray]:
+    """A photo at the end of a longest breadth-first search (George and Liu), with its distances."""
+    degree = np.diff(graph.indptr)
+    dist = _distances(graph, np.array([start]))
+    while True:
+        far = np.flatnonzero(dist == dist[np.isfinite(dist)].max())
+        node = int(far[np.argmin(degree[far])])
+        dist_node = _distances(graph, np.array([node]))
+        if dist_node[np.isfinite(dist_node)].max() <= dist[np.isfinite(dist)].max():
+            return start, dist
+        start, dist = node, dist_node
+
+
+def _cuthill_mckee(graph: sp.csr_matrix, first: np.ndarray) -> np.ndarray:
+    """Cuthill-McKee numbering from the photos ``first`` (the first level, in their order): each next
+    level is the unnumbered neighbours of the last, by their earliest-numbered neighbour, then degree.
+    Only the photos connected to ``first`` are numbered."""
+    degree = np.diff(graph.indptr)
+    rank = np.full(graph.shape[0], -1)
+    rank[first] = np.arange(len(first))
+    levels, level, numbered = [first], first, len(first)
+    while True:
+        sub = graph[level]
+        cols = sub.indices
+        parent = np.repeat(rank[level], np.diff(sub.indptr))
+        new = rank[cols] < 0
+        cols, parent = cols[new], parent[new]
+        if not len(cols):
+            return np.concatenate(levels)
+        cols = cols[np.lexsort((cols, degree[cols], parent))]
+        _, at = np.unique(cols, return_index=True)
+        level = cols[np.sort(at)]
+        rank[level] = numbered + np.arange(len(level))
+        numbered += len(level)
+        levels.append(level)
+
+
+def _side_order(graph: sp.csr_matrix) -> np.ndarray:
+    """Reverse Cuthill-McKee of a connected graph from the far level of a search from a peripheral photo,
+    that level itself numbered by Cuthill-McKee on its own graph (so it runs along the block's side)."""
+    degree = np.diff(graph.indptr)
+    _, dist = _pseudo_peripheral(graph, int(np.argmin(degree)))
+    side = np.flatnonzero(dist == dist.max())
+    dist = _distances(graph, side)  # and back: the far side of the far side
+    side = np.flatnonzero(dist == dist.max())
+    side_graph = graph[side][:, side]
+    start, _ = _pseudo_peripheral(side_graph, int(np.argmin(np.diff(side_graph.indptr))))
+    along = _cuthill_mckee(side_graph, np.array([start]))
+    if len(along) < len(side):  # the side is not connected on its own: by degree
+        along = np.argsort(np.diff(side_graph.indptr), kind="stable")
+    return _cuthill_mckee(graph, side[along])[::-1]
+
+
+def band_measures(graph: sp.csr_matrix, order: np.ndarray) -> tuple[int, int]:
+    """(half-bandwidth, envelope) in photos of ``graph`` numbered by ``order`` (photo at each position)."""
+    position = np.empty(len(order), dtype=np.intp)
+    position[order] = np.arange(len(order))
+    coo = graph.tocoo()
+    hi, lo = np.maximum(position[coo.row], position[coo.col]), np.minimum(position[coo.row], position[coo.col])
+    reach = np.zeros(len(order), dtype=np.intp)
+    np.maximum.at(reach, hi, hi - lo)
+    return int(reach.max(initial=0)), int(reach.sum())
+
+
+def photo_order(n_cam: int, block_row: np.ndarray, block_col: np.ndarray) -> np.ndarray:
+    """The elimination order of the photos (photo at each position) from the pattern of S: the narrower
+    band of reverse Cuthill-McKee and of ``_side_order`` (each connected part of the graph in turn); reverse
+    Cuthill-McKee alone when its band is already as narrow as half the largest number of neighbours."""
+    graph = sp.csr_matrix((np.ones(len(block_row)), (block_row, block_col)), shape=(n_cam, n_cam))
+    graph.setdiag(0)
+    graph.eliminate_zeros()
+    rcm = csgraph.reverse_cuthill_mckee(graph, symmetric_mode=True)
+    rcm_measures = band_measures(graph, rcm)
+    if rcm_measures[0] <= -(-np.diff(graph.indptr).max(initial=0) // 2):  # no band is narrower (a strip)
+        return rcm
+    n_parts, part = csgraph.connected_components(graph, directed=False)
+    by_part = np.argsort(part, kind="stable")
+    ends = np.cumsum(np.bincount(part, minlength=n_parts))
+    side = np.concatenate([nodes[_side_order(graph[nodes][:, nodes])]
+                           for nodes in np.split(by_part, ends[:-1])])
+    candidates = {"reverse Cuthill-McKee": rcm, "from a side": side}
+    measures = {"reverse Cuthill-McKee": rcm_measures, "from a side": band_measures(graph, side)}
+    best = min(measures, key=measures.get)
+    log.debug("photo order: %s", ", ".join(f"{name} band {m[0]} envelope {m[1]}" for name, m in measures.items()))
+    return candidates[best]
+
+
 @dataclass
 class PairSums:
     """How the per-pair products of the Schur complement are summed into the S blocks, each unordered pair
@@ -156,14 +259,10 @@ def build_structure(n_cam: int, n_pt: int, cam: np.ndarray, pt: np.ndarray) -> S
     pair_sums = PairSums(first[upper], second[upper], summation_operator(pair_block[upper], nB),
                          summation_operator(transposed, nB), summation_operator(diag_block[cam], nB))
 
-    # elimination order of the photos: reverse Cuthill-McKee on the block graph (small problems keep theirs)
+    # elimination order of the photos: the narrowest band found on the block graph (small problems keep theirs)
+    perm = np.arange(n_cam)
     if n_cam >= RCM_MIN_PHOTOS:
-        graph = sp.csr_matrix((np.ones(nB), (block_row, block_col)), shape=(n_cam, n_cam))
-        rcm = csgraph.reverse_cuthill_mckee(graph, symmetric_mode=True)
-        perm = np.empty(n_cam, dtype=np.intp)
-        perm[rcm] = np.arange(n_cam)
-    else:
-        perm = np.arange(n_cam)
+        perm[photo_order(n_cam, block_row, block_col)] = np.arange(n_cam)
     scalar_perm = (perm[:, None] * CAM + np.arange(CAM)[None]).ravel()
     # band storage (lower): ab[i - j, j] = S[i, j] for i >= j, i, j scalar indices in the new order
     a, b = _A6, _B6
