@@ -10,9 +10,10 @@ With the normal equations in blocks
 image observation) the points are eliminated: ``S = U - W V^-1 W^T`` (the reduced
 camera system, one 6x6 block for every pair of photos that see a common point) is
 solved, then ``dp = V^-1 (g_p - W^T dc)``. Nothing of the size of all unknowns is
-ever dense: S is stored as its blocks, reordered by reverse Cuthill-McKee and
-factorised as a band (LAPACK ``pbtrf``; a strip is banded) or, when the band would be
-wide, by SuperLU with a minimum-degree ordering.
+ever dense: S is stored as its blocks, the photos reordered for a narrow band (``photo_order``:
+reverse Cuthill-McKee, or Cuthill-McKee across a block from one of its sides, whichever is
+narrower) and factorised as a band (LAPACK ``pbtrf``; a strip is banded) or, when the band
+would be wide, by SuperLU with a minimum-degree ordering.
 
 The covariance blocks needed for the statistics (``Q_cc`` on the pattern of S, from
 which the point blocks and the per-observation blocks follow) are computed from the
