@@ -58,6 +58,7 @@ from scipy.linalg.lapack import dtrtrs as _trtrs
 from .batched import inv3, skew, sum_by
 from .geometry import rotation_matrix
 from .reliability import (
+    INSEPARABLE_RHO,
     R_UNCHECKED,
     critical_value,
     global_test,
@@ -134,6 +135,8 @@ class ModelProblem:
     group_names: list[str] = field(default_factory=list)
     start: Optional[object] = None  # how the start was made (the strips' chains and fits), for the report
     csigma: Optional[np.ndarray] = None  # (c, 3) of the control rows (m, nan: not controlled)
+    msuspect: Optional[np.ndarray] = None  # (n,) bool: model rows of a point whose images hold an error that the
+    #                                        windows detected but could not locate (``WindowRun.not_located``)
 
 
 @dataclass
@@ -592,17 +595,32 @@ def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha, linearised=None) -> d
         w_model = np.where(ok_m, Pv / np.sqrt(PQP), np.nan)
         mdb_model = np.where(ok_m, d0 / np.sqrt(PQP), np.nan)
         w_control = np.where(ok_c, v_control / (sig_c * np.sqrt(r_control)), np.nan)
-    return dict(v_model=v_model, r_model=r_model, w_model=w_model, mdb_model=mdb_model,
+    pair_c, pair_o, rho = _control_model_correlation(p, Qgg, Jq, mwt, cwt, r_control, PQP, row_used)
+    return dict(pair_c=pair_c, pair_o=pair_o, rho=rho, v_model=v_model, r_model=r_model, w_model=w_model, mdb_model=mdb_model,
                 v_control=v_control, r_control=r_control, w_control=w_control,
                 mdb_control=minimal_detectable_blunder(np.nan_to_num(sig_c), r_control, alpha),
                 sigma0=sigma0, redundancy=redundancy, Qgg=Qgg, determined=determined, vpv=vpv,
                 vpv_rows=vpv_rows, row_used=row_used)
 
 
+def _control_model_correlation(p: ModelProblem, Qgg, Jq, mwt, cwt, r_control, PQP, row_used):
+    """The correlation of every control coordinate's w-test with those of its point's model coordinates (same
+    axis): pairs (control row, model row) and rho (m, 3), nan where either is not tested.
+
+    Q_vv between a control row (v = X_given - X) and a model row (v = X - s R x - t) of one ground point g is
+    Q_gg - (J Q_wg)^T; the w's are e_i^T P v / sqrt(e_i^T P Q_vv P e_i). |rho| ~ 1 (a point in one model, its
+    control and model coordinate fully correlated): the two alternatives cannot be told apart."""
+    ctrl_of = np.full(len(p.ground_ids), -1)
+    ctrl_of[p.cg] = np.arange(len(p.cg))
+    po = np.flatnonzero((ctrl_of[p.mg] >= 0) & row_used) if len(p.cg) else np.zeros(0, int)
+    pc = ctrl_of[p.mg[po]]
+    cross = cwt[pc][:, :, None] * ((Qgg[p.mg[po]] - np.transpose(Jq[po], (0, 2, 1))) @ mwt[po])
+    with np.errstate(all="ignore"):
+        rho = np.diagonal(cross, axis1=1, axis2=2) / np.sqrt(cwt[pc] * r_control[pc] * PQP[po])
+    return pc, po, np.where((cwt[pc] > 0) & (r_control[pc] > R_UNCHECKED) & (PQP[po] > 0), rho, np.nan)
+
+
 SNOOP_RATIO = 0.5  # a round removes only observations with |w| >= this x the round's largest
-
-
-CONTROL_TIE = 0.9  # a control |w| within this ratio of its own model coordinate's takes the blame
 
 
 def _snoop(prob: ModelProblem, st: dict, mwt, cwt, model_used, control_used, crit, round_) -> list[dict]:
@@ -615,38 +633,41 @@ def _snoop(prob: ModelProblem, st: dict, mwt, cwt, model_used, control_used, cri
     cand += [(float(ac[c, a]), "c", int(c), int(a)) for c, a in zip(*np.nonzero(ac > crit))]
     if not cand:
         return []
-    # A control coordinate and the model coordinate of the same point and axis that agree in |w| (a point
-    # in one model: fully correlated) cannot be told apart by this adjustment; the model coordinate comes
-    # from rays already tested in its window, so the control coordinate is the one to doubt.
-    model_w: dict = {}
-    model_row: dict = {}
-    for w, k, i, a in cand:
-        if k == "m":
-            key = (int(prob.mg[i]), a)
-            if w > model_w.get(key, 0.0):
-                model_w[key], model_row[key] = w, i
+    # A control coordinate whose test cannot be told from a model coordinate's of its point (|rho| ~ 1: a
+    # point in one model) is not separable by this adjustment. Usually the model coordinate comes from rays
+    # already tested in its window, so the control coordinate is the one to doubt; but where the windows
+    # detected an error in the point's images without locating it (``msuspect``) the model coordinate is
+    # the doubtful one: it is removed and the control coordinate kept, both reported.
+    tied_row: dict = {}  # (control row, axis) -> the model rows inseparable from it
+    if len(st["pair_c"]):
+        for j, a in zip(*np.nonzero(np.abs(np.nan_to_num(st["rho"])) >= INSEPARABLE_RHO)):
+            tied_row.setdefault((int(st["pair_c"][j]), int(a)), []).append(int(st["pair_o"][j]))
+    suspect = prob.msuspect if prob.msuspect is not None else np.zeros(len(prob.mw), bool)
 
     def rank(c):
         w, k, i, a = c
-        if k == "c":
-            mw = model_w.get((int(prob.cg[i]), a), 0.0)
-            if mw > 0 and w >= CONTROL_TIE * mw:
-                return max(w, mw) * (1 + 1e-9)  # just ahead of its own model coordinate
-        return w
+        if k == "c" and (i, a) in tied_row:
+            rows = tied_row[(i, a)]
+            if suspect[rows].any():  # the model coordinate takes the control's place
+                return (w * (1 + 1e-9), "m", int(rows[int(np.argmax(am[rows, a]))]), a, i)
+            return (max(w, float(am[rows, a].max())) * (1 + 1e-9), k, i, a, None)  # ahead of its model coordinate
+        return (w, k, i, a, None)
 
-    cand = [(rank(c),) + c[1:] for c in cand]
+    cand = [rank(c) for c in cand]
     # the largest |w| first; values equal to 10 digits (the two model coordinates of a point in two models,
     # fully correlated) in row order, not in the order their rounding happens to give
     cand.sort(key=lambda x: -float(f"{x[0]:.10g}"))
     cand = [c for c in cand if c[0] >= SNOOP_RATIO * cand[0][0]]
     models_of_point: dict[int, set] = {}
+    points_rows: dict[int, list] = {}
     for o, (w, g) in enumerate(zip(prob.mw, prob.mg)):
         if st["row_used"][o]:
             models_of_point.setdefault(int(g), set()).add(int(w))
+            points_rows.setdefault(int(g), []).append(o)
     touched_models: set = set()
     touched_points: set = set()
     out = []
-    for w_abs, kind, i, axis in cand:
+    for w_abs, kind, i, axis, ctrl in cand:
         g = int(prob.mg[i] if kind == "m" else prob.cg[i])
         near = models_of_point.get(g, set())
         mods = {int(prob.mw[i])} if kind == "m" else set()
@@ -657,15 +678,19 @@ def _snoop(prob: ModelProblem, st: dict, mwt, cwt, model_used, control_used, cri
         if kind == "m":
             mwt[i] = 0.0
             model_used[i] = False
-            out.append({"kind": "model", "row": i, "model": int(prob.mw[i]), "point": prob.ground_ids[g],
-                        "axis": "XYZ"[axis], "w": float(st["w_model"][i, axis]), "v_m": float(st["v_model"][i, axis]),
-                        "round": round_})
+            entry = {"kind": "model", "row": i, "model": int(prob.mw[i]), "point": prob.ground_ids[g],
+                     "axis": "XYZ"[axis], "w": float(st["w_model"][i, axis]), "v_m": float(st["v_model"][i, axis]),
+                     "round": round_}
+            if ctrl is not None:  # in place of its control coordinate, with which it is not separable
+                entry.update(control_w=float(st["w_control"][ctrl, axis]), not_located=True)
+            out.append(entry)
         else:
             cwt[i, axis] = 0.0
             control_used[i, axis] = False
             entry = {"kind": "control", "row": i, "point": prob.ground_ids[g], "axis": "XYZ"[axis],
                      "w": float(st["w_control"][i, axis]), "v_m": float(st["v_control"][i, axis]), "round": round_}
-            o = model_row.get((g, axis))
+            rows = tied_row.get((i, axis)) or [o_ for o_ in points_rows.get(g, []) if am[o_, axis] > crit]
+            o = rows[int(np.argmax(am[rows, axis]))] if rows else None
             if o is not None:  # found through its own model coordinate (the pair's statistic)
                 entry.update(w_pair=float(st["w_model"][o, axis]), r_pair=float(st["r_model"][o, axis]),
                              mdb_pair=float(st["mdb_model"][o, axis]))
@@ -876,10 +901,12 @@ def build_problem(project, obs, wrun, strips_windows: list[list[int]], config: M
     msig_g = np.sqrt(np.diagonal(Cg, axis1=1, axis2=2))
     with np.errstate(divide="ignore"):
         csig = np.where(given, 1.0 / np.sqrt(np.where(given, cW, 1.0)), np.nan)
+    not_located = {e["point"] for e in wrun.not_located if e["action"] == "kept"}
+    msuspect = np.array([ground_ids[g] in not_located for g in mg], bool) if not_located else np.zeros(len(mg), bool)
     return ModelProblem(n_models=M, ground_ids=ground_ids, mw=mw, mg=mg, mx=mx, mp=P,
                         cg=cg, cx=cx, cp=cW, offset=offset, scale=sc, rotation=Rm, translation=tm, points=Xg,
                         model_names=['-'.join(w.photo_ids) for w in wins], msigma=msig_g, csigma=csig,
-                        mgroup=mgroup, group_names=group_names, start=start_info)
+                        mgroup=mgroup, group_names=group_names, start=start_info, msuspect=msuspect)
 
 
 @dataclass
@@ -1085,6 +1112,12 @@ def _add_statistics(report, prob: ModelProblem, sol: ModelSolution, cfg: ModelAd
         if rj["kind"] == "control":
             report.warnings.append(f"control {rj['point']} {rj['axis']}: {rj['v_m']:+.3f} m from the adjusted "
                                    f"position (|w| {abs(rj['w']):.1f} > {crit:.2f}), rejected: check its coordinates")
+        elif rj.get("not_located"):
+            report.warnings.append(f"model point {rj['point']} in model {prob.model_names[rj['model']]}: "
+                                   f"{rj['axis']} {rj['v_m']:+.3f} m (|w| {abs(rj['w']):.1f}), rejected in place of "
+                                   f"control {rj['point']} {rj['axis']} (|w| {abs(rj['control_w']):.1f}): the two "
+                                   f"tests are not separable and the windows found an error in {rj['point']}'s "
+                                   "images that they could not locate; the control coordinate is kept")
         else:
             report.warnings.append(f"model point {rj['point']} in model {prob.model_names[rj['model']]}: "
                                    f"{rj['axis']} {rj['v_m']:+.3f} m (|w| {abs(rj['w']):.1f}), rejected")

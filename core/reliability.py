@@ -15,6 +15,8 @@ from statistics import NormalDist
 import numpy as np
 
 R_UNCHECKED = 1e-3  # redundancy numbers below this count as "cannot be checked"
+INSEPARABLE_RHO = 0.95  # |correlation| of two w-tests from which on their alternatives cannot be told apart
+#                         (Baarda's separability): the error is detected, its observation not located
 
 
 def critical_value(alpha: float) -> float:

@@ -446,7 +446,9 @@ def _run(project: Project, config: StripConfig, method: str, progress, cancelled
     step(0.1, f"orienting {len(windows)} {WINDOW_NAMES[k]}s")
     wcfg = dataclasses.replace(config.window, model_covariances=config.fit == "models")  # the models' weights
     try:
-        wrun = orient_windows(obs, windows, wcfg)
+        kept = np.array([project.point_role(q) in CONTROL_ROLES or project.point_role(q) == "check"
+                         for q in obs.point_ids], bool)  # never removed whole: the datum and the test
+        wrun = orient_windows(obs, windows, wcfg, keep_points=kept)
     except WindowError as exc:
         raise SolveError(str(exc), exc.photos) from None
     failed = [w for w in wrun.windows if not w.ok]
@@ -996,9 +998,23 @@ def _intersect_check_points(all_obs: ImageObservations, obs_check: np.ndarray, e
                         "on oriented photos)")
 
 
-def _images_of(obs: ImageObservations, point_id: str) -> set[tuple[str, str]]:
-    j = obs.point_ids.index(point_id)
-    return {(obs.photo_ids[obs.photo_index[i]], point_id) for i in np.flatnonzero((obs.point_index == j) & obs.active)}
+def not_located_lines(entries: list[dict], k: int) -> list[str]:
+    """The warnings for errors that data snooping detected but could not locate on one image
+    (``WindowRun.not_located``): the point, the window, the images to check, and what was done."""
+    out = []
+    for e in entries:
+        where = f"{WINDOW_NAMES[k]} {'-'.join(e['photos'])}"
+        ws = ", ".join(f"{w:.1f}" for w in e["w"])
+        head = (f"point {e['point']}: an error in {e['axis']} detected in {where} (|w| {ws} on "
+                f"{', '.join(e['images'])}, correlation {e['rho']:.2f}) but not located: its {len(e['images'])} "
+                f"images are tested by one condition, so the photo at fault cannot be told")
+        if e["action"] == "removed":
+            out.append(head + f"; the tie point's images were removed (all {len(e['images'])})")
+        else:
+            out.append(head + f"; the control/check point is kept, out of that {WINDOW_NAMES[k]} only: check {e['point']} on "
+                       f"{', '.join(e['images'])} (`triplet-at autotie PROJECT --check-hand` compares the "
+                       "images and names the photo)")
+    return out
 
 
 def _report(project, obs, wrun: WindowRun, models, fits, ground, eo_ground, res_info, method, config, seconds,
@@ -1042,16 +1058,7 @@ def _report(project, obs, wrun: WindowRun, models, fits, ground, eo_ground, res_
                         f"without it a photo of a {WINDOW_NAMES[k]} would keep fewer than "
                         f"{config.window.min_points_after_rejection} points or a {WINDOW_NAMES[k]} no redundancy; "
                         "check it")
-    # with three rays the x-parallax condition is one equation: an x error is detected but the three
-    # x residuals are equally large, so the photo at fault cannot be told -- say so to the operator
-    for w_ in wrun.windows:
-        along = "x" if round(w_.model_turn_deg / 90.0) % 2 == 0 else "y"  # the photo axis along the flight
-        for ph, pt, axis, wmax in w_.rejected:
-            seen = [p for p in w_.photo_ids if (p, pt) in _images_of(obs, pt)]
-            if len(seen) == 3 and axis == along:
-                warnings.append(f"point {pt}: an error detected in {WINDOW_NAMES[k]} {'-'.join(w_.photo_ids)} "
-                                f"(|w| {wmax:.1f}, {axis}); rejected on photo {ph}, but with three rays the photo at "
-                                f"fault cannot be told: check {pt} on {', '.join(seen)}")
+    warnings.extend(not_located_lines(wrun.not_located, k))
     residuals = ObservationResiduals(photo_of, point_of,
                                      v, w, r, flags, flagged, mdb)
     roles = {q: project.point_role(q) for q in obs.point_ids}
@@ -1094,6 +1101,8 @@ def _report(project, obs, wrun: WindowRun, models, fits, ground, eo_ground, res_
         "images_per_photo": {p: int(c) for p, c in zip(obs.photo_ids, np.bincount(obs.photo_index[obs.active], minlength=len(obs.photo_ids)))},
         "unchecked_x": int(((r[:, 0] < 1e-3) & obs.active).sum()),
         "unchecked_y": int(((r[:, 1] < 1e-3) & obs.active).sum()),
+        "not_located_removed": sum(1 for e in wrun.not_located if e["action"] == "removed"),
+        "not_located_kept": sum(1 for e in wrun.not_located if e["action"] == "kept"),
     }
     photo_sigmas = {}
     for i, p in enumerate(obs.photo_ids):

@@ -36,7 +36,7 @@ from .errors import TripletError
 from .batched import GroupStack, inv3, skew
 from .geometry import angles_from_matrix, collinearity_jacobian, rotation_matrix
 from .observations import ImageObservations
-from .reliability import (R_UNCHECKED, critical_value, minimal_detectable_blunder, standardised_residuals,
+from .reliability import (INSEPARABLE_RHO, R_UNCHECKED, critical_value, minimal_detectable_blunder, standardised_residuals,
                           tau_critical_value)
 
 log = logging.getLogger(__name__)
@@ -153,6 +153,10 @@ class WindowRun:
     seconds: float
     r_flight: np.ndarray = None  # (n, 2) redundancy numbers along / across the flight (x-parallax, y-parallax)
     suspects: list = field(default_factory=list)  # (photo, point, |w|) above the critical value but kept
+    not_located: list = field(default_factory=list)  # errors detected whose image cannot be told (dicts: window,
+    #                                                  point, axis, images, w, rho, action "removed" or "kept")
+    held: np.ndarray = None  # (n,) bool: a control/check point's images out of the window where their error was
+    #                          found but not located (kept in the other windows)
     found: np.ndarray = None  # (n,) bool: the row of the window in which a rejected observation was found
     snooping_notes: list = field(default_factory=list)  # caps reached: what was left untested (for warnings)
     iteration_notes: list = field(default_factory=list)  # windows accepted at the iteration cap, with the last change
@@ -249,8 +253,14 @@ def flight_rotation(photos, xy, win, slot, pt, k) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- solve
-def orient_windows(obs: ImageObservations, windows: list[list[int]], config: WindowConfig) -> WindowRun:
-    """Relative orientation of every window (all of the same size k), with statistics."""
+def orient_windows(obs: ImageObservations, windows: list[list[int]], config: WindowConfig,
+                   keep_points: np.ndarray | None = None) -> WindowRun:
+    """Relative orientation of every window (all of the same size k), with statistics.
+
+    ``keep_points`` (one bool per ``obs.point_ids``): the points that data snooping never removes whole
+    (control and check: the datum and the test). An error that is detected but cannot be located on one
+    image (see :func:`ray_correlations`) removes a tie point's images in that window; on such a point the
+    images stay and the point is reported (``WindowRun.not_located``)."""
     t0 = time.perf_counter()
     k = config.k
     if not windows:
@@ -273,11 +283,15 @@ def orient_windows(obs: ImageObservations, windows: list[list[int]], config: Win
     state = _solve(batch, config)
     hit_windows = None
     suspects: dict[int, float] = {}  # row -> |w| of rejections refused (they would weaken a photo too much)
+    held = np.zeros(len(batch.win), bool)  # a control/check point's images in a window where its error was
+    #                                        detected but not located: out of that window only, kept elsewhere
+    not_located: list[dict] = []
+    keep_point = (np.zeros(len(obs.point_ids), bool) if keep_points is None else np.asarray(keep_points, bool))
     by_obs_rows = np.argsort(batch.obs_index, kind="stable")  # the batch rows of every observation
     by_obs_start = np.searchsorted(batch.obs_index[by_obs_rows], np.arange(obs.n + 1))
     for round_ in range(n_rounds + 1):
         if hit_windows is not None:  # re-solve only the windows that lost an observation, from their solution
-            batch.use = obs.active[batch.obs_index] & ~rejected
+            batch.use = obs.active[batch.obs_index] & ~rejected & ~held
             sub, rows, pts_sel = _sub_batch(batch, hit_windows)
             sub_state = _solve(sub, config, {"eo": state["eo"][hit_windows], "points": state["points"][pts_sel]})
             _merge_state(state, sub_state, hit_windows, rows, pts_sel)
@@ -318,6 +332,34 @@ def orient_windows(obs: ImageObservations, windows: list[list[int]], config: Win
             cand = np.zeros(0, int) if at_rounds else cand[np.argsort(-aw[cand])][:max(cap - n_removed, 0)]
             if len(cand) == 0:
                 break
+        # an error detected but not located -- the candidate's w-test correlated +-1 with another image's of
+        # the same point, as the x-parallax of a three-ray point in a triplet (one condition): the images of a
+        # tie point in that window go together; those of a control or check point stay, reported
+        axis_c = np.argmax(np.where(state["r"][cand] > R_UNCHECKED, np.abs(np.nan_to_num(state["w"][cand])), -1.0),
+                           axis=1)
+        grid, rho = ray_correlations(batch, state, cand, axis_c)
+        r_other = state["r"][np.maximum(grid, 0), axis_c[:, None]]
+        tied = ((np.abs(np.nan_to_num(rho)) >= INSEPARABLE_RHO) & (grid >= 0) & (grid != cand[:, None])
+                & (r_other > R_UNCHECKED))
+        located = ~tied.any(axis=1)
+        group = {int(c): (grid[i][grid[i] >= 0] if not located[i] else np.array([c])) for i, c in enumerate(cand)}
+        axis_of = dict(zip(cand.tolist(), axis_c.tolist()))
+        rho_of = {int(c): float(np.abs(rho[i][tied[i]]).min()) for i, c in enumerate(cand) if not located[i]}
+        kept = ~located & keep_point[batch.pt_global[batch.pt[cand]]]
+        n_img = np.bincount(batch.win * k + batch.slot, weights=batch.use, minlength=len(batch.photos) * k)
+        for c in cand[kept]:
+            own = group[int(c)]
+            if ((n_img[batch.win[own] * k + batch.slot[own]] - 1 >= config.min_points_after_rejection).all()
+                    and state["redundancy"][batch.win[c]] - (2 * len(own) - 3) >= 1):
+                held[own] = True
+                not_located.append(_not_located_entry(obs, batch, state, own, axis_of[int(c)], rho_of[int(c)], "kept"))
+            else:
+                suspects[int(c)] = float(aw[c])
+        held_windows = batch.win[cand[kept & held[cand]]]
+        cand = cand[~kept]
+        if len(cand) == 0:
+            hit_windows = np.unique(held_windows)
+            continue
         # the largest |w| first, and one rejection per round in any group of windows that share the
         # observation: a blunder seen in several overlapping windows must not take its neighbours with it
         chosen = cand[np.argsort(-aw[cand])]
@@ -327,45 +369,120 @@ def orient_windows(obs: ImageObservations, windows: list[list[int]], config: Win
         n_img = np.bincount(batch.win * k + batch.slot, weights=batch.use, minlength=len(batch.photos) * k)
         keep = np.zeros(len(chosen), bool)
         touched = np.zeros(len(batch.photos), bool)
-        for i, c in enumerate(chosen):  # greedy, the largest |w| first
-            o = batch.obs_index[c]
-            rows = by_obs_rows[by_obs_start[o]:by_obs_start[o + 1]]
+        bad_obs = np.zeros(obs.n, bool)
+        obs_axis = np.zeros(obs.n, np.int8)
+        obs_w = np.zeros(obs.n)
+        for i, c in enumerate(chosen):  # greedy, the largest |w| first (a few candidates a round)
+            own = group[int(c)]  # the images to remove in this window: c, or all of its point's
+            o = np.unique(batch.obs_index[own])
+            rows = np.concatenate([by_obs_rows[by_obs_start[j]:by_obs_start[j + 1]] for j in o])
             rows = rows[batch.use[rows]]
             if touched[batch.win[rows]].any() or touched[batch.win[c]]:
                 continue  # its windows change this round: test it again after the re-solve
-            bins = batch.win[rows] * k + batch.slot[rows]
-            # the redundancy a window loses: 2 if the point keeps >= 2 rays there, else 1 (the point goes)
-            loss = np.where(rays[rows] > 2, 2, 1)
-            if ((n_img[bins] - 1 >= config.min_points_after_rejection).all()
-                    and (state["redundancy"][batch.win[rows]] - loss >= 1).all()):
-                n_img[bins] -= 1
+            bins, n_bin = np.unique(batch.win[rows] * k + batch.slot[rows], return_counts=True)
+            # the redundancy a window loses: 2 an image if the point keeps >= 2 rays there, else 2 rays - 3
+            # (the point goes)
+            pts_hit, m = np.unique(batch.pt[rows], return_counts=True)
+            left = rays[pts_hit] - m
+            loss = np.bincount(batch.pt_window[pts_hit], weights=np.where(left >= 2, 2 * m, 2 * rays[pts_hit] - 3),
+                               minlength=len(batch.photos))
+            wins_hit = np.unique(batch.win[rows])
+            if ((n_img[bins] - n_bin >= config.min_points_after_rejection).all()
+                    and (state["redundancy"][wins_hit] - loss[wins_hit] >= 1).all()):
+                n_img[bins] -= n_bin
                 keep[i] = True
-                touched[batch.win[rows]] = True
+                touched[wins_hit] = True
+                bad_obs[o] = True
+                a = axis_of[int(c)]
+                obs_axis[batch.obs_index[own]] = a
+                obs_w[batch.obs_index[own]] = np.abs(np.nan_to_num(state["w"][own, a]))
+                found[own] = True
+                n_removed += len(o)
+                if len(own) > 1:
+                    not_located.append(_not_located_entry(obs, batch, state, own, a, rho_of[int(c)], "removed"))
             else:
                 suspects[int(c)] = float(aw[c])
         if not keep.any():
+            if len(held_windows):
+                hit_windows = np.unique(held_windows)
+                continue
             break
-        chosen = chosen[keep]
-        bad_obs = np.zeros(obs.n, bool)
-        bad_obs[batch.obs_index[chosen]] = True
         hit = np.flatnonzero(bad_obs[batch.obs_index] & ~rejected)
-        ww = np.abs(np.nan_to_num(state["w"][chosen]))
-        obs_axis = np.zeros(obs.n, np.int8)
-        obs_w = np.zeros(obs.n)
-        obs_axis[batch.obs_index[chosen]] = np.argmax(ww, axis=1)
-        obs_w[batch.obs_index[chosen]] = ww.max(axis=1)
         rejected_axis[hit] = obs_axis[batch.obs_index[hit]]  # every window's row of it: the finding window's axis
         rejected_w[hit] = obs_w[batch.obs_index[hit]]
         rejected[hit] = True
-        found[chosen] = True
-        n_removed += len(chosen)
-        hit_windows = np.unique(batch.win[hit])
+        hit_windows = np.unique(np.r_[batch.win[hit], held_windows])
     run = _finish(obs, batch, config, state, rejected, time.perf_counter() - t0, rejected_axis, rejected_w, found)
     run.snooping_notes = notes
+    run.not_located = not_located
+    run.held = held
     run.critical_values = _critical_values(config, state)
     run.suspects = [(obs.photo_ids[obs.photo_index[batch.obs_index[i]]], obs.point_ids[batch.pt_global[batch.pt[i]]],
                      w_) for i, w_ in sorted(suspects.items())]
     return run
+
+
+def ray_correlations(batch: WindowBatch, state: dict, rows: np.ndarray, axis: np.ndarray):
+    """For every row in ``rows`` tested on its (turned) ``axis`` (0 along the flight, 1 across): the rows of
+    the same point in the same window, one per slot (``(C, k)``, -1 where the point has no image there), and
+    the correlation of their w-tests on that axis with the row's own (``(C, k)``, nan where none).
+
+    From the cofactors of the residuals, Q_vv = Q_ll - A Q_xx A^T, with the window's orientation block and
+    the point's: between two images i != j of one point Q_vv,ij = -J_i Q_xx J_j^T. A correlation of +-1 means
+    that a blunder on i and a blunder on j give the same statistics: the error is detected, but which image
+    holds it cannot be told (Baarda's separability) -- the x-parallax of a three-ray point in a triplet is one
+    condition. Only the candidates' points are computed (a few rows a round)."""
+    k, W = batch.k, len(batch.photos)
+    C = len(rows)
+    grid = np.full((C, k), -1)
+    rho = np.full((C, k), np.nan)
+    if C == 0:
+        return grid, rho
+    p = batch.pt[rows]
+    starts = np.searchsorted(batch.pt, p)  # the rows of a point are contiguous (sorted by window, point, slot)
+    n = np.searchsorted(batch.pt, p, side="right") - starts
+    owner = np.repeat(np.arange(C), n)
+    member = np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n) + np.repeat(starts, n)
+    ok = state["use"][member]
+    owner, member = owner[ok], member[ok]
+    slot = batch.slot[member]
+    grid[owner, slot] = member
+    _, J, _ = collinearity_jacobian(state["eo"].reshape(W * k, 6), state["points"][batch.pt[member]],
+                                    batch.win[member] * k + slot, batch.focal[member])
+    K6 = 6 * k
+    A = np.zeros((C, k, K6 + 3))  # the tested axis' row of partials of every image: its photo's six, the point's
+    ar = np.arange(len(member))
+    A[owner[:, None], slot[:, None], 6 * slot[:, None] + np.arange(6)] = J[ar, axis[owner], :6]
+    A[owner, slot, K6:] = J[ar, axis[owner], 6:]
+    Qoo = state["Qoo"][batch.win[rows]]  # (C, 6k, 6k), 0 on the datum
+    BQ = state["BQ"][p]
+    QoB = Qoo @ BQ
+    Q = np.zeros((C, K6 + 3, K6 + 3))
+    Q[:, :K6, :K6] = Qoo
+    Q[:, :K6, K6:] = -QoB
+    Q[:, K6:, :K6] = -np.transpose(QoB, (0, 2, 1))
+    Q[:, K6:, K6:] = state["Qp"][p] + np.transpose(BQ, (0, 2, 1)) @ QoB
+    sigma2 = np.zeros((C, k))
+    sigma2[owner, slot] = batch.sigma[member] ** 2
+    Qvv = -(A @ Q @ np.transpose(A, (0, 2, 1)))
+    idx = np.arange(k)
+    Qvv[:, idx, idx] += sigma2
+    d = np.diagonal(Qvv, axis1=1, axis2=2)
+    own = batch.slot[rows]
+    with np.errstate(all="ignore"):
+        rho = Qvv[np.arange(C), own] / np.sqrt(d * d[np.arange(C), own][:, None])
+    rho[grid < 0] = np.nan
+    return grid, rho
+
+
+def _not_located_entry(obs, batch, state, rows, axis, rho, action) -> dict:
+    """An error detected on a point but not located on one of its images ``rows`` (one window), for the report."""
+    wi = int(batch.win[rows[0]])
+    quarter = int(round(np.degrees(batch.theta[wi]) / 90.0)) % 2  # a quarter turn swaps x and y
+    return {"window": wi, "photos": [obs.photo_ids[p] for p in batch.photos[wi]],
+            "point": obs.point_ids[batch.pt_global[batch.pt[rows[0]]]], "axis": "xy"[axis ^ quarter],
+            "images": [obs.photo_ids[obs.photo_index[batch.obs_index[r]]] for r in rows],
+            "w": [float(abs(state["w"][r, axis])) for r in rows], "rho": rho, "action": action}
 
 
 def _critical_values(config: WindowConfig, state: dict) -> np.ndarray:
