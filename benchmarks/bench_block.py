@@ -29,7 +29,8 @@ x-parallax, along the flight -- on random tie and check images (one a photo), an
 what each method's data snooping did with them (``--snoop-bundle``: the bundle with snooping too):
 planted errors named (the image rejected in x), wrong rejections (images rejected that were not
 planted; "same pt": of those, images of a planted point on another photo -- with three rays an
-x-parallax error shows equally on all three), model points and control removed by the model stage (and how many of those model points
+x-parallax error shows equally on all three; "not loc": errors detected but not located on one image,
+whose tie point's images in that window were removed together), model points and control removed by the model stage (and how many of those model points
 carry a planted image), and the check RMSE after snooping beside that of the same block without
 the errors.
 """
@@ -148,6 +149,8 @@ def _block(kw, args):
 
 def _blunder_table(name, block, clean, methods, args):
     """What every method's data snooping did with the planted x-errors (one row a method)."""
+    import numpy as np
+
     from triplet_at.core.bundle import BundleConfig
     from triplet_at.core.report import SolveError
     from triplet_at.core.solve import solve_project
@@ -155,8 +158,9 @@ def _blunder_table(name, block, clean, methods, args):
     planted = {(ph, pt) for ph, pt, _, _ in block.blunders}
     planted_points = {pt for _, pt in planted}
     print(f"\n{name}: {len(planted)} planted errors of {args.blunder_um:g} um in image x (along the flight)")
-    print(f"{'method':<9s} {'named':>6s} {'other axis':>10s} {'wrong':>6s} {'same pt':>7s} {'model pts':>9s} "
-          f"{'of planted':>10s} {'control':>7s} {'check RMSE X/Y/Z (m)':>22s} {'clean X/Y/Z (m)':>22s}")
+    print(f"{'method':<9s} {'named':>6s} {'other axis':>10s} {'wrong':>6s} {'same pt':>7s} {'not loc':>7s} "
+          f"{'model pts':>9s} {'of planted':>10s} {'control':>7s} {'check RMSE X/Y/Z (m)':>22s} "
+          f"{'clean X/Y/Z (m)':>22s} {'unplanted checks X/Y/Z':>23s}")
     runs = list(methods) + (["bundle"] if args.snoop_bundle else [])
     for m in runs:
         cfg = BundleConfig() if m == "bundle" else None  # the bundle: statistics and snooping as the user gets them
@@ -177,9 +181,15 @@ def _blunder_table(name, block, clean, methods, args):
         on_planted = sum(1 for r_ in model_pts if r_["point"] in planted_points)
         n_control = sum(1 for r_ in removed if r_["kind"] == "control") if ma else len(rep.flagged_control)
         rm, rc = rep.check_rmse_m, ref.check_rmse_m
-        print(f"{m:<9s} {named:>6d} {other:>10d} {wrong:>6d} {same_point:>7d} {len(model_pts):>9d} {on_planted:>10d} "
-              f"{n_control:>7d} "
-              f"{rm[0]:8.3f}/{rm[1]:6.3f}/{rm[2]:6.3f} {rc[0]:8.3f}/{rc[1]:6.3f}/{rc[2]:6.3f}")
+        # the check points without a planted image: the orientation's accuracy (a planted check image is
+        # never snooped -- check points stay out of the windows -- and spoils its own point whatever happens)
+        d = np.array([(c.dX, c.dY, c.dZ) for c in rep.check_residuals if c.point_id not in planted_points], float)
+        ru = np.sqrt(np.nanmean(d ** 2, axis=0)) if len(d) else np.full(3, np.nan)
+        not_loc = rep.counts.get("not_located_removed", 0) + rep.counts.get("not_located_kept", 0)
+        print(f"{m:<9s} {named:>6d} {other:>10d} {wrong:>6d} {same_point:>7d} {not_loc:>7d} {len(model_pts):>9d} "
+              f"{on_planted:>10d} {n_control:>7d} "
+              f"{rm[0]:8.3f}/{rm[1]:6.3f}/{rm[2]:6.3f} {rc[0]:8.3f}/{rc[1]:6.3f}/{rc[2]:6.3f} "
+              f"{ru[0]:9.3f}/{ru[1]:6.3f}/{ru[2]:6.3f}")
 
 
 def _warm_up():

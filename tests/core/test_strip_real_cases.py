@@ -234,3 +234,34 @@ def test_control_blunder_in_a_block_is_named_alone():
     rep = solve_project(s.project, "triplets")
     assert rep.flagged_control == [(q, "Y")] and rep.global_test.passed
     assert max(rep.check_rmse_m) < 0.3
+
+
+@pytest.mark.parametrize("photo, sign", [("1-08", -1), ("1-08", 1), ("1-09", 1), ("1-10", -1), ("1-10", 1)])
+def test_x_error_on_a_three_ray_control_point_blames_no_good_control(photo, sign):
+    """The synthetic sample's control point 1-09C (seen on 1-08, 1-09, 1-10) with a 150 um x-error on one
+    image: the triplet tests its three x coordinates by one condition, so the error is detected but not
+    located. No image is rejected at random (before, the wrong photo was, and then the model stage threw
+    out the good control coordinates 1-09C X/Z); the point is reported with its three photos and the hand
+    check that can tell the photo."""
+    import json
+    from pathlib import Path
+
+    from triplet_at.core.project_file import load_project
+
+    syn = Path(__file__).resolve().parents[2] / "resources" / "synthetic"
+    truth = json.loads((syn / "truth.json").read_text())["images"]
+    p = load_project(syn / "synthetic-strip.tat")
+    m = p.photo("1-08").find("1-09C")
+    m.x, m.y = truth["1-08/1-09C"]  # the planted error moved to the photo of the case
+    p.photo(photo).find("1-09C").x += sign * 1.5  # px of 0.1 mm
+    rep = solve_project(p, "triplets")
+    assert rep.flagged_control == []
+    assert not [f for f in rep.residuals.flagged_axes if f[1] == "1-09C"]
+    assert rep.counts["not_located_kept"] == 1 and rep.counts["not_located_removed"] == 0
+    (line,) = [w for w in rep.warnings if w.startswith("point 1-09C:")]
+    assert "not located" in line and "1-08, 1-09, 1-10" in line and "--check-hand" in line
+    # where the model stage finds the point's control and its (unchecked, two-ray) model coordinate apart, the
+    # model coordinate goes, in place of the control coordinate
+    removed = rep.details["model_adjustment"]["rejected"]
+    assert all(r["kind"] == "model" and r.get("not_located") for r in removed if r["point"] == "1-09C")
+    assert max(rep.check_rmse_m) < 0.4

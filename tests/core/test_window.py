@@ -124,11 +124,17 @@ def test_x_blunder_on_a_three_ray_point_found_by_triplets_not_pairs():
     target = s.columns[s.project.photos[5].id][1]  # centre point of the next photo's column: three rays
     m = photo.find(target)
     m.x += 0.050  # 50 um in x (along the flight)
-    _, run3 = _windows(s.project, 3)
+    obs3, run3 = _windows(s.project, 3)
     found = [r for w in run3.windows for r in w.rejected]
-    # with three rays one x condition: the point and axis are found, the photo at fault is a toss-up
+    # with three rays one x condition: the point and axis are found, the photo at fault cannot be told
     assert (target, "x") in [(b, c) for _, b, c, _ in found]
     assert {b for _, b, _, _ in found} == {target}  # nothing else is rejected
+    # detected, not located: the tie point's three images go together (no single, possibly wrong, one)
+    assert [(e["point"], e["axis"], e["action"]) for e in run3.not_located] == [(target, "x", "removed")]
+    e = run3.not_located[0]
+    assert sorted(e["images"]) == sorted(e["photos"]) and e["rho"] > 0.95
+    assert len(set(e["w"])) > 1 and max(e["w"]) - min(e["w"]) < 0.02 * max(e["w"])  # the same |w| on all three
+    assert {a for _, _, a, _ in found} == {"x"} and len({p for p, _, _, _ in found}) == 3
     _, run2 = _windows(s.project, 2)
     found2 = {b for w in run2.windows for _, b, _, _ in w.rejected}
     assert target not in found2
@@ -185,3 +191,39 @@ def test_non_finite_input_is_named():
     ph, pt = obs.key(7)
     with pytest.raises(WindowError, match=f"bad input: photo {ph}, point {pt}"):
         orient_windows(obs, strip_windows(list(range(6)), 3), WindowConfig(k=3))
+
+
+def _three_ray_blunder(axis):
+    s = make_strip(10, seed=8)
+    target = s.columns[s.project.photos[5].id][1]  # three rays: photos 4, 5, 6
+    m = s.project.photos[4].find(target)
+    if axis == "x":
+        m.x += 0.050
+    else:
+        m.y += 0.050
+    return s, target, s.project.photos[4].id
+
+
+def test_y_error_on_a_three_ray_point_is_located_on_its_photo():
+    """Across the flight each image is checked on its own (r_y ~ 0.3, correlations ~ 0.5): the photo is found."""
+    s, target, photo = _three_ray_blunder("y")
+    _, run = _windows(s.project, 3)
+    found = {(p, b, a) for w in run.windows for p, b, a, _ in w.rejected}
+    assert found == {(photo, target, "y")} and not run.not_located
+
+
+def test_x_error_on_a_control_point_is_kept_and_reported_not_located():
+    """A control or check point is not removed when the photo at fault cannot be told: its images leave only
+    the window where the error was found (they stay in the others), and the run names the three images."""
+    s, target, photo = _three_ray_blunder("x")
+    obs = collect(s.project)
+    keep = np.array([q == target for q in obs.point_ids])
+    run = orient_windows(obs, strip_windows(list(range(len(obs.photo_ids))), 3), WindowConfig(k=3), keep_points=keep)
+    assert not run.rejected.any()
+    (e,) = run.not_located
+    assert (e["point"], e["axis"], e["action"]) == (target, "x", "kept") and photo in e["images"]
+    held_windows = set(run.win[run.held].tolist())
+    assert held_windows == {e["window"]}
+    assert target not in run.windows[e["window"]].point_ids
+    others = [w for i, w in enumerate(run.windows) if i != e["window"] and target in w.point_ids]
+    assert others  # the point's two-ray models in the neighbouring windows are still there
