@@ -206,6 +206,10 @@ class SolveReport:
         if self.flagged_control:
             shown = ", ".join(f"{p}/{a}" for p, a in self.flagged_control[:8])
             lines.append(f"  flagged control {len(self.flagged_control)}: {shown}")
+        removed, kept = self.counts.get("not_located_removed", 0), self.counts.get("not_located_kept", 0)
+        if removed or kept:  # the strip methods: errors detected whose image cannot be told
+            lines.append(f"  detected, not located on one image: {removed} tie point(s) removed with all their "
+                         f"images in that window, {kept} control/check point(s) kept (see the warnings)")
         if self.snooping.get("test") and (self.snooping.get("removed") or not (self.global_test is None
                                                                                or self.global_test.passed)):
             s = self.snooping

@@ -80,8 +80,10 @@ def test_blunder_reported_and_exported(tmp_path):
     rows = list(csv.DictReader(open(out / "residuals.csv")))
     assert list(rows[0]) == ["photo", "point", "vx_um", "vy_um", "wx", "wy", "rx", "ry", "flag"]
     flagged = [r for r in rows if r["flag"] == "blunder"]
-    row = next(r for r in flagged if r["point"] == target)  # three rays: the photo at fault is a toss-up
-    assert abs(float(row["vx_um"])) > 30  # shown from the window that found it: the discrepancy itself
+    # three rays, one x condition: the error is detected but not located, so the tie point's three images go
+    # together (each shown from the window that found it) and the summary says why
+    rows_t = [r for r in flagged if r["point"] == target]
+    assert len(rows_t) == 3 and max(abs(float(r["vx_um"])) for r in rows_t) > 10
     photos = list(csv.DictReader(open(out / "photos.csv")))
     assert [r["photo"] for r in photos] == [p.id for p in s.project.photos]
     assert list(photos[0]) == ["photo", "X0", "Y0", "Z0", "omega_deg", "phi_deg", "kappa_deg"]
@@ -89,7 +91,9 @@ def test_blunder_reported_and_exported(tmp_path):
     assert {r["role"] for r in points} == {"control", "check", "tie"}
     from triplet_at.core.project_file import load_project
 
-    assert load_project(path).results["triplets"]["flagged"] == summary["flagged"]
+    saved = load_project(path).results["triplets"]
+    assert saved["flagged"] == summary["flagged"]
+    assert any(w.startswith(f"point {target}:") and "not located" in w for w in saved["warnings"])
 
 
 def test_strasbourg_real_triplet_against_dbat():
