@@ -128,10 +128,13 @@ def test_solve_summary_shows_the_count_table_and_warnings(synthetic, qtbot):
     rep = _solve(w, qtbot)
     text = w.results.text.toPlainText()
     assert "Unknowns" in text and "Equations" in text and "Total" in text  # the paper's count table
-    assert "flagged 2" in text and "1-06/1-06U y" in text and "1-08/1-09C x" in text
+    # the sample's two blunders: 1-06U y is located on its photo; 1-09C's x error, on one of its three rays
+    # (one x condition), is detected but not located: the control point is kept and its photos are named
+    assert "flagged 1" in text and "1-06/1-06U y" in text
+    assert "point 1-09C: an error in x detected" in text and "check 1-09C on 1-08, 1-09, 1-10" in text
     assert rep.warnings and rep.warnings[0][:40] in text
     assert f"σ0 {rep.sigma0:.4f}" in text
-    assert w.solve_label.text().startswith("triplets: σ0") and "2 flagged" in w.solve_label.text()
+    assert w.solve_label.text().startswith("triplets: σ0") and "1 flagged" in w.solve_label.text()
 
 
 def test_method_box_defaults_to_the_projects_method(window, tmp_path):
