@@ -47,9 +47,10 @@ def test_report_contains_counts_sigma0_flagged_and_ground_residuals(solved):
     assert _cells(html, "image measurements")[0] == str(c["measurements"])
     assert _cells(html, "σ0 (a posteriori / a priori)")[0] == f"{rep.sigma0:.4f}"
     assert _cells(html, "redundancy")[0] == str(rep.redundancy)
-    # flagged observations: both blunders, highlighted as such
+    # flagged observations: both blunders, highlighted as such -- the y error on its photo, the x error of the
+    # three-ray tie point 1-07U detected but not located, so its three images together
     section = html.split("<h2>Flagged observations")[1].split("<h2>")[0]
-    assert section.startswith(" (2)")
+    assert section.startswith(" (4)") and len(rep.residuals.flagged_axes) == 4
     for ph, pt, _ in rep.residuals.flagged_axes:
         assert re.search(rf'<tr class="blunder"><td class="t">{ph}</td><td class="t">{pt}</td>', section)
         row = re.search(rf"<tr[^>]*><td[^>]*>{ph}</td><td[^>]*>{pt}</td>(.*?)</tr>", section).group(1)

@@ -132,15 +132,16 @@ def test_rejection_re_solves_in_the_background(panel, controller, qtbot):
     qtbot.waitUntil(lambda: controller.report is not before and not resolver.is_running(), timeout=5000)
     rep = controller.report
     assert rep.method == "triplets"
-    # the two rejected observations are now switched off in the solve; nothing is flagged any more
-    assert sorted(f for f in rep.residuals.flags if f) == ["inactive", "inactive"]
+    # the rejected observations (the y blunder, and the three images of the tie point whose x error was
+    # detected but not located) are now switched off in the solve; nothing is flagged any more
+    assert sorted(f for f in rep.residuals.flags if f) == ["inactive"] * 4
     assert rep.residuals.flagged_axes == []
     assert controller.stack.count() == 1  # the re-solve is not an undo step
-    qtbot.waitUntil(lambda: "0 flagged" in panel.status.text() and "2 switched off" in panel.status.text())
+    qtbot.waitUntil(lambda: "0 flagged" in panel.status.text() and "4 switched off" in panel.status.text())
     # undo: the document is restored and solved again
     controller.stack.undo()
     qtbot.waitUntil(lambda: controller.report is not rep and not resolver.is_running(), timeout=5000)
-    assert len(controller.report.residuals.flagged_axes) == 2
+    assert len(controller.report.residuals.flagged_axes) == 4  # as before the rejection
     assert resolver.runs == 2
     resolver.shutdown()
 
@@ -177,4 +178,4 @@ def test_in_the_main_window_solve_click_reject_export(window, qtbot, tmp_path):
     assert window.controller.stack.count() == n_undo + 1
     out = a.export_report(tmp_path / "report.html", with_3d=False)
     html = out.read_text(encoding="utf-8")
-    assert "<h2>Solve: triplets</h2>" in html and "Flagged observations (2)" in html  # the 2 switched off
+    assert "<h2>Solve: triplets</h2>" in html and "Flagged observations (4)" in html  # the 4 switched off

@@ -132,7 +132,9 @@ def test_solve_cli_errors_are_one_line(tmp_path, capsys):
 
 def test_bundled_synthetic_sample_blunders_found_by_triplets():
     """The sample's two 150 um gross errors (measured in px, through the fiducials) are found by the
-    triplets on the right photo and axis, and not by the pairs, which cannot check x-parallax."""
+    triplets, and not by the pairs, which cannot check x-parallax: the y error on its photo; the x error of
+    the three-ray control point 1-09C is detected but not located (one x condition), so the point is kept
+    and named with its three photos."""
     import json
 
     from triplet_at.core.project_file import load_project
@@ -142,7 +144,10 @@ def test_bundled_synthetic_sample_blunders_found_by_triplets():
     planted = {(b["photo"], b["point"], b["axis"]) for b in truth["blunders"]}
     project = load_project(SYNTHETIC_PROJECT)
     tri = solve_project(project, "triplets")
-    assert set(tri.residuals.flagged_axes) == planted
+    assert set(tri.residuals.flagged_axes) == {("1-06", "1-06U", "y")} == {b for b in planted if b[2] == "y"}
+    assert any(w.startswith("point 1-09C: an error in x") and "not located" in w and "1-08, 1-09, 1-10" in w
+               for w in tri.warnings)
+    assert ("1-08", "1-09C", "x") in planted and not tri.flagged_control
     assert max(tri.check_rmse_m) < 0.5
     pairs = solve_project(project, "pairs")
     assert not planted & set(pairs.residuals.flagged_axes)
