@@ -128,10 +128,13 @@ def test_solve_summary_shows_the_count_table_and_warnings(synthetic, qtbot):
     rep = _solve(w, qtbot)
     text = w.results.text.toPlainText()
     assert "Unknowns" in text and "Equations" in text and "Total" in text  # the paper's count table
-    assert "flagged 2" in text and "1-06/1-06U y" in text and "1-08/1-09C x" in text
+    # the sample's two blunders: 1-06U y is located on its photo; 1-09C's x error, on one of its three rays
+    # (one x condition), is detected but not located: the control point is kept and its photos are named
+    assert "flagged 1" in text and "1-06/1-06U y" in text
+    assert "point 1-09C: an error in x detected" in text and "check 1-09C on 1-08, 1-09, 1-10" in text
     assert rep.warnings and rep.warnings[0][:40] in text
     assert f"σ0 {rep.sigma0:.4f}" in text
-    assert w.solve_label.text().startswith("triplets: σ0") and "2 flagged" in w.solve_label.text()
+    assert w.solve_label.text().startswith("triplets: σ0") and "1 flagged" in w.solve_label.text()
 
 
 def test_method_box_defaults_to_the_projects_method(window, tmp_path):
@@ -172,7 +175,7 @@ def test_missing_values_sort_last_in_both_orders(synthetic, qtbot):
     # descending |w|: the worst accepted observation first; the rejected blunders show no r
     view.sortByColumn(col, Qt.SortOrder.DescendingOrder)
     rejected = [o for o in model.rows if o.flag == "blunder"]
-    assert {(o.photo, o.point) for o in rejected} == {("1-06", "1-06U"), ("1-08", "1-09C")}
+    assert {(o.photo, o.point) for o in rejected} == {("1-06", "1-06U")}  # 1-09C's x error: not located, kept
     rx = [c.title for c in model.columns].index("rx")
     for r in range(proxy.rowCount()):
         if proxy.index(r, 0).data(Qt.ItemDataRole.UserRole + 2) == "blunder":
@@ -186,7 +189,7 @@ def test_the_observation_table_lists_the_suspicious_first(synthetic, qtbot):
     proxy = panel.proxies["observations"]
     classes = [proxy.index(r, 0).data(Qt.ItemDataRole.UserRole + 2) for r in range(proxy.rowCount())]
     keys = [proxy.index(r, 0).data(Qt.ItemDataRole.UserRole + 3) for r in range(proxy.rowCount())]
-    assert set(keys[:2]) == {("1-06", "1-06U"), ("1-08", "1-09C")}  # the planted blunders on top
+    assert keys[0] == ("1-06", "1-06U")  # the planted blunder located on its photo on top
     rank = {"blunder": 3, "warn": 2, "inactive": 1, "": 0}
     assert [rank[c] for c in classes] == sorted((rank[c] for c in classes), reverse=True)
     model = panel.models["observations"]

@@ -80,8 +80,10 @@ def test_blunder_reported_and_exported(tmp_path):
     rows = list(csv.DictReader(open(out / "residuals.csv")))
     assert list(rows[0]) == ["photo", "point", "vx_um", "vy_um", "wx", "wy", "rx", "ry", "flag"]
     flagged = [r for r in rows if r["flag"] == "blunder"]
-    row = next(r for r in flagged if r["point"] == target)  # three rays: the photo at fault is a toss-up
-    assert abs(float(row["vx_um"])) > 30  # shown from the window that found it: the discrepancy itself
+    # three rays, one x condition: the error is detected but not located, so the tie point's three images go
+    # together (each shown from the window that found it) and the summary says why
+    rows_t = [r for r in flagged if r["point"] == target]
+    assert len(rows_t) == 3 and max(abs(float(r["vx_um"])) for r in rows_t) > 10
     photos = list(csv.DictReader(open(out / "photos.csv")))
     assert [r["photo"] for r in photos] == [p.id for p in s.project.photos]
     assert list(photos[0]) == ["photo", "X0", "Y0", "Z0", "omega_deg", "phi_deg", "kappa_deg"]
@@ -89,7 +91,9 @@ def test_blunder_reported_and_exported(tmp_path):
     assert {r["role"] for r in points} == {"control", "check", "tie"}
     from triplet_at.core.project_file import load_project
 
-    assert load_project(path).results["triplets"]["flagged"] == summary["flagged"]
+    saved = load_project(path).results["triplets"]
+    assert saved["flagged"] == summary["flagged"]
+    assert any(w.startswith(f"point {target}:") and "not located" in w for w in saved["warnings"])
 
 
 def test_strasbourg_real_triplet_against_dbat():
@@ -128,7 +132,9 @@ def test_solve_cli_errors_are_one_line(tmp_path, capsys):
 
 def test_bundled_synthetic_sample_blunders_found_by_triplets():
     """The sample's two 150 um gross errors (measured in px, through the fiducials) are found by the
-    triplets on the right photo and axis, and not by the pairs, which cannot check x-parallax."""
+    triplets, and not by the pairs, which cannot check x-parallax: the y error on its photo; the x error of
+    the three-ray control point 1-09C is detected but not located (one x condition), so the point is kept
+    and named with its three photos."""
     import json
 
     from triplet_at.core.project_file import load_project
@@ -138,7 +144,10 @@ def test_bundled_synthetic_sample_blunders_found_by_triplets():
     planted = {(b["photo"], b["point"], b["axis"]) for b in truth["blunders"]}
     project = load_project(SYNTHETIC_PROJECT)
     tri = solve_project(project, "triplets")
-    assert set(tri.residuals.flagged_axes) == planted
+    assert set(tri.residuals.flagged_axes) == {("1-06", "1-06U", "y")} == {b for b in planted if b[2] == "y"}
+    assert any(w.startswith("point 1-09C: an error in x") and "not located" in w and "1-08, 1-09, 1-10" in w
+               for w in tri.warnings)
+    assert ("1-08", "1-09C", "x") in planted and not tri.flagged_control
     assert max(tri.check_rmse_m) < 0.5
     pairs = solve_project(project, "pairs")
     assert not planted & set(pairs.residuals.flagged_axes)
