@@ -192,6 +192,12 @@ CameraModelChoice = Literal["brown", "dbat1", "dbat2", "dbat3", "dbat4", "dbat5"
 GnssDrift = Literal["none", "shift", "shift+drift"]
 
 
+NUMBER_LIST_SETTINGS = {  # the Settings that are comma-separated numbers: (allowed counts, non-negative)
+    "prior_eo_sigma": ((3, 6), True),
+    "gnss_lever_arm_m": ((3,), False),
+}
+
+
 def number_list(text: str, sizes: tuple[int, ...], name: str, non_negative: bool = True) -> Optional[tuple[float, ...]]:
     """A setting of comma-separated numbers ("0.05, 0.05, 0.1"; "" or "none": None), with one of ``sizes``
     counts; "nan" for an element not given. Raises ValueError naming the setting and the problem."""

@@ -28,6 +28,7 @@ from typing import Any, Optional
 from . import atomic, migrations
 from .model import (
     IO_MODELS,
+    NUMBER_LIST_SETTINGS,
     number_list,
     MEASUREMENT_KINDS,
     MEASUREMENT_SOURCES,
@@ -647,7 +648,7 @@ class _Validator:
             self.bad("settings.max_iterations", "must be at least 1")
         if s.strip_polynomial_degree not in (0, 1, 2, 3):
             self.bad("settings.strip_polynomial_degree", "must be 0, 1, 2 or 3")
-        for name, sizes, non_negative in (("prior_eo_sigma", (3, 6), True), ("gnss_lever_arm_m", (3,), False)):
+        for name, (sizes, non_negative) in NUMBER_LIST_SETTINGS.items():
             try:
                 number_list(getattr(s, name), sizes, name, non_negative)
             except ValueError as exc:
