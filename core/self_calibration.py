@@ -72,6 +72,16 @@ def parameter_names(model: CameraModel, model_name: str, requested: Sequence[str
     return [n for n in model.names if n in set(out)]
 
 
+def calibrate_names(model_name: str, calibrate: str) -> list[str]:
+    """The parameters of the setting ``calibrate`` ("c,pp,k1") in the camera model ``model_name``, checked
+    without a block (as the settings dialog needs it). Raises SolveError naming the problem."""
+    requested = [p for p in calibrate.replace(";", ",").split(",") if p.strip()]
+    if not requested:
+        raise SolveError("names no camera parameter (e.g. \"c,pp,k1\")")
+    return parameter_names(camera_model(model_name, Camera("settings", 152.0, format_mm=(230.0, 230.0))),
+                           model_name, requested)
+
+
 @dataclass
 class CameraUnknowns:
     """The calibrated cameras' parameters as the bundle's border unknowns ``t`` (columns 0 .. n - 1)."""
