@@ -1,4 +1,5 @@
-"""Residual tables of the last solve: per image coordinate pair, per point, per photo, per window.
+"""Residual tables of the last solve: per image coordinate pair, per point, per photo, per window, and
+the bundle's GNSS/INS observations of the orientation (``report.orientation_tests``) with their tests.
 
 Qt model/view: one :class:`RowTableModel` per table over the rows of ``core.diagnostics``
 (so the tables, plots and HTML report agree), a :class:`FlaggedFilterProxy` for sorting
@@ -250,6 +251,32 @@ class WindowModel(RowTableModel):
         return (row.photos[len(row.photos) // 2], "")
 
 
+class OrientationModel(RowTableModel):
+    """One row per direct observation of a photo's orientation (GNSS position, INS attitude), tested like the
+    image points: rejected by data snooping red, |w| above the critical value orange."""
+
+    columns = [
+        Column("photo", lambda t: t.photo_id), Column("element", lambda t: t.element),
+        Column("flag", lambda t: "rejected" if t.flagged else "", None, "rejected by data snooping"),
+        Column("v", lambda t: t.v, 3, "residual (observed - adjusted), in the unit of the row"),
+        Column("unit", lambda t: t.unit), Column("σ", lambda t: t.sigma, 3, "a-priori standard deviation"),
+        Column("w", lambda t: t.w, 2, "standardised residual (for a rejected observation: its test when removed)"),
+        Column("r", lambda t: t.r, 3, "redundancy number (— : not in the solve)"),
+        Column("MDB", lambda t: t.mdb, 3, "minimal detectable blunder, in the unit of the row"),
+    ]
+
+    def build(self, project, report):
+        return list(getattr(report, "orientation_tests", None) or [])
+
+    def row_class(self, row):
+        if row.flagged:
+            return "blunder"
+        return "warn" if math.isfinite(row.w) and abs(row.w) > self.critical else ""
+
+    def row_key(self, row):
+        return (row.photo_id, "")
+
+
 class FlaggedFilterProxy(QSortFilterProxyModel):
     """Sorts by the raw values; ``only_flagged`` keeps highlighted rows; ``text`` matches ids."""
 
@@ -299,20 +326,22 @@ class FlaggedFilterProxy(QSortFilterProxyModel):
 
 
 class ResidualsPanel(QWidget):
-    """The four residual tables with the filters, selection and reject/accept actions."""
+    """The residual tables with the filters, selection and reject/accept actions; the GNSS/INS tab is shown
+    only after a solve with observations of the orientation."""
 
     centre_requested = Signal(str, str)  # photo id, point id: centre the measurement view there
-    TABLES = ("observations", "points", "photos", "windows")
+    TABLES = ("observations", "points", "photos", "windows", "orientation")
 
     def __init__(self, controller, parent=None):
         super().__init__(parent)
         self.controller = controller
         self.models = {"observations": ObservationModel(self), "points": PointModel(self),
-                       "photos": PhotoModel(self), "windows": WindowModel(self)}
+                       "photos": PhotoModel(self), "windows": WindowModel(self), "orientation": OrientationModel(self)}
         self.proxies: dict[str, FlaggedFilterProxy] = {}
         self.views: dict[str, QTableView] = {}
         self.tabs = QTabWidget()
-        labels = {"observations": "Image points", "points": "Points", "photos": "Photos", "windows": "Windows"}
+        labels = {"observations": "Image points", "points": "Points", "photos": "Photos", "windows": "Windows",
+                  "orientation": "GNSS/INS"}
         for name in self.TABLES:
             proxy = FlaggedFilterProxy(self)
             proxy.setSourceModel(self.models[name])
@@ -404,10 +433,14 @@ class ResidualsPanel(QWidget):
             n_flag = sum(1 for o in obs if dg.is_flagged(o, crit))
             n_off = sum(1 for o in obs if not o.active)
             pending = any(o.state.endswith("pending)") for o in obs)
+            gnss = self.models["orientation"].rows
+            n_gnss = sum(1 for t in gnss if t.flagged)
             self.status.setText(f"{rep.method}: σ0 {rep.sigma0:.3f}, {len(obs)} image points, {n_flag} flagged "
                                 f"(|w| > {crit:.2f} or rejected), {n_off} switched off"
+                                + (f"; {len(gnss)} GNSS/INS observations, {n_gnss} rejected" if gnss else "")
                                 + ("  — re-solving…" if pending else ""))
-        for name in ("observations", "points", "photos", "windows"):
+        self.tabs.setTabVisible(self.TABLES.index("orientation"), bool(self.models["orientation"].rows))
+        for name in self.TABLES:
             self.views[name].resizeColumnsToContents()
 
     def _current_key(self, name):

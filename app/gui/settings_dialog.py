@@ -13,7 +13,9 @@ without a change to this module:
   there is one comment an option), read from the source.
 
 ``SettingsEditor.command(project)`` is one undoable ``SetAttributes("settings", ...)``
-of the changed fields; a refused entry is said next to its field.
+of the changed fields; a refused entry is said next to its field (the comma-separated number lists
+of ``core.model.NUMBER_LIST_SETTINGS`` and the self-calibration's parameters of the chosen camera
+model are checked here, not first by the solve).
 """
 from __future__ import annotations
 
@@ -36,7 +38,9 @@ from PySide6.QtWidgets import (
 
 import triplet_at.core.model as model
 from triplet_at.core.commands import SetAttributes
-from triplet_at.core.model import Settings
+from triplet_at.core.model import NUMBER_LIST_SETTINGS, Settings, number_list
+from triplet_at.core.report import SolveError
+from triplet_at.core.self_calibration import calibrate_names
 
 from triplet_at.app.gui.form_fields import EntryField, number_field
 from triplet_at.app.view.numeric_entry import EntryError
@@ -207,6 +211,18 @@ class SettingsEditor(QWidget):
                 bad(name, f"a significance level between 0 and 1, not {val:g}")
             if name == "strip_polynomial_degree" and val not in (0, 1, 2, 3):
                 bad(name, "0, 1, 2 or 3")
+        for name, (sizes, non_negative) in NUMBER_LIST_SETTINGS.items():
+            if name in v:
+                try:
+                    number_list(v[name], sizes, name, non_negative)
+                except ValueError as exc:
+                    counts = " or ".join(map(str, sizes))
+                    bad(name, f"{str(exc).split(': ', 1)[1]}: give {counts} comma-separated numbers")
+        if v.get("interior") == "self-calibration" and "calibrate" in v:
+            try:
+                calibrate_names(v.get("camera_model", Settings.camera_model), v["calibrate"])
+            except SolveError as exc:
+                bad("calibrate", str(exc).removeprefix("bundle: "))
         return ok
 
     def command(self, settings: Settings):

@@ -222,7 +222,9 @@ def test_camera_dock_shows_the_self_calibration_and_writes_it_back(window, qtbot
     report = run(c.project, BundleConfig(**SELFCAL_GNSS))
     c.store_report("bundle", report)
     qtbot.waitUntil(lambda: panel.use_estimated.isVisibleTo(panel))
-    assert "c = 152.0" in panel.estimated.text() and "+-" in panel.estimated.text()
+    table = panel.estimated
+    assert table.item(0, 0).text() == "c" and table.item(0, 1).text().startswith("152.0")
+    assert float(table.item(0, 2).text()) > 0  # its sigma
     est = report.cameras[0]
     panel.use_estimated.click()
     cam = c.project.cameras["synthetic"]

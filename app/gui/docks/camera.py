@@ -1,8 +1,10 @@
 """The camera: focal length, principal point, pixel size, fiducials and distortion.
 
 After a self-calibrating bundle (this session's report) the estimated camera of the current
-camera id is shown under the fields -- values with sigmas, the t-tests, correlations and the
-parameters held -- with a button that writes it into the project (one undoable command).
+camera id is shown under the fields: a table of parameter, value, sigma, unit, change from the
+given value and its t-test, the parameters held (not determinable by the block, with what they
+depend on), and the correlations above 95 % and the notes as warnings; with a button that writes
+it into the project (one undoable command), greyed while the project's camera is the estimate.
 
 Each field is validated when it is left (Enter or focus out) and changed through a
 ``SetAttributes`` command on ``camera:<id>``, so camera edits are undoable like any
@@ -47,6 +49,35 @@ _FIELDS = [
 ]
 
 
+ESTIMATE_COLUMNS = [  # the estimated camera's table: title, tooltip
+    ("parameter", "the camera model's parameter"),
+    ("value", "estimated (or held) value"),
+    ("σ", "a-posteriori standard deviation"),
+    ("unit", ""),
+    ("change", "estimate minus the given value"),
+    ("t", "the change divided by its σ"),
+    ("test", "t-test of the change against its critical value; held: requested but not determinable"),
+]
+
+
+def estimate_rows(est) -> list[tuple[str, ...]]:
+    """The table of an ``EstimatedCamera``: one row per estimated or held parameter (text cells)."""
+    tests = {t.name: t for t in est.tests}
+    why = {d.name: d for d in est.determinability}
+    rows = []
+    for n, u, v, s in zip(est.names, est.units, est.values, est.sigmas):
+        if n in est.estimated:
+            t = tests[n]
+            verdict = "significant" if t.significant else "not significant"
+            rows.append((n, f"{v:.6g}", f"{s:.3g}", u, f"{t.value:+.3g}", f"{t.t:.2f}",
+                         f"{verdict} (critical {t.critical:.2f})"))
+        elif n in est.held:
+            d = why.get(n)
+            on = ", ".join(d.depends_on) if d is not None and d.depends_on else "the other unknowns"
+            rows.append((n, f"{v:.6g}", "—", u, "—", "—", f"held: not determinable by this block (depends on {on})"))
+    return rows
+
+
 class CameraPanel(QWidget):
     edit_requested = Signal(str)  # the camera editor (app.camera_editor) for this camera id
 
@@ -79,16 +110,24 @@ class CameraPanel(QWidget):
         self.add_fid.clicked.connect(self.add_fiducial)
         self.del_fid.clicked.connect(self.remove_fiducial)
         self.status = problem_label()
-        self.estimated = QLabel()  # the self-calibration's estimate of this camera (session report)
+        self.estimated_title = QLabel()  # the self-calibration's estimate of this camera (session report)
+        self.estimated = QTableWidget(0, len(ESTIMATE_COLUMNS))
         self.estimated.setObjectName("camera_estimated")
-        self.estimated.setWordWrap(True)
-        self.estimated.setTextInteractionFlags(self.estimated.textInteractionFlags() | Qt.TextSelectableByMouse)
+        self.estimated.setHorizontalHeaderLabels([c for c, _tip in ESTIMATE_COLUMNS])
+        for i, (_c, tip) in enumerate(ESTIMATE_COLUMNS):
+            self.estimated.horizontalHeaderItem(i).setToolTip(tip)
+        compact_table(self.estimated, QHeaderView.ResizeMode.ResizeToContents)
+        self.estimated.setEditTriggers(QAbstractItemView.EditTrigger.NoEditTriggers)
+        self.estimated_warnings = problem_label()  # correlations, notes: what the operator should weigh
+        self.estimated_warnings.setObjectName("camera_estimated_warnings")
         self.use_estimated = QPushButton("Use the estimated camera")
         self.use_estimated.setToolTip("write the self-calibration's values into this camera (undoable)")
         self.use_estimated.clicked.connect(self.apply_estimate)
         lay = panel_layout(self)
         lay.addLayout(form)
+        lay.addWidget(self.estimated_title)
         lay.addWidget(self.estimated)
+        lay.addWidget(self.estimated_warnings)
         lay.addWidget(self.use_estimated)
         lay.addWidget(QLabel("Calibrated fiducials"))
         lay.addWidget(self.fiducials, 1)
@@ -137,13 +176,31 @@ class CameraPanel(QWidget):
                 for col, text in enumerate((fid, f"{x:.4f}", f"{y:.4f}")):
                     self.fiducials.setItem(r, col, QTableWidgetItem(text))
         est = self.estimate()
-        self.estimated.setVisible(est is not None)
-        self.use_estimated.setVisible(est is not None)
+        for w in (self.estimated_title, self.estimated, self.estimated_warnings, self.use_estimated):
+            w.setVisible(est is not None)
         if est is not None:
-            self.estimated.setText("Self-calibration (last solve):\n" + "\n".join(
-                line.strip() for line in est.lines()[1:]))
-            self.use_estimated.setEnabled(est.camera != cam)
+            self._show_estimate(est)
+            in_use = est.camera == cam
+            self.use_estimated.setEnabled(not in_use)
+            self.use_estimated.setToolTip("this camera holds the estimate (undo to go back)" if in_use else
+                                          "write the self-calibration's values into this camera (undoable)")
         self._filling = False
+
+    def _show_estimate(self, est) -> None:
+        """The table of the estimated camera and its warnings."""
+        rows = estimate_rows(est)
+        self.estimated_title.setText(f"Self-calibration (last solve), {est.model}:")
+        self.estimated.setRowCount(len(rows))
+        for r, cells in enumerate(rows):
+            for c, text in enumerate(cells):
+                item = QTableWidgetItem(text)
+                if c in (1, 2, 4, 5):
+                    item.setTextAlignment(Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter)
+                self.estimated.setItem(r, c, item)
+        self.estimated.setFixedHeight(self.estimated.horizontalHeader().height() + 20 * len(rows) + 4)
+        warnings = [c.line() for c in est.correlations] + list(est.notes)
+        self.estimated_warnings.setText("\n".join(f"warning: {w}" for w in warnings))
+        self.estimated_warnings.setVisible(bool(warnings))
 
     def estimate(self):
         """The current camera's estimate in this session's self-calibrating report, or None."""
