@@ -31,8 +31,11 @@ from PySide6.QtWidgets import (
     QCheckBox,
     QComboBox,
     QDialog,
+    QFrame,
     QGridLayout,
     QLabel,
+    QScrollArea,
+    QVBoxLayout,
     QWidget,
 )
 
@@ -65,6 +68,8 @@ def field_label(name: str) -> str:
             break
     text = base.replace("_", " ")
     text = re.sub(r"\bio\b", "interior orientation", text)
+    text = re.sub(r"\beo\b", "exterior orientation", text)
+    text = re.sub(r"\bgnss\b", "GNSS", text)
     return text[:1].upper() + text[1:]
 
 
@@ -161,7 +166,13 @@ class SettingsEditor(QWidget):
             note = QLabel(explanation)
             note.setWordWrap(True)
             note.setStyleSheet("color: #555;")
-            grid.addWidget(note, row, 2)
+            cell = QVBoxLayout()
+            cell.setSpacing(0)
+            cell.addWidget(note)
+            if kind in ("number", "text"):  # a refused entry is said under the explanation, at its width
+                w.layout().removeWidget(w.problem)
+                cell.addWidget(w.problem)
+            grid.addLayout(cell, row, 2)
 
     def set_value(self, name: str, value) -> None:
         w = self.widgets[name]
@@ -242,8 +253,13 @@ class SettingsDialog(QDialog):
         self.setWindowTitle("Project settings")
         self.controller = controller
         self.editor = SettingsEditor(controller.project.settings)
-        ok_cancel_layout(self, self.editor, self._ok)
-        self.resize(900, 10)
+        scroll = QScrollArea()  # the rows as tall as their wrapped explanations and problems need
+        scroll.setWidgetResizable(True)
+        scroll.setFrameShape(QFrame.Shape.NoFrame)
+        scroll.setWidget(self.editor)
+        ok_cancel_layout(self, scroll, self._ok)
+        screen = self.screen().availableGeometry() if self.screen() is not None else None
+        self.resize(1100, min(900, screen.height() - 80) if screen is not None else 900)
 
     def _ok(self) -> None:
         try:

@@ -60,7 +60,8 @@ def _esc(text) -> str:
 
 def report_html(report) -> str:
     """A solve report for the Solve dock: the verdict line, the method's count table (monospace,
-    as the paper prints it), control/check RMSE, the flagged observations and every warning
+    as the paper prints it), control/check RMSE, the calibrated cameras and the GNSS/INS observations
+    (one line each, the details in their dock and tab), the flagged observations and every warning
     (wrapped, in colour: they are what the operator must act on)."""
     usable = getattr(report, "usable", True)
     status = "converged" if report.converged else "NOT converged"
@@ -78,12 +79,26 @@ def report_html(report) -> str:
         if items:
             r = report.rmse(items)
             lines.append(f"{label} RMSE  X {r[0]:.3f}  Y {r[1]:.3f}  Z {r[2]:.3f} m over {len(items)} points")
+    for cam in getattr(report, "cameras", None) or []:  # self-calibration: the table is in the Camera dock
+        held = f", held {', '.join(cam.held)} (not determinable)" if cam.held else ""
+        lines.append(f"camera {cam.camera_id} ({cam.model}): estimated {', '.join(cam.estimated) or 'nothing'}"
+                     f"{held}; see the Camera dock")
+    tests = getattr(report, "orientation_tests", None) or []
+    if tests:
+        lines.append(f"{len(tests)} GNSS/INS observations, RMS of v "
+                     + ", ".join(f"{e} {v:.3f}" for e, v in report.details.get("orientation_rms", {}).items())
+                     + " (the GNSS/INS tab of the residuals)")
     if lines:
         out.append("<pre style='margin:4px 0'>" + _esc("\n".join(lines)) + "</pre>")
     flagged = report.residuals.flagged_axes
     if flagged:
         shown = ", ".join(f"{p}/{q} {a}" for p, q, a in flagged[:12]) + (" …" if len(flagged) > 12 else "")
         out.append(f"<p style='margin:2px 0;color:#c0392b'><b>flagged {len(flagged)}</b>: {_esc(shown)}</p>")
+    rejected = [t for t in tests if t.flagged]
+    if rejected:
+        shown = ", ".join(f"{t.photo_id} {t.element}" for t in rejected[:12]) + (" …" if len(rejected) > 12 else "")
+        out.append(f"<p style='margin:2px 0;color:#c0392b'><b>GNSS/INS rejected {len(rejected)}</b>: "
+                   f"{_esc(shown)}</p>")
     if report.warnings:
         items = "".join(f"<li>{_esc(w)}</li>" for w in report.warnings)
         out.append(f"<p style='margin:4px 0 0 0;color:#a04000'><b>{len(report.warnings)} warning(s)</b></p>"
