@@ -48,6 +48,7 @@ CLASS_ROLE = Qt.ItemDataRole.UserRole + 2  # "blunder" | "warn" | "inactive" | "
 KEY_ROLE = Qt.ItemDataRole.UserRole + 3  # (photo id, point id) of the row; either may be ""
 ROW_COLOURS = {"blunder": QColor(250, 200, 195), "warn": QColor(253, 226, 180), "inactive": QColor(225, 225, 225)}
 INACTIVE_TEXT = QColor(120, 120, 120)
+SEVERITY = {"blunder": 3.0, "warn": 2.0, "inactive": 1.0, "": 0.0}  # the order of the "flag" column
 
 
 @dataclass
@@ -88,6 +89,13 @@ class RowTableModel(QAbstractTableModel):
     def row_key(self, row) -> tuple[str, str]:
         return ("", "")
 
+    def column_index(self, title: str) -> int:
+        return [c.title for c in self.columns].index(title)
+
+    def abs_w(self, row) -> float:
+        """The row's largest |w|: the "flag" column sorts by severity, then by it."""
+        return float("nan")
+
     def refresh(self, project, report) -> None:
         self.beginResetModel()
         if report is None:
@@ -118,6 +126,9 @@ class RowTableModel(QAbstractTableModel):
         col = self.columns[index.column()]
         if role == Qt.ItemDataRole.DisplayRole:
             return _fmt(col.value(row), col.digits)
+        if role == SORT_ROLE and col.title == "flag":  # rejected, |w| above critical, switched off, then |w|
+            w = self.abs_w(row)
+            return 1000.0 * SEVERITY[self.row_class(row)] + (w if math.isfinite(w) else 0.0)
         if role == SORT_ROLE:
             v = col.value(row)
             if col.digits is None:
@@ -168,17 +179,11 @@ class ObservationModel(RowTableModel):
         Column("MDB x µm", lambda o: o.mdb_um[0], 0, "minimal detectable blunder x"),
         Column("MDB y µm", lambda o: o.mdb_um[1], 0, "minimal detectable blunder y"),
     ]
-    SEVERITY = {"blunder": 3.0, "warn": 2.0, "inactive": 1.0, "": 0.0}
-
-    def data(self, index, role=Qt.ItemDataRole.DisplayRole):
-        if role == SORT_ROLE and index.isValid() and self.columns[index.column()].title == "flag":
-            row = self.rows[index.row()]
-            w = row.max_abs_w
-            return 1000.0 * self.SEVERITY[self.row_class(row)] + (w if math.isfinite(w) else 0.0)
-        return super().data(index, role)
-
     def build(self, project, report):
         return dg.observation_rows(project, report)
+
+    def abs_w(self, row) -> float:
+        return row.max_abs_w
 
     def row_class(self, row):
         return _obs_class(row, self.critical)
@@ -257,7 +262,8 @@ class OrientationModel(RowTableModel):
 
     columns = [
         Column("photo", lambda t: t.photo_id), Column("element", lambda t: t.element),
-        Column("flag", lambda t: "rejected" if t.flagged else "", None, "rejected by data snooping"),
+        Column("flag", lambda t: "rejected" if t.flagged else "", None, "rejected by data snooping; sorted by "
+               "severity, then by |w|"),
         Column("v", lambda t: t.v, 3, "residual (observed - adjusted), in the unit of the row"),
         Column("unit", lambda t: t.unit), Column("σ", lambda t: t.sigma, 3, "a-priori standard deviation"),
         Column("w", lambda t: t.w, 2, "standardised residual (for a rejected observation: its test when removed)"),
@@ -275,6 +281,9 @@ class OrientationModel(RowTableModel):
 
     def row_key(self, row):
         return (row.photo_id, "")
+
+    def abs_w(self, row) -> float:
+        return abs(row.w)
 
 
 class FlaggedFilterProxy(QSortFilterProxyModel):
@@ -349,8 +358,8 @@ class ResidualsPanel(QWidget):
             view.setObjectName(f"{name}Table")
             view.setModel(proxy)
             view.setSortingEnabled(True)
-            if name == "observations":  # the suspicious observations first: the operator's work list
-                view.sortByColumn(3, Qt.SortOrder.DescendingOrder)
+            if name in ("observations", "orientation"):  # the suspicious ones first: the operator's work list
+                view.sortByColumn(self.models[name].column_index("flag"), Qt.SortOrder.DescendingOrder)
             else:
                 view.sortByColumn(0, Qt.SortOrder.AscendingOrder)
             view.setSelectionBehavior(QAbstractItemView.SelectionBehavior.SelectRows)

@@ -140,7 +140,15 @@ def test_gnss_observations_with_their_tests_and_snooping_removal_in_the_residual
     assert float(model.index(r, titles.index("v")).data()) == pytest.approx(1.0, abs=0.15)
     ok = rows[(p.id, "Y0 (GNSS)")]
     assert model.index(ok, titles.index("w")).data() not in ("", "—")
+    view = panel.views["orientation"]  # sorted by severity: the rejected ones first, then by |w|
+    firsts = [view.model().index(i, titles.index("flag")).data() for i in range(view.model().rowCount())]
     n_rejected = sum(t.flagged for t in report.orientation_tests)
+    assert firsts[:n_rejected] == ["rejected"] * n_rejected and "rejected" not in firsts[n_rejected:]
+    w_after = [abs(float(view.model().index(i, titles.index("w")).data())) for i in range(n_rejected, len(firsts))]
+    assert w_after == sorted(w_after, reverse=True)
+    solve_text = window.results.text.toPlainText()  # the Solve dock names them too
+    assert f"GNSS/INS rejected {n_rejected}: {p.id} X0 (GNSS)" in solve_text
+    assert "camera synthetic" in solve_text and "the table is in the Camera dock" in solve_text
     assert f"{len(report.orientation_tests)} GNSS/INS observations, {n_rejected} rejected" in panel.status.text()
     window.controller.replace_project(gnss_block(1, 6).project, None)  # no solve: no GNSS tab
     qtbot.waitUntil(lambda: not panel.tabs.isTabVisible(panel.TABLES.index("orientation")))

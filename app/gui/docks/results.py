@@ -79,17 +79,17 @@ def report_html(report) -> str:
         if items:
             r = report.rmse(items)
             lines.append(f"{label} RMSE  X {r[0]:.3f}  Y {r[1]:.3f}  Z {r[2]:.3f} m over {len(items)} points")
-    for cam in getattr(report, "cameras", None) or []:  # self-calibration: the table is in the Camera dock
-        held = f", held {', '.join(cam.held)} (not determinable)" if cam.held else ""
-        lines.append(f"camera {cam.camera_id} ({cam.model}): estimated {', '.join(cam.estimated) or 'nothing'}"
-                     f"{held}; see the Camera dock")
-    tests = getattr(report, "orientation_tests", None) or []
-    if tests:
-        lines.append(f"{len(tests)} GNSS/INS observations, RMS of v "
-                     + ", ".join(f"{e} {v:.3f}" for e, v in report.details.get("orientation_rms", {}).items())
-                     + " (the GNSS/INS tab of the residuals)")
     if lines:
         out.append("<pre style='margin:4px 0'>" + _esc("\n".join(lines)) + "</pre>")
+    for cam in getattr(report, "cameras", None) or []:  # self-calibration: the table is in the Camera dock
+        held = f", held {', '.join(cam.held)} (not determinable)" if cam.held else ""
+        out.append(f"<p style='margin:2px 0'>camera {_esc(cam.camera_id)} ({_esc(cam.model)}): estimated "
+                   f"{_esc(', '.join(cam.estimated) or 'nothing')}{_esc(held)}; the table is in the Camera dock</p>")
+    tests = getattr(report, "orientation_tests", None) or []
+    if tests:
+        rms = ", ".join(f"{e} {v:.3f}" for e, v in report.details.get("orientation_rms", {}).items())
+        out.append(f"<p style='margin:2px 0'>{len(tests)} GNSS/INS observations, RMS of v {_esc(rms)} "
+                   "(the GNSS/INS tab of the residuals)</p>")
     flagged = report.residuals.flagged_axes
     if flagged:
         shown = ", ".join(f"{p}/{q} {a}" for p, q, a in flagged[:12]) + (" …" if len(flagged) > 12 else "")
@@ -207,7 +207,9 @@ class ResultsPanel(QWidget):
         self.progress.setValue(1000)
         self.progress.setFormat(f"{method}: done")
         log.info("%s", report.brief())
+        gnss = sum(t.flagged for t in getattr(report, "orientation_tests", None) or [])
         self.state_changed.emit(f"{method}: σ0 {report.sigma0:.3f}, {len(report.residuals.flagged_axes)} flagged"
+                                + (f", {gnss} GNSS/INS rejected" if gnss else "")
                                 + ("" if report.usable else " (NOT usable)"))
         self.show_results(report)
         self.solved.emit(report)
