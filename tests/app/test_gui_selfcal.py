@@ -83,12 +83,14 @@ def test_camera_dock_table_of_the_estimate_and_the_button_after_undo(window, qtb
     headers = [table.horizontalHeaderItem(c).text() for c in range(table.columnCount())]
     assert headers == ["parameter", "value", "σ", "unit", "change", "t", "test"]
     assert [row[0] for row in cells] == ["c", "x0", "y0", "k1"]
+    assert table.height() >= table.verticalHeader().length() + table.horizontalHeader().sizeHint().height()  # all rows
     by_name = {row[0]: row for row in cells}
     assert float(by_name["c"][1]) == pytest.approx(est.value("c"), abs=1e-3)
     assert float(by_name["c"][2]) == pytest.approx(est.sigma("c"), rel=1e-2) and by_name["c"][3] == "mm"
     t_c = next(t for t in est.tests if t.name == "c")
     assert float(by_name["c"][5]) == pytest.approx(t_c.t, abs=0.01)
-    assert by_name["c"][6].startswith("significant" if t_c.significant else "not significant")
+    assert by_name["c"][6] == ("significant" if t_c.significant else "not significant")
+    assert "critical" in table.item(0, 6).toolTip()
     assert panel.use_estimated.isEnabled()
     panel.use_estimated.click()
     qtbot.waitUntil(lambda: not panel.use_estimated.isEnabled())
@@ -110,11 +112,14 @@ def test_camera_dock_says_which_parameters_are_held_and_why(window, qtbot):
     rows = {table.item(r, 0).text(): [table.item(r, c).text() for c in range(table.columnCount())]
             for r in range(table.rowCount())}
     assert sorted(rows) == ["c", "k1", "x0", "y0"]
-    for name in est.held:
-        assert rows[name][2] == "—" and rows[name][6].startswith("held: not determinable by this block (depends on")
-    assert rows["k1"][6].startswith(("significant", "not significant"))
+    assert est.held
     warnings = window.camera.estimated_warnings
-    assert warnings.isVisibleTo(window.camera) == bool(est.correlations or est.notes)
+    assert warnings.isVisibleTo(window.camera)
+    for name in est.held:
+        assert rows[name][2] == "—" and rows[name][6] == "held"
+        reason = f"{name}: not determinable by this block"
+        assert reason in warnings.text() and "depends on" in warnings.text()
+    assert rows["k1"][6] in ("significant", "not significant")
     for c in est.correlations:
         assert c.line() in warnings.text()
 

@@ -1,9 +1,9 @@
 """The camera: focal length, principal point, pixel size, fiducials and distortion.
 
 After a self-calibrating bundle (this session's report) the estimated camera of the current
-camera id is shown under the fields: a table of parameter, value, sigma, unit, change from the
+camera id is shown first, under the camera's name: a table of parameter, value, sigma, unit, change from the
 given value and its t-test, the parameters held (not determinable by the block, with what they
-depend on), and the correlations above 95 % and the notes as warnings; with a button that writes
+depend on, said under the table with the correlations above 95 % and the notes); with a button that writes
 it into the project (one undoable command), greyed while the project's camera is the estimate.
 
 Each field is validated when it is left (Enter or focus out) and changed through a
@@ -56,26 +56,30 @@ ESTIMATE_COLUMNS = [  # the estimated camera's table: title, tooltip
     ("unit", ""),
     ("change", "estimate minus the given value"),
     ("t", "the change divided by its σ"),
-    ("test", "t-test of the change against its critical value; held: requested but not determinable"),
+    ("test", "t-test of the change against its critical value (the row's tooltip gives it); held: requested "
+             "but not determinable by this block (said under the table)"),
 ]
 
 
-def estimate_rows(est) -> list[tuple[str, ...]]:
-    """The table of an ``EstimatedCamera``: one row per estimated or held parameter (text cells)."""
+def estimate_rows(est) -> list[tuple[tuple[str, ...], str]]:
+    """The table of an ``EstimatedCamera``: one row per estimated or held parameter, (text cells, the
+    row's explanation: its t-test, or why it is held)."""
     tests = {t.name: t for t in est.tests}
-    why = {d.name: d for d in est.determinability}
     rows = []
     for n, u, v, s in zip(est.names, est.units, est.values, est.sigmas):
         if n in est.estimated:
             t = tests[n]
-            verdict = "significant" if t.significant else "not significant"
-            rows.append((n, f"{v:.6g}", f"{s:.3g}", u, f"{t.value:+.3g}", f"{t.t:.2f}",
-                         f"{verdict} (critical {t.critical:.2f})"))
+            rows.append(((n, f"{v:.6g}", f"{s:.3g}", u, f"{t.value:+.3g}", f"{t.t:.2f}",
+                          "significant" if t.significant else "not significant"), t.line()))
         elif n in est.held:
-            d = why.get(n)
-            on = ", ".join(d.depends_on) if d is not None and d.depends_on else "the other unknowns"
-            rows.append((n, f"{v:.6g}", "—", u, "—", "—", f"held: not determinable by this block (depends on {on})"))
+            rows.append(((n, f"{v:.6g}", "—", u, "—", "—", "held"), held_reason(est, n)))
     return rows
+
+
+def held_reason(est, name: str) -> str:
+    """Why a requested parameter is held: the block does not determine it (and what it depends on)."""
+    d = next((d for d in est.determinability if d.name == name), None)
+    return (d.line() if d is not None else f"{name}: not determinable by this block") + "; held at its given value"
 
 
 class CameraPanel(QWidget):
@@ -90,8 +94,9 @@ class CameraPanel(QWidget):
         self.camera_box = QComboBox()
         self.camera_box.currentIndexChanged.connect(lambda _i: self.refresh())
         self.edits: dict[str, QLineEdit] = {}
+        choice = QFormLayout()
+        choice.addRow("Camera", self.camera_box)
         form = QFormLayout()
-        form.addRow("Camera", self.camera_box)
         self.size_label = QLabel()
         for key, label in _FIELDS:
             e = QLineEdit()
@@ -116,7 +121,9 @@ class CameraPanel(QWidget):
         self.estimated.setHorizontalHeaderLabels([c for c, _tip in ESTIMATE_COLUMNS])
         for i, (_c, tip) in enumerate(ESTIMATE_COLUMNS):
             self.estimated.horizontalHeaderItem(i).setToolTip(tip)
-        compact_table(self.estimated, QHeaderView.ResizeMode.ResizeToContents)
+        compact_table(self.estimated, QHeaderView.ResizeMode.Interactive)
+        self.estimated.setVerticalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)  # as tall as its rows
+        self.estimated.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOn)  # room kept for it
         self.estimated.setEditTriggers(QAbstractItemView.EditTrigger.NoEditTriggers)
         self.estimated_warnings = problem_label()  # correlations, notes: what the operator should weigh
         self.estimated_warnings.setObjectName("camera_estimated_warnings")
@@ -124,11 +131,12 @@ class CameraPanel(QWidget):
         self.use_estimated.setToolTip("write the self-calibration's values into this camera (undoable)")
         self.use_estimated.clicked.connect(self.apply_estimate)
         lay = panel_layout(self)
-        lay.addLayout(form)
+        lay.addLayout(choice)  # the estimate first, under the camera's name: the news of a self-calibrating solve
         lay.addWidget(self.estimated_title)
         lay.addWidget(self.estimated)
         lay.addWidget(self.estimated_warnings)
         lay.addWidget(self.use_estimated)
+        lay.addLayout(form)
         lay.addWidget(QLabel("Calibrated fiducials"))
         lay.addWidget(self.fiducials, 1)
         lay.addLayout(button_row(self.add_fid, self.del_fid, self.edit_button))
@@ -191,14 +199,19 @@ class CameraPanel(QWidget):
         rows = estimate_rows(est)
         self.estimated_title.setText(f"Self-calibration (last solve), {est.model}:")
         self.estimated.setRowCount(len(rows))
-        for r, cells in enumerate(rows):
+        for r, (cells, tip) in enumerate(rows):
             for c, text in enumerate(cells):
                 item = QTableWidgetItem(text)
+                item.setToolTip(tip)
                 if c in (1, 2, 4, 5):
                     item.setTextAlignment(Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter)
                 self.estimated.setItem(r, c, item)
-        self.estimated.setFixedHeight(self.estimated.horizontalHeader().height() + 20 * len(rows) + 4)
-        warnings = [c.line() for c in est.correlations] + list(est.notes)
+        self.estimated.resizeColumnsToContents()
+        self.estimated.setFixedHeight(self.estimated.horizontalHeader().sizeHint().height()
+                                      + self.estimated.verticalHeader().length() + 2 * self.estimated.frameWidth()
+                                      + self.estimated.horizontalScrollBar().sizeHint().height())
+        warnings = ([held_reason(est, n) for n in est.held] + [c.line() for c in est.correlations]
+                    + list(est.notes))
         self.estimated_warnings.setText("\n".join(f"warning: {w}" for w in warnings))
         self.estimated_warnings.setVisible(bool(warnings))
 
