@@ -227,6 +227,7 @@ class CameraPanel(QWidget):
         cam = self.camera()
         command = write_back_command(self.controller.report, [cam.id]) if cam is not None else None
         if command is not None:
+            self.camera_box.setFocus()  # the button is greyed next: the focus (and the dock's scroll) stays here
             self.controller.push(command)
 
     @staticmethod
