@@ -1,4 +1,5 @@
-"""Residual tables of the last solve: per image coordinate pair, per point, per photo, per window.
+"""Residual tables of the last solve: per image coordinate pair, per point, per photo, per window, and
+the bundle's GNSS/INS observations of the orientation (``report.orientation_tests``) with their tests.
 
 Qt model/view: one :class:`RowTableModel` per table over the rows of ``core.diagnostics``
 (so the tables, plots and HTML report agree), a :class:`FlaggedFilterProxy` for sorting
@@ -47,6 +48,7 @@ CLASS_ROLE = Qt.ItemDataRole.UserRole + 2  # "blunder" | "warn" | "inactive" | "
 KEY_ROLE = Qt.ItemDataRole.UserRole + 3  # (photo id, point id) of the row; either may be ""
 ROW_COLOURS = {"blunder": QColor(250, 200, 195), "warn": QColor(253, 226, 180), "inactive": QColor(225, 225, 225)}
 INACTIVE_TEXT = QColor(120, 120, 120)
+SEVERITY = {"blunder": 3.0, "warn": 2.0, "inactive": 1.0, "": 0.0}  # the order of the "flag" column
 
 
 @dataclass
@@ -87,6 +89,13 @@ class RowTableModel(QAbstractTableModel):
     def row_key(self, row) -> tuple[str, str]:
         return ("", "")
 
+    def column_index(self, title: str) -> int:
+        return [c.title for c in self.columns].index(title)
+
+    def abs_w(self, row) -> float:
+        """The row's largest |w|: the "flag" column sorts by severity, then by it."""
+        return float("nan")
+
     def refresh(self, project, report) -> None:
         self.beginResetModel()
         if report is None:
@@ -117,6 +126,9 @@ class RowTableModel(QAbstractTableModel):
         col = self.columns[index.column()]
         if role == Qt.ItemDataRole.DisplayRole:
             return _fmt(col.value(row), col.digits)
+        if role == SORT_ROLE and col.title == "flag":  # rejected, |w| above critical, switched off, then |w|
+            w = self.abs_w(row)
+            return 1000.0 * SEVERITY[self.row_class(row)] + (w if math.isfinite(w) else 0.0)
         if role == SORT_ROLE:
             v = col.value(row)
             if col.digits is None:
@@ -167,17 +179,11 @@ class ObservationModel(RowTableModel):
         Column("MDB x µm", lambda o: o.mdb_um[0], 0, "minimal detectable blunder x"),
         Column("MDB y µm", lambda o: o.mdb_um[1], 0, "minimal detectable blunder y"),
     ]
-    SEVERITY = {"blunder": 3.0, "warn": 2.0, "inactive": 1.0, "": 0.0}
-
-    def data(self, index, role=Qt.ItemDataRole.DisplayRole):
-        if role == SORT_ROLE and index.isValid() and self.columns[index.column()].title == "flag":
-            row = self.rows[index.row()]
-            w = row.max_abs_w
-            return 1000.0 * self.SEVERITY[self.row_class(row)] + (w if math.isfinite(w) else 0.0)
-        return super().data(index, role)
-
     def build(self, project, report):
         return dg.observation_rows(project, report)
+
+    def abs_w(self, row) -> float:
+        return row.max_abs_w
 
     def row_class(self, row):
         return _obs_class(row, self.critical)
@@ -250,6 +256,36 @@ class WindowModel(RowTableModel):
         return (row.photos[len(row.photos) // 2], "")
 
 
+class OrientationModel(RowTableModel):
+    """One row per direct observation of a photo's orientation (GNSS position, INS attitude), tested like the
+    image points: rejected by data snooping red, |w| above the critical value orange."""
+
+    columns = [
+        Column("photo", lambda t: t.photo_id), Column("element", lambda t: t.element),
+        Column("flag", lambda t: "rejected" if t.flagged else "", None, "rejected by data snooping; sorted by "
+               "severity, then by |w|"),
+        Column("v", lambda t: t.v, 3, "residual (observed - adjusted), in the unit of the row"),
+        Column("unit", lambda t: t.unit), Column("σ", lambda t: t.sigma, 3, "a-priori standard deviation"),
+        Column("w", lambda t: t.w, 2, "standardised residual (for a rejected observation: its test when removed)"),
+        Column("r", lambda t: t.r, 3, "redundancy number (— : not in the solve)"),
+        Column("MDB", lambda t: t.mdb, 3, "minimal detectable blunder, in the unit of the row"),
+    ]
+
+    def build(self, project, report):
+        return list(getattr(report, "orientation_tests", None) or [])
+
+    def row_class(self, row):
+        if row.flagged:
+            return "blunder"
+        return "warn" if math.isfinite(row.w) and abs(row.w) > self.critical else ""
+
+    def row_key(self, row):
+        return (row.photo_id, "")
+
+    def abs_w(self, row) -> float:
+        return abs(row.w)
+
+
 class FlaggedFilterProxy(QSortFilterProxyModel):
     """Sorts by the raw values; ``only_flagged`` keeps highlighted rows; ``text`` matches ids."""
 
@@ -299,20 +335,22 @@ class FlaggedFilterProxy(QSortFilterProxyModel):
 
 
 class ResidualsPanel(QWidget):
-    """The four residual tables with the filters, selection and reject/accept actions."""
+    """The residual tables with the filters, selection and reject/accept actions; the GNSS/INS tab is shown
+    only after a solve with observations of the orientation."""
 
     centre_requested = Signal(str, str)  # photo id, point id: centre the measurement view there
-    TABLES = ("observations", "points", "photos", "windows")
+    TABLES = ("observations", "points", "photos", "windows", "orientation")
 
     def __init__(self, controller, parent=None):
         super().__init__(parent)
         self.controller = controller
         self.models = {"observations": ObservationModel(self), "points": PointModel(self),
-                       "photos": PhotoModel(self), "windows": WindowModel(self)}
+                       "photos": PhotoModel(self), "windows": WindowModel(self), "orientation": OrientationModel(self)}
         self.proxies: dict[str, FlaggedFilterProxy] = {}
         self.views: dict[str, QTableView] = {}
         self.tabs = QTabWidget()
-        labels = {"observations": "Image points", "points": "Points", "photos": "Photos", "windows": "Windows"}
+        labels = {"observations": "Image points", "points": "Points", "photos": "Photos", "windows": "Windows",
+                  "orientation": "GNSS/INS"}
         for name in self.TABLES:
             proxy = FlaggedFilterProxy(self)
             proxy.setSourceModel(self.models[name])
@@ -320,8 +358,8 @@ class ResidualsPanel(QWidget):
             view.setObjectName(f"{name}Table")
             view.setModel(proxy)
             view.setSortingEnabled(True)
-            if name == "observations":  # the suspicious observations first: the operator's work list
-                view.sortByColumn(3, Qt.SortOrder.DescendingOrder)
+            if name in ("observations", "orientation"):  # the suspicious ones first: the operator's work list
+                view.sortByColumn(self.models[name].column_index("flag"), Qt.SortOrder.DescendingOrder)
             else:
                 view.sortByColumn(0, Qt.SortOrder.AscendingOrder)
             view.setSelectionBehavior(QAbstractItemView.SelectionBehavior.SelectRows)
@@ -404,10 +442,14 @@ class ResidualsPanel(QWidget):
             n_flag = sum(1 for o in obs if dg.is_flagged(o, crit))
             n_off = sum(1 for o in obs if not o.active)
             pending = any(o.state.endswith("pending)") for o in obs)
+            gnss = self.models["orientation"].rows
+            n_gnss = sum(1 for t in gnss if t.flagged)
             self.status.setText(f"{rep.method}: σ0 {rep.sigma0:.3f}, {len(obs)} image points, {n_flag} flagged "
                                 f"(|w| > {crit:.2f} or rejected), {n_off} switched off"
+                                + (f"; {len(gnss)} GNSS/INS observations, {n_gnss} rejected" if gnss else "")
                                 + ("  — re-solving…" if pending else ""))
-        for name in ("observations", "points", "photos", "windows"):
+        self.tabs.setTabVisible(self.TABLES.index("orientation"), bool(self.models["orientation"].rows))
+        for name in self.TABLES:
             self.views[name].resizeColumnsToContents()
 
     def _current_key(self, name):

@@ -13,7 +13,9 @@ without a change to this module:
   there is one comment an option), read from the source.
 
 ``SettingsEditor.command(project)`` is one undoable ``SetAttributes("settings", ...)``
-of the changed fields; a refused entry is said next to its field.
+of the changed fields; a refused entry is said next to its field (the comma-separated number lists
+of ``core.model.NUMBER_LIST_SETTINGS`` and the self-calibration's parameters of the chosen camera
+model are checked here, not first by the solve).
 """
 from __future__ import annotations
 
@@ -29,14 +31,19 @@ from PySide6.QtWidgets import (
     QCheckBox,
     QComboBox,
     QDialog,
+    QFrame,
     QGridLayout,
     QLabel,
+    QScrollArea,
+    QVBoxLayout,
     QWidget,
 )
 
 import triplet_at.core.model as model
 from triplet_at.core.commands import SetAttributes
-from triplet_at.core.model import Settings
+from triplet_at.core.model import NUMBER_LIST_SETTINGS, Settings, number_list
+from triplet_at.core.report import SolveError
+from triplet_at.core.self_calibration import calibrate_names
 
 from triplet_at.app.gui.form_fields import EntryField, number_field
 from triplet_at.app.view.numeric_entry import EntryError
@@ -61,6 +68,8 @@ def field_label(name: str) -> str:
             break
     text = base.replace("_", " ")
     text = re.sub(r"\bio\b", "interior orientation", text)
+    text = re.sub(r"\beo\b", "exterior orientation", text)
+    text = re.sub(r"\bgnss\b", "GNSS", text)
     return text[:1].upper() + text[1:]
 
 
@@ -157,7 +166,13 @@ class SettingsEditor(QWidget):
             note = QLabel(explanation)
             note.setWordWrap(True)
             note.setStyleSheet("color: #555;")
-            grid.addWidget(note, row, 2)
+            cell = QVBoxLayout()
+            cell.setSpacing(0)
+            cell.addWidget(note)
+            if kind in ("number", "text"):  # a refused entry is said under the explanation, at its width
+                w.layout().removeWidget(w.problem)
+                cell.addWidget(w.problem)
+            grid.addLayout(cell, row, 2)
 
     def set_value(self, name: str, value) -> None:
         w = self.widgets[name]
@@ -207,6 +222,18 @@ class SettingsEditor(QWidget):
                 bad(name, f"a significance level between 0 and 1, not {val:g}")
             if name == "strip_polynomial_degree" and val not in (0, 1, 2, 3):
                 bad(name, "0, 1, 2 or 3")
+        for name, (sizes, non_negative) in NUMBER_LIST_SETTINGS.items():
+            if name in v:
+                try:
+                    number_list(v[name], sizes, name, non_negative)
+                except ValueError as exc:
+                    counts = " or ".join(map(str, sizes))
+                    bad(name, f"{str(exc).split(': ', 1)[1]}: give {counts} comma-separated numbers")
+        if v.get("interior") == "self-calibration" and "calibrate" in v:
+            try:
+                calibrate_names(v.get("camera_model", Settings.camera_model), v["calibrate"])
+            except SolveError as exc:
+                bad("calibrate", str(exc).removeprefix("bundle: "))
         return ok
 
     def command(self, settings: Settings):
@@ -226,8 +253,13 @@ class SettingsDialog(QDialog):
         self.setWindowTitle("Project settings")
         self.controller = controller
         self.editor = SettingsEditor(controller.project.settings)
-        ok_cancel_layout(self, self.editor, self._ok)
-        self.resize(900, 10)
+        scroll = QScrollArea()  # the rows as tall as their wrapped explanations and problems need
+        scroll.setWidgetResizable(True)
+        scroll.setFrameShape(QFrame.Shape.NoFrame)
+        scroll.setWidget(self.editor)
+        ok_cancel_layout(self, scroll, self._ok)
+        screen = self.screen().availableGeometry() if self.screen() is not None else None
+        self.resize(1100, min(900, screen.height() - 80) if screen is not None else 900)
 
     def _ok(self) -> None:
         try:

@@ -60,7 +60,8 @@ def _esc(text) -> str:
 
 def report_html(report) -> str:
     """A solve report for the Solve dock: the verdict line, the method's count table (monospace,
-    as the paper prints it), control/check RMSE, the flagged observations and every warning
+    as the paper prints it), control/check RMSE, the calibrated cameras and the GNSS/INS observations
+    (one line each, the details in their dock and tab), the flagged observations and every warning
     (wrapped, in colour: they are what the operator must act on)."""
     usable = getattr(report, "usable", True)
     status = "converged" if report.converged else "NOT converged"
@@ -80,10 +81,24 @@ def report_html(report) -> str:
             lines.append(f"{label} RMSE  X {r[0]:.3f}  Y {r[1]:.3f}  Z {r[2]:.3f} m over {len(items)} points")
     if lines:
         out.append("<pre style='margin:4px 0'>" + _esc("\n".join(lines)) + "</pre>")
+    for cam in getattr(report, "cameras", None) or []:  # self-calibration: the table is in the Camera dock
+        held = f", held {', '.join(cam.held)} (not determinable)" if cam.held else ""
+        out.append(f"<p style='margin:2px 0'>camera {_esc(cam.camera_id)} ({_esc(cam.model)}): estimated "
+                   f"{_esc(', '.join(cam.estimated) or 'nothing')}{_esc(held)}; the table is in the Camera dock</p>")
+    tests = getattr(report, "orientation_tests", None) or []
+    if tests:
+        rms = ", ".join(f"{e} {v:.3f}" for e, v in report.details.get("orientation_rms", {}).items())
+        out.append(f"<p style='margin:2px 0'>{len(tests)} GNSS/INS observations, RMS of v {_esc(rms)} "
+                   "(the GNSS/INS tab of the residuals)</p>")
     flagged = report.residuals.flagged_axes
     if flagged:
         shown = ", ".join(f"{p}/{q} {a}" for p, q, a in flagged[:12]) + (" …" if len(flagged) > 12 else "")
         out.append(f"<p style='margin:2px 0;color:#c0392b'><b>flagged {len(flagged)}</b>: {_esc(shown)}</p>")
+    rejected = [t for t in tests if t.flagged]
+    if rejected:
+        shown = ", ".join(f"{t.photo_id} {t.element}" for t in rejected[:12]) + (" …" if len(rejected) > 12 else "")
+        out.append(f"<p style='margin:2px 0;color:#c0392b'><b>GNSS/INS rejected {len(rejected)}</b>: "
+                   f"{_esc(shown)}</p>")
     if report.warnings:
         items = "".join(f"<li>{_esc(w)}</li>" for w in report.warnings)
         out.append(f"<p style='margin:4px 0 0 0;color:#a04000'><b>{len(report.warnings)} warning(s)</b></p>"
@@ -192,7 +207,9 @@ class ResultsPanel(QWidget):
         self.progress.setValue(1000)
         self.progress.setFormat(f"{method}: done")
         log.info("%s", report.brief())
+        gnss = sum(t.flagged for t in getattr(report, "orientation_tests", None) or [])
         self.state_changed.emit(f"{method}: σ0 {report.sigma0:.3f}, {len(report.residuals.flagged_axes)} flagged"
+                                + (f", {gnss} GNSS/INS rejected" if gnss else "")
                                 + ("" if report.usable else " (NOT usable)"))
         self.show_results(report)
         self.solved.emit(report)
