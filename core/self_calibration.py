@@ -286,6 +286,26 @@ def write_back_command(report, camera_ids: Optional[Sequence[str]] = None):
                  label="write the calibrated camera(s) " + ", ".join(c.camera_id for c in cams))
 
 
+def write_back_keeping_results(project, report, camera_ids: Optional[Sequence[str]] = None):
+    """``write_back_command``, and when the stored result of ``report.method`` is current and every estimated
+    camera is written, that result re-stamped with the digest of the document after the write-back: it was
+    solved with these cameras as unknowns, so the write-back makes the document what it describes (it is not
+    stale). None without estimated cameras."""
+    from .commands import Macro, SetResults
+    from .solve_state import is_stale, stamp
+
+    command = write_back_command(report, camera_ids)
+    if command is None:
+        return None
+    method = getattr(report, "method", None)
+    stored = project.results.get(method) if method else None
+    every = {c.camera_id for c in report.cameras} <= {c.camera_id for c in command.commands}
+    if stored is None or not every or is_stale(project, stored) is not False:
+        return command
+    return Macro(list(command.commands) + [SetResults(method, stamp(calibrated_project(project, report), stored))],
+                 label=command.label)
+
+
 def calibrated_project(project, report):
     """``project`` with the estimated cameras of ``report`` (a copy), or ``project`` itself without any: for
     the exporters, whose refined image coordinates and camera constants then carry the calibration."""

@@ -92,12 +92,18 @@ def test_camera_dock_table_of_the_estimate_and_the_button_after_undo(window, qtb
     assert by_name["c"][6] == ("significant" if t_c.significant else "not significant")
     assert "critical" in table.item(0, 6).toolTip()
     assert panel.use_estimated.isEnabled()
+    from triplet_at.core.solve_state import result_states
+
+    assert result_states(window.controller.project) == {"bundle": False}
     panel.use_estimated.click()
     qtbot.waitUntil(lambda: not panel.use_estimated.isEnabled())
     assert window.controller.project.cameras["synthetic"] == est.camera
+    # the result was solved with this camera as unknowns: with the estimate written back it is still current
+    assert result_states(window.controller.project) == {"bundle": False}
     window.controller.stack.undo()
     qtbot.waitUntil(lambda: panel.use_estimated.isEnabled())  # the nominal camera is back: the estimate can be used
     assert window.controller.project.cameras["synthetic"].focal_mm == 152.0
+    assert result_states(window.controller.project) == {"bundle": False}
     window.controller.stack.redo()
     qtbot.waitUntil(lambda: not panel.use_estimated.isEnabled())
 

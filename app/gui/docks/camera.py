@@ -30,7 +30,7 @@ from PySide6.QtWidgets import (
 )
 
 from triplet_at.core.commands import SetAttributes
-from triplet_at.core.self_calibration import write_back_command
+from triplet_at.core.self_calibration import write_back_keeping_results
 
 from triplet_at.app.view.numeric_entry import EntryError, parse_number, parse_point_id
 from triplet_at.app.gui.widgets import RefreshLater, button_row, compact_table, panel_layout, problem_label
@@ -225,7 +225,8 @@ class CameraPanel(QWidget):
 
     def apply_estimate(self) -> None:
         cam = self.camera()
-        command = write_back_command(self.controller.report, [cam.id]) if cam is not None else None
+        command = (write_back_keeping_results(self.controller.project, self.controller.report, [cam.id])
+                   if cam is not None else None)
         if command is not None:
             self.camera_box.setFocus()  # the button is greyed next: the focus (and the dock's scroll) stays here
             self.controller.push(command)
