@@ -98,7 +98,7 @@ class BundleConfig:
     snooping_alpha: Optional[float] = None  # significance level of one test (default project.settings.snooping_alpha)
     snooping_test: str = "auto"  # "w": Baarda's w (a-priori sigma), "tau": Pope's tau (sigma0 a posteriori),
     #                              "auto": the global test before every round, tau while v'Pv is above its upper
-    #                              bound, w while it accepts the a-priori sigma or is below (_round_test)
+    #                              bound, w while it accepts the a-priori sigma or is below (reliability.round_test)
     global_alpha: float = 0.05  # significance level of the global (chi-square) test of sigma0
     max_snooping_rounds: int = 50  # rounds of removals (each round removes every independent outlier at once)
     snoop_control: bool = True  # control coordinates may be removed by snooping (False: tested and reported only)
@@ -546,7 +546,7 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
             """Rounds of removals until no independent outlier is left; (stale, rounds, statistics, cap reached).
 
             Under "auto" each round first runs the global test on the current sigma0 (v'Pv of the last
-            adjustment, no factorisation) and takes its test from it (``_round_test``): a blunder that
+            adjustment, no factorisation) and takes its test from it (``reliability.round_test``): a blunder that
             inflates sigma0 makes only the rounds up to its removal use tau."""
             nonlocal stats, sol, pt_used, test_name
             stale = False  # redundancy numbers from before the last removals (valid away from them)
@@ -560,7 +560,7 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
                 sigma0_now = math.sqrt(max(sol["cost"], 0.0) / redundancy_now) if redundancy_now > 0 else float("nan")
                 if cfg.snooping_test == "auto":
                     gt_now = reliability.global_test(sigma0_now, redundancy_now, cfg.global_alpha, sigma_image_um)
-                    test_name = _round_test(gt_now)
+                    test_name = reliability.round_test(gt_now)
                 crit = _critical(test_name, alpha, redundancy_now)
                 w_img, w_ctl = _test_values(prob, sol, stats, use_obs, pt_used, test_name, sigma0_now)
                 w_ctl[protected] = np.nan
@@ -682,7 +682,7 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
                            "cap": cap, "cap_reached": cap_reached, "removed_by_test": per_test})
         if cfg.snooping_test == "auto" and gt0 is not None:
             gt1 = reliability.global_test(stats["sigma0"], stats["redundancy"], cfg.global_alpha, sigma_image_um)
-            test_name = _round_test(gt1)
+            test_name = reliability.round_test(gt1)
             snoop_info["test"] = test_name
             snoop_info["reason"] = _auto_reason(gt0, gt1, per_test)
     if cfg.statistics:
@@ -770,25 +770,13 @@ def _choose_test(requested: str, gt) -> tuple[str, str]:
         return "tau", f"Pope's tau-test with the estimated sigma0, as requested; {state}"
     if gt.passed:
         return "w", f"{state}: Baarda's w-test with the a-priori sigma"
-    if _round_test(gt) == "w":
+    if reliability.round_test(gt) == "w":
         return "w", f"{state}: {_PESSIMISTIC}"
     return "tau", f"{state}: Pope's tau-test with the estimated sigma0"
 
 
 _PESSIMISTIC = ("sigma0 is below the lower bound (the a-priori sigma is pessimistic), so Baarda's w-test with the "
                 "a-priori sigma, which then removes less rather than more")
-
-
-def _round_test(gt) -> str:
-    """The test of one snooping round under "auto", from the global test on the current sigma0.
-
-    Pope's tau (sigma0 estimated) only while v'Pv is above the upper bound (gross errors or an optimistic
-    a-priori sigma); Baarda's w with the a-priori sigma while the global test accepts it, and also below
-    the lower bound: a sigma0 under 1 is no sign of gross errors, and tau there would judge the sound
-    observations by a sigma0 that shrinks with every removal (each round's removals shave the tail of
-    the residuals, and sigma0 falls further).
-    """
-    return "tau" if gt is not None and gt.statistic > gt.upper else "w"
 
 
 def _auto_reason(gt0, gt1, per_test: dict) -> str:
@@ -810,7 +798,7 @@ def _auto_reason(gt0, gt1, per_test: dict) -> str:
         return text
     if gt1.passed:
         return text + f"; after snooping it accepts the a-priori sigma ({sigma0_line(gt1)})"
-    if _round_test(gt1) == "tau":
+    if reliability.round_test(gt1) == "tau":
         return text + (f"; after snooping it still rejects the a-priori sigma ({sigma0_line(gt1)}): the a-priori "
                        "sigma looks too optimistic, so Pope's tau-test with the estimated sigma0 judged the "
                        "observations by the precision the data show")

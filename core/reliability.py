@@ -91,11 +91,34 @@ def tau_critical_value(alpha: float, redundancy):
     return float(tau) if tau.ndim == 0 else tau
 
 
-def chi2_quantile(p: float, dof: int) -> float:
-    """The p-quantile of the chi-square distribution with ``dof`` degrees of freedom.
+def chi2_quantile(p: float, dof):
+    """The p-quantile of the chi-square distribution with ``dof`` degrees of freedom (an array: one each).
 
     Through ``scipy.special`` (chi2 = 2 Gamma(dof / 2)): importing ``scipy.stats`` costs a second.
     """
     from scipy.special import gammaincinv
 
-    return float(2.0 * gammaincinv(dof / 2.0, p))
+    q = 2.0 * gammaincinv(np.asarray(dof, float) / 2.0, p)
+    return float(q) if np.ndim(q) == 0 else q
+
+
+def above_upper_bound(sigma0, redundancy, alpha: float = 0.05) -> np.ndarray:
+    """Where v'Pv = sigma0^2 * redundancy is above the upper bound of the two-sided global test at ``alpha``
+    (one adjustment, or an array of independent ones): gross errors or an optimistic a-priori sigma.
+    False without redundancy or sigma0."""
+    s0, f = np.broadcast_arrays(np.asarray(sigma0, float), np.asarray(redundancy, float))
+    ok = (f > 0) & np.isfinite(s0)
+    with np.errstate(all="ignore"):
+        return ok & (np.where(ok, s0, 0.0) ** 2 * f > chi2_quantile(1.0 - alpha / 2.0, np.maximum(f, 1.0)))
+
+
+def round_test(gt) -> str:
+    """The test of one snooping round under "auto", from the global test ``gt`` on the current sigma0.
+
+    Pope's tau (sigma0 estimated) only while v'Pv is above the upper bound (gross errors or an optimistic
+    a-priori sigma); Baarda's w with the a-priori sigma while the global test accepts it, and also below
+    the lower bound: a sigma0 under 1 is no sign of gross errors, and tau there would judge the sound
+    observations by a sigma0 that shrinks with every removal (each round's removals shave the tail of
+    the residuals, and sigma0 falls further). ``above_upper_bound`` gives it for many adjustments at once.
+    """
+    return "tau" if gt is not None and bool(above_upper_bound(gt.sigma0, gt.redundancy, gt.alpha)) else "w"

@@ -203,7 +203,7 @@ def test_auto_decides_the_same_with_all_a_priori_sigmas_divided_by_10(case):
 
 def test_auto_says_when_all_a_priori_sigmas_are_10_times_pessimistic():
     """Multiplied by 10 the sigmas make the w-test blind to the blunder (w 1.3): not scale-free on that side
-    (a sigma0 under 1 keeps w, see _round_test), but the global test, the reason and the suggested sigma say it."""
+    (a sigma0 under 1 keeps w, see reliability.round_test), but the global test, the reason and the suggested sigma say it."""
     s = _strip_with_one_blunder()
     rep = solve_project(_all_sigmas_scaled(s.project, 10.0), "bundle")
     gt = rep.global_test
