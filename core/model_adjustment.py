@@ -68,6 +68,7 @@ from .reliability import (
 )
 from .report import ControlTest, SolveError
 from .transform import similarity_closed_form_batched
+from .window import stage_test
 
 log = logging.getLogger(__name__)
 
@@ -1012,7 +1013,7 @@ def solve_models(project, obs, wrun, strips_windows, method, strip_config, t0, w
 
     cfg = dataclasses.replace(DEFAULTS, polynomial_degree=max(strip_config.polynomial_degree, 0),
                               snooping=DEFAULTS.snooping and strip_config.window.snooping,  # one switch for both
-                              test="tau" if strip_config.window.test == "tau" else "w")
+                              test=stage_test(strip_config.window.test, wrun, strip_config.global_alpha))
     if step:
         step(0.5, "adjusting the models together")
     prob = build_problem(project, obs, wrun, strips_windows, cfg, warnings)
@@ -1088,19 +1089,26 @@ def _add_statistics(report, prob: ModelProblem, sol: ModelSolution, cfg: ModelAd
     from .strip import snooping_reason
 
     wcfg = strip_config.window
-    w_crit, w_reason = snooping_reason(project, report, wcfg, wrun, window_sigma0)
+    w_crit, w_reason = snooping_reason(project, report, wcfg, wrun, window_sigma0, strip_config.global_alpha)
     n_img = len(report.residuals.flagged_axes)
     n_control = sum(1 for rj in sol.rejected if rj["kind"] == "control")
+    model_crit = crit if cfg.test == "w" else float(tau_critical_value(cfg.alpha, sol.redundancy))
+    if cfg.test == "tau":
+        model_test = f"Pope's tau with the model stage's sigma0 at alpha {cfg.alpha:g} (critical {model_crit:.2f})"
+    else:
+        model_test = (f"Baarda's w with the windows' own covariances and the control sigmas at alpha {cfg.alpha:g} "
+                      f"(critical {crit:.2f}): stricter than the windows' because the correlation of overlapping "
+                      "models is neglected")
+    if wcfg.test == "auto":
+        model_test += (", as the windows' global test after their snooping decides (the model stage's own sigma0 "
+                       "is no chi-square statistic)")
     report.snooping = {
-        "test": wcfg.test, "alpha": wcfg.alpha, "critical": w_crit,
+        "test": cfg.test, "alpha": wcfg.alpha, "critical": w_crit, "removed_by_test": dict(wrun.removed_by_test),
         "removed": n_img + len(sol.rejected), "removed_images": n_img, "removed_control": n_control,
         "removed_model_points": len(sol.rejected) - n_control, "enabled": bool(wcfg.snooping),
         "reason": (w_reason + ("" if not wcfg.snooping else
-                   f"; in the model adjustment, model coordinates and control by Baarda's w with the windows' own "
-                   f"covariances and the control sigmas at alpha {cfg.alpha:g} (critical {crit:.2f}): stricter than "
-                   f"the windows' because the correlation of overlapping models is neglected")),
-        "model_stage": {"test": cfg.test, "alpha": cfg.alpha, "rounds": sol.rounds,
-                        "critical": crit if cfg.test == "w" else float(tau_critical_value(cfg.alpha, sol.redundancy))}}
+                   f"; in the model adjustment, model coordinates and control by {model_test}")),
+        "model_stage": {"test": cfg.test, "alpha": cfg.alpha, "rounds": sol.rounds, "critical": model_crit}}
     if report.global_test is not None and not report.global_test.passed:
         report.warnings.append(report.global_test.line() + f"; snooping: {w_reason}")
     sig = {}

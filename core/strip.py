@@ -19,12 +19,13 @@ import numpy as np
 from .geometry import angles_from_matrix, rotation_matrix
 from .model import CONTROL_ROLES, ExteriorOrientation, Project
 from .observations import ImageObservations, collect
-from .reliability import critical_value
+from .reliability import critical_value, round_test
 from .report import FLAG_BLUNDER, FLAG_INACTIVE, ObservationResiduals, PointResidual, SolveError, SolveReport
 from .resection import resect
 from .solve import register
 from .transform import Similarity, fit_similarity, similarity_closed_form_batched
-from .window import WINDOW_NAMES, WindowConfig, WindowError, WindowRun, orient_windows, strip_windows
+from .window import (WINDOW_NAMES, WindowConfig, WindowError, WindowRun, orient_windows, stage_test, strip_windows,
+                     windows_global_test, windows_vpv)
 
 log = logging.getLogger(__name__)
 
@@ -53,11 +54,11 @@ class StripConfig:
     @staticmethod
     def from_project(project: Project, k: int) -> "StripConfig":
         s = project.settings
+        global_alpha = getattr(s, "global_test_alpha", 0.05)
         window = WindowConfig(k=k, max_iterations=s.max_iterations, tolerance=s.convergence_tolerance,
-                              alpha=s.snooping_alpha,
-                              snooping=bool(getattr(s, "snooping", True)), test={"auto": "w"}.get(s.snooping_test, s.snooping_test))
-        return StripConfig(k=k, window=window, polynomial_degree=s.strip_polynomial_degree,
-                           global_alpha=getattr(s, "global_test_alpha", 0.05),
+                              alpha=s.snooping_alpha, snooping=bool(getattr(s, "snooping", True)),
+                              test=s.snooping_test, global_alpha=global_alpha)
+        return StripConfig(k=k, window=window, polynomial_degree=s.strip_polynomial_degree, global_alpha=global_alpha,
                            check_points_as_ties=getattr(s, "check_points", "ties") != "independent")
 
 
@@ -471,7 +472,8 @@ def _run(project: Project, config: StripConfig, method: str, progress, cancelled
             models.append(chain_windows(wrun, ids))
     step(0.7, "fitting to control")
     ground_pts, fits, centres_g, rotations_g, control_tests, fit_stats, n_control_removed = \
-        _fit_and_test_control(project, models, config, warnings)
+        _fit_and_test_control(project, models, config, warnings, stage_test(config.window.test, wrun,
+                                                                              config.global_alpha))
     step(0.85, "resection")
     eo_ground, res_info = _resect_all(project, obs, ground_pts, centres_g, rotations_g, warnings)
     if obs_check is not None:
@@ -483,10 +485,13 @@ def _run(project: Project, config: StripConfig, method: str, progress, cancelled
     return report
 
 
-def snooping_reason(project, report: SolveReport, wcfg, wrun: WindowRun, sigma0: float):
+def snooping_reason(project, report: SolveReport, wcfg, wrun: WindowRun, sigma0: float, global_alpha: float = 0.05):
     """The windows' snooping test's critical value and the reason for it, with what the global test says
     of the a-priori sigma (shared by the cantilever fit and the model adjustment)."""
-    if wcfg.test == "tau":
+    if wcfg.test == "auto":
+        crit = float(np.median(wrun.critical_values)) if wrun.critical_values is not None and len(wrun.critical_values) else None
+        reason = _auto_reason(project, wrun, global_alpha)
+    elif wcfg.test == "tau":
         crit = float(np.median(wrun.critical_values)) if wrun.critical_values is not None and len(wrun.critical_values) else None
         reason = ("Pope's tau-test: every residual standardised with the estimated sigma0 of its window (and of "
                   "the strip fit for control), so the a-priori image sigma does not decide what is removed")
@@ -510,6 +515,45 @@ def snooping_reason(project, report: SolveReport, wcfg, wrun: WindowRun, sigma0:
     return crit, reason
 
 
+def _auto_reason(project, wrun: WindowRun, global_alpha: float) -> str:
+    """Why "auto" snooping used the tests it used in the windows, as the bundle says it: the global tests
+    before, the removals by test, and the windows' global test after."""
+    sigma_um = project.settings.image_sigma_um
+    gt0 = windows_global_test(wrun, global_alpha, sigma_um, before=True)
+    gt1 = windows_global_test(wrun, global_alpha, sigma_um)
+    n_win = len(wrun.windows)
+    n_tau0 = int(np.count_nonzero(wrun.tau_windows_before)) if wrun.tau_windows_before is not None else 0
+    n_tau1 = int(np.count_nonzero(wrun.tau_windows)) if wrun.tau_windows is not None else 0
+    if gt0 is None:
+        return "no redundancy for a global test: Baarda's w-test with the a-priori sigma"
+    text = (f"the global test of every {WINDOW_NAMES[wrun.k]}, re-run every round, rejects the a-priori sigma as too "
+            f"optimistic in {n_tau0} of {n_win} before snooping (sigma0 of the {WINDOW_NAMES[wrun.k]}s "
+            f"{gt0.sigma0:.3f})")
+    by_test = wrun.removed_by_test
+    used = []
+    if by_test.get("tau"):
+        used.append(f"Pope's tau-test with the window's estimated sigma0 while it rejected it ({by_test['tau']} "
+                    "removed)")
+    if by_test.get("w"):
+        used.append(f"Baarda's w-test with the a-priori sigma while it did not ({by_test['w']} removed)")
+    text += "; " + ("; ".join(used) if used else "no observation failed its test")
+    if gt1 is None:
+        return text
+    suggest = (f", the data suggest an image sigma of {gt1.suggested_sigma_image_um:.2f} um"
+               if gt1.suggested_sigma_image_um and not gt1.passed else "")
+    after = f"sigma0 {gt1.sigma0:.3f}{suggest}; tau in {n_tau1} of {n_win}"
+    if gt1.passed:
+        return text + f"; after snooping the {WINDOW_NAMES[wrun.k]}s' global test accepts the a-priori sigma ({after})"
+    if round_test(gt1) == "tau":
+        return text + (f"; after snooping the {WINDOW_NAMES[wrun.k]}s' global test still rejects the a-priori "
+                       f"sigma ({after}): the a-priori sigma looks too optimistic, so Pope's tau-test with the "
+                       "estimated sigma0 judged the observations by the precision the data show")
+    return text + (f"; after snooping {after}: sigma0 is below the lower bound (the a-priori sigma is pessimistic), "
+                   "so Baarda's w-test with the a-priori sigma, which then removes less rather than more"
+                   + (f" (and misses blunders it would find with an image sigma of {gt1.suggested_sigma_image_um:.2f} "
+                      "um: solve again with it)" if gt1.suggested_sigma_image_um else ""))
+
+
 def _add_tests(project, report: SolveReport, wrun: WindowRun, models, fits, fit_stats, control_tests,
                n_control_removed, config: StripConfig) -> None:
     """sigma0 and the global test of the whole strip solution (the windows' v'Pv and redundancy plus the
@@ -520,8 +564,7 @@ def _add_tests(project, report: SolveReport, wrun: WindowRun, models, fits, fit_
     add; the bounds treat the sum as one chi-square, which is approximate where windows share images."""
     from .reliability import global_test
 
-    vv_w = sum(w_.sigma0 ** 2 * w_.redundancy for w_ in wrun.windows if w_.redundancy > 0 and np.isfinite(w_.sigma0))
-    red_w = sum(w_.redundancy for w_ in wrun.windows if w_.redundancy > 0)
+    vv_w, red_w = windows_vpv(wrun)
     vv_f = sum(st.vpv for st in fit_stats if st.redundancy > 0)
     red_f = sum(st.redundancy for st in fit_stats if st.redundancy > 0)
     red = red_w + red_f
@@ -545,10 +588,11 @@ def _add_tests(project, report: SolveReport, wrun: WindowRun, models, fits, fit_
                         "sigma0": float(np.sqrt(vv_f / red_f)) if red_f > 0 else None}}
     wcfg = config.window
     n_img = len(report.residuals.flagged_axes)
-    crit, reason = snooping_reason(project, report, wcfg, wrun, sigma0)
-    report.snooping = {"test": wcfg.test, "alpha": wcfg.alpha, "critical": crit, "removed": n_img + n_control_removed,
-                       "removed_images": n_img, "removed_control": n_control_removed, "reason": reason,
-                       "enabled": bool(wcfg.snooping)}
+    crit, reason = snooping_reason(project, report, wcfg, wrun, sigma0, config.global_alpha)
+    report.snooping = {"test": stage_test(wcfg.test, wrun, config.global_alpha), "alpha": wcfg.alpha,
+                       "critical": crit, "removed": n_img + n_control_removed, "removed_images": n_img,
+                       "removed_control": n_control_removed, "reason": reason, "enabled": bool(wcfg.snooping),
+                       "removed_by_test": dict(wrun.removed_by_test)}
     report.warnings.extend(wrun.snooping_notes)
     report.warnings.extend(wrun.iteration_notes)
     for m, f in zip(models, fits):
@@ -801,7 +845,7 @@ def _tied_groups(models) -> list[int]:
 MIN_CONTROL_REDUNDANCY_TO_REMOVE = 3  # snooping removes a control coordinate only from a fit with this redundancy
 
 
-def _fit_and_test_control(project, models, config: StripConfig, warnings):
+def _fit_and_test_control(project, models, config: StripConfig, warnings, test: str):
     """The strip fit with its control tested like every other observation: after each fit every
     control coordinate gets its residual, redundancy number, w (or tau) and MDB
     (``core.strip_control``); data snooping removes the worst coordinate above the critical value in
@@ -813,7 +857,8 @@ def _fit_and_test_control(project, models, config: StripConfig, warnings):
 
     The image coordinates are tested before, in the windows: those hold no control, so a control
     error cannot move their residuals, while an image blunder would move the model points the control
-    is compared with -- hence images first, then control, on one test (w or tau) and level.
+    is compared with -- hence images first, then control, on one level; ``test`` ("w" or "tau") is the
+    windows' (under "auto" decided by their global test, ``core.window.stage_test``).
 
     Returns (ground, fits, centres, rotations, control tests, fit statistics, removals)."""
     from .report import ControlTest
@@ -827,7 +872,7 @@ def _fit_and_test_control(project, models, config: StripConfig, warnings):
     groups = _tied_groups(models)
     while True:
         stats = [fit_statistics(f, f.data["model"], f.data["ground"], f.data["W"]) for f in fits]
-        values = [standardised_control_residuals(st, f.data["sigma"], wcfg.test, wcfg.alpha)
+        values = [standardised_control_residuals(st, f.data["sigma"], test, wcfg.alpha)
                   for st, f in zip(stats, fits)]
         if cap is None:
             n_ctrl = sum(int((f.data["W"][:f.data["n_control"]] > 0).sum()) for f in fits)
@@ -845,7 +890,7 @@ def _fit_and_test_control(project, models, config: StripConfig, warnings):
             key = (f.data["ids"][i], int(a))
             if st.redundancy < MIN_CONTROL_REDUNDANCY_TO_REMOVE:
                 m = models[fits.index(f)]
-                suspects.append(f"suspect control {key[0]}/{AXES[key[1]]} (|{wcfg.test}| {abs(w[i, a]):.1f} above "
+                suspects.append(f"suspect control {key[0]}/{AXES[key[1]]} (|{test}| {abs(w[i, a]):.1f} above "
                                 f"{crit:.2f}) in the fit of strip {m.photo_ids[0]}..{m.photo_ids[-1]}: not removed, the "
                                 f"fit's redundancy {st.redundancy} is too small to tell which control coordinate is "
                                 "at fault; check the control")
@@ -875,7 +920,7 @@ def _fit_and_test_control(project, models, config: StripConfig, warnings):
     local_warnings: list[str] = []
     ground, fits, centres_g, rot_g = _fit_block(project, models, config, local_warnings, excluded)
     stats = [fit_statistics(f, f.data["model"], f.data["ground"], f.data["W"]) for f in fits]
-    values = [standardised_control_residuals(st, f.data["sigma"], wcfg.test, wcfg.alpha) for st, f in zip(stats, fits)]
+    values = [standardised_control_residuals(st, f.data["sigma"], test, wcfg.alpha) for st, f in zip(stats, fits)]
     warnings.extend(local_warnings)
     # one test record per control coordinate: from the strip where it is best checked
     tests: dict[tuple[str, int], ControlTest] = {}

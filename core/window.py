@@ -36,8 +36,8 @@ from .errors import TripletError
 from .batched import GroupStack, inv3, skew
 from .geometry import angles_from_matrix, collinearity_jacobian, rotation_matrix
 from .observations import ImageObservations
-from .reliability import (INSEPARABLE_RHO, R_UNCHECKED, critical_value, minimal_detectable_blunder, standardised_residuals,
-                          tau_critical_value)
+from .reliability import (INSEPARABLE_RHO, R_UNCHECKED, above_upper_bound, critical_value, global_test,
+                          minimal_detectable_blunder, round_test, standardised_residuals, tau_critical_value)
 
 log = logging.getLogger(__name__)
 
@@ -72,7 +72,10 @@ class WindowConfig:
     min_points_per_photo: int = 4  # below this a photo cannot be oriented in its window
     min_points_after_rejection: int = 5  # data snooping never leaves a photo of a window with fewer points
     max_snooping_rounds: int = 30  # rounds of data snooping (each re-solves only the windows it changed)
-    test: str = "w"  # "w": Baarda's w-test (a-priori sigma); "tau": Pope's tau-test (each window's sigma0)
+    test: str = "w"  # "w": Baarda's w-test (a-priori sigma); "tau": Pope's tau-test (each window's sigma0);
+    #                  "auto": every round, in every window, tau while its v'Pv is above the upper bound of its
+    #                  global test, else w (core.reliability.round_test; the windows are independent adjustments)
+    global_alpha: float = 0.05  # significance level of the windows' global tests ("auto")
     max_rejected_fraction: float = 0.05  # data snooping removes at most this share of the image points
     model_covariances: bool = False  # also every model's covariance in its inner datum (the model adjustment's
     #                                  weights: core.window.inner_datum_covariances), from the final solution
@@ -161,6 +164,10 @@ class WindowRun:
     snooping_notes: list = field(default_factory=list)  # caps reached: what was left untested (for warnings)
     iteration_notes: list = field(default_factory=list)  # windows accepted at the iteration cap, with the last change
     critical_values: np.ndarray = None  # (W,) the critical value of the test in every window
+    tau_windows: np.ndarray = None  # (W,) bool: the window's last test was Pope's tau (else Baarda's w)
+    tau_windows_before: np.ndarray = None  # (W,) bool: the same before snooping
+    vpv_before: tuple = (0.0, 0)  # (v'Pv, redundancy) of all windows before snooping (windows_vpv after it)
+    removed_by_test: dict = field(default_factory=dict)  # "w" / "tau" -> image points removed by that test
     model_covariances: np.ndarray = None  # (W, Pm + k, 3, 3) with config.model_covariances: every window's model
     #                                       points (in WindowSolution.points order, padded), then its centres
 
@@ -273,14 +280,19 @@ def orient_windows(obs: ImageObservations, windows: list[list[int]], config: Win
     rejected_w = np.zeros(len(batch.win))
     found = np.zeros(len(batch.win), bool)  # the row (window) in which a rejected observation was found
     n_rounds = config.max_snooping_rounds if config.snooping else 0
-    if config.test not in ("w", "tau"):
-        raise WindowError(f"unknown snooping test {config.test!r} (w or tau)")
+    if config.test not in ("w", "tau", "auto"):
+        raise WindowError(f"unknown snooping test {config.test!r} (w, tau or auto)")
     n_points = int(obs.active.sum())
     cap = max(1, int(config.max_rejected_fraction * n_points))
     n_removed = 0
+    removed_by_test = {"w": 0, "tau": 0}
+    tau_before = None
     notes: list[str] = []
     batch.use = obs.active[batch.obs_index]
     state = _solve(batch, config)
+    ok0 = (state["redundancy"] > 0) & np.isfinite(state["sigma0"])
+    vpv_before = (float(np.sum(state["sigma0"][ok0] ** 2 * state["redundancy"][ok0])),
+                  int(state["redundancy"][state["redundancy"] > 0].sum()))
     hit_windows = None
     suspects: dict[int, float] = {}  # row -> |w| of rejections refused (they would weaken a photo too much)
     held = np.zeros(len(batch.win), bool)  # a control/check point's images in a window where its error was
@@ -307,11 +319,14 @@ def orient_windows(obs: ImageObservations, windows: list[list[int]], config: Win
         most = np.zeros(obs.n, np.int64)
         np.maximum.at(most, batch.obs_index, np.where(batch.use, rays, 0))
         aw = np.where(rays == most[batch.obs_index], aw, 0.0)
-        crit_win = _critical_values(config, state)
-        if config.test == "tau":  # Pope: the residual standardised with the window's own sigma0
+        tau_win = tau_windows(config, state)
+        if tau_before is None:
+            tau_before = tau_win
+        crit_win = _critical_values(config, state, tau_win)
+        if tau_win.any():  # Pope: the residual standardised with the window's own sigma0
             s0 = state["sigma0"][batch.win]
             with np.errstate(all="ignore"):
-                aw = np.where(np.isfinite(s0) & (s0 > 0), aw / s0, 0.0)
+                aw = np.where(tau_win[batch.win], np.where(np.isfinite(s0) & (s0 > 0), aw / s0, 0.0), aw)
         worst = np.full(len(batch.photos), -1)
         best = np.zeros(len(batch.photos))
         order = np.lexsort((aw, batch.win))  # by window, then |w|: the last of each window is its worst
@@ -398,6 +413,7 @@ def orient_windows(obs: ImageObservations, windows: list[list[int]], config: Win
                 obs_w[batch.obs_index[own]] = np.abs(np.nan_to_num(state["w"][own, a]))
                 found[own] = True
                 n_removed += len(o)
+                removed_by_test["tau" if tau_win[batch.win[c]] else "w"] += len(o)
                 if len(own) > 1:
                     not_located.append(_not_located_entry(obs, batch, state, own, a, rho_of[int(c)], "removed"))
             else:
@@ -416,7 +432,11 @@ def orient_windows(obs: ImageObservations, windows: list[list[int]], config: Win
     run.snooping_notes = notes
     run.not_located = not_located
     run.held = held
-    run.critical_values = _critical_values(config, state)
+    run.tau_windows = tau_windows(config, state)
+    run.tau_windows_before = run.tau_windows if tau_before is None else tau_before
+    run.critical_values = _critical_values(config, state, run.tau_windows)
+    run.removed_by_test = {t: n for t, n in removed_by_test.items() if n}
+    run.vpv_before = vpv_before
     run.suspects = [(obs.photo_ids[obs.photo_index[batch.obs_index[i]]], obs.point_ids[batch.pt_global[batch.pt[i]]],
                      w_) for i, w_ in sorted(suspects.items())]
     return run
@@ -485,13 +505,47 @@ def _not_located_entry(obs, batch, state, rows, axis, rho, action) -> dict:
             "w": [float(abs(state["w"][r, axis])) for r in rows], "rho": rho, "action": action}
 
 
-def _critical_values(config: WindowConfig, state: dict) -> np.ndarray:
-    """Per window, the critical value of the snooping test: the normal quantile (w-test), or Pope's
+def tau_windows(config: WindowConfig, state: dict) -> np.ndarray:
+    """(W,) bool: the windows whose snooping test is Pope's tau: every window under "tau", none under "w",
+    under "auto" those whose v'Pv is above the upper bound of their own global test
+    (``core.reliability.above_upper_bound``, the bundle's rule window by window)."""
+    red = np.asarray(state["redundancy"], float)
+    if config.test == "auto":
+        return above_upper_bound(state["sigma0"], red, config.global_alpha)
+    return np.full(len(red), config.test == "tau")
+
+
+def _critical_values(config: WindowConfig, state: dict, tau_win: np.ndarray) -> np.ndarray:
+    """Per window, the critical value of its snooping test: the normal quantile (w-test), or Pope's
     tau critical value for the window's redundancy (``core.reliability.tau_critical_value``)."""
     red = np.asarray(state["redundancy"], float)
-    if config.test != "tau":
-        return np.full(len(red), critical_value(config.alpha))
-    return np.atleast_1d(tau_critical_value(config.alpha, red))
+    crit = np.full(len(red), critical_value(config.alpha))
+    if tau_win.any():
+        crit[tau_win] = np.atleast_1d(tau_critical_value(config.alpha, red[tau_win]))
+    return crit
+
+
+def windows_global_test(run: WindowRun, alpha: float = 0.05, sigma_image_um: float | None = None,
+                        before: bool = False):
+    """The global test of all windows together (``before``: before snooping): their v'Pv and redundancies
+    summed (each window's v'Pv is chi-square with its redundancy, the expectations add; the bounds treat
+    the sum as one chi-square, approximate where windows share images). None without redundancy."""
+    vpv, red = run.vpv_before if before else windows_vpv(run)
+    return global_test(float(np.sqrt(vpv / red)) if red > 0 else float("nan"), red, alpha, sigma_image_um)
+
+
+def windows_vpv(run: WindowRun) -> tuple[float, int]:
+    """(v'Pv, redundancy) summed over the windows with redundancy and a sigma0."""
+    vpv = sum(w.sigma0 ** 2 * w.redundancy for w in run.windows if w.redundancy > 0 and np.isfinite(w.sigma0))
+    return float(vpv), int(sum(w.redundancy for w in run.windows if w.redundancy > 0))
+
+
+def stage_test(requested: str, run: WindowRun, alpha: float = 0.05) -> str:
+    """The test ("w" or "tau") of a stage after the windows (the fit to control, the model adjustment):
+    the requested one, or under "auto" ``round_test`` of the windows' global test, which judges the
+    a-priori image sigma (the model adjustment's own sigma0 is no chi-square statistic: overlapping
+    models share images)."""
+    return round_test(windows_global_test(run, alpha)) if requested == "auto" else requested
 
 
 _PER_WINDOW = ("eo", "sigma0", "redundancy", "converged", "cond", "bad_depth", "diverged", "last_step", "Qoo")
