@@ -68,7 +68,7 @@ from .reliability import (
 )
 from .report import ControlTest, SolveError
 from .transform import similarity_closed_form_batched
-from .window import stage_test
+from .window import stage_test, windows_global_test
 
 log = logging.getLogger(__name__)
 
@@ -87,8 +87,14 @@ class ModelAdjustmentConfig:
     #                      w are approximate (the correlation of overlapping models, which share images, is
     #                      neglected); at 0.001 a true control point or model point was rejected in 6 of 18
     #                      simulated runs (strip of 300, blocks 4 x 25 and 6 x 20, pairs/triplets/quads)
-    test: str = "w"  # "w": Baarda's w with the a-priori weights; "tau": Pope's tau with the model stage's sigma0
-    #                  (the strip's snooping test: with tau the a-priori sigmas' scale decides nothing)
+    test: str = "w"  # "w": Baarda's w with the a-priori weights; "tau": w over tau_sigma0 (the model stage's
+    #                  sigma0 without it) against Pope's critical value (the strip's snooping test, under "auto"
+    #                  chosen by the windows' global test: core.window.stage_test)
+    tau_sigma0: Optional[float] = None  # the a-posteriori scale of the tau-test: the strip passes the windows'
+    #                                     sigma0 (the image observations'): the model stage's own is no estimate of
+    #                                     it (0.3-0.7 by design, overlapping models share images), and tau with it
+    #                                     removed sound control at w 4.6 when the windows' sigma0 was 1.09
+    tau_redundancy: Optional[int] = None  # the redundancy behind tau_sigma0 (its critical value)
     max_snooping_rounds: int = 10  # rounds (each removes every independent observation above the critical value)
     variance_components: int = 0  # iterations of the variance-component estimation of the model-row groups (0: off)
     start_tie_sigma: float = 10.0  # start: a point placed by another strip weighs, in the fit of a strip, as a
@@ -505,9 +511,10 @@ def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -
         if not cfg.snooping or round_ == cfg.max_snooping_rounds:
             break
         tested, limit = stats, crit
-        if cfg.test == "tau" and stats["redundancy"] > 1 and stats["sigma0"] > 0:
-            tested = dict(stats, w_model=stats["w_model"] / stats["sigma0"], w_control=stats["w_control"] / stats["sigma0"])
-            limit = float(tau_critical_value(cfg.alpha, stats["redundancy"]))
+        scale, f = _tau_scale(cfg, stats)
+        if cfg.test == "tau" and f > 1 and scale > 0:
+            tested = dict(stats, w_model=stats["w_model"] / scale, w_control=stats["w_control"] / scale)
+            limit = float(tau_critical_value(cfg.alpha, f))
         removed = _snoop(prob, tested, mwt, cwt, model_used, control_used, limit, round_ + 1)
         if not removed:
             break
@@ -524,6 +531,13 @@ def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -
                          sigma0_apriori=sigma0_apriori,
                          variance_factors={(prob.group_names[j] if j < len(prob.group_names) else str(j)):
                                            float(np.sqrt(factors[j])) for j in range(len(factors))})
+
+
+def _tau_scale(cfg: ModelAdjustmentConfig, stats: dict) -> tuple[float, int]:
+    """(sigma0, redundancy) that standardise the tau-test: ``cfg.tau_sigma0`` when given, else the stage's own."""
+    if cfg.tau_sigma0 is not None and np.isfinite(cfg.tau_sigma0):
+        return float(cfg.tau_sigma0), int(cfg.tau_redundancy or stats["redundancy"])
+    return float(stats["sigma0"]), int(stats["redundancy"])
 
 
 MIN_GROUP_REDUNDANCY = 10.0  # a variance component is estimated only from a group with this much redundancy
@@ -1011,9 +1025,12 @@ def solve_models(project, obs, wrun, strips_windows, method, strip_config, t0, w
 
     from .strip import _report, _resect_all
 
+    windows_gt = windows_global_test(wrun, strip_config.global_alpha)
     cfg = dataclasses.replace(DEFAULTS, polynomial_degree=max(strip_config.polynomial_degree, 0),
                               snooping=DEFAULTS.snooping and strip_config.window.snooping,  # one switch for both
-                              test=stage_test(strip_config.window.test, wrun, strip_config.global_alpha))
+                              test=stage_test(strip_config.window.test, wrun, strip_config.global_alpha),
+                              tau_sigma0=windows_gt.sigma0 if windows_gt else None,
+                              tau_redundancy=windows_gt.redundancy if windows_gt else None)
     if step:
         step(0.5, "adjusting the models together")
     prob = build_problem(project, obs, wrun, strips_windows, cfg, warnings)
@@ -1092,9 +1109,11 @@ def _add_statistics(report, prob: ModelProblem, sol: ModelSolution, cfg: ModelAd
     w_crit, w_reason = snooping_reason(project, report, wcfg, wrun, window_sigma0, strip_config.global_alpha)
     n_img = len(report.residuals.flagged_axes)
     n_control = sum(1 for rj in sol.rejected if rj["kind"] == "control")
-    model_crit = crit if cfg.test == "w" else float(tau_critical_value(cfg.alpha, sol.redundancy))
+    tau_sigma0, tau_f = _tau_scale(cfg, {"sigma0": sol.sigma0, "redundancy": sol.redundancy})
+    model_crit = crit if cfg.test == "w" else float(tau_critical_value(cfg.alpha, tau_f))
     if cfg.test == "tau":
-        model_test = f"Pope's tau with the model stage's sigma0 at alpha {cfg.alpha:g} (critical {model_crit:.2f})"
+        model_test = (f"Pope's tau, Baarda's w over the windows' sigma0 ({tau_sigma0:.3f}; the model stage's own is "
+                      f"no estimate of the image sigma), at alpha {cfg.alpha:g} (critical {model_crit:.2f})")
     else:
         model_test = (f"Baarda's w with the windows' own covariances and the control sigmas at alpha {cfg.alpha:g} "
                       f"(critical {crit:.2f}): stricter than the windows' because the correlation of overlapping "

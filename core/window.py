@@ -506,13 +506,26 @@ def _not_located_entry(obs, batch, state, rows, axis, rho, action) -> dict:
 
 
 def tau_windows(config: WindowConfig, state: dict) -> np.ndarray:
-    """(W,) bool: the windows whose snooping test is Pope's tau: every window under "tau", none under "w",
-    under "auto" those whose v'Pv is above the upper bound of their own global test
-    (``core.reliability.above_upper_bound``, the bundle's rule window by window)."""
+    """(W,) bool: the windows whose snooping test is Pope's tau: every window under "tau", none under "w".
+
+    Under "auto" the bundle's rule (``core.reliability.above_upper_bound``) window by window: tau where the
+    window's v'Pv is above the upper bound of its own global test -- and the other windows' together are
+    too. One window above its bound with the others accepting the a-priori sigma has a gross error, not a
+    wrong sigma: its w-test with that sigma locates it, where its tau-test, with its sigma0 inflated by the
+    error and a redundancy of a few (4 in a pair of 9 points), cannot (Pope's critical value is then close to
+    sqrt(redundancy), the largest tau there can be)."""
     red = np.asarray(state["redundancy"], float)
-    if config.test == "auto":
-        return above_upper_bound(state["sigma0"], red, config.global_alpha)
-    return np.full(len(red), config.test == "tau")
+    if config.test != "auto":
+        return np.full(len(red), config.test == "tau")
+    s0 = np.asarray(state["sigma0"], float)
+    ok = (red > 0) & np.isfinite(s0)
+    vpv = np.where(ok, np.where(ok, s0, 0.0) ** 2 * red, 0.0)
+    red_ok = np.where(ok, red, 0.0)
+    rest_red = red_ok.sum() - red_ok
+    with np.errstate(all="ignore"):
+        rest_s0 = np.sqrt((vpv.sum() - vpv) / rest_red)
+    return (above_upper_bound(s0, red, config.global_alpha)
+            & above_upper_bound(rest_s0, rest_red, config.global_alpha))
 
 
 def _critical_values(config: WindowConfig, state: dict, tau_win: np.ndarray) -> np.ndarray:
