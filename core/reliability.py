@@ -91,6 +91,22 @@ def tau_critical_value(alpha: float, redundancy):
     return float(tau) if tau.ndim == 0 else tau
 
 
+def t_critical_value(alpha: float, dof):
+    """Two-sided Student's t quantile (1 - alpha/2, ``dof``): the critical value of a residual standardised
+    with a sigma0 estimated independently of it from ``dof`` degrees of freedom (an array: one each)."""
+    from scipy.special import stdtrit
+
+    t = stdtrit(np.maximum(np.asarray(dof, float), 1.0), 1.0 - alpha / 2.0)
+    return float(t) if np.ndim(t) == 0 else t
+
+
+def robust_sigma0(w) -> float:
+    """sigma0 from standardised residuals (Baarda's w, unit variance when the a-priori sigma is right) by
+    their median absolute value, 1.4826 median |w|: robust to a few gross errors. nan without any."""
+    a = np.abs(np.asarray(w, float).ravel())
+    return float(1.482602218505602 * np.median(a)) if a.size else float("nan")
+
+
 def chi2_quantile(p: float, dof):
     """The p-quantile of the chi-square distribution with ``dof`` degrees of freedom (an array: one each).
 

@@ -37,7 +37,8 @@ from .batched import GroupStack, inv3, skew
 from .geometry import angles_from_matrix, collinearity_jacobian, rotation_matrix
 from .observations import ImageObservations
 from .reliability import (INSEPARABLE_RHO, R_UNCHECKED, above_upper_bound, critical_value, global_test,
-                          minimal_detectable_blunder, round_test, standardised_residuals, tau_critical_value)
+                          minimal_detectable_blunder, robust_sigma0, round_test, standardised_residuals, t_critical_value,
+                          tau_critical_value)
 
 log = logging.getLogger(__name__)
 
@@ -73,8 +74,8 @@ class WindowConfig:
     min_points_after_rejection: int = 5  # data snooping never leaves a photo of a window with fewer points
     max_snooping_rounds: int = 30  # rounds of data snooping (each re-solves only the windows it changed)
     test: str = "w"  # "w": Baarda's w-test (a-priori sigma); "tau": Pope's tau-test (each window's sigma0);
-    #                  "auto": every round, in every window, tau while its v'Pv is above the upper bound of its
-    #                  global test, else w (core.reliability.round_test; the windows are independent adjustments)
+    #                  "auto": every round, in every window, tau (with the windows' robust sigma0) while its v'Pv
+    #                  and the others' are above the upper bounds of their global tests, else w (window_tests)
     global_alpha: float = 0.05  # significance level of the windows' global tests ("auto")
     max_rejected_fraction: float = 0.05  # data snooping removes at most this share of the image points
     model_covariances: bool = False  # also every model's covariance in its inner datum (the model adjustment's
@@ -164,8 +165,9 @@ class WindowRun:
     snooping_notes: list = field(default_factory=list)  # caps reached: what was left untested (for warnings)
     iteration_notes: list = field(default_factory=list)  # windows accepted at the iteration cap, with the last change
     critical_values: np.ndarray = None  # (W,) the critical value of the test in every window
-    tau_windows: np.ndarray = None  # (W,) bool: the window's last test was Pope's tau (else Baarda's w)
+    tau_windows: np.ndarray = None  # (W,) bool: the window's last test was a tau-test (else Baarda's w)
     tau_windows_before: np.ndarray = None  # (W,) bool: the same before snooping
+    robust_sigma0: float = float("nan")  # of the final windows' w (windows_robust_sigma0): the model stage's tau
     vpv_before: tuple = (0.0, 0)  # (v'Pv, redundancy) of all windows before snooping (windows_vpv after it)
     removed_by_test: dict = field(default_factory=dict)  # "w" / "tau" -> image points removed by that test
     model_covariances: np.ndarray = None  # (W, Pm + k, 3, 3) with config.model_covariances: every window's model
@@ -319,12 +321,11 @@ def orient_windows(obs: ImageObservations, windows: list[list[int]], config: Win
         most = np.zeros(obs.n, np.int64)
         np.maximum.at(most, batch.obs_index, np.where(batch.use, rays, 0))
         aw = np.where(rays == most[batch.obs_index], aw, 0.0)
-        tau_win = tau_windows(config, state)
+        tau_win, scale, crit_win = window_tests(config, state)
         if tau_before is None:
             tau_before = tau_win
-        crit_win = _critical_values(config, state, tau_win)
-        if tau_win.any():  # Pope: the residual standardised with the window's own sigma0
-            s0 = state["sigma0"][batch.win]
+        if tau_win.any():  # tau: the residual standardised with an estimated sigma0 (window_tests)
+            s0 = scale[batch.win]
             with np.errstate(all="ignore"):
                 aw = np.where(tau_win[batch.win], np.where(np.isfinite(s0) & (s0 > 0), aw / s0, 0.0), aw)
         worst = np.full(len(batch.photos), -1)
@@ -432,9 +433,9 @@ def orient_windows(obs: ImageObservations, windows: list[list[int]], config: Win
     run.snooping_notes = notes
     run.not_located = not_located
     run.held = held
-    run.tau_windows = tau_windows(config, state)
+    run.tau_windows, _, run.critical_values = window_tests(config, state)
+    run.robust_sigma0 = windows_robust_sigma0(state)
     run.tau_windows_before = run.tau_windows if tau_before is None else tau_before
-    run.critical_values = _critical_values(config, state, run.tau_windows)
     run.removed_by_test = {t: n for t, n in removed_by_test.items() if n}
     run.vpv_before = vpv_before
     run.suspects = [(obs.photo_ids[obs.photo_index[batch.obs_index[i]]], obs.point_ids[batch.pt_global[batch.pt[i]]],
@@ -505,37 +506,45 @@ def _not_located_entry(obs, batch, state, rows, axis, rho, action) -> dict:
             "w": [float(abs(state["w"][r, axis])) for r in rows], "rho": rho, "action": action}
 
 
-def tau_windows(config: WindowConfig, state: dict) -> np.ndarray:
-    """(W,) bool: the windows whose snooping test is Pope's tau: every window under "tau", none under "w".
+def window_tests(config: WindowConfig, state: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per window its snooping test: (tau (W,) bool, the sigma0 that standardises a tau-test (W,), the
+    critical value (W,)). Baarda's w against the normal quantile; under "tau" Pope's tau, w over the window's
+    own sigma0, against ``tau_critical_value`` of its redundancy.
 
-    Under "auto" the bundle's rule (``core.reliability.above_upper_bound``) window by window: tau where the
-    window's v'Pv is above the upper bound of its own global test -- and the other windows' together are
+    Under "auto" the bundle's rule (``core.reliability.above_upper_bound``) window by window: a tau-test where
+    the window's v'Pv is above the upper bound of its own global test -- and the other windows' together are
     too. One window above its bound with the others accepting the a-priori sigma has a gross error, not a
-    wrong sigma: its w-test with that sigma locates it, where its tau-test, with its sigma0 inflated by the
-    error and a redundancy of a few (4 in a pair of 9 points), cannot (Pope's critical value is then close to
-    sqrt(redundancy), the largest tau there can be)."""
+    wrong sigma: its w-test with that sigma locates it. The tau-test there standardises with the windows'
+    robust sigma0 (``robust_sigma0`` of every window's w; Student's t of their redundancy): Pope's, with the
+    window's own sigma0, inflated by the error and from a redundancy of a few (4 in the synthetic sample's
+    triplets), cannot locate it -- its critical value is then close to sqrt(redundancy), the largest tau
+    there can be -- and where the errors touch half of the windows (two in the sample's eight), so is the
+    other windows' sigma0."""
     red = np.asarray(state["redundancy"], float)
-    if config.test != "auto":
-        return np.full(len(red), config.test == "tau")
     s0 = np.asarray(state["sigma0"], float)
+    crit = np.full(len(red), critical_value(config.alpha))
+    if config.test == "tau":
+        return np.ones(len(red), bool), s0, np.atleast_1d(tau_critical_value(config.alpha, red))
+    if config.test != "auto":
+        return np.zeros(len(red), bool), s0, crit
     ok = (red > 0) & np.isfinite(s0)
     vpv = np.where(ok, np.where(ok, s0, 0.0) ** 2 * red, 0.0)
     red_ok = np.where(ok, red, 0.0)
     rest_red = red_ok.sum() - red_ok
     with np.errstate(all="ignore"):
         rest_s0 = np.sqrt((vpv.sum() - vpv) / rest_red)
-    return (above_upper_bound(s0, red, config.global_alpha)
-            & above_upper_bound(rest_s0, rest_red, config.global_alpha))
+    tau = (above_upper_bound(s0, red, config.global_alpha)
+           & above_upper_bound(rest_s0, rest_red, config.global_alpha))
+    scale = np.full(len(red), windows_robust_sigma0(state) if tau.any() else np.nan)
+    crit[tau] = t_critical_value(config.alpha, red_ok.sum())
+    return tau, scale, crit
 
 
-def _critical_values(config: WindowConfig, state: dict, tau_win: np.ndarray) -> np.ndarray:
-    """Per window, the critical value of its snooping test: the normal quantile (w-test), or Pope's
-    tau critical value for the window's redundancy (``core.reliability.tau_critical_value``)."""
-    red = np.asarray(state["redundancy"], float)
-    crit = np.full(len(red), critical_value(config.alpha))
-    if tau_win.any():
-        crit[tau_win] = np.atleast_1d(tau_critical_value(config.alpha, red[tau_win]))
-    return crit
+def windows_robust_sigma0(state: dict) -> float:
+    """sigma0 from the median |w| of the windows' checked image coordinates (``robust_sigma0``): a few
+    gross errors do not move it, a wrong a-priori image sigma does."""
+    checked = state["use"][:, None] & (state["r"] > R_UNCHECKED) & np.isfinite(state["w"])
+    return robust_sigma0(state["w"][checked])
 
 
 def windows_global_test(run: WindowRun, alpha: float = 0.05, sigma_image_um: float | None = None,

@@ -275,14 +275,16 @@ def test_window_covariances_equal_the_dense_inverse(k):
 
 def test_statistics_scale_with_a_common_scaling_of_all_a_priori_sigmas():
     """All a-priori sigmas (image and control) x 10, the data unchanged: the solution is the same, every w
-    of the model stage is w / 10 (Baarda's w is v over its a-priori sigma), Pope's tau (w over the estimated
-    sigma0) and therefore the tau-test's decisions are identical -- in the windows and in the model stage.
+    of the model stage is w / 10 (Baarda's w is v over its a-priori sigma), tau (w over the estimated
+    sigma0, the windows') and therefore the tau-test's decisions are identical -- in the windows and in the model stage.
     (The start's tie weight once was a fixed 0.5 m: the start, and the models' weights turned by it,
     then moved with the scale of the control sigmas.)"""
     import triplet_at.core.model_adjustment as ma
     from triplet_at.core.synthetic_cases import set_image_sigma
 
     block, _ = make_block(4, 25, seed=1)
+    q = sorted(q for q, g in block.project.points.items() if g.role == "control")[5]
+    block.project.points[q].Z += 1.0  # a control error (sigma 0.1 m) for the model stage's tau-test to find
     base = block.project.settings.image_sigma_um
     solutions, reports = [], []
     original = ma.adjust
@@ -305,6 +307,7 @@ def test_statistics_scale_with_a_common_scaling_of_all_a_priori_sigmas():
     (p1, s1), (p2, s2) = solutions
     r1, r2 = reports
     assert s1.rejected and r1.residuals.flagged_axes  # there are decisions to compare
+    assert [(r["point"], r["axis"]) for r in s1.rejected] == [(q, "Z")]  # tau by the windows' sigma0: no false alarm
     assert [(r["point"], r["axis"], r["kind"]) for r in s1.rejected] == \
         [(r["point"], r["axis"], r["kind"]) for r in s2.rejected]
     assert r1.residuals.flagged_axes == r2.residuals.flagged_axes

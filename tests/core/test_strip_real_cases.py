@@ -109,6 +109,7 @@ def test_wrong_a_priori_sigma_global_test_and_tau():
 
     s = make_strip(10, seed=23, image_sigma_um=10.0, extra_points=True)
     set_image_sigma(s, 5.0)
+    s.project.settings.snooping_test = "w"
     rep_w = solve_project(s.project, "triplets")
     assert not rep_w.global_test.passed and rep_w.global_test.statistic > rep_w.global_test.upper
     assert 6.0 < rep_w.global_test.suggested_sigma_image_um < 12.0  # after the w-test removed the largest residuals
@@ -119,6 +120,10 @@ def test_wrong_a_priori_sigma_global_test_and_tau():
     assert rep_t.snooping["test"] == "tau" and "Pope" in rep_t.snooping["reason"]
     assert rep_t.snooping["removed"] < rep_w.snooping["removed"] and rep_t.snooping["removed"] <= 1
     assert 1.5 < rep_t.sigma0 < 2.5
+    s.project.settings.snooping_test = "auto"  # the windows' global tests reject: tau, as the bundle's "auto"
+    rep_a = solve_project(s.project, "triplets")
+    assert rep_a.snooping["test"] == "tau" and "looks too optimistic" in rep_a.snooping["reason"]
+    assert rep_a.snooping["removed"] == rep_t.snooping["removed"]
 
 
 @pytest.mark.parametrize("method", METHODS)

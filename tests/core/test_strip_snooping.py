@@ -6,7 +6,7 @@ import pytest
 from triplet_at.core.reliability import above_upper_bound, global_test, round_test
 from triplet_at.core.solve import solve_project
 from triplet_at.core.synthetic import make_strip
-from triplet_at.core.window import WindowConfig, tau_windows
+from triplet_at.core.window import WindowConfig, window_tests
 
 
 def _block_with_sigma_twice_the_apriori():
@@ -75,15 +75,24 @@ def test_tau_in_the_model_stage_standardises_with_the_windows_sigma0():
     assert "over the windows' sigma0 (1.086" in rep.snooping["reason"]
 
 
-def test_tau_windows_is_the_round_test_of_every_window_where_the_others_reject_too():
+def test_window_tests_auto_is_the_round_test_of_every_window_where_the_others_reject_too():
     sigma0 = np.array([3.0, 2.0, 1.0, 0.2, 2.5, np.nan])
     red = np.array([8, 8, 8, 8, 0, 8])
-    state = {"sigma0": sigma0, "redundancy": red}
-    tau = tau_windows(WindowConfig(test="auto"), state)
+    w = np.array([[0.5, -1.0], [2.0, np.nan], [-30.0, 0.1], [0.3, 1.5], [4.0, -0.7], [9.0, 9.0]])
+    state = {"sigma0": sigma0, "redundancy": red, "w": w, "use": np.array([1, 1, 1, 1, 1, 0], bool),
+             "r": np.array([[0.5, 0.5], [0.5, 0.5], [0.5, 0.5], [0.5, 0.5], [0.5, 0.0], [0.5, 0.5]])}
+    tau, scale, crit = window_tests(WindowConfig(test="auto"), state)
     own = [round_test(global_test(s0, f)) == "tau" for s0, f in zip(sigma0, red)]
     assert tau.tolist() == own == [True, True, False, False, False, False]
-    assert tau_windows(WindowConfig(test="tau"), state).all() and not tau_windows(WindowConfig(test="w"), state).any()
+    # standardised with the robust sigma0 of the used, checked w (the -30 does not move it), against
+    # Student's t of the windows' redundancy (32); the others by w against the normal quantile
+    used = [0.5, 1.0, 2.0, 30.0, 0.1, 0.3, 1.5, 4.0]
+    assert scale[0] == pytest.approx(1.4826 * np.median(used), rel=1e-4) and crit[0] == pytest.approx(3.622, abs=1e-3)
+    assert crit[2] == pytest.approx(3.2905, abs=1e-4)
+    tau_p, scale_p, crit_p = window_tests(WindowConfig(test="tau"), state)
+    assert tau_p.all() and np.array_equal(scale_p, sigma0, equal_nan=True) and crit_p[0] < np.sqrt(8)
+    assert not window_tests(WindowConfig(test="w"), state)[0].any()
     # one window far above its bound, the others accepting: a gross error, not a wrong sigma -> w there
-    one = {"sigma0": np.array([6.0, 1.0, 1.1, 0.9, 1.0]), "redundancy": np.full(5, 4)}
-    assert above_upper_bound(one["sigma0"], one["redundancy"]).tolist() == [True, False, False, False, False]
-    assert not tau_windows(WindowConfig(test="auto"), one).any()
+    one = dict(state, sigma0=np.array([6.0, 1.0, 1.1, 0.9, 1.0, 1.0]), redundancy=np.full(6, 4))
+    assert above_upper_bound(one["sigma0"], one["redundancy"]).tolist() == [True] + [False] * 5
+    assert not window_tests(WindowConfig(test="auto"), one)[0].any()
