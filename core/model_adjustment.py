@@ -1112,8 +1112,8 @@ def _add_statistics(report, prob: ModelProblem, sol: ModelSolution, cfg: ModelAd
     tau_sigma0, tau_f = _tau_scale(cfg, {"sigma0": sol.sigma0, "redundancy": sol.redundancy})
     model_crit = crit if cfg.test == "w" else float(tau_critical_value(cfg.alpha, tau_f))
     if cfg.test == "tau":
-        model_test = (f"Pope's tau, Baarda's w over the windows' sigma0 ({tau_sigma0:.3f}; the model stage's own is "
-                      f"no estimate of the image sigma), at alpha {cfg.alpha:g} (critical {model_crit:.2f})")
+        model_test = (f"the tau-test, Baarda's w over the windows' sigma0 ({tau_sigma0:.3f}; the model stage's own "
+                      f"is no estimate of the image sigma), at alpha {cfg.alpha:g} (critical {model_crit:.2f})")
     else:
         model_test = (f"Baarda's w with the windows' own covariances and the control sigmas at alpha {cfg.alpha:g} "
                       f"(critical {crit:.2f}): stricter than the windows' because the correlation of overlapping "

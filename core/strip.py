@@ -526,14 +526,15 @@ def _auto_reason(project, wrun: WindowRun, global_alpha: float) -> str:
     n_tau1 = int(np.count_nonzero(wrun.tau_windows)) if wrun.tau_windows is not None else 0
     if gt0 is None:
         return "no redundancy for a global test: Baarda's w-test with the a-priori sigma"
-    text = (f"the global test of every {WINDOW_NAMES[wrun.k]}, re-run every round, rejects the a-priori sigma as too "
-            f"optimistic in {n_tau0} of {n_win} before snooping (sigma0 of the {WINDOW_NAMES[wrun.k]}s "
+    name = WINDOW_NAMES[wrun.k]
+    text = (f"the global test of every {name}, re-run every round, rejects the a-priori sigma as too optimistic "
+            f"(with the other {name}s' together) in {n_tau0} of {n_win} before snooping (sigma0 of the {name}s "
             f"{gt0.sigma0:.3f})")
     by_test = wrun.removed_by_test
     used = []
     if by_test.get("tau"):
-        used.append(f"Pope's tau-test with the window's estimated sigma0 while it rejected it ({by_test['tau']} "
-                    "removed)")
+        used.append(f"the tau-test, Baarda's w over the {name}s' robust sigma0 (1.4826 x median |w|, "
+                    f"{wrun.robust_sigma0:.3f} at the end), while it rejected it ({by_test['tau']} removed)")
     if by_test.get("w"):
         used.append(f"Baarda's w-test with the a-priori sigma while it did not ({by_test['w']} removed)")
     text += "; " + ("; ".join(used) if used else "no observation failed its test")
@@ -543,11 +544,11 @@ def _auto_reason(project, wrun: WindowRun, global_alpha: float) -> str:
                if gt1.suggested_sigma_image_um and not gt1.passed else "")
     after = f"sigma0 {gt1.sigma0:.3f}{suggest}; tau in {n_tau1} of {n_win}"
     if gt1.passed:
-        return text + f"; after snooping the {WINDOW_NAMES[wrun.k]}s' global test accepts the a-priori sigma ({after})"
+        return text + f"; after snooping the {name}s' global test accepts the a-priori sigma ({after})"
     if round_test(gt1) == "tau":
-        return text + (f"; after snooping the {WINDOW_NAMES[wrun.k]}s' global test still rejects the a-priori "
-                       f"sigma ({after}): the a-priori sigma looks too optimistic, so Pope's tau-test with the "
-                       "estimated sigma0 judged the observations by the precision the data show")
+        return text + (f"; after snooping the {name}s' global test still rejects the a-priori sigma ({after}): the "
+                       "a-priori sigma looks too optimistic, so the tau-test with the estimated sigma0 (robust sigma0 "
+                       f"{wrun.robust_sigma0:.3f}) judged the observations by the precision the data show")
     return text + (f"; after snooping {after}: sigma0 is below the lower bound (the a-priori sigma is pessimistic), "
                    "so Baarda's w-test with the a-priori sigma, which then removes less rather than more"
                    + (f" (and misses blunders it would find with an image sigma of {gt1.suggested_sigma_image_um:.2f} "
