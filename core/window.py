@@ -167,7 +167,7 @@ class WindowRun:
     critical_values: np.ndarray = None  # (W,) the critical value of the test in every window
     tau_windows: np.ndarray = None  # (W,) bool: the window's last test was a tau-test (else Baarda's w)
     tau_windows_before: np.ndarray = None  # (W,) bool: the same before snooping
-    robust_sigma0: float = float("nan")  # of the final windows' w (windows_robust_sigma0): the model stage's tau
+    robust_sigma0: float = float("nan")  # of the final windows' w (windows_robust_sigma0): the scale of their tau
     vpv_before: tuple = (0.0, 0)  # (v'Pv, redundancy) of all windows before snooping (windows_vpv after it)
     removed_by_test: dict = field(default_factory=dict)  # "w" / "tau" -> image points removed by that test
     model_covariances: np.ndarray = None  # (W, Pm + k, 3, 3) with config.model_covariances: every window's model
@@ -292,9 +292,8 @@ def orient_windows(obs: ImageObservations, windows: list[list[int]], config: Win
     notes: list[str] = []
     batch.use = obs.active[batch.obs_index]
     state = _solve(batch, config)
-    ok0 = (state["redundancy"] > 0) & np.isfinite(state["sigma0"])
-    vpv_before = (float(np.sum(state["sigma0"][ok0] ** 2 * state["redundancy"][ok0])),
-                  int(state["redundancy"][state["redundancy"] > 0].sum()))
+    vpv0, red0 = _window_vpv(state["sigma0"], state["redundancy"])
+    vpv_before = (float(vpv0.sum()), int(red0.sum()))
     hit_windows = None
     suspects: dict[int, float] = {}  # row -> |w| of rejections refused (they would weaken a photo too much)
     held = np.zeros(len(batch.win), bool)  # a control/check point's images in a window where its error was
@@ -527,9 +526,7 @@ def window_tests(config: WindowConfig, state: dict) -> tuple[np.ndarray, np.ndar
         return np.ones(len(red), bool), s0, np.atleast_1d(tau_critical_value(config.alpha, red))
     if config.test != "auto":
         return np.zeros(len(red), bool), s0, crit
-    ok = (red > 0) & np.isfinite(s0)
-    vpv = np.where(ok, np.where(ok, s0, 0.0) ** 2 * red, 0.0)
-    red_ok = np.where(ok, red, 0.0)
+    vpv, red_ok = _window_vpv(s0, red)
     rest_red = red_ok.sum() - red_ok
     with np.errstate(all="ignore"):
         rest_s0 = np.sqrt((vpv.sum() - vpv) / rest_red)
@@ -557,9 +554,16 @@ def windows_global_test(run: WindowRun, alpha: float = 0.05, sigma_image_um: flo
 
 
 def windows_vpv(run: WindowRun) -> tuple[float, int]:
-    """(v'Pv, redundancy) summed over the windows with redundancy and a sigma0."""
-    vpv = sum(w.sigma0 ** 2 * w.redundancy for w in run.windows if w.redundancy > 0 and np.isfinite(w.sigma0))
-    return float(vpv), int(sum(w.redundancy for w in run.windows if w.redundancy > 0))
+    """(v'Pv, redundancy) summed over the windows (``_window_vpv``)."""
+    vpv, red = _window_vpv([w.sigma0 for w in run.windows], [w.redundancy for w in run.windows])
+    return float(vpv.sum()), int(red.sum())
+
+
+def _window_vpv(sigma0, redundancy) -> tuple[np.ndarray, np.ndarray]:
+    """Every window's (v'Pv, redundancy), (W,) each: both 0 without redundancy or sigma0 (a failed window)."""
+    s0, red = np.asarray(sigma0, float), np.asarray(redundancy, float)
+    ok = (red > 0) & np.isfinite(s0)
+    return np.where(ok, np.where(ok, s0, 0.0) ** 2 * red, 0.0), np.where(ok, red, 0.0)
 
 
 def stage_test(requested: str, run: WindowRun, alpha: float = 0.05) -> str:

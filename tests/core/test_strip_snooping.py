@@ -2,6 +2,7 @@
 in every window by its own global test, and in the fit to control / the model stage by the windows' one."""
 import numpy as np
 import pytest
+from scipy.stats import t as student_t
 
 from triplet_at.core.reliability import above_upper_bound, global_test, round_test
 from triplet_at.core.solve import solve_project
@@ -85,9 +86,10 @@ def test_window_tests_auto_is_the_round_test_of_every_window_where_the_others_re
     own = [round_test(global_test(s0, f)) == "tau" for s0, f in zip(sigma0, red)]
     assert tau.tolist() == own == [True, True, False, False, False, False]
     # standardised with the robust sigma0 of the used, checked w (the -30 does not move it), against
-    # Student's t of the windows' redundancy (32); the others by w against the normal quantile
+    # Student's t of the windows' redundancy (32: the window without sigma0 left out); the others by w against the normal quantile
     used = [0.5, 1.0, 2.0, 30.0, 0.1, 0.3, 1.5, 4.0]
-    assert scale[0] == pytest.approx(1.4826 * np.median(used), rel=1e-4) and crit[0] == pytest.approx(3.622, abs=1e-3)
+    assert scale[0] == pytest.approx(1.4826 * np.median(used), rel=1e-4)
+    assert crit[0] == pytest.approx(student_t.ppf(1 - 0.0005, 32), rel=1e-9)
     assert crit[2] == pytest.approx(3.2905, abs=1e-4)
     tau_p, scale_p, crit_p = window_tests(WindowConfig(test="tau"), state)
     assert tau_p.all() and np.array_equal(scale_p, sigma0, equal_nan=True) and crit_p[0] < np.sqrt(8)
