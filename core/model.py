@@ -228,7 +228,8 @@ class Settings:
     snooping: bool = True  # data snooping (iterative removal of the worst observation above the critical value)
     snooping_test: SnoopingTest = "auto"  # "w": Baarda's w-test with the a-priori sigma; "tau": Pope's tau-test with
     #                                       sigma0; "auto": w while the global test accepts the a-priori sigma, else tau
-    #                                       (the bundle chooses after its global test; the strip windows use w)
+    #                                       (re-decided every round: the bundle by its global test, the strip
+    #                                       windows by theirs, the model stage by the windows')
     global_test_alpha: float = 0.05  # significance level of the chi-square global test of sigma0
     robust: RobustMethod = "none"  # bundle: "none", "huber" or "danish" down-weighting before the snooping
     start: StartMethod = "auto"  # bundle initial values: "auto", "triplets", "similarity" or "approximate"
