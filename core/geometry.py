@@ -39,45 +39,10 @@ def rotation_matrix(angles: np.ndarray) -> np.ndarray:
 
 
 def rotation_matrix_derivatives(angles: np.ndarray) -> np.ndarray:
-    """dM/d(omega, phi, kappa): shape (..., 3, 3, 3), the first 3 indexing the angle."""
+    """dM/d(omega, phi, kappa): shape (..., 3, 3, 3), the first 3 indexing the angle (from
+    ``rotation_with_derivatives``: one matrix product, whatever the shape)."""
     a = np.asarray(angles, dtype=float)
-    o, p, k = a[..., 0], a[..., 1], a[..., 2]
-    z = np.zeros_like(o)
-    one = np.ones_like(o)
-
-    def rx(t):
-        c, s = np.cos(t), np.sin(t)
-        return _stack3([[one, z, z], [z, c, s], [z, -s, c]])
-
-    def ry(t):
-        c, s = np.cos(t), np.sin(t)
-        return _stack3([[c, z, -s], [z, one, z], [s, z, c]])
-
-    def rz(t):
-        c, s = np.cos(t), np.sin(t)
-        return _stack3([[c, s, z], [-s, c, z], [z, z, one]])
-
-    def drx(t):
-        c, s = np.cos(t), np.sin(t)
-        return _stack3([[z, z, z], [z, -s, c], [z, -c, -s]])
-
-    def dry(t):
-        c, s = np.cos(t), np.sin(t)
-        return _stack3([[-s, z, -c], [z, z, z], [c, z, -s]])
-
-    def drz(t):
-        c, s = np.cos(t), np.sin(t)
-        return _stack3([[-s, c, z], [-c, -s, z], [z, z, z]])
-
-    R1, R2, R3 = rx(o), ry(p), rz(k)
-    d_omega = R3 @ R2 @ drx(o)
-    d_phi = R3 @ dry(p) @ R1
-    d_kappa = drz(k) @ R2 @ R1
-    return np.stack([d_omega, d_phi, d_kappa], axis=-3)
-
-
-def _stack3(rows) -> np.ndarray:
-    return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
+    return rotation_with_derivatives(a.reshape(-1, 3))[:, 1:].reshape(a.shape[:-1] + (3, 3, 3))
 
 
 def angles_from_matrix(m: np.ndarray) -> np.ndarray:

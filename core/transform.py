@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import rotation_matrix, rotation_matrix_derivatives
+from .geometry import rotation_matrix, rotation_with_derivatives
 
 
 @dataclass
@@ -123,28 +123,29 @@ def fit_similarity(src: np.ndarray, dst: np.ndarray, weights: np.ndarray, start:
     ls = np.log(start.scale)
     t = start.translation.copy()
     dst0 = np.where(W > 0, dst, 0.0)
+    y = src @ R0.T  # rotated by the start
+    w = W.reshape(-1)
+    J = np.zeros((len(src), 3, 7))
+    J[:, :, 4:] = np.eye(3)
     it = 0
     for it in range(1, iterations + 1):
-        Ma = rotation_matrix(ang)
-        dMa = rotation_matrix_derivatives(ang)
-        R = Ma.T @ R0
-        y = src @ R0.T  # rotated by the start
-        pred = np.exp(ls) * y @ Ma + t  # (M^T y) as row vectors: y @ M
-        J = np.zeros((len(src), 3, 7))
-        J[:, :, 0] = pred - t
-        for a in range(3):
-            J[:, :, 1 + a] = np.exp(ls) * y @ dMa[a]
-        J[:, :, 4:] = np.eye(3)
+        # y @ [M(a) | dM/domega | dM/dphi | dM/dkappa]: the prediction (M^T y as row vectors) and its partials
+        rot = rotation_with_derivatives(ang)[0]  # (4, 3, 3)
+        yM = (np.exp(ls) * y @ rot.transpose(1, 0, 2).reshape(3, 12)).reshape(-1, 4, 3)
+        pred = yM[:, 0] + t
+        J[:, :, 0] = yM[:, 0]
+        J[:, :, 1:4] = yM[:, 1:].transpose(0, 2, 1)
         v = np.where(W > 0, dst0 - pred, 0.0)
         A = J.reshape(-1, 7)
-        w = W.reshape(-1)
         N = A.T @ (A * w[:, None])
         b = A.T @ (w * v.reshape(-1))
         dx = np.linalg.solve(N, b)
         ls += dx[0]
         ang += dx[1:4]
         t += dx[4:]
-        if np.abs(dx).max() < 1e-12:
+        # converged when the step is at the rounding of the parameters (a translation of 1e6 m
+        # carries 2e-10 m of it: an absolute 1e-12 is never reached there)
+        if max(np.abs(dx[:4]).max(), np.abs(dx[4:]).max() / max(1.0, np.abs(t).max()) * 1e2) < 1e-12:
             break
     R = rotation_matrix(ang).T @ R0
     tr = Similarity(float(np.exp(ls)), R, t)

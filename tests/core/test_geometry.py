@@ -73,3 +73,12 @@ def test_collinearity_partials_against_central_differences(seed):
             fd = (project(*plus, c) - project(*minus, c)) / (2 * step)
             np.testing.assert_allclose(jac[..., i], fd, rtol=1e-6, atol=1e-7, err_msg=f"{name} {i}")
     np.testing.assert_allclose(d_pt, -d_cen)
+
+
+def test_rotation_derivatives_keep_the_shape_of_the_angles():
+    rng = np.random.default_rng(2)
+    a = rng.normal(0, 0.7, (2, 5, 3))
+    d = rotation_matrix_derivatives(a)
+    assert d.shape == (2, 5, 3, 3, 3)
+    np.testing.assert_allclose(rotation_matrix_derivatives(a[1, 3]), d[1, 3], atol=1e-15)
+    assert rotation_matrix_derivatives(a[1, 3]).shape == (3, 3, 3)
