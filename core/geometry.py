@@ -151,24 +151,8 @@ def collinearity_jacobian(eo: np.ndarray, points: np.ndarray, photo_index: np.nd
     ``w (n,)`` (negative in front of the camera): the values of ``collinearity`` with the
     rotation and its derivatives computed once per photo.
     """
-    n = len(photo_index)
-    rot = rotation_with_derivatives(eo[:, 3:])  # (m, 4, 3, 3)
-    g = rot[photo_index]  # (n, 4, 3, 3)
-    d = points - eo[photo_index, :3]
-    q = (g.reshape(n, 12, 3) @ d[:, :, None]).reshape(n, 4, 3)  # q[:, 0] = (u, v, w), q[:, 1 + a] = dM_a d
-    w = q[:, 0, 2]
-    inv_w = 1.0 / w
-    xn = q[:, 0, :2] * inv_w[:, None]  # (u/w, v/w)
-    xy = xn * -focal_mm[:, None]
-    # x = -c u / w: dx = -c/w (du - (u/w) dw), the same for y with v; rows of H are d(u, v, w)
-    hc = np.zeros((len(eo), 3, 9))
-    np.negative(rot[:, 0], out=hc[:, :, 0:3])  # d(u, v, w)/d(X0, Y0, Z0) = -M
-    hc[:, :, 6:9] = rot[:, 0]  # d(u, v, w)/d(X, Y, Z) = M
-    h = hc[photo_index]
-    h[:, :, 3:6] = q[:, 1:, :].transpose(0, 2, 1)  # d(u, v, w)/d(omega, phi, kappa)
-    J = h[:, :2, :] - xn[:, :, None] * h[:, 2:3, :]
-    J *= (-focal_mm * inv_w)[:, None, None]
-    return xy, J, w
+    xy, w, jacobian = collinearity_staged(eo, points, photo_index, focal_mm)
+    return xy, jacobian(), w
 
 
 def collinearity_staged(eo: np.ndarray, points: np.ndarray, photo_index: np.ndarray, focal_mm: np.ndarray):
@@ -176,26 +160,26 @@ def collinearity_staged(eo: np.ndarray, points: np.ndarray, photo_index: np.ndar
     returns ``J (n, 2, 9)`` from the same intermediate products when it is called.
 
     For the solvers' step control: a trial step needs only the residuals, and the partials of
-    the last accepted point are needed only if another iteration follows. Same values as
-    ``collinearity_jacobian`` (the same operations).
+    the last accepted point are needed only if another iteration follows.
     """
     n = len(photo_index)
-    rot = rotation_with_derivatives(eo[:, 3:])  # (m, 4, 3, 3)
+    g = rotation_with_derivatives(eo[:, 3:])[photo_index]  # (n, 4, 3, 3): M and dM/d(omega, phi, kappa)
     d = points - eo[photo_index, :3]
-    q = (rot[photo_index].reshape(n, 12, 3) @ d[:, :, None]).reshape(n, 4, 3)
+    q = (g.reshape(n, 12, 3) @ d[:, :, None]).reshape(n, 4, 3)  # q[:, 0] = (u, v, w), q[:, 1 + a] = dM_a d
     w = q[:, 0, 2]
     inv_w = 1.0 / w
-    xn = q[:, 0, :2] * inv_w[:, None]
+    xn = q[:, 0, :2] * inv_w[:, None]  # (u/w, v/w)
     xy = xn * -focal_mm[:, None]
 
     def jacobian() -> np.ndarray:
-        hc = np.zeros((len(eo), 3, 9))
-        np.negative(rot[:, 0], out=hc[:, :, 0:3])
-        hc[:, :, 6:9] = rot[:, 0]
-        h = hc[photo_index]
-        h[:, :, 3:6] = q[:, 1:, :].transpose(0, 2, 1)
-        J = h[:, :2, :] - xn[:, :, None] * h[:, 2:3, :]
-        J *= (-focal_mm * inv_w)[:, None, None]
+        # x = -c u / w: dx = -c/w (du - (u/w) dw), the same for y with v; d(u, v, w) is M d(X - X0) + dM_a d da
+        s = (-focal_mm * inv_w)[:, None, None]
+        J = np.empty((n, 2, 9))
+        d_point = J[:, :, 6:9]
+        np.multiply(g[:, 0, :2, :] - xn[:, :, None] * g[:, 0, 2:3, :], s, out=d_point)
+        np.negative(d_point, out=J[:, :, 0:3])  # d/d(X0, Y0, Z0) = -d/d(X, Y, Z)
+        qa = q[:, 1:, :]  # (n, angle, uvw)
+        J[:, :, 3:6] = ((qa[:, :, :2] - xn[:, None, :] * qa[:, :, 2:3]) * s).transpose(0, 2, 1)
         return J
 
     return xy, w, jacobian
