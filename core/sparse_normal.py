@@ -40,8 +40,12 @@ log = logging.getLogger(__name__)
 CAM = 6  # unknowns per photo
 PT = 3  # unknowns per point
 BAND_STORAGE_FACTOR = 6.0  # use the band solver while its storage <= this x the nonzeros of S (+ a floor)
-BAND_INVERSE_MIN_BLOCK = 48  # the band's selected inverse works on dense blocks of at least this size
-BAND_INVERSE_BLOCK = 96  # ... and about this size when the band is wider (several blocks below the diagonal)
+# the band's selected inverse works on dense blocks of at least BAND_INVERSE_MIN_BLOCK scalars, and of about
+# BAND_INVERSE_BLOCK when the band is wider (several blocks below the diagonal); rounded up to whole photos.
+# Measured (benchmarks/bench_photo_order.py cases, one thread): 64 / 32 is 4-20 % faster than 96 / 48 from
+# kd 17 (strip of 1000) to kd 257 (20 x 50), a block of 258 (m = 1) 1.7x slower than 54 (m = 5)
+BAND_INVERSE_MIN_BLOCK = 32
+BAND_INVERSE_BLOCK = 64
 PIVOT_RATIO = 1e-11  # a Cholesky pivot below this fraction of its diagonal: parameter not determined
 
 
@@ -379,12 +383,13 @@ class Factor:
     def _band_inverse_blocks(self) -> np.ndarray:
         """Selected inverse Z = S^-1 within the band, by Takahashi's recurrence on dense blocks.
 
-        The band factor L (half-bandwidth kd) is partitioned into blocks of b scalars, m = ceil(kd / b)
-        of them below each diagonal block. From Z L = L^-T, for J = last .. 0, with Y_e = L_{J+e,J} L_JJ^-1:
+        The band factor L (half-bandwidth kd) is partitioned into blocks of b scalars (a multiple of
+        the 6 unknowns of a photo), m = ceil(kd / b) of them below each diagonal block. From
+        Z L = L^-T, for J = last .. 0, with Y_e = L_{J+e,J} L_JJ^-1:
             Z_{J+d,J} = -sum_{e=1..m} Z_{J+d,J+e} Y_e      (d = 1..m; one product with the known m x m blocks)
             Z_JJ      = L_JJ^-T L_JJ^-1 - sum_e Z_{J+e,J}^T Y_e
         -- the exact inverse on the band of blocks, which holds the band and so every block of S.
-        About 2 N kd^2 (1 + 2/m) flops in BLAS-3 products, N / b Python steps, nothing N x N.
+        About 2 N kd^2 (1 + 1/m) flops in BLAS-3 products, N / b Python steps, nothing N x N.
         """
         st = self.st
         N = self.N
@@ -392,22 +397,24 @@ class Factor:
         kd = cb.shape[0] - 1
         m = max(1, -(-kd // BAND_INVERSE_BLOCK))
         b = min(N, max(-(-kd // m), BAND_INVERSE_MIN_BLOCK))
+        b = -(-b // CAM) * CAM  # every photo's 6 x 6 block inside one block of the recurrence
         m = max(1, -(-kd // b))
-        nblk = -(-N // b)
-        Np = nblk * b  # padded: identity beyond N (decoupled, its inverse the identity)
-        band = np.zeros((kd + 1, Np))
-        band[:, :N] = cb
-        band[0, N:Np] = 1.0
-        band *= (np.arange(kd + 1)[:, None] + np.arange(Np)[None, :]) < Np
-        # block column J: rows J*b .. J*b + (m+1)*b of columns J*b .. J*b + b, from L[j + d, j] = band[d, j]
-        d_idx, c_idx = np.meshgrid(np.arange(kd + 1), np.arange(b), indexing="ij")
-        r_idx = c_idx + d_idx
+        nblk = -(-N // b)  # the last block padded with the identity beyond N (decoupled, its own inverse)
         Zb = np.zeros((nblk + m, m + 1, b, b))  # Zb[J, d] = Z_{J+d, J}; zero blocks past the end
         ZZ = np.empty((m * b, m * b))
-        col = np.zeros(((m + 1) * b, b))
+        col = np.zeros(((m + 1) * b, b))  # block column J of L: rows J*b .. J*b + (m+1)*b
+        # L[J*b + c + d, J*b + c] = cb[d, J*b + c] lies at col[c + d, c], i.e. at d*b + c*(b+1) of col's
+        # buffer: a strided view of col receives a slice of the band in one copy
+        diagonals = np.lib.stride_tricks.as_strided(col, shape=(kd + 1, b), strides=(b * 8, (b + 1) * 8),
+                                                    writeable=True)
         for J in range(nblk - 1, -1, -1):
+            j0 = J * b
+            width = min(b, N - j0)
             col[:] = 0.0
-            col[r_idx, c_idx] = band[:, J * b:(J + 1) * b]
+            diagonals[:, :width] = cb[:, j0:j0 + width]
+            if j0 + (m + 1) * b > N:  # the last blocks: no rows beyond N, the identity on the padding
+                col[N - j0:] = 0.0
+                col[range(width, b), range(width, b)] = 1.0
             Linv = _trtri(col[:b], lower=1)[0]  # L_JJ^-1 (lower)
             Zjj = Linv.T @ Linv
             mm = min(m, nblk - 1 - J)  # blocks below J inside the matrix
@@ -424,11 +431,16 @@ class Factor:
                 Zjj -= Zcol.T @ Y
                 Zb[J, 1:mm + 1] = Zcol.reshape(mm, b, b)
             Zb[J, 0] = 0.5 * (Zjj + Zjj.T)
-        a6, b6 = np.meshgrid(np.arange(CAM), np.arange(CAM), indexing="ij")
-        gi = (st.perm[st.block_row] * CAM)[:, None, None] + a6[None]
-        gj = (st.perm[st.block_col] * CAM)[:, None, None] + b6[None]
-        hi, lo = np.maximum(gi, gj), np.minimum(gi, gj)
-        return Zb[lo // b, hi // b - lo // b, hi % b, lo % b]
+        # the 6 x 6 block of photos (i, j) in the new order: Z_{max, min} from the stored lower blocks,
+        # transposed where i < j (the diagonal blocks Zb[J, 0] are stored whole and symmetric)
+        pi, pj = st.perm[st.block_row], st.perm[st.block_col]
+        hi, lo = np.maximum(pi, pj), np.minimum(pi, pj)
+        per = b // CAM  # photos per block
+        Z6 = Zb.reshape(nblk + m, m + 1, per, CAM, per, CAM)
+        out = Z6[lo // per, hi // per - lo // per, hi % per, :, lo % per, :]  # (nB, 6, 6)
+        upper = pi < pj
+        out[upper] = out[upper].transpose(0, 2, 1)
+        return out
 
 
 @dataclass
