@@ -5,12 +5,19 @@ import numpy as np
 
 
 def sum_by(values: np.ndarray, index: np.ndarray, n: int) -> np.ndarray:
-    """Sum the rows of ``values`` (m, ...) into ``n`` bins by ``index`` (m,), in one bincount."""
+    """Sum the rows of ``values`` (m, ...) into ``n`` bins by ``index`` (m,) by bincount: one per column
+    for a few columns, else one over all (an index of m x columns entries costs more than a few passes)."""
     shape = values.shape[1:]
     flat = values.reshape(len(values), -1)
     size = flat.shape[1]
-    out = np.bincount((np.asarray(index)[:, None] * size + np.arange(size)).ravel(), weights=flat.ravel(),
-                      minlength=n * size)
+    index = np.asarray(index)
+    if size <= 9:
+        columns = np.ascontiguousarray(flat.T)
+        out = np.empty((size, n))
+        for k in range(size):
+            out[k] = np.bincount(index, weights=columns[k], minlength=n)
+        return out.T.reshape((n,) + shape)
+    out = np.bincount((index[:, None] * size + np.arange(size)).ravel(), weights=flat.ravel(), minlength=n * size)
     return out.reshape((n,) + shape)
 
 
