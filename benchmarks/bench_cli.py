@@ -1,9 +1,11 @@
 """The whole user-facing command, timed as a user runs it: ``triplet-at solve P --method bundle``
-(statistics and data snooping, the defaults) and the same with ``--save`` (issue 14).
+(statistics and data snooping, the defaults) and the same with ``--save`` (issue 14); with
+``--method triplets`` the triplet strip solution instead (windows, model adjustment, resection).
 
     .venv/bin/python benchmarks/bench_cli.py                       # strip of 1000 photos and the 20 x 50 block
     .venv/bin/python benchmarks/bench_cli.py --cases strip1000 --runs 9
     .venv/bin/python benchmarks/bench_cli.py --start triplets      # no approximate orientation: triplet start
+    .venv/bin/python benchmarks/bench_cli.py --method triplets     # the triplet solution itself
 
 The project files are written once (``core.synthetic_block.make_block``, as ``bench_block.py``
 lays out blocks and strips: 60 % forward / 30 % side overlap, alternating flight directions, the
@@ -24,7 +26,11 @@ For every case it prints
   solve minus the one without snooping), the printed report, and ``--save`` (the summary and the
   locked read-compare-write of the project file).
 
-Goals (issue 14): the 1000-photo strip <= 1 s, the 20 x 50 block <= 5 s, for the whole command.
+With ``--method triplets`` the breakdown is: imports, load, the solve (of which the windows, the
+model adjustment and the resection), the printed report.
+
+Goals (issue 14): bundle, the 1000-photo strip <= 1 s, the 20 x 50 block <= 5 s, for the whole command;
+triplets, the strip <= 0.3 s and the block <= 1 s end-to-end (windows, model adjustment, resection).
 """
 from __future__ import annotations
 
@@ -48,7 +54,7 @@ CASES = {  # name -> make_block keywords (bench_block's layout: strips with cont
     "4x25": dict(n_strips=4, n_photos=25),
     "20x50": dict(n_strips=20, n_photos=50),
 }
-GOALS_S = {"strip1000": 1.0, "20x50": 5.0}
+GOALS_S = {"bundle": {"strip1000": 1.0, "20x50": 5.0}, "triplets": {"strip1000": 0.3, "20x50": 1.0}}
 
 
 def project_file(folder: Path, name: str, seed: int, start: str, rewrite: bool) -> Path:
@@ -67,8 +73,8 @@ def project_file(folder: Path, name: str, seed: int, start: str, rewrite: bool) 
     return path
 
 
-def cli_command(path: Path, save: bool) -> list[str]:
-    return [sys.executable, "-m", "triplet_at", "solve", str(path), "--method", "bundle"] + (["--save"] if save else [])
+def cli_command(path: Path, save: bool, method: str = "bundle") -> list[str]:
+    return [sys.executable, "-m", "triplet_at", "solve", str(path), "--method", method] + (["--save"] if save else [])
 
 
 def whole_process(command: list[str], runs: int) -> list[str]:
@@ -173,19 +179,66 @@ def child_breakdown(path: str, save_copy: str) -> None:
                       "photos": len(project.photos), "config": str(cfg.initial)}))
 
 
-def breakdown(path: Path) -> list[str]:
+def child_breakdown_triplets(path: str) -> None:
+    """In a fresh process: the steps of ``solve --method triplets`` (CPU s; JSON on stdout)."""
+    clock = time.process_time
+    steps = {}
+    t = clock()
+    from triplet_at.app.cli.main import _test_lines
+
+    import triplet_at.core.bundle  # noqa: F401  (the strip solution imports it, as the command pays it)
+    from triplet_at.core import model_adjustment, strip
+    from triplet_at.core.project_file import load_project_with_fingerprint
+    from triplet_at.core.solve import solve_project
+
+    steps["imports"] = clock() - t
+    t = clock()
+    project, _ = load_project_with_fingerprint(path)
+    steps["load"] = clock() - t
+    stages = {"windows": (strip, "orient_windows"), "model adjustment": (model_adjustment, "solve_models"),
+              "resection": (strip, "resect")}
+    spent = dict.fromkeys(stages, 0.0)
+
+    def timed(label, function):
+        def run(*args, **kwargs):
+            t0 = clock()
+            try:
+                return function(*args, **kwargs)
+            finally:
+                spent[label] += clock() - t0
+        return run
+
+    for label, (module, name) in stages.items():
+        setattr(module, name, timed(label, getattr(module, name)))
+    t = clock()
+    report = solve_project(project, "triplets")
+    steps["solve"] = clock() - t
+    t = clock()
+    report.brief()
+    _test_lines(report)
+    steps["report"] = clock() - t
+    spent["model adjustment"] -= spent["resection"]  # the resection runs inside it: counted once
+    print(json.dumps({"steps": steps, "of the solve": spent, "iterations": report.iterations,
+                      "photos": len(project.photos)}))
+
+
+def breakdown(path: Path, method: str = "bundle") -> list[str]:
     with tempfile.TemporaryDirectory() as d:
         copy = Path(d) / path.name
         shutil.copy(path, copy)
         env = dict(os.environ)
-        env.setdefault("OPENBLAS_NUM_THREADS", "1")  # as solve --method bundle sets it before numpy is imported
-        p = subprocess.run([sys.executable, __file__, "--child", str(path), str(copy)], capture_output=True,
-                           text=True, cwd=ROOT, env=env)
+        env.setdefault("OPENBLAS_NUM_THREADS", "1")  # as solve sets it before numpy is imported
+        child = ["--child", str(path), str(copy)] if method == "bundle" else ["--child-triplets", str(path)]
+        p = subprocess.run([sys.executable, __file__, *child], capture_output=True, text=True, cwd=ROOT, env=env)
     if p.returncode:
         return [f"breakdown failed: {p.stderr.strip()[-500:]}"]
     out = json.loads(p.stdout.strip().splitlines()[-1])
     steps = out["steps"]
     total = sum(steps.values())
+    if method == "triplets":
+        return [f"steps in one process (CPU s; {out['iterations']} iterations): "
+                + ", ".join(f"{k} {v:.3f}" for k, v in steps.items()) + f"; sum {total:.3f}; of the solve: "
+                + ", ".join(f"{k} {v:.3f}" for k, v in out["of the solve"].items())]
     return [f"steps in one process (CPU s; {out['iterations']} iterations, {out['removed']} removed by snooping, "
             f"statistics computed {out['statistics_computed']} x): "
             + ", ".join(f"{k} {v:.3f}" for k, v in steps.items()) + f"; sum {total:.3f}"]
@@ -204,31 +257,36 @@ def main():
     ap.add_argument("--rewrite", action="store_true", help="write the project files again")
     ap.add_argument("--no-save", action="store_true", help="skip the --save command")
     ap.add_argument("--no-breakdown", action="store_true")
+    ap.add_argument("--method", choices=["bundle", "triplets"], default="bundle")
     ap.add_argument("--child", nargs=2, help=argparse.SUPPRESS)
+    ap.add_argument("--child-triplets", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
         return child_breakdown(*args.child)
+    if args.child_triplets:
+        return child_breakdown_triplets(args.child_triplets)
     names = [c for c in args.cases.split(",") if c]
     unknown = [c for c in names if c not in CASES]
     if unknown:
         ap.error(f"unknown case(s) {', '.join(unknown)} (one of {', '.join(CASES)})")
     threads = os.environ.get("OPENBLAS_NUM_THREADS", "1 (the command's choice for the bundle)")
-    print(f"triplet-at solve --method bundle, whole process; start {args.start}; OpenBLAS threads {threads}")
+    method = args.method
+    print(f"triplet-at solve --method {method}, whole process; start {args.start}; OpenBLAS threads {threads}")
     for name in names:
         path = project_file(Path(args.folder), name, args.seed, args.start, args.rewrite)
-        goal = f" (goal <= {GOALS_S[name]:g} s)" if name in GOALS_S else ""
-        print(f"\n{name}{goal}: solve {path.name} --method bundle")
-        for line in whole_process(cli_command(path, False), args.runs):
+        goal = f" (goal <= {GOALS_S[method][name]:g} s)" if name in GOALS_S[method] else ""
+        print(f"\n{name}{goal}: solve {path.name} --method {method}")
+        for line in whole_process(cli_command(path, False, method), args.runs):
             print("  " + line)
         if not args.no_save:
             with tempfile.TemporaryDirectory() as d:
                 copy = Path(d) / path.name
                 shutil.copy(path, copy)
                 print("  with --save (on a copy):")
-                for line in whole_process(cli_command(copy, True), args.runs):
+                for line in whole_process(cli_command(copy, True, method), args.runs):
                     print("  " + line)
         if not args.no_breakdown:
-            for line in import_breakdown(cli_command(path, False)) + breakdown(path):
+            for line in import_breakdown(cli_command(path, False, method)) + breakdown(path, method):
                 print("  " + line)
 
 
