@@ -70,12 +70,11 @@ class GroupStack:
         self.pos = np.empty(len(index), np.intp)
         self.pos[order] = np.arange(len(index)) - start[index[order]]
         self.index, self.n, self.size = index, n, int(counts.max(initial=0))
-        self.slot = index * self.size + self.pos  # the row of each observation in the (n * size) stack
 
     def stack(self, A: np.ndarray) -> np.ndarray:
         """(m, r, a) rows -> (n, size * r, a), zeros where a group has fewer rows."""
-        out = np.zeros((self.n * self.size,) + A.shape[1:])
-        out[self.slot] = A
+        out = np.zeros((self.n, self.size) + A.shape[1:])
+        out[self.index, self.pos] = A
         return out.reshape(self.n, self.size * A.shape[1], A.shape[2])
 
     def gram(self, A: np.ndarray, B: np.ndarray) -> np.ndarray:

@@ -163,23 +163,23 @@ def collinearity_staged(eo: np.ndarray, points: np.ndarray, photo_index: np.ndar
     the last accepted point are needed only if another iteration follows.
     """
     n = len(photo_index)
-    g = rotation_with_derivatives(eo[:, 3:])[photo_index]  # (n, 4, 3, 3): M and dM/d(omega, phi, kappa)
+    rot = rotation_with_derivatives(eo[:, 3:])  # (m, 4, 3, 3): M and dM/d(omega, phi, kappa)
     d = points - eo[photo_index, :3]
-    q = (g.reshape(n, 12, 3) @ d[:, :, None]).reshape(n, 4, 3)  # q[:, 0] = (u, v, w), q[:, 1 + a] = dM_a d
+    q = (rot[photo_index].reshape(n, 12, 3) @ d[:, :, None]).reshape(n, 4, 3)  # (u, v, w), then dM_a d
     w = q[:, 0, 2]
     inv_w = 1.0 / w
     xn = q[:, 0, :2] * inv_w[:, None]  # (u/w, v/w)
     xy = xn * -focal_mm[:, None]
 
     def jacobian() -> np.ndarray:
-        # x = -c u / w: dx = -c/w (du - (u/w) dw), the same for y with v; d(u, v, w) is M d(X - X0) + dM_a d da
-        s = (-focal_mm * inv_w)[:, None, None]
-        J = np.empty((n, 2, 9))
-        d_point = J[:, :, 6:9]
-        np.multiply(g[:, 0, :2, :] - xn[:, :, None] * g[:, 0, 2:3, :], s, out=d_point)
-        np.negative(d_point, out=J[:, :, 0:3])  # d/d(X0, Y0, Z0) = -d/d(X, Y, Z)
-        qa = q[:, 1:, :]  # (n, angle, uvw)
-        J[:, :, 3:6] = ((qa[:, :, :2] - xn[:, None, :] * qa[:, :, 2:3]) * s).transpose(0, 2, 1)
+        # x = -c u / w: dx = -c/w (du - (u/w) dw), the same for y with v; rows of H are d(u, v, w)
+        hc = np.zeros((len(eo), 3, 9))
+        np.negative(rot[:, 0], out=hc[:, :, 0:3])  # d(u, v, w)/d(X0, Y0, Z0) = -M
+        hc[:, :, 6:9] = rot[:, 0]  # d(u, v, w)/d(X, Y, Z) = M
+        h = hc[photo_index]
+        h[:, :, 3:6] = q[:, 1:, :].transpose(0, 2, 1)  # d(u, v, w)/d(omega, phi, kappa)
+        J = h[:, :2, :] - xn[:, :, None] * h[:, 2:3, :]
+        J *= (-focal_mm * inv_w)[:, None, None]
         return J
 
     return xy, w, jacobian
