@@ -39,45 +39,10 @@ def rotation_matrix(angles: np.ndarray) -> np.ndarray:
 
 
 def rotation_matrix_derivatives(angles: np.ndarray) -> np.ndarray:
-    """dM/d(omega, phi, kappa): shape (..., 3, 3, 3), the first 3 indexing the angle."""
+    """dM/d(omega, phi, kappa): shape (..., 3, 3, 3), the first 3 indexing the angle (from
+    ``rotation_with_derivatives``: one matrix product, whatever the shape)."""
     a = np.asarray(angles, dtype=float)
-    o, p, k = a[..., 0], a[..., 1], a[..., 2]
-    z = np.zeros_like(o)
-    one = np.ones_like(o)
-
-    def rx(t):
-        c, s = np.cos(t), np.sin(t)
-        return _stack3([[one, z, z], [z, c, s], [z, -s, c]])
-
-    def ry(t):
-        c, s = np.cos(t), np.sin(t)
-        return _stack3([[c, z, -s], [z, one, z], [s, z, c]])
-
-    def rz(t):
-        c, s = np.cos(t), np.sin(t)
-        return _stack3([[c, s, z], [-s, c, z], [z, z, one]])
-
-    def drx(t):
-        c, s = np.cos(t), np.sin(t)
-        return _stack3([[z, z, z], [z, -s, c], [z, -c, -s]])
-
-    def dry(t):
-        c, s = np.cos(t), np.sin(t)
-        return _stack3([[-s, z, -c], [z, z, z], [c, z, -s]])
-
-    def drz(t):
-        c, s = np.cos(t), np.sin(t)
-        return _stack3([[-s, c, z], [-c, -s, z], [z, z, z]])
-
-    R1, R2, R3 = rx(o), ry(p), rz(k)
-    d_omega = R3 @ R2 @ drx(o)
-    d_phi = R3 @ dry(p) @ R1
-    d_kappa = drz(k) @ R2 @ R1
-    return np.stack([d_omega, d_phi, d_kappa], axis=-3)
-
-
-def _stack3(rows) -> np.ndarray:
-    return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
+    return rotation_with_derivatives(a.reshape(-1, 3))[:, 1:].reshape(a.shape[:-1] + (3, 3, 3))
 
 
 def angles_from_matrix(m: np.ndarray) -> np.ndarray:
@@ -186,24 +151,8 @@ def collinearity_jacobian(eo: np.ndarray, points: np.ndarray, photo_index: np.nd
     ``w (n,)`` (negative in front of the camera): the values of ``collinearity`` with the
     rotation and its derivatives computed once per photo.
     """
-    n = len(photo_index)
-    rot = rotation_with_derivatives(eo[:, 3:])  # (m, 4, 3, 3)
-    g = rot[photo_index]  # (n, 4, 3, 3)
-    d = points - eo[photo_index, :3]
-    q = (g.reshape(n, 12, 3) @ d[:, :, None]).reshape(n, 4, 3)  # q[:, 0] = (u, v, w), q[:, 1 + a] = dM_a d
-    w = q[:, 0, 2]
-    inv_w = 1.0 / w
-    xn = q[:, 0, :2] * inv_w[:, None]  # (u/w, v/w)
-    xy = xn * -focal_mm[:, None]
-    # x = -c u / w: dx = -c/w (du - (u/w) dw), the same for y with v; rows of H are d(u, v, w)
-    hc = np.zeros((len(eo), 3, 9))
-    np.negative(rot[:, 0], out=hc[:, :, 0:3])  # d(u, v, w)/d(X0, Y0, Z0) = -M
-    hc[:, :, 6:9] = rot[:, 0]  # d(u, v, w)/d(X, Y, Z) = M
-    h = hc[photo_index]
-    h[:, :, 3:6] = q[:, 1:, :].transpose(0, 2, 1)  # d(u, v, w)/d(omega, phi, kappa)
-    J = h[:, :2, :] - xn[:, :, None] * h[:, 2:3, :]
-    J *= (-focal_mm * inv_w)[:, None, None]
-    return xy, J, w
+    xy, w, jacobian = collinearity_staged(eo, points, photo_index, focal_mm)
+    return xy, jacobian(), w
 
 
 def collinearity_staged(eo: np.ndarray, points: np.ndarray, photo_index: np.ndarray, focal_mm: np.ndarray):
@@ -211,24 +160,24 @@ def collinearity_staged(eo: np.ndarray, points: np.ndarray, photo_index: np.ndar
     returns ``J (n, 2, 9)`` from the same intermediate products when it is called.
 
     For the solvers' step control: a trial step needs only the residuals, and the partials of
-    the last accepted point are needed only if another iteration follows. Same values as
-    ``collinearity_jacobian`` (the same operations).
+    the last accepted point are needed only if another iteration follows.
     """
     n = len(photo_index)
-    rot = rotation_with_derivatives(eo[:, 3:])  # (m, 4, 3, 3)
+    rot = rotation_with_derivatives(eo[:, 3:])  # (m, 4, 3, 3): M and dM/d(omega, phi, kappa)
     d = points - eo[photo_index, :3]
-    q = (rot[photo_index].reshape(n, 12, 3) @ d[:, :, None]).reshape(n, 4, 3)
+    q = (rot[photo_index].reshape(n, 12, 3) @ d[:, :, None]).reshape(n, 4, 3)  # (u, v, w), then dM_a d
     w = q[:, 0, 2]
     inv_w = 1.0 / w
-    xn = q[:, 0, :2] * inv_w[:, None]
+    xn = q[:, 0, :2] * inv_w[:, None]  # (u/w, v/w)
     xy = xn * -focal_mm[:, None]
 
     def jacobian() -> np.ndarray:
+        # x = -c u / w: dx = -c/w (du - (u/w) dw), the same for y with v; rows of H are d(u, v, w)
         hc = np.zeros((len(eo), 3, 9))
-        np.negative(rot[:, 0], out=hc[:, :, 0:3])
-        hc[:, :, 6:9] = rot[:, 0]
+        np.negative(rot[:, 0], out=hc[:, :, 0:3])  # d(u, v, w)/d(X0, Y0, Z0) = -M
+        hc[:, :, 6:9] = rot[:, 0]  # d(u, v, w)/d(X, Y, Z) = M
         h = hc[photo_index]
-        h[:, :, 3:6] = q[:, 1:, :].transpose(0, 2, 1)
+        h[:, :, 3:6] = q[:, 1:, :].transpose(0, 2, 1)  # d(u, v, w)/d(omega, phi, kappa)
         J = h[:, :2, :] - xn[:, :, None] * h[:, 2:3, :]
         J *= (-focal_mm * inv_w)[:, None, None]
         return J
