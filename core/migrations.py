@@ -47,8 +47,8 @@ def migration(from_version: int):
 def migrate(doc: dict, registry: dict[int, Callable[[dict], dict]] | None = None,
             current: int = CURRENT_VERSION, copy_input: bool = True) -> dict:
     """Bring a document to the current schema version (a copy; the input is untouched). A reader
-    that owns ``doc`` passes ``copy_input=False``: a current document is then returned as it is
-    (a copy of a 200 MB document costs more than reading it)."""
+    that owns ``doc`` passes ``copy_input=False``: it is then migrated in place, and a current document
+    is returned as it is (a copy of a 200 MB document costs more than reading it)."""
     registry = MIGRATIONS if registry is None else registry
     version = doc.get("schema_version")
     if version is None:
@@ -61,7 +61,7 @@ def migrate(doc: dict, registry: dict[int, Callable[[dict], dict]] | None = None
             "it was written by a newer triplet-at, update the program to open it")
     if version < 1:
         raise MigrationError(f"schema_version: {version} is not a valid version")
-    if copy_input or version < current:
+    if copy_input:
         doc = copy.deepcopy(doc)
     while version < current:
         step = registry.get(version)

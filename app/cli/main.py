@@ -135,9 +135,9 @@ def _cmd_solve(args) -> int:
 
     project, fingerprint = load_project_with_fingerprint(args.project, fingerprint=args.save)
     args.method = args.method or project.settings.method
-    if args.method == "bundle" and "numpy" not in sys.modules:
-        # the bundle runs on one BLAS thread (BundleConfig.blas_threads, its triplet start too): said before numpy
-        # and scipy load their OpenBLAS, neither starts a pool of threads (a few tens of ms of every start-up)
+    if "numpy" not in sys.modules:
+        # every method runs on one BLAS thread (BundleConfig.blas_threads, StripConfig.blas_threads): said before
+        # numpy and scipy load their OpenBLAS, neither starts a pool of threads (a few tens of ms of every start-up)
         os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     # the document lives as long as the command: the collector's passes (a third of a second on a large
     # block) need not walk its objects again and again
