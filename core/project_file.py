@@ -835,6 +835,7 @@ def clean_measurements(measurements) -> bool:
     and no point is measured twice on it (``_Validator.photo``), looked at field by field over the
     whole list: what lets an import of millions of measurements be validated in C-level passes.
     Only a speed-up, as ``_clean_measurement``: False sends the photo through the full check."""
+    from itertools import product
     from operator import attrgetter
 
     if not measurements:
@@ -844,9 +845,12 @@ def clean_measurements(measurements) -> bool:
             and set(map(type, ys)) == {float} and set(map(type, actives)) == {bool}
             and math.isfinite(sum(xs)) and math.isfinite(sum(ys))):  # a sum is finite only if every term is
         return False
-    # the other fields take few distinct values: each combination goes through the record check once
-    rest = attrgetter("unit", "sigma_um", "kind", "source", "correlation", "match_sigma_px")
-    combinations = set(map(rest, measurements))
+    # the other fields take few distinct values: each combination goes through the record check once (every
+    # combination of the fields' distinct values when there are few: a superset, found without a tuple a record)
+    rest = ("unit", "sigma_um", "kind", "source", "correlation", "match_sigma_px")
+    distinct = [set(map(attrgetter(f), measurements)) for f in rest]
+    combinations = set(product(*distinct)) if math.prod(map(len, distinct)) <= 64 \
+        else set(map(attrgetter(*rest), measurements))
     for unit, sigma, kind, source, corr, msig in combinations:
         record = {"point": "p", "x": 0.0, "y": 0.0, "unit": unit, "sigma_um": sigma, "active": True, "kind": kind,
                   "source": source, "correlation": corr, "match_sigma_px": msig}
@@ -907,6 +911,30 @@ def clean_points(points) -> bool:
         if _clean_point(record) is None:
             return False
     return True
+
+
+def clean_photos(photos, camera_ids) -> bool:
+    """As ``clean_measurements``, for a project's Photos without their measurements: True when each
+    would pass ``_Validator.photo`` without a problem (a string id, not empty and not given twice, a
+    camera empty or one of ``camera_ids``, an image null or a string, integer strip and position, an
+    orientation of six finite floats or none); False sends them through the full check."""
+    from itertools import chain
+    from operator import attrgetter
+
+    photos = list(photos)
+    if not photos:
+        return True
+    ids, cams, images, strips, positions, eos = (list(map(attrgetter(f), photos)) for f in (
+        "id", "camera_id", "image", "strip", "position", "approx_eo"))
+    if not (set(map(type, ids)) == {str} and all(ids) and len(set(ids)) == len(ids)
+            and set(map(type, cams)) == {str} and set(cams) - {""} <= set(camera_ids)
+            and set(map(type, images)) <= {str, type(None)} and set(map(type, chain(strips, positions))) == {int}):
+        return False
+    given = [e for e in eos if e is not None]
+    if not set(map(type, given)) <= {ExteriorOrientation}:
+        return False
+    values = list(chain.from_iterable(map(attrgetter("X0", "Y0", "Z0", "omega_deg", "phi_deg", "kappa_deg"), given)))
+    return set(map(type, values)) <= {float} and math.isfinite(sum(values))  # finite only if every term is
 
 
 def load_or_none(path) -> tuple[Optional[Project], Optional[str]]:
