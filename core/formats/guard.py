@@ -40,6 +40,10 @@ def reader_errors(source):
         raise FormatError(f"{source}: cannot read ({what})") from None
     finally:
         if gc_was_on:
+            # the objects made meanwhile go straight to the oldest generation (freeze, unfreeze): enabled with
+            # them in the youngest, the collector's next pass would visit every one of them at once
+            gc.freeze()
+            gc.unfreeze()
             gc.enable()
 
 
@@ -47,14 +51,19 @@ def checked_import(project: Project, source) -> Project:
     """``project`` if the loader would accept it, else FormatError with the loader's problems named.
     A photo whose measurements pass ``clean_measurements`` (column by column) goes through the loader's
     check without them, and the points without the points when they pass ``clean_points``: the same
-    verdict in a fraction of the time for millions of measurements."""
+    verdict in a fraction of the time for millions of measurements; and no photo at all when every photo
+    passes ``clean_photos`` too (an orientation import of millions of photos)."""
     import dataclasses
 
-    from ..project_file import ProjectFileError, clean_measurements, clean_points, validate_project
+    from ..project_file import ProjectFileError, clean_measurements, clean_photos, clean_points, validate_project
 
-    shell = dataclasses.replace(project, photos=[
-        dataclasses.replace(p, measurements=[]) if clean_measurements(p.measurements) else p for p in project.photos],
-        points={} if clean_points(project.points.values()) else project.points)
+    clean = [clean_measurements(p.measurements) if p.measurements else True for p in project.photos]
+    if all(clean) and clean_photos(project.photos, {c.id for c in project.cameras.values()}):
+        photos = []  # every photo passes as it is: the loader's check is left the cameras, points and settings
+    else:
+        photos = [dataclasses.replace(p, measurements=[]) if ok else p for p, ok in zip(project.photos, clean)]
+    shell = dataclasses.replace(project, photos=photos,
+                                points={} if clean_points(project.points.values()) else project.points)
     try:
         validate_project(shell, source)
     except ProjectFileError as exc:
