@@ -835,7 +835,6 @@ def clean_measurements(measurements) -> bool:
     and no point is measured twice on it (``_Validator.photo``), looked at field by field over the
     whole list: what lets an import of millions of measurements be validated in C-level passes.
     Only a speed-up, as ``_clean_measurement``: False sends the photo through the full check."""
-    from itertools import product
     from operator import attrgetter
 
     if not measurements:
@@ -845,20 +844,34 @@ def clean_measurements(measurements) -> bool:
             and set(map(type, ys)) == {float} and set(map(type, actives)) == {bool}
             and math.isfinite(sum(xs)) and math.isfinite(sum(ys))):  # a sum is finite only if every term is
         return False
-    # the other fields take few distinct values: each combination goes through the record check once (every
-    # combination of the fields' distinct values when there are few: a superset, found without a tuple a record)
-    rest = ("unit", "sigma_um", "kind", "source", "correlation", "match_sigma_px")
-    distinct = [set(map(attrgetter(f), measurements)) for f in rest]
-    combinations = set(product(*distinct)) if math.prod(map(len, distinct)) <= 64 \
-        else set(map(attrgetter(*rest), measurements))
-    for unit, sigma, kind, source, corr, msig in combinations:
-        record = {"point": "p", "x": 0.0, "y": 0.0, "unit": unit, "sigma_um": sigma, "active": True, "kind": kind,
-                  "source": source, "correlation": corr, "match_sigma_px": msig}
-        if _clean_measurement(record) is None:
-            return False
-    if any(c[2] == "fiducial" for c in combinations):
-        return len(set(zip(ids, (m.kind == "fiducial" for m in measurements)))) == len(ids)
+    # the other fields take few distinct values: each combination goes through the record check once
+    rest = [list(map(attrgetter(f), measurements)) for f in ("unit", "sigma_um", "kind", "source", "correlation",
+                                                             "match_sigma_px")]
+
+    def passes(combination) -> bool:
+        unit, sigma, kind, source, corr, msig = combination
+        return _clean_measurement({"point": "p", "x": 0.0, "y": 0.0, "unit": unit, "sigma_um": sigma, "active": True,
+                                   "kind": kind, "source": source, "correlation": corr,
+                                   "match_sigma_px": msig}) is not None
+
+    if not _combinations_pass(rest, passes):
+        return False
+    if "fiducial" in set(rest[2]):
+        return len(set(zip(ids, (k == "fiducial" for k in rest[2])))) == len(ids)
     return len(set(ids)) == len(ids)
+
+
+def _combinations_pass(columns: list[list], passes) -> bool:
+    """True when ``passes`` holds for each combination of values the rows of ``columns`` (lists of
+    equal length, hashable values of few distinct) have. Tried first on every combination of each
+    column's distinct values when there are few (a superset of the rows', found without a tuple a
+    row), else, or when one of those fails, on the combinations that occur."""
+    from itertools import product
+
+    distinct = [set(c) for c in columns]
+    if math.prod(map(len, distinct)) <= 64 and all(map(passes, product(*distinct))):
+        return True
+    return all(map(passes, set(zip(*columns))))
 
 
 def _clean_point(g) -> Optional[GroundPoint]:
@@ -903,14 +916,13 @@ def clean_points(points) -> bool:
     if np.isinf(values).any() or int(np.isnan(values).sum()) != sum(map(sum, missing)):
         return False
     # roles, sigmas, names and which coordinates are given take few distinct values: each once through the record check
-    rest = set(zip(map(attrgetter("role"), points), *missing, map(attrgetter("sigma_m"), points),
-                   map(attrgetter("name"), points)))
-    for role, no_x, no_y, no_z, sigma, name in rest:
-        record = {"id": "p", "role": role, "X": None if no_x else 0.0, "Y": None if no_y else 0.0,
-                  "Z": None if no_z else 0.0, "sigma_m": list(sigma), "name": name}
-        if _clean_point(record) is None:
-            return False
-    return True
+    def passes(combination) -> bool:
+        role, no_x, no_y, no_z, sigma, name = combination
+        return _clean_point({"id": "p", "role": role, "X": None if no_x else 0.0, "Y": None if no_y else 0.0,
+                             "Z": None if no_z else 0.0, "sigma_m": list(sigma), "name": name}) is not None
+
+    return _combinations_pass([list(map(attrgetter("role"), points)), *missing,
+                               list(map(attrgetter("sigma_m"), points)), list(map(attrgetter("name"), points))], passes)
 
 
 def clean_photos(photos, camera_ids) -> bool:
