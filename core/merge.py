@@ -5,11 +5,12 @@ other."""
 from __future__ import annotations
 
 import copy
+from operator import attrgetter
 
 import numpy as np
 
 from .formats import FormatError
-from .model import Measurement, Project
+from .model import Project
 
 
 def merge_projects(base: Project, piece: Project) -> Project:
@@ -53,29 +54,33 @@ def merge_projects(base: Project, piece: Project) -> Project:
             pp_new = new.cameras[target.camera_id].principal_point_mm
             pp_piece = piece.cameras[p.camera_id].principal_point_mm
             dx, dy = pp_new[0] - pp_piece[0], pp_new[1] - pp_piece[1]
-        incoming = []
-        for m in p.measurements:
+        incoming = p.measurements
+        for m in incoming:
             if m.unit == "mm":
                 m.x, m.y = m.x + dx, m.y + dy
                 if m.kind != "fiducial":
                     m.x, m.y = _as_measured(new, target, m.x, m.y)
-            incoming.append(m)
         # a measurement of the same point (fiducial or not) replaces the old one, the last of the piece's winning:
         # one pass over the photo's list instead of one a measurement (linear, not quadratic, in the marks)
-        last: dict[tuple[str, bool], Measurement] = {}
-        for m in incoming:
-            key = (m.point_id, m.kind == "fiducial")
-            last.pop(key, None)
-            last[key] = m
-        target.measurements = [o for o in target.measurements
-                               if (o.point_id, o.kind == "fiducial") not in last] + list(last.values())
+        keys = list(zip(map(attrgetter("point_id"), incoming), (m.kind == "fiducial" for m in incoming)))
+        last = dict(zip(keys, incoming))
+        if len(last) < len(incoming):  # a point given twice: the piece's last, in the order of those last ones
+            last = {}
+            for key, m in zip(keys, incoming):
+                last.pop(key, None)
+                last[key] = m
+        old = target.measurements
+        target.measurements = ([o for o in old if (o.point_id, o.kind == "fiducial") not in last] if old else []) \
+            + list(last.values())
     for g in piece.points.values():
         new.points[g.id] = g
     from .formats.lines import measurement_kind
 
-    for _, m in new.iter_measurements():
-        if m.point_id in piece.points:
-            m.kind = measurement_kind(new.point_role(m.point_id))
+    kinds = {pid: measurement_kind(new.point_role(pid)) for pid in piece.points}  # once a point, not once a mark
+    for p in new.photos if kinds else ():
+        for m in p.measurements:
+            if m.point_id in kinds and m.kind != "fiducial":
+                m.kind = kinds[m.point_id]
     new.sort_photos()
     return new
 
