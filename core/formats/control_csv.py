@@ -56,8 +56,11 @@ SAME_POINT_M = 1e-3  # rows of one gcp_name must agree to this
 # --------------------------------------------------------------------------- read
 def detect_flavour(path) -> str:
     """``odm`` if the first line is a CRS rather than a row of numbers, else ``metashape``."""
-    for _, s in data_lines(path):
-        return "odm" if _looks_like_crs(s) else "metashape"
+    text = read_text(path)
+    end = text.find("\n", 1 << 16) + 1  # the lines up to a newline past the first 64 kB: the first ones of the file
+    for part in ((text[:end], text) if end else (text,)):
+        for _, s in data_lines(path, None, part):
+            return "odm" if _looks_like_crs(s) else "metashape"
     return "metashape"
 
 
@@ -349,16 +352,17 @@ def read(source, into: Optional[Project] = None, flavour: str = "auto", sigma_m=
     if marks:
         if into is None:
             raise FormatError(f"{source}: a gcp_list's image marks need a project with the photos (--into PROJECT)")
-        unmatched = []
-        by_photo: dict[str, Photo] = {}
         match = PhotoMatcher(into)
         photo_of = {image: match(image) for image in dict.fromkeys(image for image, _, _ in marks)}
-        for image, m, line in marks:
-            photo = photo_of[image]
-            if photo is None:
-                unmatched.append(image)
-                continue
-            by_photo.setdefault(photo.id, Photo(id=photo.id, camera_id=photo.camera_id)).measurements.append(m)
+        unmatched = [image for image, photo in photo_of.items() if photo is None]
+        by_photo: dict[str, Photo] = {}  # one a project photo, in the order of their first marks
+        for photo in photo_of.values():
+            if photo is not None and photo.id not in by_photo:
+                by_photo[photo.id] = Photo(id=photo.id, camera_id=photo.camera_id)
+        marks_of = {image: by_photo[photo.id].measurements for image, photo in photo_of.items() if photo is not None}
+        for image, m, _ in marks:
+            if image in marks_of:
+                marks_of[image].append(m)
         if not by_photo:
             raise FormatError(f"{source}: no image name matches a photo of the project (first: {marks[0][0]})")
         if unmatched:
