@@ -272,3 +272,31 @@ def test_update_with_a_known_project_reads_the_file_only_when_it_changed(tmp_pat
     save_project(other, path)
     update_project(path, seen.append, known=(fingerprint, project))
     assert seen[-1] is not project and seen[-1].name == "edited elsewhere", "changed on disk: read again"
+
+
+def test_clean_photos_passes_only_what_the_loader_passes():
+    """An import whose photos all pass ``clean_photos`` skips the loader's photo check: each photo field
+    the loader refuses must fail ``clean_photos`` and still be refused by the import check."""
+    import math
+
+    from triplet_at.core.formats import FormatError
+    from triplet_at.core.formats.guard import checked_import
+    from triplet_at.core.model import Camera, ExteriorOrientation, Photo, Project
+    from triplet_at.core.project_file import clean_photos
+
+    def block(**change):
+        photos = [Photo(id=str(k), camera_id="c", approx_eo=ExteriorOrientation(1.0, 2.0, 3.0)) for k in range(3)]
+        for key, value in change.items():
+            setattr(photos[1], key, value)
+        return Project(cameras={"c": Camera(id="c", focal_mm=100.0)}, photos=photos)
+
+    good = block()
+    assert clean_photos(good.photos, {"c"}) and checked_import(good, "f") is good
+    assert clean_photos(block(camera_id="").photos, {"c"})  # the loader accepts a photo without a camera
+    for change in ({"id": ""}, {"id": "0"}, {"camera_id": "nope"}, {"strip": True}, {"position": 1.5},
+                   {"image": 3}, {"approx_eo": ExteriorOrientation(math.nan, 2.0, 3.0)},
+                   {"approx_eo": ExteriorOrientation(1.0, 2.0, math.inf)}):
+        project = block(**change)
+        assert not clean_photos(project.photos, {"c"}), change
+        with pytest.raises(FormatError, match="cannot be loaded"):
+            checked_import(project, "f")
