@@ -173,7 +173,8 @@ def _odm_fast(text: str, sig) -> Optional[tuple[str, dict[str, GroundPoint], lis
         return None
     t = parsed[0]
     if sep is not None:  # fields stripped, and none empty (the reader drops empty ones)
-        t.tokens[:] = list(map(str.strip, t.tokens.tolist()))
+        if not t.bare:
+            t.tokens[:] = list(map(str.strip, t.tokens.tolist()))
         if not all(t.tokens):
             return None
     vals = [floats(t.column(j)) for j in range(5)]
@@ -291,7 +292,7 @@ def _metashape_fast(text: str, default) -> Optional[tuple[Optional[str], dict[st
     n = int(t.count[rows[0]]) if len(rows) else 0
     if n not in (4, 7, 8) or (t.count[rows] != n).any():
         return None
-    col = [list(map(str.strip, t.column(j, rows))) for j in range(n)]
+    col = [t.column(j, rows, strip=True) for j in range(n)]
     labels = col[0]
     if not all(labels) or len(set(labels)) != len(labels):
         return None

@@ -162,16 +162,16 @@ def _observations_fast(text: str, ppx: float, ppy: float) -> Optional[list[tuple
     t = table(body, ",", 2)
     if t is None or not len(t.count) or (t.count != len(header)).any():
         return None
-    col = {h: list(map(str.strip, t.column(j))) for j, h in enumerate(header)}
+    col = {h: t.column(j, strip=True) for j, h in enumerate(header)}
     photos, points = col["photo"], col["point"]
-    if not all(photos) or not all(points) or any(p.startswith("#") for p in photos) \
+    if not all(photos) or not all(points) or "#" in body and any(p.startswith("#") for p in photos) \
             or len(set(zip(photos, points))) != len(photos):
         return None
     xs, ys = floats(col["x_mm"]), floats(col["y_mm"])
     if xs is None or ys is None:
         return None
     sigmas = [None] * len(photos)
-    if "sigma_um" in col:
+    if "sigma_um" in col and any(col["sigma_um"]):
         given = [k for k, v in enumerate(col["sigma_um"]) if v]
         values = floats([col["sigma_um"][k] for k in given])
         if values is None or (values <= 0).any():
@@ -298,8 +298,9 @@ def _import_csv(observations, control, camera, strip_order, image_sigma_um, name
             ph = Photo(id=pid, camera_id=cam.id, strip=s, position=k)
             by_photo[pid] = ph
             project.photos.append(ph)
+    marks_of = {pid: ph.measurements for pid, ph in by_photo.items()}
     for pid, m, _ in obs:
-        by_photo[pid].measurements.append(m)
+        marks_of[pid].append(m)
     for g in ground:
         project.points[g.id] = g
     set_measurement_kinds(project)

@@ -135,13 +135,17 @@ class Table:
     lineno: np.ndarray  # the file's line number (from 1) of each row
     count: np.ndarray  # fields of each row
     start: np.ndarray  # index in ``tokens`` of each row's first field
+    bare: bool = True  # no field has white space to strip (split at white space, or a text without any)
 
-    def column(self, j: int, rows=None) -> list[str]:
-        """Field ``j`` of the given rows (a boolean mask or indices; all rows when None), as a list."""
+    def column(self, j: int, rows=None, strip: bool = False) -> list[str]:
+        """Field ``j`` of the given rows (a boolean mask or indices; all rows when None), as a list;
+        ``strip``: each field ``str.strip``-ped (as the line-by-line readers strip CSV fields)."""
         start = self.start if rows is None else self.start[rows]
-        return self.tokens[start + j].tolist()
+        out = self.tokens[start + j].tolist()
+        return list(map(str.strip, out)) if strip and not self.bare else out
 
 
+ASCII_SPACE = " \t\r\x0b\x0c\x1c\x1d\x1e\x1f"  # what ``str.strip`` strips of an ASCII text, but "\n"
 FAST_PATH = True  # False: every reader goes line by line (the tests compare the two ways on mutated files)
 
 
@@ -178,7 +182,8 @@ def table(text: str, sep: Optional[str] = None, first_line: int = 1) -> Optional
     tokens[:] = list(chain.from_iterable(rows))
     start = np.zeros(len(count), np.intp)
     np.cumsum(count[:-1], out=start[1:])
-    return Table(tokens, keep + first_line, count, start)
+    bare = sep is None or text.isascii() and not any(c in text for c in ASCII_SPACE)
+    return Table(tokens, keep + first_line, count, start, bare)
 
 
 def data_table(text: str, sep: Optional[str] = None, first_line: int = 1) -> Optional[tuple[Table, list[str]]]:
@@ -271,11 +276,13 @@ def set_measurement_kinds(piece: Project, into: Optional[Project] = None) -> Non
         return
     kinds = {g.id: measurement_kind(g.role) for g in (into.points.values() if into is not None else ())}
     kinds.update((g.id, measurement_kind(g.role)) for g in piece.points.values())
-    if all(kind == "tie" for kind in kinds.values()):
-        kinds = {}
+    kinds = {pid: kind for pid, kind in kinds.items() if kind != "tie"}  # the others are ties
     for p in piece.photos if kinds else ():
         for m in p.measurements:
-            m.kind = kinds.get(m.point_id, "tie")
+            if m.point_id in kinds:
+                m.kind = kinds[m.point_id]
+            elif m.kind != "tie":
+                m.kind = "tie"
 
 
 def photo_name(photo: Photo) -> str:

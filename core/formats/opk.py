@@ -109,9 +109,8 @@ def _orientations_fast(text: str) -> Optional[tuple[list[tuple[str, ExteriorOrie
         rows = rows[1:]  # a header line
     if not len(rows) or (t.count[rows] < 7).any():
         return None
-    strip = (lambda col: list(map(str.strip, col))) if sep else (lambda col: col)
-    names = strip(t.column(0, rows))
-    values = [floats(strip(t.column(j, rows))) for j in range(1, 7)]
+    names = t.column(0, rows, strip=True)
+    values = [floats(t.column(j, rows, strip=True)) for j in range(1, 7)]
     if not all(names) or len(set(names)) != len(names) or any(v is None for v in values):
         return None
     eos = list(map(ExteriorOrientation, *(v.tolist() for v in values)))

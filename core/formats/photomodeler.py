@@ -106,7 +106,7 @@ def _marks_fast(t: Optional[Table], columns, photo_names) -> Optional[dict[str, 
         nums = np.fromiter(map(int, numbers), np.int64, len(numbers))
     except ValueError:
         return None
-    xs, ys, ids = floats(t.column(cx)), floats(t.column(cy)), list(map(str.strip, t.column(ci)))
+    xs, ys, ids = floats(t.column(cx)), floats(t.column(cy)), t.column(ci, strip=True)
     if xs is None or ys is None or not all(ids):
         return None
     if photo_names is not None:
