@@ -40,6 +40,7 @@ from .lines import (
     data_table,
     floats,
     is_number,
+    iter_lines,
     measurement_pixels,
     number,
     photo_name,
@@ -56,10 +57,9 @@ SAME_POINT_M = 1e-3  # rows of one gcp_name must agree to this
 # --------------------------------------------------------------------------- read
 def detect_flavour(path) -> str:
     """``odm`` if the first line is a CRS rather than a row of numbers, else ``metashape``."""
-    text = read_text(path)
-    end = text.find("\n", 1 << 16) + 1  # the lines up to a newline past the first 64 kB: the first ones of the file
-    for part in ((text[:end], text) if end else (text,)):
-        for _, s in data_lines(path, None, part):
+    for _, line in iter_lines(read_text(path)):  # the first data line (as data_lines finds it), not all split
+        s = line.strip()
+        if s and not s.startswith("#"):
             return "odm" if _looks_like_crs(s) else "metashape"
     return "metashape"
 

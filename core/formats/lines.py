@@ -98,6 +98,18 @@ def read_lines(path, text: Optional[str] = None) -> list[tuple[int, str]]:
     return list(enumerate((read_text(path) if text is None else text).splitlines(), 1))
 
 
+def iter_lines(text: str, chunk: int = 1 << 16) -> Iterator[tuple[int, str]]:
+    """``enumerate(text.splitlines(), 1)`` split a piece at a time (each cut after a "\n", where
+    ``splitlines`` cuts too): a reader that looks at the first lines only splits only those."""
+    lineno, pos = 0, 0
+    while pos < len(text):
+        end = text.find("\n", pos + chunk) + 1 or len(text)
+        for line in text[pos:end].splitlines():
+            lineno += 1
+            yield lineno, line
+        pos = end
+
+
 def data_lines(path, comments: Optional[list[str]] = None, text: Optional[str] = None) -> Iterator[tuple[int, str]]:
     """(line number, stripped text) of the lines that are neither blank nor ``#`` comments (of ``text``
     when the file is already read); the stripped comment lines are appended to ``comments`` when given."""

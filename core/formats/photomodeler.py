@@ -18,7 +18,7 @@ import numpy as np
 from ..atomic import write_atomic
 from ..model import Measurement
 from . import FormatError
-from .lines import Table, csv_rows, data_lines, floats, number, quoted, read_text, shorten, table
+from .lines import Table, csv_rows, data_lines, floats, iter_lines, number, quoted, read_text, shorten, table
 
 HEADER_START = "Object Point ID"
 
@@ -115,13 +115,13 @@ def _marks_fast(t: Optional[Table], columns, photo_names) -> Optional[dict[str, 
             return None
     else:
         names = None
-    if len(set(zip(nums.tolist(), ids))) != len(ids):
-        return None  # a point marked twice on a photo: the line-by-line reader names it
     first_rows = np.unique(nums, return_index=True)[1]  # photos in the order of their first mark
     order = np.argsort(nums, kind="stable")
-    marks = list(map(Measurement, np.array(ids, dtype=object)[order].tolist(), xs[order].tolist(), ys[order].tolist(),
-                     repeat("px")))
+    ids = np.array(ids, dtype=object)[order].tolist()
     bounds = np.r_[0, np.cumsum(np.bincount(nums[order] - nums.min()))].tolist()
+    if any(len(set(ids[a:b])) != b - a for a, b in zip(bounds, bounds[1:])):
+        return None  # a point marked twice on a photo: the line-by-line reader names it
+    marks = list(map(Measurement, ids, xs[order].tolist(), ys[order].tolist(), repeat("px")))
     out: dict[str, list[Measurement]] = {}
     for n in nums[np.sort(first_rows)].tolist():
         k = n - int(nums.min())
@@ -216,7 +216,7 @@ def preamble_photo_names(path) -> Optional[list[str]]:
         text = read_text(path)
     except FormatError:
         return None  # read_marks says why
-    for lineno, line in enumerate(text.splitlines(), 1):
+    for lineno, line in iter_lines(text):
         if line.startswith(HEADER_START):
             return None
         if line.startswith(PHOTOS_PREAMBLE):
