@@ -296,8 +296,11 @@ def _metashape_fast(text: str, default) -> Optional[tuple[Optional[str], dict[st
     labels = col[0]
     if not all(labels) or len(set(labels)) != len(labels):
         return None
-    given = [np.array(list(map(bool, c))) for c in col[1:7]] if n >= 7 else \
-        [np.array(list(map(bool, c))) for c in col[1:4]] + [np.zeros(len(labels), bool)] * 3
+    def present(c):  # which fields are not empty
+        return np.ones(len(c), bool) if all(c) else np.fromiter(map(bool, c), bool, len(c))
+
+    given = [present(c) for c in col[1:7]] if n >= 7 else \
+        [present(c) for c in col[1:4]] + [np.zeros(len(labels), bool)] * 3
     values = []
     for j in range(6):
         v = np.full(len(labels), np.nan)

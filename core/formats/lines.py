@@ -307,10 +307,11 @@ class PhotoMatcher:
     of a large block is then read in linear time). Same rules and precedence as ``match_photo``."""
 
     def __init__(self, project: Project):
-        self.by_id: dict[str, Photo] = {}
+        from operator import attrgetter
+
+        backwards = project.photos[::-1]  # the first photo of an id is put in last: it wins, as in match_photo
+        self.by_id: dict[str, Photo] = dict(zip(map(attrgetter("id"), backwards), backwards))
         self.by_image: dict[str, Photo] = {}
-        for p in project.photos:
-            self.by_id.setdefault(p.id, p)
         for p in project.photos:
             if p.image:
                 self.by_image.setdefault(PurePath(p.image).name, p)
