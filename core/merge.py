@@ -5,7 +5,8 @@ other."""
 from __future__ import annotations
 
 import copy
-from operator import attrgetter
+from itertools import repeat
+from operator import attrgetter, eq
 
 import numpy as np
 
@@ -55,14 +56,15 @@ def merge_projects(base: Project, piece: Project) -> Project:
             pp_piece = piece.cameras[p.camera_id].principal_point_mm
             dx, dy = pp_new[0] - pp_piece[0], pp_new[1] - pp_piece[1]
         incoming = p.measurements
-        for m in incoming:
+        for m in incoming if "mm" in set(map(attrgetter("unit"), incoming)) else ():
             if m.unit == "mm":
                 m.x, m.y = m.x + dx, m.y + dy
                 if m.kind != "fiducial":
                     m.x, m.y = _as_measured(new, target, m.x, m.y)
         # a measurement of the same point (fiducial or not) replaces the old one, the last of the piece's winning:
         # one pass over the photo's list instead of one a measurement (linear, not quadratic, in the marks)
-        keys = list(zip(map(attrgetter("point_id"), incoming), (m.kind == "fiducial" for m in incoming)))
+        keys = list(zip(map(attrgetter("point_id"), incoming), map(eq, map(attrgetter("kind"), incoming),
+                                                                   repeat("fiducial"))))
         last = dict(zip(keys, incoming))
         if len(last) < len(incoming):  # a point given twice: the piece's last, in the order of those last ones
             last = {}
