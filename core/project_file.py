@@ -846,16 +846,33 @@ def clean_measurements(measurements) -> bool:
             and math.isfinite(sum(xs)) and math.isfinite(sum(ys))):  # a sum is finite only if every term is
         return False
     # the other fields take few distinct values: each combination goes through the record check once
-    rest = attrgetter("unit", "sigma_um", "kind", "source", "correlation", "match_sigma_px")
-    combinations = set(map(rest, measurements))
-    for unit, sigma, kind, source, corr, msig in combinations:
-        record = {"point": "p", "x": 0.0, "y": 0.0, "unit": unit, "sigma_um": sigma, "active": True, "kind": kind,
-                  "source": source, "correlation": corr, "match_sigma_px": msig}
-        if _clean_measurement(record) is None:
-            return False
-    if any(c[2] == "fiducial" for c in combinations):
-        return len(set(zip(ids, (m.kind == "fiducial" for m in measurements)))) == len(ids)
+    rest = [list(map(attrgetter(f), measurements)) for f in ("unit", "sigma_um", "kind", "source", "correlation",
+                                                             "match_sigma_px")]
+
+    def passes(combination) -> bool:
+        unit, sigma, kind, source, corr, msig = combination
+        return _clean_measurement({"point": "p", "x": 0.0, "y": 0.0, "unit": unit, "sigma_um": sigma, "active": True,
+                                   "kind": kind, "source": source, "correlation": corr,
+                                   "match_sigma_px": msig}) is not None
+
+    if not _combinations_pass(rest, passes):
+        return False
+    if "fiducial" in set(rest[2]):
+        return len(set(zip(ids, (k == "fiducial" for k in rest[2])))) == len(ids)
     return len(set(ids)) == len(ids)
+
+
+def _combinations_pass(columns: list[list], passes) -> bool:
+    """True when ``passes`` holds for each combination of values the rows of ``columns`` (lists of
+    equal length, hashable values of few distinct) have. Tried first on every combination of each
+    column's distinct values when there are few (a superset of the rows', found without a tuple a
+    row), else, or when one of those fails, on the combinations that occur."""
+    from itertools import product
+
+    distinct = [set(c) for c in columns]
+    if math.prod(map(len, distinct)) <= 64 and all(map(passes, product(*distinct))):
+        return True
+    return all(map(passes, set(zip(*columns))))
 
 
 def _clean_point(g) -> Optional[GroundPoint]:
@@ -900,14 +917,37 @@ def clean_points(points) -> bool:
     if np.isinf(values).any() or int(np.isnan(values).sum()) != sum(map(sum, missing)):
         return False
     # roles, sigmas, names and which coordinates are given take few distinct values: each once through the record check
-    rest = set(zip(map(attrgetter("role"), points), *missing, map(attrgetter("sigma_m"), points),
-                   map(attrgetter("name"), points)))
-    for role, no_x, no_y, no_z, sigma, name in rest:
-        record = {"id": "p", "role": role, "X": None if no_x else 0.0, "Y": None if no_y else 0.0,
-                  "Z": None if no_z else 0.0, "sigma_m": list(sigma), "name": name}
-        if _clean_point(record) is None:
-            return False
-    return True
+    def passes(combination) -> bool:
+        role, no_x, no_y, no_z, sigma, name = combination
+        return _clean_point({"id": "p", "role": role, "X": None if no_x else 0.0, "Y": None if no_y else 0.0,
+                             "Z": None if no_z else 0.0, "sigma_m": list(sigma), "name": name}) is not None
+
+    return _combinations_pass([list(map(attrgetter("role"), points)), *missing,
+                               list(map(attrgetter("sigma_m"), points)), list(map(attrgetter("name"), points))], passes)
+
+
+def clean_photos(photos, camera_ids) -> bool:
+    """As ``clean_measurements``, for a project's Photos without their measurements: True when each
+    would pass ``_Validator.photo`` without a problem (a string id, not empty and not given twice, a
+    camera empty or one of ``camera_ids``, an image null or a string, integer strip and position, an
+    orientation of six finite floats or none); False sends them through the full check."""
+    from itertools import chain
+    from operator import attrgetter
+
+    photos = list(photos)
+    if not photos:
+        return True
+    ids, cams, images, strips, positions, eos = (list(map(attrgetter(f), photos)) for f in (
+        "id", "camera_id", "image", "strip", "position", "approx_eo"))
+    if not (set(map(type, ids)) == {str} and all(ids) and len(set(ids)) == len(ids)
+            and set(map(type, cams)) == {str} and set(cams) - {""} <= set(camera_ids)
+            and set(map(type, images)) <= {str, type(None)} and set(map(type, chain(strips, positions))) == {int}):
+        return False
+    given = [e for e in eos if e is not None]
+    if not set(map(type, given)) <= {ExteriorOrientation}:
+        return False
+    values = list(chain.from_iterable(map(attrgetter("X0", "Y0", "Z0", "omega_deg", "phi_deg", "kappa_deg"), given)))
+    return set(map(type, values)) <= {float} and math.isfinite(sum(values))  # finite only if every term is
 
 
 def load_or_none(path) -> tuple[Optional[Project], Optional[str]]:

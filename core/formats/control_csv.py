@@ -40,6 +40,7 @@ from .lines import (
     data_table,
     floats,
     is_number,
+    iter_lines,
     measurement_pixels,
     number,
     photo_name,
@@ -56,8 +57,10 @@ SAME_POINT_M = 1e-3  # rows of one gcp_name must agree to this
 # --------------------------------------------------------------------------- read
 def detect_flavour(path) -> str:
     """``odm`` if the first line is a CRS rather than a row of numbers, else ``metashape``."""
-    for _, s in data_lines(path):
-        return "odm" if _looks_like_crs(s) else "metashape"
+    for _, line in iter_lines(read_text(path)):  # the first data line (as data_lines finds it), not all split
+        s = line.strip()
+        if s and not s.startswith("#"):
+            return "odm" if _looks_like_crs(s) else "metashape"
     return "metashape"
 
 
@@ -170,7 +173,8 @@ def _odm_fast(text: str, sig) -> Optional[tuple[str, dict[str, GroundPoint], lis
         return None
     t = parsed[0]
     if sep is not None:  # fields stripped, and none empty (the reader drops empty ones)
-        t.tokens[:] = list(map(str.strip, t.tokens.tolist()))
+        if not t.bare:
+            t.tokens[:] = list(map(str.strip, t.tokens.tolist()))
         if not all(t.tokens):
             return None
     vals = [floats(t.column(j)) for j in range(5)]
@@ -288,12 +292,15 @@ def _metashape_fast(text: str, default) -> Optional[tuple[Optional[str], dict[st
     n = int(t.count[rows[0]]) if len(rows) else 0
     if n not in (4, 7, 8) or (t.count[rows] != n).any():
         return None
-    col = [list(map(str.strip, t.column(j, rows))) for j in range(n)]
+    col = [t.column(j, rows, strip=True) for j in range(n)]
     labels = col[0]
     if not all(labels) or len(set(labels)) != len(labels):
         return None
-    given = [np.array(list(map(bool, c))) for c in col[1:7]] if n >= 7 else \
-        [np.array(list(map(bool, c))) for c in col[1:4]] + [np.zeros(len(labels), bool)] * 3
+    def present(c):  # which fields are not empty
+        return np.ones(len(c), bool) if all(c) else np.fromiter(map(bool, c), bool, len(c))
+
+    given = [present(c) for c in col[1:7]] if n >= 7 else \
+        [present(c) for c in col[1:4]] + [np.zeros(len(labels), bool)] * 3
     values = []
     for j in range(6):
         v = np.full(len(labels), np.nan)
@@ -349,16 +356,17 @@ def read(source, into: Optional[Project] = None, flavour: str = "auto", sigma_m=
     if marks:
         if into is None:
             raise FormatError(f"{source}: a gcp_list's image marks need a project with the photos (--into PROJECT)")
-        unmatched = []
-        by_photo: dict[str, Photo] = {}
         match = PhotoMatcher(into)
         photo_of = {image: match(image) for image in dict.fromkeys(image for image, _, _ in marks)}
-        for image, m, line in marks:
-            photo = photo_of[image]
-            if photo is None:
-                unmatched.append(image)
-                continue
-            by_photo.setdefault(photo.id, Photo(id=photo.id, camera_id=photo.camera_id)).measurements.append(m)
+        unmatched = [image for image, photo in photo_of.items() if photo is None]
+        by_photo: dict[str, Photo] = {}  # one a project photo, in the order of their first marks
+        for photo in photo_of.values():
+            if photo is not None and photo.id not in by_photo:
+                by_photo[photo.id] = Photo(id=photo.id, camera_id=photo.camera_id)
+        marks_of = {image: by_photo[photo.id].measurements for image, photo in photo_of.items() if photo is not None}
+        for image, m, _ in marks:
+            if image in marks_of:
+                marks_of[image].append(m)
         if not by_photo:
             raise FormatError(f"{source}: no image name matches a photo of the project (first: {marks[0][0]})")
         if unmatched:
