@@ -75,10 +75,10 @@ def _cmd_info(args) -> int:
     outside = images_outside_folder(project, args.project)
     if outside:
         print(f"note: {outside_images_message(outside)}")
-    print("measurements per photo:")
+    print("measurements per photo (strips and photos counted from 1, as the GUI shows them):")
     for strip in project.strips():
         for p in strip:
-            print(f"  strip {p.strip} #{p.position:<3d} {p.id:<12s} {c['measurements_per_photo'][p.id]:5d}")
+            print(f"  strip {p.strip + 1} #{p.position + 1:<3d} {p.id:<12s} {c['measurements_per_photo'][p.id]:5d}")
     return 0
 
 

@@ -65,3 +65,15 @@ def test_solve_imports_only_what_it_uses(tmp_path):
     ap = build_parser()  # the full parser still has every command
     sub = next(a for a in ap._actions if a.dest == "command")
     assert {"solve", "info", "import", "export", "report", "fiducials", "autotie"} <= set(sub.choices)
+
+
+def test_info_counts_strips_and_photos_from_1_as_the_gui_does(capsys):
+    """The file keeps 0-based strip indices and positions; ``info`` shows them as the GUI does, from 1."""
+    from triplet_at.core.project_file import load_project
+    from triplet_at.core.samples import SYNTHETIC_PROJECT
+
+    first = min(load_project(SYNTHETIC_PROJECT).photos, key=lambda p: (p.strip, p.position))
+    assert (first.strip, first.position) == (0, 0)
+    assert main(["info", str(SYNTHETIC_PROJECT)]) == 0
+    lines = [ln.split() for ln in capsys.readouterr().out.splitlines() if ln.startswith("  strip ")]
+    assert lines[0][:4] == ["strip", "1", "#1", first.id] and not any(ln[1] == "0" for ln in lines)
