@@ -348,7 +348,7 @@ def html_report(project: Project, report: SolveReport, comparison: Optional[list
         parts.append(f"<h2>Windows ({len(wins)})</h2>")
         parts.append(_table(["#", "photos", "σ0", "redundancy", "iterations", "rejected", "join RMS (m)",
                              "join max (m)", "join scale"],
-                            [(w_.index, "-".join(w_.photos), _f(w_.sigma0, 3), w_.redundancy, w_.iterations,
+                            [(w_.index, ", ".join(w_.photos), _f(w_.sigma0, 3), w_.redundancy, w_.iterations,
                               w_.rejected, _f(w_.join_rms_m), _f(w_.join_max_m), _f(w_.join_scale, 5))
                              for w_ in wins],
                             classes=["warn" if w_.sigma0 > 1.5 or w_.rejected else "" for w_ in wins], text_cols=2))

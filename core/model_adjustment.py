@@ -68,7 +68,7 @@ from .reliability import (
 )
 from .report import ControlTest, SolveError
 from .transform import similarity_closed_form_batched
-from .window import stage_test, windows_global_test
+from .window import stage_test, window_label, windows_global_test
 
 log = logging.getLogger(__name__)
 
@@ -886,7 +886,7 @@ def build_problem(project, obs, wrun, strips_windows: list[list[int]], config: M
     sc, Rm, tm, cnt = similarity_closed_form_batched(mx[src_rows], Xg[mg[src_rows]], mw[src_rows], M)
     if (cnt < 3).any():
         bad = int(np.flatnonzero(cnt < 3)[0])
-        raise SolveError(f"model adjustment: model {'-'.join(wins[bad].photo_ids)} has no start", wins[bad].photo_ids)
+        raise SolveError(f"model adjustment: model {window_label(wins[bad].photo_ids)} has no start", wins[bad].photo_ids)
     # points without a start position: from their first model
     miss = ~np.isfinite(Xg).all(axis=1)
     if miss.any():
@@ -920,7 +920,7 @@ def build_problem(project, obs, wrun, strips_windows: list[list[int]], config: M
     msuspect = np.array([ground_ids[g] in not_located for g in mg], bool) if not_located else np.zeros(len(mg), bool)
     return ModelProblem(n_models=M, ground_ids=ground_ids, mw=mw, mg=mg, mx=mx, mp=P,
                         cg=cg, cx=cx, cp=cW, offset=offset, scale=sc, rotation=Rm, translation=tm, points=Xg,
-                        model_names=['-'.join(w.photo_ids) for w in wins], msigma=msig_g, csigma=csig,
+                        model_names=[window_label(w.photo_ids) for w in wins], msigma=msig_g, csigma=csig,
                         mgroup=mgroup, group_names=group_names, start=start_info, msuspect=msuspect)
 
 

@@ -25,7 +25,7 @@ from .resection import resect
 from .solve import register
 from .transform import Similarity, fit_similarity, similarity_closed_form_batched
 from .window import (WINDOW_NAMES, WindowConfig, WindowError, WindowRun, orient_windows, stage_test, strip_windows,
-                     windows_global_test, windows_vpv)
+                     window_label, windows_global_test, windows_vpv)
 
 log = logging.getLogger(__name__)
 
@@ -133,7 +133,7 @@ def chain_windows(run: WindowRun, window_ids: list[int]) -> StripModel:
         cnt = np.bincount(grp, minlength=J)
         if (cnt < 3).any():
             j = int(np.flatnonzero(cnt < 3)[0])
-            raise SolveError(f"cannot chain {WINDOW_NAMES.get(k)} {'-'.join(wins[j + 1].photo_ids)} to the strip: "
+            raise SolveError(f"cannot chain {WINDOW_NAMES.get(k)} {window_label(wins[j + 1].photo_ids)} to the strip: "
                              f"only {int(cnt[j])} common centres/points", wins[j + 1].photo_ids)
         sc, R, t, _ = similarity_closed_form_batched(src, dst, grp, J)
         d = dst - (sc[grp, None] * (R[grp] @ src[..., None])[..., 0] + t[grp])
@@ -1049,7 +1049,7 @@ def not_located_lines(entries: list[dict], k: int) -> list[str]:
     (``WindowRun.not_located``): the point, the window, the images to check, and what was done."""
     out = []
     for e in entries:
-        where = f"{WINDOW_NAMES[k]} {'-'.join(e['photos'])}"
+        where = f"{WINDOW_NAMES[k]} {window_label(e['photos'])}"
         ws = ", ".join(f"{w:.1f}" for w in e["w"])
         head = (f"point {e['point']}: an error in {e['axis']} detected in {where} (|w| {ws} on "
                 f"{', '.join(e['images'])}, correlation {e['rho']:.2f}) but not located: its {len(e['images'])} "
@@ -1166,7 +1166,7 @@ def _report(project, obs, wrun: WindowRun, models, fits, ground, eo_ground, res_
         photos=eo_ground, points=points, point_roles=roles, residuals=residuals, control_residuals=ctrl_res,
         check_residuals=check_res, photo_sigmas=photo_sigmas, counts=counts,
         details={"windows": windows_detail, "joins": joins, "control_fit": fit_detail, "strip_ties": strip_ties,
-                 "count_table": f"{kind} {'-'.join(typical.photo_ids)}:\n{typical.count_table()}",
+                 "count_table": f"{kind} {window_label(typical.photo_ids)}:\n{typical.count_table()}",
                  "window_seconds": wrun.seconds, "critical_value": crit,
                  "resection_sigma0": {p: float(s) for p, s in zip(obs.photo_ids, res_info["sigma0"])}},
         warnings=warnings)

@@ -43,6 +43,11 @@ from .reliability import (INSEPARABLE_RHO, R_UNCHECKED, above_upper_bound, criti
 log = logging.getLogger(__name__)
 
 WINDOW_NAMES = {2: "pair", 3: "triplet", 4: "quadruplet"}
+
+
+def window_label(photo_ids) -> str:
+    """A window's photos in messages and reports: '1-01, 1-02, 1-03' (ids hold hyphens, so no hyphen join)."""
+    return ", ".join(str(i) for i in photo_ids)
 PARAMETER_NAMES = ("X0", "Y0", "Z0", "omega", "phi", "kappa")
 
 
@@ -640,7 +645,7 @@ def _check_windows(obs, batch, config):
             ids = [obs.photo_ids[i] for i in batch.photos[w]]
             photos.append(pid)
             msgs.append(f"photo {pid} has {n_img[w, s]} point(s) common with the other photos of "
-                        f"{WINDOW_NAMES.get(k, 'window')} {'-'.join(ids)} (at least {config.min_points_per_photo} needed)")
+                        f"{WINDOW_NAMES.get(k, 'window')} {window_label(ids)} (at least {config.min_points_per_photo} needed)")
         raise WindowError("too few points: " + "; ".join(msgs), photos)
     # the redundancy of every window: 2 per image minus the orientation unknowns and 3 per model point
     rays = np.bincount(batch.pt[used], minlength=len(batch.pt_window))
@@ -652,7 +657,7 @@ def _check_windows(obs, batch, config):
         for w in np.flatnonzero(red < 1)[:5]:
             ids = [obs.photo_ids[p] for p in batch.photos[w]]
             photos += ids
-            msgs.append(f"{WINDOW_NAMES.get(k, 'window')} {'-'.join(ids)} has {int(n_pts[w])} common point(s), "
+            msgs.append(f"{WINDOW_NAMES.get(k, 'window')} {window_label(ids)} has {int(n_pts[w])} common point(s), "
                         f"redundancy {int(red[w])} (at least 1 needed to check anything)")
         raise WindowError("too few points: " + "; ".join(msgs), list(dict.fromkeys(photos)))
 
@@ -1035,18 +1040,18 @@ def _finish(obs, batch, config, state, rejected, seconds, rejected_axis, rejecte
         conv = bool(state["converged"][wi])
         msg = ""
         if state["diverged"][wi]:
-            msg = f"{WINDOW_NAMES.get(k)} {'-'.join(ids)}: the solution diverged (check the measurements and the photo order)"
+            msg = f"{WINDOW_NAMES.get(k)} {window_label(ids)}: the solution diverged (check the measurements and the photo order)"
         elif state["bad_depth"][wi]:
-            msg = f"{WINDOW_NAMES.get(k)} {'-'.join(ids)}: points behind a camera (the solution diverged or the photos are not in order)"
+            msg = f"{WINDOW_NAMES.get(k)} {window_label(ids)}: points behind a camera (the solution diverged or the photos are not in order)"
         elif not conv and state["last_step"][wi] < ITERATION_CAP_ACCEPT:
             conv = True  # the cap is reached, but the solution no longer moves: usable, with a warning
-            notes.append(f"{WINDOW_NAMES.get(k)} {'-'.join(ids)}: iteration cap of {config.max_iterations} reached; "
+            notes.append(f"{WINDOW_NAMES.get(k)} {window_label(ids)}: iteration cap of {config.max_iterations} reached; "
                          f"the last change was {state['last_step'][wi]:.1e} (model units / rad), accepted")
         elif not conv:
-            msg = (f"{WINDOW_NAMES.get(k)} {'-'.join(ids)}: did not converge in {state['iterations']} iterations "
+            msg = (f"{WINDOW_NAMES.get(k)} {window_label(ids)}: did not converge in {state['iterations']} iterations "
                    f"(the last change was {state['last_step'][wi]:.1e} model units / rad)")
         elif state["cond"][wi] > DEGENERATE_CONDITION:
-            msg = (f"{WINDOW_NAMES.get(k)} {'-'.join(ids)}: degenerate geometry (condition of the scaled normal "
+            msg = (f"{WINDOW_NAMES.get(k)} {window_label(ids)}: degenerate geometry (condition of the scaled normal "
                    f"equations {state['cond'][wi]:.1e})")
             conv = False
         windows.append(WindowSolution(

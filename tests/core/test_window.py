@@ -180,7 +180,7 @@ def test_zero_redundancy_is_too_few_points():
     obs = ImageObservations(["27", "28"], [str(int(p)) for p in rows[:, 0]], np.repeat([0, 1], n),
                             np.tile(np.arange(n), 2), np.vstack([rows[:, 1:3], rows[:, 3:5]]), np.full(2 * n, 0.005),
                             np.ones(2 * n, bool), np.array([152.15, 152.15]))
-    with pytest.raises(WindowError, match="pair 27-28 has 5 common point.*redundancy 0"):
+    with pytest.raises(WindowError, match="pair 27, 28 has 5 common point.*redundancy 0"):
         orient_windows(obs, [[0, 1]], WindowConfig(k=2))
 
 
