@@ -58,10 +58,10 @@ def _cmd_fiducials(args) -> int:
     # AutoError is a ValueError: one line on stderr, exit 1
     from triplet_at.core.auto.fiducials import AutoError, FiducialConfig, fiducial_commands, measure_fiducials
     from triplet_at.core.auto.templates import draw_template
-    from triplet_at.core.project_file import load_project, save_project
+    from triplet_at.core.project_file import load_project_with_fingerprint
 
     path = Path(args.project)
-    project = load_project(path)
+    project, fingerprint = load_project_with_fingerprint(path)
     ids = args.photos or project.photo_ids()
     unknown = [i for i in ids if i not in project.photo_ids()]
     if unknown:
@@ -89,22 +89,37 @@ def _cmd_fiducials(args) -> int:
         print(res.line())
     print(run.brief())
     if args.save:
-        cmd = fiducial_commands(project, run)
-        if cmd is None:
-            print("nothing to save")
-        else:
-            cmd.do(project)
-            save_project(project, path)
-            print(f"saved the automatic fiducials in {path}")
+        _save(path, project, fingerprint, fiducial_commands(project, run), f"saved the automatic fiducials in {path}")
     return 1 if run.needing_review() else 0
+
+
+def _save(path: Path, project, fingerprint, command, done: str) -> None:
+    """Apply the measurement ``command`` to the project file ``path`` under its lock, as ``solve --save``
+    stores results: refused (ProjectChangedError, nothing written) if the file's data changed on disk while
+    the photos were being measured; its stored results, if another program saved some meanwhile, are kept."""
+    from triplet_at.core.project_file import ProjectChangedError, content_without_results, update_project
+
+    if command is None:
+        print("nothing to save")
+        return
+    loaded = content_without_results(project)
+
+    def change(fresh):
+        if fresh is not project and content_without_results(fresh) != loaded:
+            raise ProjectChangedError(path, ["changed on disk while the photos were being measured; nothing "
+                                             "saved (run again)"])
+        command.do(fresh)
+
+    update_project(path, change, known=(fingerprint, project))
+    print(done)
 
 
 def _cmd_autotie(args) -> int:
     from triplet_at.core.auto.ties import TieConfig, find_tie_points, tie_commands
-    from triplet_at.core.project_file import load_project, save_project
+    from triplet_at.core.project_file import load_project_with_fingerprint
 
     path = Path(args.project)
-    project = load_project(path)
+    project, fingerprint = load_project_with_fingerprint(path)
     cfg = TieConfig(per_area=args.per_area, max_per_photo=args.max_per_photo)
     if args.areas:
         cfg.areas = tuple(args.areas)
@@ -129,13 +144,7 @@ def _cmd_autotie(args) -> int:
         print(f"  {pid:<12s} {n:4d} points, {run.features.get(pid, 0):6d} features (level {run.detection_level.get(pid, 0)})")
     print(run.brief())
     if args.save:
-        cmd = tie_commands(project, run)
-        if cmd is None:
-            print("nothing to save")
-        else:
-            cmd.do(project)
-            save_project(project, path)
-            print(f"saved {len(run.points)} automatic tie points in {path}")
+        _save(path, project, fingerprint, tie_commands(project, run), f"saved {len(run.points)} automatic tie points in {path}")
     return 1 if run.problems or suspects else 0
 
 

@@ -226,3 +226,34 @@ def test_one_place_is_one_point(synthetic, triplet_run):
     for t in again.points:
         for pid, (x, y) in t.rays.items():
             assert all(q != pid or np.hypot(x - u, y - v) > 1.0 for q, u, v in old), (t.point_id, pid)
+
+
+def test_cli_autotie_save_refuses_a_file_edited_while_measuring(tmp_path, capsys, monkeypatch):
+    """autotie --save stores like solve --save: if another program changed the project's data while the
+    photos were being matched, nothing is written and the other program's edit is kept."""
+    import triplet_at.core.auto.ties as ties
+    from triplet_at.app.cli.main import main
+    from triplet_at.core.project_file import save_project
+
+    p = load_project(SYN / "synthetic-strip.tat")
+    p.photos = [ph for ph in p.photos if ph.id in ("1-01", "1-02")]
+    for ph in p.photos:
+        ph.image = str(SYN / ph.image)
+    path = tmp_path / "two.tat"
+    save_project(p, path, keep_backup=False)
+    real = ties.find_tie_points
+
+    def edited_meanwhile(*args, **kwargs):
+        run = real(*args, **kwargs)
+        other = load_project(path)
+        other.photos[0].measurements[0].x += 0.5  # the operator's edit, saved by the GUI meanwhile
+        save_project(other, path, keep_backup=False)
+        return run
+
+    monkeypatch.setattr(ties, "find_tie_points", edited_meanwhile)
+    assert main(["autotie", str(path), "--per-area", "2", "--max-per-photo", "12", "--save"]) == 1
+    errors = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("triplet-at: error")]
+    assert len(errors) == 1 and "changed on disk while the photos were being measured" in errors[0]
+    q = load_project(path)
+    assert not [m for _, m in q.iter_measurements() if m.automatic]
+    assert q.photos[0].measurements[0].x == pytest.approx(p.photos[0].measurements[0].x + 0.5)
