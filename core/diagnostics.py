@@ -19,6 +19,7 @@ import numpy as np
 from .model import Project
 from .reliability import critical_value
 from .report import FLAG_BLUNDER, FLAG_INACTIVE, SolveReport
+from .window import window_label
 
 
 def report_critical_value(project: Project, report: SolveReport) -> float:
@@ -289,10 +290,10 @@ def check_errors_along_strip(report: SolveReport) -> list[CheckError]:
 
 
 def window_sigma_series(report: SolveReport) -> tuple[list[str], np.ndarray]:
-    """Labels ("8936-8937-8938") and sigma0 of every window, in strip order."""
+    """Labels ("8936, 8937, 8938", as every message names a window) and sigma0 of every window, in strip order."""
     d = report.details if isinstance(report.details, dict) else {}
     ws = d.get("windows") or []
-    return ["-".join(w["photos"]) for w in ws], np.array([float(w["sigma0"]) for w in ws])
+    return [window_label(w["photos"]) for w in ws], np.array([float(w["sigma0"]) for w in ws])
 
 
 def _natural(s: str):

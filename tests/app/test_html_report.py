@@ -156,3 +156,16 @@ def test_report_shows_the_global_test_and_the_control_tests():
     assert "why this test" in page and "Baarda" in page
     i = page.index("Control coordinates tested")
     assert f'<tr class="blunder"><td class="t">{q}</td><td class="t">Z</td>' in page[i:]
+
+
+def test_window_sigma_chart_names_windows_as_messages_do(solved):
+    """Photo ids hold hyphens ('1-02'): the chart's window labels are comma-joined, as every message names a
+    window, so '1-01, 1-02, 1-03' cannot be misread as five photos."""
+    from triplet_at.core.window import window_label
+
+    _, rep = solved
+    labels, s0 = dg.window_sigma_series(rep)
+    windows = rep.details["windows"]
+    assert labels == [window_label(w["photos"]) for w in windows]
+    assert all(", " in lab and lab.count(", ") == 2 for lab in labels)
+    assert len(s0) == len(labels) and np.isfinite(s0).all()
