@@ -15,9 +15,8 @@ photo has an approximate orientation as from GNSS/INS) into ``--folder`` and reu
 
 For every case it prints
 
-* the whole process, from outside: ``farm-bench`` (several runs, min / median / max of CPU and wall
-  seconds and peak memory; quote the median) when it is on PATH, else the same figures measured here
-  from the children's resource usage;
+* the whole process, from outside: several runs after a warm-up, min / median / max of the CPU and
+  wall seconds and the peak memory of every finished child (its resource usage; quote the median);
 * a breakdown: the import time of the real command (``python -X importtime``, by package), then, in
   a fresh process that does what the command does, step by step, the CPU seconds of: building the
   parser, loading the project, the snapshot ``--save`` compares against, the triplet strip solution
@@ -38,7 +37,6 @@ import argparse
 import json
 import os
 import re
-import resource
 import shutil
 import statistics
 import subprocess
@@ -78,28 +76,24 @@ def cli_command(path: Path, save: bool, method: str = "bundle") -> list[str]:
 
 
 def whole_process(command: list[str], runs: int) -> list[str]:
-    """farm-bench's figures of ``command`` (its lines of cpu, wall and peak), or our own."""
-    farm = shutil.which("farm-bench")
-    if farm:
-        p = subprocess.run([farm, "-n", str(runs), "--timeout", str(max(100, 30 * runs)), "--", *command],
-                           capture_output=True, text=True, cwd=ROOT)
-        lines = [ln for ln in p.stdout.splitlines() if re.match(r"\S+ (cpu s|wall s|peak MiB|exit)", ln)
-                 or "median" in ln]
-        return lines or [f"farm-bench failed: {p.stderr.strip()[-300:]}"]
-    cpu, wall = [], []
-    subprocess.run(command, capture_output=True, cwd=ROOT)  # warm-up (file cache)
+    """The command's own accounting of ``runs`` whole-process runs after one warm-up (the file cache): CPU
+    (user + system) and wall seconds and peak memory of each finished child (``os.wait4``), min / median / max."""
+    cpu, wall, peak = [], [], []
+    subprocess.run(command, capture_output=True, cwd=ROOT)
     for _ in range(runs):
-        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         t = time.perf_counter()
-        p = subprocess.run(command, capture_output=True, cwd=ROOT)
+        p = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=ROOT)
+        err = p.stderr.read()
+        _, status, usage = os.wait4(p.pid, 0)
+        p.returncode = os.waitstatus_to_exitcode(status)
         wall.append(time.perf_counter() - t)
-        after = resource.getrusage(resource.RUSAGE_CHILDREN)
-        cpu.append(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
+        cpu.append(usage.ru_utime + usage.ru_stime)
+        peak.append(usage.ru_maxrss / 1024)  # kB on Linux
         if p.returncode not in (0, 1):
-            return [f"exit {p.returncode}: {p.stderr.decode()[-300:]}"]
-    return [f"{'':<10s}{'min':>8s}{'median':>8s}{'max':>8s}   (farm-bench not on PATH: measured here, {runs} runs)",
+            return [f"exit {p.returncode}: {err.decode()[-300:]}"]
+    return [f"{'':<10s}{'min':>8s}{'median':>8s}{'max':>8s}   ({runs} runs after a warm-up; quote the median)",
             *(f"{name:<10s}" + "".join(f"{f(v):8.3f}" for f in (min, statistics.median, max))
-              for name, v in (("cpu s", cpu), ("wall s", wall)))]
+              for name, v in (("cpu s", cpu), ("wall s", wall), ("peak MiB", peak)))]
 
 
 def import_breakdown(command: list[str]) -> list[str]:
@@ -126,6 +120,9 @@ def child_breakdown(path: str, save_copy: str) -> None:
     clock = time.process_time
     steps = {}
     t = clock()
+    from triplet_at.app.view.allocator import tune_allocator
+
+    tune_allocator()  # as the command's main() does first
     from triplet_at.app.cli.main import _test_lines, build_parser
 
     import triplet_at.core.bundle  # noqa: F401  (the solver's imports, as the command pays them)
@@ -184,6 +181,9 @@ def child_breakdown_triplets(path: str) -> None:
     clock = time.process_time
     steps = {}
     t = clock()
+    from triplet_at.app.view.allocator import tune_allocator
+
+    tune_allocator()  # as the command's main() does first
     from triplet_at.app.cli.main import _test_lines
 
     import triplet_at.core.bundle  # noqa: F401  (the strip solution imports it, as the command pays it)
@@ -247,7 +247,7 @@ def breakdown(path: Path, method: str = "bundle") -> list[str]:
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cases", default="strip1000,20x50", help=f"comma separated, of {', '.join(CASES)}")
-    ap.add_argument("--runs", type=int, default=5, help="whole-process runs per command (farm-bench -n)")
+    ap.add_argument("--runs", type=int, default=5, help="whole-process runs per command")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--start", choices=["approx", "triplets"], default="approx",
                     help="approx: photos with an approximate orientation (GNSS/INS); triplets: none, the bundle "

@@ -360,6 +360,9 @@ def build_parser(command: Optional[str] = None) -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    from triplet_at.app.view.allocator import tune_allocator
+
+    tune_allocator()  # before numpy loads: see the module (first-touch page faults of the solvers' arrays)
     argv = list(sys.argv[1:] if argv is None else argv)
     ap = build_parser(next((a for a in argv if not a.startswith("-")), None))
     args = ap.parse_args(argv or ["gui"])

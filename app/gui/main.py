@@ -176,7 +176,10 @@ def _screenshot(app, window, path: Path, solve: Optional[str] = None) -> int:
 def main(argv=None) -> int:
     """The ``triplet-at-gui`` entry point (desktop file, start menus): the window on an optional
     project file, the bundled sample otherwise; errors go to the log and a message box."""
+    from triplet_at.app.view.allocator import tune_allocator
     from triplet_at.app.view.log_file import install_log_file
+
+    tune_allocator()
     from triplet_at.core.samples import default_sample
 
     install_log_file()
