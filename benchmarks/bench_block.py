@@ -76,6 +76,9 @@ def main():
     ap.add_argument("--no-ceres", action="store_true")
     args = ap.parse_args()
     _limit_threads(args.threads)
+    from triplet_at.app.view.allocator import tune_allocator
+
+    tune_allocator()  # the memory settings the command starts with
     import numpy as np  # noqa: F401  (after the thread limit)
 
     cases = []
