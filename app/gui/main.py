@@ -148,10 +148,20 @@ def solve_and_wait(app, window, method: str, timeout_s: float = 120.0) -> bool:
     return True
 
 
+def _settle(ms: int = 50) -> None:
+    """Run a real event loop for ``ms``: unlike processEvents it also carries out deferred deletes, so the tab
+    bars QMainWindow replaced while the docks were arranged are gone (else they stay drawn over the docks)."""
+    from PySide6.QtCore import QEventLoop, QTimer
+
+    loop = QEventLoop()
+    QTimer.singleShot(ms, loop.quit)
+    loop.exec()
+
+
 def _screenshot(app, window, path: Path, solve: Optional[str] = None) -> int:
     window.resize(1600, 1000)
     window.show()
-    app.processEvents()
+    _settle()
     window.measure.fit_all()
     done = wait_until_displayed(app, window)
     if solve:

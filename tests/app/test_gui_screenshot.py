@@ -56,3 +56,27 @@ def test_screenshot_after_a_solve_shows_the_vectors_and_flagged_rows(qapp, tmp_p
     # the two rejected rows, highlighted, at the top of the residual table
     assert share(tables, ROW_COLOURS["blunder"].getRgb()[:3], tol=4) > 0.01
     assert "wrote" in capsys.readouterr().out
+
+
+def test_screenshot_has_one_tab_bar_per_dock_group(qapp, tmp_path, monkeypatch):
+    """The picture is what the operator sees: QMainWindow's replaced tab bars (a deferred delete, which a bare
+    processEvents loop never carries out) are not drawn over the Strip dock."""
+    from PySide6.QtWidgets import QTabBar
+
+    from triplet_at.app.gui.main import run_gui
+    from triplet_at.app.gui.main_window import MainWindow
+
+    seen = []
+    grab = MainWindow.grab
+
+    def grab_and_look(self, *args):
+        seen.append(sorted(tuple(b.tabText(i) for i in range(b.count()))
+                           for b in self.findChildren(QTabBar) if b.isVisible() and b.parent() is self))
+        return grab(self, *args)
+
+    monkeypatch.setattr(MainWindow, "grab", grab_and_look)
+    assert run_gui(str(SYNTHETIC_PROJECT), screenshot=str(tmp_path / "w.png")) == 0
+    (groups,) = seen
+    assert len(groups) == len(set(groups)), groups
+    assert ("Undo history", "To measure") in groups
+    assert not any(set(g) < set(h) for g in groups for h in groups), groups  # no stale part of a group
