@@ -115,18 +115,25 @@ def import_breakdown(command: list[str]) -> list[str]:
             + ", ".join(f"{k} {v / 1e6:.3f}" for k, v in top)]
 
 
+def _command_imports() -> None:
+    """What ``solve`` does and loads before it reads the project: the memory settings of main(), then the
+    command line and the solvers (the strip solution imports the bundle too), so that the steps pay them."""
+    from triplet_at.app.view.allocator import tune_allocator
+
+    tune_allocator()
+    import triplet_at.app.cli.main  # noqa: F401
+    import triplet_at.core.bundle  # noqa: F401
+    import triplet_at.core.solve  # noqa: F401
+
+
 def child_breakdown(path: str, save_copy: str) -> None:
     """In a fresh process: the steps of ``solve --method bundle --save``, one by one (CPU s; JSON on stdout)."""
     clock = time.process_time
     steps = {}
     t = clock()
-    from triplet_at.app.view.allocator import tune_allocator
-
-    tune_allocator()  # as the command's main() does first
-    from triplet_at.app.cli.main import _test_lines, build_parser
-
-    import triplet_at.core.bundle  # noqa: F401  (the solver's imports, as the command pays them)
+    _command_imports()
     from triplet_at.app.cli.guard import store_results
+    from triplet_at.app.cli.main import _test_lines, build_parser
     from triplet_at.core.project_file import content_without_results, load_project_with_fingerprint
     from triplet_at.core.solve import config_from_settings, solve_project
 
@@ -181,12 +188,8 @@ def child_breakdown_triplets(path: str) -> None:
     clock = time.process_time
     steps = {}
     t = clock()
-    from triplet_at.app.view.allocator import tune_allocator
-
-    tune_allocator()  # as the command's main() does first
+    _command_imports()
     from triplet_at.app.cli.main import _test_lines
-
-    import triplet_at.core.bundle  # noqa: F401  (the strip solution imports it, as the command pays it)
     from triplet_at.core import model_adjustment, strip
     from triplet_at.core.project_file import load_project_with_fingerprint
     from triplet_at.core.solve import solve_project
