@@ -33,7 +33,16 @@ def inverse_3x3_symmetric(V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Inverses of symmetric 3x3 matrices (m, 3, 3) by cofactors (5x faster than np.linalg.inv on many),
     and their determinants; the caller decides what a non-positive determinant means."""
     a = V.reshape(-1, 9).T
-    a00, a01, a02, a11, a12, a22 = a[0], a[1], a[2], a[4], a[5], a[8]
+    (c00, c01, c02, c11, c12, c22), det = _cofactors(a[0], a[1], a[2], a[4], a[5], a[8])
+    out = np.stack([c00, c01, c02, c01, c11, c12, c02, c12, c22], axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out /= det[:, None]
+    return out.reshape(-1, 3, 3), det
+
+
+def _cofactors(a00, a01, a02, a11, a12, a22):
+    """The cofactors (c00, c01, c02, c11, c12, c22) and the determinant of symmetric 3x3 matrices given by
+    their six elements (arrays of any one shape)."""
     c00 = a11 * a22 - a12 * a12
     c01 = a02 * a12 - a01 * a22
     c02 = a01 * a12 - a02 * a11
@@ -41,20 +50,34 @@ def inverse_3x3_symmetric(V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     c12 = a01 * a02 - a00 * a12
     c22 = a00 * a11 - a01 * a01
     det = a00 * c00 + a01 * c01 + a02 * c02
-    out = np.stack([c00, c01, c02, c01, c11, c12, c02, c12, c22], axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        out /= det[:, None]
-    return out.reshape(-1, 3, 3), det
+    return (c00, c01, c02, c11, c12, c22), det
+
+
+def _regular(det, scale):
+    """inv3's test of a block with determinant ``det`` and largest |element| ``scale``: a block of one ray
+    is singular up to rounding."""
+    return np.isfinite(det) & (det > 1e-12 * scale ** 3)
 
 
 def inv3(m: np.ndarray) -> np.ndarray:
     """Inverse of many symmetric 3x3 normal blocks; singular ones (e.g. a point with < 2 rays) give zeros."""
     inv, det = inverse_3x3_symmetric(m)
     # relative test: a block of one ray is singular up to rounding
-    scale = np.abs(m).reshape(len(m), -1).max(axis=1) ** 3 if len(m) else np.zeros(0)
-    ok = np.isfinite(det) & (det > 1e-12 * scale)
-    inv[~ok] = 0.0
+    scale = np.abs(m).reshape(len(m), -1).max(axis=1) if len(m) else np.zeros(0)
+    inv[~_regular(det, scale)] = 0.0
     return inv
+
+
+def inv3_components(a00, a01, a02, a11, a12, a22) -> list[np.ndarray]:
+    """``inv3`` on blocks given by their six elements (arrays of one shape, e.g. one per point): the six
+    elements (00, 01, 02, 11, 12, 22) of the inverses, zeros where a block is singular (the same test)."""
+    cof, det = _cofactors(a00, a01, a02, a11, a12, a22)
+    scale = np.abs(a00)
+    for a in (a01, a02, a11, a12, a22):
+        scale = np.maximum(scale, np.abs(a))
+    ok = _regular(det, scale)
+    det = np.where(ok, det, 1.0)
+    return [np.where(ok, c / det, 0.0) for c in cof]
 
 
 class GroupStack:

@@ -183,3 +183,42 @@ def collinearity_staged(eo: np.ndarray, points: np.ndarray, photo_index: np.ndar
         return J
 
     return xy, w, jacobian
+
+
+def collinearity_components(M, d, focal, cos_kappa, sin_kappa, observed, J_out, v_out) -> np.ndarray:
+    """The collinearity equations and their partials element by element, for solvers that keep every
+    quantity as its own array (one value per image, photo values broadcast against point values): no
+    per-image matrices and no matrix products on them.
+
+    ``M[r][c]`` the rotation's elements, ``d[j]`` the point minus the projection centre, ``focal``,
+    ``cos_kappa``, ``sin_kappa``: arrays that broadcast to the images' shape; ``observed[a]`` the photo
+    coordinates (a = 0 x, 1 y). Writes into ``J_out[a][o]`` the partials of x and y by the photo's
+    (X0, Y0, Z0, omega, phi, kappa) -- the point's are minus the centre's -- and into ``v_out[a]`` the
+    residuals observed - computed (mm); returns the depth ``w`` (negative in front of the camera). The
+    values of ``collinearity_jacobian``, from the closed forms of the rotation's derivatives
+    (M = R3(kappa) R2(phi) R1(omega)): d(M d)/d omega = M (0, dZ, -dY), d(M d)/d phi
+    = (-cos kappa w, sin kappa w, cos kappa u - sin kappa v), d(M d)/d kappa = (v, -u, 0).
+
+    Scaling ``focal`` and ``observed`` by the square root of the images' weights gives the weighted
+    partials and residuals directly (both are linear in them)."""
+    u = M[0][0] * d[0] + M[0][1] * d[1] + M[0][2] * d[2]
+    v = M[1][0] * d[0] + M[1][1] * d[1] + M[1][2] * d[2]
+    w = M[2][0] * d[0] + M[2][1] * d[1] + M[2][2] * d[2]
+    xn, yn = u / w, v / w
+    fw = focal / w
+    cxn, cyn = focal * xn, focal * yn  # minus the computed photo coordinates
+    np.add(observed[0], cxn, out=v_out[0])
+    np.add(observed[1], cyn, out=v_out[1])
+    Jx, Jy = J_out[0], J_out[1]
+    for j in range(3):  # x = -c u / w: dx = -(c / w) (du - (u / w) dw); d(u, v, w)/d(X0, Y0, Z0) = -M
+        np.multiply(fw, M[0][j] - xn * M[2][j], out=Jx[j])
+        np.multiply(fw, M[1][j] - yn * M[2][j], out=Jy[j])
+    h = [M[r][1] * d[2] - M[r][2] * d[1] for r in range(3)]  # omega
+    np.multiply(fw, xn * h[2] - h[0], out=Jx[3])
+    np.multiply(fw, yn * h[2] - h[1], out=Jy[3])
+    hw = cos_kappa * cxn - sin_kappa * cyn  # phi: (c / w) dw
+    np.add(focal * cos_kappa, xn * hw, out=Jx[4])
+    np.subtract(yn * hw, focal * sin_kappa, out=Jy[4])
+    np.negative(cyn, out=Jx[5])  # kappa
+    np.copyto(Jy[5], cxn)
+    return w

@@ -33,8 +33,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import TripletError
-from .batched import GroupStack, inv3, skew
-from .geometry import angles_from_matrix, collinearity_jacobian, rotation_matrix
+from .batched import inv3_components, skew
+from .geometry import angles_from_matrix, collinearity_components, collinearity_jacobian, rotation_matrix
 from .observations import ImageObservations
 from .reliability import (INSEPARABLE_RHO, R_UNCHECKED, above_upper_bound, critical_value, global_test,
                           minimal_detectable_blunder, robust_sigma0, round_test, standardised_residuals, t_critical_value,
@@ -662,75 +662,144 @@ def _check_windows(obs, batch, config):
         raise WindowError("too few points: " + "; ".join(msgs), list(dict.fromkeys(photos)))
 
 
-def _T(a: np.ndarray) -> np.ndarray:
-    return a.swapaxes(-1, -2)
+class _Cells:
+    """A batch's images laid out for the normal equations: one cell per (window, slot, point of the
+    window), every quantity an array (W, k, Pm) (Pm the most points of a window), so that the sums over a
+    photo's images and over a point's rays are sums along an axis and the products run element by element.
+    A cell without an image (a point not seen on that photo, a window with fewer points) has weight 0 and
+    looks along its camera's axis, so that it stays finite and adds exact zeros."""
+
+    def __init__(self, batch: WindowBatch, wgt: np.ndarray):
+        k, W, P = batch.k, len(batch.photos), len(batch.pt_window)
+        starts = np.searchsorted(batch.pt_window, np.arange(W + 1))  # points are sorted by window
+        Pm = max(int(np.diff(starts).max(initial=0)), 1)
+        local = np.arange(P) - starts[batch.pt_window]
+        self.shape = (W, k, Pm)
+        self.point = batch.pt_window * Pm + local  # (P,) into the padded points (W * Pm)
+        self.cell = (batch.win * k + batch.slot) * Pm + local[batch.pt]  # (n,) into the cells (W * k * Pm)
+        missing = np.ones(W * k * Pm, bool)
+        missing[self.cell] = False
+        self.missing = missing.reshape(self.shape)
+        sw = np.zeros(W * k * Pm)
+        sw[self.cell] = np.sqrt(wgt)
+        self.sw = sw.reshape(self.shape)  # the square roots of the weights
+        xy = np.zeros((2, W * k * Pm))
+        xy[:, self.cell] = batch.xy.T
+        self.xy = xy.reshape((2,) + self.shape)
+        focal = np.zeros((W, k))
+        focal[batch.win, batch.slot] = batch.focal
+        self.focal = focal[..., None]
+        self.wxy, self.wfocal = self.xy * self.sw, self.focal * self.sw  # give the weighted partials directly
+        self.free = np.flatnonzero(~datum_mask(k).ravel())  # the window's unknowns among its 6k elements
+        self.free_slot, self.free_element = np.divmod(self.free, 6)
+
+    def rows(self, a: np.ndarray) -> np.ndarray:
+        """A cell quantity (..., W, k, Pm) back at the batch's rows: (n, ...)."""
+        return np.moveaxis(a.reshape(a.shape[:-3] + (-1,))[..., self.cell], -1, 0)
+
+    def points(self, a: np.ndarray) -> np.ndarray:
+        """A point quantity (..., W, Pm) back at the batch's points: (P, ...)."""
+        return np.moveaxis(a.reshape(a.shape[:-2] + (-1,))[..., self.point], -1, 0)
 
 
-class _Groups:
-    """Sums of rows by a fixed group index, via one sort and np.add.reduceat (reused every iteration)."""
+def _normals(cells: _Cells, eo: np.ndarray, pts: np.ndarray, final: bool = False) -> dict:
+    """Linearise at (eo (W, k, 6), pts (P, 3)) and form every window's reduced normal equations in its
+    free unknowns (the datum's elements left out: the 11 x 11 of the paper for a triplet):
+    N_red = N_oo - sum_p N_op N_pp^-1 N_po, the model points eliminated.
 
-    def __init__(self, index: np.ndarray, n: int):
-        self.n = n
-        self.order = None if len(index) < 2 or (np.diff(index) >= 0).all() else np.argsort(index, kind="stable")
-        sorted_index = index if self.order is None else index[self.order]
-        self.starts = np.flatnonzero(np.r_[True, sorted_index[1:] != sorted_index[:-1]]) if len(index) else np.zeros(0, int)
-        self.present = sorted_index[self.starts]
-
-    def sum(self, values: np.ndarray) -> np.ndarray:
-        out = np.zeros((self.n,) + values.shape[1:])
-        if len(self.starts):
-            vals = values if self.order is None else values[self.order]
-            out[self.present] = np.add.reduceat(vals, self.starts, axis=0)
-        return out
-
-
-def _normals(batch: WindowBatch, eo, pts, wgt, groups):
-    """Linearise at (eo, pts) and form the reduced normal equations of every window:
-    N_red = N_oo - sum_p N_op N_pp^-1 N_po (model points eliminated), with the datum applied."""
-    k = batch.k
-    W = len(batch.photos)
-    K6 = 6 * k
-    win, slot, pt = batch.win, batch.slot, batch.pt
-    xy_c, J, depth = collinearity_jacobian(eo.reshape(W * k, 6), pts[pt], win * k + slot, batch.focal)
-    v = batch.xy - xy_c
-    Jo = J[..., :6]  # (n, 2, 6): X0 Y0 Z0 omega phi kappa
-    Jp = J[..., 6:]
-    WJo = Jo * wgt[:, None, None]  # (n, 2, 6)
-    WJpT = _T(Jp) * wgt[:, None, None]
-    P = len(batch.pt_window)
-    # the photos' own blocks and right-hand sides, summed by (window, slot): (W, k, 6, 7)
-    Nd_bo = groups["slot"].gram(WJo, np.concatenate([Jo, v[..., None]], axis=2)).reshape(W, k, 6, 7)
-    Npp = groups["pt"].sum(WJpT @ Jp)  # (P, 3, 3)
-    B = _T(WJo) @ Jp  # (n, 6, 3)
-    bp = groups["pt"].sum((WJpT @ v[..., None])[..., 0])
-    Bfull = np.zeros((P, k, 6, 3))
-    Bfull[pt, slot] = B  # one image of a point per slot
-    Bfull = Bfull.reshape(P, K6, 3)
-    Qp = inv3(Npp)
-    BQ = Bfull @ Qp  # (P, K6, 3)
-    # the points eliminated: sum over the window's points of BQ [B^T | b_p], one product per window
-    red = groups["pw"].gram(_T(BQ), np.concatenate([_T(Bfull), bp[:, :, None]], axis=2))  # (W, K6, K6 + 1)
-    N = -red[..., :K6]
-    for s_ in range(k):
-        N[:, 6 * s_:6 * s_ + 6, 6 * s_:6 * s_ + 6] += Nd_bo[:, s_, :, :6]
-    rhs = Nd_bo[..., 6].reshape(W, K6) - red[..., K6]
-    fixed = groups["fixed"]
-    N = np.where(fixed[:, :, None] | fixed[:, None, :], 0.0, N)
-    idx = np.arange(K6)
-    N[:, idx, idx] = np.where(fixed, 1.0, N[:, idx, idx])
-    rhs = np.where(fixed, 0.0, rhs)
-    return dict(v=v, Jo=Jo, Jp=Jp, depth=depth, N=N, rhs=rhs, Qp=Qp, BQ=BQ, Bfull=Bfull, bp=bp)
+    Per image the weighted partials by its photo's elements J_o (2 x 6) and by its point's, -J_c (J_c the
+    first three columns of J_o), so that every product the normals need is one of the image's
+    L = [J_o | v]^T J_c (7 x 3) or of its angle-angle products: N_pp = sum of the point's L_cc,
+    N_op = -L (one image of a point per photo), and the point's elimination sum_p L_s N_pp^-1 L_t^T is one
+    matrix product per window. ``final``: also the unweighted partials and residuals (the statistics)."""
+    W, k, Pm = cells.shape
+    F = len(cells.free)
+    pp = np.zeros((3, W * Pm))
+    pp[:, cells.point] = pts.T
+    pp = pp.reshape(3, W, 1, Pm)
+    rot = rotation_matrix(eo[..., 3:])[..., None]  # (W, k, 3, 3, 1): broadcast over the points
+    M = [[rot[:, :, r, c] for c in range(3)] for r in range(3)]
+    d = [pp[j] - eo[:, :, j, None] for j in range(3)]
+    for j in range(3):  # cells without an image: the point one unit along the camera axis, (u, v, w) = (0, 0, -1)
+        np.copyto(d[j], -M[2][j], where=cells.missing)
+    kappa = eo[..., 5, None]
+    J = np.empty((2, 6) + cells.shape)
+    v = np.empty((2,) + cells.shape)
+    out = {}
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if final:
+            out["depth"] = collinearity_components(M, d, cells.focal, np.cos(kappa), np.sin(kappa), cells.xy, J, v)
+            out["J"], out["v"] = J.copy(), v.copy()
+            J *= cells.sw
+            v *= cells.sw
+        else:
+            out["depth"] = collinearity_components(M, d, cells.wfocal, np.cos(kappa), np.sin(kappa), cells.wxy, J, v)
+    # per image, each its own array (W, k, Pm): L (7, 3) = [J_o | v]^T J_c and the angle products A (10):
+    # angle-angle (33 34 35 44 45 55), angle-residual (3v 4v 5v) and the residual's square
+    L = np.empty((7, 3) + cells.shape)
+    rows = [J[:, o] for o in range(6)] + [v]
+    tmp = np.empty(cells.shape)
+    for o in range(7):
+        for j in range(3):
+            if o < 3 and j < o:
+                L[o, j] = L[j, o]
+            else:
+                np.multiply(rows[o][0], J[0, j], out=L[o, j])
+                L[o, j] += np.multiply(rows[o][1], J[1, j], out=tmp)
+    pairs = [(3, 3), (3, 4), (3, 5), (4, 4), (4, 5), (5, 5), (3, 6), (4, 6), (5, 6), (6, 6)]
+    A = np.empty((len(pairs),) + cells.shape)
+    for i, (a, b) in enumerate(pairs):
+        np.multiply(rows[a][0], rows[b][0], out=A[i])
+        A[i] += np.multiply(rows[a][1], rows[b][1], out=tmp)
+    # the photos' own blocks and right-hand sides, summed over their images (a short axis: as a product)
+    ones = np.ones(Pm)
+    Ls = (L.reshape(-1, Pm) @ ones).reshape(7, 3, W, k)
+    As = (A.reshape(-1, Pm) @ ones).reshape(len(pairs), W, k)
+    Nd = np.empty((6, 7, W, k))  # (element, element or residual)
+    Nd[:, :3] = Ls[:6]
+    Nd[:3, 3:6] = np.swapaxes(Ls[3:6], 0, 1)
+    Nd[:3, 6] = Ls[6]
+    for i, (a, b) in enumerate(pairs[:-1]):
+        Nd[a, b] = As[i]
+        if b < 6:
+            Nd[b, a] = As[i]
+    # the points' blocks: N_pp and minus their right-hand sides, summed over their rays: (7, 3, W, Pm)
+    Lp = L[:, :, :, 0].copy()
+    for s_ in range(1, k):
+        Lp += L[:, :, :, s_]
+    Q6 = inv3_components(Lp[0, 0], Lp[0, 1], Lp[0, 2], Lp[1, 1], Lp[1, 2], Lp[2, 2])
+    Qp = np.stack([Q6[0], Q6[1], Q6[2], Q6[1], Q6[3], Q6[4], Q6[2], Q6[4], Q6[5]]).reshape(3, 3, W, Pm)
+    # X = L_o N_pp^-1 for the free unknowns (W, F, 3, Pm) = -N_op N_pp^-1; the elimination sum_p X_s L_t^T
+    # one product per window, in a copy of L laid out by window
+    fs, fe = cells.free_slot, cells.free_element
+    Lf = L[fe, :, :, fs]  # (F, 3, W, Pm)
+    X = np.empty((W, F, 3, Pm))
+    Xt = X.transpose(1, 2, 0, 3)
+    for j in range(3):
+        np.multiply(Lf[:, 0], Qp[0, j], out=Xt[:, j])
+        Xt[:, j] += Lf[:, 1] * Qp[1, j]
+        Xt[:, j] += Lf[:, 2] * Qp[2, j]
+    Lw = np.empty((W, k, 7, 3, Pm))
+    np.copyto(Lw, L.transpose(2, 3, 0, 1, 4))
+    red = X.reshape(W, F, 3 * Pm) @ np.swapaxes(Lw.reshape(W, k * 7, 3 * Pm), 1, 2)  # (W, F, 7k)
+    Ndf = Nd.reshape(6, 7, W * k)
+    diag = np.zeros((W, F, F))
+    ia, ib = np.nonzero(fs[:, None] == fs[None, :])  # the pairs of unknowns of one photo
+    diag[:, ia, ib] = Ndf[fe[ia], fe[ib]].reshape(len(ia), W, k)[np.arange(len(ia)), :, fs[ia]].T
+    out.update(N=diag - red[:, :, fs * 7 + fe], rhs=Nd[fe, 6, :, fs].T - red[:, :, np.arange(k) * 7 + 6].sum(axis=2),
+               Qp=Qp, X=X, Lf=Lf, nbp=Lp[6], vv=As[-1].sum(axis=1))
+    return out
 
 
 SUBSET_SHARE = 0.5  # an iteration solves only the windows not yet converged once they are this share or fewer
 
 
-def _solver_groups(batch: WindowBatch) -> dict:
-    """The groupings the normal equations sum over (reused every iteration)."""
-    k, W = batch.k, len(batch.photos)
-    return {"pt": _Groups(batch.pt, len(batch.pt_window)), "pw": GroupStack(batch.pt_window, W),
-            "slot": GroupStack(batch.win * k + batch.slot, W * k),
-            "fixed": np.broadcast_to(datum_mask(k).ravel(), (W, 6 * k))}
+def _point_step(ne: dict, d_free: np.ndarray) -> np.ndarray:
+    """The points' corrections (3, W, Pm) from the orientation's (W, F): N_pp^-1 (b_p - N_po d)."""
+    t = -ne["nbp"]
+    for a in range(d_free.shape[1]):
+        t = t + ne["Lf"][a] * d_free[:, a, None]
+    return (ne["Qp"] * t).sum(axis=1)
 
 
 def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
@@ -748,38 +817,41 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
         pts = _initial_points(batch, eo)
     else:
         eo, pts = start["eo"].copy(), start["points"].copy()
-    groups = _solver_groups(batch)
+    cells = _Cells(batch, wgt)
+    free = cells.free
+    F = len(free)
     converged = np.zeros(W, bool)
     last_step = np.zeros(W)  # the largest correction of each window's last iteration (model units / rad)
     iterations = 0
     # the windows still iterated (all at first; once most have converged, only the others, as a sub-batch)
-    todo, sub, sub_pts, sub_wgt, sub_groups = np.arange(W), batch, np.arange(P), wgt, groups
+    todo, sub, sub_pts, sub_cells = np.arange(W), batch, np.arange(P), cells
     for it in range(config.max_iterations):
         iterations = it + 1
         still = np.flatnonzero(~converged)
         if len(still) <= SUBSET_SHARE * len(todo):
             todo = still
             sub, rows, sub_pts = _sub_batch(batch, todo)
-            sub_wgt, sub_groups = wgt[rows], _solver_groups(sub)
+            sub_cells = _Cells(sub, wgt[rows])
         Wc = len(todo)
-        ne = _normals(sub, eo[todo], pts[sub_pts], sub_wgt, sub_groups)
+        ne = _normals(sub_cells, eo[todo], pts[sub_pts])
         N, rhs = ne["N"], ne["rhs"]
         with np.errstate(all="ignore"):
             bad = ~np.isfinite(N).all(axis=(1, 2)) | ~np.isfinite(rhs).all(axis=1)
-            N[bad] = np.eye(K6)
+            N[bad] = np.eye(F)
             rhs[bad] = 0.0
             try:
-                d_eo = np.linalg.solve(N, rhs[..., None])[..., 0]
+                d_free = np.linalg.solve(N, rhs[..., None])[..., 0]
             except np.linalg.LinAlgError:  # a singular window: solve one by one, the singular ones give nan
-                d_eo = np.full_like(rhs, np.nan)
+                d_free = np.full_like(rhs, np.nan)
                 for w_ in range(Wc):
                     try:
-                        d_eo[w_] = np.linalg.solve(N[w_], rhs[w_])
+                        d_free[w_] = np.linalg.solve(N[w_], rhs[w_])
                     except np.linalg.LinAlgError:
                         pass
-        d_eo[bad] = np.nan
-        Bt_d = (_T(ne["Bfull"]) @ d_eo[sub.pt_window][..., None])[..., 0]
-        d_pt_ = (ne["Qp"] @ (ne["bp"] - Bt_d)[..., None])[..., 0]
+            d_free[bad] = np.nan
+            d_pt_ = sub_cells.points(_point_step(ne, d_free))
+        d_eo = np.zeros((Wc, K6))
+        d_eo[:, free] = d_free
         done = converged[todo]
         d_eo = np.where(done[:, None], 0.0, d_eo)
         d_pt_ = np.where(done[sub.pt_window, None], 0.0, d_pt_)
@@ -796,29 +868,22 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
         if converged.all():
             break
     # residuals and statistics at the solution
-    win, slot, pt = batch.win, batch.slot, batch.pt
-    ne = _normals(batch, eo, pts, wgt, groups)
-    v, Jo, Jp, depth, N = ne["v"], ne["Jo"], ne["Jp"], ne["depth"], ne["N"]
+    win, pt = batch.win, batch.pt
+    ne = _normals(cells, eo, pts, final=True)
+    N = ne["N"]
     finite = np.isfinite(N).all(axis=(1, 2))
-    N[~finite] = np.eye(K6)
+    N[~finite] = np.eye(F)
     cond = np.where(finite, equilibrated_condition(N), np.inf)
     with np.errstate(all="ignore"):
-        Qoo = np.linalg.inv(N)
-    Qoo = np.where(fixed[:, :, None] | fixed[:, None, :], 0.0, Qoo)
-    # cofactors of the points and of points/orientation (P blocks), then of every observation:
-    # Qop = -Qoo N_op Qp, Qpp = Qp + Qp N_po Qoo N_op Qp, q = J Q J^T (2 x 2 per image)
-    BQ = ne["BQ"]
-    QoB = Qoo[batch.pt_window] @ BQ  # (P, K6, 3)
-    Qpp = ne["Qp"] + _T(BQ) @ QoB
-    Qoo_ss = Qoo.reshape(W, k, 6, k, 6)[:, np.arange(k), :, np.arange(k), :].transpose(1, 0, 2, 3)  # (W, k, 6, 6)
-    Qoo_s = Qoo_ss[win, slot]  # (n, 6, 6)
-    Qop_s = -QoB.reshape(P, k, 6, 3)[pt, slot]  # (n, 6, 3)
-    JoQop = Jo @ Qop_s @ _T(Jp)
-    q = Jo @ Qoo_s @ _T(Jo) + JoQop + _T(JoQop) + Jp @ Qpp[pt] @ _T(Jp)  # (n, 2, 2)
+        Qf = np.linalg.inv(N)
+    Qoo = np.zeros((W, K6, K6))
+    Qoo[:, free[:, None], free] = Qf
+    q = _image_cofactors(cells, ne, Qf)
     r = np.where(use[:, None], 1.0 - np.diagonal(q, axis1=1, axis2=2) * wgt[:, None], 0.0)
     r = np.clip(r, 0.0, 1.0)
+    v, depth = cells.rows(ne["v"]), cells.rows(ne["depth"])
     # per window sigma0 and redundancy
-    vv = np.bincount(win, weights=(wgt[:, None] * v * v).sum(axis=1), minlength=W)
+    vv = ne["vv"]
     n_eq = np.bincount(win, weights=2.0 * use, minlength=W)
     pts_used = np.bincount(pt, weights=use.astype(float), minlength=P) >= 2
     n_unk = (~fixed).sum(axis=1) + 3 * np.bincount(batch.pt_window, weights=pts_used.astype(float), minlength=W)
@@ -828,10 +893,43 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
     bad_depth = np.bincount(win, weights=(use & (depth >= 0)).astype(float), minlength=W) > 0
     w = standardised_residuals(v, np.broadcast_to(batch.sigma[:, None], r.shape), r)
     ok = np.isfinite(eo).all(axis=(1, 2)) & finite
+    BQ = np.zeros((P, K6, 3))  # N_op N_pp^-1 (0 on the datum, where Qoo is 0)
+    BQ[:, free] = -cells.points(ne["X"].transpose(1, 2, 0, 3))
     return dict(eo=eo, points=pts, v=v, r=r, q=q, w=w, use=use, sigma0=sigma0, redundancy=redundancy,
                 converged=converged & ~bad_depth & ok, diverged=~ok,
                 iterations=iterations, cond=cond, bad_depth=bad_depth, last_step=last_step,
-                Qoo=Qoo, Qp=ne["Qp"], BQ=BQ)
+                Qoo=Qoo, Qp=cells.points(ne["Qp"]), BQ=BQ)
+
+
+def _image_cofactors(cells: _Cells, ne: dict, Qf: np.ndarray) -> np.ndarray:
+    """The cofactors (n, 2, 2) of the adjusted image coordinates, J Q_xx J^T per image, at the batch's rows.
+
+    With the points eliminated the correction of a point is d_p = d_p0 - (N_pp^-1 N_po) d_o, d_p0 (cofactor
+    N_pp^-1) uncorrelated with the orientation's d_o (cofactor Qf): an image's estimate is Z d_o + J_p d_p0
+    with Z = J_o E_s - J_c X^T (E_s its photo's elements among the window's free unknowns, X = -N_op N_pp^-1,
+    J_p = -J_c), so q = Z Qf Z^T + J_c N_pp^-1 J_c^T."""
+    W, k, Pm = cells.shape
+    F = len(cells.free)
+    J, X, Qp = ne["J"], ne["X"], ne["Qp"]
+    Z = np.empty((W, F, 2, k, Pm))
+    for a in range(2):
+        Za = Z[:, :, a]
+        np.multiply(J[a, 0][:, None], X[:, :, None, 0], out=Za)
+        Za += J[a, 1][:, None] * X[:, :, None, 1]
+        Za += J[a, 2][:, None] * X[:, :, None, 2]
+        np.negative(Za, out=Za)
+        for i, (s_, o) in enumerate(zip(cells.free_slot, cells.free_element)):
+            Za[:, i, s_] += J[a, o][:, s_]
+    ZQ = (Qf @ Z.reshape(W, F, -1)).reshape(Z.shape)
+    q = np.empty((3,) + cells.shape)
+    for i, (a, b) in enumerate(((0, 0), (0, 1), (1, 1))):
+        np.einsum("wfsp,wfsp->wsp", Z[:, :, a], ZQ[:, :, b], out=q[i])
+        # + J_c N_pp^-1 J_c^T (Qp broadcast over the slots)
+        for m in range(3):
+            for n_ in range(3):
+                q[i] += J[a, m] * Qp[m, n_][:, None] * J[b, n_]
+    qr = cells.rows(q)
+    return np.stack([qr[:, 0], qr[:, 1], qr[:, 1], qr[:, 2]], axis=1).reshape(-1, 2, 2)
 
 
 def inner_datum_covariances(Qp: np.ndarray, NQ: np.ndarray, Q: np.ndarray, xyz: np.ndarray,
