@@ -663,9 +663,10 @@ def _check_windows(obs, batch, config):
 
 
 class _Cells:
-    """A batch's images laid out for the normal equations: one cell per (window, slot, point of the
-    window), every quantity an array (W, k, Pm) (Pm the most points of a window), so that the sums over a
-    photo's images and over a point's rays are sums along an axis and the products run element by element.
+    """A batch's images laid out for the normal equations: one cell per (slot, window, point of the
+    window), every quantity an array (k, W, Pm) (Pm the most points of a window), so that the sums over a
+    photo's images and over a point's rays are sums along an axis and the products run element by element
+    (the slot first: a photo's values are contiguous (W, Pm) blocks).
     A cell without an image (a point not seen on that photo, a window with fewer points) has weight 0 and
     looks along its camera's axis, so that it stays finite and adds exact zeros."""
 
@@ -674,9 +675,9 @@ class _Cells:
         starts = np.searchsorted(batch.pt_window, np.arange(W + 1))  # points are sorted by window
         Pm = max(int(np.diff(starts).max(initial=0)), 1)
         local = np.arange(P) - starts[batch.pt_window]
-        self.shape = (W, k, Pm)
+        self.shape = (k, W, Pm)
         self.point = batch.pt_window * Pm + local  # (P,) into the padded points (W * Pm)
-        self.cell = (batch.win * k + batch.slot) * Pm + local[batch.pt]  # (n,) into the cells (W * k * Pm)
+        self.cell = (batch.slot * W + batch.win) * Pm + local[batch.pt]  # (n,) into the cells (k * W * Pm)
         missing = np.ones(W * k * Pm, bool)
         missing[self.cell] = False
         self.missing = missing.reshape(self.shape)
@@ -686,15 +687,15 @@ class _Cells:
         xy = np.zeros((2, W * k * Pm))
         xy[:, self.cell] = batch.xy.T
         self.xy = xy.reshape((2,) + self.shape)
-        focal = np.zeros((W, k))
-        focal[batch.win, batch.slot] = batch.focal
+        focal = np.zeros((k, W))
+        focal[batch.slot, batch.win] = batch.focal
         self.focal = focal[..., None]
         self.wxy, self.wfocal = self.xy * self.sw, self.focal * self.sw  # give the weighted partials directly
         self.free = np.flatnonzero(~datum_mask(k).ravel())  # the window's unknowns among its 6k elements
         self.free_slot, self.free_element = np.divmod(self.free, 6)
 
     def rows(self, a: np.ndarray) -> np.ndarray:
-        """A cell quantity (..., W, k, Pm) back at the batch's rows: (n, ...)."""
+        """A cell quantity (..., k, W, Pm) back at the batch's rows: (n, ...)."""
         return np.moveaxis(a.reshape(a.shape[:-3] + (-1,))[..., self.cell], -1, 0)
 
     def points(self, a: np.ndarray) -> np.ndarray:
@@ -712,17 +713,18 @@ def _normals(cells: _Cells, eo: np.ndarray, pts: np.ndarray, final: bool = False
     L = [J_o | v]^T J_c (7 x 3) or of its angle-angle products: N_pp = sum of the point's L_cc,
     N_op = -L (one image of a point per photo), and the point's elimination sum_p L_s N_pp^-1 L_t^T is one
     matrix product per window. ``final``: also the unweighted partials and residuals (the statistics)."""
-    W, k, Pm = cells.shape
+    k, W, Pm = cells.shape
     F = len(cells.free)
     pp = np.zeros((3, W * Pm))
     pp[:, cells.point] = pts.T
-    pp = pp.reshape(3, W, 1, Pm)
-    rot = rotation_matrix(eo[..., 3:])[..., None]  # (W, k, 3, 3, 1): broadcast over the points
+    pp = pp.reshape(3, 1, W, Pm)
+    eo_s = eo.transpose(1, 0, 2)  # (k, W, 6): by slot, as the cells
+    rot = rotation_matrix(eo_s[..., 3:])[..., None]  # (k, W, 3, 3, 1): broadcast over the points
     M = [[rot[:, :, r, c] for c in range(3)] for r in range(3)]
-    d = [pp[j] - eo[:, :, j, None] for j in range(3)]
+    d = [pp[j] - eo_s[:, :, j, None] for j in range(3)]
     for j in range(3):  # cells without an image: the point one unit along the camera axis, (u, v, w) = (0, 0, -1)
         np.copyto(d[j], -M[2][j], where=cells.missing)
-    kappa = eo[..., 5, None]
+    kappa = eo_s[..., 5, None]
     J = np.empty((2, 6) + cells.shape)
     v = np.empty((2,) + cells.shape)
     out = {}
@@ -734,7 +736,7 @@ def _normals(cells: _Cells, eo: np.ndarray, pts: np.ndarray, final: bool = False
             v *= cells.sw
         else:
             out["depth"] = collinearity_components(M, d, cells.wfocal, np.cos(kappa), np.sin(kappa), cells.wxy, J, v)
-    # per image, each its own array (W, k, Pm): L (7, 3) = [J_o | v]^T J_c and the angle products A (10):
+    # per image, each its own array (k, W, Pm): L (7, 3) = [J_o | v]^T J_c and the angle products A (10):
     # angle-angle (33 34 35 44 45 55), angle-residual (3v 4v 5v) and the residual's square
     L = np.empty((7, 3) + cells.shape)
     rows = [J[:, o] for o in range(6)] + [v]
@@ -753,9 +755,9 @@ def _normals(cells: _Cells, eo: np.ndarray, pts: np.ndarray, final: bool = False
         A[i] += np.multiply(rows[a][1], rows[b][1], out=tmp)
     # the photos' own blocks and right-hand sides, summed over their images (a short axis: as a product)
     ones = np.ones(Pm)
-    Ls = (L.reshape(-1, Pm) @ ones).reshape(7, 3, W, k)
-    As = (A.reshape(-1, Pm) @ ones).reshape(len(pairs), W, k)
-    Nd = np.empty((6, 7, W, k))  # (element, element or residual)
+    Ls = (L.reshape(-1, Pm) @ ones).reshape(7, 3, k, W)
+    As = (A.reshape(-1, Pm) @ ones).reshape(len(pairs), k, W)
+    Nd = np.empty((6, 7, k, W))  # (element, element or residual)
     Nd[:, :3] = Ls[:6]
     Nd[:3, 3:6] = np.swapaxes(Ls[3:6], 0, 1)
     Nd[:3, 6] = Ls[6]
@@ -764,30 +766,30 @@ def _normals(cells: _Cells, eo: np.ndarray, pts: np.ndarray, final: bool = False
         if b < 6:
             Nd[b, a] = As[i]
     # the points' blocks: N_pp and minus their right-hand sides, summed over their rays: (7, 3, W, Pm)
-    Lp = L[:, :, :, 0].copy()
+    Lp = L[:, :, 0].copy()
     for s_ in range(1, k):
-        Lp += L[:, :, :, s_]
+        Lp += L[:, :, s_]
     Q6 = inv3_components(Lp[0, 0], Lp[0, 1], Lp[0, 2], Lp[1, 1], Lp[1, 2], Lp[2, 2])
     Qp = np.stack([Q6[0], Q6[1], Q6[2], Q6[1], Q6[3], Q6[4], Q6[2], Q6[4], Q6[5]]).reshape(3, 3, W, Pm)
-    # X = L_o N_pp^-1 for the free unknowns (W, F, 3, Pm) = -N_op N_pp^-1; the elimination sum_p X_s L_t^T
-    # one product per window, in a copy of L laid out by window
+    # X = L_o N_pp^-1 (F, 3, W, Pm) for the free unknowns, = -N_op N_pp^-1; the elimination sum_p X_s L_t^T
+    # is one product per window, on copies laid out by window
     fs, fe = cells.free_slot, cells.free_element
-    Lf = L[fe, :, :, fs]  # (F, 3, W, Pm)
-    X = np.empty((W, F, 3, Pm))
-    Xt = X.transpose(1, 2, 0, 3)
+    Lu = L[np.r_[fe, np.full(k, 6)], :, np.r_[fs, np.arange(k)]]  # (F + k, 3, W, Pm): the free unknowns' rows, the residuals'
+    Lf = Lu[:F]
+    X = np.empty((F, 3, W, Pm))
+    tmp = np.empty((F, W, Pm))
     for j in range(3):
-        np.multiply(Lf[:, 0], Qp[0, j], out=Xt[:, j])
-        Xt[:, j] += Lf[:, 1] * Qp[1, j]
-        Xt[:, j] += Lf[:, 2] * Qp[2, j]
-    Lw = np.empty((W, k, 7, 3, Pm))
-    np.copyto(Lw, L.transpose(2, 3, 0, 1, 4))
-    red = X.reshape(W, F, 3 * Pm) @ np.swapaxes(Lw.reshape(W, k * 7, 3 * Pm), 1, 2)  # (W, F, 7k)
-    Ndf = Nd.reshape(6, 7, W * k)
+        np.multiply(Lf[:, 0], Qp[0, j], out=X[:, j])
+        X[:, j] += np.multiply(Lf[:, 1], Qp[1, j], out=tmp)
+        X[:, j] += np.multiply(Lf[:, 2], Qp[2, j], out=tmp)
+    Xw = np.ascontiguousarray(X.transpose(2, 0, 1, 3)).reshape(W, F, 3 * Pm)
+    Lw = np.ascontiguousarray(Lu.transpose(2, 0, 1, 3)).reshape(W, F + k, 3 * Pm)
+    red = Xw @ np.swapaxes(Lw, 1, 2)  # (W, F, F + k)
     diag = np.zeros((W, F, F))
     ia, ib = np.nonzero(fs[:, None] == fs[None, :])  # the pairs of unknowns of one photo
-    diag[:, ia, ib] = Ndf[fe[ia], fe[ib]].reshape(len(ia), W, k)[np.arange(len(ia)), :, fs[ia]].T
-    out.update(N=diag - red[:, :, fs * 7 + fe], rhs=Nd[fe, 6, :, fs].T - red[:, :, np.arange(k) * 7 + 6].sum(axis=2),
-               Qp=Qp, X=X, Lf=Lf, nbp=Lp[6], vv=As[-1].sum(axis=1))
+    diag[:, ia, ib] = Nd[fe[ia], fe[ib], fs[ia]].T
+    out.update(N=diag - red[:, :, :F], rhs=Nd[fe, 6, fs].T - red[:, :, F:].sum(axis=2),
+               Qp=Qp, X=X, Xw=Xw, Lf=Lf, nbp=Lp[6], vv=As[-1].sum(axis=0))
     return out
 
 
@@ -798,7 +800,7 @@ def _point_step(ne: dict, d_free: np.ndarray) -> np.ndarray:
     """The points' corrections (3, W, Pm) from the orientation's (W, F): N_pp^-1 (b_p - N_po d)."""
     t = -ne["nbp"]
     for a in range(d_free.shape[1]):
-        t = t + ne["Lf"][a] * d_free[:, a, None]
+        t += ne["Lf"][a] * d_free[:, a, None]
     return (ne["Qp"] * t).sum(axis=1)
 
 
@@ -894,7 +896,7 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
     w = standardised_residuals(v, np.broadcast_to(batch.sigma[:, None], r.shape), r)
     ok = np.isfinite(eo).all(axis=(1, 2)) & finite
     BQ = np.zeros((P, K6, 3))  # N_op N_pp^-1 (0 on the datum, where Qoo is 0)
-    BQ[:, free] = -cells.points(ne["X"].transpose(1, 2, 0, 3))
+    BQ[:, free] = -cells.points(ne["X"])
     return dict(eo=eo, points=pts, v=v, r=r, q=q, w=w, use=use, sigma0=sigma0, redundancy=redundancy,
                 converged=converged & ~bad_depth & ok, diverged=~ok,
                 iterations=iterations, cond=cond, bad_depth=bad_depth, last_step=last_step,
@@ -908,26 +910,26 @@ def _image_cofactors(cells: _Cells, ne: dict, Qf: np.ndarray) -> np.ndarray:
     N_pp^-1) uncorrelated with the orientation's d_o (cofactor Qf): an image's estimate is Z d_o + J_p d_p0
     with Z = J_o E_s - J_c X^T (E_s its photo's elements among the window's free unknowns, X = -N_op N_pp^-1,
     J_p = -J_c), so q = Z Qf Z^T + J_c N_pp^-1 J_c^T."""
-    W, k, Pm = cells.shape
+    k, W, Pm = cells.shape
     F = len(cells.free)
     J, X, Qp = ne["J"], ne["X"], ne["Qp"]
-    Z = np.empty((W, F, 2, k, Pm))
+    Z = np.empty((F, 2) + cells.shape)
+    tmp = np.empty((F,) + cells.shape)
     for a in range(2):
-        Za = Z[:, :, a]
-        np.multiply(J[a, 0][:, None], X[:, :, None, 0], out=Za)
-        Za += J[a, 1][:, None] * X[:, :, None, 1]
-        Za += J[a, 2][:, None] * X[:, :, None, 2]
+        Za = Z[:, a]
+        np.multiply(J[a, 0], X[:, None, 0], out=Za)
+        Za += np.multiply(J[a, 1], X[:, None, 1], out=tmp)
+        Za += np.multiply(J[a, 2], X[:, None, 2], out=tmp)
         np.negative(Za, out=Za)
         for i, (s_, o) in enumerate(zip(cells.free_slot, cells.free_element)):
-            Za[:, i, s_] += J[a, o][:, s_]
-    ZQ = (Qf @ Z.reshape(W, F, -1)).reshape(Z.shape)
+            Za[i, s_] += J[a, o, s_]
+    Zw = np.ascontiguousarray(Z.transpose(3, 0, 1, 2, 4))  # (W, F, 2, k, Pm)
+    ZQ = (Qf @ Zw.reshape(W, F, -1)).reshape(Zw.shape)
     q = np.empty((3,) + cells.shape)
     for i, (a, b) in enumerate(((0, 0), (0, 1), (1, 1))):
-        np.einsum("wfsp,wfsp->wsp", Z[:, :, a], ZQ[:, :, b], out=q[i])
-        # + J_c N_pp^-1 J_c^T (Qp broadcast over the slots)
-        for m in range(3):
-            for n_ in range(3):
-                q[i] += J[a, m] * Qp[m, n_][:, None] * J[b, n_]
+        q[i] = np.einsum("wfsp,wfsp->swp", Zw[:, :, a], ZQ[:, :, b])
+        for m in range(3):  # + J_c N_pp^-1 J_c^T
+            q[i] += J[a, m] * (Qp[m, 0] * J[b, 0] + Qp[m, 1] * J[b, 1] + Qp[m, 2] * J[b, 2])
     qr = cells.rows(q)
     return np.stack([qr[:, 0], qr[:, 1], qr[:, 1], qr[:, 2]], axis=1).reshape(-1, 2, 2)
 
