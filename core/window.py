@@ -771,25 +771,27 @@ def _normals(cells: _Cells, eo: np.ndarray, pts: np.ndarray, final: bool = False
         Lp += L[:, :, s_]
     Q6 = inv3_components(Lp[0, 0], Lp[0, 1], Lp[0, 2], Lp[1, 1], Lp[1, 2], Lp[2, 2])
     Qp = np.stack([Q6[0], Q6[1], Q6[2], Q6[1], Q6[3], Q6[4], Q6[2], Q6[4], Q6[5]]).reshape(3, 3, W, Pm)
-    # X = L_o N_pp^-1 (F, 3, W, Pm) for the free unknowns, = -N_op N_pp^-1; the elimination sum_p X_s L_t^T
-    # is one product per window, on copies laid out by window
+    # X = L_o N_pp^-1 for the free unknowns, = -N_op N_pp^-1; the elimination sum_p X [L_o | -b_p]^T is one
+    # product per window, so both are written laid out by window: (W, F, 3, Pm) and (W, F + 1, 3, Pm)
     fs, fe = cells.free_slot, cells.free_element
-    Lu = L[np.r_[fe, np.full(k, 6)], :, np.r_[fs, np.arange(k)]]  # (F + k, 3, W, Pm): the free unknowns' rows, the residuals'
-    Lf = Lu[:F]
-    X = np.empty((F, 3, W, Pm))
-    tmp = np.empty((F, W, Pm))
-    for j in range(3):
-        np.multiply(Lf[:, 0], Qp[0, j], out=X[:, j])
-        X[:, j] += np.multiply(Lf[:, 1], Qp[1, j], out=tmp)
-        X[:, j] += np.multiply(Lf[:, 2], Qp[2, j], out=tmp)
-    Xw = np.ascontiguousarray(X.transpose(2, 0, 1, 3)).reshape(W, F, 3 * Pm)
-    Lw = np.ascontiguousarray(Lu.transpose(2, 0, 1, 3)).reshape(W, F + k, 3 * Pm)
-    red = Xw @ np.swapaxes(Lw, 1, 2)  # (W, F, F + k)
+    Xw = np.empty((W, F, 3, Pm))
+    Lw = np.empty((W, F + 1, 3, Pm))
+    tmp = np.empty((W, Pm))
+    for i in range(F):
+        Li = L[fe[i], :, fs[i]]  # (3, W, Pm)
+        np.copyto(Lw[:, i], Li.transpose(1, 0, 2))
+        for j in range(3):
+            t = Li[0] * Qp[0, j]
+            t += np.multiply(Li[1], Qp[1, j], out=tmp)
+            np.add(t, np.multiply(Li[2], Qp[2, j], out=tmp), out=Xw[:, i, j])
+    np.copyto(Lw[:, F], Lp[6].transpose(1, 0, 2))
+    red = Xw.reshape(W, F, 3 * Pm) @ np.swapaxes(Lw.reshape(W, F + 1, 3 * Pm), 1, 2)  # (W, F, F + 1)
     diag = np.zeros((W, F, F))
     ia, ib = np.nonzero(fs[:, None] == fs[None, :])  # the pairs of unknowns of one photo
     diag[:, ia, ib] = Nd[fe[ia], fe[ib], fs[ia]].T
-    out.update(N=diag - red[:, :, :F], rhs=Nd[fe, 6, fs].T - red[:, :, F:].sum(axis=2),
-               Qp=Qp, X=X, Xw=Xw, Lf=Lf, nbp=Lp[6], vv=As[-1].sum(axis=0))
+    out.update(N=diag - red[:, :, :F], rhs=Nd[fe, 6, fs].T - red[:, :, F],
+               Qp=Qp, X=Xw.transpose(1, 2, 0, 3), Lf=[L[e, :, s_] for s_, e in zip(fs, fe)], nbp=Lp[6],
+               vv=As[-1].sum(axis=0))
     return out
 
 
@@ -944,38 +946,43 @@ def inner_datum_covariances(Qp: np.ndarray, NQ: np.ndarray, Q: np.ndarray, xyz: 
     blocks N_pp^-1 (0 where padded), ``NQ`` (W, Pm, 6k, 3) = N_op N_pp^-1, ``Q`` (W, 6k, 6k) the inverse of
     the reduced orientation system (0 on the datum); ``xyz`` (W, Pm + k, 3) the coordinates, ``valid``
     (W, Pm + k) which are real. The coordinates' covariance is C = D + F Q F^T (D the points' own blocks,
-    F their and the centres' couplings to the orientation); S C S^T needs only H^T C (7 x n), so only the
-    3 x 3 diagonal blocks are ever formed, with one batched product per window for every sum."""
+    F their and the centres' couplings to the orientation); S C S^T = (S F) Q (S F)^T + S D S^T (S = I - H M^-1
+    H^T, M = H^T H), and only its 3 x 3 diagonal blocks are formed, with one batched product per window for every
+    sum over the nodes."""
     W, Pm = Qp.shape[:2]
-    K6 = Q.shape[1]
-    k = K6 // 6
+    k = Q.shape[1] // 6
+    free = np.flatnonzero(~datum_mask(k).ravel())  # Q is 0 on the datum: the free unknowns carry it all
+    Fn = len(free)
     Nn = Pm + k
-    F = np.zeros((W, Nn, 3, K6))
-    F[:, :Pm] = np.transpose(NQ, (0, 1, 3, 2))  # A_p = Qp N_po
-    for s_ in range(k):
-        F[:, Pm + s_, :, 6 * s_:6 * s_ + 3] = -np.eye(3)
-    D = np.zeros((W, Nn, 3, 3))
-    D[:, :Pm] = Qp
+    Q = Q[:, free[:, None], free]
+    # F (W, 3 Nn, Fn): the points' couplings (A_p = Qp N_po), then minus the centres' own elements
+    F = np.zeros((W, Nn, 3, Fn))
+    F[:, :Pm] = np.swapaxes(NQ[:, :, free], 2, 3)
+    for i, u in enumerate(free):
+        if u % 6 < 3:
+            F[:, Pm + u // 6, u % 6, i] = -1.0
+    F = F.reshape(W, 3 * Nn, Fn)
     cen = (xyz * valid[..., None]).sum(axis=1) / valid.sum(axis=1)[:, None]
     x = (xyz - cen[:, None, :]) * valid[..., None]
     H = np.zeros((W, Nn, 3, 7))
     H[..., 0] = x
     H[..., 1:4] = -skew(x)
     H[..., 4:] = np.eye(3) * valid[..., None, None]
-    Ht = np.transpose(H, (0, 1, 3, 2))  # (W, Nn, 7, 3)
-    F2 = F.reshape(W, Nn * 3, K6)  # the rows of all coordinates of a window
-    H2 = H.reshape(W, Nn * 3, 7)
-    FQ = (F2 @ Q).reshape(W, Nn, 3, K6)
-    Cii = D + FQ @ np.transpose(F, (0, 1, 3, 2))
-    HF = np.transpose(H2, (0, 2, 1)) @ F2  # (W, 7, 6k)
-    # K = H^T C in blocks (W, Nn, 7, 3): H_n^T D_n + (H^T F Q) F_n^T
-    K = Ht @ D + np.transpose((F2 @ np.transpose(HF @ Q, (0, 2, 1))).reshape(W, Nn, 3, 7), (0, 1, 3, 2))
-    T = np.transpose(K, (0, 2, 1, 3)).reshape(W, 7, Nn * 3) @ H2  # H^T C H
-    Minv = np.linalg.inv(np.transpose(H2, (0, 2, 1)) @ H2)
-    HM = (H2 @ Minv).reshape(W, Nn, 3, 7)
-    HMK = HM @ K
-    HMT = (H2 @ Minv @ T).reshape(W, Nn, 3, 7)
-    CS = Cii - HMK - np.transpose(HMK, (0, 1, 3, 2)) + HMT @ np.transpose(HM, (0, 1, 3, 2))
+    Hn = H  # (W, Nn, 3, 7): every node's rows
+    H = H.reshape(W, 3 * Nn, 7)
+    Ht = np.swapaxes(H, 1, 2)
+    HM = H @ np.linalg.inv(Ht @ H)  # S = I - HM H^T, the projection onto the inner datum
+    HMn = HM.reshape(W, Nn, 3, 7)
+    # S C S^T = (S F) Q (S F)^T + S D S^T, D block diagonal: only the 3 x 3 diagonal blocks
+    SF = F - HM @ (Ht @ F)
+    SFQ = (SF @ Q).reshape(W, Nn, 3, Fn)
+    CS = SFQ @ np.swapaxes(SF.reshape(W, Nn, 3, Fn), 2, 3)
+    D = np.zeros((W, Nn, 3, 3))
+    D[:, :Pm] = Qp
+    HtD = np.swapaxes(Hn, 2, 3) @ D  # (W, Nn, 7, 3)
+    TD = np.swapaxes(HtD, 1, 2).reshape(W, 7, 3 * Nn) @ H  # H^T D H
+    HMHtD = HMn @ HtD
+    CS += D - HMHtD - np.swapaxes(HMHtD, 2, 3) + (HM @ TD).reshape(W, Nn, 3, 7) @ np.swapaxes(HMn, 2, 3)
     return CS
 
 
@@ -1094,20 +1101,19 @@ def _finish(obs, batch, config, state, rejected, seconds, rejected_axis, rejecte
     c, s = np.cos(theta), np.sin(theta)
     Rz_neg = rotation_matrix(np.column_stack([np.zeros(W), np.zeros(W), -theta]))
     M = rotation_matrix(eo_model[..., 3:])
-    M_true = np.einsum("wij,wkjl->wkil", Rz_neg, M)
+    M_true = Rz_neg[:, None] @ M
     eo_true = eo_model.copy()
     eo_true[..., 3:] = angles_from_matrix(M_true)
     # residuals and reliability back into the true photo axes (the weights are isotropic, so the
     # rotation is exact); the flight-axis redundancy numbers (along = x-parallax) are kept too
-    v = state["v"]
+    v, q = state["v"], state["q"]
     cw, sw = c[batch.win], s[batch.win]
-    rot = np.empty((len(cw), 2, 2))
-    rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1] = cw, -sw, sw, cw
-    v_true = np.einsum("nij,nj->ni", rot, v)
-    q_true = np.einsum("nij,njk,nlk->nil", rot, state["q"], rot)
+    v_true = np.column_stack([cw * v[:, 0] - sw * v[:, 1], sw * v[:, 0] + cw * v[:, 1]])
+    cc, ss, cs2 = cw * cw, sw * sw, cw * sw * (q[:, 0, 1] + q[:, 1, 0])  # the diagonal of R q R^T
+    q_diag = np.column_stack([cc * q[:, 0, 0] - cs2 + ss * q[:, 1, 1], ss * q[:, 0, 0] + cs2 + cc * q[:, 1, 1]])
     wgt = 1.0 / batch.sigma ** 2
     use = state["use"]  # as solved: without rejected images and without points left with one ray
-    r = np.where(use[:, None], np.clip(1.0 - np.diagonal(q_true, axis1=1, axis2=2) * wgt[:, None], 0, 1), 0.0)
+    r = np.where(use[:, None], np.clip(1.0 - q_diag * wgt[:, None], 0, 1), 0.0)
     r_flight = np.where(use[:, None], state["r"], 0.0)
     sigma = np.broadcast_to(batch.sigma[:, None], r.shape)
     w_true = standardised_residuals(v_true, sigma, r)
@@ -1117,49 +1123,52 @@ def _finish(obs, batch, config, state, rejected, seconds, rejected_axis, rejecte
     windows = []
     notes: list[str] = []
     fixed = datum_mask(k)
-    unknowns = (~fixed).sum(axis=1)
+    unknowns = (~fixed).sum(axis=1).tolist()
     # per window: its model points of the solution (>= 2 rays), images per slot, rejected rows
     model_pts = np.flatnonzero(rays_all >= 2)
     pts_of = _bounds(batch.pt_window[model_pts], W)
-    images = np.bincount(batch.win[use] * k + batch.slot[use], minlength=W * k).reshape(W, k)
+    images = np.bincount(batch.win[use] * k + batch.slot[use], minlength=W * k).reshape(W, k).tolist()
     rej_rows = np.flatnonzero(rejected)
     rej_of = _bounds(batch.win[rej_rows], W)
-    photo_names = np.array(obs.photo_ids, dtype=object)
-    point_names = np.array(obs.point_ids, dtype=object)
-    for wi in range(W):
+    ids_all = np.array(obs.photo_ids, dtype=object)[batch.photos].tolist()
+    names_all = np.array(obs.point_ids, dtype=object)[batch.pt_global[model_pts]].tolist()
+    rays_model, points_model = rays_all[model_pts], state["points"][model_pts]
+    turn_deg = np.degrees(theta)
+    quarters = (np.round(turn_deg / 90.0).astype(int) % 2).tolist()  # a quarter turn swaps x and y
+    kind = WINDOW_NAMES.get(k, f"{k}-window")
+    turn_list = turn_deg.tolist()
+    flags = zip(state["converged"].tolist(), state["diverged"].tolist(), state["bad_depth"].tolist(),
+                state["last_step"].tolist(), state["cond"].tolist(), state["sigma0"].tolist(),
+                state["redundancy"].tolist())
+    iterations = int(state["iterations"])
+    for wi, (conv, diverged, bad_depth, last_step, cond, sigma0, redundancy) in enumerate(flags):
         seg = slice(pts_of[wi], pts_of[wi + 1])
-        sel = model_pts[seg]  # the model points of the solution
-        ids = photo_names[batch.photos[wi]].tolist()
-        rays = rays_all[sel]
-        counts = [{"photo": ids[sl], "unknowns": int(unknowns[sl]), "images": int(images[wi, sl]),
-                   "equations": int(2 * images[wi, sl])} for sl in range(k)]
-        quarter = int(round(np.degrees(theta[wi]) / 90.0)) % 2  # a quarter turn swaps x and y
+        ids = ids_all[wi]
+        counts = [{"photo": ids[sl], "unknowns": unknowns[sl], "images": images[wi][sl],
+                   "equations": 2 * images[wi][sl]} for sl in range(k)]
         rej = [(obs.photo_ids[obs.photo_index[batch.obs_index[i]]], obs.point_ids[batch.pt_global[batch.pt[i]]],
-                "xy"[rejected_axis[i] ^ quarter], float(rejected_w[i]))
+                "xy"[rejected_axis[i] ^ quarters[wi]], float(rejected_w[i]))
                for i in rej_rows[rej_of[wi]:rej_of[wi + 1]]]
-        conv = bool(state["converged"][wi])
         msg = ""
-        if state["diverged"][wi]:
+        if diverged:
             msg = f"{WINDOW_NAMES.get(k)} {window_label(ids)}: the solution diverged (check the measurements and the photo order)"
-        elif state["bad_depth"][wi]:
+        elif bad_depth:
             msg = f"{WINDOW_NAMES.get(k)} {window_label(ids)}: points behind a camera (the solution diverged or the photos are not in order)"
-        elif not conv and state["last_step"][wi] < ITERATION_CAP_ACCEPT:
+        elif not conv and last_step < ITERATION_CAP_ACCEPT:
             conv = True  # the cap is reached, but the solution no longer moves: usable, with a warning
             notes.append(f"{WINDOW_NAMES.get(k)} {window_label(ids)}: iteration cap of {config.max_iterations} reached; "
-                         f"the last change was {state['last_step'][wi]:.1e} (model units / rad), accepted")
+                         f"the last change was {last_step:.1e} (model units / rad), accepted")
         elif not conv:
-            msg = (f"{WINDOW_NAMES.get(k)} {window_label(ids)}: did not converge in {state['iterations']} iterations "
-                   f"(the last change was {state['last_step'][wi]:.1e} model units / rad)")
-        elif state["cond"][wi] > DEGENERATE_CONDITION:
+            msg = (f"{WINDOW_NAMES.get(k)} {window_label(ids)}: did not converge in {iterations} iterations "
+                   f"(the last change was {last_step:.1e} model units / rad)")
+        elif cond > DEGENERATE_CONDITION:
             msg = (f"{WINDOW_NAMES.get(k)} {window_label(ids)}: degenerate geometry (condition of the scaled normal "
-                   f"equations {state['cond'][wi]:.1e})")
+                   f"equations {cond:.1e})")
             conv = False
         windows.append(WindowSolution(
-            index=wi, photo_ids=ids, kind=WINDOW_NAMES.get(k, f"{k}-window"), converged=conv,
-            iterations=int(state["iterations"]), sigma0=float(state["sigma0"][wi]),
-            redundancy=int(state["redundancy"][wi]), eo=eo_true[wi], point_ids=point_names[batch.pt_global[sel]].tolist(),
-            points=state["points"][sel], point_rays=rays, counts=counts, message=msg, rejected=rej,
-            model_turn_deg=float(np.degrees(theta[wi]))))
+            index=wi, photo_ids=ids, kind=kind, converged=conv, iterations=iterations, sigma0=sigma0,
+            redundancy=redundancy, eo=eo_true[wi], point_ids=names_all[seg], points=points_model[seg],
+            point_rays=rays_model[seg], counts=counts, message=msg, rejected=rej, model_turn_deg=turn_list[wi]))
     quarter_obs = (np.round(np.degrees(theta[batch.win]) / 90.0).astype(int) % 2).astype(np.int8)
     cov = _model_covariances(batch, state, model_pts, pts_of) if config.model_covariances else None
     return WindowRun(k=k, windows=windows, obs_index=batch.obs_index, win=batch.win, v_mm=v_true, r=r, w=w_true,
