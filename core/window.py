@@ -203,30 +203,27 @@ def build_batch(obs: ImageObservations, windows: list[list[int]], k: int) -> Win
     n_photos = len(obs.photo_ids)
     # expand observations to (observation, window) pairs: an observation of photo p belongs to
     # every window containing p
-    by_photo = [[] for _ in range(n_photos)]
-    for w in range(W):
-        for s in range(k):
-            by_photo[photos[w, s]].append((w, s))
-    counts = np.array([len(b) for b in by_photo])
+    flat = photos.ravel()
+    by_photo = np.argsort(flat, kind="stable")  # window * k + slot of every photo's windows, by photo
+    counts = np.bincount(flat, minlength=n_photos)
     o_counts = counts[obs.photo_index]
     o_idx = np.repeat(np.arange(obs.n), o_counts)
-    ws = np.concatenate([np.asarray(by_photo[p], dtype=np.intp).reshape(-1, 2) for p in range(n_photos)] or [np.zeros((0, 2), np.intp)])
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     # position of each expanded row within its photo's window list
     within = np.arange(len(o_idx)) - np.repeat(np.cumsum(o_counts) - o_counts, o_counts)
-    rows = starts[obs.photo_index[o_idx]] + within
-    win = ws[rows, 0]
-    slot = ws[rows, 1]
-    usable = obs.active[o_idx]
-    # points with >= 2 usable rays in the window
+    win, slot = np.divmod(by_photo[starts[obs.photo_index[o_idx]] + within], k)
+    # by window, point, slot (one image of a point per photo)
     key = win.astype(np.int64) * len(obs.point_ids) + obs.point_index[o_idx]
-    uk, inv, cnt = np.unique(key[usable], return_inverse=True, return_counts=True)
-    good_keys = uk[cnt >= 2]
-    keep = np.isin(key, good_keys)  # also keeps inactive images of such points (reported, not used)
-    o_idx, win, slot, key = o_idx[keep], win[keep], slot[keep], key[keep]
-    order = np.lexsort((slot, key))
+    order = np.argsort(key * k + slot)
     o_idx, win, slot, key = o_idx[order], win[order], slot[order], key[order]
-    upts, pt = np.unique(key, return_inverse=True)
+    first = np.ones(len(key), bool)  # the first row of every (window, point)
+    first[1:] = key[1:] != key[:-1]
+    group = np.cumsum(first) - 1
+    # points with >= 2 usable rays in the window; their inactive images are kept (reported, not used)
+    keep = (np.bincount(group, weights=obs.active[o_idx], minlength=int(first.sum())) >= 2)[group]
+    o_idx, win, slot, key, first = o_idx[keep], win[keep], slot[keep], key[keep], first[keep]
+    pt = np.cumsum(first) - 1
+    upts = key[first]
     pt_window = (upts // len(obs.point_ids)).astype(np.intp)
     pt_global = (upts % len(obs.point_ids)).astype(np.intp)
     xy = obs.xy_mm[o_idx]
@@ -307,6 +304,8 @@ def orient_windows(obs: ImageObservations, windows: list[list[int]], config: Win
     keep_point = (np.zeros(len(obs.point_ids), bool) if keep_points is None else np.asarray(keep_points, bool))
     by_obs_rows = np.argsort(batch.obs_index, kind="stable")  # the batch rows of every observation
     by_obs_start = np.searchsorted(batch.obs_index[by_obs_rows], np.arange(obs.n + 1))
+    win_starts = np.searchsorted(batch.win, np.arange(len(batch.photos)))  # rows are sorted by window
+    row_index = np.arange(len(batch.win))
     for round_ in range(n_rounds + 1):
         if hit_windows is not None:  # re-solve only the windows that lost an observation, from their solution
             batch.use = obs.active[batch.obs_index] & ~rejected & ~held
@@ -332,12 +331,8 @@ def orient_windows(obs: ImageObservations, windows: list[list[int]], config: Win
             s0 = scale[batch.win]
             with np.errstate(all="ignore"):
                 aw = np.where(tau_win[batch.win], np.where(np.isfinite(s0) & (s0 > 0), aw / s0, 0.0), aw)
-        worst = np.full(len(batch.photos), -1)
-        best = np.zeros(len(batch.photos))
-        order = np.lexsort((aw, batch.win))  # by window, then |w|: the last of each window is its worst
-        last = order[np.flatnonzero(np.r_[batch.win[order][1:] != batch.win[order][:-1], True])]
-        worst[batch.win[last]] = last
-        best[batch.win[last]] = aw[last]
+        best = np.maximum.reduceat(aw, win_starts)  # every window's worst: the last row of its largest |w|
+        worst = np.maximum.reduceat(np.where(aw == best[batch.win], row_index, -1), win_starts)
         cand = worst[(best > crit_win) & (worst >= 0)]
         if len(cand) == 0:
             break
