@@ -469,19 +469,21 @@ def ray_correlations(batch: WindowBatch, state: dict, rows: np.ndarray, axis: np
     grid[owner, slot] = member
     _, J, _ = collinearity_jacobian(state["eo"].reshape(W * k, 6), state["points"][batch.pt[member]],
                                     batch.win[member] * k + slot, batch.focal[member])
-    K6 = 6 * k
-    A = np.zeros((C, k, K6 + 3))  # the tested axis' row of partials of every image: its photo's six, the point's
-    ar = np.arange(len(member))
-    A[owner[:, None], slot[:, None], 6 * slot[:, None] + np.arange(6)] = J[ar, axis[owner], :6]
-    A[owner, slot, K6:] = J[ar, axis[owner], 6:]
-    Qoo = state["Qoo"][batch.win[rows]]  # (C, 6k, 6k), 0 on the datum
-    BQ = state["BQ"][p]
-    QoB = Qoo @ BQ
-    Q = np.zeros((C, K6 + 3, K6 + 3))
-    Q[:, :K6, :K6] = Qoo
-    Q[:, :K6, K6:] = -QoB
-    Q[:, K6:, :K6] = -np.transpose(QoB, (0, 2, 1))
-    Q[:, K6:, K6:] = state["Qp"][p] + np.transpose(BQ, (0, 2, 1)) @ QoB
+    free_slot, free_element = np.divmod(np.flatnonzero(~datum_mask(k).ravel()), 6)
+    F = len(free_slot)
+    A = np.zeros((C, k, F + 3))  # the tested axis' row of partials of every image: its photo's free elements, the point's
+    Jt = J[np.arange(len(member)), axis[owner]]  # (m, 9)
+    A[owner, slot, :F] = np.where(slot[:, None] == free_slot, Jt[:, free_element], 0.0)
+    A[owner, slot, F:] = Jt[:, 6:]
+    # the cofactors of the window's free unknowns and the point: Qf, Qf X, N_pp^-1 + X^T Qf X (X = -N_op N_pp^-1)
+    Qf = state["Qf"][batch.win[rows]]
+    X = state["X"][p]
+    QX = Qf @ X
+    Q = np.zeros((C, F + 3, F + 3))
+    Q[:, :F, :F] = Qf
+    Q[:, :F, F:] = QX
+    Q[:, F:, :F] = np.transpose(QX, (0, 2, 1))
+    Q[:, F:, F:] = state["Qp"][p] + np.transpose(X, (0, 2, 1)) @ QX
     sigma2 = np.zeros((C, k))
     sigma2[owner, slot] = batch.sigma[member] ** 2
     Qvv = -(A @ Q @ np.transpose(A, (0, 2, 1)))
@@ -574,9 +576,9 @@ def stage_test(requested: str, run: WindowRun, alpha: float = 0.05) -> str:
     return round_test(windows_global_test(run, alpha)) if requested == "auto" else requested
 
 
-_PER_WINDOW = ("eo", "sigma0", "redundancy", "converged", "cond", "bad_depth", "diverged", "last_step", "Qoo")
+_PER_WINDOW = ("eo", "sigma0", "redundancy", "converged", "cond", "bad_depth", "diverged", "last_step", "Qf")
 _PER_OBSERVATION = ("v", "r", "q", "w", "use")
-_PER_POINT = ("points", "Qp", "BQ")
+_PER_POINT = ("points", "Qp", "X")
 
 
 def _sub_batch(batch: WindowBatch, windows: np.ndarray):
@@ -785,7 +787,7 @@ def _normals(cells: _Cells, eo: np.ndarray, pts: np.ndarray, final: bool = False
     ia, ib = np.nonzero(fs[:, None] == fs[None, :])  # the pairs of unknowns of one photo
     diag[:, ia, ib] = Nd[fe[ia], fe[ib], fs[ia]].T
     out.update(N=diag - red[:, :, :F], rhs=Nd[fe, 6, fs].T - red[:, :, F],
-               Qp=Qp, X=Xw.transpose(1, 2, 0, 3), Lf=[L[e, :, s_] for s_, e in zip(fs, fe)], nbp=Lp[6],
+               Qp=Qp, X=Xw.transpose(1, 2, 0, 3), Xw=Xw, Lf=[L[e, :, s_] for s_, e in zip(fs, fe)], nbp=Lp[6],
                vv=As[-1].sum(axis=0))
     return out
 
@@ -875,8 +877,6 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
     cond = np.where(finite, equilibrated_condition(N), np.inf)
     with np.errstate(all="ignore"):
         Qf = np.linalg.inv(N)
-    Qoo = np.zeros((W, K6, K6))
-    Qoo[:, free[:, None], free] = Qf
     q = _image_cofactors(cells, ne, Qf)
     r = np.where(use[:, None], 1.0 - np.diagonal(q, axis1=1, axis2=2) * wgt[:, None], 0.0)
     r = np.clip(r, 0.0, 1.0)
@@ -892,12 +892,12 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
     bad_depth = np.bincount(win, weights=(use & (depth >= 0)).astype(float), minlength=W) > 0
     w = standardised_residuals(v, np.broadcast_to(batch.sigma[:, None], r.shape), r)
     ok = np.isfinite(eo).all(axis=(1, 2)) & finite
-    BQ = np.zeros((P, K6, 3))  # N_op N_pp^-1 (0 on the datum, where Qoo is 0)
-    BQ[:, free] = -cells.points(ne["X"])
+    Xw = ne["Xw"]  # -N_op N_pp^-1 of the points, at the batch's points: (P, F, 3)
+    X = Xw.transpose(0, 3, 1, 2).reshape(-1, F, 3)[cells.point]
     return dict(eo=eo, points=pts, v=v, r=r, q=q, w=w, use=use, sigma0=sigma0, redundancy=redundancy,
                 converged=converged & ~bad_depth & ok, diverged=~ok,
                 iterations=iterations, cond=cond, bad_depth=bad_depth, last_step=last_step,
-                Qoo=Qoo, Qp=cells.points(ne["Qp"]), BQ=BQ)
+                Qf=Qf, Qp=cells.points(ne["Qp"]), X=X)
 
 
 def _image_cofactors(cells: _Cells, ne: dict, Qf: np.ndarray) -> np.ndarray:
@@ -931,28 +931,26 @@ def _image_cofactors(cells: _Cells, ne: dict, Qf: np.ndarray) -> np.ndarray:
     return np.stack([qr[:, 0], qr[:, 1], qr[:, 1], qr[:, 2]], axis=1).reshape(-1, 2, 2)
 
 
-def inner_datum_covariances(Qp: np.ndarray, NQ: np.ndarray, Q: np.ndarray, xyz: np.ndarray,
-                            valid: np.ndarray) -> np.ndarray:
+def inner_datum_covariances(Qp: np.ndarray, X: np.ndarray, Q: np.ndarray, xyz: np.ndarray,
+                            valid: np.ndarray, free: np.ndarray) -> np.ndarray:
     """The 3 x 3 covariance blocks of every window's model points and projection centres, S-transformed to
     the model's inner datum (the 7 similarity directions removed: the minimum-trace solution over its points
     and centres), padded (W, Pm + k, 3, 3): points first, then the k centres.
 
     From the window's own least squares with the points eliminated: ``Qp`` (W, Pm, 3, 3) the points' own
-    blocks N_pp^-1 (0 where padded), ``NQ`` (W, Pm, 6k, 3) = N_op N_pp^-1, ``Q`` (W, 6k, 6k) the inverse of
-    the reduced orientation system (0 on the datum); ``xyz`` (W, Pm + k, 3) the coordinates, ``valid``
-    (W, Pm + k) which are real. The coordinates' covariance is C = D + F Q F^T (D the points' own blocks,
+    blocks N_pp^-1 (0 where padded), ``X`` (W, Pm, F, 3) = -N_op N_pp^-1 and ``Q`` (W, F, F) the inverse of
+    the reduced orientation system, both in the window's free unknowns (``free``, their indices among its 6k
+    elements); ``xyz`` (W, Pm + k, 3) the coordinates, ``valid`` (W, Pm + k) which are real. The coordinates' covariance is C = D + F Q F^T (D the points' own blocks,
     F their and the centres' couplings to the orientation); S C S^T = (S F) Q (S F)^T + S D S^T (S = I - H M^-1
     H^T, M = H^T H), and only its 3 x 3 diagonal blocks are formed, with one batched product per window for every
     sum over the nodes."""
     W, Pm = Qp.shape[:2]
-    k = Q.shape[1] // 6
-    free = np.flatnonzero(~datum_mask(k).ravel())  # Q is 0 on the datum: the free unknowns carry it all
+    k = xyz.shape[1] - Pm
     Fn = len(free)
     Nn = Pm + k
-    Q = Q[:, free[:, None], free]
     # F (W, 3 Nn, Fn): the points' couplings (A_p = Qp N_po), then minus the centres' own elements
     F = np.zeros((W, Nn, 3, Fn))
-    F[:, :Pm] = np.swapaxes(NQ[:, :, free], 2, 3)
+    F[:, :Pm] = -np.swapaxes(X, 2, 3)
     for i, u in enumerate(free):
         if u % 6 < 3:
             F[:, Pm + u // 6, u % 6, i] = -1.0
@@ -1181,12 +1179,13 @@ def _model_covariances(batch: WindowBatch, state: dict, model_pts: np.ndarray, b
     local = np.arange(len(model_pts)) - np.repeat(np.asarray(bounds[:-1]), counts)
     Qp = np.zeros((W, Pm, 3, 3))
     Qp[pw, local] = state["Qp"][model_pts]
-    NQ = np.zeros((W, Pm, 6 * k, 3))
-    NQ[pw, local] = state["BQ"][model_pts]
+    F = state["Qf"].shape[1]
+    X = np.zeros((W, Pm, F, 3))
+    X[pw, local] = state["X"][model_pts]
     xyz = np.zeros((W, Pm + k, 3))
     xyz[pw, local] = state["points"][model_pts]
     xyz[:, Pm:] = state["eo"][..., :3]
     valid = np.zeros((W, Pm + k), bool)
     valid[pw, local] = True
     valid[:, Pm:] = True
-    return inner_datum_covariances(Qp, NQ, state["Qoo"], xyz, valid)
+    return inner_datum_covariances(Qp, X, state["Qf"], xyz, valid, np.flatnonzero(~datum_mask(k).ravel()))
