@@ -768,26 +768,27 @@ def _normals(cells: _Cells, eo: np.ndarray, pts: np.ndarray, final: bool = False
         Lp += L[:, :, s_]
     Q6 = inv3_components(Lp[0, 0], Lp[0, 1], Lp[0, 2], Lp[1, 1], Lp[1, 2], Lp[2, 2])
     Qp = np.stack([Q6[0], Q6[1], Q6[2], Q6[1], Q6[3], Q6[4], Q6[2], Q6[4], Q6[5]]).reshape(3, 3, W, Pm)
-    # X = L_o N_pp^-1 for the free unknowns, = -N_op N_pp^-1; the elimination sum_p X [L_o | -b_p]^T is one
-    # product per window, so both are written laid out by window: (W, F, 3, Pm) and (W, F + 1, 3, Pm)
+    # X = L_o N_pp^-1 for the free unknowns (F, 3, W, Pm), = -N_op N_pp^-1; the elimination sum_p X [L_o | -b_p]^T
+    # is one product per window, on copies of both laid out by window (one call each: a photo's (W, Pm) rows
+    # are short)
     fs, fe = cells.free_slot, cells.free_element
-    Xw = np.empty((W, F, 3, Pm))
-    Lw = np.empty((W, F + 1, 3, Pm))
-    tmp = np.empty((W, Pm))
+    Lu = np.empty((F + 1, 3, W, Pm))
+    Lu[:F] = L[fe, :, fs]
+    Lu[F] = Lp[6]
+    X = np.empty((F, 3, W, Pm))
+    tmp = np.empty((3, W, Pm))
     for i in range(F):
-        Li = L[fe[i], :, fs[i]]  # (3, W, Pm)
-        np.copyto(Lw[:, i], Li.transpose(1, 0, 2))
-        for j in range(3):
-            t = Li[0] * Qp[0, j]
-            t += np.multiply(Li[1], Qp[1, j], out=tmp)
-            np.add(t, np.multiply(Li[2], Qp[2, j], out=tmp), out=Xw[:, i, j])
-    np.copyto(Lw[:, F], Lp[6].transpose(1, 0, 2))
+        np.multiply(Lu[i, 0], Qp[0], out=X[i])
+        X[i] += np.multiply(Lu[i, 1], Qp[1], out=tmp)
+        X[i] += np.multiply(Lu[i, 2], Qp[2], out=tmp)
+    Xw = np.ascontiguousarray(X.transpose(2, 0, 1, 3))
+    Lw = np.ascontiguousarray(Lu.transpose(2, 0, 1, 3))
     red = Xw.reshape(W, F, 3 * Pm) @ np.swapaxes(Lw.reshape(W, F + 1, 3 * Pm), 1, 2)  # (W, F, F + 1)
     diag = np.zeros((W, F, F))
     ia, ib = np.nonzero(fs[:, None] == fs[None, :])  # the pairs of unknowns of one photo
     diag[:, ia, ib] = Nd[fe[ia], fe[ib], fs[ia]].T
     out.update(N=diag - red[:, :, :F], rhs=Nd[fe, 6, fs].T - red[:, :, F],
-               Qp=Qp, X=Xw.transpose(1, 2, 0, 3), Xw=Xw, Lf=[L[e, :, s_] for s_, e in zip(fs, fe)], nbp=Lp[6],
+               Qp=Qp, X=X, Xw=Xw, Lf=Lu[:F], nbp=Lp[6],
                vv=As[-1].sum(axis=0))
     return out
 
@@ -911,16 +912,17 @@ def _image_cofactors(cells: _Cells, ne: dict, Qf: np.ndarray) -> np.ndarray:
     F = len(cells.free)
     J, X, Qp = ne["J"], ne["X"], ne["Qp"]
     Z = np.empty((F, 2) + cells.shape)
-    tmp = np.empty((F,) + cells.shape)
-    for a in range(2):
-        Za = Z[:, a]
-        np.multiply(J[a, 0], X[:, None, 0], out=Za)
-        Za += np.multiply(J[a, 1], X[:, None, 1], out=tmp)
-        Za += np.multiply(J[a, 2], X[:, None, 2], out=tmp)
-        np.negative(Za, out=Za)
-        for i, (s_, o) in enumerate(zip(cells.free_slot, cells.free_element)):
-            Za[i, s_] += J[a, o, s_]
-    Zw = np.ascontiguousarray(Z.transpose(3, 0, 1, 2, 4))  # (W, F, 2, k, Pm)
+    tmp = np.empty(cells.shape)
+    for f, (s_, o) in enumerate(zip(cells.free_slot, cells.free_element)):
+        Xf = X[f]  # (3, W, Pm)
+        for a in range(2):
+            z = Z[f, a]
+            np.multiply(J[a, 0], Xf[0], out=z)
+            z += np.multiply(J[a, 1], Xf[1], out=tmp)
+            z += np.multiply(J[a, 2], Xf[2], out=tmp)
+            z[s_] -= J[a, o, s_]
+    np.negative(Z, out=Z)
+    Zw = np.ascontiguousarray(Z.transpose(3, 0, 1, 2, 4))  # (W, F, 2, k, Pm): laid out by window for Qf
     ZQ = (Qf @ Zw.reshape(W, F, -1)).reshape(Zw.shape)
     q = np.empty((3,) + cells.shape)
     for i, (a, b) in enumerate(((0, 0), (0, 1), (1, 1))):
