@@ -754,6 +754,7 @@ def _normals(cells: _Cells, eo: np.ndarray, pts: np.ndarray, final: bool = False
     ones = np.ones(Pm)
     Ls = (L.reshape(-1, Pm) @ ones).reshape(7, 3, k, W)
     As = (A.reshape(-1, Pm) @ ones).reshape(len(pairs), k, W)
+    del A, rows, J, v  # (fewer and smaller temporaries: first touches of memory are slow)
     Nd = np.empty((6, 7, k, W))  # (element, element or residual)
     Nd[:, :3] = Ls[:6]
     Nd[:3, 3:6] = np.swapaxes(Ls[3:6], 0, 1)
@@ -775,6 +776,7 @@ def _normals(cells: _Cells, eo: np.ndarray, pts: np.ndarray, final: bool = False
     Lu = np.empty((F + 1, 3, W, Pm))
     Lu[:F] = L[fe, :, fs]
     Lu[F] = Lp[6]
+    del L
     X = np.empty((F, 3, W, Pm))
     tmp = np.empty((3, W, Pm))
     for i in range(F):
@@ -784,16 +786,19 @@ def _normals(cells: _Cells, eo: np.ndarray, pts: np.ndarray, final: bool = False
     Xw = np.ascontiguousarray(X.transpose(2, 0, 1, 3))
     Lw = np.ascontiguousarray(Lu.transpose(2, 0, 1, 3))
     red = Xw.reshape(W, F, 3 * Pm) @ np.swapaxes(Lw.reshape(W, F + 1, 3 * Pm), 1, 2)  # (W, F, F + 1)
+    del Lw
     diag = np.zeros((W, F, F))
     ia, ib = np.nonzero(fs[:, None] == fs[None, :])  # the pairs of unknowns of one photo
     diag[:, ia, ib] = Nd[fe[ia], fe[ib], fs[ia]].T
     out.update(N=diag - red[:, :, :F], rhs=Nd[fe, 6, fs].T - red[:, :, F],
-               Qp=Qp, X=X, Xw=Xw, Lf=Lu[:F], nbp=Lp[6],
-               vv=As[-1].sum(axis=0))
+               Qp=Qp, Lf=Lu[:F], nbp=Lp[6], vv=As[-1].sum(axis=0))
+    if final:  # for the statistics
+        out.update(X=X, Xw=Xw)
     return out
 
 
 SUBSET_SHARE = 0.5  # an iteration solves only the windows not yet converged once they are this share or fewer
+COVARIANCE_CHUNK = 256  # windows at a time in the statistics (image cofactors, model covariances)
 
 
 def _point_step(ne: dict, d_free: np.ndarray) -> np.ndarray:
@@ -909,11 +914,23 @@ def _image_cofactors(cells: _Cells, ne: dict, Qf: np.ndarray) -> np.ndarray:
     with Z = J_o E_s - J_c X^T (E_s its photo's elements among the window's free unknowns, X = -N_op N_pp^-1,
     J_p = -J_c), so q = Z Qf Z^T + J_c N_pp^-1 J_c^T."""
     k, W, Pm = cells.shape
-    F = len(cells.free)
-    J, X, Qp = ne["J"], ne["X"], ne["Qp"]
-    Z = np.empty((F, 2) + cells.shape)
-    tmp = np.empty(cells.shape)
-    for f, (s_, o) in enumerate(zip(cells.free_slot, cells.free_element)):
+    q = np.empty((3,) + cells.shape)
+    for w0 in range(0, W, COVARIANCE_CHUNK):  # in chunks of windows, for the temporaries' size
+        w = slice(w0, w0 + COVARIANCE_CHUNK)
+        q[:, :, w] = _cofactor_chunk(ne["J"][:, :, :, w], ne["X"][:, :, w], ne["Qp"][:, :, w], Qf[w],
+                                     cells.free_slot, cells.free_element)
+    qr = cells.rows(q)
+    return np.stack([qr[:, 0], qr[:, 1], qr[:, 1], qr[:, 2]], axis=1).reshape(-1, 2, 2)
+
+
+def _cofactor_chunk(J, X, Qp, Qf, free_slot, free_element) -> np.ndarray:
+    """``_image_cofactors`` of some windows: J (2, 6, k, W, Pm), X (F, 3, W, Pm), Qp (3, 3, W, Pm), Qf (W, F, F)
+    -> (3, k, W, Pm), the (xx, xy, yy) cofactors of every cell."""
+    k, W, Pm = J.shape[2:]
+    F = len(free_slot)
+    Z = np.empty((F, 2, k, W, Pm))
+    tmp = np.empty((k, W, Pm))
+    for f, (s_, o) in enumerate(zip(free_slot, free_element)):
         Xf = X[f]  # (3, W, Pm)
         for a in range(2):
             z = Z[f, a]
@@ -923,14 +940,14 @@ def _image_cofactors(cells: _Cells, ne: dict, Qf: np.ndarray) -> np.ndarray:
             z[s_] -= J[a, o, s_]
     np.negative(Z, out=Z)
     Zw = np.ascontiguousarray(Z.transpose(3, 0, 1, 2, 4))  # (W, F, 2, k, Pm): laid out by window for Qf
+    del Z
     ZQ = (Qf @ Zw.reshape(W, F, -1)).reshape(Zw.shape)
-    q = np.empty((3,) + cells.shape)
+    q = np.empty((3, k, W, Pm))
     for i, (a, b) in enumerate(((0, 0), (0, 1), (1, 1))):
         q[i] = np.einsum("wfsp,wfsp->swp", Zw[:, :, a], ZQ[:, :, b])
         for m in range(3):  # + J_c N_pp^-1 J_c^T
             q[i] += J[a, m] * (Qp[m, 0] * J[b, 0] + Qp[m, 1] * J[b, 1] + Qp[m, 2] * J[b, 2])
-    qr = cells.rows(q)
-    return np.stack([qr[:, 0], qr[:, 1], qr[:, 1], qr[:, 2]], axis=1).reshape(-1, 2, 2)
+    return q
 
 
 def inner_datum_covariances(Qp: np.ndarray, X: np.ndarray, Q: np.ndarray, xyz: np.ndarray,
@@ -1190,4 +1207,10 @@ def _model_covariances(batch: WindowBatch, state: dict, model_pts: np.ndarray, b
     valid = np.zeros((W, Pm + k), bool)
     valid[pw, local] = True
     valid[:, Pm:] = True
-    return inner_datum_covariances(Qp, X, state["Qf"], xyz, valid, np.flatnonzero(~datum_mask(k).ravel()))
+    free = np.flatnonzero(~datum_mask(k).ravel())
+    out = np.empty((W, Pm + k, 3, 3))
+    for w0 in range(0, W, COVARIANCE_CHUNK):  # independent windows: in chunks, for the temporaries' size
+        w = slice(w0, w0 + COVARIANCE_CHUNK)
+        out[w] = inner_datum_covariances(Qp[w], X[w], state["Qf"][w], xyz[w], valid[w], free)
+    return out
+
