@@ -1044,7 +1044,7 @@ def _initial_eo(batch: WindowBatch) -> np.ndarray:
 
 def _relative_kappa(xa, xb, pw, W) -> np.ndarray:
     """Per window, the rotation of a 2D similarity taking the points on photo a to photo b (rad)."""
-    ok = np.isfinite(xa).all(axis=1) & np.isfinite(xb).all(axis=1)
+    ok = np.isfinite(xa[:, 0]) & np.isfinite(xa[:, 1]) & np.isfinite(xb[:, 0]) & np.isfinite(xb[:, 1])
     n = np.bincount(pw[ok], minlength=W).astype(float)
     n_safe = np.maximum(n, 1)
     ma = np.stack([np.bincount(pw[ok], weights=xa[ok, i], minlength=W) for i in range(2)], 1) / n_safe[:, None]
@@ -1052,7 +1052,7 @@ def _relative_kappa(xa, xb, pw, W) -> np.ndarray:
     a = xa[ok] - ma[pw[ok]]
     b = xb[ok] - mb[pw[ok]]
     # x_b = R(kappa) x_a with R = [[c, s], [-s, c]]: s ~ sum(a_y b_x - a_x b_y), c ~ sum(a.b)
-    c = np.bincount(pw[ok], weights=(a * b).sum(1), minlength=W)
+    c = np.bincount(pw[ok], weights=a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1], minlength=W)
     s = np.bincount(pw[ok], weights=a[:, 1] * b[:, 0] - a[:, 0] * b[:, 1], minlength=W)
     return np.where(n >= 2, np.arctan2(s, c), 0.0)
 
@@ -1067,9 +1067,9 @@ def _initial_points(batch: WindowBatch, eo: np.ndarray) -> np.ndarray:
     k = batch.k
     f = reference_photo(k)
     P = len(batch.pt_window)
-    R = rotation_matrix(eo[..., 3:])
-    vec = np.column_stack([batch.xy, -batch.focal])
-    rect = np.einsum("nji,nj->ni", R[batch.win, batch.slot], vec)  # M^T (x, y, -c)
+    R = rotation_matrix(eo[..., 3:]).reshape(-1, 9)[batch.win * k + batch.slot]  # (n, 9): M of every image
+    x, y, c = batch.xy[:, 0], batch.xy[:, 1], -batch.focal
+    rect = np.column_stack([R[:, i] * x + R[:, 3 + i] * y + R[:, 6 + i] * c for i in range(3)])  # M^T (x, y, -c)
     rays = np.full((P, k, 3), np.nan)
     use = batch.use
     rays[batch.pt[use], batch.slot[use]] = rect[use]
@@ -1077,9 +1077,15 @@ def _initial_points(batch: WindowBatch, eo: np.ndarray) -> np.ndarray:
     # choose the ray pair: first = reference photo when seen, else the lowest slot seen; second = the
     # seen slot farthest (in base) from the first
     seen = np.isfinite(rays[..., 0])
-    first = np.where(seen[:, f], f, np.argmax(seen, axis=1))
-    dist = np.where(seen, np.abs(np.arange(k)[None, :] - first[:, None]), -1)
-    second = np.argmax(dist, axis=1)
+    first = np.zeros(P, np.intp)  # the lowest slot seen (slots are few: loops over them, not argmax)
+    for s_ in range(k - 1, -1, -1):
+        first[seen[:, s_]] = s_
+    first[seen[:, f]] = f
+    second, far = np.zeros(P, np.intp), np.full(P, -1)
+    for s_ in range(k):
+        dist = np.where(seen[:, s_], np.abs(s_ - first), -1)
+        better = dist > far  # the first of the farthest
+        second[better], far[better] = s_, dist[better]
     ar = np.arange(P)
     r1, r2 = rays[ar, first], rays[ar, second]
     c1, c2 = C[ar, first], C[ar, second]
