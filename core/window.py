@@ -315,7 +315,8 @@ def orient_windows(obs: ImageObservations, windows: list[list[int]], config: Win
         if round_ == n_rounds and not config.snooping:
             break
         # data snooping: in every window the worst |w| above the critical value is rejected, then re-solve
-        aw = np.where(batch.use[:, None] & (state["r"] > R_UNCHECKED), np.abs(state["w"]), 0.0).max(axis=1)
+        aw = np.where(batch.use[:, None] & (state["r"] > R_UNCHECKED), np.abs(state["w"]), 0.0)
+        aw = np.maximum(aw[:, 0], aw[:, 1])
         if suspects:
             aw[list(suspects)] = 0.0  # kept on purpose: let the next worst of its window be tested
         # test every observation where it is best checked: in the windows where its point has the most
@@ -532,11 +533,24 @@ def window_tests(config: WindowConfig, state: dict) -> tuple[np.ndarray, np.ndar
     rest_red = red_ok.sum() - red_ok
     with np.errstate(all="ignore"):
         rest_s0 = np.sqrt((vpv.sum() - vpv) / rest_red)
-    tau = (above_upper_bound(s0, red, config.global_alpha)
-           & above_upper_bound(rest_s0, rest_red, config.global_alpha))
+    tau = (_above_upper_bounds(s0, red, config.global_alpha)
+           & _above_upper_bounds(rest_s0, rest_red, config.global_alpha))
     scale = np.full(len(red), windows_robust_sigma0(state) if tau.any() else np.nan)
     crit[tau] = t_critical_value(config.alpha, red_ok.sum())
     return tau, scale, crit
+
+
+def _above_upper_bounds(sigma0: np.ndarray, redundancy: np.ndarray, alpha: float) -> np.ndarray:
+    """``above_upper_bound`` of every window, one chi-square quantile per distinct redundancy (windows share
+    a few)."""
+    values, which = np.unique(redundancy, return_inverse=True)
+    if len(values) > 64:
+        return above_upper_bound(sigma0, redundancy, alpha)
+    out = np.zeros(len(redundancy), bool)
+    for i, f in enumerate(values):
+        sel = which == i
+        out[sel] = above_upper_bound(sigma0[sel], f, alpha)
+    return out
 
 
 def windows_robust_sigma0(state: dict) -> float:
@@ -670,6 +684,7 @@ class _Cells:
     def __init__(self, batch: WindowBatch, wgt: np.ndarray):
         k, W, P = batch.k, len(batch.photos), len(batch.pt_window)
         starts = np.searchsorted(batch.pt_window, np.arange(W + 1))  # points are sorted by window
+        self.first_point = starts[:-1]  # (W,) every window's first point (each has some)
         Pm = max(int(np.diff(starts).max(initial=0)), 1)
         local = np.arange(P) - starts[batch.pt_window]
         self.shape = (k, W, Pm)
@@ -865,7 +880,8 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
         eo[todo] += d_eo.reshape(Wc, k, 6)
         pts[sub_pts] += d_pt_
         step = np.abs(d_eo).max(axis=1)
-        np.fmax.at(step, sub.pt_window, np.abs(d_pt_).max(axis=1))
+        a = np.abs(d_pt_)
+        step = np.fmax(step, np.fmax.reduceat(np.maximum(np.maximum(a[:, 0], a[:, 1]), a[:, 2]), sub_cells.first_point))
         diverged = ~np.isfinite(step) | (step > 1e3)
         if diverged.any():  # freeze a diverged window (reported), keep the others going
             done |= diverged
