@@ -293,7 +293,7 @@ def orient_windows(obs: ImageObservations, windows: list[list[int]], config: Win
     tau_before = None
     notes: list[str] = []
     batch.use = obs.active[batch.obs_index]
-    state = _solve(batch, config)
+    state = _solve_grouped(batch, config)
     vpv0, red0 = _window_vpv(state["sigma0"], state["redundancy"])
     vpv_before = (float(vpv0.sum()), int(red0.sum()))
     hit_windows = None
@@ -310,7 +310,7 @@ def orient_windows(obs: ImageObservations, windows: list[list[int]], config: Win
         if hit_windows is not None:  # re-solve only the windows that lost an observation, from their solution
             batch.use = obs.active[batch.obs_index] & ~rejected & ~held
             sub, rows, pts_sel = _sub_batch(batch, hit_windows)
-            sub_state = _solve(sub, config, {"eo": state["eo"][hit_windows], "points": state["points"][pts_sel]})
+            sub_state = _solve_grouped(sub, config, {"eo": state["eo"][hit_windows], "points": state["points"][pts_sel]})
             _merge_state(state, sub_state, hit_windows, rows, pts_sel)
         if round_ == n_rounds and not config.snooping:
             break
@@ -822,6 +822,36 @@ def _point_step(ne: dict, d_free: np.ndarray) -> np.ndarray:
     for a in range(d_free.shape[1]):
         t += ne["Lf"][a] * d_free[:, a, None]
     return (ne["Qp"] * t).sum(axis=1)
+
+
+MAX_PADDING = 1.5  # the cells of one solve (windows x their most points) at most this many times their points
+
+
+def _solve_grouped(batch: WindowBatch, config: WindowConfig, start=None, max_padding: float = MAX_PADDING) -> dict:
+    """``_solve`` on groups of windows with similar numbers of points, where one batch would pad its cells
+    (every window to the most points of any) by more than ``max_padding``: the windows are independent, so
+    the state is the same; the memory and the work stay those of the points."""
+    W = len(batch.photos)
+    counts = np.bincount(batch.pt_window, minlength=W)
+    if counts.max(initial=0) * W <= max_padding * counts.sum():
+        return _solve(batch, config, start)
+    order = np.argsort(counts, kind="stable")
+    cuts = [0]
+    for i in range(1, W):  # a new group where a window has max_padding times the points of the group's first
+        if counts[order[i]] > max_padding * max(counts[order[cuts[-1]]], 1):
+            cuts.append(i)
+    state = None
+    for a, b in zip(cuts, cuts[1:] + [W]):
+        group = np.sort(order[a:b])
+        sub, rows, pts_sel = _sub_batch(batch, group)
+        part = _solve(sub, config, None if start is None else {"eo": start["eo"][group], "points": start["points"][pts_sel]})
+        if state is None:
+            sizes = {**dict.fromkeys(_PER_WINDOW, W), **dict.fromkeys(_PER_OBSERVATION, len(batch.win)),
+                     **dict.fromkeys(_PER_POINT, len(batch.pt_window))}
+            state = {key: np.zeros((n,) + part[key].shape[1:], part[key].dtype) for key, n in sizes.items()}
+            state["iterations"] = 0
+        _merge_state(state, part, group, rows, pts_sel)
+    return state
 
 
 def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:

@@ -93,3 +93,32 @@ def test_normals_and_cofactors_match_a_dense_least_squares(k, seed):
                         np.concatenate([_dense(batch, wgt, eo, pts, wi)["live"] for wi in range(W)]))
     assert len(gone) >= 1
     assert (cells.points(ne["Qp"])[gone] == 0).all() and (d_pts[gone] == 0).all()
+
+
+def test_windows_of_unequal_size_solved_in_groups_give_the_same_state(monkeypatch):
+    """The cells pad every window to the most points of any: windows of very different sizes are solved in
+    groups (_solve_grouped), with the same result as one solve."""
+    s = make_strip(12, seed=4, extra_points=True)
+    obs = collect(s.project)
+    # the extra ties of the first photos switched off: the first windows have 9 points, the others 13
+    extra = np.array([p.endswith(("a", "b")) and int(p.split("-")[1][:2]) <= 6 for p in obs.point_ids])
+    obs.active[extra[obs.point_index]] = False
+    batch = wm.build_batch(obs, wm.strip_windows(list(range(len(obs.photo_ids))), 3), 3)
+    counts = np.bincount(batch.pt_window)
+    assert counts.max() > 1.3 * counts.min()
+    cfg = wm.WindowConfig(k=3)
+    one = wm._solve(batch, cfg)
+    solve, sizes = wm._solve, []
+
+    def spy(b, c, start=None):
+        sizes.append(len(b.photos))
+        return solve(b, c, start)
+
+    monkeypatch.setattr(wm, "_solve", spy)
+    grouped = wm._solve_grouped(batch, cfg, max_padding=1.0)
+    assert len(sizes) >= 2 and sum(sizes) == len(batch.photos)
+    assert set(grouped) == set(one)
+    for key in one:  # the same to rounding (the padding changes the order of some sums); the last corrections,
+        a = np.asarray(one[key], float)  # ~1e-10, to the rounding of the solution (model units)
+        atol = 1e-13 if key == "last_step" else 1e-10 * np.nanmax(np.abs(a), initial=0.0)
+        np.testing.assert_allclose(np.asarray(grouped[key], float), a, rtol=1e-9, atol=atol, err_msg=key)
