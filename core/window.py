@@ -789,7 +789,8 @@ def _normals(cells: _Cells, eo: np.ndarray, pts: np.ndarray, final: bool = False
     # are short)
     fs, fe = cells.free_slot, cells.free_element
     Lu = np.empty((F + 1, 3, W, Pm))
-    Lu[:F] = L[fe, :, fs]
+    for i in range(F):  # (a fancy index L[fe, :, fs] is slower)
+        Lu[i] = L[fe[i], :, fs[i]]
     Lu[F] = Lp[6]
     del L
     X = np.empty((F, 3, W, Pm))
