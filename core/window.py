@@ -685,6 +685,7 @@ class _Cells:
         k, W, P = batch.k, len(batch.photos), len(batch.pt_window)
         starts = np.searchsorted(batch.pt_window, np.arange(W + 1))  # points are sorted by window
         self.first_point = starts[:-1]  # (W,) every window's first point (each has some)
+        self.point_window = batch.pt_window
         Pm = max(int(np.diff(starts).max(initial=0)), 1)
         local = np.arange(P) - starts[batch.pt_window]
         self.shape = (k, W, Pm)
@@ -809,12 +810,12 @@ def _normals(cells: _Cells, eo: np.ndarray, pts: np.ndarray, final: bool = False
     out.update(N=diag - red[:, :, :F], rhs=Nd[fe, 6, fs].T - red[:, :, F],
                Qp=Qp, Lf=Lu[:F], nbp=Lp[6], vv=As[-1].sum(axis=0))
     if final:  # for the statistics
-        out.update(X=X, Xw=Xw)
+        out["X"] = X
     return out
 
 
 SUBSET_SHARE = 0.5  # an iteration solves only the windows not yet converged once they are this share or fewer
-COVARIANCE_CHUNK = 256  # windows at a time in the statistics (image cofactors, model covariances)
+COVARIANCE_CHUNK = 256  # windows at a time in the model covariances
 
 
 def _point_step(ne: dict, d_free: np.ndarray) -> np.ndarray:
@@ -870,72 +871,44 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
         pts = _initial_points(batch, eo)
     else:
         eo, pts = start["eo"].copy(), start["points"].copy()
-    cells = _Cells(batch, wgt)
-    free = cells.free
-    F = len(free)
+    F = int((~datum_mask(k)).sum())
     converged = np.zeros(W, bool)
     last_step = np.zeros(W)  # the largest correction of each window's last iteration (model units / rad)
     iterations = 0
-    # the windows still iterated (all at first; once most have converged, only the others, as a sub-batch)
-    todo, sub, sub_pts, sub_cells = np.arange(W), batch, np.arange(P), cells
+    # the windows still iterated (all at first; once most have converged, only the others), in chunks
+    todo = np.arange(W)
+    every = chunks = _chunks(batch, todo, wgt)
     for it in range(config.max_iterations):
         iterations = it + 1
         still = np.flatnonzero(~converged)
         if len(still) <= SUBSET_SHARE * len(todo):
             todo = still
-            sub, rows, sub_pts = _sub_batch(batch, todo)
-            sub_cells = _Cells(sub, wgt[rows])
-        Wc = len(todo)
-        ne = _normals(sub_cells, eo[todo], pts[sub_pts])
-        N, rhs = ne["N"], ne["rhs"]
-        with np.errstate(all="ignore"):
-            bad = ~np.isfinite(N).all(axis=(1, 2)) | ~np.isfinite(rhs).all(axis=1)
-            N[bad] = np.eye(F)
-            rhs[bad] = 0.0
-            try:
-                d_free = np.linalg.solve(N, rhs[..., None])[..., 0]
-            except np.linalg.LinAlgError:  # a singular window: solve one by one, the singular ones give nan
-                d_free = np.full_like(rhs, np.nan)
-                for w_ in range(Wc):
-                    try:
-                        d_free[w_] = np.linalg.solve(N[w_], rhs[w_])
-                    except np.linalg.LinAlgError:
-                        pass
-            d_free[bad] = np.nan
-            d_pt_ = sub_cells.points(_point_step(ne, d_free))
-        d_eo = np.zeros((Wc, K6))
-        d_eo[:, free] = d_free
-        done = converged[todo]
-        d_eo = np.where(done[:, None], 0.0, d_eo)
-        d_pt_ = np.where(done[sub.pt_window, None], 0.0, d_pt_)
-        eo[todo] += d_eo.reshape(Wc, k, 6)
-        pts[sub_pts] += d_pt_
-        step = np.abs(d_eo).max(axis=1)
-        a = np.abs(d_pt_)
-        step = np.fmax(step, np.fmax.reduceat(np.maximum(np.maximum(a[:, 0], a[:, 1]), a[:, 2]), sub_cells.first_point))
-        diverged = ~np.isfinite(step) | (step > 1e3)
-        if diverged.any():  # freeze a diverged window (reported), keep the others going
-            done |= diverged
-            eo[todo[diverged]] = np.nan
-        last_step[todo] = np.where(done, last_step[todo], step)
-        converged[todo] = done | (step < max(config.tolerance, 1e-12) * 1e3)  # corrections at 1e-7 level
+            chunks = _chunks(batch, todo, wgt)
+        for chunk in chunks:
+            _iterate(chunk, eo, pts, converged, last_step, config)
         if converged.all():
             break
-    # residuals and statistics at the solution
+    # residuals and statistics at the solution, chunk by chunk
     win, pt = batch.win, batch.pt
-    ne = _normals(cells, eo, pts, final=True)
-    N = ne["N"]
-    finite = np.isfinite(N).all(axis=(1, 2))
-    N[~finite] = np.eye(F)
-    cond = np.where(finite, equilibrated_condition(N), np.inf)
-    with np.errstate(all="ignore"):
-        Qf = np.linalg.inv(N)
-    q = _image_cofactors(cells, ne, Qf)
+    n = len(win)
+    q, v, depth = np.empty((n, 2, 2)), np.empty((n, 2)), np.empty(n)
+    vv, cond, finite, Qf = np.empty(W), np.empty(W), np.empty(W, bool), np.empty((W, F, F))
+    Qp, X = np.empty((P, 3, 3)), np.empty((P, F, 3))
+    for wins, rows, pts_sel, cells in every:
+        ne = _normals(cells, eo[wins], pts[pts_sel], final=True)
+        N = ne["N"]
+        fin = np.isfinite(N).all(axis=(1, 2))
+        N[~fin] = np.eye(F)
+        cond[wins], finite[wins] = np.where(fin, equilibrated_condition(N), np.inf), fin
+        with np.errstate(all="ignore"):
+            Qf[wins] = Qf_c = np.linalg.inv(N)
+        q[rows] = _image_cofactors(cells, ne, Qf_c)
+        v[rows], depth[rows], vv[wins] = cells.rows(ne["v"]), cells.rows(ne["depth"]), ne["vv"]
+        Qp[pts_sel] = cells.points(ne["Qp"])
+        X[pts_sel] = cells.points(ne["X"])  # -N_op N_pp^-1 of the points, at the batch's points: (P, F, 3)
     r = np.where(use[:, None], 1.0 - np.diagonal(q, axis1=1, axis2=2) * wgt[:, None], 0.0)
     r = np.clip(r, 0.0, 1.0)
-    v, depth = cells.rows(ne["v"]), cells.rows(ne["depth"])
     # per window sigma0 and redundancy
-    vv = ne["vv"]
     n_eq = np.bincount(win, weights=2.0 * use, minlength=W)
     pts_used = np.bincount(pt, weights=use.astype(float), minlength=P) >= 2
     n_unk = (~fixed).sum(axis=1) + 3 * np.bincount(batch.pt_window, weights=pts_used.astype(float), minlength=W)
@@ -945,12 +918,70 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
     bad_depth = np.bincount(win, weights=(use & (depth >= 0)).astype(float), minlength=W) > 0
     w = standardised_residuals(v, np.broadcast_to(batch.sigma[:, None], r.shape), r)
     ok = np.isfinite(eo).all(axis=(1, 2)) & finite
-    Xw = ne["Xw"]  # -N_op N_pp^-1 of the points, at the batch's points: (P, F, 3)
-    X = Xw.transpose(0, 3, 1, 2).reshape(-1, F, 3)[cells.point]
     return dict(eo=eo, points=pts, v=v, r=r, q=q, w=w, use=use, sigma0=sigma0, redundancy=redundancy,
                 converged=converged & ~bad_depth & ok, diverged=~ok,
                 iterations=iterations, cond=cond, bad_depth=bad_depth, last_step=last_step,
-                Qf=Qf, Qp=cells.points(ne["Qp"]), X=X)
+                Qf=Qf, Qp=Qp, X=X)
+
+
+WINDOW_CHUNK_CELLS = 12_000  # cells (slots x windows x points) linearised at a time: small temporaries, reused memory
+
+
+def _chunks(batch: WindowBatch, windows: np.ndarray, wgt: np.ndarray) -> list[tuple]:
+    """The windows (sorted) in chunks of about WINDOW_CHUNK_CELLS cells: (windows, their rows, their points,
+    their cells), each chunk a sub-batch. The temporaries of a chunk's normal equations stay a few MB: the
+    memory freed by one chunk serves the next (fresh pages cost as much as several passes over them)."""
+    counts = np.bincount(batch.pt_window, minlength=len(batch.photos))[windows]
+    per = max(1, WINDOW_CHUNK_CELLS // (batch.k * max(int(counts.max(initial=1)), 1)))
+    out = []
+    for a in range(0, len(windows), per):
+        wins = windows[a:a + per]
+        sub, rows, pts_sel = _sub_batch(batch, wins)
+        out.append((wins, rows, pts_sel, _Cells(sub, wgt[rows])))
+    return out
+
+
+def _iterate(chunk: tuple, eo: np.ndarray, pts: np.ndarray, converged: np.ndarray, last_step: np.ndarray,
+             config: WindowConfig) -> None:
+    """One Gauss-Newton step of a chunk's windows (``_chunks``), in place: their orientations ``eo``, points
+    ``pts``, and which have converged (the largest correction below the tolerance; a converged window stays)."""
+    wins, _, pts_sel, cells = chunk
+    k = eo.shape[1]
+    Wc = len(wins)
+    F = len(cells.free)
+    ne = _normals(cells, eo[wins], pts[pts_sel])
+    N, rhs = ne["N"], ne["rhs"]
+    with np.errstate(all="ignore"):
+        bad = ~np.isfinite(N).all(axis=(1, 2)) | ~np.isfinite(rhs).all(axis=1)
+        N[bad] = np.eye(F)
+        rhs[bad] = 0.0
+        try:
+            d_free = np.linalg.solve(N, rhs[..., None])[..., 0]
+        except np.linalg.LinAlgError:  # a singular window: solve one by one, the singular ones give nan
+            d_free = np.full_like(rhs, np.nan)
+            for w_ in range(Wc):
+                try:
+                    d_free[w_] = np.linalg.solve(N[w_], rhs[w_])
+                except np.linalg.LinAlgError:
+                    pass
+        d_free[bad] = np.nan
+        d_pt_ = cells.points(_point_step(ne, d_free))
+    d_eo = np.zeros((Wc, 6 * k))
+    d_eo[:, cells.free] = d_free
+    done = converged[wins]
+    d_eo = np.where(done[:, None], 0.0, d_eo)
+    d_pt_ = np.where(done[cells.point_window, None], 0.0, d_pt_)
+    eo[wins] += d_eo.reshape(Wc, k, 6)
+    pts[pts_sel] += d_pt_
+    step = np.abs(d_eo).max(axis=1)
+    a = np.abs(d_pt_)
+    step = np.fmax(step, np.fmax.reduceat(np.maximum(np.maximum(a[:, 0], a[:, 1]), a[:, 2]), cells.first_point))
+    diverged = ~np.isfinite(step) | (step > 1e3)
+    if diverged.any():  # freeze a diverged window (reported), keep the others going
+        done |= diverged
+        eo[wins[diverged]] = np.nan
+    last_step[wins] = np.where(done, last_step[wins], step)
+    converged[wins] = done | (step < max(config.tolerance, 1e-12) * 1e3)  # corrections at 1e-7 level
 
 
 def _image_cofactors(cells: _Cells, ne: dict, Qf: np.ndarray) -> np.ndarray:
@@ -961,23 +992,11 @@ def _image_cofactors(cells: _Cells, ne: dict, Qf: np.ndarray) -> np.ndarray:
     with Z = J_o E_s - J_c X^T (E_s its photo's elements among the window's free unknowns, X = -N_op N_pp^-1,
     J_p = -J_c), so q = Z Qf Z^T + J_c N_pp^-1 J_c^T."""
     k, W, Pm = cells.shape
-    q = np.empty((3,) + cells.shape)
-    for w0 in range(0, W, COVARIANCE_CHUNK):  # in chunks of windows, for the temporaries' size
-        w = slice(w0, w0 + COVARIANCE_CHUNK)
-        q[:, :, w] = _cofactor_chunk(ne["J"][:, :, :, w], ne["X"][:, :, w], ne["Qp"][:, :, w], Qf[w],
-                                     cells.free_slot, cells.free_element)
-    qr = cells.rows(q)
-    return np.stack([qr[:, 0], qr[:, 1], qr[:, 1], qr[:, 2]], axis=1).reshape(-1, 2, 2)
-
-
-def _cofactor_chunk(J, X, Qp, Qf, free_slot, free_element) -> np.ndarray:
-    """``_image_cofactors`` of some windows: J (2, 6, k, W, Pm), X (F, 3, W, Pm), Qp (3, 3, W, Pm), Qf (W, F, F)
-    -> (3, k, W, Pm), the (xx, xy, yy) cofactors of every cell."""
-    k, W, Pm = J.shape[2:]
-    F = len(free_slot)
+    F = len(cells.free)
+    J, X, Qp = ne["J"], ne["X"], ne["Qp"]
     Z = np.empty((F, 2, k, W, Pm))
     tmp = np.empty((k, W, Pm))
-    for f, (s_, o) in enumerate(zip(free_slot, free_element)):
+    for f, (s_, o) in enumerate(zip(cells.free_slot, cells.free_element)):
         Xf = X[f]  # (3, W, Pm)
         for a in range(2):
             z = Z[f, a]
@@ -994,7 +1013,8 @@ def _cofactor_chunk(J, X, Qp, Qf, free_slot, free_element) -> np.ndarray:
         q[i] = np.einsum("wfsp,wfsp->swp", Zw[:, :, a], ZQ[:, :, b])
         for m in range(3):  # + J_c N_pp^-1 J_c^T
             q[i] += J[a, m] * (Qp[m, 0] * J[b, 0] + Qp[m, 1] * J[b, 1] + Qp[m, 2] * J[b, 2])
-    return q
+    qr = cells.rows(q)
+    return np.stack([qr[:, 0], qr[:, 1], qr[:, 1], qr[:, 2]], axis=1).reshape(-1, 2, 2)
 
 
 def inner_datum_covariances(Qp: np.ndarray, X: np.ndarray, Q: np.ndarray, xyz: np.ndarray,
