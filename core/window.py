@@ -33,8 +33,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import TripletError
-from .batched import GroupStack, inv3, skew
-from .geometry import angles_from_matrix, collinearity_jacobian, rotation_matrix
+from .batched import inv3_components, skew
+from .geometry import angles_from_matrix, collinearity_components, collinearity_jacobian, rotation_matrix
 from .observations import ImageObservations
 from .reliability import (INSEPARABLE_RHO, R_UNCHECKED, above_upper_bound, critical_value, global_test,
                           minimal_detectable_blunder, robust_sigma0, round_test, standardised_residuals, t_critical_value,
@@ -203,30 +203,27 @@ def build_batch(obs: ImageObservations, windows: list[list[int]], k: int) -> Win
     n_photos = len(obs.photo_ids)
     # expand observations to (observation, window) pairs: an observation of photo p belongs to
     # every window containing p
-    by_photo = [[] for _ in range(n_photos)]
-    for w in range(W):
-        for s in range(k):
-            by_photo[photos[w, s]].append((w, s))
-    counts = np.array([len(b) for b in by_photo])
+    flat = photos.ravel()
+    by_photo = np.argsort(flat, kind="stable")  # window * k + slot of every photo's windows, by photo
+    counts = np.bincount(flat, minlength=n_photos)
     o_counts = counts[obs.photo_index]
     o_idx = np.repeat(np.arange(obs.n), o_counts)
-    ws = np.concatenate([np.asarray(by_photo[p], dtype=np.intp).reshape(-1, 2) for p in range(n_photos)] or [np.zeros((0, 2), np.intp)])
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     # position of each expanded row within its photo's window list
     within = np.arange(len(o_idx)) - np.repeat(np.cumsum(o_counts) - o_counts, o_counts)
-    rows = starts[obs.photo_index[o_idx]] + within
-    win = ws[rows, 0]
-    slot = ws[rows, 1]
-    usable = obs.active[o_idx]
-    # points with >= 2 usable rays in the window
+    win, slot = np.divmod(by_photo[starts[obs.photo_index[o_idx]] + within], k)
+    # by window, point, slot (one image of a point per photo)
     key = win.astype(np.int64) * len(obs.point_ids) + obs.point_index[o_idx]
-    uk, inv, cnt = np.unique(key[usable], return_inverse=True, return_counts=True)
-    good_keys = uk[cnt >= 2]
-    keep = np.isin(key, good_keys)  # also keeps inactive images of such points (reported, not used)
-    o_idx, win, slot, key = o_idx[keep], win[keep], slot[keep], key[keep]
-    order = np.lexsort((slot, key))
+    order = np.argsort(key * k + slot)
     o_idx, win, slot, key = o_idx[order], win[order], slot[order], key[order]
-    upts, pt = np.unique(key, return_inverse=True)
+    first = np.ones(len(key), bool)  # the first row of every (window, point)
+    first[1:] = key[1:] != key[:-1]
+    group = np.cumsum(first) - 1
+    # points with >= 2 usable rays in the window; their inactive images are kept (reported, not used)
+    keep = (np.bincount(group, weights=obs.active[o_idx], minlength=int(first.sum())) >= 2)[group]
+    o_idx, win, slot, key, first = o_idx[keep], win[keep], slot[keep], key[keep], first[keep]
+    pt = np.cumsum(first) - 1
+    upts = key[first]
     pt_window = (upts // len(obs.point_ids)).astype(np.intp)
     pt_global = (upts % len(obs.point_ids)).astype(np.intp)
     xy = obs.xy_mm[o_idx]
@@ -296,7 +293,7 @@ def orient_windows(obs: ImageObservations, windows: list[list[int]], config: Win
     tau_before = None
     notes: list[str] = []
     batch.use = obs.active[batch.obs_index]
-    state = _solve(batch, config)
+    state = _solve_grouped(batch, config)
     vpv0, red0 = _window_vpv(state["sigma0"], state["redundancy"])
     vpv_before = (float(vpv0.sum()), int(red0.sum()))
     hit_windows = None
@@ -307,16 +304,19 @@ def orient_windows(obs: ImageObservations, windows: list[list[int]], config: Win
     keep_point = (np.zeros(len(obs.point_ids), bool) if keep_points is None else np.asarray(keep_points, bool))
     by_obs_rows = np.argsort(batch.obs_index, kind="stable")  # the batch rows of every observation
     by_obs_start = np.searchsorted(batch.obs_index[by_obs_rows], np.arange(obs.n + 1))
+    win_starts = np.searchsorted(batch.win, np.arange(len(batch.photos)))  # rows are sorted by window
+    row_index = np.arange(len(batch.win))
     for round_ in range(n_rounds + 1):
         if hit_windows is not None:  # re-solve only the windows that lost an observation, from their solution
             batch.use = obs.active[batch.obs_index] & ~rejected & ~held
             sub, rows, pts_sel = _sub_batch(batch, hit_windows)
-            sub_state = _solve(sub, config, {"eo": state["eo"][hit_windows], "points": state["points"][pts_sel]})
+            sub_state = _solve_grouped(sub, config, {"eo": state["eo"][hit_windows], "points": state["points"][pts_sel]})
             _merge_state(state, sub_state, hit_windows, rows, pts_sel)
         if round_ == n_rounds and not config.snooping:
             break
         # data snooping: in every window the worst |w| above the critical value is rejected, then re-solve
-        aw = np.where(batch.use[:, None] & (state["r"] > R_UNCHECKED), np.abs(state["w"]), 0.0).max(axis=1)
+        aw = np.where(batch.use[:, None] & (state["r"] > R_UNCHECKED), np.abs(state["w"]), 0.0)
+        aw = np.maximum(aw[:, 0], aw[:, 1])
         if suspects:
             aw[list(suspects)] = 0.0  # kept on purpose: let the next worst of its window be tested
         # test every observation where it is best checked: in the windows where its point has the most
@@ -332,12 +332,8 @@ def orient_windows(obs: ImageObservations, windows: list[list[int]], config: Win
             s0 = scale[batch.win]
             with np.errstate(all="ignore"):
                 aw = np.where(tau_win[batch.win], np.where(np.isfinite(s0) & (s0 > 0), aw / s0, 0.0), aw)
-        worst = np.full(len(batch.photos), -1)
-        best = np.zeros(len(batch.photos))
-        order = np.lexsort((aw, batch.win))  # by window, then |w|: the last of each window is its worst
-        last = order[np.flatnonzero(np.r_[batch.win[order][1:] != batch.win[order][:-1], True])]
-        worst[batch.win[last]] = last
-        best[batch.win[last]] = aw[last]
+        best = np.maximum.reduceat(aw, win_starts)  # every window's worst: the last row of its largest |w|
+        worst = np.maximum.reduceat(np.where(aw == best[batch.win], row_index, -1), win_starts)
         cand = worst[(best > crit_win) & (worst >= 0)]
         if len(cand) == 0:
             break
@@ -474,19 +470,21 @@ def ray_correlations(batch: WindowBatch, state: dict, rows: np.ndarray, axis: np
     grid[owner, slot] = member
     _, J, _ = collinearity_jacobian(state["eo"].reshape(W * k, 6), state["points"][batch.pt[member]],
                                     batch.win[member] * k + slot, batch.focal[member])
-    K6 = 6 * k
-    A = np.zeros((C, k, K6 + 3))  # the tested axis' row of partials of every image: its photo's six, the point's
-    ar = np.arange(len(member))
-    A[owner[:, None], slot[:, None], 6 * slot[:, None] + np.arange(6)] = J[ar, axis[owner], :6]
-    A[owner, slot, K6:] = J[ar, axis[owner], 6:]
-    Qoo = state["Qoo"][batch.win[rows]]  # (C, 6k, 6k), 0 on the datum
-    BQ = state["BQ"][p]
-    QoB = Qoo @ BQ
-    Q = np.zeros((C, K6 + 3, K6 + 3))
-    Q[:, :K6, :K6] = Qoo
-    Q[:, :K6, K6:] = -QoB
-    Q[:, K6:, :K6] = -np.transpose(QoB, (0, 2, 1))
-    Q[:, K6:, K6:] = state["Qp"][p] + np.transpose(BQ, (0, 2, 1)) @ QoB
+    free_slot, free_element = np.divmod(np.flatnonzero(~datum_mask(k).ravel()), 6)
+    F = len(free_slot)
+    A = np.zeros((C, k, F + 3))  # the tested axis' row of partials of every image: its photo's free elements, the point's
+    Jt = J[np.arange(len(member)), axis[owner]]  # (m, 9)
+    A[owner, slot, :F] = np.where(slot[:, None] == free_slot, Jt[:, free_element], 0.0)
+    A[owner, slot, F:] = Jt[:, 6:]
+    # the cofactors of the window's free unknowns and the point: Qf, Qf X, N_pp^-1 + X^T Qf X (X = -N_op N_pp^-1)
+    Qf = state["Qf"][batch.win[rows]]
+    X = state["X"][p]
+    QX = Qf @ X
+    Q = np.zeros((C, F + 3, F + 3))
+    Q[:, :F, :F] = Qf
+    Q[:, :F, F:] = QX
+    Q[:, F:, :F] = np.transpose(QX, (0, 2, 1))
+    Q[:, F:, F:] = state["Qp"][p] + np.transpose(X, (0, 2, 1)) @ QX
     sigma2 = np.zeros((C, k))
     sigma2[owner, slot] = batch.sigma[member] ** 2
     Qvv = -(A @ Q @ np.transpose(A, (0, 2, 1)))
@@ -535,11 +533,24 @@ def window_tests(config: WindowConfig, state: dict) -> tuple[np.ndarray, np.ndar
     rest_red = red_ok.sum() - red_ok
     with np.errstate(all="ignore"):
         rest_s0 = np.sqrt((vpv.sum() - vpv) / rest_red)
-    tau = (above_upper_bound(s0, red, config.global_alpha)
-           & above_upper_bound(rest_s0, rest_red, config.global_alpha))
+    tau = (_above_upper_bounds(s0, red, config.global_alpha)
+           & _above_upper_bounds(rest_s0, rest_red, config.global_alpha))
     scale = np.full(len(red), windows_robust_sigma0(state) if tau.any() else np.nan)
     crit[tau] = t_critical_value(config.alpha, red_ok.sum())
     return tau, scale, crit
+
+
+def _above_upper_bounds(sigma0: np.ndarray, redundancy: np.ndarray, alpha: float) -> np.ndarray:
+    """``above_upper_bound`` of every window, one chi-square quantile per distinct redundancy (windows share
+    a few)."""
+    values, which = np.unique(redundancy, return_inverse=True)
+    if len(values) > 64:
+        return above_upper_bound(sigma0, redundancy, alpha)
+    out = np.zeros(len(redundancy), bool)
+    for i, f in enumerate(values):
+        sel = which == i
+        out[sel] = above_upper_bound(sigma0[sel], f, alpha)
+    return out
 
 
 def windows_robust_sigma0(state: dict) -> float:
@@ -579,9 +590,9 @@ def stage_test(requested: str, run: WindowRun, alpha: float = 0.05) -> str:
     return round_test(windows_global_test(run, alpha)) if requested == "auto" else requested
 
 
-_PER_WINDOW = ("eo", "sigma0", "redundancy", "converged", "cond", "bad_depth", "diverged", "last_step", "Qoo")
+_PER_WINDOW = ("eo", "sigma0", "redundancy", "converged", "cond", "bad_depth", "diverged", "last_step", "Qf")
 _PER_OBSERVATION = ("v", "r", "q", "w", "use")
-_PER_POINT = ("points", "Qp", "BQ")
+_PER_POINT = ("points", "Qp", "X")
 
 
 def _sub_batch(batch: WindowBatch, windows: np.ndarray):
@@ -662,75 +673,187 @@ def _check_windows(obs, batch, config):
         raise WindowError("too few points: " + "; ".join(msgs), list(dict.fromkeys(photos)))
 
 
-def _T(a: np.ndarray) -> np.ndarray:
-    return a.swapaxes(-1, -2)
+class _Cells:
+    """A batch's images laid out for the normal equations: one cell per (slot, window, point of the
+    window), every quantity an array (k, W, Pm) (Pm the most points of a window), so that the sums over a
+    photo's images and over a point's rays are sums along an axis and the products run element by element
+    (the slot first: a photo's values are contiguous (W, Pm) blocks).
+    A cell without an image (a point not seen on that photo, a window with fewer points) has weight 0 and
+    looks along its camera's axis, so that it stays finite and adds exact zeros."""
+
+    def __init__(self, batch: WindowBatch, wgt: np.ndarray):
+        k, W, P = batch.k, len(batch.photos), len(batch.pt_window)
+        starts = np.searchsorted(batch.pt_window, np.arange(W + 1))  # points are sorted by window
+        self.first_point = starts[:-1]  # (W,) every window's first point (each has some)
+        self.point_window = batch.pt_window
+        Pm = max(int(np.diff(starts).max(initial=0)), 1)
+        local = np.arange(P) - starts[batch.pt_window]
+        self.shape = (k, W, Pm)
+        self.point = batch.pt_window * Pm + local  # (P,) into the padded points (W * Pm)
+        self.cell = (batch.slot * W + batch.win) * Pm + local[batch.pt]  # (n,) into the cells (k * W * Pm)
+        missing = np.ones(W * k * Pm, bool)
+        missing[self.cell] = False
+        self.missing = missing.reshape(self.shape)
+        sw = np.zeros(W * k * Pm)
+        sw[self.cell] = np.sqrt(wgt)
+        self.sw = sw.reshape(self.shape)  # the square roots of the weights
+        xy = np.zeros((2, W * k * Pm))
+        xy[:, self.cell] = batch.xy.T
+        self.xy = xy.reshape((2,) + self.shape)
+        focal = np.zeros((k, W))
+        focal[batch.slot, batch.win] = batch.focal
+        self.focal = focal[..., None]
+        self.wxy, self.wfocal = self.xy * self.sw, self.focal * self.sw  # give the weighted partials directly
+        self.free = np.flatnonzero(~datum_mask(k).ravel())  # the window's unknowns among its 6k elements
+        self.free_slot, self.free_element = np.divmod(self.free, 6)
+
+    def rows(self, a: np.ndarray) -> np.ndarray:
+        """A cell quantity (..., k, W, Pm) back at the batch's rows: (n, ...)."""
+        return np.moveaxis(a.reshape(a.shape[:-3] + (-1,))[..., self.cell], -1, 0)
+
+    def points(self, a: np.ndarray) -> np.ndarray:
+        """A point quantity (..., W, Pm) back at the batch's points: (P, ...)."""
+        return np.moveaxis(a.reshape(a.shape[:-2] + (-1,))[..., self.point], -1, 0)
 
 
-class _Groups:
-    """Sums of rows by a fixed group index, via one sort and np.add.reduceat (reused every iteration)."""
+def _normals(cells: _Cells, eo: np.ndarray, pts: np.ndarray, final: bool = False) -> dict:
+    """Linearise at (eo (W, k, 6), pts (P, 3)) and form every window's reduced normal equations in its
+    free unknowns (the datum's elements left out: the 11 x 11 of the paper for a triplet):
+    N_red = N_oo - sum_p N_op N_pp^-1 N_po, the model points eliminated.
 
-    def __init__(self, index: np.ndarray, n: int):
-        self.n = n
-        self.order = None if len(index) < 2 or (np.diff(index) >= 0).all() else np.argsort(index, kind="stable")
-        sorted_index = index if self.order is None else index[self.order]
-        self.starts = np.flatnonzero(np.r_[True, sorted_index[1:] != sorted_index[:-1]]) if len(index) else np.zeros(0, int)
-        self.present = sorted_index[self.starts]
-
-    def sum(self, values: np.ndarray) -> np.ndarray:
-        out = np.zeros((self.n,) + values.shape[1:])
-        if len(self.starts):
-            vals = values if self.order is None else values[self.order]
-            out[self.present] = np.add.reduceat(vals, self.starts, axis=0)
-        return out
-
-
-def _normals(batch: WindowBatch, eo, pts, wgt, groups):
-    """Linearise at (eo, pts) and form the reduced normal equations of every window:
-    N_red = N_oo - sum_p N_op N_pp^-1 N_po (model points eliminated), with the datum applied."""
-    k = batch.k
-    W = len(batch.photos)
-    K6 = 6 * k
-    win, slot, pt = batch.win, batch.slot, batch.pt
-    xy_c, J, depth = collinearity_jacobian(eo.reshape(W * k, 6), pts[pt], win * k + slot, batch.focal)
-    v = batch.xy - xy_c
-    Jo = J[..., :6]  # (n, 2, 6): X0 Y0 Z0 omega phi kappa
-    Jp = J[..., 6:]
-    WJo = Jo * wgt[:, None, None]  # (n, 2, 6)
-    WJpT = _T(Jp) * wgt[:, None, None]
-    P = len(batch.pt_window)
-    # the photos' own blocks and right-hand sides, summed by (window, slot): (W, k, 6, 7)
-    Nd_bo = groups["slot"].gram(WJo, np.concatenate([Jo, v[..., None]], axis=2)).reshape(W, k, 6, 7)
-    Npp = groups["pt"].sum(WJpT @ Jp)  # (P, 3, 3)
-    B = _T(WJo) @ Jp  # (n, 6, 3)
-    bp = groups["pt"].sum((WJpT @ v[..., None])[..., 0])
-    Bfull = np.zeros((P, k, 6, 3))
-    Bfull[pt, slot] = B  # one image of a point per slot
-    Bfull = Bfull.reshape(P, K6, 3)
-    Qp = inv3(Npp)
-    BQ = Bfull @ Qp  # (P, K6, 3)
-    # the points eliminated: sum over the window's points of BQ [B^T | b_p], one product per window
-    red = groups["pw"].gram(_T(BQ), np.concatenate([_T(Bfull), bp[:, :, None]], axis=2))  # (W, K6, K6 + 1)
-    N = -red[..., :K6]
-    for s_ in range(k):
-        N[:, 6 * s_:6 * s_ + 6, 6 * s_:6 * s_ + 6] += Nd_bo[:, s_, :, :6]
-    rhs = Nd_bo[..., 6].reshape(W, K6) - red[..., K6]
-    fixed = groups["fixed"]
-    N = np.where(fixed[:, :, None] | fixed[:, None, :], 0.0, N)
-    idx = np.arange(K6)
-    N[:, idx, idx] = np.where(fixed, 1.0, N[:, idx, idx])
-    rhs = np.where(fixed, 0.0, rhs)
-    return dict(v=v, Jo=Jo, Jp=Jp, depth=depth, N=N, rhs=rhs, Qp=Qp, BQ=BQ, Bfull=Bfull, bp=bp)
+    Per image the weighted partials by its photo's elements J_o (2 x 6) and by its point's, -J_c (J_c the
+    first three columns of J_o), so that every product the normals need is one of the image's
+    L = [J_o | v]^T J_c (7 x 3) or of its angle-angle products: N_pp = sum of the point's L_cc,
+    N_op = -L (one image of a point per photo), and the point's elimination sum_p L_s N_pp^-1 L_t^T is one
+    matrix product per window. ``final``: also the unweighted partials and residuals (the statistics)."""
+    k, W, Pm = cells.shape
+    F = len(cells.free)
+    pp = np.zeros((3, W * Pm))
+    pp[:, cells.point] = pts.T
+    pp = pp.reshape(3, 1, W, Pm)
+    eo_s = eo.transpose(1, 0, 2)  # (k, W, 6): by slot, as the cells
+    rot = rotation_matrix(eo_s[..., 3:])[..., None]  # (k, W, 3, 3, 1): broadcast over the points
+    M = [[rot[:, :, r, c] for c in range(3)] for r in range(3)]
+    d = [pp[j] - eo_s[:, :, j, None] for j in range(3)]
+    for j in range(3):  # cells without an image: the point one unit along the camera axis, (u, v, w) = (0, 0, -1)
+        np.copyto(d[j], -M[2][j], where=cells.missing)
+    kappa = eo_s[..., 5, None]
+    J = np.empty((2, 6) + cells.shape)
+    v = np.empty((2,) + cells.shape)
+    out = {}
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if final:
+            out["depth"] = collinearity_components(M, d, cells.focal, np.cos(kappa), np.sin(kappa), cells.xy, J, v)
+            out["J"], out["v"] = J.copy(), v.copy()
+            J *= cells.sw
+            v *= cells.sw
+        else:
+            out["depth"] = collinearity_components(M, d, cells.wfocal, np.cos(kappa), np.sin(kappa), cells.wxy, J, v)
+    # per image, each its own array (k, W, Pm): L (7, 3) = [J_o | v]^T J_c and the angle products A (10):
+    # angle-angle (33 34 35 44 45 55), angle-residual (3v 4v 5v) and the residual's square
+    L = np.empty((7, 3) + cells.shape)
+    rows = [J[:, o] for o in range(6)] + [v]
+    tmp = np.empty(cells.shape)
+    for o in range(7):
+        for j in range(3):
+            if o < 3 and j < o:
+                L[o, j] = L[j, o]
+            else:
+                np.multiply(rows[o][0], J[0, j], out=L[o, j])
+                L[o, j] += np.multiply(rows[o][1], J[1, j], out=tmp)
+    pairs = [(3, 3), (3, 4), (3, 5), (4, 4), (4, 5), (5, 5), (3, 6), (4, 6), (5, 6), (6, 6)]
+    A = np.empty((len(pairs),) + cells.shape)
+    for i, (a, b) in enumerate(pairs):
+        np.multiply(rows[a][0], rows[b][0], out=A[i])
+        A[i] += np.multiply(rows[a][1], rows[b][1], out=tmp)
+    # the photos' own blocks and right-hand sides, summed over their images (a short axis: as a product)
+    ones = np.ones(Pm)
+    Ls = (L.reshape(-1, Pm) @ ones).reshape(7, 3, k, W)
+    As = (A.reshape(-1, Pm) @ ones).reshape(len(pairs), k, W)
+    del A, rows, J, v  # (fewer and smaller temporaries: first touches of memory are slow)
+    Nd = np.empty((6, 7, k, W))  # (element, element or residual)
+    Nd[:, :3] = Ls[:6]
+    Nd[:3, 3:6] = np.swapaxes(Ls[3:6], 0, 1)
+    Nd[:3, 6] = Ls[6]
+    for i, (a, b) in enumerate(pairs[:-1]):
+        Nd[a, b] = As[i]
+        if b < 6:
+            Nd[b, a] = As[i]
+    # the points' blocks: N_pp and minus their right-hand sides, summed over their rays: (7, 3, W, Pm)
+    Lp = L[:, :, 0].copy()
+    for s_ in range(1, k):
+        Lp += L[:, :, s_]
+    Q6 = inv3_components(Lp[0, 0], Lp[0, 1], Lp[0, 2], Lp[1, 1], Lp[1, 2], Lp[2, 2])
+    Qp = np.stack([Q6[0], Q6[1], Q6[2], Q6[1], Q6[3], Q6[4], Q6[2], Q6[4], Q6[5]]).reshape(3, 3, W, Pm)
+    # X = L_o N_pp^-1 for the free unknowns (F, 3, W, Pm), = -N_op N_pp^-1; the elimination sum_p X [L_o | -b_p]^T
+    # is one product per window, on copies of both laid out by window (one call each: a photo's (W, Pm) rows
+    # are short)
+    fs, fe = cells.free_slot, cells.free_element
+    Lu = np.empty((F + 1, 3, W, Pm))
+    for i in range(F):  # (a fancy index L[fe, :, fs] is slower)
+        Lu[i] = L[fe[i], :, fs[i]]
+    Lu[F] = Lp[6]
+    del L
+    X = np.empty((F, 3, W, Pm))
+    tmp = np.empty((3, W, Pm))
+    for i in range(F):
+        np.multiply(Lu[i, 0], Qp[0], out=X[i])
+        X[i] += np.multiply(Lu[i, 1], Qp[1], out=tmp)
+        X[i] += np.multiply(Lu[i, 2], Qp[2], out=tmp)
+    Xw = np.ascontiguousarray(X.transpose(2, 0, 1, 3))
+    Lw = np.ascontiguousarray(Lu.transpose(2, 0, 1, 3))
+    red = Xw.reshape(W, F, 3 * Pm) @ np.swapaxes(Lw.reshape(W, F + 1, 3 * Pm), 1, 2)  # (W, F, F + 1)
+    del Lw
+    diag = np.zeros((W, F, F))
+    ia, ib = np.nonzero(fs[:, None] == fs[None, :])  # the pairs of unknowns of one photo
+    diag[:, ia, ib] = Nd[fe[ia], fe[ib], fs[ia]].T
+    out.update(N=diag - red[:, :, :F], rhs=Nd[fe, 6, fs].T - red[:, :, F],
+               Qp=Qp, Lf=Lu[:F], nbp=Lp[6], vv=As[-1].sum(axis=0))
+    if final:  # for the statistics
+        out["X"] = X
+    return out
 
 
 SUBSET_SHARE = 0.5  # an iteration solves only the windows not yet converged once they are this share or fewer
+COVARIANCE_CHUNK = 256  # windows at a time in the model covariances
 
 
-def _solver_groups(batch: WindowBatch) -> dict:
-    """The groupings the normal equations sum over (reused every iteration)."""
-    k, W = batch.k, len(batch.photos)
-    return {"pt": _Groups(batch.pt, len(batch.pt_window)), "pw": GroupStack(batch.pt_window, W),
-            "slot": GroupStack(batch.win * k + batch.slot, W * k),
-            "fixed": np.broadcast_to(datum_mask(k).ravel(), (W, 6 * k))}
+def _point_step(ne: dict, d_free: np.ndarray) -> np.ndarray:
+    """The points' corrections (3, W, Pm) from the orientation's (W, F): N_pp^-1 (b_p - N_po d)."""
+    t = -ne["nbp"]
+    for a in range(d_free.shape[1]):
+        t += ne["Lf"][a] * d_free[:, a, None]
+    return (ne["Qp"] * t).sum(axis=1)
+
+
+MAX_PADDING = 1.5  # the cells of one solve (windows x their most points) at most this many times their points
+
+
+def _solve_grouped(batch: WindowBatch, config: WindowConfig, start=None, max_padding: float = MAX_PADDING) -> dict:
+    """``_solve`` on groups of windows with similar numbers of points, where one batch would pad its cells
+    (every window to the most points of any) by more than ``max_padding``: the windows are independent, so
+    the state is the same; the memory and the work stay those of the points."""
+    W = len(batch.photos)
+    counts = np.bincount(batch.pt_window, minlength=W)
+    if counts.max(initial=0) * W <= max_padding * counts.sum():
+        return _solve(batch, config, start)
+    order = np.argsort(counts, kind="stable")
+    cuts = [0]
+    for i in range(1, W):  # a new group where a window has max_padding times the points of the group's first
+        if counts[order[i]] > max_padding * max(counts[order[cuts[-1]]], 1):
+            cuts.append(i)
+    state = None
+    for a, b in zip(cuts, cuts[1:] + [W]):
+        group = np.sort(order[a:b])
+        sub, rows, pts_sel = _sub_batch(batch, group)
+        part = _solve(sub, config, None if start is None else {"eo": start["eo"][group], "points": start["points"][pts_sel]})
+        if state is None:
+            sizes = {**dict.fromkeys(_PER_WINDOW, W), **dict.fromkeys(_PER_OBSERVATION, len(batch.win)),
+                     **dict.fromkeys(_PER_POINT, len(batch.pt_window))}
+            state = {key: np.zeros((n,) + part[key].shape[1:], part[key].dtype) for key, n in sizes.items()}
+            state["iterations"] = 0
+        _merge_state(state, part, group, rows, pts_sel)
+    return state
 
 
 def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
@@ -748,77 +871,44 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
         pts = _initial_points(batch, eo)
     else:
         eo, pts = start["eo"].copy(), start["points"].copy()
-    groups = _solver_groups(batch)
+    F = int((~datum_mask(k)).sum())
     converged = np.zeros(W, bool)
     last_step = np.zeros(W)  # the largest correction of each window's last iteration (model units / rad)
     iterations = 0
-    # the windows still iterated (all at first; once most have converged, only the others, as a sub-batch)
-    todo, sub, sub_pts, sub_wgt, sub_groups = np.arange(W), batch, np.arange(P), wgt, groups
+    # the windows still iterated (all at first; once most have converged, only the others), in chunks
+    todo = np.arange(W)
+    every = chunks = _chunks(batch, todo, wgt)
     for it in range(config.max_iterations):
         iterations = it + 1
         still = np.flatnonzero(~converged)
         if len(still) <= SUBSET_SHARE * len(todo):
             todo = still
-            sub, rows, sub_pts = _sub_batch(batch, todo)
-            sub_wgt, sub_groups = wgt[rows], _solver_groups(sub)
-        Wc = len(todo)
-        ne = _normals(sub, eo[todo], pts[sub_pts], sub_wgt, sub_groups)
-        N, rhs = ne["N"], ne["rhs"]
-        with np.errstate(all="ignore"):
-            bad = ~np.isfinite(N).all(axis=(1, 2)) | ~np.isfinite(rhs).all(axis=1)
-            N[bad] = np.eye(K6)
-            rhs[bad] = 0.0
-            try:
-                d_eo = np.linalg.solve(N, rhs[..., None])[..., 0]
-            except np.linalg.LinAlgError:  # a singular window: solve one by one, the singular ones give nan
-                d_eo = np.full_like(rhs, np.nan)
-                for w_ in range(Wc):
-                    try:
-                        d_eo[w_] = np.linalg.solve(N[w_], rhs[w_])
-                    except np.linalg.LinAlgError:
-                        pass
-        d_eo[bad] = np.nan
-        Bt_d = (_T(ne["Bfull"]) @ d_eo[sub.pt_window][..., None])[..., 0]
-        d_pt_ = (ne["Qp"] @ (ne["bp"] - Bt_d)[..., None])[..., 0]
-        done = converged[todo]
-        d_eo = np.where(done[:, None], 0.0, d_eo)
-        d_pt_ = np.where(done[sub.pt_window, None], 0.0, d_pt_)
-        eo[todo] += d_eo.reshape(Wc, k, 6)
-        pts[sub_pts] += d_pt_
-        step = np.abs(d_eo).max(axis=1)
-        np.fmax.at(step, sub.pt_window, np.abs(d_pt_).max(axis=1))
-        diverged = ~np.isfinite(step) | (step > 1e3)
-        if diverged.any():  # freeze a diverged window (reported), keep the others going
-            done |= diverged
-            eo[todo[diverged]] = np.nan
-        last_step[todo] = np.where(done, last_step[todo], step)
-        converged[todo] = done | (step < max(config.tolerance, 1e-12) * 1e3)  # corrections at 1e-7 level
+            chunks = _chunks(batch, todo, wgt)
+        for chunk in chunks:
+            _iterate(chunk, eo, pts, converged, last_step, config)
         if converged.all():
             break
-    # residuals and statistics at the solution
-    win, slot, pt = batch.win, batch.slot, batch.pt
-    ne = _normals(batch, eo, pts, wgt, groups)
-    v, Jo, Jp, depth, N = ne["v"], ne["Jo"], ne["Jp"], ne["depth"], ne["N"]
-    finite = np.isfinite(N).all(axis=(1, 2))
-    N[~finite] = np.eye(K6)
-    cond = np.where(finite, equilibrated_condition(N), np.inf)
-    with np.errstate(all="ignore"):
-        Qoo = np.linalg.inv(N)
-    Qoo = np.where(fixed[:, :, None] | fixed[:, None, :], 0.0, Qoo)
-    # cofactors of the points and of points/orientation (P blocks), then of every observation:
-    # Qop = -Qoo N_op Qp, Qpp = Qp + Qp N_po Qoo N_op Qp, q = J Q J^T (2 x 2 per image)
-    BQ = ne["BQ"]
-    QoB = Qoo[batch.pt_window] @ BQ  # (P, K6, 3)
-    Qpp = ne["Qp"] + _T(BQ) @ QoB
-    Qoo_ss = Qoo.reshape(W, k, 6, k, 6)[:, np.arange(k), :, np.arange(k), :].transpose(1, 0, 2, 3)  # (W, k, 6, 6)
-    Qoo_s = Qoo_ss[win, slot]  # (n, 6, 6)
-    Qop_s = -QoB.reshape(P, k, 6, 3)[pt, slot]  # (n, 6, 3)
-    JoQop = Jo @ Qop_s @ _T(Jp)
-    q = Jo @ Qoo_s @ _T(Jo) + JoQop + _T(JoQop) + Jp @ Qpp[pt] @ _T(Jp)  # (n, 2, 2)
+    # residuals and statistics at the solution, chunk by chunk
+    win, pt = batch.win, batch.pt
+    n = len(win)
+    q, v, depth = np.empty((n, 2, 2)), np.empty((n, 2)), np.empty(n)
+    vv, cond, finite, Qf = np.empty(W), np.empty(W), np.empty(W, bool), np.empty((W, F, F))
+    Qp, X = np.empty((P, 3, 3)), np.empty((P, F, 3))
+    for wins, rows, pts_sel, cells in every:
+        ne = _normals(cells, eo[wins], pts[pts_sel], final=True)
+        N = ne["N"]
+        fin = np.isfinite(N).all(axis=(1, 2))
+        N[~fin] = np.eye(F)
+        cond[wins], finite[wins] = np.where(fin, equilibrated_condition(N), np.inf), fin
+        with np.errstate(all="ignore"):
+            Qf[wins] = Qf_c = np.linalg.inv(N)
+        q[rows] = _image_cofactors(cells, ne, Qf_c)
+        v[rows], depth[rows], vv[wins] = cells.rows(ne["v"]), cells.rows(ne["depth"]), ne["vv"]
+        Qp[pts_sel] = cells.points(ne["Qp"])
+        X[pts_sel] = cells.points(ne["X"])  # -N_op N_pp^-1 of the points, at the batch's points: (P, F, 3)
     r = np.where(use[:, None], 1.0 - np.diagonal(q, axis1=1, axis2=2) * wgt[:, None], 0.0)
     r = np.clip(r, 0.0, 1.0)
     # per window sigma0 and redundancy
-    vv = np.bincount(win, weights=(wgt[:, None] * v * v).sum(axis=1), minlength=W)
     n_eq = np.bincount(win, weights=2.0 * use, minlength=W)
     pts_used = np.bincount(pt, weights=use.astype(float), minlength=P) >= 2
     n_unk = (~fixed).sum(axis=1) + 3 * np.bincount(batch.pt_window, weights=pts_used.astype(float), minlength=W)
@@ -831,51 +921,147 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
     return dict(eo=eo, points=pts, v=v, r=r, q=q, w=w, use=use, sigma0=sigma0, redundancy=redundancy,
                 converged=converged & ~bad_depth & ok, diverged=~ok,
                 iterations=iterations, cond=cond, bad_depth=bad_depth, last_step=last_step,
-                Qoo=Qoo, Qp=ne["Qp"], BQ=BQ)
+                Qf=Qf, Qp=Qp, X=X)
 
 
-def inner_datum_covariances(Qp: np.ndarray, NQ: np.ndarray, Q: np.ndarray, xyz: np.ndarray,
-                            valid: np.ndarray) -> np.ndarray:
+WINDOW_CHUNK_CELLS = 12_000  # cells (slots x windows x points) linearised at a time: small temporaries, reused memory
+
+
+def _chunks(batch: WindowBatch, windows: np.ndarray, wgt: np.ndarray) -> list[tuple]:
+    """The windows (sorted) in chunks of about WINDOW_CHUNK_CELLS cells: (windows, their rows, their points,
+    their cells), each chunk a sub-batch. The temporaries of a chunk's normal equations stay a few MB: the
+    memory freed by one chunk serves the next (fresh pages cost as much as several passes over them)."""
+    counts = np.bincount(batch.pt_window, minlength=len(batch.photos))[windows]
+    per = max(1, WINDOW_CHUNK_CELLS // (batch.k * max(int(counts.max(initial=1)), 1)))
+    out = []
+    for a in range(0, len(windows), per):
+        wins = windows[a:a + per]
+        sub, rows, pts_sel = _sub_batch(batch, wins)
+        out.append((wins, rows, pts_sel, _Cells(sub, wgt[rows])))
+    return out
+
+
+def _iterate(chunk: tuple, eo: np.ndarray, pts: np.ndarray, converged: np.ndarray, last_step: np.ndarray,
+             config: WindowConfig) -> None:
+    """One Gauss-Newton step of a chunk's windows (``_chunks``), in place: their orientations ``eo``, points
+    ``pts``, and which have converged (the largest correction below the tolerance; a converged window stays)."""
+    wins, _, pts_sel, cells = chunk
+    k = eo.shape[1]
+    Wc = len(wins)
+    F = len(cells.free)
+    ne = _normals(cells, eo[wins], pts[pts_sel])
+    N, rhs = ne["N"], ne["rhs"]
+    with np.errstate(all="ignore"):
+        bad = ~np.isfinite(N).all(axis=(1, 2)) | ~np.isfinite(rhs).all(axis=1)
+        N[bad] = np.eye(F)
+        rhs[bad] = 0.0
+        try:
+            d_free = np.linalg.solve(N, rhs[..., None])[..., 0]
+        except np.linalg.LinAlgError:  # a singular window: solve one by one, the singular ones give nan
+            d_free = np.full_like(rhs, np.nan)
+            for w_ in range(Wc):
+                try:
+                    d_free[w_] = np.linalg.solve(N[w_], rhs[w_])
+                except np.linalg.LinAlgError:
+                    pass
+        d_free[bad] = np.nan
+        d_pt_ = cells.points(_point_step(ne, d_free))
+    d_eo = np.zeros((Wc, 6 * k))
+    d_eo[:, cells.free] = d_free
+    done = converged[wins]
+    d_eo = np.where(done[:, None], 0.0, d_eo)
+    d_pt_ = np.where(done[cells.point_window, None], 0.0, d_pt_)
+    eo[wins] += d_eo.reshape(Wc, k, 6)
+    pts[pts_sel] += d_pt_
+    step = np.abs(d_eo).max(axis=1)
+    a = np.abs(d_pt_)
+    step = np.fmax(step, np.fmax.reduceat(np.maximum(np.maximum(a[:, 0], a[:, 1]), a[:, 2]), cells.first_point))
+    diverged = ~np.isfinite(step) | (step > 1e3)
+    if diverged.any():  # freeze a diverged window (reported), keep the others going
+        done |= diverged
+        eo[wins[diverged]] = np.nan
+    last_step[wins] = np.where(done, last_step[wins], step)
+    converged[wins] = done | (step < max(config.tolerance, 1e-12) * 1e3)  # corrections at 1e-7 level
+
+
+def _image_cofactors(cells: _Cells, ne: dict, Qf: np.ndarray) -> np.ndarray:
+    """The cofactors (n, 2, 2) of the adjusted image coordinates, J Q_xx J^T per image, at the batch's rows.
+
+    With the points eliminated the correction of a point is d_p = d_p0 - (N_pp^-1 N_po) d_o, d_p0 (cofactor
+    N_pp^-1) uncorrelated with the orientation's d_o (cofactor Qf): an image's estimate is Z d_o + J_p d_p0
+    with Z = J_o E_s - J_c X^T (E_s its photo's elements among the window's free unknowns, X = -N_op N_pp^-1,
+    J_p = -J_c), so q = Z Qf Z^T + J_c N_pp^-1 J_c^T."""
+    k, W, Pm = cells.shape
+    F = len(cells.free)
+    J, X, Qp = ne["J"], ne["X"], ne["Qp"]
+    Z = np.empty((F, 2, k, W, Pm))
+    tmp = np.empty((k, W, Pm))
+    for f, (s_, o) in enumerate(zip(cells.free_slot, cells.free_element)):
+        Xf = X[f]  # (3, W, Pm)
+        for a in range(2):
+            z = Z[f, a]
+            np.multiply(J[a, 0], Xf[0], out=z)
+            z += np.multiply(J[a, 1], Xf[1], out=tmp)
+            z += np.multiply(J[a, 2], Xf[2], out=tmp)
+            z[s_] -= J[a, o, s_]
+    np.negative(Z, out=Z)
+    Zw = np.ascontiguousarray(Z.transpose(3, 0, 1, 2, 4))  # (W, F, 2, k, Pm): laid out by window for Qf
+    del Z
+    ZQ = (Qf @ Zw.reshape(W, F, -1)).reshape(Zw.shape)
+    q = np.empty((3, k, W, Pm))
+    for i, (a, b) in enumerate(((0, 0), (0, 1), (1, 1))):
+        q[i] = np.einsum("wfsp,wfsp->swp", Zw[:, :, a], ZQ[:, :, b])
+        for m in range(3):  # + J_c N_pp^-1 J_c^T
+            q[i] += J[a, m] * (Qp[m, 0] * J[b, 0] + Qp[m, 1] * J[b, 1] + Qp[m, 2] * J[b, 2])
+    qr = cells.rows(q)
+    return np.stack([qr[:, 0], qr[:, 1], qr[:, 1], qr[:, 2]], axis=1).reshape(-1, 2, 2)
+
+
+def inner_datum_covariances(Qp: np.ndarray, X: np.ndarray, Q: np.ndarray, xyz: np.ndarray,
+                            valid: np.ndarray, free: np.ndarray) -> np.ndarray:
     """The 3 x 3 covariance blocks of every window's model points and projection centres, S-transformed to
     the model's inner datum (the 7 similarity directions removed: the minimum-trace solution over its points
     and centres), padded (W, Pm + k, 3, 3): points first, then the k centres.
 
     From the window's own least squares with the points eliminated: ``Qp`` (W, Pm, 3, 3) the points' own
-    blocks N_pp^-1 (0 where padded), ``NQ`` (W, Pm, 6k, 3) = N_op N_pp^-1, ``Q`` (W, 6k, 6k) the inverse of
-    the reduced orientation system (0 on the datum); ``xyz`` (W, Pm + k, 3) the coordinates, ``valid``
-    (W, Pm + k) which are real. The coordinates' covariance is C = D + F Q F^T (D the points' own blocks,
-    F their and the centres' couplings to the orientation); S C S^T needs only H^T C (7 x n), so only the
-    3 x 3 diagonal blocks are ever formed, with one batched product per window for every sum."""
+    blocks N_pp^-1 (0 where padded), ``X`` (W, Pm, F, 3) = -N_op N_pp^-1 and ``Q`` (W, F, F) the inverse of
+    the reduced orientation system, both in the window's free unknowns (``free``, their indices among its 6k
+    elements); ``xyz`` (W, Pm + k, 3) the coordinates, ``valid`` (W, Pm + k) which are real. The coordinates' covariance is C = D + F Q F^T (D the points' own blocks,
+    F their and the centres' couplings to the orientation); S C S^T = (S F) Q (S F)^T + S D S^T (S = I - H M^-1
+    H^T, M = H^T H), and only its 3 x 3 diagonal blocks are formed, with one batched product per window for every
+    sum over the nodes."""
     W, Pm = Qp.shape[:2]
-    K6 = Q.shape[1]
-    k = K6 // 6
+    k = xyz.shape[1] - Pm
+    Fn = len(free)
     Nn = Pm + k
-    F = np.zeros((W, Nn, 3, K6))
-    F[:, :Pm] = np.transpose(NQ, (0, 1, 3, 2))  # A_p = Qp N_po
-    for s_ in range(k):
-        F[:, Pm + s_, :, 6 * s_:6 * s_ + 3] = -np.eye(3)
-    D = np.zeros((W, Nn, 3, 3))
-    D[:, :Pm] = Qp
+    # F (W, 3 Nn, Fn): the points' couplings (A_p = Qp N_po), then minus the centres' own elements
+    F = np.zeros((W, Nn, 3, Fn))
+    F[:, :Pm] = -np.swapaxes(X, 2, 3)
+    for i, u in enumerate(free):
+        if u % 6 < 3:
+            F[:, Pm + u // 6, u % 6, i] = -1.0
+    F = F.reshape(W, 3 * Nn, Fn)
     cen = (xyz * valid[..., None]).sum(axis=1) / valid.sum(axis=1)[:, None]
     x = (xyz - cen[:, None, :]) * valid[..., None]
     H = np.zeros((W, Nn, 3, 7))
     H[..., 0] = x
     H[..., 1:4] = -skew(x)
     H[..., 4:] = np.eye(3) * valid[..., None, None]
-    Ht = np.transpose(H, (0, 1, 3, 2))  # (W, Nn, 7, 3)
-    F2 = F.reshape(W, Nn * 3, K6)  # the rows of all coordinates of a window
-    H2 = H.reshape(W, Nn * 3, 7)
-    FQ = (F2 @ Q).reshape(W, Nn, 3, K6)
-    Cii = D + FQ @ np.transpose(F, (0, 1, 3, 2))
-    HF = np.transpose(H2, (0, 2, 1)) @ F2  # (W, 7, 6k)
-    # K = H^T C in blocks (W, Nn, 7, 3): H_n^T D_n + (H^T F Q) F_n^T
-    K = Ht @ D + np.transpose((F2 @ np.transpose(HF @ Q, (0, 2, 1))).reshape(W, Nn, 3, 7), (0, 1, 3, 2))
-    T = np.transpose(K, (0, 2, 1, 3)).reshape(W, 7, Nn * 3) @ H2  # H^T C H
-    Minv = np.linalg.inv(np.transpose(H2, (0, 2, 1)) @ H2)
-    HM = (H2 @ Minv).reshape(W, Nn, 3, 7)
-    HMK = HM @ K
-    HMT = (H2 @ Minv @ T).reshape(W, Nn, 3, 7)
-    CS = Cii - HMK - np.transpose(HMK, (0, 1, 3, 2)) + HMT @ np.transpose(HM, (0, 1, 3, 2))
+    Hn = H  # (W, Nn, 3, 7): every node's rows
+    H = H.reshape(W, 3 * Nn, 7)
+    Ht = np.swapaxes(H, 1, 2)
+    HM = H @ np.linalg.inv(Ht @ H)  # S = I - HM H^T, the projection onto the inner datum
+    HMn = HM.reshape(W, Nn, 3, 7)
+    # S C S^T = (S F) Q (S F)^T + S D S^T, D block diagonal: only the 3 x 3 diagonal blocks
+    SF = F - HM @ (Ht @ F)
+    SFQ = (SF @ Q).reshape(W, Nn, 3, Fn)
+    CS = SFQ @ np.swapaxes(SF.reshape(W, Nn, 3, Fn), 2, 3)
+    D = np.zeros((W, Nn, 3, 3))
+    D[:, :Pm] = Qp
+    HtD = np.swapaxes(Hn, 2, 3) @ D  # (W, Nn, 7, 3)
+    TD = np.swapaxes(HtD, 1, 2).reshape(W, 7, 3 * Nn) @ H  # H^T D H
+    HMHtD = HMn @ HtD
+    CS += D - HMHtD - np.swapaxes(HMHtD, 2, 3) + (HM @ TD).reshape(W, Nn, 3, 7) @ np.swapaxes(HMn, 2, 3)
     return CS
 
 
@@ -925,7 +1111,7 @@ def _initial_eo(batch: WindowBatch) -> np.ndarray:
 
 def _relative_kappa(xa, xb, pw, W) -> np.ndarray:
     """Per window, the rotation of a 2D similarity taking the points on photo a to photo b (rad)."""
-    ok = np.isfinite(xa).all(axis=1) & np.isfinite(xb).all(axis=1)
+    ok = np.isfinite(xa[:, 0]) & np.isfinite(xa[:, 1]) & np.isfinite(xb[:, 0]) & np.isfinite(xb[:, 1])
     n = np.bincount(pw[ok], minlength=W).astype(float)
     n_safe = np.maximum(n, 1)
     ma = np.stack([np.bincount(pw[ok], weights=xa[ok, i], minlength=W) for i in range(2)], 1) / n_safe[:, None]
@@ -933,7 +1119,7 @@ def _relative_kappa(xa, xb, pw, W) -> np.ndarray:
     a = xa[ok] - ma[pw[ok]]
     b = xb[ok] - mb[pw[ok]]
     # x_b = R(kappa) x_a with R = [[c, s], [-s, c]]: s ~ sum(a_y b_x - a_x b_y), c ~ sum(a.b)
-    c = np.bincount(pw[ok], weights=(a * b).sum(1), minlength=W)
+    c = np.bincount(pw[ok], weights=a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1], minlength=W)
     s = np.bincount(pw[ok], weights=a[:, 1] * b[:, 0] - a[:, 0] * b[:, 1], minlength=W)
     return np.where(n >= 2, np.arctan2(s, c), 0.0)
 
@@ -948,9 +1134,9 @@ def _initial_points(batch: WindowBatch, eo: np.ndarray) -> np.ndarray:
     k = batch.k
     f = reference_photo(k)
     P = len(batch.pt_window)
-    R = rotation_matrix(eo[..., 3:])
-    vec = np.column_stack([batch.xy, -batch.focal])
-    rect = np.einsum("nji,nj->ni", R[batch.win, batch.slot], vec)  # M^T (x, y, -c)
+    R = rotation_matrix(eo[..., 3:]).reshape(-1, 9)[batch.win * k + batch.slot]  # (n, 9): M of every image
+    x, y, c = batch.xy[:, 0], batch.xy[:, 1], -batch.focal
+    rect = np.column_stack([R[:, i] * x + R[:, 3 + i] * y + R[:, 6 + i] * c for i in range(3)])  # M^T (x, y, -c)
     rays = np.full((P, k, 3), np.nan)
     use = batch.use
     rays[batch.pt[use], batch.slot[use]] = rect[use]
@@ -958,9 +1144,15 @@ def _initial_points(batch: WindowBatch, eo: np.ndarray) -> np.ndarray:
     # choose the ray pair: first = reference photo when seen, else the lowest slot seen; second = the
     # seen slot farthest (in base) from the first
     seen = np.isfinite(rays[..., 0])
-    first = np.where(seen[:, f], f, np.argmax(seen, axis=1))
-    dist = np.where(seen, np.abs(np.arange(k)[None, :] - first[:, None]), -1)
-    second = np.argmax(dist, axis=1)
+    first = np.zeros(P, np.intp)  # the lowest slot seen (slots are few: loops over them, not argmax)
+    for s_ in range(k - 1, -1, -1):
+        first[seen[:, s_]] = s_
+    first[seen[:, f]] = f
+    second, far = np.zeros(P, np.intp), np.full(P, -1)
+    for s_ in range(k):
+        dist = np.where(seen[:, s_], np.abs(s_ - first), -1)
+        better = dist > far  # the first of the farthest
+        second[better], far[better] = s_, dist[better]
     ar = np.arange(P)
     r1, r2 = rays[ar, first], rays[ar, second]
     c1, c2 = C[ar, first], C[ar, second]
@@ -994,20 +1186,19 @@ def _finish(obs, batch, config, state, rejected, seconds, rejected_axis, rejecte
     c, s = np.cos(theta), np.sin(theta)
     Rz_neg = rotation_matrix(np.column_stack([np.zeros(W), np.zeros(W), -theta]))
     M = rotation_matrix(eo_model[..., 3:])
-    M_true = np.einsum("wij,wkjl->wkil", Rz_neg, M)
+    M_true = Rz_neg[:, None] @ M
     eo_true = eo_model.copy()
     eo_true[..., 3:] = angles_from_matrix(M_true)
     # residuals and reliability back into the true photo axes (the weights are isotropic, so the
     # rotation is exact); the flight-axis redundancy numbers (along = x-parallax) are kept too
-    v = state["v"]
+    v, q = state["v"], state["q"]
     cw, sw = c[batch.win], s[batch.win]
-    rot = np.empty((len(cw), 2, 2))
-    rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1] = cw, -sw, sw, cw
-    v_true = np.einsum("nij,nj->ni", rot, v)
-    q_true = np.einsum("nij,njk,nlk->nil", rot, state["q"], rot)
+    v_true = np.column_stack([cw * v[:, 0] - sw * v[:, 1], sw * v[:, 0] + cw * v[:, 1]])
+    cc, ss, cs2 = cw * cw, sw * sw, cw * sw * (q[:, 0, 1] + q[:, 1, 0])  # the diagonal of R q R^T
+    q_diag = np.column_stack([cc * q[:, 0, 0] - cs2 + ss * q[:, 1, 1], ss * q[:, 0, 0] + cs2 + cc * q[:, 1, 1]])
     wgt = 1.0 / batch.sigma ** 2
     use = state["use"]  # as solved: without rejected images and without points left with one ray
-    r = np.where(use[:, None], np.clip(1.0 - np.diagonal(q_true, axis1=1, axis2=2) * wgt[:, None], 0, 1), 0.0)
+    r = np.where(use[:, None], np.clip(1.0 - q_diag * wgt[:, None], 0, 1), 0.0)
     r_flight = np.where(use[:, None], state["r"], 0.0)
     sigma = np.broadcast_to(batch.sigma[:, None], r.shape)
     w_true = standardised_residuals(v_true, sigma, r)
@@ -1017,49 +1208,52 @@ def _finish(obs, batch, config, state, rejected, seconds, rejected_axis, rejecte
     windows = []
     notes: list[str] = []
     fixed = datum_mask(k)
-    unknowns = (~fixed).sum(axis=1)
+    unknowns = (~fixed).sum(axis=1).tolist()
     # per window: its model points of the solution (>= 2 rays), images per slot, rejected rows
     model_pts = np.flatnonzero(rays_all >= 2)
     pts_of = _bounds(batch.pt_window[model_pts], W)
-    images = np.bincount(batch.win[use] * k + batch.slot[use], minlength=W * k).reshape(W, k)
+    images = np.bincount(batch.win[use] * k + batch.slot[use], minlength=W * k).reshape(W, k).tolist()
     rej_rows = np.flatnonzero(rejected)
     rej_of = _bounds(batch.win[rej_rows], W)
-    photo_names = np.array(obs.photo_ids, dtype=object)
-    point_names = np.array(obs.point_ids, dtype=object)
-    for wi in range(W):
+    ids_all = np.array(obs.photo_ids, dtype=object)[batch.photos].tolist()
+    names_all = np.array(obs.point_ids, dtype=object)[batch.pt_global[model_pts]].tolist()
+    rays_model, points_model = rays_all[model_pts], state["points"][model_pts]
+    turn_deg = np.degrees(theta)
+    quarters = (np.round(turn_deg / 90.0).astype(int) % 2).tolist()  # a quarter turn swaps x and y
+    kind = WINDOW_NAMES.get(k, f"{k}-window")
+    turn_list = turn_deg.tolist()
+    flags = zip(state["converged"].tolist(), state["diverged"].tolist(), state["bad_depth"].tolist(),
+                state["last_step"].tolist(), state["cond"].tolist(), state["sigma0"].tolist(),
+                state["redundancy"].tolist())
+    iterations = int(state["iterations"])
+    for wi, (conv, diverged, bad_depth, last_step, cond, sigma0, redundancy) in enumerate(flags):
         seg = slice(pts_of[wi], pts_of[wi + 1])
-        sel = model_pts[seg]  # the model points of the solution
-        ids = photo_names[batch.photos[wi]].tolist()
-        rays = rays_all[sel]
-        counts = [{"photo": ids[sl], "unknowns": int(unknowns[sl]), "images": int(images[wi, sl]),
-                   "equations": int(2 * images[wi, sl])} for sl in range(k)]
-        quarter = int(round(np.degrees(theta[wi]) / 90.0)) % 2  # a quarter turn swaps x and y
+        ids = ids_all[wi]
+        counts = [{"photo": ids[sl], "unknowns": unknowns[sl], "images": images[wi][sl],
+                   "equations": 2 * images[wi][sl]} for sl in range(k)]
         rej = [(obs.photo_ids[obs.photo_index[batch.obs_index[i]]], obs.point_ids[batch.pt_global[batch.pt[i]]],
-                "xy"[rejected_axis[i] ^ quarter], float(rejected_w[i]))
+                "xy"[rejected_axis[i] ^ quarters[wi]], float(rejected_w[i]))
                for i in rej_rows[rej_of[wi]:rej_of[wi + 1]]]
-        conv = bool(state["converged"][wi])
         msg = ""
-        if state["diverged"][wi]:
+        if diverged:
             msg = f"{WINDOW_NAMES.get(k)} {window_label(ids)}: the solution diverged (check the measurements and the photo order)"
-        elif state["bad_depth"][wi]:
+        elif bad_depth:
             msg = f"{WINDOW_NAMES.get(k)} {window_label(ids)}: points behind a camera (the solution diverged or the photos are not in order)"
-        elif not conv and state["last_step"][wi] < ITERATION_CAP_ACCEPT:
+        elif not conv and last_step < ITERATION_CAP_ACCEPT:
             conv = True  # the cap is reached, but the solution no longer moves: usable, with a warning
             notes.append(f"{WINDOW_NAMES.get(k)} {window_label(ids)}: iteration cap of {config.max_iterations} reached; "
-                         f"the last change was {state['last_step'][wi]:.1e} (model units / rad), accepted")
+                         f"the last change was {last_step:.1e} (model units / rad), accepted")
         elif not conv:
-            msg = (f"{WINDOW_NAMES.get(k)} {window_label(ids)}: did not converge in {state['iterations']} iterations "
-                   f"(the last change was {state['last_step'][wi]:.1e} model units / rad)")
-        elif state["cond"][wi] > DEGENERATE_CONDITION:
+            msg = (f"{WINDOW_NAMES.get(k)} {window_label(ids)}: did not converge in {iterations} iterations "
+                   f"(the last change was {last_step:.1e} model units / rad)")
+        elif cond > DEGENERATE_CONDITION:
             msg = (f"{WINDOW_NAMES.get(k)} {window_label(ids)}: degenerate geometry (condition of the scaled normal "
-                   f"equations {state['cond'][wi]:.1e})")
+                   f"equations {cond:.1e})")
             conv = False
         windows.append(WindowSolution(
-            index=wi, photo_ids=ids, kind=WINDOW_NAMES.get(k, f"{k}-window"), converged=conv,
-            iterations=int(state["iterations"]), sigma0=float(state["sigma0"][wi]),
-            redundancy=int(state["redundancy"][wi]), eo=eo_true[wi], point_ids=point_names[batch.pt_global[sel]].tolist(),
-            points=state["points"][sel], point_rays=rays, counts=counts, message=msg, rejected=rej,
-            model_turn_deg=float(np.degrees(theta[wi]))))
+            index=wi, photo_ids=ids, kind=kind, converged=conv, iterations=iterations, sigma0=sigma0,
+            redundancy=redundancy, eo=eo_true[wi], point_ids=names_all[seg], points=points_model[seg],
+            point_rays=rays_model[seg], counts=counts, message=msg, rejected=rej, model_turn_deg=turn_list[wi]))
     quarter_obs = (np.round(np.degrees(theta[batch.win]) / 90.0).astype(int) % 2).astype(np.int8)
     cov = _model_covariances(batch, state, model_pts, pts_of) if config.model_covariances else None
     return WindowRun(k=k, windows=windows, obs_index=batch.obs_index, win=batch.win, v_mm=v_true, r=r, w=w_true,
@@ -1077,12 +1271,19 @@ def _model_covariances(batch: WindowBatch, state: dict, model_pts: np.ndarray, b
     local = np.arange(len(model_pts)) - np.repeat(np.asarray(bounds[:-1]), counts)
     Qp = np.zeros((W, Pm, 3, 3))
     Qp[pw, local] = state["Qp"][model_pts]
-    NQ = np.zeros((W, Pm, 6 * k, 3))
-    NQ[pw, local] = state["BQ"][model_pts]
+    F = state["Qf"].shape[1]
+    X = np.zeros((W, Pm, F, 3))
+    X[pw, local] = state["X"][model_pts]
     xyz = np.zeros((W, Pm + k, 3))
     xyz[pw, local] = state["points"][model_pts]
     xyz[:, Pm:] = state["eo"][..., :3]
     valid = np.zeros((W, Pm + k), bool)
     valid[pw, local] = True
     valid[:, Pm:] = True
-    return inner_datum_covariances(Qp, NQ, state["Qoo"], xyz, valid)
+    free = np.flatnonzero(~datum_mask(k).ravel())
+    out = np.empty((W, Pm + k, 3, 3))
+    for w0 in range(0, W, COVARIANCE_CHUNK):  # independent windows: in chunks, for the temporaries' size
+        w = slice(w0, w0 + COVARIANCE_CHUNK)
+        out[w] = inner_datum_covariances(Qp[w], X[w], state["Qf"][w], xyz[w], valid[w], free)
+    return out
+
