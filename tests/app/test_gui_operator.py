@@ -1,0 +1,51 @@
+"""What an operator met setting up the Strasbourg job from its bare image files in the window:
+each test drives the widget as the operator did and checks the fix."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from PySide6.QtCore import Qt
+from PySide6.QtWidgets import QPushButton
+
+STRASBOURG = Path(__file__).resolve().parents[2] / "resources" / "strasbourg"
+
+
+@pytest.mark.parametrize("which, sigma", [("weighted", (0.02, 0.02, 0.04)), ("fixed", (0.0, 0.0, 0.0))])
+def test_the_dbat_control_list_is_imported_as_it_comes(window, qtbot, which, sigma):
+    """ctrlpts-*.txt 'id, name, X, Y, Z[, sX, sY, sZ]' (DBAT, PhotoModeler): "detect from the file" read the name
+    column as X ("x 'B3.05' is not a number") and no flavour took it; now detect falls back to the DBAT list."""
+    from triplet_at.app.gui.import_dialogs import ControlImportDialog
+
+    c = window.controller
+    dialog = ControlImportDialog(c, window)
+    qtbot.addWidget(dialog)
+    panel = dialog.panel
+    assert panel.flavour.currentData() == "auto"
+    qtbot.keyClicks(panel.path_edit, str(STRASBOURG / "control" / f"ctrlpts-{which}.txt"))
+    preview = next(b for b in panel.findChildren(QPushButton) if b.text() == "Preview")
+    qtbot.mouseClick(preview, Qt.MouseButton.LeftButton)
+    assert panel.problem.text() == ""
+    assert panel.preview.rowCount() == 16
+    assert panel.apply()
+    points = c.project.points
+    assert len(points) == 16 and all(g.role == "control" for g in points.values())
+    assert points["375"].name == "B3.05"
+    assert (points["375"].X, points["375"].Y, points["375"].Z) == (999619.041, 112370.818, 138.97)
+    assert points["375"].sigma_m == sigma
+    c.stack.undo()
+    assert not c.project.points
+
+
+def test_a_file_no_reader_takes_still_says_what_is_wrong(window, qtbot, tmp_path):
+    """The fall-back to the DBAT list does not hide the control CSV's message for a file that is neither."""
+    from triplet_at.app.gui.import_dialogs import ControlImportPanel
+
+    bad = tmp_path / "control.csv"
+    bad.write_text("A, 1.0, 2.0, 3.0\nB, 1.0, two, 3.0\n")
+    panel = ControlImportPanel(window.controller)
+    qtbot.addWidget(panel)
+    panel.path_edit.setText(str(bad))
+    assert panel.run_preview() is None
+    assert "control.csv:2" in panel.problem.text() and "two" in panel.problem.text()
+    assert not window.controller.project.points
