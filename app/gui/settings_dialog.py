@@ -245,6 +245,14 @@ class SettingsEditor(QWidget):
         return SetAttributes("settings", changed) if changed else None
 
 
+def settings_scroll_area() -> QScrollArea:
+    """The scroll area the settings form sits in: its rows as tall as their wrapped explanations and problems need."""
+    scroll = QScrollArea()
+    scroll.setWidgetResizable(True)
+    scroll.setFrameShape(QFrame.Shape.NoFrame)
+    return scroll
+
+
 class SettingsDialog(QDialog):
     """Project -> Settings…; OK applies the changed settings as one undo step."""
 
@@ -253,9 +261,7 @@ class SettingsDialog(QDialog):
         self.setWindowTitle("Project settings")
         self.controller = controller
         self.editor = SettingsEditor(controller.project.settings)
-        scroll = QScrollArea()  # the rows as tall as their wrapped explanations and problems need
-        scroll.setWidgetResizable(True)
-        scroll.setFrameShape(QFrame.Shape.NoFrame)
+        scroll = settings_scroll_area()
         scroll.setWidget(self.editor)
         ok_cancel_layout(self, scroll, self._ok)
         screen = self.screen().availableGeometry() if self.screen() is not None else None

@@ -38,7 +38,7 @@ from triplet_at.app.gui.form_fields import EntryField
 from triplet_at.app.gui.import_dialogs import ControlImportPanel, import_opk
 from triplet_at.app.view.numeric_entry import EntryError
 from triplet_at.app.gui.photo_list import PhotoListEditor, add_photos_command
-from triplet_at.app.gui.settings_dialog import SettingsEditor
+from triplet_at.app.gui.settings_dialog import SettingsEditor, settings_scroll_area
 from triplet_at.app.gui.strip_order import StripOrderEditor
 from triplet_at.app.gui.widgets import problem_label
 
@@ -132,15 +132,13 @@ class StripsPage(_Page):
 class SettingsPage(_Page):
     def __init__(self, wizard):
         super().__init__(wizard, "Settings", "How the solves weigh, test and correct the measurements.")
-        self.holder = QVBoxLayout()
-        self.lay.addLayout(self.holder)
+        self.scroll = settings_scroll_area()  # the wizard keeps its size; the explanations are not squeezed
+        self.lay.addWidget(self.scroll)
         self.editor = None
 
     def initializePage(self):  # noqa: N802
-        if self.editor is not None:
-            self.editor.setParent(None)
         self.editor = SettingsEditor(self.w.controller.project.settings)
-        self.holder.addWidget(self.editor)
+        self.scroll.setWidget(self.editor)  # (the previous form is deleted)
 
     def validatePage(self):  # noqa: N802
         try:

@@ -49,3 +49,32 @@ def test_a_file_no_reader_takes_still_says_what_is_wrong(window, qtbot, tmp_path
     assert panel.run_preview() is None
     assert "control.csv:2" in panel.problem.text() and "two" in panel.problem.text()
     assert not window.controller.project.points
+
+
+def _clipped_labels(widget) -> list[str]:
+    """The word-wrapped labels of ``widget`` drawn shorter than their text needs."""
+    from PySide6.QtWidgets import QLabel
+
+    return [label.text() for label in widget.findChildren(QLabel)
+            if label.isVisible() and label.wordWrap() and label.text()
+            and label.height() < label.heightForWidth(label.width())]
+
+
+def test_the_wizard_settings_page_shows_every_explanation_whole(window, qtbot):
+    """The set-up wizard's Settings page squeezed the two-line explanations into one line's height
+    ('cantilever adjustment: ... lowered automatically to what the control along the strip determines'
+    cut in half) and grew the wizard past the screen; the form now scrolls, as Project -> Settings does."""
+    from triplet_at.app.gui.setup_wizard import SetupWizard
+
+    wizard = SetupWizard(window.controller, window)
+    qtbot.addWidget(wizard)
+    wizard.setStartId(wizard.pageIds()[3])
+    wizard.restart()
+    wizard.show()
+    qtbot.waitExposed(wizard)
+    qtbot.waitUntil(lambda: wizard.currentPage() is wizard.settings_page)
+    qtbot.wait(50)
+    editor = wizard.settings_page.editor
+    assert editor.isVisible()
+    assert _clipped_labels(editor) == []
+    assert wizard.height() <= 760
