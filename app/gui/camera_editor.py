@@ -72,6 +72,34 @@ def parse_table(text: str, n_cols: int, what: str, first_is_id: bool) -> list[li
     return rows
 
 
+PIXEL_FRAME_HINT = ("Scans measured in pixels without fiducials: the frame starts at the image's top-left corner, "
+                    "x right, y up, so the principal point's y is negative.")
+
+
+def principal_point_problem(cam: Camera) -> Optional[tuple[int, str]]:
+    """(axis 0 or 1, why) when the principal point lies outside the image of a camera whose photos are
+    measured in pixels without fiducials (its frame: the image's top-left corner, x right, y up, so the image
+    spans x 0..width and y -height..0 mm), else None. The usual slip is the certificate's 'from the top-left
+    corner' y typed positive: the solves then start far off and fail without saying why."""
+    if cam.fiducials_mm or not cam.pixel_size_mm:
+        return None
+    if cam.image_size_px:
+        width, height = (n * cam.pixel_size_mm for n in cam.image_size_px)
+    elif cam.format_mm:
+        width, height = cam.format_mm
+    else:
+        return None
+    x, y = cam.principal_point_mm
+    if not 0.0 <= x <= width:
+        return 0, (f"{x:g} mm is outside the image (x 0 to {width:.6g} mm from its left edge: pixels without "
+                   f"fiducials are measured from the top-left corner)")
+    if not -height <= y <= 0.0:
+        guess = f" (did you mean {-y:g}?)" if 0.0 < y <= height else ""
+        return 1, (f"{y:g} mm is outside the image (y 0 to {-height:.6g} mm: pixels without fiducials are measured "
+                   f"from the top-left corner, y up){guess}")
+    return None
+
+
 def _first_line(text: str) -> int:
     for i, line in enumerate(text.splitlines(), 1):
         if line.strip() and not line.lstrip().startswith("#"):
@@ -138,6 +166,10 @@ class CameraEditor(QWidget):
         form.addRow("Focal length", self.focal)
         form.addRow("Principal point x", self.ppx)
         form.addRow("Principal point y", self.ppy)
+        pp_hint = QLabel(PIXEL_FRAME_HINT)
+        pp_hint.setWordWrap(True)
+        pp_hint.setStyleSheet("color: #555;")
+        form.addRow("", pp_hint)
         form.addRow("Pixel size", self.pixel)
         form.addRow("Image width", self.width_px)
         form.addRow("Image height", self.height_px)
@@ -280,7 +312,7 @@ class CameraEditor(QWidget):
             (self.format_h if v["format_h_mm"] is None else self.format_w).show_problem("give both width and height")
             return None
         ks = [v[f"k{i}"] for i in range(4)] if self.radial_mode.currentData() == "k" else [0.0] * 4
-        return Camera(
+        cam = Camera(
             id=v["camera_id"], name=v["camera_name"], focal_mm=v["focal_mm"],
             principal_point_mm=(v["ppx_mm"], v["ppy_mm"]),
             format_mm=None if v["format_w_mm"] is None else (v["format_w_mm"], v["format_h_mm"]),
@@ -288,6 +320,11 @@ class CameraEditor(QWidget):
             image_size_px=None if v["width_px"] is None else (v["width_px"], v["height_px"]),
             fiducials_mm=fiducials,
             distortion=Distortion(*ks, p1=v["p1"], p2=v["p2"], radial_table=radial))
+        problem = principal_point_problem(cam)
+        if problem is not None:
+            (self.ppx, self.ppy)[problem[0]].show_problem(problem[1])
+            return None
+        return cam
 
     def _fiducials(self) -> Optional[dict]:
         out: dict = {}

@@ -78,3 +78,62 @@ def test_the_wizard_settings_page_shows_every_explanation_whole(window, qtbot):
     assert editor.isVisible()
     assert _clipped_labels(editor) == []
     assert wizard.height() <= 760
+
+
+def _type_field(qtbot, field, text: str) -> None:
+    field.edit.selectAll()
+    qtbot.keyClicks(field.edit, text)
+
+
+def test_a_principal_point_typed_as_the_certificate_gives_it_is_refused_with_the_sign_to_use(window, qtbot):
+    """The report gives the principal point '26.577 mm, 38.811 mm measured from the top-left corner'; typed so
+    into the wizard's camera page (y positive: above the image in the frame of pixel scans without fiducials)
+    it was taken silently and every solve started far off. Now Next refuses it and says the sign."""
+    from PySide6.QtWidgets import QWizard
+
+    from triplet_at.app.gui.setup_wizard import SetupWizard
+
+    wizard = SetupWizard(window.controller, window)
+    qtbot.addWidget(wizard)
+    wizard.show()
+    qtbot.waitExposed(wizard)
+    editor = wizard.cameras_page.editor.editor
+    for field, text in ((editor.focal, "123.939"), (editor.ppx, "26.577"), (editor.ppy, "38.811"),
+                        (editor.pixel, "6"), (editor.format_w, "53.148"), (editor.format_h, "77.976")):
+        _type_field(qtbot, field, text)
+    next_button = wizard.button(QWizard.WizardButton.NextButton)
+    qtbot.mouseClick(next_button, Qt.MouseButton.LeftButton)
+    assert wizard.currentPage() is wizard.cameras_page
+    assert "did you mean -38.811?" in editor.ppy.problem.text()
+    assert not window.controller.project.cameras
+    _type_field(qtbot, editor.ppy, "-38.811")
+    qtbot.mouseClick(next_button, Qt.MouseButton.LeftButton)
+    assert wizard.currentPage() is wizard.photos_page
+    (cam,) = window.controller.project.cameras.values()
+    assert cam.principal_point_mm == (26.577, -38.811)
+
+
+def test_the_camera_dock_refuses_a_principal_point_outside_the_image(window, qtbot):
+    """The same slip in the Camera dock's field: not applied, the reason under the dock."""
+    from triplet_at.core.commands import SetCamera
+    from triplet_at.core.samples import strasbourg_camera
+
+    c = window.controller
+    cam = strasbourg_camera()
+    assert c.push(SetCamera(cam.id, cam))
+    from triplet_at.app.gui.docks.camera import CameraPanel
+
+    panel = window.findChild(CameraPanel)
+    panel.reload_cameras()
+    edit = panel.edits["ppy"]
+    edit.setFocus()
+    edit.selectAll()
+    qtbot.keyClicks(edit, "38.811")
+    qtbot.keyClick(edit, Qt.Key.Key_Return)
+    assert c.project.cameras[cam.id].principal_point_mm == (26.577, -38.811)
+    assert "did you mean -38.811?" in panel.status.text()
+    assert edit.text() == "-38.811"
+    edit.selectAll()
+    qtbot.keyClicks(edit, "-38.9")
+    qtbot.keyClick(edit, Qt.Key.Key_Return)
+    assert c.project.cameras[cam.id].principal_point_mm == (26.577, -38.9)

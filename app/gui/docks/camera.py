@@ -32,6 +32,7 @@ from PySide6.QtWidgets import (
 from triplet_at.core.commands import SetAttributes
 from triplet_at.core.self_calibration import write_back_keeping_results
 
+from triplet_at.app.gui.camera_editor import principal_point_problem
 from triplet_at.app.view.numeric_entry import EntryError, parse_number, parse_point_id
 from triplet_at.app.gui.widgets import RefreshLater, button_row, compact_table, panel_layout, problem_label
 
@@ -259,6 +260,11 @@ class CameraPanel(QWidget):
             pp = list(cam.principal_point_mm)
             pp[0 if key == "ppx" else 1] = v
             values = {"principal_point_mm": tuple(pp)}
+            problem = principal_point_problem(replace(cam, principal_point_mm=tuple(pp)))
+            if problem is not None:
+                self.status.setText(f"principal point {'xy'[problem[0]]}: {problem[1]}")
+                self.refresh()
+                return
         elif key == "pixel":
             values = {"pixel_size_mm": v}
         else:
