@@ -133,7 +133,26 @@ def test_the_camera_dock_refuses_a_principal_point_outside_the_image(window, qtb
     assert c.project.cameras[cam.id].principal_point_mm == (26.577, -38.811)
     assert "did you mean -38.811?" in panel.status.text()
     assert edit.text() == "-38.811"
+    assert panel.status.isVisible() and panel.status.y() < panel.fiducials.y()  # under the fields, not below the fold
     edit.selectAll()
     qtbot.keyClicks(edit, "-38.9")
     qtbot.keyClick(edit, Qt.Key.Key_Return)
     assert c.project.cameras[cam.id].principal_point_mm == (26.577, -38.9)
+    assert panel.status.text() == ""
+
+
+def test_the_camera_dock_says_a_principal_point_set_outside_the_image_before(window, qtbot):
+    """A camera entered before the check (or read from a file) with the slip: the dock says it when shown."""
+    from dataclasses import replace
+
+    from triplet_at.core.commands import SetCamera
+    from triplet_at.core.samples import strasbourg_camera
+
+    from triplet_at.app.gui.docks.camera import CameraPanel
+
+    cam = replace(strasbourg_camera(), principal_point_mm=(26.577, 38.811))
+    assert window.controller.push(SetCamera(cam.id, cam))
+    panel = window.findChild(CameraPanel)
+    qtbot.waitUntil(lambda: panel.camera() is not None)
+    panel.refresh()
+    assert "principal point y: 38.811 mm is outside the image" in panel.status.text()

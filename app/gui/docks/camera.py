@@ -83,6 +83,10 @@ def held_reason(est, name: str) -> str:
     return (d.line() if d is not None else f"{name}: not determinable by this block") + "; held at its given value"
 
 
+def _principal_point_text(problem: tuple[int, str]) -> str:
+    return f"principal point {'xy'[problem[0]]}: {problem[1]}"
+
+
 class CameraPanel(QWidget):
     edit_requested = Signal(str)  # the camera editor (app.camera_editor) for this camera id
 
@@ -138,10 +142,10 @@ class CameraPanel(QWidget):
         lay.addWidget(self.estimated_warnings)
         lay.addWidget(self.use_estimated)
         lay.addLayout(form)
+        lay.addWidget(self.status)  # under the fields it speaks of (at the dock's foot it was scrolled out of sight)
         lay.addWidget(QLabel("Calibrated fiducials"))
         lay.addWidget(self.fiducials, 1)
         lay.addLayout(button_row(self.add_fid, self.del_fid, self.edit_button))
-        lay.addWidget(self.status)
         self._filling = False
         self._refresh_later = RefreshLater(self.refresh, self)
         controller.project_replaced.connect(self.reload_cameras)
@@ -177,6 +181,9 @@ class CameraPanel(QWidget):
             v = values.get(key)
             e.setText("" if v is None else f"{v:.12g}")
         self.size_label.setText(f"{cam.image_size_px[0]} × {cam.image_size_px[1]}" if cam and cam.image_size_px else "—")
+        problem = principal_point_problem(cam) if cam else None
+        if problem is not None:  # a camera set so before (or in a file): said whenever it is shown
+            self.status.setText(_principal_point_text(problem))
         self.fiducials.setRowCount(0)
         if cam:
             for fid, (x, y) in cam.fiducials_mm.items():
@@ -262,7 +269,7 @@ class CameraPanel(QWidget):
             values = {"principal_point_mm": tuple(pp)}
             problem = principal_point_problem(replace(cam, principal_point_mm=tuple(pp)))
             if problem is not None:
-                self.status.setText(f"principal point {'xy'[problem[0]]}: {problem[1]}")
+                self.status.setText(_principal_point_text(problem))
                 self.refresh()
                 return
         elif key == "pixel":
