@@ -32,11 +32,12 @@ from typing import Optional
 
 import numpy as np
 from PySide6.QtCore import QPointF, QRectF, Qt, Signal
-from PySide6.QtGui import (QColor, QFont, QImage, QKeyEvent, QMouseEvent, QPainter, QPainterPath,
+from PySide6.QtGui import (QColor, QFont, QFontMetricsF, QImage, QKeyEvent, QMouseEvent, QPainter, QPainterPath,
                            QPaintEvent, QPen, QPolygonF, QResizeEvent, QWheelEvent)
 from PySide6.QtWidgets import QHBoxLayout, QLabel, QVBoxLayout, QWidget
 
 from triplet_at.app.view.image_pyramid import ImagePyramid, ImagePyramidError
+from triplet_at.app.view.label_placement import place_labels
 from triplet_at.app.gui.loupe import Loupe, draw_crosshair
 
 log = logging.getLogger(__name__)
@@ -115,6 +116,7 @@ class PhotoView(QWidget):
         self.enhancement = None  # app.enhancement.Enhancement of the display, None: the pixels as they are
         self.legend_px_per_um = 0.0  # the vectors' scale the legend names (0: screen px per image px)
         self.label_texts: list[str] = []  # what the last paint wrote beside the marks
+        self.label_rects: dict[str, tuple[float, float, float, float]] = {}  # where (left, top, width, height)
         self.loupe = Loupe()
         self._cursor: Optional[QPointF] = None  # widget position of the cursor (pixel centre)
         self._space_down = False
@@ -562,7 +564,7 @@ class PhotoView(QWidget):
             if len(group) > 1:
                 under[group[-1]] = len(group) - 1
                 hidden.update(group[:-1])
-        texts: list[str] = []
+        to_label: list[tuple] = []  # (x, y, radius, text, selected, colour) in drawing order
         for i, m in enumerate(ordered):
             x, y = (preview[1], preview[2]) if preview and preview[0] == m.point_id and not m.predicted else (m.x, m.y)
             px, py = (x - ox) * s, (y - oy) * s
@@ -599,15 +601,28 @@ class PhotoView(QWidget):
                         painter.drawLine(QPointF(px + 2 * dx, py + 2 * dy), QPointF(px + (r - 1) * dx, py + (r - 1) * dy))
             if labels and i not in hidden:
                 text = m.point_id + ("?" if m.predicted else "") + (f" (+{under[i]} here)" if i in under else "")
-                texts.append(text)
-                tp = QPainterPath()
-                tp.addText(QPointF(px + r + 3, py - r + 2), bold if m.selected else font, text)
-                painter.setPen(QPen(QColor(0, 0, 0, 230), 3.0))
-                painter.drawPath(tp)
-                painter.fillPath(tp, SELECTED_HALO if m.selected else colour)
+                to_label.append((px, py, r, text, m.selected, colour))
         if labels:
-            self.label_texts = texts
+            self._paint_labels(painter, to_label, font, bold)
+            self.label_texts = [t[3] for t in to_label]
         painter.restore()
+
+    def _paint_labels(self, painter: QPainter, items: list[tuple], font: QFont, bold: QFont) -> None:
+        """The labels after all marks, each where it covers no other label and no mark
+        (``app.view.label_placement``): the topmost mark (the selected one) chooses first."""
+        metrics = {False: QFontMetricsF(font), True: QFontMetricsF(bold)}
+        order = items[::-1]
+        sizes = [(metrics[sel].horizontalAdvance(text), metrics[sel].ascent() + metrics[sel].descent())
+                 for _x, _y, _r, text, sel, _c in order]
+        rects = place_labels([(x, y, r) for x, y, r, *_ in order], sizes, (0.0, 0.0, self.width(), self.height()))
+        self.label_rects = {}
+        for (_x, _y, _r, text, selected, colour), rect in reversed(list(zip(order, rects))):
+            self.label_rects[text] = rect
+            tp = QPainterPath()
+            tp.addText(QPointF(rect[0], rect[1] + metrics[selected].ascent()), bold if selected else font, text)
+            painter.setPen(QPen(QColor(0, 0, 0, 230), 3.0))
+            painter.drawPath(tp)
+            painter.fillPath(tp, SELECTED_HALO if selected else colour)
 
     def residual_legend(self, width_px: Optional[float] = None) -> str:
         """Which is which, for a line outside the image (the pane's header, where it covers nothing):

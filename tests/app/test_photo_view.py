@@ -509,3 +509,50 @@ def test_marks_at_one_place_get_one_label_that_counts_them(qtbot):
     view.set_marks([PointMark("P1", 500.0, 500.0, "tie"), PointMark("P2", 500.0, 500.0, "tie", selected=True)])
     view.grab()
     assert view.label_texts == ["P2 (+1 here)"], "the selected one is on top and names the place"
+
+
+def _intersect(a, b) -> bool:
+    return a[0] < b[0] + b[2] and b[0] < a[0] + a[2] and a[1] < b[1] + b[3] and b[1] < a[1] + a[3]
+
+
+def test_labels_of_close_marks_are_placed_clear_of_each_other(qtbot):
+    """375 and 317 on Strasbourg photo 8811, 14 screen px apart at fit-to-window zoom: 375's label was written
+    over 317's mark and against 317's label. Each label now goes where it covers no other label and no mark."""
+    view = PhotoView()
+    qtbot.addWidget(view)
+    view.resize(404, 593)
+    view.show()
+    qtbot.waitExposed(view)
+    view.set_image(None, (8858, 12996))
+    view.fit()
+    marks = [PointMark("317", 5007.9, 7276.0, "control"), PointMark("375", 4700.1, 7105.9, "control"),
+             PointMark("492", 5012.0, 7330.0, "control")]
+    view.set_marks(marks)
+    view.grab()
+    assert sorted(view.label_texts) == ["317", "375", "492"]
+    rects = view.label_rects
+    for a in rects:
+        for b in rects:
+            assert a == b or not _intersect(rects[a], rects[b]), (a, b)
+    for m in marks:
+        x, y = view.image_to_widget(m.x, m.y)
+        symbol = (x - 7, y - 7, 14, 14)
+        for text, rect in rects.items():
+            assert not _intersect(rect, symbol), (text, "covers the mark of", m.point_id)
+
+
+def test_label_placement_keeps_labels_inside_and_apart():
+    """The placement on its own: a label at the right edge goes left; a crowd still gets a place each,
+    and the usual place (right above) when it is free."""
+    from triplet_at.app.view.label_placement import candidate_rects, place_labels
+
+    (r,) = place_labels([(395.0, 100.0, 7.0)], [(30.0, 14.0)], (0.0, 0.0, 400.0, 300.0))
+    assert r[0] + r[2] <= 400.0 and r[0] < 395.0
+    (r,) = place_labels([(100.0, 100.0, 7.0)], [(30.0, 14.0)], (0.0, 0.0, 400.0, 300.0))
+    assert r[0] == 110.0 and r[1] + r[3] < 107.0
+    marks = [(100.0 + 12 * i, 100.0 + 6 * (i % 2), 7.0) for i in range(4)]
+    rects = place_labels(marks, [(24.0, 14.0)] * 4, (0.0, 0.0, 400.0, 300.0))
+    assert all(not _intersect(a, b) for i, a in enumerate(rects) for b in rects[i + 1:])
+    crowd = [(float(i % 50) * 8, float(i // 50) * 8, 7.0) for i in range(1000)]  # beyond MAX_PLACED: usual place
+    assert place_labels(crowd, [(24.0, 14.0)] * 1000, (0.0, 0.0, 400.0, 300.0)) == [
+        candidate_rects(x, y, 24.0, 14.0, r)[0] for x, y, r in crowd]
