@@ -36,7 +36,9 @@ def _overlap(a: Rect, b: Rect) -> float:
 
 
 def _outside(r: Rect, bounds: Rect) -> float:
-    """The area of ``r`` outside ``bounds``."""
+    """The area of ``r`` outside ``bounds`` (exactly 0 inside: no rounding residue to weigh)."""
+    if bounds[0] <= r[0] and r[0] + r[2] <= bounds[0] + bounds[2] and bounds[1] <= r[1] and r[1] + r[3] <= bounds[1] + bounds[3]:
+        return 0.0
     return r[2] * r[3] - _overlap(r, bounds)
 
 

@@ -556,3 +556,13 @@ def test_label_placement_keeps_labels_inside_and_apart():
     crowd = [(float(i % 50) * 8, float(i // 50) * 8, 7.0) for i in range(1000)]  # beyond MAX_PLACED: usual place
     assert place_labels(crowd, [(24.0, 14.0)] * 1000, (0.0, 0.0, 400.0, 300.0)) == [
         candidate_rects(x, y, 24.0, 14.0, r)[0] for x, y, r in crowd]
+
+
+def test_a_lone_label_keeps_the_usual_place_whatever_the_rounding():
+    """403 on 8811 (alone at the bottom-left) was written on the left: the area 'outside the pane' of its usual
+    place came out 1e-12, not 0, and another place won."""
+    from triplet_at.app.view.label_placement import candidate_rects, place_labels
+
+    for x, y in ((225.8, 566.8), (0.1 + 0.2, 100.3), (410.4, 337.4)):
+        assert place_labels([(x, y, 7.0)], [(22.875, 13.95)], (0.0, 0.0, 768.0, 605.0)) == [
+            candidate_rects(x, y, 22.875, 13.95, 7.0)[0]]
