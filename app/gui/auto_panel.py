@@ -242,8 +242,8 @@ def install_auto_tools(window) -> QDockWidget:
     split.addWidget(window.auto_review)
     from triplet_at.app.gui.widgets import scrolled  # the column it shares keeps its height: the panel scrolls instead
 
-    dock = window._dock("autoDock", "Automatic measurement", scrolled(split), Qt.DockWidgetArea.RightDockWidgetArea, "Alt+9")
-    # hidden until asked for (the menu actions, View, Alt+9): the default layout stays as it is; when shown it
+    dock = window._dock("autoDock", "Automatic measurement", scrolled(split), Qt.DockWidgetArea.RightDockWidgetArea, "Alt+A")
+    # hidden until asked for (the menu actions, View, Alt+A): the default layout stays as it is; when shown it
     # takes a tab behind the camera dock so that the right column keeps its height
     behind = window.docks.get("cameraDock")
     if behind is not None:

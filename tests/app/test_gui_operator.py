@@ -156,3 +156,19 @@ def test_the_camera_dock_says_a_principal_point_set_outside_the_image_before(win
     qtbot.waitUntil(lambda: panel.camera() is not None)
     panel.refresh()
     assert "principal point y: 38.811 mm is outside the image" in panel.status.text()
+
+
+def test_no_two_actions_of_the_window_share_a_shortcut(window, qtbot):
+    """Alt+9 was both the Solution dock's and the Automatic measurement dock's: an ambiguous shortcut does
+    nothing at all. Every window-wide shortcut now names one action; Alt+A shows the automatic measurement."""
+    from PySide6.QtGui import QAction
+
+    owners: dict[str, list[str]] = {}
+    for action in window.findChildren(QAction):
+        for key in action.shortcuts():
+            owners.setdefault(key.toString(), []).append(action.text())
+    assert {k: v for k, v in owners.items() if len(v) > 1} == {}
+    dock = window.docks["autoDock"]
+    assert dock.isHidden()
+    qtbot.keyClick(window, Qt.Key.Key_A, Qt.KeyboardModifier.AltModifier)
+    qtbot.waitUntil(dock.isVisible)
