@@ -106,6 +106,19 @@ class AutoPanel(QWidget):
         self.review_list.itemClicked.connect(lambda item: controller.set_current_photo(item.data(Qt.ItemDataRole.UserRole)))
         lay.addWidget(self.review_list, 1)
 
+    def minimumSizeHint(self):  # noqa: N802
+        """As tall as the wrapped status lines need at the panel's width: the splitter it sits in knows no
+        height-for-width, and squeezed the spin boxes to a sliver when a run's summary took three lines."""
+        hint = super().minimumSizeHint()
+        lay = self.layout()
+        if lay.hasHeightForWidth():
+            hint.setHeight(max(hint.height(), lay.totalHeightForWidth(self.width()) - self._list_slack()))
+        return hint
+
+    def _list_slack(self) -> int:
+        """What the review list's height adds beyond its minimum (it may shrink to that)."""
+        return max(0, self.review_list.sizeHint().height() - self.review_list.minimumSizeHint().height())
+
     # -- running ----------------------------------------------------------------
     def scope_photo_ids(self) -> list[str]:
         c = self.controller

@@ -172,3 +172,21 @@ def test_no_two_actions_of_the_window_share_a_shortcut(window, qtbot):
     assert dock.isHidden()
     qtbot.keyClick(window, Qt.Key.Key_A, Qt.KeyboardModifier.AltModifier)
     qtbot.waitUntil(dock.isVisible)
+
+
+def test_a_long_run_summary_does_not_squeeze_the_automatic_panel(window, qtbot):
+    """After 'Find tie points automatically' the three-line summary took the height of the 'Per area' and
+    'Max per photo' spin boxes (drawn 13 px high, their numbers cut): the panel now grows and its dock scrolls."""
+    window.resize(1500, 950)
+    dock = window.docks["autoDock"]
+    dock.show()
+    dock.raise_()
+    panel = window.auto_panel
+    qtbot.waitUntil(panel.isVisible)
+    qtbot.wait(20)
+    panel.status.setText("automatic tie points: 74 points (63 on three or more photos), 39-60 per photo; of 154 "
+                         "candidates confirmed by LSM (205 rays rejected)")
+    qtbot.wait(50)
+    for box in (panel.per_area, panel.max_per_photo):
+        assert box.height() >= box.minimumSizeHint().height()
+    assert _clipped_labels(panel) == []
