@@ -182,6 +182,8 @@ class Analysis(QObject):
         self.model3d = make_view_class()(controller)
         self.residuals.centre_requested.connect(self._centre)
         self.resolver.state_changed.connect(self._on_state)
+        self.residuals.resolving = lambda: self.resolver.is_running() or self.resolver.timer.isActive()
+        self.resolver.state_changed.connect(lambda _text: self.residuals.refresh_status())
         self.plots.comparison.compare_requested.connect(self.compare)
         self.comparison.finished.connect(self.plots.set_comparison)
         self.comparison.failed.connect(lambda t: controller.message.emit("warning", f"comparison failed: {t}"))

@@ -344,6 +344,7 @@ class ResidualsPanel(QWidget):
     def __init__(self, controller, parent=None):
         super().__init__(parent)
         self.controller = controller
+        self.resolving: Callable[[], bool] = lambda: True  # is a re-solve running or due? (app.analysis's re-solver)
         self.models = {"observations": ObservationModel(self), "points": PointModel(self),
                        "photos": PhotoModel(self), "windows": WindowModel(self), "orientation": OrientationModel(self)}
         self.proxies: dict[str, FlaggedFilterProxy] = {}
@@ -433,24 +434,30 @@ class ResidualsPanel(QWidget):
                 self._restore_selection(name, keep[name], current[name])
         finally:
             self._selecting = False
-        rep = c.report
-        if rep is None:
-            self.status.setText("No solve yet: solve (F5) to see the residuals.")
-        else:
-            obs = self.models["observations"].rows
-            crit = self.models["observations"].critical
-            n_flag = sum(1 for o in obs if dg.is_flagged(o, crit))
-            n_off = sum(1 for o in obs if not o.active)
-            pending = any(o.state.endswith("pending)") for o in obs)
-            gnss = self.models["orientation"].rows
-            n_gnss = sum(1 for t in gnss if t.flagged)
-            self.status.setText(f"{rep.method}: σ0 {rep.sigma0:.3f}, {len(obs)} image points, {n_flag} flagged "
-                                f"(|w| > {crit:.2f} or rejected), {n_off} switched off"
-                                + (f"; {len(gnss)} GNSS/INS observations, {n_gnss} rejected" if gnss else "")
-                                + ("  — re-solving…" if pending else ""))
+        self.refresh_status()
         self.tabs.setTabVisible(self.TABLES.index("orientation"), bool(self.models["orientation"].rows))
         for name in self.TABLES:
             self.views[name].resizeColumnsToContents()
+
+    def refresh_status(self) -> None:
+        """The line over the tables: the solve's figures, and "re-solving…" while a re-solve runs or waits for
+        rows the document changed since (a point the solve itself left out is not waiting for one)."""
+        c = self.controller
+        rep = c.report
+        if rep is None:
+            self.status.setText("No solve yet: solve (F5) to see the residuals.")
+            return
+        obs = self.models["observations"].rows
+        crit = self.models["observations"].critical
+        n_flag = sum(1 for o in obs if dg.is_flagged(o, crit))
+        n_off = sum(1 for o in obs if not o.active)
+        pending = self.resolving() and any(o.state.endswith("pending)") for o in obs)
+        gnss = self.models["orientation"].rows
+        n_gnss = sum(1 for t in gnss if t.flagged)
+        self.status.setText(f"{rep.method}: σ0 {rep.sigma0:.3f}, {len(obs)} image points, {n_flag} flagged "
+                            f"(|w| > {crit:.2f} or rejected), {n_off} switched off"
+                            + (f"; {len(gnss)} GNSS/INS observations, {n_gnss} rejected" if gnss else "")
+                            + ("  — re-solving…" if pending else ""))
 
     def _current_key(self, name):
         idx = self.views[name].currentIndex()

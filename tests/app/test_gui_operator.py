@@ -190,3 +190,12 @@ def test_a_long_run_summary_does_not_squeeze_the_automatic_panel(window, qtbot):
     for box in (panel.per_area, panel.max_per_photo):
         assert box.height() >= box.minimumSizeHint().height()
     assert _clipped_labels(panel) == []
+
+
+def test_the_residuals_header_follows_the_window_re_solver(window):
+    """The window's residual panel asks its re-solver whether a re-solve runs or is due."""
+    a = window.analysis
+    assert a.residuals.resolving() is False
+    a.resolver.timer.start()
+    assert a.residuals.resolving() is True
+    a.resolver.timer.stop()

@@ -179,3 +179,22 @@ def test_in_the_main_window_solve_click_reject_export(window, qtbot, tmp_path):
     out = a.export_report(tmp_path / "report.html", with_3d=False)
     html = out.read_text(encoding="utf-8")
     assert "<h2>Solve: triplets</h2>" in html and "Flagged observations (4)" in html  # the 4 switched off
+
+
+def test_the_header_says_re_solving_only_while_a_re_solve_is_due(panel, controller):
+    """A point the bundle itself left out ('after removing blunders, point(s) A00072 are no longer determined')
+    is active in the document and inactive in the solve: its row reads 'active (re-solve pending)', and the
+    header said '— re-solving…' for ever, with nothing running. It says so now only while a re-solve runs or
+    is due (the analysis re-solver's state)."""
+    from dataclasses import replace
+
+    rows = panel.models["observations"].rows
+    rows[0] = replace(rows[0], flag="inactive", active=True)
+    assert rows[0].state == "active (re-solve pending)"
+    due = [False]
+    panel.resolving = lambda: due[0]
+    panel.refresh_status()
+    assert "re-solving" not in panel.status.text() and panel.status.text().startswith("triplets: σ0")
+    due[0] = True
+    panel.refresh_status()
+    assert panel.status.text().endswith("— re-solving…")
