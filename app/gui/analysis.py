@@ -255,6 +255,9 @@ def install_analysis_docks(window, controller) -> Analysis:
         window.addDockWidget(area, dock)
         docks[name] = dock
         made.append(dock)
+        if name != "residualsDock":  # a plot or the 3D model taken out of the dock area opens big
+            dock.topLevelChanged.connect(lambda floating, d=dock: floating and QTimer.singleShot(
+                0, lambda: open_big(window, d)))
     neighbour = docks.get("resultsDock")
     if neighbour is not None:
         # tabified once the window has laid out its own docks (tabifying during its construction
@@ -291,6 +294,25 @@ def install_analysis_docks(window, controller) -> Analysis:
     window.installEventFilter(a)
     window.analysis = a
     return a
+
+
+FLOATING_FRACTION = 0.75  # of the window: the size a plot or the 3D model takes when floated
+
+
+def open_big(window, dock) -> None:
+    """A floated (float button, double-click on its title) plots or 3D dock: three quarters of the window,
+    over its centre -- docked they share the bottom strip and are small. Not while a mouse button is down (a
+    drag out of the dock area is the operator's own placing), nor when it is already that big (a restored
+    layout's floating dock keeps its size)."""
+    from PySide6.QtWidgets import QApplication
+
+    if not dock.isFloating() or QApplication.mouseButtons() != Qt.MouseButton.NoButton:
+        return
+    w, h = int(window.width() * FLOATING_FRACTION), int(window.height() * FLOATING_FRACTION)
+    if dock.width() >= w and dock.height() >= h:
+        return
+    centre = window.geometry().center()
+    dock.setGeometry(centre.x() - w // 2, centre.y() - h // 2, w, h)
 
 
 ANALYSIS_WIDTH_FRACTION = 0.64  # of the bottom area: residual tables / plots / 3D; the rest solve / log

@@ -199,3 +199,23 @@ def test_the_residuals_header_follows_the_window_re_solver(window):
     a.resolver.timer.start()
     assert a.residuals.resolving() is True
     a.resolver.timer.stop()
+
+
+@pytest.mark.parametrize("name", ["plotsDock", "model3dDock"])
+def test_a_floated_plot_or_3d_model_opens_big(window, qtbot, name):
+    """Docked, the plots and the 3D model share the bottom strip (about 650 x 230 px in a 1500 x 950 window);
+    the float button gave a window of that same small size. Floated now, they take three quarters of the window."""
+    from PySide6.QtWidgets import QAbstractButton
+
+    window.resize(1500, 950)
+    dock = window.docks[name]
+    qtbot.waitUntil(dock.isVisible)
+    dock.raise_()
+    small = dock.size()
+    assert small.height() < 0.5 * window.height()
+    button = dock.findChild(QAbstractButton, "qt_dockwidget_floatbutton")
+    qtbot.mouseClick(button, Qt.MouseButton.LeftButton)
+    qtbot.waitUntil(lambda: dock.isFloating() and dock.height() >= 0.7 * window.height())
+    assert dock.width() >= 0.7 * window.width()
+    dock.setFloating(False)
+    qtbot.waitUntil(lambda: not dock.isFloating())
