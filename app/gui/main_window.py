@@ -20,6 +20,7 @@ from PySide6.QtWidgets import (
     QLabel,
     QLineEdit,
     QMainWindow,
+    QTabBar,
     QMessageBox,
     QPushButton,
     QVBoxLayout,
@@ -804,6 +805,16 @@ class MainWindow(QMainWindow):
         self.results.show_results()
 
     # ------------------------------------------------------------------ closing
+    def childEvent(self, event) -> None:  # noqa: N802
+        """The tab bars of tabbed docks (made by QMainWindow whenever docks are tabbed, restored or dragged) show
+        whole titles and scroll when they do not fit: elided, the right column read 'Image ...', 'Ground ...',
+        'Ca...', 'I...' once the automatic measurement took a tab."""
+        super().childEvent(event)
+        child = event.child()
+        if event.polished() and isinstance(child, QTabBar):
+            child.setElideMode(Qt.TextElideMode.ElideNone)
+            child.setUsesScrollButtons(True)
+
     def closeEvent(self, event: QCloseEvent) -> None:  # noqa: N802
         if not self.maybe_save():
             event.ignore()

@@ -219,3 +219,24 @@ def test_a_floated_plot_or_3d_model_opens_big(window, qtbot, name):
     assert dock.width() >= 0.7 * window.width()
     dock.setFloating(False)
     qtbot.waitUntil(lambda: not dock.isFloating())
+
+
+def test_the_dock_tabs_show_whole_titles(window, qtbot):
+    """With the automatic measurement shown the right column's tabs read 'Image ...', 'Ground ...', 'Ca...',
+    'I...': the tab bars now keep whole titles (and scroll when they do not fit)."""
+    from PySide6.QtWidgets import QTabBar
+
+    window.resize(1500, 950)
+    dock = window.docks["autoDock"]
+    dock.show()
+    dock.raise_()
+    qtbot.waitUntil(dock.isVisible)
+    qtbot.wait(50)
+    bars = [b for b in window.findChildren(QTabBar) if b.parent() is window and b.isVisible() and b.count()]
+    titles = {b.tabText(i) for b in bars for i in range(b.count())}
+    assert {"Image points", "Ground points", "Camera", "Image", "Automatic measurement"} <= titles
+    for bar in bars:
+        for i in range(bar.count()):
+            if bar.isTabVisible(i):
+                text = bar.fontMetrics().horizontalAdvance(bar.tabText(i))
+                assert bar.tabRect(i).width() >= text + 20, bar.tabText(i)  # the text and the tab's padding
