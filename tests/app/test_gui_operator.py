@@ -240,3 +240,41 @@ def test_the_dock_tabs_show_whole_titles(window, qtbot):
             if bar.isTabVisible(i):
                 text = bar.fontMetrics().horizontalAdvance(bar.tabText(i))
                 assert bar.tabRect(i).width() >= text + 20, bar.tabText(i)  # the text and the tab's padding
+
+
+def _fiducial_project():
+    """One photo of a metric camera with eight calibrated fiducials, all measured (px, 20 µm, a little noise)."""
+    from triplet_at.core.model import Camera, Measurement, Photo, Project
+
+    corners = [(-106.0, -106.0), (106.0, -106.0), (106.0, 106.0), (-106.0, 106.0),
+               (-110.0, 0.0), (110.0, 0.0), (0.0, -110.0), (0.0, 110.0)]
+    fids = {f"F{i + 1}": xy for i, xy in enumerate(corners)}
+    cam = Camera(id="rc30", focal_mm=153.0, fiducials_mm=fids, image_size_px=(12000, 12000))
+    noise = [0.3, -0.2, 0.1, 0.4, -0.3, 0.2, -0.1, 0.25]
+    marks = [Measurement(f, 6000 + x / 0.02 + noise[i], 6000 - y / 0.02 - noise[-1 - i], "px", kind="fiducial")
+             for i, (f, (x, y)) in enumerate(fids.items())]
+    return Project(name="fiducials", cameras={"rc30": cam}, photos=[Photo(id="p1", camera_id="rc30",
+                                                                          measurements=marks)])
+
+
+def test_the_interior_orientation_dock_shows_every_fiducial(window, qtbot):
+    """The Interior orientation dock showed about two rows of its table in the default layout: the eight
+    fiducials of a metric camera now all show; a camera without fiducials (the Strasbourg scans) gets the
+    one-line summary and no empty table."""
+    from triplet_at.app.gui.docks.interior import InteriorPanel
+
+    c = window.controller
+    c.replace_project(_fiducial_project(), None)
+    c.set_current_photo("p1")
+    panel = window.findChild(InteriorPanel)
+    qtbot.waitUntil(lambda: panel.table.rowCount() == 8)
+    qtbot.wait(50)
+    table = panel.table
+    last = table.rowViewportPosition(7) + table.rowHeight(7)
+    assert table.isVisible() and 0 < last <= table.viewport().height()
+    from triplet_at.core.samples import strasbourg_project
+
+    c.replace_project(strasbourg_project(with_images=False), None)
+    c.set_current_photo(c.project.photo_ids()[0])
+    qtbot.waitUntil(lambda: not table.isVisible())
+    assert "no interior orientation" in panel.summary.text()

@@ -15,6 +15,7 @@ from triplet_at.app.gui.plain_text import plain
 from triplet_at.app.gui.widgets import RefreshLater, compact_table, panel_layout
 
 BAD = QColor("#f5b7b1")
+ROWS_KEPT = 8  # fiducial rows the table keeps room for (the usual count of a metric camera's fiducials)
 
 
 class InteriorPanel(QWidget):
@@ -38,11 +39,26 @@ class InteriorPanel(QWidget):
         controller.current_photo_changed.connect(lambda _p: self.refresh())
         self.refresh()
 
+    def _fit_table(self, photo_id) -> None:
+        """Room for every calibrated fiducial of the photo's camera (up to ROWS_KEPT rows): the dock's default
+        height showed two; no table at all for a camera without fiducials (pixel scans), just the line."""
+        c = self.controller
+        photo = c.project.photo(photo_id) if photo_id in c.project.photo_ids() else None
+        cam = c.project.cameras.get(photo.camera_id) if photo is not None else None
+        n = len(cam.fiducials_mm) if cam is not None else 0
+        self.table.setVisible(n > 0)
+        if n:
+            rows = min(n, ROWS_KEPT)
+            header = self.table.horizontalHeader().sizeHint().height()
+            self.table.setMinimumHeight(header + rows * self.table.verticalHeader().defaultSectionSize()
+                                        + 2 * self.table.frameWidth() + 2)
+
     def refresh(self) -> None:
         c = self.controller
         self.table.setRowCount(0)
         self.bad = []
         photo_id = c.current_photo_id
+        self._fit_table(photo_id)
         if not photo_id:
             self.summary.setText("no photo")
             self.result = None
