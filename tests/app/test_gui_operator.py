@@ -278,3 +278,4 @@ def test_the_interior_orientation_dock_shows_every_fiducial(window, qtbot):
     c.set_current_photo(c.project.photo_ids()[0])
     qtbot.waitUntil(lambda: not table.isVisible())
     assert "no interior orientation" in panel.summary.text()
+    assert panel.summary.alignment() & Qt.AlignmentFlag.AlignTop  # the line at the dock's top, not in its middle

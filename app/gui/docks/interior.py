@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 
+from PySide6.QtCore import Qt
 from PySide6.QtGui import QBrush, QColor
 from PySide6.QtWidgets import QHeaderView, QLabel, QTableWidget, QTableWidgetItem, QWidget
 
@@ -24,6 +25,7 @@ class InteriorPanel(QWidget):
         self.controller = controller
         self.summary = plain(QLabel())
         self.summary.setWordWrap(True)
+        self.summary.setAlignment(Qt.AlignmentFlag.AlignTop | Qt.AlignmentFlag.AlignLeft)  # at the top, table or none
         self.table = QTableWidget(0, 4)
         self.table.setHorizontalHeaderLabels(["Fiducial", "vx (µm)", "vy (µm)", "|v| (µm)"])
         compact_table(self.table, QHeaderView.ResizeMode.Stretch)
