@@ -58,7 +58,8 @@ class StripOrderEditor(QWidget):
         self.up_button.clicked.connect(lambda: self.move_selected(-1))
         self.down_button.clicked.connect(lambda: self.move_selected(+1))
         self.problem = problem_label()
-        hint = QLabel("Drag photos to change the flight order or to move them to another strip.")
+        hint = QLabel("Drag photos to change the flight order or to move them to another strip; "
+                      "select photos and press New strip to start a strip with them.")
         hint.setWordWrap(True)
         lay = QVBoxLayout(self)
         lay.addWidget(hint)
@@ -111,7 +112,8 @@ class StripOrderEditor(QWidget):
             i += 1
         for k in range(t.topLevelItemCount()):
             top = t.topLevelItem(k)
-            top.setText(0, f"{strip_label(k)}  ({top.childCount()} photos)")  # the index SetStripOrder gives it
+            n = top.childCount()
+            top.setText(0, f"{strip_label(k)}  ({n} photo{'' if n == 1 else 's'})")  # the index SetStripOrder gives it
             top.setExpanded(True)
         t.resizeColumnToContents(0)
 

@@ -279,3 +279,29 @@ def test_the_interior_orientation_dock_shows_every_fiducial(window, qtbot):
     qtbot.waitUntil(lambda: not table.isVisible())
     assert "no interior orientation" in panel.summary.text()
     assert panel.summary.alignment() & Qt.AlignmentFlag.AlignTop  # the line at the dock's top, not in its middle
+
+
+def test_recent_projects_of_one_name_are_told_apart(window, tmp_path):
+    """File -> Open recent listed 'strasbourg-op0.tat' and 'strasbourg.tat' (or two 'strasbourg.tat' of two
+    folders) by name only; each entry now names its folder."""
+    from triplet_at.app.gui.main_window import recent_entry
+
+    a, b = tmp_path / "job A" / "strasbourg.tat", tmp_path / "job&B" / "strasbourg.tat"
+    assert recent_entry(str(a)) == f"strasbourg.tat   ({a.parent})"
+    assert recent_entry(str(b)).endswith("job&&B)")  # shown as '&', not taken for a mnemonic
+    home = Path.home() / "jobs" / "x.tat"
+    assert recent_entry(str(home)) == "x.tat   (~/jobs)"
+
+
+def test_the_strip_order_says_one_photo_and_how_to_start_a_strip(window, qtbot):
+    """'Strip 1  (1 photos)'; and the hint named dragging only, while New strip takes the selected photos."""
+    from PySide6.QtWidgets import QLabel
+
+    from triplet_at.app.gui.strip_order import StripOrderEditor
+    from triplet_at.core.samples import strasbourg_project
+
+    editor = StripOrderEditor(strasbourg_project(with_images=False))
+    qtbot.addWidget(editor)
+    titles = [editor.tree.topLevelItem(i).text(0) for i in range(editor.tree.topLevelItemCount())]
+    assert titles == ["Strip 1  (1 photo)", "Strip 2  (3 photos)", "Strip 3  (1 photo)"]
+    assert any("New strip" in label.text() for label in editor.findChildren(QLabel))
