@@ -8,6 +8,7 @@ modules. Dialogs that would block (questions, errors) go through small hooks
 from __future__ import annotations
 
 import logging
+import os
 from pathlib import Path
 from typing import Callable
 
@@ -53,6 +54,17 @@ SOLVED_BOTTOM_FRACTION = 0.42  # ... and after a solve: the residual tables come
 DEFAULT_EXAGGERATION = 3000.0  # the residual vectors' exaggeration the plots start at (photos: RESIDUAL_PX_PER_UM)
 AUTOSAVE_DEBOUNCE_MS = 1500  # the recovery copy is written this long after the last change at the latest
 AUTOSAVE_AT_ONCE_S = 0.05  # ... and at once after each edit while writing it takes less than this
+
+
+def recent_entry(path: str) -> str:
+    """'strasbourg.tat   (~/jobs/sxb)': a recent project's name and its folder, so that two projects of one
+    name (a copy, the bundled sample) are told apart before one is opened ('&' doubled: not a mnemonic)."""
+    p = Path(path)
+    folder = str(p.parent)
+    home = str(Path.home())
+    if folder == home or folder.startswith(home + os.sep):
+        folder = "~" + folder[len(home):]
+    return f"{p.name}   ({folder})".replace("&", "&&")
 
 
 class MainWindow(QMainWindow):
@@ -626,7 +638,7 @@ class MainWindow(QMainWindow):
         self.recent_menu.clear()
         files = self.recent_files()
         for i, f in enumerate(files):
-            a = self.recent_menu.addAction(f"&{i + 1} {Path(f).name}")
+            a = self.recent_menu.addAction(f"&{i + 1} {recent_entry(f)}")
             a.setToolTip(tip(f))
             a.triggered.connect(lambda _=False, f=f: self.open_path(f))
         self.recent_menu.setEnabled(bool(files))

@@ -42,7 +42,8 @@ def test_save_reopen_identical(window, qtbot, strasbourg_file, tmp_path):
     assert dumps(window.controller.project) == before
     assert load_project(out).photo("8936").find("9001").x == 1234.5
     assert str(out.resolve()) == window.recent_files()[0]
-    assert [a.text() for a in window.recent_menu.actions()][0].endswith("saved.tat")
+    first = [a.text() for a in window.recent_menu.actions()][0]
+    assert first.startswith("&1 saved.tat") and first.endswith(f"({out.resolve().parent})".replace("&", "&&"))
 
 
 def test_broken_project_file_shows_the_problems_and_keeps_the_window(window, qtbot, strasbourg_file, tmp_path):
