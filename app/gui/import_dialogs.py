@@ -40,7 +40,7 @@ from triplet_at.app.gui.crs_picker import CrsPicker
 from triplet_at.app.gui.form_fields import number_field, values_of
 from triplet_at.app.gui.widgets import compact_table, problem_label, ok_cancel_layout
 
-PREVIEW_COLUMNS = ["Point", "Role", "X", "Y", "Z", "σ (m)"]
+PREVIEW_COLUMNS = ["Point", "Name", "Role", "X", "Y", "Z", "σ (m)"]
 
 
 DBAT = "dbat"  # the flavour of DBAT's control list (not a control-csv flavour: it has a name column)
@@ -188,7 +188,7 @@ class ControlImportPanel(QWidget):
             r = self.preview.rowCount()
             self.preview.insertRow(r)
             sig = ", ".join("—" if s is None else f"{s:g}" for s in g.sigma_m)
-            for c, text in enumerate((pid, g.role, _f(g.X), _f(g.Y), _f(g.Z), sig)):
+            for c, text in enumerate((pid, g.name, g.role, _f(g.X), _f(g.Y), _f(g.Z), sig)):
                 self.preview.setItem(r, c, QTableWidgetItem(text))
         return new
 

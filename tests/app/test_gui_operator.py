@@ -27,6 +27,8 @@ def test_the_dbat_control_list_is_imported_as_it_comes(window, qtbot, which, sig
     qtbot.mouseClick(preview, Qt.MouseButton.LeftButton)
     assert panel.problem.text() == ""
     assert panel.preview.rowCount() == 16
+    row = [panel.preview.item(0, k).text() for k in range(panel.preview.columnCount())]
+    assert row[:3] == ["317", "B2.16", "control"]  # the surveyor's name of the point, to check against the list
     assert panel.apply()
     points = c.project.points
     assert len(points) == 16 and all(g.role == "control" for g in points.values())
