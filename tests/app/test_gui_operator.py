@@ -307,3 +307,28 @@ def test_the_strip_order_says_one_photo_and_how_to_start_a_strip(window, qtbot):
     titles = [editor.tree.topLevelItem(i).text(0) for i in range(editor.tree.topLevelItemCount())]
     assert titles == ["Strip 1  (1 photo)", "Strip 2  (3 photos)", "Strip 3  (1 photo)"]
     assert any("New strip" in label.text() for label in editor.findChildren(QLabel))
+
+
+def test_the_camera_dock_gives_the_pixel_size_in_micrometres(window, qtbot):
+    """The wizard's camera page asks the pixel size in µm (6), the Camera dock showed it in mm (0.006): one unit,
+    µm, in both; retyping the same value makes no undo step."""
+    from triplet_at.core.commands import SetCamera
+    from triplet_at.core.samples import strasbourg_camera
+
+    from triplet_at.app.gui.docks.camera import CameraPanel
+
+    c = window.controller
+    cam = strasbourg_camera()
+    assert c.push(SetCamera(cam.id, cam))
+    panel = window.findChild(CameraPanel)
+    panel.reload_cameras()
+    edit = panel.edits["pixel"]
+    assert edit.text() == "6"
+    steps = c.stack.count()
+    for text, expected in (("6", 0.006), ("7", 0.007)):
+        edit.setFocus()
+        edit.selectAll()
+        qtbot.keyClicks(edit, text)
+        qtbot.keyClick(edit, Qt.Key.Key_Return)
+        assert c.project.cameras[cam.id].pixel_size_mm == pytest.approx(expected)
+    assert c.stack.count() == steps + 1

@@ -13,6 +13,7 @@ their own table.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 from PySide6.QtCore import Qt, QTimer, Signal
@@ -41,7 +42,7 @@ _FIELDS = [
     ("focal", "Focal length (mm)"),
     ("ppx", "Principal point x (mm)"),
     ("ppy", "Principal point y (mm)"),
-    ("pixel", "Pixel size (mm)"),
+    ("pixel", "Pixel size (µm)"),  # as the camera editor and the certificates give it (the document keeps mm)
     ("k1", "K1 (mm⁻²)"),
     ("k2", "K2 (mm⁻⁴)"),
     ("k3", "K3 (mm⁻⁶)"),
@@ -243,7 +244,7 @@ class CameraPanel(QWidget):
     def _values(cam) -> dict:
         d = cam.distortion
         return {"focal": cam.focal_mm, "ppx": cam.principal_point_mm[0], "ppy": cam.principal_point_mm[1],
-                "pixel": cam.pixel_size_mm, "k1": d.k1, "k2": d.k2, "k3": d.k3, "p1": d.p1, "p2": d.p2}
+                "pixel": None if cam.pixel_size_mm is None else cam.pixel_size_mm * 1000.0, "k1": d.k1, "k2": d.k2, "k3": d.k3, "p1": d.p1, "p2": d.p2}
 
     # ------------------------------------------------------------------ edits
     def _commit(self, key: str) -> None:
@@ -258,7 +259,8 @@ class CameraPanel(QWidget):
             self.status.setText(str(exc))
             self.refresh()
             return
-        if v == self._values(cam)[key]:
+        old = self._values(cam)[key]
+        if v == old or (v is not None and old is not None and math.isclose(v, old, rel_tol=1e-12)):
             return
         self.status.clear()
         if key == "focal":
@@ -273,7 +275,7 @@ class CameraPanel(QWidget):
                 self.refresh()
                 return
         elif key == "pixel":
-            values = {"pixel_size_mm": v}
+            values = {"pixel_size_mm": None if v is None else v / 1000.0}
         else:
             values = {"distortion": replace(cam.distortion, **{key: v})}
         self.controller.push(SetAttributes(f"camera:{cam.id}", values))
