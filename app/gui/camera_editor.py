@@ -39,7 +39,7 @@ from triplet_at.core.model import Camera, Distortion, Project
 
 from triplet_at.app.gui.form_fields import EntryField, number_field, values_of
 from triplet_at.app.view.numeric_entry import EntryError, parse_number, parse_point_id, split_cells
-from triplet_at.app.gui.widgets import button_row, compact_table, problem_label, ok_cancel_layout
+from triplet_at.app.gui.widgets import PROBLEM_COLOUR, button_row, compact_table, problem_label, ok_cancel_layout
 
 
 def parse_table(text: str, n_cols: int, what: str, first_is_id: bool) -> list[list]:
@@ -166,10 +166,11 @@ class CameraEditor(QWidget):
         form.addRow("Focal length", self.focal)
         form.addRow("Principal point x", self.ppx)
         form.addRow("Principal point y", self.ppy)
-        pp_hint = QLabel(PIXEL_FRAME_HINT)
-        pp_hint.setWordWrap(True)
-        pp_hint.setStyleSheet("color: #555;")
-        form.addRow("", pp_hint)
+        self.pp_hint = QLabel(PIXEL_FRAME_HINT)  # the frame; a principal point outside the image is said here
+        self.pp_hint.setObjectName("principalPointHint")
+        self.pp_hint.setWordWrap(True)
+        self._say_frame(None)
+        form.addRow("", self.pp_hint)
         form.addRow("Pixel size", self.pixel)
         form.addRow("Image width", self.width_px)
         form.addRow("Image height", self.height_px)
@@ -321,10 +322,20 @@ class CameraEditor(QWidget):
             fiducials_mm=fiducials,
             distortion=Distortion(*ks, p1=v["p1"], p2=v["p2"], radial_table=radial))
         problem = principal_point_problem(cam)
+        self._say_frame(problem)
         if problem is not None:
-            (self.ppx, self.ppy)[problem[0]].show_problem(problem[1])
+            (self.ppx, self.ppy)[problem[0]].show_problem("outside the image")
             return None
         return cam
+
+    def _say_frame(self, problem: Optional[tuple[int, str]]) -> None:
+        """Under the principal point: its frame, or (in red, the width of the form) why it is refused."""
+        if problem is None:
+            self.pp_hint.setText(PIXEL_FRAME_HINT)
+            self.pp_hint.setStyleSheet("color: #555;")
+        else:
+            self.pp_hint.setText(f"Principal point {'xy'[problem[0]]}: {problem[1]}")
+            self.pp_hint.setStyleSheet(f"color: {PROBLEM_COLOUR};")
 
     def _fiducials(self) -> Optional[dict]:
         out: dict = {}

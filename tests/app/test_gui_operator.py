@@ -106,11 +106,14 @@ def test_a_principal_point_typed_as_the_certificate_gives_it_is_refused_with_the
     next_button = wizard.button(QWizard.WizardButton.NextButton)
     qtbot.mouseClick(next_button, Qt.MouseButton.LeftButton)
     assert wizard.currentPage() is wizard.cameras_page
-    assert "did you mean -38.811?" in editor.ppy.problem.text()
+    assert editor.ppy.problem.text() == "outside the image"
+    assert "did you mean -38.811?" in editor.pp_hint.text()
+    assert _clipped_labels(editor) == []  # the whole reason, at the form's width (beside the field it was cut)
     assert not window.controller.project.cameras
     _type_field(qtbot, editor.ppy, "-38.811")
     qtbot.mouseClick(next_button, Qt.MouseButton.LeftButton)
     assert wizard.currentPage() is wizard.photos_page
+    assert "did you mean" not in editor.pp_hint.text()
     (cam,) = window.controller.project.cameras.values()
     assert cam.principal_point_mm == (26.577, -38.811)
 
