@@ -449,6 +449,8 @@ class MainWindow(QMainWindow):
 
     def _on_project_replaced(self) -> None:
         self._update_title()
+        if self.controller.report is None:
+            self.solve_label.setText("idle")  # not the last project's 'bundle: σ0 0.890, 0 flagged'
         missing = self.controller.missing_images()
         if missing:
             shown = ", ".join(f"{elide(pid, 60)} ({elide(img, 100)})" for pid, img in missing[:6]) + (" …" if len(missing) > 6 else "")

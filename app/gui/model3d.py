@@ -36,6 +36,7 @@ def make_view_class():
             self.controller = controller
             self.interactor = None
             self.static = None  # a QLabel with an off-screen rendering where no OpenGL widget can be made
+            self.static_image = None  # its last rendering (an RGB array); None while nothing is shown
             self._unavailable = ""
             self.scene: Optional[Scene] = None
             self.colour_box = QComboBox()
@@ -169,8 +170,14 @@ def make_view_class():
                 self.info.setText(f"cannot build the 3D model: {exc}")
                 log.warning("cannot build the 3D model: %s", exc)
                 return
-            if self.scene is None:
+            if self.scene is None:  # a new or another project: the last one's model goes
                 self.info.setText("no solve yet")
+                if self.interactor is not None:
+                    self.interactor.clear_actors()
+                    self.interactor.render()
+                elif self.static is not None:
+                    self.static.clear()
+                    self.static_image = None
                 return
             rep = self.controller.report
             self.info.setText(f"{rep.method}: {len(self.scene.camera_ids)} stations, {len(self.scene.point_ids)} points"

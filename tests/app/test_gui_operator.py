@@ -335,3 +335,26 @@ def test_the_camera_dock_gives_the_pixel_size_in_micrometres(window, qtbot):
         qtbot.keyClick(edit, Qt.Key.Key_Return)
         assert c.project.cameras[cam.id].pixel_size_mm == pytest.approx(expected)
     assert c.stack.count() == steps + 1
+
+
+def test_a_new_project_leaves_nothing_of_the_last_solve_shown(window, qtbot):
+    """File -> New project after a solve: the 3D model kept the last project's stations and points, and the
+    status bar its 'bundle: σ0 0.890, 0 flagged'; both are cleared now."""
+    from triplet_at.core.samples import strasbourg_project
+    from triplet_at.core.solve import solve_project
+
+    c = window.controller
+    c.replace_project(strasbourg_project(with_images=False), None)
+    window.docks["model3dDock"].show()
+    window.docks["model3dDock"].raise_()
+    view = window.analysis.model3d
+    qtbot.waitUntil(view.isVisible)
+    c.report = solve_project(c.project, "bundle")
+    c.report_changed.emit()
+    window.solve_label.setText("bundle: σ0 0.890, 0 flagged, 112 ms")
+    qtbot.waitUntil(lambda: view.static_image is not None, timeout=20000)
+    assert view.static is not None and not view.static.pixmap().isNull()
+    c.new_project()
+    qtbot.waitUntil(lambda: view.info.text() == "no solve yet")
+    assert view.static.pixmap().isNull() and view.static_image is None
+    assert window.solve_label.text() == "idle"
