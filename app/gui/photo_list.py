@@ -14,7 +14,7 @@ import os
 from pathlib import Path
 from typing import Optional
 
-from PySide6.QtCore import Qt, Signal
+from PySide6.QtCore import QSettings, Qt, Signal
 from PySide6.QtWidgets import (
     QAbstractItemView,
     QComboBox,
@@ -67,6 +67,9 @@ def image_files(paths) -> list[Path]:
     return out
 
 
+LAST_IMAGE_FOLDER_KEY = "photos/last_folder"  # QSettings: where Add images… opens next
+
+
 class PhotoListEditor(QWidget):
     """The table of image files to add as photos."""
 
@@ -98,8 +101,13 @@ class PhotoListEditor(QWidget):
 
     # ------------------------------------------------------------------ files in
     def add_dialog(self) -> None:
-        files, _ = QFileDialog.getOpenFileNames(self, "Add images", "", IMAGE_FILTER)
+        """The file dialog, in the folder images were last added from (it opened in the working folder)."""
+        settings = QSettings()
+        start = str(settings.value(LAST_IMAGE_FOLDER_KEY, "") or "")
+        files, _ = QFileDialog.getOpenFileNames(self, "Add images", start if Path(start).is_dir() else "",
+                                                IMAGE_FILTER)
         if files:
+            settings.setValue(LAST_IMAGE_FOLDER_KEY, str(Path(files[0]).parent))
             self.add_files(files)
 
     def add_files(self, paths) -> int:

@@ -358,3 +358,31 @@ def test_a_new_project_leaves_nothing_of_the_last_solve_shown(window, qtbot):
     qtbot.waitUntil(lambda: view.info.text() == "no solve yet")
     assert view.static.pixmap().isNull() and view.static_image is None
     assert window.solve_label.text() == "idle"
+
+
+def test_add_images_opens_where_the_last_images_came_from(window, qtbot, monkeypatch, tmp_path):
+    """'Add images…' opened in the working folder every time (here /tmp, among every other job's folders):
+    it opens where images were last added from."""
+    from PIL import Image
+    from PySide6.QtWidgets import QFileDialog, QPushButton
+
+    from triplet_at.app.gui.photo_list import PhotoListEditor
+
+    folder = tmp_path / "job"
+    folder.mkdir()
+    Image.new("L", (64, 48)).save(folder / "101.png")
+    Image.new("L", (64, 48)).save(folder / "102.png")
+    asked = []
+
+    def dialog(parent, title, start, filters):
+        asked.append(start)
+        return [str(folder / "101.png")] if len(asked) == 1 else [str(folder / "102.png")], filters
+
+    monkeypatch.setattr(QFileDialog, "getOpenFileNames", staticmethod(dialog))
+    editor = PhotoListEditor(window.controller.project)
+    qtbot.addWidget(editor)
+    button = next(b for b in editor.findChildren(QPushButton) if b.text().startswith("Add images"))
+    qtbot.mouseClick(button, Qt.MouseButton.LeftButton)
+    qtbot.mouseClick(button, Qt.MouseButton.LeftButton)
+    assert asked == ["", str(folder)]
+    assert editor.table.rowCount() == 2
