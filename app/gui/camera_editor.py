@@ -39,7 +39,7 @@ from triplet_at.core.model import Camera, Distortion, Project
 
 from triplet_at.app.gui.form_fields import EntryField, number_field, values_of
 from triplet_at.app.view.numeric_entry import EntryError, parse_number, parse_point_id, split_cells
-from triplet_at.app.gui.widgets import button_row, compact_table, problem_label, ok_cancel_layout
+from triplet_at.app.gui.widgets import PROBLEM_COLOUR, button_row, compact_table, problem_label, ok_cancel_layout
 
 
 def parse_table(text: str, n_cols: int, what: str, first_is_id: bool) -> list[list]:
@@ -70,6 +70,34 @@ def parse_table(text: str, n_cols: int, what: str, first_is_id: bool) -> list[li
     if not rows:
         raise EntryError(f"{what}: no rows in the pasted text")
     return rows
+
+
+PIXEL_FRAME_HINT = ("Scans measured in pixels without fiducials: the frame starts at the image's top-left corner, "
+                    "x right, y up, so the principal point's y is negative.")
+
+
+def principal_point_problem(cam: Camera) -> Optional[tuple[int, str]]:
+    """(axis 0 or 1, why) when the principal point lies outside the image of a camera whose photos are
+    measured in pixels without fiducials (its frame: the image's top-left corner, x right, y up, so the image
+    spans x 0..width and y -height..0 mm), else None. The usual slip is the certificate's 'from the top-left
+    corner' y typed positive: the solves then start far off and fail without saying why."""
+    if cam.fiducials_mm or not cam.pixel_size_mm:
+        return None
+    if cam.image_size_px:
+        width, height = (n * cam.pixel_size_mm for n in cam.image_size_px)
+    elif cam.format_mm:
+        width, height = cam.format_mm
+    else:
+        return None
+    x, y = cam.principal_point_mm
+    if not 0.0 <= x <= width:
+        return 0, (f"{x:g} mm is outside the image (x 0 to {width:.6g} mm from its left edge: pixels without "
+                   f"fiducials are measured from the top-left corner)")
+    if not -height <= y <= 0.0:
+        guess = f" (did you mean {-y:g}?)" if 0.0 < y <= height else ""
+        return 1, (f"{y:g} mm is outside the image (y 0 to {-height:.6g} mm: pixels without fiducials are measured "
+                   f"from the top-left corner, y up){guess}")
+    return None
 
 
 def _first_line(text: str) -> int:
@@ -138,6 +166,11 @@ class CameraEditor(QWidget):
         form.addRow("Focal length", self.focal)
         form.addRow("Principal point x", self.ppx)
         form.addRow("Principal point y", self.ppy)
+        self.pp_hint = QLabel(PIXEL_FRAME_HINT)  # the frame; a principal point outside the image is said here
+        self.pp_hint.setObjectName("principalPointHint")
+        self.pp_hint.setWordWrap(True)
+        self._say_frame(None)
+        form.addRow("", self.pp_hint)
         form.addRow("Pixel size", self.pixel)
         form.addRow("Image width", self.width_px)
         form.addRow("Image height", self.height_px)
@@ -280,7 +313,7 @@ class CameraEditor(QWidget):
             (self.format_h if v["format_h_mm"] is None else self.format_w).show_problem("give both width and height")
             return None
         ks = [v[f"k{i}"] for i in range(4)] if self.radial_mode.currentData() == "k" else [0.0] * 4
-        return Camera(
+        cam = Camera(
             id=v["camera_id"], name=v["camera_name"], focal_mm=v["focal_mm"],
             principal_point_mm=(v["ppx_mm"], v["ppy_mm"]),
             format_mm=None if v["format_w_mm"] is None else (v["format_w_mm"], v["format_h_mm"]),
@@ -288,6 +321,21 @@ class CameraEditor(QWidget):
             image_size_px=None if v["width_px"] is None else (v["width_px"], v["height_px"]),
             fiducials_mm=fiducials,
             distortion=Distortion(*ks, p1=v["p1"], p2=v["p2"], radial_table=radial))
+        problem = principal_point_problem(cam)
+        self._say_frame(problem)
+        if problem is not None:
+            (self.ppx, self.ppy)[problem[0]].show_problem("outside the image")
+            return None
+        return cam
+
+    def _say_frame(self, problem: Optional[tuple[int, str]]) -> None:
+        """Under the principal point: its frame, or (in red, the width of the form) why it is refused."""
+        if problem is None:
+            self.pp_hint.setText(PIXEL_FRAME_HINT)
+            self.pp_hint.setStyleSheet("color: #555;")
+        else:
+            self.pp_hint.setText(f"Principal point {'xy'[problem[0]]}: {problem[1]}")
+            self.pp_hint.setStyleSheet(f"color: {PROBLEM_COLOUR};")
 
     def _fiducials(self) -> Optional[dict]:
         out: dict = {}

@@ -8,6 +8,7 @@ modules. Dialogs that would block (questions, errors) go through small hooks
 from __future__ import annotations
 
 import logging
+import os
 from pathlib import Path
 from typing import Callable
 
@@ -20,6 +21,7 @@ from PySide6.QtWidgets import (
     QLabel,
     QLineEdit,
     QMainWindow,
+    QTabBar,
     QMessageBox,
     QPushButton,
     QVBoxLayout,
@@ -52,6 +54,17 @@ SOLVED_BOTTOM_FRACTION = 0.42  # ... and after a solve: the residual tables come
 DEFAULT_EXAGGERATION = 3000.0  # the residual vectors' exaggeration the plots start at (photos: RESIDUAL_PX_PER_UM)
 AUTOSAVE_DEBOUNCE_MS = 1500  # the recovery copy is written this long after the last change at the latest
 AUTOSAVE_AT_ONCE_S = 0.05  # ... and at once after each edit while writing it takes less than this
+
+
+def recent_entry(path: str) -> str:
+    """'strasbourg.tat   (~/jobs/sxb)': a recent project's name and its folder, so that two projects of one
+    name (a copy, the bundled sample) are told apart before one is opened ('&' doubled: not a mnemonic)."""
+    p = Path(path)
+    folder = str(p.parent)
+    home = str(Path.home())
+    if folder == home or folder.startswith(home + os.sep):
+        folder = "~" + folder[len(home):]
+    return f"{p.name}   ({folder})".replace("&", "&&")
 
 
 class MainWindow(QMainWindow):
@@ -436,6 +449,8 @@ class MainWindow(QMainWindow):
 
     def _on_project_replaced(self) -> None:
         self._update_title()
+        if self.controller.report is None:
+            self.solve_label.setText("idle")  # not the last project's 'bundle: σ0 0.890, 0 flagged'
         missing = self.controller.missing_images()
         if missing:
             shown = ", ".join(f"{elide(pid, 60)} ({elide(img, 100)})" for pid, img in missing[:6]) + (" …" if len(missing) > 6 else "")
@@ -625,7 +640,7 @@ class MainWindow(QMainWindow):
         self.recent_menu.clear()
         files = self.recent_files()
         for i, f in enumerate(files):
-            a = self.recent_menu.addAction(f"&{i + 1} {Path(f).name}")
+            a = self.recent_menu.addAction(f"&{i + 1} {recent_entry(f)}")
             a.setToolTip(tip(f))
             a.triggered.connect(lambda _=False, f=f: self.open_path(f))
         self.recent_menu.setEnabled(bool(files))
@@ -804,6 +819,16 @@ class MainWindow(QMainWindow):
         self.results.show_results()
 
     # ------------------------------------------------------------------ closing
+    def childEvent(self, event) -> None:  # noqa: N802
+        """The tab bars of tabbed docks (made by QMainWindow whenever docks are tabbed, restored or dragged) show
+        whole titles and scroll when they do not fit: elided, the right column read 'Image ...', 'Ground ...',
+        'Ca...', 'I...' once the automatic measurement took a tab."""
+        super().childEvent(event)
+        child = event.child()
+        if event.polished() and isinstance(child, QTabBar):
+            child.setElideMode(Qt.TextElideMode.ElideNone)
+            child.setUsesScrollButtons(True)
+
     def closeEvent(self, event: QCloseEvent) -> None:  # noqa: N802
         if not self.maybe_save():
             event.ignore()

@@ -13,6 +13,7 @@ their own table.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 from PySide6.QtCore import Qt, QTimer, Signal
@@ -32,6 +33,7 @@ from PySide6.QtWidgets import (
 from triplet_at.core.commands import SetAttributes
 from triplet_at.core.self_calibration import write_back_keeping_results
 
+from triplet_at.app.gui.camera_editor import principal_point_problem
 from triplet_at.app.view.numeric_entry import EntryError, parse_number, parse_point_id
 from triplet_at.app.gui.widgets import RefreshLater, button_row, compact_table, panel_layout, problem_label
 
@@ -40,7 +42,7 @@ _FIELDS = [
     ("focal", "Focal length (mm)"),
     ("ppx", "Principal point x (mm)"),
     ("ppy", "Principal point y (mm)"),
-    ("pixel", "Pixel size (mm)"),
+    ("pixel", "Pixel size (µm)"),  # as the camera editor and the certificates give it (the document keeps mm)
     ("k1", "K1 (mm⁻²)"),
     ("k2", "K2 (mm⁻⁴)"),
     ("k3", "K3 (mm⁻⁶)"),
@@ -80,6 +82,10 @@ def held_reason(est, name: str) -> str:
     """Why a requested parameter is held: the block does not determine it (and what it depends on)."""
     d = next((d for d in est.determinability if d.name == name), None)
     return (d.line() if d is not None else f"{name}: not determinable by this block") + "; held at its given value"
+
+
+def _principal_point_text(problem: tuple[int, str]) -> str:
+    return f"principal point {'xy'[problem[0]]}: {problem[1]}"
 
 
 class CameraPanel(QWidget):
@@ -137,10 +143,10 @@ class CameraPanel(QWidget):
         lay.addWidget(self.estimated_warnings)
         lay.addWidget(self.use_estimated)
         lay.addLayout(form)
+        lay.addWidget(self.status)  # under the fields it speaks of (at the dock's foot it was scrolled out of sight)
         lay.addWidget(QLabel("Calibrated fiducials"))
         lay.addWidget(self.fiducials, 1)
         lay.addLayout(button_row(self.add_fid, self.del_fid, self.edit_button))
-        lay.addWidget(self.status)
         self._filling = False
         self._refresh_later = RefreshLater(self.refresh, self)
         controller.project_replaced.connect(self.reload_cameras)
@@ -176,6 +182,9 @@ class CameraPanel(QWidget):
             v = values.get(key)
             e.setText("" if v is None else f"{v:.12g}")
         self.size_label.setText(f"{cam.image_size_px[0]} × {cam.image_size_px[1]}" if cam and cam.image_size_px else "—")
+        problem = principal_point_problem(cam) if cam else None
+        if problem is not None:  # a camera set so before (or in a file): said whenever it is shown
+            self.status.setText(_principal_point_text(problem))
         self.fiducials.setRowCount(0)
         if cam:
             for fid, (x, y) in cam.fiducials_mm.items():
@@ -235,7 +244,7 @@ class CameraPanel(QWidget):
     def _values(cam) -> dict:
         d = cam.distortion
         return {"focal": cam.focal_mm, "ppx": cam.principal_point_mm[0], "ppy": cam.principal_point_mm[1],
-                "pixel": cam.pixel_size_mm, "k1": d.k1, "k2": d.k2, "k3": d.k3, "p1": d.p1, "p2": d.p2}
+                "pixel": None if cam.pixel_size_mm is None else cam.pixel_size_mm * 1000.0, "k1": d.k1, "k2": d.k2, "k3": d.k3, "p1": d.p1, "p2": d.p2}
 
     # ------------------------------------------------------------------ edits
     def _commit(self, key: str) -> None:
@@ -250,7 +259,8 @@ class CameraPanel(QWidget):
             self.status.setText(str(exc))
             self.refresh()
             return
-        if v == self._values(cam)[key]:
+        old = self._values(cam)[key]
+        if v == old or (v is not None and old is not None and math.isclose(v, old, rel_tol=1e-12)):
             return
         self.status.clear()
         if key == "focal":
@@ -259,8 +269,13 @@ class CameraPanel(QWidget):
             pp = list(cam.principal_point_mm)
             pp[0 if key == "ppx" else 1] = v
             values = {"principal_point_mm": tuple(pp)}
+            problem = principal_point_problem(replace(cam, principal_point_mm=tuple(pp)))
+            if problem is not None:
+                self.status.setText(_principal_point_text(problem))
+                self.refresh()
+                return
         elif key == "pixel":
-            values = {"pixel_size_mm": v}
+            values = {"pixel_size_mm": None if v is None else v / 1000.0}
         else:
             values = {"distortion": replace(cam.distortion, **{key: v})}
         self.controller.push(SetAttributes(f"camera:{cam.id}", values))
