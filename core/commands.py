@@ -277,7 +277,13 @@ class SetAttributes(Command):
 
     @property
     def text(self):
-        return f"change {', '.join(self.values)} of {self.target}"
+        """The undo history's line: 'change image sigma (µm) of the settings', 'change principal point (mm)
+        of camera sxb' (the fields as the dialogs name them, not their names in the file)."""
+        from .field_names import field_phrase
+
+        t = self.target
+        where = "the settings" if t.kind == "settings" else f"{t.kind} {t.id}"
+        return f"change {', '.join(field_phrase(k) for k in self.values)} of {where}"
 
     def _obj(self, project):
         t = self.target

@@ -41,6 +41,7 @@ from PySide6.QtWidgets import (
 
 import triplet_at.core.model as model
 from triplet_at.core.commands import SetAttributes
+from triplet_at.core.field_names import field_label, field_unit
 from triplet_at.core.model import NUMBER_LIST_SETTINGS, Settings, number_list
 from triplet_at.core.report import SolveError
 from triplet_at.core.self_calibration import calibrate_names
@@ -48,30 +49,6 @@ from triplet_at.core.self_calibration import calibrate_names
 from triplet_at.app.gui.form_fields import EntryField, number_field
 from triplet_at.app.view.numeric_entry import EntryError
 from triplet_at.app.gui.widgets import ok_cancel_layout
-
-UNIT_SUFFIXES = (("_um", "µm"), ("_mm", "mm"), ("_m", "m"), ("_deg", "°"), ("_px", "px"), ("_s", "s"))
-
-
-def field_unit(name: str) -> str:
-    for suffix, unit in UNIT_SUFFIXES:
-        if name.endswith(suffix):
-            return unit
-    return ""
-
-
-def field_label(name: str) -> str:
-    """'image_sigma_um' -> 'Image sigma' (the unit is shown beside the entry)."""
-    base = name
-    for suffix, _unit in UNIT_SUFFIXES:
-        if base.endswith(suffix):
-            base = base[: -len(suffix)]
-            break
-    text = base.replace("_", " ")
-    text = re.sub(r"\bio\b", "interior orientation", text)
-    text = re.sub(r"\beo\b", "exterior orientation", text)
-    text = re.sub(r"\bgnss\b", "GNSS", text)
-    return text[:1].upper() + text[1:]
-
 
 def field_comments(cls=Settings) -> dict[str, str]:
     """{field: its comment} from the class source: the comment on the field's line and the

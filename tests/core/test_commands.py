@@ -120,3 +120,13 @@ def test_strip_order_is_what_the_strips_show():
     project = strasbourg_project()
     SetStripOrder([["9111", "8938", "8937"], ["8936", "8811"]]).do(project)
     assert [[p.id for p in s] for s in project.strips()] == [["9111", "8938", "8937"], ["8936", "8811"]]
+
+
+def test_set_attributes_reads_as_the_dialogs_name_the_fields():
+    """The undo history says what changed in the operator's words, not the file's field names."""
+    assert SetAttributes("settings", {"image_sigma_um": 3.0}).text == "change image sigma (µm) of the settings"
+    assert (SetAttributes("camera:sxb", {"principal_point_mm": (0.0, 0.0), "focal_mm": 124.0}).text
+            == "change principal point (mm), focal (mm) of camera sxb")
+    assert SetAttributes("photo:8811", {"strip": 5}).text == "change strip of photo 8811"
+    assert SetAttributes("settings", {"gnss_drift": True}).text == "change GNSS drift of the settings"
+    assert SetAttributes("settings", {"io_model": "affine"}).text == "change interior orientation model of the settings"
