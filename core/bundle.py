@@ -50,7 +50,7 @@ from .observations import ImageObservations, collect
 from .self_calibration import CAMERA_MODELS, CameraUnknowns, camera_unknowns, estimated_cameras
 from .calibration_tests import determinability_reduced
 from .gnss import DRIFT_MODELS, DirectEO, GnssObservations
-from .report import (FLAG_BLUNDER, FLAG_INACTIVE, ControlTest, ObservationResiduals, OrientationTest, PointResidual,
+from .report import (FLAG_BLUNDER, FLAG_INACTIVE, FLAG_LEFT_OUT, ControlTest, ObservationResiduals, OrientationTest, PointResidual,
                      SolveError, SolveReport)
 from .solve import register
 from . import sparse_normal
@@ -1619,7 +1619,8 @@ def _report(project, method, cfg, obs, res: BundleResult, control, check_res, wa
                 d = np.where(res.control_flagged[j], np.nan, d)  # removed by snooping: in flagged_control
             control_res.append(PointResidual(pid, project.point_role(pid), float(d[0]), float(d[1]), float(d[2]),
                                              int(rays[j])))
-    flags = np.where(res.blunder, FLAG_BLUNDER, np.where(res.used, "", FLAG_INACTIVE)).tolist()
+    flags = np.where(res.blunder, FLAG_BLUNDER, np.where(res.used, "", np.where(np.asarray(obs.active, bool), FLAG_LEFT_OUT,
+                                                                                FLAG_INACTIVE))).tolist()
     flagged = [(ids_c[obs.photo_index[i]], ids_p[obs.point_index[i]], "xy"[a]) for i, a in res.flagged_axes]
     resid = ObservationResiduals(
         photo_ids=[ids_c[k] for k in obs.photo_index], point_ids=[ids_p[j] for j in obs.point_index],

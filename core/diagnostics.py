@@ -18,7 +18,7 @@ import numpy as np
 
 from .model import Project
 from .reliability import critical_value
-from .report import FLAG_BLUNDER, FLAG_INACTIVE, SolveReport
+from .report import FLAG_BLUNDER, FLAG_INACTIVE, FLAG_LEFT_OUT, SolveReport
 from .window import window_label
 
 
@@ -40,7 +40,7 @@ class ObservationRow:
     w: tuple[float, float]
     r: tuple[float, float]
     mdb_um: tuple[float, float]
-    flag: str  # the solve's: "", "blunder", "inactive"
+    flag: str  # the solve's: "", "blunder", "inactive", "left out"
     active: bool  # the document's state now
     sigma_um: float  # a-priori sigma of each coordinate
 
@@ -53,9 +53,11 @@ class ObservationRow:
     def state(self) -> str:
         """What the operator sees in the flag column: the document's switch wins over the solve."""
         if not self.active:
-            return FLAG_INACTIVE if self.flag == FLAG_INACTIVE else "inactive (re-solve pending)"
+            return FLAG_INACTIVE if self.flag in (FLAG_INACTIVE, FLAG_LEFT_OUT) else "inactive (re-solve pending)"
         if self.flag == FLAG_INACTIVE:
             return "active (re-solve pending)"
+        if self.flag == FLAG_LEFT_OUT:
+            return "left out by the solve"  # its point was not determined: no re-solve changes that by itself
         return self.flag
 
 
@@ -224,7 +226,7 @@ def finite_w(report: SolveReport, only_active: bool = True) -> np.ndarray:
     res = report.residuals
     w = np.asarray(res.w, float)
     if only_active and len(res):
-        keep = np.array([f != FLAG_INACTIVE for f in res.flags])
+        keep = np.array([f not in (FLAG_INACTIVE, FLAG_LEFT_OUT) for f in res.flags])
         w = w[keep]
     w = w.ravel()
     return w[np.isfinite(w)]

@@ -18,14 +18,17 @@ from .model import ExteriorOrientation
 
 FLAG_BLUNDER = "blunder"
 FLAG_INACTIVE = "inactive"
+FLAG_LEFT_OUT = "left out"  # active in the document, but the solve could not use it (its point not determined)
+NOT_USED = (FLAG_BLUNDER, FLAG_INACTIVE, FLAG_LEFT_OUT)  # the flags of observations the solution did not use
 
 
 @dataclass
 class ObservationResiduals:
     """Per image point (x and y): residual (um), standardised residual, redundancy number.
 
-    ``flag`` is "" (accepted), "blunder" (rejected by data snooping) or "inactive"
-    (switched off by the operator; residual computed from the solution).
+    ``flag`` is "" (accepted), "blunder" (rejected by data snooping), "inactive"
+    (switched off by the operator; residual computed from the solution) or "left out" (active, but
+    the solve could not use it: its point was no longer determined, e.g. after data snooping).
     ``mdb_um``: minimal detectable blunder of each coordinate (nan where r ~ 0).
     """
 

@@ -16,6 +16,7 @@ from PySide6.QtCore import Qt, QTimer, Signal
 from PySide6.QtWidgets import QInputDialog, QLabel, QSizePolicy, QSplitter, QVBoxLayout, QWidget
 
 from triplet_at.core.formats.lines import measurement_kind
+from triplet_at.core.report import FLAG_INACTIVE, FLAG_LEFT_OUT
 
 from triplet_at.app.gui.docks.point_table import shown_kind
 from triplet_at.app.gui.photo_view import PhotoView, PointMark
@@ -321,7 +322,7 @@ class MeasurePanel(QWidget):
             if flag == "blunder":
                 rgb = BLUNDER_COLOUR
                 label = f"{math.hypot(vx, vy):.0f} µm"
-            elif flag == "inactive" or not w:
+            elif flag in (FLAG_INACTIVE, FLAG_LEFT_OUT) or not w:
                 rgb = UNCHECKED_COLOUR
             else:
                 rgb = W_CLASSES[_bucket(max(w), crit)][1]

@@ -37,6 +37,7 @@ from PySide6.QtWidgets import (
 from triplet_at.core.model import ChangeKind
 from triplet_at.core import diagnostics as dg
 from triplet_at.core.commands import SetMeasurementActive
+from triplet_at.core.report import FLAG_INACTIVE, FLAG_LEFT_OUT, NOT_USED
 
 from triplet_at.app.gui.plain_text import plain
 from triplet_at.app.gui.widgets import RefreshLater, compact_table, panel_layout, strip_number, window_label
@@ -149,7 +150,7 @@ class RowTableModel(QAbstractTableModel):
 
 
 def _obs_class(o: dg.ObservationRow, crit: float) -> str:
-    if not o.active or o.flag == "inactive":
+    if not o.active or o.flag in (FLAG_INACTIVE, FLAG_LEFT_OUT):
         return "inactive"
     if o.flag == "blunder":
         return "blunder"
@@ -159,7 +160,7 @@ def _obs_class(o: dg.ObservationRow, crit: float) -> str:
 def _in_solve(o: dg.ObservationRow, value):
     """A value the adjustment computed for an observation it used; None (shown "—") for the
     rejected and switched-off ones, whose redundancy is not defined."""
-    return None if o.flag in ("blunder", "inactive") else value
+    return None if o.flag in NOT_USED else value
 
 
 class ObservationModel(RowTableModel):

@@ -15,6 +15,8 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from triplet_at.core.report import NOT_USED
+
 log = logging.getLogger(__name__)
 
 
@@ -48,7 +50,7 @@ def template_photo(controller, point_id: str, target_id: str):
         res = rep.residuals
         score = {}
         for i in range(len(res)):
-            if res.point_ids[i] == point_id and res.flags[i] not in ("blunder", "inactive"):
+            if res.point_ids[i] == point_id and res.flags[i] not in NOT_USED:
                 r = [float(v) for v in res.r[i] if np.isfinite(float(v))]
                 if r:
                     score[res.photo_ids[i]] = min(r)

@@ -226,3 +226,31 @@ def test_a_point_whose_largest_statistic_waits_loses_no_other_ray_meanwhile():
     assert removed == [("1-06", "1-06U", "y"), ("1-08", "1-09C", "x")]
     assert not any("no longer determined" in w for w in rep.warnings)
     assert rep.global_test.passed
+
+
+def test_a_point_left_undetermined_by_snooping_is_left_out_not_pending():
+    """A y-parallax blunder on a tie of two rays: snooping removes one ray, the other cannot determine the point.
+    That ray is "left out" by the solve -- not "inactive" (the operator did not switch it off), and the residual
+    table does not say a re-solve is pending for it (none would change it)."""
+    from collections import Counter
+
+    from triplet_at.core import diagnostics as dg
+    from triplet_at.core.report import FLAG_BLUNDER, FLAG_LEFT_OUT
+
+    s = make_strip(10, seed=0, extra_points=True)
+    p = s.project
+    rays = Counter(m.point_id for _, m in p.iter_measurements() if m.active)
+    pid = sorted(q for q, n in rays.items() if n == 2 and p.point_role(q) == "tie")[0]
+    photo, m = next((ph, m) for ph, m in p.iter_measurements() if m.point_id == pid)
+    m.y += 0.3 if m.unit == "mm" else 30.0  # 300 um across the flight line
+    rep = solve_project(p, "bundle")
+    flags = sorted(f for ph, pt, f in zip(rep.residuals.photo_ids, rep.residuals.point_ids, rep.residuals.flags)
+                   if pt == pid)
+    assert flags == sorted([FLAG_BLUNDER, FLAG_LEFT_OUT])
+    assert any(pid in w and "no longer determined" in w for w in rep.warnings)
+    states = {o.state for o in dg.observation_rows(p, rep) if o.point == pid}
+    assert states == {"blunder", "left out by the solve"}
+    assert not any(o.state.endswith("pending)") for o in dg.observation_rows(p, rep))
+    # the histogram's standardised residuals leave it out like a switched-off one
+    assert len(dg.finite_w(rep)) == np.isfinite(np.asarray(rep.residuals.w)[
+        [f not in ("inactive", FLAG_LEFT_OUT) for f in rep.residuals.flags]]).sum()
