@@ -1307,6 +1307,25 @@ def correlations(cov: np.ndarray, names: tuple[str, ...], limit: float = CORRELA
     return out
 
 
+def correlation_warnings(per_photo: dict, shown: int = 4) -> list[str]:
+    """One warning per pair of orientation elements correlated above the limit, with how many photos and the
+    strongest few: 'correlation X0-phi above 95 % on 10 photos: 8937 99.9 %, 8936 99.8 %, ... and 6 more' (every
+    photo's pairs stay in ``details["correlations"]``). One line a photo and pair buried the other warnings (X0-phi and Y0-omega are
+    correlated on every photo of a narrow-angle block)."""
+    by_pair: dict = {}
+    for pid, pairs in per_photo.items():
+        for a, b, rho in pairs:
+            by_pair.setdefault((a, b), []).append((pid, rho))
+    out = []
+    for (a, b), hits in by_pair.items():
+        hits.sort(key=lambda h: -abs(h[1]))
+        listed = ", ".join(f"{pid} {rho * 100:.1f} %" for pid, rho in hits[:shown])
+        more = f" and {len(hits) - shown} more" if len(hits) > shown else ""
+        out.append(f"correlation {a}-{b} above {CORRELATION_LIMIT * 100:.0f} % on {len(hits)} "
+                   f"photo{'s' if len(hits) != 1 else ''}: {listed}{more}")
+    return out
+
+
 # -- the stage -----------------------------------------------------------------------
 
 def control_from_project(project: Project, point_ids: list[str], cfg: BundleConfig) -> ControlObservations:
@@ -1638,9 +1657,7 @@ def _report(project, method, cfg, obs, res: BundleResult, control, check_res, wa
         low = np.argwhere((res.weight_factor < 1.0) & res.used[:, None])
         details["downweighted"] = [{"photo": ids_c[obs.photo_index[i]], "point": ids_p[obs.point_index[i]],
                                     "axis": "xy"[a], "factor": float(res.weight_factor[i, a])} for i, a in low]
-    for pid, c in details.get("correlations", {}).items():
-        for a, b, rho in c:
-            warnings.append(f"photo {pid}: correlation {a}-{b} {rho * 100:.1f} %")
+    warnings += correlation_warnings(details.get("correlations", {}))
     control_tests = []
     if res.control_w is not None:
         for j, a in np.argwhere(np.isfinite(res.control_sigma) & res.point_used[:, None]):

@@ -361,3 +361,19 @@ def test_band_selected_inverse_matches_column_solves():
     for b, (k, l) in enumerate(zip(st.block_row, st.block_col)):
         np.testing.assert_allclose(takahashi[b], Sinv[6 * k:6 * k + 6, 6 * l:6 * l + 6], rtol=1e-7,
                                    atol=1e-10 * np.abs(Sinv).max())
+
+
+def test_correlation_warnings_one_line_per_pair_of_elements():
+    """X0-phi and Y0-omega are correlated on every photo of a narrow-angle block: one line each, with the count
+    and the strongest photos, not one line per photo burying the other warnings."""
+    from triplet_at.core.bundle import correlation_warnings
+
+    per_photo = {f"p{i}": [("X0", "phi", 0.990 + i / 1000), ("Y0", "omega", -0.980 - i / 1000)] for i in range(6)}
+    per_photo["q"] = [("Z0", "kappa", 0.96)]
+    lines = correlation_warnings(per_photo)
+    assert len(lines) == 3
+    assert lines[0] == ("correlation X0-phi above 95 % on 6 photos: p5 99.5 %, p4 99.4 %, p3 99.3 %, p2 99.2 % "
+                        "and 2 more")
+    assert lines[1].startswith("correlation Y0-omega above 95 % on 6 photos: p5 -98.5 %")
+    assert lines[2] == "correlation Z0-kappa above 95 % on 1 photo: q 96.0 %"
+    assert correlation_warnings({}) == []
