@@ -215,15 +215,20 @@ class LevelSystem:
     def flat_index(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Flat buffer indices (k, 7, 7) of the blocks (a, b), and a mask of the pairs stored
         (level(a) == level(b), or level(b) == level(a) + 1; the others are the transposes)."""
+        keep = self.stored(a, b)
+        a, b = a[keep], b[keep]
         la, lb = self.level[a], self.level[b]
-        keep = (la == lb) | (lb == la + 1)
-        a, b, la, lb = a[keep], b[keep], la[keep], lb[keep]
         r = NP * self.local[a][:, None, None] + np.arange(NP)[None, :, None]
         c = NP * self.local[b][:, None, None] + np.arange(NP)[None, None, :]
         same = (la == lb)[:, None, None]
         base = np.where(same[:, 0, 0], self.d_off[la], self.o_off[la])
         width = np.where(same[:, 0, 0], self.n[la], self.n[np.minimum(lb, self.n_levels - 1)])
         return base[:, None, None] + r * width[:, None, None] + c, keep
+
+    def stored(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Which blocks (a, b) the buffer holds: level(a) == level(b) or level(b) == level(a) + 1."""
+        la, lb = self.level[a], self.level[b]
+        return (la == lb) | (lb == la + 1)
 
     def blocks(self, buf: np.ndarray):
         L = self.n_levels
@@ -333,6 +338,20 @@ def _bfs_levels(adj: sp.csr_matrix, position: np.ndarray, width: Optional[float]
 
 
 # ----------------------------------------------------------------------------- the adjustment
+class _Sums:
+    """Sums of rows by a fixed index, ``out[j] = sum of values[i] with index[i] == j``, as one sparse product
+    (the index is built once per adjustment; for many columns much faster than bincount or reduceat)."""
+
+    def __init__(self, index: np.ndarray, n: int):
+        m = len(index)
+        self.n = n
+        self.matrix = sp.csr_matrix((np.ones(m), (np.asarray(index, np.intp), np.arange(m))), shape=(n, m))
+
+    def __call__(self, values: np.ndarray) -> np.ndarray:
+        out = self.matrix @ values.reshape(len(values), -1)
+        return np.asarray(out).reshape((self.n,) + values.shape[1:])
+
+
 def _pairs(mg: np.ndarray, G: int):
     """All ordered pairs (o_a, o_b) of model rows on the same ground point (including o_a == o_b)."""
     order = np.argsort(mg, kind="stable")
@@ -355,19 +374,26 @@ class _Adjuster:
         wa, wb = prob.mw[self.pa], prob.mw[self.pb]
         position = self._positions()
         self.levels = LevelSystem(M, wa, wb, position)
-        self.flat, self.keep = self.levels.flat_index(wa, wb)
+        self.keep = self.levels.stored(wa, wb)
         ii = np.arange(M)
         self.flat_diag, _ = self.levels.flat_index(ii, ii)
         # the point pairs stored, sorted by their pair of models: the Schur blocks of a model pair are summed
-        # over its common points first (segments), then scattered once per model pair
+        # over its common points first (a sparse sum over segments), then scattered once per model pair
         ka, kb = self.pa[self.keep], self.pb[self.keep]
         key = prob.mw[ka].astype(np.int64) * M + prob.mw[kb]
-        self.pair_order = np.argsort(key, kind="stable")
-        sk = key[self.pair_order]
-        self.pair_starts = np.flatnonzero(np.r_[True, sk[1:] != sk[:-1]]) if len(sk) else np.zeros(0, np.intp)
-        flat_models, _ = self.levels.flat_index(sk[self.pair_starts] // M, sk[self.pair_starts] % M)
-        self.pa_sorted, self.pb_sorted = ka[self.pair_order], kb[self.pair_order]
-        self.flat_all = np.concatenate([self.flat_diag.ravel(), flat_models.ravel()])  # the normal matrix's entries
+        pair_order = np.argsort(key, kind="stable")
+        sk = key[pair_order]
+        starts = np.flatnonzero(np.r_[True, sk[1:] != sk[:-1]]) if len(sk) else np.zeros(0, np.intp)
+        self.pair_segment = np.cumsum(np.r_[False, sk[1:] != sk[:-1]]) if len(sk) else np.zeros(0, np.intp)
+        self.model_pairs = _Sums(self.pair_segment, len(starts))
+        self.flat_models, _ = self.levels.flat_index(sk[starts] // M, sk[starts] % M)
+        self.pa_sorted, self.pb_sorted = ka[pair_order], kb[pair_order]
+        self.by_model = _Sums(prob.mw, M)
+        self.by_point = _Sums(prob.mg, G)
+        # the pairs across levels (a, b) stand for (b, a) too: the statistics need both
+        lv = self.levels.level[prob.mw]
+        self.other = lv[self.pa_sorted] != lv[self.pb_sorted]
+        self.by_row_pairs = _Sums(np.r_[self.pa_sorted, self.pb_sorted[self.other]], len(prob.mw))
 
     def _positions(self) -> np.ndarray:
         """Every model's position along the long axis of the block (start values)."""
@@ -403,37 +429,38 @@ class _Adjuster:
         """The reduced normal equations at (e, J); with ``matrix`` (an earlier result) only the new
         right-hand side, reduced with that matrix's blocks (for the chord iterations)."""
         p = self.prob
-        M, G = self.M, self.G
-        JtP = np.transpose(J, (0, 2, 1)) @ mwt  # (n, 7, 3)
-        bw = -(JtP @ e[..., None])[..., 0]
-        if matrix is not None:
-            Pe = (mwt @ e[..., None])[..., 0]
-            bg = sum_by(Pe, p.mg, G) - sum_by(cwt * ec, p.cg, G)
-            rhs = sum_by(bw, p.mw, M) - sum_by((matrix["WV"] @ bg[p.mg][..., None])[..., 0], p.mw, M)
-            return dict(matrix, rhs=rhs.ravel(), bg=bg)
-        U = JtP @ J  # (n, 7, 7)
         Pe = (mwt @ e[..., None])[..., 0]
-        V = sum_by(mwt, p.mg, G)
-        V[:, [0, 1, 2], [0, 1, 2]] += sum_by(cwt, p.cg, G)
-        bg = sum_by(Pe, p.mg, G) - sum_by(cwt * ec, p.cg, G)
+        bw = -_jt(J[:, :, 0], Pe)
+        bg = self.by_point(Pe) - sum_by(cwt * ec, p.cg, self.G)
+        if matrix is not None:
+            rhs = self.by_model(bw - (matrix["WV"] @ bg[p.mg][..., None])[..., 0])
+            return dict(matrix, rhs=rhs.ravel(), bg=bg)
+        JtP = np.transpose(J, (0, 2, 1)) @ mwt  # (n, 7, 3)
+        V = self.by_point(mwt)
+        V[:, [0, 1, 2], [0, 1, 2]] += sum_by(cwt, p.cg, self.G)
         Vinv = inv3(V)
         determined = np.diagonal(Vinv, axis1=1, axis2=2) > 0
         Wm = -JtP  # (n, 7, 3): the block of (model, point)
         # reduced system S = U - sum W V^-1 W^T over pairs on a point; rhs = b_w - sum W V^-1 b_g
         WV = Wm @ Vinv[p.mg]
-        blocks = WV[self.pa_sorted] @ np.transpose(Wm[self.pb_sorted], (0, 2, 1))  # (pairs, 7, 7)
-        blocks = -np.add.reduceat(blocks, self.pair_starts, axis=0) if len(blocks) else blocks
-        buf = np.bincount(self.flat_all, weights=np.concatenate([sum_by(U, p.mw, M).ravel(), blocks.ravel()]),
-                          minlength=self.levels.size)
-        rhs = sum_by(bw, p.mw, M) - sum_by((WV @ bg[p.mg][..., None])[..., 0], p.mw, M)
+        blocks = WV[self.pa_sorted] @ JtP[self.pb_sorted].transpose(0, 2, 1)  # (pairs, 7, 7): -W V^-1 W^T
+        buf = np.zeros(self.levels.size)
+        buf[self.flat_models.ravel()] = self.model_pairs(blocks).ravel()
+        buf[self.flat_diag.ravel()] += self.by_model(JtP @ J).ravel()  # U
+        rhs = self.by_model(bw - (WV @ bg[p.mg][..., None])[..., 0])
         return dict(buf=buf, rhs=rhs.ravel(), Vinv=Vinv, bg=bg, Wm=Wm, WV=WV, determined=determined)
 
     def step(self, ne, fac):
         p = self.prob
         d = self.levels.solve(fac, ne["rhs"]).reshape(-1, NP)
         WtD = (np.transpose(ne["Wm"], (0, 2, 1)) @ d[p.mw][..., None])[..., 0]
-        dX = (ne["Vinv"] @ (ne["bg"] - sum_by(WtD, p.mg, self.G))[..., None])[..., 0]
+        dX = (ne["Vinv"] @ (ne["bg"] - self.by_point(WtD))[..., None])[..., 0]
         return d, dX
+
+
+def _jt(y: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """J^T v (n, 7) for the model-row Jacobians J = [y, -[y]x, I] (``linearise``) and vectors v (n, 3)."""
+    return np.concatenate([(y * v).sum(axis=1)[:, None], np.cross(y, v), v], axis=1)
 
 
 def _update(s, R, t, X, d, dX):
@@ -565,22 +592,15 @@ def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha, linearised=None) -> d
         fac = A.levels.factor(ne["buf"], p.model_names or None)
     Z = A.levels.selected_inverse(fac)
     Vinv = ne["Vinv"]
-    # Z blocks of the stored pairs (a, b); pairs not stored are transposes of stored ones
-    keep = A.keep
-    pa, pb = A.pa[keep], A.pb[keep]
-    Zab = Z[A.flat]  # (k, 7, 7)
-    # add the transposed pairs (b, a) for level(a) != level(b)
-    other = A.levels.level[p.mw[pa]] != A.levels.level[p.mw[pb]]
-    pa_all = np.r_[pa, pb[other]]
-    pb_all = np.r_[pb, pa[other]]
-    Z_all = np.concatenate([Zab, np.transpose(Zab[other], (0, 2, 1))])
-    g = p.mg[pa_all]
+    # Z blocks of the stored point pairs (a, b); the pairs across levels stand for (b, a) too, with Z_ba = Z_ab^T
+    pa, pb, other = A.pa_sorted, A.pb_sorted, A.other
+    Zab = Z[A.flat_models][A.pair_segment]  # (k, 7, 7)
     WVn = ne["WV"]  # (n, 7, 3): W_og V_g^-1 for every model row
-    ZW = Z_all @ WVn[pb_all]  # (k, 7, 3): Z_ab W_bg V^-1
-    # Q_gg = V^-1 + V^-1 sum_ab W_ag^T Z_ab W_bg V^-1
-    Qgg = sum_by(np.transpose(WVn[pa_all], (0, 2, 1)) @ ZW, g, A.G) + Vinv
     # Q_ag = -sum_b Z_ab W_bg V^-1 (model row o_a = (a, g))
-    Qwg = -sum_by(ZW, pa_all, len(p.mw))
+    ZW = np.concatenate([Zab @ WVn[pb], np.transpose(Zab[other], (0, 2, 1)) @ WVn[pa[other]]])
+    Qwg = -A.by_row_pairs(ZW)  # (n, 7, 3)
+    # Q_gg = V^-1 + V^-1 sum_ab W_ag^T Z_ab W_bg V^-1 = V^-1 - sum_a (W_ag V^-1)^T Q_ag
+    Qgg = Vinv - A.by_point(np.transpose(WVn, (0, 2, 1)) @ Qwg)
     Qww = Z[A.flat_diag]  # (M, 7, 7)
     Jq = J @ Qwg  # (n, 3, 3)
     q = J @ Qww[p.mw] @ np.transpose(J, (0, 2, 1)) - Jq - np.transpose(Jq, (0, 2, 1)) + Qgg[p.mg]
