@@ -51,6 +51,7 @@ from typing import Optional
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse import csgraph
+from scipy.linalg.blas import dsyrk as _syrk
 from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.linalg.lapack import dpotri as _potri
 from scipy.linalg.lapack import dtrtrs as _trtrs
@@ -261,7 +262,7 @@ class LevelSystem:
             Dinv[i] = (C, d)
             if i < L - 1:
                 Y[i] = _trtrs(C, B[i] / d[:, None], lower=1)[0]
-                Dt = D[i + 1] - Y[i].T @ Y[i]
+                Dt = _syrk(-1.0, Y[i], beta=1.0, c=D[i + 1], trans=1, lower=1)  # the lower triangle: all potrf reads
         return Dinv, Y
 
     def solve(self, fac, rhs: np.ndarray) -> np.ndarray:
@@ -292,15 +293,16 @@ class LevelSystem:
         Z_LL = D~_L^-1, Z_i,i+1 = -G_i Z_i+1,i+1, Z_ii = D~_i^-1 + G_i Z_i+1,i+1 G_i^T."""
         Dinv, Y = fac
         L = self.n_levels
-        Z = np.zeros(self.size)
+        Z = np.empty(self.size)  # every block is written
         zd, zo = self.blocks(Z)
         zd[L - 1][:] = _cho_inverse(*Dinv[L - 1])
         for i in range(L - 2, -1, -1):
             C, d = Dinv[i]
             G = _trtrs(C, Y[i], lower=1, trans=1)[0] / d[:, None]
-            GZ = G @ zd[i + 1]
-            zo[i][:] = -GZ
-            zd[i][:] = _cho_inverse(C, d) + GZ @ G.T
+            np.matmul(G, zd[i + 1], out=zo[i])
+            zo[i] *= -1.0
+            np.matmul(zo[i], G.T, out=zd[i])
+            np.subtract(_cho_inverse(C, d), zd[i], out=zd[i])
         return Z
 
 
@@ -310,9 +312,12 @@ CHORD_LIMIT_M = 1.0  # the normal matrix is kept for the next iteration only aft
 
 def _cho_inverse(C, d):
     """D~^-1, full (symmetric), from its factor."""
-    inv = _potri(C, lower=1)[0]
-    inv = np.tril(inv) + np.tril(inv, -1).T
-    return inv / d[:, None] / d[None, :]
+    inv = _potri(C, lower=1)[0]  # the lower triangle (C's upper is clean: zeros above)
+    inv = inv + inv.T
+    inv[np.diag_indices_from(inv)] *= 0.5
+    inv /= d[:, None]
+    inv /= d[None, :]
+    return inv
 
 
 def _bfs_levels(adj: sp.csr_matrix, position: np.ndarray, width: Optional[float] = None) -> np.ndarray:
