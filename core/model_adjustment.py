@@ -57,6 +57,7 @@ from scipy.linalg.lapack import dpotri as _potri
 from scipy.linalg.lapack import dtrtrs as _trtrs
 
 from .batched import inv3, skew, sum_by
+from .sparse_normal import summation_operator
 from .geometry import rotation_matrix
 from .reliability import (
     INSEPARABLE_RHO,
@@ -187,13 +188,15 @@ class LevelSystem:
 
     ``pairs`` (a, b) are the coupled models (both orders, and (a, a)); levels are found by a
     breadth-first search from the models at one end of the block (``position``: a coordinate per
-    model along the block's long axis), so coupled models are at most one level apart.
+    model along the block's long axis), so coupled models are at most one level apart; consecutive levels are
+    merged while together they hold at most ``merged_models`` models.
     """
 
-    def __init__(self, n_models: int, pair_a: np.ndarray, pair_b: np.ndarray, position: np.ndarray):
+    def __init__(self, n_models: int, pair_a: np.ndarray, pair_b: np.ndarray, position: np.ndarray,
+                 merged_models: int = 1):
         M = n_models
         adj = sp.csr_matrix((np.ones(len(pair_a)), (pair_a, pair_b)), shape=(M, M))
-        self.level = _bfs_levels(adj, position)
+        self.level = _merge_small_levels(_bfs_levels(adj, position), merged_models)
         L = int(self.level.max()) + 1 if M else 0
         self.n_levels = L
         order = np.argsort(self.level, kind="stable")
@@ -320,6 +323,23 @@ def _cho_inverse(C, d):
     return inv
 
 
+MERGED_LEVEL_MODELS = 4  # consecutive levels are merged up to this many models: below it a level's dense
+#                          algebra costs less than the calls around it (a 1000-photo strip has 499 levels of 2)
+
+
+def _merge_small_levels(level: np.ndarray, most: int) -> np.ndarray:
+    """Consecutive levels merged while together they hold at most ``most`` models (a level larger than that
+    stays alone): coupled models stay in the same or adjacent levels, the system block tridiagonal."""
+    sizes = np.bincount(level)
+    group, total, g = np.zeros(len(sizes), np.intp), 0, 0
+    for i, n in enumerate(sizes.tolist()):
+        if total and total + n > most:
+            g, total = g + 1, 0
+        group[i] = g
+        total += n
+    return group[level]
+
+
 def _bfs_levels(adj: sp.csr_matrix, position: np.ndarray, width: Optional[float] = None) -> np.ndarray:
     """Breadth-first levels from the models at the low end of ``position`` (the first ``width``),
     per connected component; coupled models end up in the same or adjacent levels."""
@@ -343,18 +363,23 @@ def _bfs_levels(adj: sp.csr_matrix, position: np.ndarray, width: Optional[float]
 
 
 # ----------------------------------------------------------------------------- the adjustment
-class _Sums:
-    """Sums of rows by a fixed index, ``out[j] = sum of values[i] with index[i] == j``, as one sparse product
-    (the index is built once per adjustment; for many columns much faster than bincount or reduceat)."""
+def _summed(operator, values: np.ndarray) -> np.ndarray:
+    """The rows of ``values`` (m, ...) summed by a ``core.sparse_normal.summation_operator`` (n, m): (n, ...)."""
+    return np.asarray(operator @ values.reshape(len(values), -1)).reshape((operator.shape[0],) + values.shape[1:])
 
-    def __init__(self, index: np.ndarray, n: int):
-        m = len(index)
-        self.n = n
-        self.matrix = sp.csr_matrix((np.ones(m), (np.asarray(index, np.intp), np.arange(m))), shape=(n, m))
 
-    def __call__(self, values: np.ndarray) -> np.ndarray:
-        out = self.matrix @ values.reshape(len(values), -1)
-        return np.asarray(out).reshape((self.n,) + values.shape[1:])
+PAIR_CHUNK = 4096  # point pairs a chunk: their (chunk, 7, 7) products stay in the cache, no large temporaries
+
+
+@dataclass
+class _PairChunk:
+    """A run of point pairs (sorted by model pair) covering whole model pairs ``models`` (a slice of them)."""
+
+    pairs: slice
+    models: slice
+    model_sum: object  # (models, pairs) summation operator
+    rows: np.ndarray  # the model rows the chunk's pairs start from (a; b of the pairs across levels)
+    row_sum: object  # (rows, pairs + pairs across levels) summation operator
 
 
 def _pairs(mg: np.ndarray, G: int):
@@ -378,27 +403,41 @@ class _Adjuster:
         self.pa, self.pb = _pairs(prob.mg, G)
         wa, wb = prob.mw[self.pa], prob.mw[self.pb]
         position = self._positions()
-        self.levels = LevelSystem(M, wa, wb, position)
+        self.levels = LevelSystem(M, wa, wb, position, MERGED_LEVEL_MODELS)
         self.keep = self.levels.stored(wa, wb)
         ii = np.arange(M)
         self.flat_diag, _ = self.levels.flat_index(ii, ii)
         # the point pairs stored, sorted by their pair of models: the Schur blocks of a model pair are summed
-        # over its common points first (a sparse sum over segments), then scattered once per model pair
+        # over its common points (a sparse sum), then scattered once per model pair; in chunks
         ka, kb = self.pa[self.keep], self.pb[self.keep]
         key = prob.mw[ka].astype(np.int64) * M + prob.mw[kb]
         pair_order = np.argsort(key, kind="stable")
         sk = key[pair_order]
-        starts = np.flatnonzero(np.r_[True, sk[1:] != sk[:-1]]) if len(sk) else np.zeros(0, np.intp)
-        self.pair_segment = np.cumsum(np.r_[False, sk[1:] != sk[:-1]]) if len(sk) else np.zeros(0, np.intp)
-        self.model_pairs = _Sums(self.pair_segment, len(starts))
-        self.flat_models, _ = self.levels.flat_index(sk[starts] // M, sk[starts] % M)
+        keys, segment = np.unique(sk, return_inverse=True)
+        self.pair_segment = segment
+        self.flat_models, _ = self.levels.flat_index(keys // M, keys % M)
         self.pa_sorted, self.pb_sorted = ka[pair_order], kb[pair_order]
-        self.by_model = _Sums(prob.mw, M)
-        self.by_point = _Sums(prob.mg, G)
+        self.by_model = summation_operator(prob.mw, M)
+        self.by_point = summation_operator(prob.mg, G)
         # the pairs across levels (a, b) stand for (b, a) too: the statistics need both
         lv = self.levels.level[prob.mw]
         self.other = lv[self.pa_sorted] != lv[self.pb_sorted]
-        self.by_row_pairs = _Sums(np.r_[self.pa_sorted, self.pb_sorted[self.other]], len(prob.mw))
+        self.chunks = self._chunks(np.searchsorted(segment, np.arange(len(keys) + 1)))
+
+    def _chunks(self, seg_start: np.ndarray) -> list[_PairChunk]:
+        """The pairs in chunks of about ``PAIR_CHUNK`` that end where a model pair ends."""
+        out, m0 = [], 0
+        n_models = len(seg_start) - 1
+        while m0 < n_models:
+            m1 = max(int(np.searchsorted(seg_start, seg_start[m0] + PAIR_CHUNK, side="right")) - 1, m0 + 1)
+            m1 = min(m1, n_models)
+            sl = slice(int(seg_start[m0]), int(seg_start[m1]))
+            a, b, o = self.pa_sorted[sl], self.pb_sorted[sl], self.other[sl]
+            rows, local = np.unique(np.r_[a, b[o]], return_inverse=True)
+            out.append(_PairChunk(sl, slice(m0, m1), summation_operator(self.pair_segment[sl] - m0, m1 - m0), rows,
+                                  summation_operator(local, len(rows))))
+            m0 = m1
+        return out
 
     def _positions(self) -> np.ndarray:
         """Every model's position along the long axis of the block (start values)."""
@@ -436,30 +475,31 @@ class _Adjuster:
         p = self.prob
         Pe = (mwt @ e[..., None])[..., 0]
         bw = -_jt(J[:, :, 0], Pe)
-        bg = self.by_point(Pe) - sum_by(cwt * ec, p.cg, self.G)
+        bg = _summed(self.by_point, Pe) - sum_by(cwt * ec, p.cg, self.G)
         if matrix is not None:
-            rhs = self.by_model(bw - (matrix["WV"] @ bg[p.mg][..., None])[..., 0])
+            rhs = _summed(self.by_model, bw - (matrix["WV"] @ bg[p.mg][..., None])[..., 0])
             return dict(matrix, rhs=rhs.ravel(), bg=bg)
         JtP = np.transpose(J, (0, 2, 1)) @ mwt  # (n, 7, 3)
-        V = self.by_point(mwt)
+        V = _summed(self.by_point, mwt)
         V[:, [0, 1, 2], [0, 1, 2]] += sum_by(cwt, p.cg, self.G)
         Vinv = inv3(V)
         determined = np.diagonal(Vinv, axis1=1, axis2=2) > 0
         Wm = -JtP  # (n, 7, 3): the block of (model, point)
         # reduced system S = U - sum W V^-1 W^T over pairs on a point; rhs = b_w - sum W V^-1 b_g
         WV = Wm @ Vinv[p.mg]
-        blocks = WV[self.pa_sorted] @ JtP[self.pb_sorted].transpose(0, 2, 1)  # (pairs, 7, 7): -W V^-1 W^T
         buf = np.zeros(self.levels.size)
-        buf[self.flat_models.ravel()] = self.model_pairs(blocks).ravel()
-        buf[self.flat_diag.ravel()] += self.by_model(JtP @ J).ravel()  # U
-        rhs = self.by_model(bw - (WV @ bg[p.mg][..., None])[..., 0])
+        for ch in self.chunks:  # -W V^-1 W^T of the point pairs, summed by model pair
+            blocks = WV[self.pa_sorted[ch.pairs]] @ JtP[self.pb_sorted[ch.pairs]].transpose(0, 2, 1)
+            buf[self.flat_models[ch.models].ravel()] = (ch.model_sum @ blocks.reshape(-1, NP * NP)).ravel()
+        buf[self.flat_diag.ravel()] += _summed(self.by_model, JtP @ J).ravel()  # U
+        rhs = _summed(self.by_model, bw - (WV @ bg[p.mg][..., None])[..., 0])
         return dict(buf=buf, rhs=rhs.ravel(), Vinv=Vinv, bg=bg, Wm=Wm, WV=WV, determined=determined)
 
     def step(self, ne, fac):
         p = self.prob
         d = self.levels.solve(fac, ne["rhs"]).reshape(-1, NP)
         WtD = (np.transpose(ne["Wm"], (0, 2, 1)) @ d[p.mw][..., None])[..., 0]
-        dX = (ne["Vinv"] @ (ne["bg"] - self.by_point(WtD))[..., None])[..., 0]
+        dX = (ne["Vinv"] @ (ne["bg"] - _summed(self.by_point, WtD))[..., None])[..., 0]
         return d, dX
 
 
@@ -597,15 +637,18 @@ def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha, linearised=None) -> d
         fac = A.levels.factor(ne["buf"], p.model_names or None)
     Z = A.levels.selected_inverse(fac)
     Vinv = ne["Vinv"]
-    # Z blocks of the stored point pairs (a, b); the pairs across levels stand for (b, a) too, with Z_ba = Z_ab^T
-    pa, pb, other = A.pa_sorted, A.pb_sorted, A.other
-    Zab = Z[A.flat_models][A.pair_segment]  # (k, 7, 7)
+    # Q_ag = -sum_b Z_ab W_bg V^-1 (model row o_a = (a, g)) over the point pairs (a, b), in chunks; a pair across
+    # levels stands for (b, a) too, with Z_ba = Z_ab^T
+    Zm = Z[A.flat_models]  # (model pairs, 7, 7)
     WVn = ne["WV"]  # (n, 7, 3): W_og V_g^-1 for every model row
-    # Q_ag = -sum_b Z_ab W_bg V^-1 (model row o_a = (a, g))
-    ZW = np.concatenate([Zab @ WVn[pb], np.transpose(Zab[other], (0, 2, 1)) @ WVn[pa[other]]])
-    Qwg = -A.by_row_pairs(ZW)  # (n, 7, 3)
+    Qwg = np.zeros_like(WVn)
+    for ch in A.chunks:
+        a, b, o = A.pa_sorted[ch.pairs], A.pb_sorted[ch.pairs], A.other[ch.pairs]
+        Zab = Zm[A.pair_segment[ch.pairs]]
+        ZW = np.concatenate([Zab @ WVn[b], np.transpose(Zab[o], (0, 2, 1)) @ WVn[a[o]]])
+        Qwg[ch.rows] -= _summed(ch.row_sum, ZW)
     # Q_gg = V^-1 + V^-1 sum_ab W_ag^T Z_ab W_bg V^-1 = V^-1 - sum_a (W_ag V^-1)^T Q_ag
-    Qgg = Vinv - A.by_point(np.transpose(WVn, (0, 2, 1)) @ Qwg)
+    Qgg = Vinv - _summed(A.by_point, np.transpose(WVn, (0, 2, 1)) @ Qwg)
     Qww = Z[A.flat_diag]  # (M, 7, 7)
     Jq = J @ Qwg  # (n, 3, 3)
     q = J @ Qww[p.mw] @ np.transpose(J, (0, 2, 1)) - Jq - np.transpose(Jq, (0, 2, 1)) + Qgg[p.mg]
