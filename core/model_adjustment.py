@@ -309,8 +309,7 @@ class LevelSystem:
         return Z
 
 
-FINAL_LINEARISATION_M = 1e-3  # below this change (m) the normal matrix is renewed for the last steps
-CHORD_LIMIT_M = 1.0  # the normal matrix is kept for the next iteration only after a step below this (m)
+CHORD_RATE = 0.25  # the normal matrix is kept while every step is at most this fraction of the one before
 
 
 def _cho_inverse(C, d):
@@ -536,7 +535,8 @@ def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -
     def gauss_newton(s, R, t, X):
         """Gauss-Newton with the normal matrix of the first linearisation kept while it contracts well
         (the chord method: the problem is nearly linear once the rotations are close), refactored when
-        a step does not shrink the change at least by half."""
+        a step is more than ``CHORD_RATE`` of the one before (at that rate the last step, below the
+        tolerance, is within a third of the remaining error)."""
         nonlocal total_it, final
         change, previous, fixed, fresh = np.inf, np.inf, None, False
         for it in range(cfg.max_iterations):
@@ -549,8 +549,11 @@ def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -
             else:
                 ne = A.normals(e, J, ec, mwt, cwt, matrix=fixed[0])
             d, dX = A.step(ne, fixed[1])
-            s, R, t, X = _update(s, R, t, X, d, dX)
             change = float(max(np.abs(dX).max(initial=0.0), np.abs(d[:, 4:]).max(initial=0.0)))
+            if not fresh and not change <= previous:
+                fixed = None  # a chord step that does not contract is not taken: a fresh linearisation here
+                continue
+            s, R, t, X = _update(s, R, t, X, d, dX)
             if not np.isfinite(change) or change > 1e7:
                 raise SolveError("model adjustment: the solution diverged (too little control to fix the block's "
                                  "datum, or models that do not fit together: check the control and the strips' "
@@ -559,10 +562,8 @@ def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -
                 # the statistics reuse a factorisation made within a tolerance of the solution
                 final = fixed if fresh else None
                 return s, R, t, X, True, change
-            if change < FINAL_LINEARISATION_M and not fresh:
-                fixed = None  # the last steps with a fresh matrix, which the statistics then reuse
-            elif change > 0.5 * previous or change > CHORD_LIMIT_M:
-                fixed = None  # still far from the solution, or not contracting: a fresh linearisation
+            if change > CHORD_RATE * previous:
+                fixed = None  # not contracting fast enough: a fresh linearisation
             previous = change
         return s, R, t, X, False, change
 
