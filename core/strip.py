@@ -73,7 +73,6 @@ class Join:
     rms_model: float  # RMS of the discrepancies, model units (base = 1)
     max_model: float
     scale: float  # scale factor of the window onto the strip
-    discrepancies: dict[str, list[float]]  # id -> [dX, dY, dZ] in strip units ("C:<photo>" for centres)
 
 
 @dataclass
@@ -125,8 +124,6 @@ def chain_windows(run: WindowRun, window_ids: list[int]) -> StripModel:
     dst = np.concatenate([dst_c, xyz[rows_prev]])
     grp = np.concatenate([grp_c, pw[rows_later] - 1])
     is_point = np.r_[np.zeros(len(src_c), bool), np.ones(len(rows_later), bool)]
-    labels = np.r_[[f"C:{photo_ids[cphoto[j + 1, s]]}" for j in range(J) for s in range(k - 1)],
-                   [all_pts[g] for g in gid[rows_later]]] if J else np.array([])
     joins: list[Join] = []
     T_scale, T_R, T_t = np.ones(W), np.tile(np.eye(3), (W, 1, 1)), np.zeros((W, 3))
     if J:
@@ -137,26 +134,17 @@ def chain_windows(run: WindowRun, window_ids: list[int]) -> StripModel:
                              f"only {int(cnt[j])} common centres/points", wins[j + 1].photo_ids)
         sc, R, t, _ = similarity_closed_form_batched(src, dst, grp, J)
         d = dst - (sc[grp, None] * (R[grp] @ src[..., None])[..., 0] + t[grp])
-        for j in range(J):  # compose: strip <- window j <- window j+1
-            T_scale[j + 1] = T_scale[j] * sc[j]
-            T_R[j + 1] = T_R[j] @ R[j]
-            T_t[j + 1] = T_scale[j] * T_R[j] @ t[j] + T_t[j]
+        T_scale, T_R, T_t = _compose(sc, R, t)  # strip <- window j <- window j+1
         # discrepancies in strip units (the join's window j expressed in the strip)
-        d_strip = T_scale[grp, None] * (T_R[grp] @ d[..., None])[..., 0]
-        norm = np.linalg.norm(d_strip, axis=1)
+        norm = T_scale[grp] * np.linalg.norm(d, axis=1)
         n_c = np.bincount(grp[~is_point], minlength=J)
         rms = np.sqrt(np.bincount(grp, weights=norm ** 2, minlength=J) / cnt)
         mx = np.zeros(J)
         np.maximum.at(mx, grp, norm)
-        starts = np.r_[0, np.cumsum(cnt)[:-1]]
-        by_join = np.argsort(grp, kind="stable").tolist()
-        label_list, d_list = labels.tolist(), d_strip.tolist()
-        starts, cnt, n_c, rms, mx, sc_list = starts.tolist(), cnt.tolist(), n_c.tolist(), rms.tolist(), mx.tolist(), sc.tolist()
-        for j in range(J):
-            rows = by_join[starts[j]:starts[j] + cnt[j]]
-            joins.append(Join(index=window_ids[j + 1], photos=wins[j + 1].photo_ids, common_centres=n_c[j],
-                              common_points=cnt[j] - n_c[j], rms_model=rms[j], max_model=mx[j], scale=sc_list[j],
-                              discrepancies={label_list[r]: d_list[r] for r in rows}))
+        cnt, n_c, rms, mx, sc_list = cnt.tolist(), n_c.tolist(), rms.tolist(), mx.tolist(), sc.tolist()
+        joins = [Join(index=window_ids[j + 1], photos=wins[j + 1].photo_ids, common_centres=n_c[j],
+                      common_points=cnt[j] - n_c[j], rms_model=rms[j], max_model=mx[j], scale=sc_list[j])
+                 for j in range(J)]
     # every window's points and centres into the strip, averaged
     P = T_scale[pw, None] * (T_R[pw] @ xyz[..., None])[..., 0] + T_t[pw]
     cnt_g = np.bincount(gid, minlength=G)
@@ -166,15 +154,26 @@ def chain_windows(run: WindowRun, window_ids: list[int]) -> StripModel:
     cp = cphoto.ravel()
     cnt_p = np.bincount(cp, minlength=len(photo_ids))
     Cm = np.stack([np.bincount(cp, weights=C[:, i], minlength=len(photo_ids)) for i in range(3)], 1) / cnt_p[:, None]
-    M = rotation_matrix(eo[..., 3:])  # (W, k, 3, 3)
-    rot: dict[str, np.ndarray] = {}
-    for w in range(W):
-        for s_ in range(k):
-            pid = photo_ids[cphoto[w, s_]]
-            if pid not in rot:
-                rot[pid] = M[w, s_] @ T_R[w].T
+    # every photo's rotation from the first window it is in (photos are numbered in that order)
+    _, first = np.unique(cphoto.ravel(), return_index=True)
+    wf, sf = np.divmod(first, k)
+    rot = dict(zip(photo_ids, rotation_matrix(eo[wf, sf, 3:]) @ np.transpose(T_R[wf], (0, 2, 1))))
     return StripModel(photo_ids, {p: Cm[i] for i, p in enumerate(photo_ids)}, rot,
                       {q: Pm[i] for i, q in enumerate(all_pts)}, joins)
+
+
+def _compose(scale: np.ndarray, R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The similarities of windows 0..J into window 0 from the joins j (window j+1 onto window j):
+    T_0 = I, T_j+1 = T_j o (scale_j, R_j, t_j)."""
+    J = len(scale)
+    T_scale, T_R, T_t = np.ones(J + 1), np.tile(np.eye(3), (J + 1, 1, 1)), np.zeros((J + 1, 3))
+    T_scale[1:] = np.cumprod(scale)
+    sr = [np.eye(3)]
+    for j in range(J):  # the rotations in sequence (a 3 x 3 product each, in Python floats' time)
+        sr.append(sr[-1] @ R[j])
+    T_R[:] = sr
+    T_t[1:] = np.cumsum(T_scale[:-1, None] * (T_R[:-1] @ t[..., None])[..., 0], axis=0)
+    return T_scale, T_R, T_t
 
 
 # ----------------------------------------------------------------------------- control
