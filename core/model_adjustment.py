@@ -1019,70 +1019,82 @@ def _start_points(project, wrun, strips_windows, ctrl, cxyz, cW, config, warning
     from .strip import apply_fit, chain_windows, fit_to_control
 
     models = [chain_windows(wrun, ids) for ids in strips_windows if ids]
-    known: dict[str, list[np.ndarray]] = {}
-    cindex = {q: i for i, q in enumerate(ctrl)}
-    placed = [False] * len(models)
+    index: dict[str, int] = {}  # every point and centre of every strip
+    strips = []  # per strip: the indices of its points then its centres, their model coordinates
+    for m in models:
+        names = [*m.points, *(CENTRE_PREFIX + p for p in m.centres)]
+        strips.append((np.array([index.setdefault(q, len(index)) for q in names], np.intp),
+                       np.array([*m.points.values(), *m.centres.values()]).reshape(-1, 3)))
+    G = len(index)
+    ctrl_of = np.full(G, -1, np.intp)  # the control row of a point (centres are never control)
+    for c, q in enumerate(ctrl):
+        if q in index:
+            ctrl_of[index[q]] = c
+    is_centre = np.zeros(G, bool)
+    is_centre[[i for q, i in index.items() if q.startswith(CENTRE_PREFIX)]] = True
+    total, count = np.zeros((G, 3)), np.zeros(G, np.intp)  # the sum and number of the positions placed
+    placed = np.zeros(len(models), bool)
     fits = [None] * len(models)
     tie_sigma = start_tie_sigma_m(cW, config)
     tie_w = 1.0 / tie_sigma ** 2
-    n_ctrl_of = [len(m.points.keys() & cindex.keys()) for m in models]
-
-    def mean_of(q):
-        v = known[q]
-        return v[0] if len(v) == 1 else np.mean(v, axis=0)
-
+    n_ctrl_of = np.array([int((ctrl_of[ids] >= 0).sum()) for ids, _ in strips])
+    order = []
     for _ in range(len(models)):
-        def score(i):
-            return n_ctrl_of[i] * 10 + len(models[i].points.keys() & known.keys())
-        cand = [i for i in range(len(models)) if not placed[i]]
-        si = max(cand, key=score)
-        m = models[si]
-        src, dst, Ws = [], [], []
-        n_ctrl = 0
-        for q, x in m.points.items():
-            if q in cindex:
-                src.append(x)
-                dst.append(cxyz[cindex[q]])
-                Ws.append(cW[cindex[q]])
-                n_ctrl += 1
-            elif q in known:
-                src.append(x)
-                dst.append(mean_of(q))
-                Ws.append(np.full(3, tie_w))
-        centres = {CENTRE_PREFIX + p: c for p, c in m.centres.items()}
-        for q, x in centres.items():
-            if q in known:
-                src.append(x)
-                dst.append(mean_of(q))
-                Ws.append(np.full(3, tie_w))
-        if len(src) < 3:
+        score = [-1 if placed[i] else n_ctrl_of[i] * 10 + int(((count[ids] > 0) & ~is_centre[ids]).sum())
+                 for i, (ids, _) in enumerate(strips)]
+        si = int(np.argmax(score))
+        m, (ids, xyz) = models[si], strips[si]
+        c = ctrl_of[ids]
+        is_c = c >= 0
+        known = ~is_c & (count[ids] > 0)
+        use = is_c | known  # control, then points and centres of strips already placed (as they come)
+        n_ctrl = int(is_c.sum())
+        if use.sum() < 3:
             raise SolveError(f"too little control to place the strip {m.photo_ids[0]}..{m.photo_ids[-1]}: it sees "
                              f"{n_ctrl} control point(s) (a 3D similarity needs 3 with X, Y and Z, or 2 with X and Y "
-                             f"and 3 with Z) and {len(src) - n_ctrl} point(s) of strips already placed", m.photo_ids)
+                             f"and 3 with Z) and {int(use.sum()) - n_ctrl} point(s) of strips already placed",
+                             m.photo_ids)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            dst = np.where(is_c[:, None], cxyz[c], total[ids] / count[ids, None])[use]
+        W = np.where(is_c[:, None], cW[c], tie_w)[use]
         try:
-            fit = fit_to_control(np.array(src), np.array(dst), np.array(Ws),
-                                 np.array([m.centres[p] for p in m.photo_ids]),
+            fit = fit_to_control(xyz[use], dst, W, np.array([m.centres[p] for p in m.photo_ids]),
                                  config.polynomial_degree if n_ctrl else 0)
         except SolveError as exc:
             raise SolveError(f"strip of photos {m.photo_ids[0]}..{m.photo_ids[-1]}: {exc}", m.photo_ids) from None
         fits[si] = fit
-        ids = list(m.points) + list(centres)
-        g = apply_fit(fit, np.array([m.points[q] for q in m.points] + list(centres.values())))
-        for q, x in zip(ids, g):
-            known.setdefault(q, []).append(x)
+        g = apply_fit(fit, xyz)
+        total[ids] += g
+        count[ids] += 1
+        order.append((ids, g))
         placed[si] = True
-    names = list(known)
-    ties = None
-    multi = {q: np.array(v) for q, v in known.items() if len(v) > 1 and q not in cindex
-             and not q.startswith(CENTRE_PREFIX)}
-    if multi:
-        dev = np.concatenate([v - v.mean(axis=0) for v in multi.values()])
-        worst = max(multi, key=lambda q: float(np.ptp(multi[q], axis=0).max()))
-        ties = {"points": len(multi), "rms_m": (np.sqrt((dev ** 2).mean(axis=0)) * np.sqrt(2)).tolist(),
-                "worst": worst, "worst_m": float(np.ptp(multi[worst], axis=0).max()),
-                "sigma_m": [tie_sigma] * 3, "stage": "start (before the model adjustment)"}
-    return _Positions({q: i for i, q in enumerate(names)}, np.array([mean_of(q) for q in names]),
-                      models, fits, ties)
+    values = total / np.maximum(count, 1)[:, None]
+    return _Positions(index, values, models, fits, _start_ties(order, values, count, ctrl_of, is_centre, index,
+                                                               tie_sigma))
+
+
+def _start_ties(placed: list[tuple[np.ndarray, np.ndarray]], mean: np.ndarray, count: np.ndarray, ctrl_of, is_centre,
+                index: dict[str, int], tie_sigma: float) -> Optional[dict]:
+    """How the placed strips agree at the points they share (not control, not centres): the RMS of the
+    positions' deviations from their mean x sqrt(2) (a difference's) and the worst point's spread."""
+    ids = np.concatenate([i for i, _ in placed])
+    g = np.concatenate([x for _, x in placed])
+    multi = (count > 1) & (ctrl_of < 0) & ~is_centre
+    rows = multi[ids]
+    if not rows.any():
+        return None
+    ids, g = ids[rows], g[rows]
+    dev = g - mean[ids]
+    hi = np.full((len(mean), 3), -np.inf)
+    lo = np.full((len(mean), 3), np.inf)
+    np.maximum.at(hi, ids, g)
+    np.minimum.at(lo, ids, g)
+    spread = np.where(multi, (hi - lo).max(axis=1), -np.inf)
+    names = list(index)
+    w = int(np.argmax(spread))
+    return {"points": int(multi.sum()), "rms_m": (np.sqrt((dev ** 2).mean(axis=0)) * np.sqrt(2)).tolist(),
+            "worst": names[w], "worst_m": float(spread[w]), "sigma_m": [tie_sigma] * 3,
+            "stage": "start (before the model adjustment)"}
 
 
 # ----------------------------------------------------------------------------- the stage
