@@ -377,8 +377,8 @@ class _PairChunk:
     pairs: slice
     models: slice
     model_sum: object  # (models, pairs) summation operator
-    rows: np.ndarray  # the model rows the chunk's pairs start from (a; b of the pairs across levels)
-    row_sum: object  # (rows, pairs + pairs across levels) summation operator
+    rows: np.ndarray  # the model rows of the chunk's pairs
+    row_sum: object  # (rows, 2 pairs) summation operator: the pairs' a, then their b
 
 
 def _pairs(mg: np.ndarray, G: int):
@@ -403,24 +403,28 @@ class _Adjuster:
         wa, wb = prob.mw[self.pa], prob.mw[self.pb]
         position = self._positions()
         self.levels = LevelSystem(M, wa, wb, position, MERGED_LEVEL_MODELS)
-        self.keep = self.levels.stored(wa, wb)
         ii = np.arange(M)
         self.flat_diag, _ = self.levels.flat_index(ii, ii)
-        # the point pairs stored, sorted by their pair of models: the Schur blocks of a model pair are summed
-        # over its common points (a sparse sum), then scattered once per model pair; in chunks
-        ka, kb = self.pa[self.keep], self.pb[self.keep]
+        # the pairs of rows of different models on a point, once each, in the orientation (a, b) the level system
+        # stores (level(a) < level(b), or the same level and a < b; there (b, a) is stored as well, transposed),
+        # sorted by their pair of models: the Schur blocks of a model pair are summed over its common points (a
+        # sparse sum), then scattered once per model pair; in chunks. A row's pair with itself is the model's own.
+        lv = self.levels.level
+        la, lb = lv[wa], lv[wb]
+        one = (self.pa != self.pb) & ((la < lb) | ((la == lb) & ((wa < wb) | ((wa == wb) & (self.pa < self.pb)))))
+        ka, kb = self.pa[one], self.pb[one]
         key = prob.mw[ka].astype(np.int64) * M + prob.mw[kb]
         pair_order = np.argsort(key, kind="stable")
         sk = key[pair_order]
         keys, segment = np.unique(sk, return_inverse=True)
         self.pair_segment = segment
         self.flat_models, _ = self.levels.flat_index(keys // M, keys % M)
+        same = lv[keys // M] == lv[keys % M]
+        self.flat_transposed = self.levels.flat_index(keys[same] % M, keys[same] // M)[0]
+        self.same_level = same
         self.pa_sorted, self.pb_sorted = ka[pair_order], kb[pair_order]
         self.by_model = summation_operator(prob.mw, M)
         self.by_point = summation_operator(prob.mg, G)
-        # the pairs across levels (a, b) stand for (b, a) too: the statistics need both
-        lv = self.levels.level[prob.mw]
-        self.other = lv[self.pa_sorted] != lv[self.pb_sorted]
         self.chunks = self._chunks(np.searchsorted(segment, np.arange(len(keys) + 1)))
 
     def _chunks(self, seg_start: np.ndarray) -> list[_PairChunk]:
@@ -431,8 +435,7 @@ class _Adjuster:
             m1 = max(int(np.searchsorted(seg_start, seg_start[m0] + PAIR_CHUNK, side="right")) - 1, m0 + 1)
             m1 = min(m1, n_models)
             sl = slice(int(seg_start[m0]), int(seg_start[m1]))
-            a, b, o = self.pa_sorted[sl], self.pb_sorted[sl], self.other[sl]
-            rows, local = np.unique(np.r_[a, b[o]], return_inverse=True)
+            rows, local = np.unique(np.r_[self.pa_sorted[sl], self.pb_sorted[sl]], return_inverse=True)
             out.append(_PairChunk(sl, slice(m0, m1), summation_operator(self.pair_segment[sl] - m0, m1 - m0), rows,
                                   summation_operator(local, len(rows))))
             m0 = m1
@@ -486,11 +489,16 @@ class _Adjuster:
         Wm = -JtP  # (n, 7, 3): the block of (model, point)
         # reduced system S = U - sum W V^-1 W^T over pairs on a point; rhs = b_w - sum W V^-1 b_g
         WV = Wm @ Vinv[p.mg]
-        buf = np.zeros(self.levels.size)
-        for ch in self.chunks:  # -W V^-1 W^T of the point pairs, summed by model pair
+        pairs = np.empty((len(self.flat_models), NP, NP))
+        for ch in self.chunks:  # -W_a V^-1 W_b^T of the point pairs, summed by model pair
             blocks = WV[self.pa_sorted[ch.pairs]] @ JtP[self.pb_sorted[ch.pairs]].transpose(0, 2, 1)
-            buf[self.flat_models[ch.models].ravel()] = (ch.model_sum @ blocks.reshape(-1, NP * NP)).ravel()
-        buf[self.flat_diag.ravel()] += _summed(self.by_model, JtP @ J).ravel()  # U
+            pairs[ch.models] = (ch.model_sum @ blocks.reshape(-1, NP * NP)).reshape(-1, NP, NP)
+        buf = np.zeros(self.levels.size)
+        buf[self.flat_models.ravel()] = pairs.ravel()
+        buf[self.flat_transposed.ravel()] += np.transpose(pairs[self.same_level], (0, 2, 1)).ravel()
+        # every row's own: U - W V^-1 W^T = J^T P (J - V^-1 P J)
+        own = JtP @ (J - Vinv[p.mg] @ np.transpose(JtP, (0, 2, 1)))
+        buf[self.flat_diag.ravel()] += _summed(self.by_model, own).ravel()
         rhs = _summed(self.by_model, bw - (WV @ bg[p.mg][..., None])[..., 0])
         return dict(buf=buf, rhs=rhs.ravel(), Vinv=Vinv, bg=bg, Wm=Wm, WV=WV, determined=determined)
 
@@ -508,11 +516,15 @@ def _jt(y: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def _update(s, R, t, X, d, dX):
+    """The corrections applied: R <- polar(I + [d theta]x) R, the polar factor (the nearest rotation, what an
+    SVD gives) in closed form: c (I + [theta]x) + b theta theta^T, c = 1 / sqrt(1 + |theta|^2), b = (1 - c) / |theta|^2
+    (a rotation by atan |theta| about theta)."""
     s = s * np.exp(d[:, 0])
-    R = (np.eye(3) + skew(d[:, 1:4])) @ R
-    U, _, Vt = np.linalg.svd(R)  # back to a rotation
-    R = U @ Vt
-    return s, R, t + d[:, 4:], X + dX
+    th = d[:, 1:4]
+    r = np.sqrt(1.0 + (th * th).sum(axis=1))
+    c, b = 1.0 / r, 1.0 / (r * (1.0 + r))
+    Q = c[:, None, None] * (np.eye(3) + skew(th)) + b[:, None, None] * (th[:, :, None] * th[:, None, :])
+    return s, Q @ R, t + d[:, 4:], X + dX
 
 
 def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -> ModelSolution:
@@ -638,15 +650,15 @@ def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha, linearised=None) -> d
         fac = A.levels.factor(ne["buf"], p.model_names or None)
     Z = A.levels.selected_inverse(fac)
     Vinv = ne["Vinv"]
-    # Q_ag = -sum_b Z_ab W_bg V^-1 (model row o_a = (a, g)) over the point pairs (a, b), in chunks; a pair across
-    # levels stands for (b, a) too, with Z_ba = Z_ab^T
+    # Q_ag = -sum_b Z_ab W_bg V^-1 (model row o_a = (a, g)): the row's own model's block, then the point pairs
+    # (a, b) in chunks, each for both its rows (Z_ba = Z_ab^T)
     Zm = Z[A.flat_models]  # (model pairs, 7, 7)
     WVn = ne["WV"]  # (n, 7, 3): W_og V_g^-1 for every model row
-    Qwg = np.zeros_like(WVn)
+    Qwg = -(Z[A.flat_diag][p.mw] @ WVn)
     for ch in A.chunks:
-        a, b, o = A.pa_sorted[ch.pairs], A.pb_sorted[ch.pairs], A.other[ch.pairs]
+        a, b = A.pa_sorted[ch.pairs], A.pb_sorted[ch.pairs]
         Zab = Zm[A.pair_segment[ch.pairs]]
-        ZW = np.concatenate([Zab @ WVn[b], np.transpose(Zab[o], (0, 2, 1)) @ WVn[a[o]]])
+        ZW = np.concatenate([Zab @ WVn[b], np.transpose(Zab, (0, 2, 1)) @ WVn[a]])
         Qwg[ch.rows] -= _summed(ch.row_sum, ZW)
     # Q_gg = V^-1 + V^-1 sum_ab W_ag^T Z_ab W_bg V^-1 = V^-1 - sum_a (W_ag V^-1)^T Q_ag
     Qgg = Vinv - _summed(A.by_point, np.transpose(WVn, (0, 2, 1)) @ Qwg)
@@ -1259,7 +1271,11 @@ def _add_statistics(report, prob: ModelProblem, sol: ModelSolution, cfg: ModelAd
 def _largest_w(prob: ModelProblem, sol: ModelSolution, n: int = 20) -> list[dict]:
     """The model coordinates with the largest |w| (point, model, axis, v m, r, w, MDB m), for the operator."""
     aw = np.where(np.isfinite(sol.w_model), np.abs(sol.w_model), -1.0)
-    flat = np.argsort(-aw, axis=None)[:n]
+    # by |w| to 8 digits, equal ones (the model coordinates of a point in two models) in row order, not in
+    # the order their rounding happens to give
+    with np.errstate(divide="ignore"):
+        e = 10.0 ** np.floor(np.log10(np.where(aw > 0, aw, 1.0)))
+    flat = np.argsort(-np.round(aw / e, 7) * e, axis=None, kind="stable")[:n]
     out = []
     for f in flat:
         o, a = divmod(int(f), 3)
