@@ -1133,13 +1133,12 @@ def solve_models(project, obs, wrun, strips_windows, method, strip_config, t0, w
                         f"(last change {sol.last_change_m * 1e3:.1f} mm)")
     ground, centres_g, rot_g = {}, {}, {}
     wins = wrun.windows
-    for i, q in enumerate(prob.ground_ids):
-        if not sol.determined[i]:
-            continue
-        if q.startswith(CENTRE_PREFIX):
-            centres_g[q[len(CENTRE_PREFIX):]] = sol.points[i]
-        else:
-            ground[q] = sol.points[i]
+    for q, x, ok in zip(prob.ground_ids, sol.points, sol.determined.tolist()):
+        if ok:
+            if q.startswith(CENTRE_PREFIX):
+                centres_g[q[len(CENTRE_PREFIX):]] = x
+            else:
+                ground[q] = x
     M_all = rotation_matrix(np.stack([w.eo[:, 3:] for w in wins])) @ np.transpose(sol.rotation, (0, 2, 1))[:, None]
     ref = 0 if wrun.k == 2 else 1
     for wi, w in enumerate(wins):
@@ -1182,19 +1181,17 @@ def _add_statistics(report, prob: ModelProblem, sol: ModelSolution, cfg: ModelAd
                                      project.settings.image_sigma_um)
     paired = {(rj["point"], rj["axis"]): rj for rj in sol.rejected if rj["kind"] == "control" and "w_pair" in rj}
     tests = []
-    for c, g in enumerate(prob.cg):
-        for a in range(3):
-            if prob.cp[c, a] <= 0:
-                continue
-            r, w, mdb = float(sol.r_control[c, a]), float(sol.w_control[c, a]), float(sol.mdb_control[c, a])
-            rj = paired.get((prob.ground_ids[g], "XYZ"[a]))
-            if rj is not None and not np.isfinite(w):
-                # a control coordinate not checked on its own (its point in one model): the statistic that
-                # found it is its model coordinate's, with which it is fully correlated
-                r, w, mdb = rj["r_pair"], rj["w_pair"], rj["mdb_pair"]
-            tests.append(ControlTest(prob.ground_ids[g], "XYZ"[a], float(sol.v_control[c, a]),
-                                     float(prob.csigma[c, a]), r, w, mdb,
-                                     flagged=not bool(sol.control_used[c, a])))
+    rows, axes = np.nonzero(prob.cp > 0)
+    for c, a, v, sigma, r, w, mdb, used in zip(
+            rows.tolist(), axes.tolist(), *(x[rows, axes].tolist() for x in (
+                sol.v_control, prob.csigma, sol.r_control, sol.w_control, sol.mdb_control, sol.control_used))):
+        q = prob.ground_ids[prob.cg[c]]
+        rj = paired.get((q, "XYZ"[a]))
+        if rj is not None and not np.isfinite(w):
+            # a control coordinate not checked on its own (its point in one model): the statistic that
+            # found it is its model coordinate's, with which it is fully correlated
+            r, w, mdb = rj["r_pair"], rj["w_pair"], rj["mdb_pair"]
+        tests.append(ControlTest(q, "XYZ"[a], v, sigma, r, w, mdb, flagged=not used))
     report.control_tests = tests
     from .strip import snooping_reason
 
@@ -1223,11 +1220,9 @@ def _add_statistics(report, prob: ModelProblem, sol: ModelSolution, cfg: ModelAd
         "model_stage": {"test": cfg.test, "alpha": cfg.alpha, "rounds": sol.rounds, "critical": model_crit}}
     if report.global_test is not None and not report.global_test.passed:
         report.warnings.append(report.global_test.line() + f"; snooping: {w_reason}")
-    sig = {}
-    for i, q in enumerate(prob.ground_ids):
-        if sol.determined[i] and not q.startswith(CENTRE_PREFIX):
-            sig[q] = window_sigma0 * np.sqrt(np.diagonal(sol.point_cofactor[i]))
-    report.point_sigmas = sig
+    sd = window_sigma0 * np.sqrt(np.diagonal(sol.point_cofactor, axis1=1, axis2=2))
+    report.point_sigmas = {q: x for q, x, ok in zip(prob.ground_ids, sd, sol.determined.tolist())
+                           if ok and not q.startswith(CENTRE_PREFIX)}
     for rj in sol.rejected:
         if rj["kind"] == "control":
             report.warnings.append(f"control {rj['point']} {rj['axis']}: {rj['v_m']:+.3f} m from the adjusted "

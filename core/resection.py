@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .batched import GroupStack
-from .geometry import collinearity_jacobian
+from .geometry import collinearity_jacobian, collinearity_staged
 
 
 @dataclass
@@ -39,17 +39,19 @@ def resect(photo: np.ndarray, xy_mm: np.ndarray, points: np.ndarray, focal_mm: n
         J = J[..., :6]  # X0 Y0 Z0 omega phi kappa
         Nb = groups.gram(J * w[:, None, None], np.concatenate([J, v[..., None]], axis=2))  # (m, 6, 7): N | b
         N, b = Nb[..., :6], Nb[..., 6]
-        N[:, range(6), range(6)] += 1e-12  # keeps a photo without points solvable (it is reported)
-        dx = np.linalg.solve(N, b[..., None])[..., 0]
+        dx = np.linalg.solve(N + np.eye(6) * 1e-12, b[..., None])[..., 0]  # solvable without points (reported)
         dx[converged] = 0.0
         eo += dx
         converged |= np.abs(dx).max(axis=1) < tolerance
         if converged.all():
             break
-    xy_c, J, _ = collinearity_jacobian(eo, points, photo, focal_mm[photo])
-    v = xy_mm - xy_c
-    J = J[..., :6]
-    N = groups.gram(J * w[:, None, None], J)
+    if converged.all():  # the last normal matrix, its step below the tolerance, serves the sigmas
+        v = xy_mm - collinearity_staged(eo, points, photo, focal_mm[photo])[0]
+    else:
+        xy_c, J, _ = collinearity_jacobian(eo, points, photo, focal_mm[photo])
+        v = xy_mm - xy_c
+        J = J[..., :6]
+        N = groups.gram(J * w[:, None, None], J)
     nobs = np.bincount(photo, minlength=m)
     red = 2 * nobs - 6
     vv = np.bincount(photo, weights=(w[:, None] * v * v).sum(1), minlength=m)

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
+import scipy.sparse as sp
 
 from .geometry import angles_from_matrix, rotation_matrix
 from .model import CONTROL_ROLES, ExteriorOrientation, Project
@@ -635,29 +636,26 @@ def strip_breaks(obs: ImageObservations, strip: list[int], k: int) -> list[Strip
     photos sharing fewer than ``MIN_PAIR_POINTS`` points (pairs only: the others carry on through the
     next photo), or three consecutive photos sharing fewer than ``MIN_TRIPLE_POINTS`` (the scale cannot
     be carried from one model to the next: a triplet of them is singular, pairs cannot be chained)."""
-    n_pt = len(obs.point_ids)
-    seen = {}
-    for p in strip:
-        seen[p] = np.zeros(n_pt, bool)
-    use = obs.active
-    for p in strip:
-        seen[p][obs.point_index[use & (obs.photo_index == p)]] = True
+    # the points seen on every photo of the strip (a photo x point incidence), and those shared by two and by
+    # three consecutive photos
+    pos = np.full(len(obs.photo_ids), -1)
+    pos[strip] = np.arange(len(strip))
+    use = obs.active & (pos[obs.photo_index] >= 0)
+    seen = sp.csr_matrix((np.ones(int(use.sum())), (pos[obs.photo_index[use]], obs.point_index[use])),
+                         shape=(len(strip), len(obs.point_ids)))
+    seen.data[:] = 1.0  # a point measured twice on a photo is seen once
+    two = np.asarray(seen[:-1].multiply(seen[1:]).sum(axis=1)).ravel().astype(int).tolist()
+    three = np.asarray(seen[:-2].multiply(seen[1:-1]).multiply(seen[2:]).sum(axis=1)).ravel().astype(int).tolist()
     breaks: list[StripBreak] = []
     min_pair = MIN_PAIR_POINTS.get(k, 1)
-    i = 0
-    while i < len(strip) - 1:
+    for i in range(len(strip) - 1):
         a, b = strip[i], strip[i + 1]
-        c2 = int((seen[a] & seen[b]).sum())
-        if c2 < min_pair:
-            breaks.append(StripBreak([obs.photo_ids[a], obs.photo_ids[b]], c2, i, i + 1))
-            i += 1
+        if two[i] < min_pair:
+            breaks.append(StripBreak([obs.photo_ids[a], obs.photo_ids[b]], two[i], i, i + 1))
             continue
-        if i < len(strip) - 2:
+        if i < len(strip) - 2 and three[i] < MIN_TRIPLE_POINTS and two[i + 1] >= min_pair:
             c = strip[i + 2]
-            c3 = int((seen[a] & seen[b] & seen[c]).sum())
-            if c3 < MIN_TRIPLE_POINTS and int((seen[b] & seen[c]).sum()) >= min_pair:
-                breaks.append(StripBreak([obs.photo_ids[a], obs.photo_ids[b], obs.photo_ids[c]], c3, i + 1, i + 1))
-        i += 1
+            breaks.append(StripBreak([obs.photo_ids[a], obs.photo_ids[b], obs.photo_ids[c]], three[i], i + 1, i + 1))
     return breaks
 
 
@@ -978,7 +976,9 @@ def _resect_all(project, obs: ImageObservations, ground, centres_g, rotations_g,
     ids = obs.photo_ids
     start = np.zeros((len(ids), 6))
     known = np.array([q in ground for q in obs.point_ids], bool)
-    xyz = np.array([ground.get(q, np.zeros(3)) for q in obs.point_ids], float).reshape(-1, 3)
+    xyz = np.zeros((len(obs.point_ids), 3))
+    if known.any():
+        xyz[known] = np.array([ground[q] for q, ok in zip(obs.point_ids, known.tolist()) if ok])
     have = known[obs.point_index] & obs.active
     pts = xyz[obs.point_index]
     oriented = np.array([p in centres_g for p in ids], bool)
@@ -1006,10 +1006,10 @@ def _resect_all(project, obs: ImageObservations, ground, centres_g, rotations_g,
         warnings.append(f"the resection of photo(s) {', '.join(stuck[:10])} reached its iteration cap of "
                         f"{res.iterations} without converging: check their measurements")
     eo = {}
-    for i, p in enumerate(ids):
-        if oriented[i]:
-            e = res.eo[i]
-            eo[p] = ExteriorOrientation(*e[:3], *np.degrees(e[3:]))
+    values = np.concatenate([res.eo[:, :3], np.degrees(res.eo[:, 3:])], axis=1).tolist()
+    for p, e, ok in zip(ids, values, oriented.tolist()):
+        if ok:
+            eo[p] = ExteriorOrientation(*e)
     return eo, {"sigma0": res.sigma0, "redundancy": res.redundancy, "sigmas": res.sigmas, "v_mm": res.v_mm,
                 "rows": sel}
 
@@ -1108,7 +1108,8 @@ def _report(project, obs, wrun: WindowRun, models, fits, ground, eo_ground, res_
                                      v, w, r, flags, flagged, mdb)
     roles = {q: project.point_role(q) for q in obs.point_ids}
     for q in project.points:
-        roles.setdefault(q, project.point_role(q))
+        if q not in roles:
+            roles[q] = project.point_role(q)
     rays = np.bincount(obs.point_index[obs.active], minlength=len(obs.point_ids))
     ray_of = dict(zip(obs.point_ids, rays))
     ctrl_res, check_res = [], []
@@ -1116,12 +1117,11 @@ def _report(project, obs, wrun: WindowRun, models, fits, ground, eo_ground, res_
         g = project.points.get(q)
         if g is None or not (g.role in CONTROL_ROLES or g.role == "check"):
             continue
-        given = np.array([np.nan if c is None else c for c in (g.X, g.Y, g.Z)], float)
-        d = x - given
+        d = [np.nan if c is None else xi - c for xi, c in zip(x.tolist(), (g.X, g.Y, g.Z))]
         if g.role == "horizontal":
             d[2] = np.nan
         if g.role == "vertical":
-            d[:2] = np.nan
+            d[:2] = [np.nan, np.nan]
         item = PointResidual(q, g.role, float(d[0]), float(d[1]), float(d[2]), int(ray_of.get(q, 0)))
         (check_res if g.role == "check" else ctrl_res).append(item)
     vv = sum(w_.sigma0 ** 2 * w_.redundancy for w_ in wrun.windows if w_.redundancy > 0)
@@ -1149,10 +1149,8 @@ def _report(project, obs, wrun: WindowRun, models, fits, ground, eo_ground, res_
         "not_located_removed": sum(1 for e in wrun.not_located if e["action"] == "removed"),
         "not_located_kept": sum(1 for e in wrun.not_located if e["action"] == "kept"),
     }
-    photo_sigmas = {}
-    for i, p in enumerate(obs.photo_ids):
-        s = res_info["sigmas"][i]
-        photo_sigmas[p] = np.concatenate([s[:3], np.degrees(s[3:])])
+    s = res_info["sigmas"]
+    photo_sigmas = dict(zip(obs.photo_ids, np.concatenate([s[:, :3], np.degrees(s[:, 3:])], axis=1)))
     points = dict(ground)
     n_act = int(obs.active.sum())
     msg = (f"{len(wrun.windows)} {kind}s ({counts['unknowns_per_window']} unknowns each), {len(models)} strip(s), "
