@@ -52,6 +52,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse import csgraph
 from scipy.linalg.blas import dsyrk as _syrk
+from scipy.linalg.blas import dtrsm as _trsm
 from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.linalg.lapack import dpotri as _potri
 from scipy.linalg.lapack import dtrtrs as _trtrs
@@ -242,79 +243,92 @@ class LevelSystem:
         return D, B
 
     def factor(self, buf: np.ndarray, names=None):
-        """Block LDL^T: D~_0 = D_0, G_i = D~_i^-1 B_i, D~_{i+1} = D_{i+1} - B_i^T G_i; every D~_i kept as
-        the Cholesky factor of its Jacobi-scaled form, D~_i = diag(d_i) C_i C_i^T diag(d_i), and B_i as
-        Y_i = C_i^-1 diag(d_i)^-1 B_i: then B_i^T G_i = Y_i^T Y_i (a symmetric product) and
-        G_i = diag(d_i)^-1 C_i^-T Y_i (formed only for the selected inverse)."""
+        """Block LDL^T in place of ``buf`` (which it overwrites): D~_0 = D_0, G_i = D~_i^-1 B_i,
+        D~_{i+1} = D_{i+1} - B_i^T G_i; every D~_i kept as the Cholesky factor of its Jacobi-scaled form,
+        D~_i = diag(d_i) U_i^T U_i diag(d_i) (U_i upper triangular, stored column-major where D_i was: its
+        lower triangle row-major), and B_i as Y_i = U_i^-T diag(d_i)^-1 B_i where B_i was: then
+        B_i^T G_i = Y_i^T Y_i (a symmetric product) and G_i = diag(d_i)^-1 U_i^-1 Y_i (formed only for the
+        selected inverse)."""
         D, B = self.blocks(buf)
         L = self.n_levels
-        Dinv, Y = [None] * L, [None] * max(L - 1, 0)
-        Dt = D[0].copy() if L else None
+        U, scales = [None] * L, [None] * L
         for i in range(L):
             # Jacobi scaling keeps the Cholesky test meaningful across the parameters' units
-            d = np.sqrt(np.abs(np.diagonal(Dt)))
+            d = np.sqrt(np.abs(np.diagonal(D[i])))
             d[d == 0] = 1.0
-            C, info = _potrf(Dt / d[:, None] / d[None, :], lower=1, clean=1)
-            if info != 0 or np.diagonal(C).min() < 1e-7:
+            D[i] /= d[:, None]
+            D[i] /= d[None, :]
+            # the column-major view of D_i: its upper triangle is D_i's lower, which alone holds D~_i
+            Ui, info = _potrf(D[i].T, lower=0, clean=1, overwrite_a=1)
+            if info != 0 or np.diagonal(Ui).min() < 1e-7:
                 models = self.order[self.vstart[i] // NP: self.vstart[i] // NP + self.sizes[i]]
                 shown = ", ".join(str(names[m]) if names is not None else str(m) for m in models[:6])
                 raise SolveError("model adjustment: the similarities of the models are not determined near "
                                  f"{shown}: too little control (a block needs 3 full control points, or 2 with "
                                  "X and Y and 3 heights) or a model with too few points common with its "
                                  "neighbours")
-            Dinv[i] = (C, d)
+            U[i], scales[i] = _stored(Ui, D[i].T), d
             if i < L - 1:
-                Y[i] = _trtrs(C, B[i] / d[:, None], lower=1)[0]
-                Dt = _syrk(-1.0, Y[i], beta=1.0, c=D[i + 1], trans=1, lower=1)  # the lower triangle: all potrf reads
-        return Dinv, Y
+                B[i] /= d[:, None]
+                # Y_i^T = B_i^T U_i^-1 (column-major: B_i's memory), then D_i+1 -= Y_i^T Y_i on its lower triangle
+                _stored(_trsm(1.0, U[i], B[i].T, side=1, lower=0, overwrite_b=1), B[i].T)
+                _stored(_syrk(-1.0, B[i].T, beta=1.0, c=D[i + 1].T, lower=0, overwrite_c=1), D[i + 1].T)
+        return U, scales, B, buf
 
     def solve(self, fac, rhs: np.ndarray) -> np.ndarray:
-        """x for S x = rhs, rhs (M * 7,) in model order: forward u_i = C_i^-1 (y_i / d_i),
-        y_{i+1} -= Y_i^T u_i; backward x_i = diag(d_i)^-1 C_i^-T (u_i - Y_i x_{i+1})."""
-        Dinv, Y = fac
+        """x for S x = rhs, rhs (M * 7,) in model order: forward u_i = U_i^-T (y_i / d_i),
+        y_{i+1} -= Y_i^T u_i; backward x_i = diag(d_i)^-1 U_i^-1 (u_i - Y_i x_{i+1})."""
+        U, scales, Y, _ = fac
         y = rhs.reshape(-1, NP)[self.order].ravel()
         L = self.n_levels
         seg = [slice(self.vstart[i], self.vstart[i] + self.n[i]) for i in range(L)]
         u = [None] * L
         for i in range(L):
-            C, d = Dinv[i]
             yi = y[seg[i]]
             if i:
                 yi = yi - Y[i - 1].T @ u[i - 1]
-            u[i] = _trtrs(C, yi / d, lower=1)[0]
+            u[i] = _trtrs(U[i], yi / scales[i], lower=0, trans=1)[0]
         x = np.empty_like(y)
         for i in range(L - 1, -1, -1):
-            C, d = Dinv[i]
             t = u[i] if i == L - 1 else u[i] - Y[i] @ x[seg[i + 1]]
-            x[seg[i]] = _trtrs(C, t, lower=1, trans=1)[0] / d
+            x[seg[i]] = _trtrs(U[i], t, lower=0)[0] / scales[i]
         out = np.empty_like(x)
         out.reshape(-1, NP)[self.order] = x.reshape(-1, NP)
         return out
 
-    def selected_inverse(self, fac) -> np.ndarray:
+    def selected_inverse(self, fac, overwrite: bool = False) -> np.ndarray:
         """The inverse on the level blocks (diagonal and first off-diagonal), same buffer layout:
-        Z_LL = D~_L^-1, Z_i,i+1 = -G_i Z_i+1,i+1, Z_ii = D~_i^-1 + G_i Z_i+1,i+1 G_i^T."""
-        Dinv, Y = fac
+        Z_LL = D~_L^-1, Z_i,i+1 = -G_i Z_i+1,i+1, Z_ii = D~_i^-1 + G_i Z_i+1,i+1 G_i^T. With ``overwrite``
+        in place of the factorisation (which it uses up, level by level from the last: no new memory)."""
+        U, scales, Y, buf = fac
         L = self.n_levels
-        Z = np.empty(self.size)  # every block is written
+        Z = buf if overwrite else np.empty(self.size)  # every block is written
         zd, zo = self.blocks(Z)
-        zd[L - 1][:] = _cho_inverse(*Dinv[L - 1])
+        zd[L - 1][:] = _cho_inverse(U[L - 1], scales[L - 1])
         for i in range(L - 2, -1, -1):
-            C, d = Dinv[i]
-            G = _trtrs(C, Y[i], lower=1, trans=1)[0] / d[:, None]
+            d = scales[i]
+            G = _trtrs(U[i], Y[i], lower=0)[0] / d[:, None]
             np.matmul(G, zd[i + 1], out=zo[i])
             zo[i] *= -1.0
+            inv = _cho_inverse(U[i], d)
             np.matmul(zo[i], G.T, out=zd[i])
-            np.subtract(_cho_inverse(C, d), zd[i], out=zd[i])
+            np.subtract(inv, zd[i], out=zd[i])
         return Z
+
+
+def _stored(result: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """``target`` holding ``result`` (LAPACK works in place on a column-major view; copied if it did not)."""
+    if not np.shares_memory(result, target):
+        target[...] = result
+    return target
 
 
 CHORD_RATE = 0.25  # the normal matrix is kept while every step is at most this fraction of the one before
 
 
-def _cho_inverse(C, d):
-    """D~^-1, full (symmetric), from its factor."""
-    inv = _potri(C, lower=1)[0]  # the lower triangle (C's upper is clean: zeros above)
+def _cho_inverse(U, d):
+    """D~^-1, full (symmetric), from its factor (U upper triangular, column-major, zeros below)."""
+    inv = _potri(U, lower=0)[0]  # the upper triangle (zeros below)
     inv = inv + inv.T
     inv[np.diag_indices_from(inv)] *= 0.5
     inv /= d[:, None]
@@ -425,6 +439,7 @@ class _Adjuster:
         self.pa_sorted, self.pb_sorted = ka[pair_order], kb[pair_order]
         self.by_model = summation_operator(prob.mw, M)
         self.by_point = summation_operator(prob.mg, G)
+        self.buffer: Optional[np.ndarray] = None  # the level system's (``normals``)
         self.chunks = self._chunks(np.searchsorted(segment, np.arange(len(keys) + 1)))
 
     def _chunks(self, seg_start: np.ndarray) -> list[_PairChunk]:
@@ -493,7 +508,12 @@ class _Adjuster:
         for ch in self.chunks:  # -W_a V^-1 W_b^T of the point pairs, summed by model pair
             blocks = WV[self.pa_sorted[ch.pairs]] @ JtP[self.pb_sorted[ch.pairs]].transpose(0, 2, 1)
             pairs[ch.models] = (ch.model_sum @ blocks.reshape(-1, NP * NP)).reshape(-1, NP, NP)
-        buf = np.zeros(self.levels.size)
+        # one buffer for every normal matrix of the adjustment (a matrix is factorised in place and, for the
+        # statistics, inverted in place: the earlier one is no longer needed when a new one is formed)
+        if self.buffer is None:
+            self.buffer = np.zeros(self.levels.size)
+        buf = self.buffer
+        buf.fill(0.0)
         buf[self.flat_models.ravel()] = pairs.ravel()
         buf[self.flat_transposed.ravel()] += np.transpose(pairs[self.same_level], (0, 2, 1)).ravel()
         # every row's own: U - W V^-1 W^T = J^T P (J - V^-1 P J)
@@ -557,7 +577,7 @@ def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -
             fresh = fixed is None
             if fresh:
                 ne = A.normals(e, J, ec, mwt, cwt)
-                fixed = (ne, A.levels.factor(ne["buf"], prob.model_names or None))
+                fixed = (ne, A.levels.factor(ne.pop("buf"), prob.model_names or None))  # the chords need no matrix
             else:
                 ne = A.normals(e, J, ec, mwt, cwt, matrix=fixed[0])
             d, dX = A.step(ne, fixed[1])
@@ -647,8 +667,8 @@ def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha, linearised=None) -> d
         ne, fac = linearised
     else:
         ne = A.normals(e, J, ec, mwt, cwt)
-        fac = A.levels.factor(ne["buf"], p.model_names or None)
-    Z = A.levels.selected_inverse(fac)
+        fac = A.levels.factor(ne.pop("buf"), p.model_names or None)
+    Z = A.levels.selected_inverse(fac, overwrite=True)  # the factorisation is not needed after it
     Vinv = ne["Vinv"]
     # Q_ag = -sum_b Z_ab W_bg V^-1 (model row o_a = (a, g)): the row's own model's block, then the point pairs
     # (a, b) in chunks, each for both its rows (Z_ba = Z_ab^T)
