@@ -318,3 +318,78 @@ def test_statistics_scale_with_a_common_scaling_of_all_a_priori_sigmas():
     np.testing.assert_allclose(s2.w_model / s2.sigma0, s1.w_model / s1.sigma0, rtol=1e-8, atol=1e-8)
     np.testing.assert_allclose(10.0 * r2.residuals.w, r1.residuals.w, rtol=1e-8, atol=1e-8)
     assert np.isclose(10.0 * s2.sigma0, s1.sigma0, rtol=1e-10)
+
+
+def test_merged_levels_in_place_equal_the_dense_solve_and_inverse():
+    """Levels merged up to 4 models, the factorisation in place of the matrix and the selected inverse in
+    place of the factorisation: against numpy's dense solve and inverse."""
+    rng = np.random.default_rng(7)
+    M = 23
+    pairs = [(a, b) for a in range(M) for b in range(M) if abs(a - b) <= 2]
+    pa, pb = np.array(pairs).T
+    ls = LevelSystem(M, pa, pb, np.arange(M, dtype=float), merged_models=4)
+    assert ls.n_levels < M // 2 and ls.sizes.max() <= 4 and (np.abs(ls.level[pa] - ls.level[pb]) <= 1).all()
+    B = rng.normal(size=(7 * M, 7 * M))
+    mask = np.kron((np.abs(np.subtract.outer(np.arange(M), np.arange(M))) <= 2).astype(float), np.ones((7, 7)))
+    S = (B @ B.T + 7 * M * np.eye(7 * M)) * mask
+    S = 0.5 * (S + S.T)
+    flat, keep = ls.flat_index(pa, pb)
+    blocks = np.array([S[7 * a:7 * a + 7, 7 * b:7 * b + 7] for a, b in zip(pa[keep], pb[keep])])
+    buf = np.bincount(flat.ravel(), weights=blocks.ravel(), minlength=ls.size)
+    fac = ls.factor(buf)
+    rhs = rng.normal(size=7 * M)
+    assert np.allclose(ls.solve(fac, rhs), np.linalg.solve(S, rhs), atol=1e-12)
+    Z = ls.selected_inverse(fac, overwrite=True)
+    assert Z is buf  # no new memory
+    Sinv = np.linalg.inv(S)
+    ref = np.array([Sinv[7 * a:7 * a + 7, 7 * b:7 * b + 7] for a, b in zip(pa[keep], pb[keep])])
+    assert np.abs(Z[flat] - ref).max() < 1e-12 * np.abs(Sinv).max() * 1e3
+
+
+def _dense_statistics(prob, sol):
+    """The cofactors of the adjusted problem from the dense normal matrix at the solution (analytic Jacobian
+    of e = s R x + t - X and of the control, parameters ln s, small angles, t per model and X per point)."""
+    M, G, n = prob.n_models, len(prob.ground_ids), len(prob.mw)
+    u = 7 * M + 3 * G
+    y = sol.scale[prob.mw, None] * np.einsum("nij,nj->ni", sol.rotation[prob.mw], prob.mx)
+    A = np.zeros((3 * n + 3 * len(prob.cg), u))
+    for o in range(n):
+        m, g = prob.mw[o], prob.mg[o]
+        r = slice(3 * o, 3 * o + 3)
+        A[r, 7 * m] = y[o]
+        A[r, 7 * m + 1:7 * m + 4] = -np.array([[0, -y[o, 2], y[o, 1]], [y[o, 2], 0, -y[o, 0]], [-y[o, 1], y[o, 0], 0]])
+        A[r, 7 * m + 4:7 * m + 7] = np.eye(3)
+        A[r, 7 * M + 3 * g:7 * M + 3 * g + 3] = -np.eye(3)
+    P = np.zeros((len(A), len(A)))
+    w = np.where(sol.model_used[:, None, None], prob.mp, 0.0)
+    for o in range(n):
+        P[3 * o:3 * o + 3, 3 * o:3 * o + 3] = w[o]
+    for c, g in enumerate(prob.cg):
+        r = 3 * n + 3 * c
+        A[r:r + 3, 7 * M + 3 * g:7 * M + 3 * g + 3] = np.eye(3)
+        P[r:r + 3, r:r + 3] = np.diag(np.where(sol.control_used[c], prob.cp[c], 0.0))
+    Q = np.linalg.inv(A.T @ P @ A)
+    Qgg = np.array([Q[7 * M + 3 * g:7 * M + 3 * g + 3, 7 * M + 3 * g:7 * M + 3 * g + 3] for g in range(G)])
+    AQA = A @ Q @ A.T
+    r_model = np.array([np.diag((np.linalg.inv(prob.mp[o]) - AQA[3 * o:3 * o + 3, 3 * o:3 * o + 3]) @ prob.mp[o])
+                        for o in range(n)])
+    r_control = np.array([1.0 - np.diag(AQA[3 * n + 3 * c:3 * n + 3 * c + 3, 3 * n + 3 * c:3 * n + 3 * c + 3])
+                          * prob.cp[c] for c in range(len(prob.cg))])
+    return Qgg, r_model, np.where(prob.cp > 0, r_control, 0.0)
+
+
+@pytest.mark.parametrize("chunk", [4096, 37])
+def test_statistics_equal_the_dense_inverse(monkeypatch, chunk):
+    """Point cofactors and redundancy numbers (merged levels, the point pairs in chunks, every row's own block)
+    against the inverse of the whole normal matrix."""
+    import triplet_at.core.model_adjustment as ma
+
+    monkeypatch.setattr(ma, "PAIR_CHUNK", chunk)
+    prob, _ = _problem(20, seed=4)
+    sol = adjust(prob, ModelAdjustmentConfig(snooping=False, tolerance_m=1e-9))
+    assert sol.levels < 20  # merged
+    Qgg, r_model, r_control = _dense_statistics(prob, sol)
+    scale = np.abs(Qgg).max()
+    assert np.abs(sol.point_cofactor - Qgg).max() < 1e-9 * scale
+    assert np.abs(sol.r_model - r_model).max() < 1e-9
+    assert np.abs(sol.r_control - r_control).max() < 1e-9
