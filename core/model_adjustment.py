@@ -964,8 +964,8 @@ def build_problem(project, obs, wrun, strips_windows: list[list[int]], config: M
     ground_ids = list(gid)
     G = len(ground_ids)
     # control
-    ctrl = [q for q in ground_ids if not q.startswith(CENTRE_PREFIX) and q in project.points
-            and project.point_role(q) in ("control", "horizontal", "vertical")]
+    controlled = {q for q, g in project.points.items() if g.role in ("control", "horizontal", "vertical")}
+    ctrl = [q for q in ground_ids if q in controlled and not q.startswith(CENTRE_PREFIX)]
     cxyz, cW = control_weights(project, ctrl)
     keep = (cW > 0).any(axis=1)
     ctrl = [q for q, k in zip(ctrl, keep) if k]
@@ -980,9 +980,8 @@ def build_problem(project, obs, wrun, strips_windows: list[list[int]], config: M
     start_info = X0
     X0.values = X0.values - offset
     Xg = np.full((G, 3), np.nan)
-    for q, i in gid.items():
-        if q in X0.index:
-            Xg[i] = X0.values[X0.index[q]]
+    at = np.array([X0.index.get(q, -1) for q in ground_ids], np.intp)
+    Xg[at >= 0] = X0.values[at[at >= 0]]
     src_rows = np.isfinite(Xg[mg]).all(axis=1)
     sc, Rm, tm, cnt = similarity_closed_form_batched(mx[src_rows], Xg[mg[src_rows]], mw[src_rows], M)
     if (cnt < 3).any():

@@ -49,9 +49,7 @@ def collect(project: Project) -> ImageObservations:
     from .refinement import refine_photo  # late: refinement imports this module's types
 
     photo_ids = [p.id for p in project.photos]
-    point_ids = sorted({m.point_id for _, m in project.iter_measurements()})
-    pindex = {p: i for i, p in enumerate(point_ids)}
-    rows_photo, rows_point, xy, sig, act, measured = [], [], [], [], [], []
+    counts, names, xy, sig, act, measured = [], [], [], [], [], []
     focal = np.empty(len(photo_ids))
     warnings: list[str] = []
     default_sigma_mm = project.settings.image_sigma_um * 1e-3
@@ -60,17 +58,21 @@ def collect(project: Project) -> ImageObservations:
         focal[k] = cam.focal_mm
         refined = refine_photo(project, photo)
         warnings.extend(refined.warnings)
-        measured.append(refined.measured_mm)
-        for m, pxy in zip(refined.measurements, refined.xy_mm):
-            rows_photo.append(k)
-            rows_point.append(pindex[m.point_id])
-            xy.append(pxy)
-            sig.append(m.sigma_um * 1e-3 if m.sigma_um else default_sigma_mm)
-            act.append(m.active)
+        measured.append(refined.measured_mm.reshape(-1, 2))
+        xy.append(refined.xy_mm.reshape(-1, 2))
+        ms = refined.measurements
+        counts.append(len(ms))
+        names.extend([m.point_id for m in ms])
+        sig.extend([m.sigma_um * 1e-3 if m.sigma_um else default_sigma_mm for m in ms])
+        act.extend([m.active for m in ms])
+    point_ids = sorted(set(names))
+    pindex = {p: i for i, p in enumerate(point_ids)}
+    rows_point = [pindex[q] for q in names]
     return ImageObservations(
         photo_ids=photo_ids, point_ids=point_ids,
-        photo_index=np.asarray(rows_photo, dtype=np.intp), point_index=np.asarray(rows_point, dtype=np.intp),
-        xy_mm=np.asarray(xy, dtype=float).reshape(-1, 2), sigma_mm=np.asarray(sig, dtype=float),
+        photo_index=np.repeat(np.arange(len(photo_ids), dtype=np.intp), counts),
+        point_index=np.asarray(rows_point, dtype=np.intp),
+        xy_mm=np.concatenate(xy).astype(float) if xy else np.zeros((0, 2)), sigma_mm=np.asarray(sig, dtype=float),
         active=np.asarray(act, dtype=bool), focal_mm=focal, warnings=warnings,
         measured_mm=np.concatenate(measured).reshape(-1, 2) if measured else np.zeros((0, 2)),
         camera_ids=[p.camera_id for p in project.photos],

@@ -6,11 +6,14 @@ strips and blocks, ``tests/core/test_resources.py`` keeps it within a factor of 
 
 * per image observation: its Jacobian blocks, weights, residuals and the statistics over them
   (redundancy numbers, w / tau, the snooping rounds): ``BYTES_PER_OBSERVATION``, scaled by the
-  method (pairs hold fewer windows at a time than triplets, quads more);
+  method (pairs hold fewer windows at a time than triplets, quads more; the strip methods' peak is
+  their windows', about 3, 6 and 10 kB an observation for pairs, triplets and quads);
 * the reduced camera system and its selected inverse: 6 x 6 blocks over the band that the
   reverse Cuthill-McKee ordering of the photos gives (photos sharing a point are neighbours),
   ``BAND_COPIES`` times its storage (band, factor, inverse blocks). A strip has a narrow band,
-  a block one of about two strips.
+  a block one of about two strips. The strip methods' model adjustment holds a block-tridiagonal
+  system of about the same width over the models, factorised and inverted in place of it:
+  ``STRIP_SYSTEM_SHARE`` of the bundle's.
 """
 from __future__ import annotations
 
@@ -23,8 +26,11 @@ from typing import Optional
 from .model import Project
 from .report import SolveError
 
-BYTES_PER_OBSERVATION = 8.7e3  # bundle and triplets, measured (strips of 300 and 1000 photos)
-METHOD_FACTOR = {"pairs": 0.55, "triplets": 1.0, "quads": 1.6, "bundle": 1.0}  # measured on a 10 x 50 block
+BYTES_PER_OBSERVATION = 8.7e3  # the bundle, measured (strips of 300 and 1000 photos)
+# the strip methods relative to the bundle, measured on blocks 6 x 25, 10 x 50 and 20 x 50 and strips of 200
+# and 1000 photos (estimate / tracemalloc peak 1.0-1.5)
+METHOD_FACTOR = {"pairs": 0.33, "triplets": 0.63, "quads": 1.15, "bundle": 1.0}
+STRIP_SYSTEM_SHARE = 0.4  # the model adjustment's level system against the bundle's band (the strip methods)
 BAND_COPIES = 3.7  # band storage, its factor and the selected inverse (10 x 50 and 20 x 50 blocks)
 BASE_BYTES = 2e6  # the working set of any solve, however small
 CAMERA_UNKNOWNS = 6
@@ -81,6 +87,8 @@ def estimate_memory(project: Project, method: str) -> MemoryEstimate:
         band = int(np.abs(rank[coo.row] - rank[coo.col]).max())
     factor = METHOD_FACTOR.get(method, 1.0)
     system = BAND_COPIES * 8.0 * CAMERA_UNKNOWNS ** 2 * n_photos * (band + 1)
+    if method != "bundle":
+        system *= STRIP_SYSTEM_SHARE
     return MemoryEstimate(method, n_photos, len(points), n_obs, factor * BYTES_PER_OBSERVATION * n_obs,
                           factor * system)
 
