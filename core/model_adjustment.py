@@ -476,34 +476,33 @@ class _Adjuster:
         return best
 
     def linearise(self, s, R, t, X, mwt, cwt):
+        """(e, y, ec): the model rows' computed minus "observed" ground positions, y = s R x (the Jacobian
+        [y, -[y]x, I] of a row, ``_jacobian``) and the control rows' X - X_given."""
         p = self.prob
         y = s[p.mw, None] * (R[p.mw] @ p.mx[..., None])[..., 0]  # s R x
         e = y + t[p.mw] - X[p.mg]  # computed minus "observed" ground position: e = -v
-        J = np.empty((len(e), 3, NP))
-        J[:, :, 0] = y
-        J[:, :, 1:4] = -skew(y)
-        J[:, :, 4:] = np.eye(3)
         ec = np.where(p.cp > 0, X[p.cg] - p.cx, 0.0)
-        return e, J, ec
+        return e, y, ec
 
-    def normals(self, e, J, ec, mwt, cwt, matrix=None):
+    def normals(self, e, y, ec, mwt, cwt, matrix=None):
         """The reduced normal equations at (e, J); with ``matrix`` (an earlier result) only the new
         right-hand side, reduced with that matrix's blocks (for the chord iterations)."""
         p = self.prob
         Pe = (mwt @ e[..., None])[..., 0]
-        bw = -_jt(J[:, :, 0], Pe)
+        bw = -_jt(y, Pe)
         bg = _summed(self.by_point, Pe) - sum_by(cwt * ec, p.cg, self.G)
         if matrix is not None:
             rhs = _summed(self.by_model, bw - (matrix["WV"] @ bg[p.mg][..., None])[..., 0])
             return dict(matrix, rhs=rhs.ravel(), bg=bg)
+        J = _jacobian(y)
         JtP = np.transpose(J, (0, 2, 1)) @ mwt  # (n, 7, 3)
         V = _summed(self.by_point, mwt)
         V[:, [0, 1, 2], [0, 1, 2]] += sum_by(cwt, p.cg, self.G)
         Vinv = inv3(V)
         determined = np.diagonal(Vinv, axis1=1, axis2=2) > 0
-        Wm = -JtP  # (n, 7, 3): the block of (model, point)
-        # reduced system S = U - sum W V^-1 W^T over pairs on a point; rhs = b_w - sum W V^-1 b_g
-        WV = Wm @ Vinv[p.mg]
+        # reduced system S = U - sum W V^-1 W^T over pairs on a point, W = -J^T P the block of (model, point);
+        # rhs = b_w - sum W V^-1 b_g
+        WV = -(JtP @ Vinv[p.mg])
         pairs = np.empty((len(self.flat_models), NP, NP))
         for ch in self.chunks:  # -W_a V^-1 W_b^T of the point pairs, summed by model pair
             blocks = WV[self.pa_sorted[ch.pairs]] @ JtP[self.pb_sorted[ch.pairs]].transpose(0, 2, 1)
@@ -520,14 +519,27 @@ class _Adjuster:
         own = JtP @ (J - Vinv[p.mg] @ np.transpose(JtP, (0, 2, 1)))
         buf[self.flat_diag.ravel()] += _summed(self.by_model, own).ravel()
         rhs = _summed(self.by_model, bw - (WV @ bg[p.mg][..., None])[..., 0])
-        return dict(buf=buf, rhs=rhs.ravel(), Vinv=Vinv, bg=bg, Wm=Wm, WV=WV, determined=determined)
+        return dict(buf=buf, rhs=rhs.ravel(), Vinv=Vinv, bg=bg, WV=WV, determined=determined, y=y, P=mwt)
 
     def step(self, ne, fac):
+        """The corrections of the models (M, 7) and points (G, 3): d from the reduced system, then
+        dX = V^-1 (b_g - sum W^T d) with W^T d = -P J d per row (J and P those of the matrix)."""
         p = self.prob
         d = self.levels.solve(fac, ne["rhs"]).reshape(-1, NP)
-        WtD = (np.transpose(ne["Wm"], (0, 2, 1)) @ d[p.mw][..., None])[..., 0]
+        dm, y = d[p.mw], ne["y"]
+        Jd = y * dm[:, :1] + np.cross(dm[:, 1:4], y) + dm[:, 4:]  # [y, -[y]x, I] d
+        WtD = -(ne["P"] @ Jd[..., None])[..., 0]
         dX = (ne["Vinv"] @ (ne["bg"] - _summed(self.by_point, WtD))[..., None])[..., 0]
         return d, dX
+
+
+def _jacobian(y: np.ndarray) -> np.ndarray:
+    """The model rows' Jacobians (n, 3, 7) of e = s R x + t - X by (ln s, small angles, t): [y, -[y]x, I]."""
+    J = np.empty((len(y), 3, NP))
+    J[:, :, 0] = y
+    J[:, :, 1:4] = -skew(y)
+    J[:, :, 4:] = np.eye(3)
+    return J
 
 
 def _jt(y: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -573,13 +585,13 @@ def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -
         change, previous, fixed, fresh = np.inf, np.inf, None, False
         for it in range(cfg.max_iterations):
             total_it += 1
-            e, J, ec = A.linearise(s, R, t, X, mwt, cwt)
+            e, y, ec = A.linearise(s, R, t, X, mwt, cwt)
             fresh = fixed is None
             if fresh:
-                ne = A.normals(e, J, ec, mwt, cwt)
+                ne = A.normals(e, y, ec, mwt, cwt)
                 fixed = (ne, A.levels.factor(ne.pop("buf"), prob.model_names or None))  # the chords need no matrix
             else:
-                ne = A.normals(e, J, ec, mwt, cwt, matrix=fixed[0])
+                ne = A.normals(e, y, ec, mwt, cwt, matrix=fixed[0])
             d, dX = A.step(ne, fixed[1])
             change = float(max(np.abs(dX).max(initial=0.0), np.abs(d[:, 4:]).max(initial=0.0)))
             if not fresh and not change <= previous:
@@ -662,11 +674,12 @@ def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha, linearised=None) -> d
     """Residuals, sigma0, redundancy numbers, w and MDB from the selected inverse (of ``linearised``,
     the normal equations and their factorisation made within the tolerance of the solution, when given)."""
     p = A.prob
-    e, J, ec = A.linearise(s, R, t, X, mwt, cwt)
+    e, y, ec = A.linearise(s, R, t, X, mwt, cwt)
+    J = _jacobian(y)
     if linearised is not None:
         ne, fac = linearised
     else:
-        ne = A.normals(e, J, ec, mwt, cwt)
+        ne = A.normals(e, y, ec, mwt, cwt)
         fac = A.levels.factor(ne.pop("buf"), p.model_names or None)
     Z = A.levels.selected_inverse(fac, overwrite=True)  # the factorisation is not needed after it
     Vinv = ne["Vinv"]
