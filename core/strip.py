@@ -229,8 +229,11 @@ class StripPolynomial:
     def correction(self, XYZ):
         XYZ = np.atleast_2d(XYZ)
         u, v = self._uv(XYZ[:, :2])
-        Ap, Ah = self.design(u, v, self.degree)
-        n = len(u)
+        return self.correction_from_design(*self.design(u, v, self.degree))
+
+    def correction_from_design(self, Ap, Ah):
+        """The correction at the points whose design matrices (``design``) are given."""
+        n = len(Ah)
         duv = Ap @ self.ab
         dU, dV = duv[:n], duv[n:]
         e_u = self.axis
@@ -357,15 +360,14 @@ def _fit_similarity_and_polynomial(model_xyz, ground, W, plan, T: Similarity, po
         Ma, *dMa = rotation_with_derivatives(ang[None])[0]  # M and its three derivatives
         tg = np.exp(ls) * y @ Ma + t
         poly.ab, poly.cd = ab, cd
-        pred = tg + poly.correction(tg)
+        Ap, Ah = StripPolynomial.design(*poly._uv(tg[:, :2]), d)
+        pred = tg + poly.correction_from_design(Ap, Ah)
         v = np.where(W > 0, ground - pred, 0.0)
         J = np.zeros((n, 3, 7 + npl + nh))
         J[:, :, 0] = tg - t
         for i in range(3):
             J[:, :, 1 + i] = np.exp(ls) * y @ dMa[i]
         J[:, :, 4:7] = np.eye(3)
-        uu, vv = poly._uv(tg[:, :2])
-        Ap, Ah = StripPolynomial.design(uu, vv, d)
         Ap = Ap[:, plan_cols]
         J[:, 0, 7:7 + npl] = Ap[:n] * e_u[0] + Ap[n:] * e_v[0]
         J[:, 1, 7:7 + npl] = Ap[:n] * e_u[1] + Ap[n:] * e_v[1]
