@@ -324,6 +324,11 @@ def _stored(result: np.ndarray, target: np.ndarray) -> np.ndarray:
 
 
 CHORD_RATE = 0.25  # the normal matrix is kept while every step is at most this fraction of the one before
+CHORD_LIMIT_M = 1.0  # ... and, where a factorisation is cheap, renewed after a fresh step larger than this (m)
+CHEAP_LEVEL_MODELS = 16  # a factorisation is cheap (about a chord iteration) when no level has more models:
+#                          a strip (levels of 2-4 models) then converges in 3 iterations instead of 5 (the chord
+#                          steps after the first large one contract slowly there); a block (levels of 40 models
+#                          on 20 x 50) saves a factorisation (50-60 ms) for two or three chord steps (10 ms each)
 
 
 def _cho_inverse(U, d):
@@ -580,9 +585,11 @@ def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -
         """Gauss-Newton with the normal matrix of the first linearisation kept while it contracts well
         (the chord method: the problem is nearly linear once the rotations are close), refactored when
         a step is more than ``CHORD_RATE`` of the one before (at that rate the last step, below the
-        tolerance, is within a third of the remaining error)."""
+        tolerance, is within a third of the remaining error) and, on systems cheap to factorise, after
+        a step above ``CHORD_LIMIT_M``."""
         nonlocal total_it, final
         change, previous, fixed, fresh = np.inf, np.inf, None, False
+        cheap = A.levels.n_levels == 0 or int(A.levels.sizes.max()) <= CHEAP_LEVEL_MODELS
         for it in range(cfg.max_iterations):
             total_it += 1
             e, y, ec = A.linearise(s, R, t, X, mwt, cwt)
@@ -606,8 +613,8 @@ def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -
                 # the statistics reuse a factorisation made within a tolerance of the solution
                 final = fixed if fresh else None
                 return s, R, t, X, True, change
-            if change > CHORD_RATE * previous:
-                fixed = None  # not contracting fast enough: a fresh linearisation
+            if change > CHORD_RATE * previous or (fresh and cheap and change > CHORD_LIMIT_M):
+                fixed = None  # not contracting fast enough, or far off and cheap to refactor: a fresh linearisation
             previous = change
         return s, R, t, X, False, change
 
