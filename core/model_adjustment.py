@@ -794,18 +794,19 @@ def _snoop(prob: ModelProblem, st: dict, mwt, cwt, model_used, control_used, cri
     # fully correlated) in row order, not in the order their rounding happens to give
     cand.sort(key=lambda x: -float(f"{x[0]:.10g}"))
     cand = [c for c in cand if c[0] >= SNOOP_RATIO * cand[0][0]]
-    models_of_point: dict[int, set] = {}
-    points_rows: dict[int, list] = {}
-    for o, (w, g) in enumerate(zip(prob.mw, prob.mg)):
-        if st["row_used"][o]:
-            models_of_point.setdefault(int(g), set()).add(int(w))
-            points_rows.setdefault(int(g), []).append(o)
+    by_point = np.argsort(prob.mg, kind="stable")  # the rows of every point, in row order
+    bounds = np.searchsorted(prob.mg[by_point], np.arange(len(prob.ground_ids) + 1))
+
+    def used_rows(g: int) -> np.ndarray:
+        rows = by_point[bounds[g]:bounds[g + 1]]
+        return rows[st["row_used"][rows]]
+
     touched_models: set = set()
     touched_points: set = set()
     out = []
     for w_abs, kind, i, axis, ctrl in cand:
         g = int(prob.mg[i] if kind == "m" else prob.cg[i])
-        near = models_of_point.get(g, set())
+        near = set(prob.mw[used_rows(g)].tolist())
         mods = {int(prob.mw[i])} if kind == "m" else set()
         if g in touched_points or (mods | near) & touched_models:
             continue
@@ -825,7 +826,7 @@ def _snoop(prob: ModelProblem, st: dict, mwt, cwt, model_used, control_used, cri
             control_used[i, axis] = False
             entry = {"kind": "control", "row": i, "point": prob.ground_ids[g], "axis": "XYZ"[axis],
                      "w": float(st["w_control"][i, axis]), "v_m": float(st["v_control"][i, axis]), "round": round_}
-            rows = tied_row.get((i, axis)) or [o_ for o_ in points_rows.get(g, []) if am[o_, axis] > crit]
+            rows = tied_row.get((i, axis)) or [o_ for o_ in used_rows(g).tolist() if am[o_, axis] > crit]
             o = rows[int(np.argmax(am[rows, axis]))] if rows else None
             if o is not None:  # found through its own model coordinate (the pair's statistic)
                 entry.update(w_pair=float(st["w_model"][o, axis]), r_pair=float(st["r_model"][o, axis]),
