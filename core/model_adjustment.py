@@ -1310,7 +1310,12 @@ def _largest_w(prob: ModelProblem, sol: ModelSolution, n: int = 20) -> list[dict
     # the order their rounding happens to give
     with np.errstate(divide="ignore"):
         e = 10.0 ** np.floor(np.log10(np.where(aw > 0, aw, 1.0)))
-    flat = np.argsort(-np.round(aw / e, 7) * e, axis=None, kind="stable")[:n]
+    key = (-np.round(aw / e, 7) * e).ravel()
+    if key.size > n:  # the n largest (and any equal to the n-th), then in order
+        cand = np.flatnonzero(key <= np.partition(key, n - 1)[n - 1])
+    else:
+        cand = np.arange(key.size)
+    flat = cand[np.argsort(key[cand], kind="stable")][:n]
     out = []
     for f in flat:
         o, a = divmod(int(f), 3)
