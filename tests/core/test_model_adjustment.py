@@ -325,25 +325,23 @@ def test_merged_levels_in_place_equal_the_dense_solve_and_inverse():
     place of the factorisation: against numpy's dense solve and inverse."""
     rng = np.random.default_rng(7)
     M = 23
-    pairs = [(a, b) for a in range(M) for b in range(M) if abs(a - b) <= 2]
-    pa, pb = np.array(pairs).T
+    near = np.abs(np.subtract.outer(np.arange(M), np.arange(M))) <= 2  # models coupled up to two apart
+    pa, pb = np.nonzero(near)
     ls = LevelSystem(M, pa, pb, np.arange(M, dtype=float), merged_models=4)
     assert ls.n_levels < M // 2 and ls.sizes.max() <= 4 and (np.abs(ls.level[pa] - ls.level[pb]) <= 1).all()
-    B = rng.normal(size=(7 * M, 7 * M))
-    mask = np.kron((np.abs(np.subtract.outer(np.arange(M), np.arange(M))) <= 2).astype(float), np.ones((7, 7)))
-    S = (B @ B.T + 7 * M * np.eye(7 * M)) * mask
-    S = 0.5 * (S + S.T)
+    F = rng.normal(size=(7 * M, 7 * M))
+    S = np.kron(near, np.ones((7, 7))) * (F @ F.T) + 7 * M * np.eye(7 * M)
+    by_block = S.reshape(M, 7, M, 7).transpose(0, 2, 1, 3)  # (a, b) -> the 7 x 7 block
     flat, keep = ls.flat_index(pa, pb)
-    blocks = np.array([S[7 * a:7 * a + 7, 7 * b:7 * b + 7] for a, b in zip(pa[keep], pb[keep])])
-    buf = np.bincount(flat.ravel(), weights=blocks.ravel(), minlength=ls.size)
+    buf = np.zeros(ls.size)
+    buf[flat] = by_block[pa[keep], pb[keep]]
     fac = ls.factor(buf)
     rhs = rng.normal(size=7 * M)
     assert np.allclose(ls.solve(fac, rhs), np.linalg.solve(S, rhs), atol=1e-12)
     Z = ls.selected_inverse(fac, overwrite=True)
     assert Z is buf  # no new memory
-    Sinv = np.linalg.inv(S)
-    ref = np.array([Sinv[7 * a:7 * a + 7, 7 * b:7 * b + 7] for a, b in zip(pa[keep], pb[keep])])
-    assert np.abs(Z[flat] - ref).max() < 1e-12 * np.abs(Sinv).max() * 1e3
+    Sinv = np.linalg.inv(S).reshape(M, 7, M, 7).transpose(0, 2, 1, 3)
+    assert np.abs(Z[flat] - Sinv[pa[keep], pb[keep]]).max() < 1e-9 * np.abs(Sinv).max()
 
 
 def _dense_statistics(prob, sol):
