@@ -470,10 +470,10 @@ class _Adjuster:
         _, _, vt = np.linalg.svd(d, full_matrices=False)
         # start from the end whose levels are smallest: try both principal axes, keep the cheaper
         best, cost = None, np.inf
+        adj = sp.csr_matrix((np.ones(len(self.pa)), (self.prob.mw[self.pa], self.prob.mw[self.pb])),
+                            shape=(len(t), len(t)))
         for axis in vt:
             pos = d @ axis
-            adj = sp.csr_matrix((np.ones(len(self.pa)), (self.prob.mw[self.pa], self.prob.mw[self.pb])),
-                                shape=(len(t), len(t)))
             lv = _bfs_levels(adj, pos)
             c = float((np.bincount(lv).astype(float) ** 3).sum())
             if c < cost:
@@ -694,7 +694,8 @@ def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha, linearised=None) -> d
     # (a, b) in chunks, each for both its rows (Z_ba = Z_ab^T)
     Zm = Z[A.flat_models]  # (model pairs, 7, 7)
     WVn = ne["WV"]  # (n, 7, 3): W_og V_g^-1 for every model row
-    Qwg = -(Z[A.flat_diag][p.mw] @ WVn)
+    Qww = Z[A.flat_diag][p.mw]  # (n, 7, 7): the model's own block, every row
+    Qwg = -(Qww @ WVn)
     for ch in A.chunks:
         a, b = A.pa_sorted[ch.pairs], A.pb_sorted[ch.pairs]
         Zab = Zm[A.pair_segment[ch.pairs]]
@@ -702,9 +703,8 @@ def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha, linearised=None) -> d
         Qwg[ch.rows] -= _summed(ch.row_sum, ZW)
     # Q_gg = V^-1 + V^-1 sum_ab W_ag^T Z_ab W_bg V^-1 = V^-1 - sum_a (W_ag V^-1)^T Q_ag
     Qgg = Vinv - _summed(A.by_point, np.transpose(WVn, (0, 2, 1)) @ Qwg)
-    Qww = Z[A.flat_diag]  # (M, 7, 7)
     Jq = J @ Qwg  # (n, 3, 3)
-    q = J @ Qww[p.mw] @ np.transpose(J, (0, 2, 1)) - Jq - np.transpose(Jq, (0, 2, 1)) + Qgg[p.mg]
+    q = J @ Qww @ np.transpose(J, (0, 2, 1)) - Jq - np.transpose(Jq, (0, 2, 1)) + Qgg[p.mg]
     row_used = np.abs(mwt).reshape(len(mwt), -1).max(axis=1) > 0 if len(mwt) else np.zeros(0, bool)
     Qll = inv3(mwt)  # the cofactors of the model coordinates (P^-1; 0 for a removed row)
     Qvv = np.where(row_used[:, None, None], Qll - q, 0.0)
