@@ -51,11 +51,14 @@ from typing import Optional
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse import csgraph
+from scipy.linalg.blas import dsyrk as _syrk
+from scipy.linalg.blas import dtrsm as _trsm
 from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.linalg.lapack import dpotri as _potri
 from scipy.linalg.lapack import dtrtrs as _trtrs
 
 from .batched import inv3, skew, sum_by
+from .sparse_normal import summation_operator
 from .geometry import rotation_matrix
 from .reliability import (
     INSEPARABLE_RHO,
@@ -186,13 +189,15 @@ class LevelSystem:
 
     ``pairs`` (a, b) are the coupled models (both orders, and (a, a)); levels are found by a
     breadth-first search from the models at one end of the block (``position``: a coordinate per
-    model along the block's long axis), so coupled models are at most one level apart.
+    model along the block's long axis), so coupled models are at most one level apart; consecutive levels are
+    merged while together they hold at most ``merged_models`` models.
     """
 
-    def __init__(self, n_models: int, pair_a: np.ndarray, pair_b: np.ndarray, position: np.ndarray):
+    def __init__(self, n_models: int, pair_a: np.ndarray, pair_b: np.ndarray, position: np.ndarray,
+                 merged_models: int = 1):
         M = n_models
         adj = sp.csr_matrix((np.ones(len(pair_a)), (pair_a, pair_b)), shape=(M, M))
-        self.level = _bfs_levels(adj, position)
+        self.level = _merge_small_levels(_bfs_levels(adj, position), merged_models)
         L = int(self.level.max()) + 1 if M else 0
         self.n_levels = L
         order = np.argsort(self.level, kind="stable")
@@ -215,15 +220,20 @@ class LevelSystem:
     def flat_index(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Flat buffer indices (k, 7, 7) of the blocks (a, b), and a mask of the pairs stored
         (level(a) == level(b), or level(b) == level(a) + 1; the others are the transposes)."""
+        keep = self.stored(a, b)
+        a, b = a[keep], b[keep]
         la, lb = self.level[a], self.level[b]
-        keep = (la == lb) | (lb == la + 1)
-        a, b, la, lb = a[keep], b[keep], la[keep], lb[keep]
         r = NP * self.local[a][:, None, None] + np.arange(NP)[None, :, None]
         c = NP * self.local[b][:, None, None] + np.arange(NP)[None, None, :]
         same = (la == lb)[:, None, None]
         base = np.where(same[:, 0, 0], self.d_off[la], self.o_off[la])
         width = np.where(same[:, 0, 0], self.n[la], self.n[np.minimum(lb, self.n_levels - 1)])
         return base[:, None, None] + r * width[:, None, None] + c, keep
+
+    def stored(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Which blocks (a, b) the buffer holds: level(a) == level(b) or level(b) == level(a) + 1."""
+        la, lb = self.level[a], self.level[b]
+        return (la == lb) | (lb == la + 1)
 
     def blocks(self, buf: np.ndarray):
         L = self.n_levels
@@ -233,81 +243,119 @@ class LevelSystem:
         return D, B
 
     def factor(self, buf: np.ndarray, names=None):
-        """Block LDL^T: D~_0 = D_0, G_i = D~_i^-1 B_i, D~_{i+1} = D_{i+1} - B_i^T G_i; every D~_i kept as
-        the Cholesky factor of its Jacobi-scaled form, D~_i = diag(d_i) C_i C_i^T diag(d_i), and B_i as
-        Y_i = C_i^-1 diag(d_i)^-1 B_i: then B_i^T G_i = Y_i^T Y_i (a symmetric product) and
-        G_i = diag(d_i)^-1 C_i^-T Y_i (formed only for the selected inverse)."""
+        """Block LDL^T in place of ``buf`` (which it overwrites): D~_0 = D_0, G_i = D~_i^-1 B_i,
+        D~_{i+1} = D_{i+1} - B_i^T G_i; every D~_i kept as the Cholesky factor of its Jacobi-scaled form,
+        D~_i = diag(d_i) U_i^T U_i diag(d_i) (U_i upper triangular, stored column-major where D_i was: its
+        lower triangle row-major), and B_i as Y_i = U_i^-T diag(d_i)^-1 B_i where B_i was: then
+        B_i^T G_i = Y_i^T Y_i (a symmetric product) and G_i = diag(d_i)^-1 U_i^-1 Y_i (formed only for the
+        selected inverse)."""
         D, B = self.blocks(buf)
         L = self.n_levels
-        Dinv, Y = [None] * L, [None] * max(L - 1, 0)
-        Dt = D[0].copy() if L else None
+        U, scales = [None] * L, [None] * L
         for i in range(L):
             # Jacobi scaling keeps the Cholesky test meaningful across the parameters' units
-            d = np.sqrt(np.abs(np.diagonal(Dt)))
+            d = np.sqrt(np.abs(np.diagonal(D[i])))
             d[d == 0] = 1.0
-            C, info = _potrf(Dt / d[:, None] / d[None, :], lower=1, clean=1)
-            if info != 0 or np.diagonal(C).min() < 1e-7:
+            D[i] /= d[:, None]
+            D[i] /= d[None, :]
+            # the column-major view of D_i: its upper triangle is D_i's lower, which alone holds D~_i
+            Ui, info = _potrf(D[i].T, lower=0, clean=1, overwrite_a=1)
+            if info != 0 or np.diagonal(Ui).min() < 1e-7:
                 models = self.order[self.vstart[i] // NP: self.vstart[i] // NP + self.sizes[i]]
                 shown = ", ".join(str(names[m]) if names is not None else str(m) for m in models[:6])
                 raise SolveError("model adjustment: the similarities of the models are not determined near "
                                  f"{shown}: too little control (a block needs 3 full control points, or 2 with "
                                  "X and Y and 3 heights) or a model with too few points common with its "
                                  "neighbours")
-            Dinv[i] = (C, d)
+            U[i], scales[i] = _stored(Ui, D[i].T), d
             if i < L - 1:
-                Y[i] = _trtrs(C, B[i] / d[:, None], lower=1)[0]
-                Dt = D[i + 1] - Y[i].T @ Y[i]
-        return Dinv, Y
+                B[i] /= d[:, None]
+                # Y_i^T = B_i^T U_i^-1 (column-major: B_i's memory), then D_i+1 -= Y_i^T Y_i on its lower triangle
+                _stored(_trsm(1.0, U[i], B[i].T, side=1, lower=0, overwrite_b=1), B[i].T)
+                _stored(_syrk(-1.0, B[i].T, beta=1.0, c=D[i + 1].T, lower=0, overwrite_c=1), D[i + 1].T)
+        return U, scales, B, buf
 
     def solve(self, fac, rhs: np.ndarray) -> np.ndarray:
-        """x for S x = rhs, rhs (M * 7,) in model order: forward u_i = C_i^-1 (y_i / d_i),
-        y_{i+1} -= Y_i^T u_i; backward x_i = diag(d_i)^-1 C_i^-T (u_i - Y_i x_{i+1})."""
-        Dinv, Y = fac
+        """x for S x = rhs, rhs (M * 7,) in model order: forward u_i = U_i^-T (y_i / d_i),
+        y_{i+1} -= Y_i^T u_i; backward x_i = diag(d_i)^-1 U_i^-1 (u_i - Y_i x_{i+1})."""
+        U, scales, Y, _ = fac
         y = rhs.reshape(-1, NP)[self.order].ravel()
         L = self.n_levels
         seg = [slice(self.vstart[i], self.vstart[i] + self.n[i]) for i in range(L)]
         u = [None] * L
         for i in range(L):
-            C, d = Dinv[i]
             yi = y[seg[i]]
             if i:
                 yi = yi - Y[i - 1].T @ u[i - 1]
-            u[i] = _trtrs(C, yi / d, lower=1)[0]
+            u[i] = _trtrs(U[i], yi / scales[i], lower=0, trans=1)[0]
         x = np.empty_like(y)
         for i in range(L - 1, -1, -1):
-            C, d = Dinv[i]
             t = u[i] if i == L - 1 else u[i] - Y[i] @ x[seg[i + 1]]
-            x[seg[i]] = _trtrs(C, t, lower=1, trans=1)[0] / d
+            x[seg[i]] = _trtrs(U[i], t, lower=0)[0] / scales[i]
         out = np.empty_like(x)
         out.reshape(-1, NP)[self.order] = x.reshape(-1, NP)
         return out
 
-    def selected_inverse(self, fac) -> np.ndarray:
+    def selected_inverse(self, fac, overwrite: bool = False) -> np.ndarray:
         """The inverse on the level blocks (diagonal and first off-diagonal), same buffer layout:
-        Z_LL = D~_L^-1, Z_i,i+1 = -G_i Z_i+1,i+1, Z_ii = D~_i^-1 + G_i Z_i+1,i+1 G_i^T."""
-        Dinv, Y = fac
+        Z_LL = D~_L^-1, Z_i,i+1 = -G_i Z_i+1,i+1, Z_ii = D~_i^-1 + G_i Z_i+1,i+1 G_i^T. With ``overwrite``
+        in place of the factorisation (which it uses up, level by level from the last: no new memory)."""
+        U, scales, Y, buf = fac
         L = self.n_levels
-        Z = np.zeros(self.size)
+        Z = buf if overwrite else np.empty(self.size)  # every block is written
         zd, zo = self.blocks(Z)
-        zd[L - 1][:] = _cho_inverse(*Dinv[L - 1])
+        zd[L - 1][:] = _cho_inverse(U[L - 1], scales[L - 1])
         for i in range(L - 2, -1, -1):
-            C, d = Dinv[i]
-            G = _trtrs(C, Y[i], lower=1, trans=1)[0] / d[:, None]
-            GZ = G @ zd[i + 1]
-            zo[i][:] = -GZ
-            zd[i][:] = _cho_inverse(C, d) + GZ @ G.T
+            d = scales[i]
+            G = _trtrs(U[i], Y[i], lower=0)[0] / d[:, None]
+            np.matmul(G, zd[i + 1], out=zo[i])
+            zo[i] *= -1.0
+            inv = _cho_inverse(U[i], d)
+            np.matmul(zo[i], G.T, out=zd[i])
+            np.subtract(inv, zd[i], out=zd[i])
         return Z
 
 
-FINAL_LINEARISATION_M = 1e-3  # below this change (m) the normal matrix is renewed for the last steps
-CHORD_LIMIT_M = 1.0  # the normal matrix is kept for the next iteration only after a step below this (m)
+def _stored(result: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """``target`` holding ``result`` (LAPACK works in place on a column-major view; copied if it did not)."""
+    if not np.shares_memory(result, target):
+        target[...] = result
+    return target
 
 
-def _cho_inverse(C, d):
-    """D~^-1, full (symmetric), from its factor."""
-    inv = _potri(C, lower=1)[0]
-    inv = np.tril(inv) + np.tril(inv, -1).T
-    return inv / d[:, None] / d[None, :]
+CHORD_RATE = 0.25  # the normal matrix is kept while every step is at most this fraction of the one before
+CHORD_LIMIT_M = 1.0  # ... and, where a factorisation is cheap, renewed after a fresh step larger than this (m)
+CHEAP_LEVEL_MODELS = 16  # a factorisation is cheap (about a chord iteration) when no level has more models:
+#                          a strip (levels of 2-4 models) then converges in 3 iterations instead of 5 (the chord
+#                          steps after the first large one contract slowly there); a block (levels of 40 models
+#                          on 20 x 50) saves a factorisation (50-60 ms) for two or three chord steps (10 ms each)
+
+
+def _cho_inverse(U, d):
+    """D~^-1, full (symmetric), from its factor (U upper triangular, column-major, zeros below)."""
+    inv = _potri(U, lower=0)[0]  # the upper triangle (zeros below)
+    inv = inv + inv.T
+    inv[np.diag_indices_from(inv)] *= 0.5
+    inv /= d[:, None]
+    inv /= d[None, :]
+    return inv
+
+
+MERGED_LEVEL_MODELS = 4  # consecutive levels are merged up to this many models: below it a level's dense
+#                          algebra costs less than the calls around it (a 1000-photo strip has 499 levels of 2)
+
+
+def _merge_small_levels(level: np.ndarray, most: int) -> np.ndarray:
+    """Consecutive levels merged while together they hold at most ``most`` models (a level larger than that
+    stays alone): coupled models stay in the same or adjacent levels, the system block tridiagonal."""
+    sizes = np.bincount(level)
+    group, total, g = np.zeros(len(sizes), np.intp), 0, 0
+    for i, n in enumerate(sizes.tolist()):
+        if total and total + n > most:
+            g, total = g + 1, 0
+        group[i] = g
+        total += n
+    return group[level]
 
 
 def _bfs_levels(adj: sp.csr_matrix, position: np.ndarray, width: Optional[float] = None) -> np.ndarray:
@@ -333,6 +381,25 @@ def _bfs_levels(adj: sp.csr_matrix, position: np.ndarray, width: Optional[float]
 
 
 # ----------------------------------------------------------------------------- the adjustment
+def _summed(operator, values: np.ndarray) -> np.ndarray:
+    """The rows of ``values`` (m, ...) summed by a ``core.sparse_normal.summation_operator`` (n, m): (n, ...)."""
+    return np.asarray(operator @ values.reshape(len(values), -1)).reshape((operator.shape[0],) + values.shape[1:])
+
+
+PAIR_CHUNK = 4096  # point pairs a chunk: their (chunk, 7, 7) products stay in the cache, no large temporaries
+
+
+@dataclass
+class _PairChunk:
+    """A run of point pairs (sorted by model pair) covering whole model pairs ``models`` (a slice of them)."""
+
+    pairs: slice
+    models: slice
+    model_sum: object  # (models, pairs) summation operator
+    rows: np.ndarray  # the model rows of the chunk's pairs
+    row_sum: object  # (rows, 2 pairs) summation operator: the pairs' a, then their b
+
+
 def _pairs(mg: np.ndarray, G: int):
     """All ordered pairs (o_a, o_b) of model rows on the same ground point (including o_a == o_b)."""
     order = np.argsort(mg, kind="stable")
@@ -354,20 +421,45 @@ class _Adjuster:
         self.pa, self.pb = _pairs(prob.mg, G)
         wa, wb = prob.mw[self.pa], prob.mw[self.pb]
         position = self._positions()
-        self.levels = LevelSystem(M, wa, wb, position)
-        self.flat, self.keep = self.levels.flat_index(wa, wb)
+        self.levels = LevelSystem(M, wa, wb, position, MERGED_LEVEL_MODELS)
         ii = np.arange(M)
         self.flat_diag, _ = self.levels.flat_index(ii, ii)
-        # the point pairs stored, sorted by their pair of models: the Schur blocks of a model pair are summed
-        # over its common points first (segments), then scattered once per model pair
-        ka, kb = self.pa[self.keep], self.pb[self.keep]
+        # the pairs of rows of different models on a point, once each, in the orientation (a, b) the level system
+        # stores (level(a) < level(b), or the same level and a < b; there (b, a) is stored as well, transposed),
+        # sorted by their pair of models: the Schur blocks of a model pair are summed over its common points (a
+        # sparse sum), then scattered once per model pair; in chunks. A row's pair with itself is the model's own.
+        lv = self.levels.level
+        la, lb = lv[wa], lv[wb]
+        one = (self.pa != self.pb) & ((la < lb) | ((la == lb) & ((wa < wb) | ((wa == wb) & (self.pa < self.pb)))))
+        ka, kb = self.pa[one], self.pb[one]
         key = prob.mw[ka].astype(np.int64) * M + prob.mw[kb]
-        self.pair_order = np.argsort(key, kind="stable")
-        sk = key[self.pair_order]
-        self.pair_starts = np.flatnonzero(np.r_[True, sk[1:] != sk[:-1]]) if len(sk) else np.zeros(0, np.intp)
-        flat_models, _ = self.levels.flat_index(sk[self.pair_starts] // M, sk[self.pair_starts] % M)
-        self.pa_sorted, self.pb_sorted = ka[self.pair_order], kb[self.pair_order]
-        self.flat_all = np.concatenate([self.flat_diag.ravel(), flat_models.ravel()])  # the normal matrix's entries
+        pair_order = np.argsort(key, kind="stable")
+        sk = key[pair_order]
+        keys, segment = np.unique(sk, return_inverse=True)
+        self.pair_segment = segment
+        self.flat_models, _ = self.levels.flat_index(keys // M, keys % M)
+        same = lv[keys // M] == lv[keys % M]
+        self.flat_transposed = self.levels.flat_index(keys[same] % M, keys[same] // M)[0]
+        self.same_level = same
+        self.pa_sorted, self.pb_sorted = ka[pair_order], kb[pair_order]
+        self.by_model = summation_operator(prob.mw, M)
+        self.by_point = summation_operator(prob.mg, G)
+        self.buffer: Optional[np.ndarray] = None  # the level system's (``normals``)
+        self.chunks = self._chunks(np.searchsorted(segment, np.arange(len(keys) + 1)))
+
+    def _chunks(self, seg_start: np.ndarray) -> list[_PairChunk]:
+        """The pairs in chunks of about ``PAIR_CHUNK`` that end where a model pair ends."""
+        out, m0 = [], 0
+        n_models = len(seg_start) - 1
+        while m0 < n_models:
+            m1 = max(int(np.searchsorted(seg_start, seg_start[m0] + PAIR_CHUNK, side="right")) - 1, m0 + 1)
+            m1 = min(m1, n_models)
+            sl = slice(int(seg_start[m0]), int(seg_start[m1]))
+            rows, local = np.unique(np.r_[self.pa_sorted[sl], self.pb_sorted[sl]], return_inverse=True)
+            out.append(_PairChunk(sl, slice(m0, m1), summation_operator(self.pair_segment[sl] - m0, m1 - m0), rows,
+                                  summation_operator(local, len(rows))))
+            m0 = m1
+        return out
 
     def _positions(self) -> np.ndarray:
         """Every model's position along the long axis of the block (start values)."""
@@ -378,10 +470,10 @@ class _Adjuster:
         _, _, vt = np.linalg.svd(d, full_matrices=False)
         # start from the end whose levels are smallest: try both principal axes, keep the cheaper
         best, cost = None, np.inf
+        adj = sp.csr_matrix((np.ones(len(self.pa)), (self.prob.mw[self.pa], self.prob.mw[self.pb])),
+                            shape=(len(t), len(t)))
         for axis in vt:
             pos = d @ axis
-            adj = sp.csr_matrix((np.ones(len(self.pa)), (self.prob.mw[self.pa], self.prob.mw[self.pb])),
-                                shape=(len(t), len(t)))
             lv = _bfs_levels(adj, pos)
             c = float((np.bincount(lv).astype(float) ** 3).sum())
             if c < cost:
@@ -389,59 +481,87 @@ class _Adjuster:
         return best
 
     def linearise(self, s, R, t, X, mwt, cwt):
+        """(e, y, ec): the model rows' computed minus "observed" ground positions, y = s R x (the Jacobian
+        [y, -[y]x, I] of a row, ``_jacobian``) and the control rows' X - X_given."""
         p = self.prob
         y = s[p.mw, None] * (R[p.mw] @ p.mx[..., None])[..., 0]  # s R x
         e = y + t[p.mw] - X[p.mg]  # computed minus "observed" ground position: e = -v
-        J = np.empty((len(e), 3, NP))
-        J[:, :, 0] = y
-        J[:, :, 1:4] = -skew(y)
-        J[:, :, 4:] = np.eye(3)
         ec = np.where(p.cp > 0, X[p.cg] - p.cx, 0.0)
-        return e, J, ec
+        return e, y, ec
 
-    def normals(self, e, J, ec, mwt, cwt, matrix=None):
+    def normals(self, e, y, ec, mwt, cwt, matrix=None):
         """The reduced normal equations at (e, J); with ``matrix`` (an earlier result) only the new
         right-hand side, reduced with that matrix's blocks (for the chord iterations)."""
         p = self.prob
-        M, G = self.M, self.G
-        JtP = np.transpose(J, (0, 2, 1)) @ mwt  # (n, 7, 3)
-        bw = -(JtP @ e[..., None])[..., 0]
-        if matrix is not None:
-            Pe = (mwt @ e[..., None])[..., 0]
-            bg = sum_by(Pe, p.mg, G) - sum_by(cwt * ec, p.cg, G)
-            rhs = sum_by(bw, p.mw, M) - sum_by((matrix["WV"] @ bg[p.mg][..., None])[..., 0], p.mw, M)
-            return dict(matrix, rhs=rhs.ravel(), bg=bg)
-        U = JtP @ J  # (n, 7, 7)
         Pe = (mwt @ e[..., None])[..., 0]
-        V = sum_by(mwt, p.mg, G)
-        V[:, [0, 1, 2], [0, 1, 2]] += sum_by(cwt, p.cg, G)
-        bg = sum_by(Pe, p.mg, G) - sum_by(cwt * ec, p.cg, G)
+        bw = -_jt(y, Pe)
+        bg = _summed(self.by_point, Pe) - sum_by(cwt * ec, p.cg, self.G)
+        if matrix is not None:
+            rhs = _summed(self.by_model, bw - (matrix["WV"] @ bg[p.mg][..., None])[..., 0])
+            return dict(matrix, rhs=rhs.ravel(), bg=bg)
+        J = _jacobian(y)
+        JtP = np.transpose(J, (0, 2, 1)) @ mwt  # (n, 7, 3)
+        V = _summed(self.by_point, mwt)
+        V[:, [0, 1, 2], [0, 1, 2]] += sum_by(cwt, p.cg, self.G)
         Vinv = inv3(V)
         determined = np.diagonal(Vinv, axis1=1, axis2=2) > 0
-        Wm = -JtP  # (n, 7, 3): the block of (model, point)
-        # reduced system S = U - sum W V^-1 W^T over pairs on a point; rhs = b_w - sum W V^-1 b_g
-        WV = Wm @ Vinv[p.mg]
-        blocks = WV[self.pa_sorted] @ np.transpose(Wm[self.pb_sorted], (0, 2, 1))  # (pairs, 7, 7)
-        blocks = -np.add.reduceat(blocks, self.pair_starts, axis=0) if len(blocks) else blocks
-        buf = np.bincount(self.flat_all, weights=np.concatenate([sum_by(U, p.mw, M).ravel(), blocks.ravel()]),
-                          minlength=self.levels.size)
-        rhs = sum_by(bw, p.mw, M) - sum_by((WV @ bg[p.mg][..., None])[..., 0], p.mw, M)
-        return dict(buf=buf, rhs=rhs.ravel(), Vinv=Vinv, bg=bg, Wm=Wm, WV=WV, determined=determined)
+        # reduced system S = U - sum W V^-1 W^T over pairs on a point, W = -J^T P the block of (model, point);
+        # rhs = b_w - sum W V^-1 b_g
+        WV = -(JtP @ Vinv[p.mg])
+        pairs = np.empty((len(self.flat_models), NP, NP))
+        for ch in self.chunks:  # -W_a V^-1 W_b^T of the point pairs, summed by model pair
+            blocks = WV[self.pa_sorted[ch.pairs]] @ JtP[self.pb_sorted[ch.pairs]].transpose(0, 2, 1)
+            pairs[ch.models] = (ch.model_sum @ blocks.reshape(-1, NP * NP)).reshape(-1, NP, NP)
+        # one buffer for every normal matrix of the adjustment (a matrix is factorised in place and, for the
+        # statistics, inverted in place: the earlier one is no longer needed when a new one is formed)
+        if self.buffer is None:
+            self.buffer = np.zeros(self.levels.size)
+        buf = self.buffer
+        buf.fill(0.0)
+        buf[self.flat_models.ravel()] = pairs.ravel()
+        buf[self.flat_transposed.ravel()] += np.transpose(pairs[self.same_level], (0, 2, 1)).ravel()
+        # every row's own: U - W V^-1 W^T = J^T P (J - V^-1 P J)
+        own = JtP @ (J - Vinv[p.mg] @ np.transpose(JtP, (0, 2, 1)))
+        buf[self.flat_diag.ravel()] += _summed(self.by_model, own).ravel()
+        rhs = _summed(self.by_model, bw - (WV @ bg[p.mg][..., None])[..., 0])
+        return dict(buf=buf, rhs=rhs.ravel(), Vinv=Vinv, bg=bg, WV=WV, determined=determined, y=y, P=mwt)
 
     def step(self, ne, fac):
+        """The corrections of the models (M, 7) and points (G, 3): d from the reduced system, then
+        dX = V^-1 (b_g - sum W^T d) with W^T d = -P J d per row (J and P those of the matrix)."""
         p = self.prob
         d = self.levels.solve(fac, ne["rhs"]).reshape(-1, NP)
-        WtD = (np.transpose(ne["Wm"], (0, 2, 1)) @ d[p.mw][..., None])[..., 0]
-        dX = (ne["Vinv"] @ (ne["bg"] - sum_by(WtD, p.mg, self.G))[..., None])[..., 0]
+        dm, y = d[p.mw], ne["y"]
+        Jd = y * dm[:, :1] + np.cross(dm[:, 1:4], y) + dm[:, 4:]  # [y, -[y]x, I] d
+        WtD = -(ne["P"] @ Jd[..., None])[..., 0]
+        dX = (ne["Vinv"] @ (ne["bg"] - _summed(self.by_point, WtD))[..., None])[..., 0]
         return d, dX
 
 
+def _jacobian(y: np.ndarray) -> np.ndarray:
+    """The model rows' Jacobians (n, 3, 7) of e = s R x + t - X by (ln s, small angles, t): [y, -[y]x, I]."""
+    J = np.empty((len(y), 3, NP))
+    J[:, :, 0] = y
+    J[:, :, 1:4] = -skew(y)
+    J[:, :, 4:] = np.eye(3)
+    return J
+
+
+def _jt(y: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """J^T v (n, 7) for the model-row Jacobians J = [y, -[y]x, I] (``linearise``) and vectors v (n, 3)."""
+    return np.concatenate([(y * v).sum(axis=1)[:, None], np.cross(y, v), v], axis=1)
+
+
 def _update(s, R, t, X, d, dX):
+    """The corrections applied: R <- polar(I + [d theta]x) R, the polar factor (the nearest rotation, what an
+    SVD gives) in closed form: c (I + [theta]x) + b theta theta^T, c = 1 / sqrt(1 + |theta|^2), b = (1 - c) / |theta|^2
+    (a rotation by atan |theta| about theta)."""
     s = s * np.exp(d[:, 0])
-    R = (np.eye(3) + skew(d[:, 1:4])) @ R
-    U, _, Vt = np.linalg.svd(R)  # back to a rotation
-    R = U @ Vt
-    return s, R, t + d[:, 4:], X + dX
+    th = d[:, 1:4]
+    r = np.sqrt(1.0 + (th * th).sum(axis=1))
+    c, b = 1.0 / r, 1.0 / (r * (1.0 + r))
+    Q = c[:, None, None] * (np.eye(3) + skew(th)) + b[:, None, None] * (th[:, :, None] * th[:, None, :])
+    return s, Q @ R, t + d[:, 4:], X + dX
 
 
 def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -> ModelSolution:
@@ -464,21 +584,27 @@ def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -
     def gauss_newton(s, R, t, X):
         """Gauss-Newton with the normal matrix of the first linearisation kept while it contracts well
         (the chord method: the problem is nearly linear once the rotations are close), refactored when
-        a step does not shrink the change at least by half."""
+        a step is more than ``CHORD_RATE`` of the one before (at that rate the last step, below the
+        tolerance, is within a third of the remaining error) and, on systems cheap to factorise, after
+        a step above ``CHORD_LIMIT_M``."""
         nonlocal total_it, final
         change, previous, fixed, fresh = np.inf, np.inf, None, False
+        cheap = A.levels.n_levels == 0 or int(A.levels.sizes.max()) <= CHEAP_LEVEL_MODELS
         for it in range(cfg.max_iterations):
             total_it += 1
-            e, J, ec = A.linearise(s, R, t, X, mwt, cwt)
+            e, y, ec = A.linearise(s, R, t, X, mwt, cwt)
             fresh = fixed is None
             if fresh:
-                ne = A.normals(e, J, ec, mwt, cwt)
-                fixed = (ne, A.levels.factor(ne["buf"], prob.model_names or None))
+                ne = A.normals(e, y, ec, mwt, cwt)
+                fixed = (ne, A.levels.factor(ne.pop("buf"), prob.model_names or None))  # the chords need no matrix
             else:
-                ne = A.normals(e, J, ec, mwt, cwt, matrix=fixed[0])
+                ne = A.normals(e, y, ec, mwt, cwt, matrix=fixed[0])
             d, dX = A.step(ne, fixed[1])
-            s, R, t, X = _update(s, R, t, X, d, dX)
             change = float(max(np.abs(dX).max(initial=0.0), np.abs(d[:, 4:]).max(initial=0.0)))
+            if not fresh and not change <= previous:
+                fixed = None  # a chord step that does not contract is not taken: a fresh linearisation here
+                continue
+            s, R, t, X = _update(s, R, t, X, d, dX)
             if not np.isfinite(change) or change > 1e7:
                 raise SolveError("model adjustment: the solution diverged (too little control to fix the block's "
                                  "datum, or models that do not fit together: check the control and the strips' "
@@ -487,10 +613,8 @@ def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -
                 # the statistics reuse a factorisation made within a tolerance of the solution
                 final = fixed if fresh else None
                 return s, R, t, X, True, change
-            if change < FINAL_LINEARISATION_M and not fresh:
-                fixed = None  # the last steps with a fresh matrix, which the statistics then reuse
-            elif change > 0.5 * previous or change > CHORD_LIMIT_M:
-                fixed = None  # still far from the solution, or not contracting: a fresh linearisation
+            if change > CHORD_RATE * previous or (fresh and cheap and change > CHORD_LIMIT_M):
+                fixed = None  # not contracting fast enough, or far off and cheap to refactor: a fresh linearisation
             previous = change
         return s, R, t, X, False, change
 
@@ -557,33 +681,30 @@ def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha, linearised=None) -> d
     """Residuals, sigma0, redundancy numbers, w and MDB from the selected inverse (of ``linearised``,
     the normal equations and their factorisation made within the tolerance of the solution, when given)."""
     p = A.prob
-    e, J, ec = A.linearise(s, R, t, X, mwt, cwt)
+    e, y, ec = A.linearise(s, R, t, X, mwt, cwt)
+    J = _jacobian(y)
     if linearised is not None:
         ne, fac = linearised
     else:
-        ne = A.normals(e, J, ec, mwt, cwt)
-        fac = A.levels.factor(ne["buf"], p.model_names or None)
-    Z = A.levels.selected_inverse(fac)
+        ne = A.normals(e, y, ec, mwt, cwt)
+        fac = A.levels.factor(ne.pop("buf"), p.model_names or None)
+    Z = A.levels.selected_inverse(fac, overwrite=True)  # the factorisation is not needed after it
     Vinv = ne["Vinv"]
-    # Z blocks of the stored pairs (a, b); pairs not stored are transposes of stored ones
-    keep = A.keep
-    pa, pb = A.pa[keep], A.pb[keep]
-    Zab = Z[A.flat]  # (k, 7, 7)
-    # add the transposed pairs (b, a) for level(a) != level(b)
-    other = A.levels.level[p.mw[pa]] != A.levels.level[p.mw[pb]]
-    pa_all = np.r_[pa, pb[other]]
-    pb_all = np.r_[pb, pa[other]]
-    Z_all = np.concatenate([Zab, np.transpose(Zab[other], (0, 2, 1))])
-    g = p.mg[pa_all]
+    # Q_ag = -sum_b Z_ab W_bg V^-1 (model row o_a = (a, g)): the row's own model's block, then the point pairs
+    # (a, b) in chunks, each for both its rows (Z_ba = Z_ab^T)
+    Zm = Z[A.flat_models]  # (model pairs, 7, 7)
     WVn = ne["WV"]  # (n, 7, 3): W_og V_g^-1 for every model row
-    ZW = Z_all @ WVn[pb_all]  # (k, 7, 3): Z_ab W_bg V^-1
-    # Q_gg = V^-1 + V^-1 sum_ab W_ag^T Z_ab W_bg V^-1
-    Qgg = sum_by(np.transpose(WVn[pa_all], (0, 2, 1)) @ ZW, g, A.G) + Vinv
-    # Q_ag = -sum_b Z_ab W_bg V^-1 (model row o_a = (a, g))
-    Qwg = -sum_by(ZW, pa_all, len(p.mw))
-    Qww = Z[A.flat_diag]  # (M, 7, 7)
+    Qww = Z[A.flat_diag][p.mw]  # (n, 7, 7): the model's own block, every row
+    Qwg = -(Qww @ WVn)
+    for ch in A.chunks:
+        a, b = A.pa_sorted[ch.pairs], A.pb_sorted[ch.pairs]
+        Zab = Zm[A.pair_segment[ch.pairs]]
+        ZW = np.concatenate([Zab @ WVn[b], np.transpose(Zab, (0, 2, 1)) @ WVn[a]])
+        Qwg[ch.rows] -= _summed(ch.row_sum, ZW)
+    # Q_gg = V^-1 + V^-1 sum_ab W_ag^T Z_ab W_bg V^-1 = V^-1 - sum_a (W_ag V^-1)^T Q_ag
+    Qgg = Vinv - _summed(A.by_point, np.transpose(WVn, (0, 2, 1)) @ Qwg)
     Jq = J @ Qwg  # (n, 3, 3)
-    q = J @ Qww[p.mw] @ np.transpose(J, (0, 2, 1)) - Jq - np.transpose(Jq, (0, 2, 1)) + Qgg[p.mg]
+    q = J @ Qww @ np.transpose(J, (0, 2, 1)) - Jq - np.transpose(Jq, (0, 2, 1)) + Qgg[p.mg]
     row_used = np.abs(mwt).reshape(len(mwt), -1).max(axis=1) > 0 if len(mwt) else np.zeros(0, bool)
     Qll = inv3(mwt)  # the cofactors of the model coordinates (P^-1; 0 for a removed row)
     Qvv = np.where(row_used[:, None, None], Qll - q, 0.0)
@@ -673,18 +794,19 @@ def _snoop(prob: ModelProblem, st: dict, mwt, cwt, model_used, control_used, cri
     # fully correlated) in row order, not in the order their rounding happens to give
     cand.sort(key=lambda x: -float(f"{x[0]:.10g}"))
     cand = [c for c in cand if c[0] >= SNOOP_RATIO * cand[0][0]]
-    models_of_point: dict[int, set] = {}
-    points_rows: dict[int, list] = {}
-    for o, (w, g) in enumerate(zip(prob.mw, prob.mg)):
-        if st["row_used"][o]:
-            models_of_point.setdefault(int(g), set()).add(int(w))
-            points_rows.setdefault(int(g), []).append(o)
+    by_point = np.argsort(prob.mg, kind="stable")  # the rows of every point, in row order
+    bounds = np.searchsorted(prob.mg[by_point], np.arange(len(prob.ground_ids) + 1))
+
+    def used_rows(g: int) -> np.ndarray:
+        rows = by_point[bounds[g]:bounds[g + 1]]
+        return rows[st["row_used"][rows]]
+
     touched_models: set = set()
     touched_points: set = set()
     out = []
     for w_abs, kind, i, axis, ctrl in cand:
         g = int(prob.mg[i] if kind == "m" else prob.cg[i])
-        near = models_of_point.get(g, set())
+        near = set(prob.mw[used_rows(g)].tolist())
         mods = {int(prob.mw[i])} if kind == "m" else set()
         if g in touched_points or (mods | near) & touched_models:
             continue
@@ -704,7 +826,7 @@ def _snoop(prob: ModelProblem, st: dict, mwt, cwt, model_used, control_used, cri
             control_used[i, axis] = False
             entry = {"kind": "control", "row": i, "point": prob.ground_ids[g], "axis": "XYZ"[axis],
                      "w": float(st["w_control"][i, axis]), "v_m": float(st["v_control"][i, axis]), "round": round_}
-            rows = tied_row.get((i, axis)) or [o_ for o_ in points_rows.get(g, []) if am[o_, axis] > crit]
+            rows = tied_row.get((i, axis)) or [o_ for o_ in used_rows(g).tolist() if am[o_, axis] > crit]
             o = rows[int(np.argmax(am[rows, axis]))] if rows else None
             if o is not None:  # found through its own model coordinate (the pair's statistic)
                 entry.update(w_pair=float(st["w_model"][o, axis]), r_pair=float(st["r_model"][o, axis]),
@@ -863,8 +985,8 @@ def build_problem(project, obs, wrun, strips_windows: list[list[int]], config: M
     ground_ids = list(gid)
     G = len(ground_ids)
     # control
-    ctrl = [q for q in ground_ids if not q.startswith(CENTRE_PREFIX) and q in project.points
-            and project.point_role(q) in ("control", "horizontal", "vertical")]
+    controlled = {q for q, g in project.points.items() if g.role in ("control", "horizontal", "vertical")}
+    ctrl = [q for q in ground_ids if q in controlled and not q.startswith(CENTRE_PREFIX)]
     cxyz, cW = control_weights(project, ctrl)
     keep = (cW > 0).any(axis=1)
     ctrl = [q for q, k in zip(ctrl, keep) if k]
@@ -879,9 +1001,8 @@ def build_problem(project, obs, wrun, strips_windows: list[list[int]], config: M
     start_info = X0
     X0.values = X0.values - offset
     Xg = np.full((G, 3), np.nan)
-    for q, i in gid.items():
-        if q in X0.index:
-            Xg[i] = X0.values[X0.index[q]]
+    at = np.array([X0.index.get(q, -1) for q in ground_ids], np.intp)
+    Xg[at >= 0] = X0.values[at[at >= 0]]
     src_rows = np.isfinite(Xg[mg]).all(axis=1)
     sc, Rm, tm, cnt = similarity_closed_form_batched(mx[src_rows], Xg[mg[src_rows]], mw[src_rows], M)
     if (cnt < 3).any():
@@ -950,70 +1071,82 @@ def _start_points(project, wrun, strips_windows, ctrl, cxyz, cW, config, warning
     from .strip import apply_fit, chain_windows, fit_to_control
 
     models = [chain_windows(wrun, ids) for ids in strips_windows if ids]
-    known: dict[str, list[np.ndarray]] = {}
-    cindex = {q: i for i, q in enumerate(ctrl)}
-    placed = [False] * len(models)
+    index: dict[str, int] = {}  # every point and centre of every strip
+    strips = []  # per strip: the indices of its points then its centres, their model coordinates
+    for m in models:
+        names = [*m.points, *(CENTRE_PREFIX + p for p in m.centres)]
+        strips.append((np.array([index.setdefault(q, len(index)) for q in names], np.intp),
+                       np.array([*m.points.values(), *m.centres.values()]).reshape(-1, 3)))
+    G = len(index)
+    ctrl_of = np.full(G, -1, np.intp)  # the control row of a point (centres are never control)
+    for c, q in enumerate(ctrl):
+        if q in index:
+            ctrl_of[index[q]] = c
+    is_centre = np.zeros(G, bool)
+    is_centre[[i for q, i in index.items() if q.startswith(CENTRE_PREFIX)]] = True
+    total, count = np.zeros((G, 3)), np.zeros(G, np.intp)  # the sum and number of the positions placed
+    placed = np.zeros(len(models), bool)
     fits = [None] * len(models)
     tie_sigma = start_tie_sigma_m(cW, config)
     tie_w = 1.0 / tie_sigma ** 2
-    n_ctrl_of = [len(m.points.keys() & cindex.keys()) for m in models]
-
-    def mean_of(q):
-        v = known[q]
-        return v[0] if len(v) == 1 else np.mean(v, axis=0)
-
+    n_ctrl_of = np.array([int((ctrl_of[ids] >= 0).sum()) for ids, _ in strips])
+    order = []
     for _ in range(len(models)):
-        def score(i):
-            return n_ctrl_of[i] * 10 + len(models[i].points.keys() & known.keys())
-        cand = [i for i in range(len(models)) if not placed[i]]
-        si = max(cand, key=score)
-        m = models[si]
-        src, dst, Ws = [], [], []
-        n_ctrl = 0
-        for q, x in m.points.items():
-            if q in cindex:
-                src.append(x)
-                dst.append(cxyz[cindex[q]])
-                Ws.append(cW[cindex[q]])
-                n_ctrl += 1
-            elif q in known:
-                src.append(x)
-                dst.append(mean_of(q))
-                Ws.append(np.full(3, tie_w))
-        centres = {CENTRE_PREFIX + p: c for p, c in m.centres.items()}
-        for q, x in centres.items():
-            if q in known:
-                src.append(x)
-                dst.append(mean_of(q))
-                Ws.append(np.full(3, tie_w))
-        if len(src) < 3:
+        score = [-1 if placed[i] else n_ctrl_of[i] * 10 + int(((count[ids] > 0) & ~is_centre[ids]).sum())
+                 for i, (ids, _) in enumerate(strips)]
+        si = int(np.argmax(score))
+        m, (ids, xyz) = models[si], strips[si]
+        c = ctrl_of[ids]
+        is_c = c >= 0
+        known = ~is_c & (count[ids] > 0)
+        use = is_c | known  # control, then points and centres of strips already placed (as they come)
+        n_ctrl = int(is_c.sum())
+        if use.sum() < 3:
             raise SolveError(f"too little control to place the strip {m.photo_ids[0]}..{m.photo_ids[-1]}: it sees "
                              f"{n_ctrl} control point(s) (a 3D similarity needs 3 with X, Y and Z, or 2 with X and Y "
-                             f"and 3 with Z) and {len(src) - n_ctrl} point(s) of strips already placed", m.photo_ids)
+                             f"and 3 with Z) and {int(use.sum()) - n_ctrl} point(s) of strips already placed",
+                             m.photo_ids)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            dst = np.where(is_c[:, None], cxyz[c], total[ids] / count[ids, None])[use]
+        W = np.where(is_c[:, None], cW[c], tie_w)[use]
         try:
-            fit = fit_to_control(np.array(src), np.array(dst), np.array(Ws),
-                                 np.array([m.centres[p] for p in m.photo_ids]),
+            fit = fit_to_control(xyz[use], dst, W, np.array([m.centres[p] for p in m.photo_ids]),
                                  config.polynomial_degree if n_ctrl else 0)
         except SolveError as exc:
             raise SolveError(f"strip of photos {m.photo_ids[0]}..{m.photo_ids[-1]}: {exc}", m.photo_ids) from None
         fits[si] = fit
-        ids = list(m.points) + list(centres)
-        g = apply_fit(fit, np.array([m.points[q] for q in m.points] + list(centres.values())))
-        for q, x in zip(ids, g):
-            known.setdefault(q, []).append(x)
+        g = apply_fit(fit, xyz)
+        total[ids] += g
+        count[ids] += 1
+        order.append((ids, g))
         placed[si] = True
-    names = list(known)
-    ties = None
-    multi = {q: np.array(v) for q, v in known.items() if len(v) > 1 and q not in cindex
-             and not q.startswith(CENTRE_PREFIX)}
-    if multi:
-        dev = np.concatenate([v - v.mean(axis=0) for v in multi.values()])
-        worst = max(multi, key=lambda q: float(np.ptp(multi[q], axis=0).max()))
-        ties = {"points": len(multi), "rms_m": (np.sqrt((dev ** 2).mean(axis=0)) * np.sqrt(2)).tolist(),
-                "worst": worst, "worst_m": float(np.ptp(multi[worst], axis=0).max()),
-                "sigma_m": [tie_sigma] * 3, "stage": "start (before the model adjustment)"}
-    return _Positions({q: i for i, q in enumerate(names)}, np.array([mean_of(q) for q in names]),
-                      models, fits, ties)
+    values = total / np.maximum(count, 1)[:, None]
+    return _Positions(index, values, models, fits, _start_ties(order, values, count, ctrl_of, is_centre, index,
+                                                               tie_sigma))
+
+
+def _start_ties(placed: list[tuple[np.ndarray, np.ndarray]], mean: np.ndarray, count: np.ndarray, ctrl_of, is_centre,
+                index: dict[str, int], tie_sigma: float) -> Optional[dict]:
+    """How the placed strips agree at the points they share (not control, not centres): the RMS of the
+    positions' deviations from their mean x sqrt(2) (a difference's) and the worst point's spread."""
+    ids = np.concatenate([i for i, _ in placed])
+    g = np.concatenate([x for _, x in placed])
+    multi = (count > 1) & (ctrl_of < 0) & ~is_centre
+    rows = multi[ids]
+    if not rows.any():
+        return None
+    ids, g = ids[rows], g[rows]
+    dev = g - mean[ids]
+    hi = np.full((len(mean), 3), -np.inf)
+    lo = np.full((len(mean), 3), np.inf)
+    np.maximum.at(hi, ids, g)
+    np.minimum.at(lo, ids, g)
+    spread = np.where(multi, (hi - lo).max(axis=1), -np.inf)
+    names = list(index)
+    w = int(np.argmax(spread))
+    return {"points": int(multi.sum()), "rms_m": (np.sqrt((dev ** 2).mean(axis=0)) * np.sqrt(2)).tolist(),
+            "worst": names[w], "worst_m": float(spread[w]), "sigma_m": [tie_sigma] * 3,
+            "stage": "start (before the model adjustment)"}
 
 
 # ----------------------------------------------------------------------------- the stage
@@ -1040,13 +1173,12 @@ def solve_models(project, obs, wrun, strips_windows, method, strip_config, t0, w
                         f"(last change {sol.last_change_m * 1e3:.1f} mm)")
     ground, centres_g, rot_g = {}, {}, {}
     wins = wrun.windows
-    for i, q in enumerate(prob.ground_ids):
-        if not sol.determined[i]:
-            continue
-        if q.startswith(CENTRE_PREFIX):
-            centres_g[q[len(CENTRE_PREFIX):]] = sol.points[i]
-        else:
-            ground[q] = sol.points[i]
+    for q, x, ok in zip(prob.ground_ids, sol.points, sol.determined.tolist()):
+        if ok:
+            if q.startswith(CENTRE_PREFIX):
+                centres_g[q[len(CENTRE_PREFIX):]] = x
+            else:
+                ground[q] = x
     M_all = rotation_matrix(np.stack([w.eo[:, 3:] for w in wins])) @ np.transpose(sol.rotation, (0, 2, 1))[:, None]
     ref = 0 if wrun.k == 2 else 1
     for wi, w in enumerate(wins):
@@ -1089,19 +1221,17 @@ def _add_statistics(report, prob: ModelProblem, sol: ModelSolution, cfg: ModelAd
                                      project.settings.image_sigma_um)
     paired = {(rj["point"], rj["axis"]): rj for rj in sol.rejected if rj["kind"] == "control" and "w_pair" in rj}
     tests = []
-    for c, g in enumerate(prob.cg):
-        for a in range(3):
-            if prob.cp[c, a] <= 0:
-                continue
-            r, w, mdb = float(sol.r_control[c, a]), float(sol.w_control[c, a]), float(sol.mdb_control[c, a])
-            rj = paired.get((prob.ground_ids[g], "XYZ"[a]))
-            if rj is not None and not np.isfinite(w):
-                # a control coordinate not checked on its own (its point in one model): the statistic that
-                # found it is its model coordinate's, with which it is fully correlated
-                r, w, mdb = rj["r_pair"], rj["w_pair"], rj["mdb_pair"]
-            tests.append(ControlTest(prob.ground_ids[g], "XYZ"[a], float(sol.v_control[c, a]),
-                                     float(prob.csigma[c, a]), r, w, mdb,
-                                     flagged=not bool(sol.control_used[c, a])))
+    rows, axes = np.nonzero(prob.cp > 0)
+    for c, a, v, sigma, r, w, mdb, used in zip(
+            rows.tolist(), axes.tolist(), *(x[rows, axes].tolist() for x in (
+                sol.v_control, prob.csigma, sol.r_control, sol.w_control, sol.mdb_control, sol.control_used))):
+        q = prob.ground_ids[prob.cg[c]]
+        rj = paired.get((q, "XYZ"[a]))
+        if rj is not None and not np.isfinite(w):
+            # a control coordinate not checked on its own (its point in one model): the statistic that
+            # found it is its model coordinate's, with which it is fully correlated
+            r, w, mdb = rj["r_pair"], rj["w_pair"], rj["mdb_pair"]
+        tests.append(ControlTest(q, "XYZ"[a], v, sigma, r, w, mdb, flagged=not used))
     report.control_tests = tests
     from .strip import snooping_reason
 
@@ -1130,11 +1260,9 @@ def _add_statistics(report, prob: ModelProblem, sol: ModelSolution, cfg: ModelAd
         "model_stage": {"test": cfg.test, "alpha": cfg.alpha, "rounds": sol.rounds, "critical": model_crit}}
     if report.global_test is not None and not report.global_test.passed:
         report.warnings.append(report.global_test.line() + f"; snooping: {w_reason}")
-    sig = {}
-    for i, q in enumerate(prob.ground_ids):
-        if sol.determined[i] and not q.startswith(CENTRE_PREFIX):
-            sig[q] = window_sigma0 * np.sqrt(np.diagonal(sol.point_cofactor[i]))
-    report.point_sigmas = sig
+    sd = window_sigma0 * np.sqrt(np.diagonal(sol.point_cofactor, axis1=1, axis2=2))
+    report.point_sigmas = {q: x for q, x, ok in zip(prob.ground_ids, sd, sol.determined.tolist())
+                           if ok and not q.startswith(CENTRE_PREFIX)}
     for rj in sol.rejected:
         if rj["kind"] == "control":
             report.warnings.append(f"control {rj['point']} {rj['axis']}: {rj['v_m']:+.3f} m from the adjusted "
@@ -1178,7 +1306,16 @@ def _add_statistics(report, prob: ModelProblem, sol: ModelSolution, cfg: ModelAd
 def _largest_w(prob: ModelProblem, sol: ModelSolution, n: int = 20) -> list[dict]:
     """The model coordinates with the largest |w| (point, model, axis, v m, r, w, MDB m), for the operator."""
     aw = np.where(np.isfinite(sol.w_model), np.abs(sol.w_model), -1.0)
-    flat = np.argsort(-aw, axis=None)[:n]
+    # by |w| to 8 digits, equal ones (the model coordinates of a point in two models) in row order, not in
+    # the order their rounding happens to give
+    with np.errstate(divide="ignore"):
+        e = 10.0 ** np.floor(np.log10(np.where(aw > 0, aw, 1.0)))
+    key = (-np.round(aw / e, 7) * e).ravel()
+    if key.size > n:  # the n largest (and any equal to the n-th), then in order
+        cand = np.flatnonzero(key <= np.partition(key, n - 1)[n - 1])
+    else:
+        cand = np.arange(key.size)
+    flat = cand[np.argsort(key[cand], kind="stable")][:n]
     out = []
     for f in flat:
         o, a = divmod(int(f), 3)

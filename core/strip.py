@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
+import scipy.sparse as sp
 
 from .geometry import angles_from_matrix, rotation_matrix
 from .model import CONTROL_ROLES, ExteriorOrientation, Project
@@ -73,7 +74,6 @@ class Join:
     rms_model: float  # RMS of the discrepancies, model units (base = 1)
     max_model: float
     scale: float  # scale factor of the window onto the strip
-    discrepancies: dict[str, list[float]]  # id -> [dX, dY, dZ] in strip units ("C:<photo>" for centres)
 
 
 @dataclass
@@ -125,8 +125,6 @@ def chain_windows(run: WindowRun, window_ids: list[int]) -> StripModel:
     dst = np.concatenate([dst_c, xyz[rows_prev]])
     grp = np.concatenate([grp_c, pw[rows_later] - 1])
     is_point = np.r_[np.zeros(len(src_c), bool), np.ones(len(rows_later), bool)]
-    labels = np.r_[[f"C:{photo_ids[cphoto[j + 1, s]]}" for j in range(J) for s in range(k - 1)],
-                   [all_pts[g] for g in gid[rows_later]]] if J else np.array([])
     joins: list[Join] = []
     T_scale, T_R, T_t = np.ones(W), np.tile(np.eye(3), (W, 1, 1)), np.zeros((W, 3))
     if J:
@@ -137,26 +135,17 @@ def chain_windows(run: WindowRun, window_ids: list[int]) -> StripModel:
                              f"only {int(cnt[j])} common centres/points", wins[j + 1].photo_ids)
         sc, R, t, _ = similarity_closed_form_batched(src, dst, grp, J)
         d = dst - (sc[grp, None] * (R[grp] @ src[..., None])[..., 0] + t[grp])
-        for j in range(J):  # compose: strip <- window j <- window j+1
-            T_scale[j + 1] = T_scale[j] * sc[j]
-            T_R[j + 1] = T_R[j] @ R[j]
-            T_t[j + 1] = T_scale[j] * T_R[j] @ t[j] + T_t[j]
+        T_scale, T_R, T_t = _compose(sc, R, t)  # strip <- window j <- window j+1
         # discrepancies in strip units (the join's window j expressed in the strip)
-        d_strip = T_scale[grp, None] * (T_R[grp] @ d[..., None])[..., 0]
-        norm = np.linalg.norm(d_strip, axis=1)
+        norm = T_scale[grp] * np.linalg.norm(d, axis=1)
         n_c = np.bincount(grp[~is_point], minlength=J)
         rms = np.sqrt(np.bincount(grp, weights=norm ** 2, minlength=J) / cnt)
         mx = np.zeros(J)
         np.maximum.at(mx, grp, norm)
-        starts = np.r_[0, np.cumsum(cnt)[:-1]]
-        by_join = np.argsort(grp, kind="stable").tolist()
-        label_list, d_list = labels.tolist(), d_strip.tolist()
-        starts, cnt, n_c, rms, mx, sc_list = starts.tolist(), cnt.tolist(), n_c.tolist(), rms.tolist(), mx.tolist(), sc.tolist()
-        for j in range(J):
-            rows = by_join[starts[j]:starts[j] + cnt[j]]
-            joins.append(Join(index=window_ids[j + 1], photos=wins[j + 1].photo_ids, common_centres=n_c[j],
-                              common_points=cnt[j] - n_c[j], rms_model=rms[j], max_model=mx[j], scale=sc_list[j],
-                              discrepancies={label_list[r]: d_list[r] for r in rows}))
+        cnt, n_c, rms, mx, sc_list = cnt.tolist(), n_c.tolist(), rms.tolist(), mx.tolist(), sc.tolist()
+        joins = [Join(index=window_ids[j + 1], photos=wins[j + 1].photo_ids, common_centres=n_c[j],
+                      common_points=cnt[j] - n_c[j], rms_model=rms[j], max_model=mx[j], scale=sc_list[j])
+                 for j in range(J)]
     # every window's points and centres into the strip, averaged
     P = T_scale[pw, None] * (T_R[pw] @ xyz[..., None])[..., 0] + T_t[pw]
     cnt_g = np.bincount(gid, minlength=G)
@@ -166,15 +155,26 @@ def chain_windows(run: WindowRun, window_ids: list[int]) -> StripModel:
     cp = cphoto.ravel()
     cnt_p = np.bincount(cp, minlength=len(photo_ids))
     Cm = np.stack([np.bincount(cp, weights=C[:, i], minlength=len(photo_ids)) for i in range(3)], 1) / cnt_p[:, None]
-    M = rotation_matrix(eo[..., 3:])  # (W, k, 3, 3)
-    rot: dict[str, np.ndarray] = {}
-    for w in range(W):
-        for s_ in range(k):
-            pid = photo_ids[cphoto[w, s_]]
-            if pid not in rot:
-                rot[pid] = M[w, s_] @ T_R[w].T
+    # every photo's rotation from the first window it is in (photos are numbered in that order)
+    _, first = np.unique(cphoto.ravel(), return_index=True)
+    wf, sf = np.divmod(first, k)
+    rot = dict(zip(photo_ids, rotation_matrix(eo[wf, sf, 3:]) @ np.transpose(T_R[wf], (0, 2, 1))))
     return StripModel(photo_ids, {p: Cm[i] for i, p in enumerate(photo_ids)}, rot,
                       {q: Pm[i] for i, q in enumerate(all_pts)}, joins)
+
+
+def _compose(scale: np.ndarray, R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The similarities of windows 0..J into window 0 from the joins j (window j+1 onto window j):
+    T_0 = I, T_j+1 = T_j o (scale_j, R_j, t_j)."""
+    J = len(scale)
+    T_scale, T_R, T_t = np.ones(J + 1), np.tile(np.eye(3), (J + 1, 1, 1)), np.zeros((J + 1, 3))
+    T_scale[1:] = np.cumprod(scale)
+    sr = [np.eye(3)]
+    for j in range(J):  # the rotations in sequence (a 3 x 3 product each, in Python floats' time)
+        sr.append(sr[-1] @ R[j])
+    T_R[:] = sr
+    T_t[1:] = np.cumsum(T_scale[:-1, None] * (T_R[:-1] @ t[..., None])[..., 0], axis=0)
+    return T_scale, T_R, T_t
 
 
 # ----------------------------------------------------------------------------- control
@@ -229,8 +229,11 @@ class StripPolynomial:
     def correction(self, XYZ):
         XYZ = np.atleast_2d(XYZ)
         u, v = self._uv(XYZ[:, :2])
-        Ap, Ah = self.design(u, v, self.degree)
-        n = len(u)
+        return self.correction_from_design(*self.design(u, v, self.degree))
+
+    def correction_from_design(self, Ap, Ah):
+        """The correction at the points whose design matrices (``design``) are given."""
+        n = len(Ah)
         duv = Ap @ self.ab
         dU, dV = duv[:n], duv[n:]
         e_u = self.axis
@@ -357,15 +360,14 @@ def _fit_similarity_and_polynomial(model_xyz, ground, W, plan, T: Similarity, po
         Ma, *dMa = rotation_with_derivatives(ang[None])[0]  # M and its three derivatives
         tg = np.exp(ls) * y @ Ma + t
         poly.ab, poly.cd = ab, cd
-        pred = tg + poly.correction(tg)
+        Ap, Ah = StripPolynomial.design(*poly._uv(tg[:, :2]), d)
+        pred = tg + poly.correction_from_design(Ap, Ah)
         v = np.where(W > 0, ground - pred, 0.0)
         J = np.zeros((n, 3, 7 + npl + nh))
         J[:, :, 0] = tg - t
         for i in range(3):
             J[:, :, 1 + i] = np.exp(ls) * y @ dMa[i]
         J[:, :, 4:7] = np.eye(3)
-        uu, vv = poly._uv(tg[:, :2])
-        Ap, Ah = StripPolynomial.design(uu, vv, d)
         Ap = Ap[:, plan_cols]
         J[:, 0, 7:7 + npl] = Ap[:n] * e_u[0] + Ap[n:] * e_v[0]
         J[:, 1, 7:7 + npl] = Ap[:n] * e_u[1] + Ap[n:] * e_v[1]
@@ -636,29 +638,26 @@ def strip_breaks(obs: ImageObservations, strip: list[int], k: int) -> list[Strip
     photos sharing fewer than ``MIN_PAIR_POINTS`` points (pairs only: the others carry on through the
     next photo), or three consecutive photos sharing fewer than ``MIN_TRIPLE_POINTS`` (the scale cannot
     be carried from one model to the next: a triplet of them is singular, pairs cannot be chained)."""
-    n_pt = len(obs.point_ids)
-    seen = {}
-    for p in strip:
-        seen[p] = np.zeros(n_pt, bool)
-    use = obs.active
-    for p in strip:
-        seen[p][obs.point_index[use & (obs.photo_index == p)]] = True
+    # the points seen on every photo of the strip (a photo x point incidence), and those shared by two and by
+    # three consecutive photos
+    pos = np.full(len(obs.photo_ids), -1)
+    pos[strip] = np.arange(len(strip))
+    use = obs.active & (pos[obs.photo_index] >= 0)
+    seen = sp.csr_matrix((np.ones(int(use.sum())), (pos[obs.photo_index[use]], obs.point_index[use])),
+                         shape=(len(strip), len(obs.point_ids)))
+    seen.data[:] = 1.0  # a point measured twice on a photo is seen once
+    two = np.asarray(seen[:-1].multiply(seen[1:]).sum(axis=1)).ravel().astype(int).tolist()
+    three = np.asarray(seen[:-2].multiply(seen[1:-1]).multiply(seen[2:]).sum(axis=1)).ravel().astype(int).tolist()
     breaks: list[StripBreak] = []
     min_pair = MIN_PAIR_POINTS.get(k, 1)
-    i = 0
-    while i < len(strip) - 1:
+    for i in range(len(strip) - 1):
         a, b = strip[i], strip[i + 1]
-        c2 = int((seen[a] & seen[b]).sum())
-        if c2 < min_pair:
-            breaks.append(StripBreak([obs.photo_ids[a], obs.photo_ids[b]], c2, i, i + 1))
-            i += 1
+        if two[i] < min_pair:
+            breaks.append(StripBreak([obs.photo_ids[a], obs.photo_ids[b]], two[i], i, i + 1))
             continue
-        if i < len(strip) - 2:
+        if i < len(strip) - 2 and three[i] < MIN_TRIPLE_POINTS and two[i + 1] >= min_pair:
             c = strip[i + 2]
-            c3 = int((seen[a] & seen[b] & seen[c]).sum())
-            if c3 < MIN_TRIPLE_POINTS and int((seen[b] & seen[c]).sum()) >= min_pair:
-                breaks.append(StripBreak([obs.photo_ids[a], obs.photo_ids[b], obs.photo_ids[c]], c3, i + 1, i + 1))
-        i += 1
+            breaks.append(StripBreak([obs.photo_ids[a], obs.photo_ids[b], obs.photo_ids[c]], three[i], i + 1, i + 1))
     return breaks
 
 
@@ -979,7 +978,9 @@ def _resect_all(project, obs: ImageObservations, ground, centres_g, rotations_g,
     ids = obs.photo_ids
     start = np.zeros((len(ids), 6))
     known = np.array([q in ground for q in obs.point_ids], bool)
-    xyz = np.array([ground.get(q, np.zeros(3)) for q in obs.point_ids], float).reshape(-1, 3)
+    xyz = np.zeros((len(obs.point_ids), 3))
+    if known.any():
+        xyz[known] = np.array([ground[q] for q, ok in zip(obs.point_ids, known.tolist()) if ok])
     have = known[obs.point_index] & obs.active
     pts = xyz[obs.point_index]
     oriented = np.array([p in centres_g for p in ids], bool)
@@ -1007,10 +1008,10 @@ def _resect_all(project, obs: ImageObservations, ground, centres_g, rotations_g,
         warnings.append(f"the resection of photo(s) {', '.join(stuck[:10])} reached its iteration cap of "
                         f"{res.iterations} without converging: check their measurements")
     eo = {}
-    for i, p in enumerate(ids):
-        if oriented[i]:
-            e = res.eo[i]
-            eo[p] = ExteriorOrientation(*e[:3], *np.degrees(e[3:]))
+    values = np.concatenate([res.eo[:, :3], np.degrees(res.eo[:, 3:])], axis=1).tolist()
+    for p, e, ok in zip(ids, values, oriented.tolist()):
+        if ok:
+            eo[p] = ExteriorOrientation(*e)
     return eo, {"sigma0": res.sigma0, "redundancy": res.redundancy, "sigmas": res.sigmas, "v_mm": res.v_mm,
                 "rows": sel}
 
@@ -1109,7 +1110,8 @@ def _report(project, obs, wrun: WindowRun, models, fits, ground, eo_ground, res_
                                      v, w, r, flags, flagged, mdb)
     roles = {q: project.point_role(q) for q in obs.point_ids}
     for q in project.points:
-        roles.setdefault(q, project.point_role(q))
+        if q not in roles:
+            roles[q] = project.point_role(q)
     rays = np.bincount(obs.point_index[obs.active], minlength=len(obs.point_ids))
     ray_of = dict(zip(obs.point_ids, rays))
     ctrl_res, check_res = [], []
@@ -1117,12 +1119,11 @@ def _report(project, obs, wrun: WindowRun, models, fits, ground, eo_ground, res_
         g = project.points.get(q)
         if g is None or not (g.role in CONTROL_ROLES or g.role == "check"):
             continue
-        given = np.array([np.nan if c is None else c for c in (g.X, g.Y, g.Z)], float)
-        d = x - given
+        d = [np.nan if c is None else xi - c for xi, c in zip(x.tolist(), (g.X, g.Y, g.Z))]
         if g.role == "horizontal":
             d[2] = np.nan
         if g.role == "vertical":
-            d[:2] = np.nan
+            d[:2] = [np.nan, np.nan]
         item = PointResidual(q, g.role, float(d[0]), float(d[1]), float(d[2]), int(ray_of.get(q, 0)))
         (check_res if g.role == "check" else ctrl_res).append(item)
     vv = sum(w_.sigma0 ** 2 * w_.redundancy for w_ in wrun.windows if w_.redundancy > 0)
@@ -1150,10 +1151,8 @@ def _report(project, obs, wrun: WindowRun, models, fits, ground, eo_ground, res_
         "not_located_removed": sum(1 for e in wrun.not_located if e["action"] == "removed"),
         "not_located_kept": sum(1 for e in wrun.not_located if e["action"] == "kept"),
     }
-    photo_sigmas = {}
-    for i, p in enumerate(obs.photo_ids):
-        s = res_info["sigmas"][i]
-        photo_sigmas[p] = np.concatenate([s[:3], np.degrees(s[3:])])
+    s = res_info["sigmas"]
+    photo_sigmas = dict(zip(obs.photo_ids, np.concatenate([s[:, :3], np.degrees(s[:, 3:])], axis=1)))
     points = dict(ground)
     n_act = int(obs.active.sum())
     msg = (f"{len(wrun.windows)} {kind}s ({counts['unknowns_per_window']} unknowns each), {len(models)} strip(s), "
