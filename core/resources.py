@@ -26,10 +26,11 @@ from typing import Optional
 from .model import Project
 from .report import SolveError
 
-BYTES_PER_OBSERVATION = 8.7e3  # the bundle, measured (strips of 300 and 1000 photos)
+BYTES_PER_OBSERVATION = 8.7e3  # the unit: the bundle with its triplet start as first measured (strips of 300 and 1000)
 # the strip methods relative to the bundle, measured on blocks 6 x 25, 10 x 50 and 20 x 50 and strips of 200
-# and 1000 photos (estimate / tracemalloc peak 1.0-1.5)
-METHOD_FACTOR = {"pairs": 0.33, "triplets": 0.63, "quads": 1.15, "bundle": 1.0}
+# and 1000 photos (estimate / tracemalloc peak 1.0-1.5); the bundle's own peak since its triplet start (the
+# windows) became lighter: 0.45 of the unit (strips of 200-1000 photos, blocks 6 x 25 and 10 x 50: ratio 1.0-1.1)
+METHOD_FACTOR = {"pairs": 0.33, "triplets": 0.63, "quads": 1.15, "bundle": 0.45}
 STRIP_SYSTEM_SHARE = 0.4  # the model adjustment's level system against the bundle's band (the strip methods)
 BAND_COPIES = 3.7  # band storage, its factor and the selected inverse (10 x 50 and 20 x 50 blocks)
 BASE_BYTES = 2e6  # the working set of any solve, however small
