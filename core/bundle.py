@@ -56,7 +56,7 @@ from .solve import register
 from . import sparse_normal
 from .sparse_normal import (BorderedSystem, DirectRows, SingularBorder, SingularSystem, SmallSystem, SparseSystem, Structure,
                             build_structure, covariance_blocks, direct_cofactor, Factor, normal_blocks,
-                            observation_cofactor,
+                            observation_cofactor, observation_cross_cofactors,
                             reduced_system)
 
 log = logging.getLogger(__name__)
@@ -592,6 +592,7 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
                                         "axis": "xy"[ax], test_name: float(wv), "w": float(wv),
                                         "v_um": float(sol["v"][i, ax] * 1e3), "round": n_rounds, "by": "data snooping"})
                         flagged_axes.append((int(i), int(ax)))
+                        _not_located(stats, removed[-1], i, ax, test_name, wv, ids_c, ids_p, obs, warnings)
                         used[i] = False
                         blunder[i] = True
                         log.info("data snooping: removing %s on photo %s (%s = %.2f)", removed[-1]["point"],
@@ -1282,7 +1283,8 @@ def _statistics(prob: _Problem, sol: dict, use_obs, pt_used, weight_factor, alph
     qp_diag = np.einsum("pii->pi", Qpp)
     control_r = np.where((prob.ctrl_weight > 0) & pt_used[:, None], 1.0 - prob.ctrl_weight * qp_diag, np.nan)
     out = {"Qcc": Qcc, "Qpp": Qpp, "r": r, "w_apriori": w_apriori, "mdb": mdb, "sigma0": sigma0,
-           "redundancy": redundancy, "control_r": control_r}
+           "redundancy": redundancy, "control_r": control_r,
+           "cross": (st, Ac, Ap, cov, A_t, weight, q_obs, use_obs)}  # for the w-tests' correlations (snooping)
     if border is not None:
         keep = prob.border_keep
         out["Qtt"] = cov.border * keep[:, None] * keep[None, :]
@@ -1291,6 +1293,42 @@ def _statistics(prob: _Problem, sol: dict, use_obs, pt_used, weight_factor, alph
         q = direct_cofactor(cov, rows)
         out["direct_r"] = np.where(prob.direct_active, np.clip(1.0 - prob.direct_weight * q, 0.0, 1.0), np.nan)
     return out
+
+
+def _not_located(stats, entry: dict, i: int, axis: int, test: str, w: float, ids_c, ids_p, obs, warnings) -> None:
+    """An image coordinate snooping removes whose test cannot be told from another image's of its point
+    (|rho| >= reliability.INSEPARABLE_RHO: two rays of a point, its y-parallax): the error is detected, not
+    located. The entry and a warning name the images to check; the removal stands (one of them has to go, and
+    the point is then left out if it is no longer determined)."""
+    tied = [(o, b, rho) for o, b, rho in test_correlations(stats, i, axis) if abs(rho) >= reliability.INSEPARABLE_RHO]
+    if not tied:
+        return
+    entry["not_located"] = [{"photo": ids_c[obs.photo_index[o]], "axis": "xy"[b], "rho": rho} for o, b, rho in tied]
+    others = ", ".join(f"{'xy'[b]} on photo {ids_c[obs.photo_index[o]]} ({rho:+.2f})" for o, b, rho in tied[:4])
+    warnings.append(f"point {entry['point']}: the error in {'xy'[axis]} found on photo {entry['photo']} ({test} = "
+                    f"{w:.1f}) is not located: its test is correlated with {others}, so the data cannot tell which "
+                    f"image is wrong; removed on photo {entry['photo']} -- check every one of them")
+
+
+def test_correlations(stats: dict, i: int, axis: int) -> list[tuple[int, int, float]]:
+    """The correlation of the w-test of coordinate ``axis`` of image observation ``i`` with the w-tests of
+    every other coordinate of its point's images (the same image's other axis included): (observation,
+    axis, rho), |rho| largest first. rho = Qvv_ab / sqrt(Qvv_aa Qvv_bb), Qvv = P^-1 - A Q_xx A^T. |rho| near 1:
+    the error is detected but the two cannot be told apart (two rays of a point, its y-parallax)."""
+    st, Ac, Ap, cov, A_t, weight, q_obs, use_obs = stats["cross"]
+    partners, q = observation_cross_cofactors(st, Ac, Ap, cov, i, A_t)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        qvv_own = 1.0 / weight[i, axis] - q_obs[i, axis]
+        qvv_other = np.where(weight[partners] > 0, 1.0 / np.where(weight[partners] > 0, weight[partners], 1.0)
+                             - q_obs[partners], np.nan)  # (m, 2)
+        rho = -q[:, axis, :] / np.sqrt(qvv_own * qvv_other)  # off-diagonal: Qvv_ab = -(A Q A^T)_ab
+    out = []
+    for m_, o in enumerate(partners):
+        for b in range(2):
+            if (o == i and b == axis) or not use_obs[o] or not np.isfinite(rho[m_, b]):
+                continue
+            out.append((int(o), b, float(rho[m_, b])))
+    return sorted(out, key=lambda t: -abs(t[2]))
 
 
 def correlations(cov: np.ndarray, names: tuple[str, ...], limit: float = CORRELATION_LIMIT):

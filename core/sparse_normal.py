@@ -553,6 +553,7 @@ class Covariance:
     border: Optional[np.ndarray] = None  # (P, P) Q_tt of the border unknowns (camera, GNSS strip parameters)
     cam_border: Optional[np.ndarray] = None  # (n_cam, 6, P) Q_ct
     border_point: Optional[np.ndarray] = None  # (n_pt, P, 3) Q_tp
+    cam_pairs: Optional[np.ndarray] = None  # (nB, 6, 6) Q_cc on the pattern of S (photos sharing a point)
 
 
 def covariance_blocks(st: Structure, factor: Factor, nb: NormalBlocks, Vinv: np.ndarray,
@@ -594,7 +595,7 @@ def covariance_blocks(st: Structure, factor: Factor, nb: NormalBlocks, Vinv: np.
         WZ = WZ + Wt.transpose(0, 2, 1) @ Zt
         Qtp = -(Zt @ Vinv)
     Qpp = Vinv + Vinv @ WZ @ Vinv
-    return Covariance(Qcc, Qpp, Qcp, Qtt, Qct, Qtp)
+    return Covariance(Qcc, Qpp, Qcp, Qtt, Qct, Qtp, Qb)
 
 
 def observation_cofactor(st: Structure, A_c: np.ndarray, A_p: np.ndarray, cov: Covariance,
@@ -614,6 +615,30 @@ def observation_cofactor(st: Structure, A_c: np.ndarray, A_p: np.ndarray, cov: C
         q += 2.0 * np.einsum("nai,nij,naj->na", A_c, cov.cam_border[st.cam], A_t)
         q += 2.0 * np.einsum("nai,nij,naj->na", A_t, cov.border_point[st.pt], A_p)
     return q
+
+
+def observation_cross_cofactors(st: Structure, A_c: np.ndarray, A_p: np.ndarray, cov: Covariance, i: int,
+                                A_t: Optional[np.ndarray] = None) -> tuple[np.ndarray, np.ndarray]:
+    """The cofactors (A Q_xx A^T) between the two coordinates of observation ``i`` and those of every
+    observation of its point (itself included): (partners (m,), q (m, 2, 2), q[:, a, b] between coordinate
+    a of ``i`` and b of the partner). From the blocks the statistics have: Q_cc on the pattern of S
+    (``cov.cam_pairs``), Q_cp of each observation, Q_pp, and the border's blocks when there is one."""
+    sel = np.flatnonzero(st.pair_first == i)
+    partners = st.pair_second[sel]
+    k, j = st.cam[i], st.pt[i]
+    Ac_i, Ap_i = A_c[i], A_p[i]  # (2, 6), (2, 3)
+    Ac_o, Ap_o = A_c[partners], A_p[partners]
+    T = lambda a: np.swapaxes(a, -1, -2)  # noqa: E731
+    q = (Ac_i @ cov.cam_pairs[st.pair_block[sel]] @ T(Ac_o)  # camera k with camera k' of the partner
+         + (Ac_i @ cov.cam_point[i]) @ T(Ap_o)  # Q_{k j}: observation i's own block
+         + Ap_i @ T(cov.cam_point[partners]) @ T(Ac_o)  # Q_{j k'} = Q_{k' j}^T
+         + (Ap_i @ cov.point[j]) @ T(Ap_o))
+    if A_t is not None and cov.border is not None:
+        At_i, At_o = A_t[i], A_t[partners]
+        q = q + (At_i @ cov.border) @ T(At_o)
+        q = q + (Ac_i @ cov.cam_border[k]) @ T(At_o) + At_i @ T(cov.cam_border[st.cam[partners]]) @ T(Ac_o)
+        q = q + (At_i @ cov.border_point[j]) @ T(Ap_o) + (Ap_i @ T(cov.border_point[j])) @ T(At_o)
+    return partners, q
 
 
 def direct_cofactor(cov: Covariance, rows: "DirectRows") -> np.ndarray:

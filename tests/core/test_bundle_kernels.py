@@ -101,3 +101,52 @@ def test_extrapolated_stop_leaves_the_solution_unchanged(monkeypatch):
     assert fast.sigma0 == pytest.approx(full.sigma0, rel=1e-9)
     np.testing.assert_allclose(fast.eo[:, :3], full.eo[:, :3], atol=1e-5)  # m
     np.testing.assert_allclose(fast.eo[:, 3:], full.eo[:, 3:], atol=1e-8)  # rad
+
+
+def test_w_test_correlations_equal_the_dense_cofactor_matrix():
+    """bundle.test_correlations (from the blocks the statistics keep: Q_cc on the pattern of S, Q_cp, Q_pp)
+    against rho = Qvv_ab / sqrt(Qvv_aa Qvv_bb) from the dense inverse of the whole normal matrix."""
+    from triplet_at.core import bundle as B
+    from triplet_at.core.solve import solve_project
+    from triplet_at.core.synthetic import make_strip
+
+    captured = {}
+    real = B._statistics
+
+    def spy(*args, **kwargs):
+        out = real(*args, **kwargs)
+        captured.update(stats=out, prob=args[0])
+        return out
+
+    import pytest
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(B, "_statistics", spy)
+    try:
+        solve_project(make_strip(6, seed=0, extra_points=True).project, "bundle", B.BundleConfig(snooping=False))
+    finally:
+        mp.undo()
+    stats, prob = captured["stats"], captured["prob"]
+    st, Ac, Ap, _cov, _At, weight, _q, _use = stats["cross"]
+    n, ncam, npt = len(st.cam), st.n_cam, st.n_pt
+    A = np.zeros((2 * n, 6 * ncam + 3 * npt))
+    for i in range(n):
+        A[2 * i:2 * i + 2, 6 * st.cam[i]:6 * st.cam[i] + 6] = Ac[i]
+        A[2 * i:2 * i + 2, 6 * ncam + 3 * st.pt[i]:6 * ncam + 3 * st.pt[i] + 3] = Ap[i]
+    w = weight.reshape(-1)
+    N = A.T @ (w[:, None] * A)
+    N[6 * ncam:, 6 * ncam:] += np.diag(np.where(prob.ctrl_fixed, 0.0, prob.ctrl_weight).reshape(-1))
+    free = np.abs(N).sum(axis=0) > 0
+    Q = np.zeros_like(N)
+    Q[np.ix_(free, free)] = np.linalg.inv(N[np.ix_(free, free)])
+    Qvv = np.diag(1.0 / w) - A @ Q @ A.T
+    checked = 0
+    for i in (0, 7, n // 2, n - 1):
+        for a in (0, 1):
+            got = B.test_correlations(stats, i, a)
+            assert got and abs(got[0][2]) >= abs(got[-1][2])
+            for o, b, rho in got:
+                ref = Qvv[2 * i + a, 2 * o + b] / np.sqrt(Qvv[2 * i + a, 2 * i + a] * Qvv[2 * o + b, 2 * o + b])
+                assert rho == pytest.approx(ref, abs=1e-9)
+                checked += 1
+    assert checked > 20

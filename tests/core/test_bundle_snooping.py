@@ -248,6 +248,14 @@ def test_a_point_left_undetermined_by_snooping_is_left_out_not_pending():
                    if pt == pid)
     assert flags == sorted([FLAG_BLUNDER, FLAG_LEFT_OUT])
     assert any(pid in w and "no longer determined" in w for w in rep.warnings)
+    # two rays: the y-parallax shows the error but cannot say which image holds it -- both are named
+    (entry,) = [e for e in rep.details["removed"] if e.get("point") == pid]
+    both = {ph.id for ph, m_ in p.iter_measurements() if m_.point_id == pid}
+    (other,) = both - {entry["photo"]}
+    assert entry["axis"] == "y" and (other, "y") in {(t["photo"], t["axis"]) for t in entry["not_located"]}
+    assert all(abs(t["rho"]) > 0.999 for t in entry["not_located"])
+    (line,) = [w for w in rep.warnings if w.startswith(f"point {pid}: ") and "not located" in w]
+    assert f"photo {photo.id}" in line and f"photo {entry['photo']}" in line
     states = {o.state for o in dg.observation_rows(p, rep) if o.point == pid}
     assert states == {"blunder", "left out by the solve"}
     assert not any(o.state.endswith("pending)") for o in dg.observation_rows(p, rep))
