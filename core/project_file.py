@@ -18,6 +18,7 @@ import hashlib
 import json
 import logging
 import math
+import operator
 import os
 import typing
 import time
@@ -831,35 +832,43 @@ def _clean_measurement(m) -> Optional[Measurement]:
     return Measurement(pid, x, y, unit, sigma, active, kind, source, corr, msig)
 
 
+_POINT_ID, _X, _Y = (operator.attrgetter(f) for f in ("point_id", "x", "y"))
+_TEXT_FIELDS = ("unit", "kind", "source")  # the str fields of a measurement (of few distinct values)
+_NUMBER_FIELDS = ("active", "sigma_um", "correlation", "match_sigma_px")  # the bool and optional float ones
+_NUMBER_TYPES = ({bool}, {float, type(None)}, {float, type(None)}, {float, type(None)})
+
+
 def clean_measurements(measurements) -> bool:
     """True when every Measurement of a photo's list would pass the loader's check without a problem
     and no point is measured twice on it (``_Validator.photo``), looked at field by field over the
-    whole list: what lets an import of millions of measurements be validated in C-level passes.
+    whole list: what lets an import of millions of measurements be validated in C-level passes
+    (photo by photo: each pass over a photo's measurements finds them in the cache).
     Only a speed-up, as ``_clean_measurement``: False sends the photo through the full check."""
-    from operator import attrgetter
-
     if not measurements:
         return True
-    ids, xs, ys, actives = (list(map(attrgetter(f), measurements)) for f in ("point_id", "x", "y", "active"))
+    ids, xs, ys = list(map(_POINT_ID, measurements)), list(map(_X, measurements)), list(map(_Y, measurements))
     if not (set(map(type, ids)) == {str} and all(map(str.strip, ids)) and set(map(type, xs)) == {float}
-            and set(map(type, ys)) == {float} and set(map(type, actives)) == {bool}
-            and math.isfinite(sum(xs)) and math.isfinite(sum(ys))):  # a sum is finite only if every term is
+            and set(map(type, ys)) == {float} and math.isfinite(sum(xs)) and math.isfinite(sum(ys))):
+        return False  # (a sum is finite only if every term is)
+    columns = [list(map(operator.attrgetter(f), measurements)) for f in _TEXT_FIELDS]
+    for f, types in zip(_NUMBER_FIELDS, _NUMBER_TYPES):
+        column = list(map(operator.attrgetter(f), measurements))
+        if column.count(None) != len(column) and not set(map(type, column)) <= types:
+            return False  # (else a set of values could hide a True behind a 1.0; all None is seen at once)
+        columns.append(column)
+    # these fields take few distinct values: each combination goes through the record check once
+    if not _combinations_pass(columns, _few_valued_pass):
         return False
-    # the other fields take few distinct values: each combination goes through the record check once
-    rest = [list(map(attrgetter(f), measurements)) for f in ("unit", "sigma_um", "kind", "source", "correlation",
-                                                             "match_sigma_px")]
-
-    def passes(combination) -> bool:
-        unit, sigma, kind, source, corr, msig = combination
-        return _clean_measurement({"point": "p", "x": 0.0, "y": 0.0, "unit": unit, "sigma_um": sigma, "active": True,
-                                   "kind": kind, "source": source, "correlation": corr,
-                                   "match_sigma_px": msig}) is not None
-
-    if not _combinations_pass(rest, passes):
-        return False
-    if "fiducial" in set(rest[2]):
-        return len(set(zip(ids, (k == "fiducial" for k in rest[2])))) == len(ids)
+    kinds = columns[1]
+    if "fiducial" in kinds:  # a fiducial may have a point's id
+        return len(set(zip(ids, (k == "fiducial" for k in kinds)))) == len(ids)
     return len(set(ids)) == len(ids)
+
+
+def _few_valued_pass(combination) -> bool:
+    """Whether a measurement with these ``_TEXT_FIELDS`` and ``_NUMBER_FIELDS`` passes the record check."""
+    record = dict(zip(_TEXT_FIELDS + _NUMBER_FIELDS, combination), point="p", x=0.0, y=0.0)
+    return _clean_measurement(record) is not None
 
 
 def _combinations_pass(columns: list[list], passes) -> bool:

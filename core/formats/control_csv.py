@@ -174,8 +174,8 @@ def _odm_fast(text: str, sig) -> Optional[tuple[str, dict[str, GroundPoint], lis
     t = parsed[0]
     if sep is not None:  # fields stripped, and none empty (the reader drops empty ones)
         if not t.bare:
-            t.tokens[:] = list(map(str.strip, t.tokens.tolist()))
-        if not all(t.tokens):
+            t.words = list(map(str.strip, t.words))  # before a column is taken
+        if not all(t.words):
             return None
     vals = [floats(t.column(j)) for j in range(5)]
     if any(v is None for v in vals):

@@ -8,6 +8,7 @@ import csv
 import gc
 import logging
 from contextlib import contextmanager
+from operator import attrgetter
 from pathlib import Path
 
 from ..model import Project
@@ -57,7 +58,7 @@ def checked_import(project: Project, source) -> Project:
 
     from ..project_file import ProjectFileError, clean_measurements, clean_photos, clean_points, validate_project
 
-    clean = [clean_measurements(p.measurements) if p.measurements else True for p in project.photos]
+    clean = list(map(clean_measurements, map(attrgetter("measurements"), project.photos)))
     if all(clean) and clean_photos(project.photos, {c.id for c in project.cameras.values()}):
         photos = []  # every photo passes as it is: the loader's check is left the cameras, points and settings
     else:

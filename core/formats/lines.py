@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path, PurePath
 from typing import Iterator, Optional
 
@@ -143,17 +144,40 @@ class Table:
     """The fields of a text's non-blank lines, flat: what a reader's fast path converts column by
     column (C-level maps, numpy) instead of one Python step a line. Built by ``table``."""
 
-    tokens: np.ndarray  # every field of every row, in order (an object array of str)
+    words: list  # every field of every row, in order (str)
     lineno: np.ndarray  # the file's line number (from 1) of each row
     count: np.ndarray  # fields of each row
-    start: np.ndarray  # index in ``tokens`` of each row's first field
     bare: bool = True  # no field has white space to strip (split at white space, or a text without any)
+
+    @cached_property
+    def tokens(self) -> np.ndarray:
+        """``words`` as an object array (indexed by ``start``)."""
+        out = np.empty(len(self.words), dtype=object)
+        out[:] = self.words
+        return out
+
+    @cached_property
+    def start(self) -> np.ndarray:
+        """Index in ``tokens`` of each row's first field."""
+        start = np.zeros(len(self.count), np.intp)
+        np.cumsum(self.count[:-1], out=start[1:])
+        return start
+
+    @cached_property
+    def width(self) -> Optional[int]:
+        """The fields of every row when all rows have as many, else None."""
+        n = len(self.count)
+        return int(self.count[0]) if n and len(self.words) == n * int(self.count[0]) \
+            and (self.count == self.count[0]).all() else None
 
     def column(self, j: int, rows=None, strip: bool = False) -> list[str]:
         """Field ``j`` of the given rows (a boolean mask or indices; all rows when None), as a list;
         ``strip``: each field ``str.strip``-ped (as the line-by-line readers strip CSV fields)."""
-        start = self.start if rows is None else self.start[rows]
-        out = self.tokens[start + j].tolist()
+        if rows is None and self.width is not None:
+            out = self.words[j::self.width]  # rows of one width: a slice
+        else:
+            start = self.start if rows is None else self.start[rows]
+            out = self.tokens[start + j].tolist()
         return list(map(str.strip, out)) if strip and not self.bare else out
 
 
@@ -163,9 +187,10 @@ FAST_PATH = True  # False: every reader goes line by line (the tests compare the
 
 def table(text: str, sep: Optional[str] = None, first_line: int = 1) -> Optional[Table]:
     """The ``Table`` of ``text`` split at runs of whitespace (``sep`` None, as ``str.split``) or at
-    ``sep`` (fields not stripped, as ``csv.reader`` without quotes gives them); a row is a line that
-    is not blank; ``first_line`` is the file's line number of the text's first line. None when the
-    text has what only the line-by-line reader handles (other line breaks; quotes or NUL with a ``sep``)."""
+    ``sep``, one character (fields not stripped, as ``csv.reader`` without quotes gives them); a row is
+    a line that is not blank; ``first_line`` is the file's line number of the text's first line. None
+    when the text has what only the line-by-line reader handles (other line breaks; quotes or NUL with
+    a ``sep``)."""
     from itertools import chain, repeat
 
     if not FAST_PATH:
@@ -181,21 +206,17 @@ def table(text: str, sep: Optional[str] = None, first_line: int = 1) -> Optional
         rows = list(map(str.split, lines))
         count = np.fromiter(map(len, rows), np.intp, len(rows))
         keep = np.flatnonzero(count)
+        words = list(chain.from_iterable(rows))
     else:
-        rows = list(map(str.split, lines, repeat(sep)))
-        count = np.fromiter(map(len, rows), np.intp, len(rows))
-        blank = np.fromiter(map(str.isspace, lines), bool, len(lines)) | (count == 1) & \
-            (np.fromiter(map(len, lines), np.intp, len(lines)) == 0)
-        keep = np.flatnonzero(~blank)
-        if len(keep) < len(rows):
-            rows = [rows[k] for k in keep.tolist()]
-    count = count[keep]
-    tokens = np.empty(int(count.sum()), dtype=object)
-    tokens[:] = list(chain.from_iterable(rows))
-    start = np.zeros(len(count), np.intp)
-    np.cumsum(count[:-1], out=start[1:])
+        assert len(sep) == 1, sep
+        keep = np.arange(len(lines))
+        if "" in lines or any(map(str.isspace, lines)):  # blank lines are no rows
+            keep = np.flatnonzero([bool(t) and not t.isspace() for t in lines])
+            lines = [lines[k] for k in keep.tolist()]
+        count = np.fromiter(map(str.count, lines, repeat(sep)), np.intp, len(lines)) + 1
+        words = sep.join(lines).split(sep) if lines else []  # (one character: no separator across a join)
     bare = sep is None or text.isascii() and not any(c in text for c in ASCII_SPACE)
-    return Table(tokens, keep + first_line, count, start, bare)
+    return Table(words, keep + first_line, count[keep] if sep is None else count, bare)
 
 
 def data_table(text: str, sep: Optional[str] = None, first_line: int = 1) -> Optional[tuple[Table, list[str]]]:
