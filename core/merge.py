@@ -74,11 +74,12 @@ def merge_projects(base: Project, piece: Project) -> Project:
         old = target.measurements
         target.measurements = ([o for o in old if (o.point_id, o.kind == "fiducial") not in last] if old else []) \
             + list(last.values())
-    for g in piece.points.values():
-        new.points[g.id] = g
+    points = list(piece.points.values())
+    new.points.update(zip(map(attrgetter("id"), points), points))
     from .formats.lines import measurement_kind
 
-    kinds = {pid: measurement_kind(new.point_role(pid)) for pid in piece.points}  # once a point, not once a mark
+    marked = any(p.measurements for p in new.photos)  # else no kind to set (a file of control alone)
+    kinds = {pid: measurement_kind(new.point_role(pid)) for pid in piece.points} if marked else {}  # once a point
     for p in new.photos if kinds else ():
         for m in p.measurements:
             if m.point_id in kinds and m.kind != "fiducial":

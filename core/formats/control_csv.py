@@ -285,11 +285,11 @@ def _metashape_fast(text: str, default) -> Optional[tuple[Optional[str], dict[st
     if parsed is None or not len(parsed[0].count):
         return None
     t, comments = parsed
-    rows = np.arange(len(t.count))
-    second = t.tokens[t.start[0] + 1].strip() if t.count[0] >= 2 else ""
+    rows = slice(None)
+    second = t.words[1].strip() if t.count[0] >= 2 else ""
     if second and not is_number(second):
-        rows = rows[1:]  # a header row
-    n = int(t.count[rows[0]]) if len(rows) else 0
+        rows = slice(1, None)  # a header row
+    n = int(t.count[rows][0]) if len(t.count[rows]) else 0
     if n not in (4, 7, 8) or (t.count[rows] != n).any():
         return None
     col = [t.column(j, rows, strip=True) for j in range(n)]

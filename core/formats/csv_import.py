@@ -115,12 +115,13 @@ def read_camera(path: Path, problems: list[str]) -> Optional[Camera]:
 OBSERVATION_COLUMNS = (["photo", "point", "x_mm", "y_mm"], ["sigma_um"])
 
 
-def read_observations(path: Path, problems: list[str], principal_point_mm=(0.0, 0.0)) -> list[tuple[str, Measurement, int]]:
-    """(photo, measurement, line) of each observation, stored in the fiducial frame: the file's
-    principal-point-origin coordinates plus ``principal_point_mm``."""
+def read_observations(path: Path, problems: list[str], principal_point_mm=(0.0, 0.0)) \
+        -> tuple[list[str], list[Measurement], list[int]]:
+    """The photo, the measurement and the line of each observation (three lists), the measurement in
+    the fiducial frame: the file's principal-point-origin coordinates plus ``principal_point_mm``."""
     text = _read_text(path, problems)
     if text is None:
-        return []
+        return [], [], []
     ppx, ppy = principal_point_mm
     fast = _observations_fast(text, ppx, ppy)
     if fast is not None:
@@ -147,10 +148,10 @@ def read_observations(path: Path, problems: list[str], principal_point_mm=(0.0, 
         if x is None or y is None or not photo or not point:
             continue
         out.append((photo, Measurement(point_id=point, x=x + ppx, y=y + ppy, unit="mm", sigma_um=sigma), line))
-    return out
+    return tuple(map(list, zip(*out))) if out else ([], [], [])
 
 
-def _observations_fast(text: str, ppx: float, ppy: float) -> Optional[list[tuple[str, Measurement, int]]]:
+def _observations_fast(text: str, ppx: float, ppy: float) -> Optional[tuple[list[str], list[Measurement], list[int]]]:
     """``read_observations``'s result, column by column, for a clean file whose first line is the
     header; None otherwise (the line-by-line reader names every problem)."""
     head, _, body = text.partition("\n")
@@ -179,7 +180,7 @@ def _observations_fast(text: str, ppx: float, ppy: float) -> Optional[list[tuple
         for k, v in zip(given, values.tolist()):
             sigmas[k] = v
     ms = list(map(Measurement, points, (xs + ppx).tolist(), (ys + ppy).tolist(), repeat("mm"), sigmas))
-    return list(zip(photos, ms, t.lineno.tolist()))
+    return photos, ms, t.lineno.tolist()
 
 
 def read_control(path: Path, problems: list[str]) -> list[GroundPoint]:
@@ -267,10 +268,11 @@ def _import_csv(observations, control, camera, strip_order, image_sigma_um, name
     if problems:
         raise FormatError(problems)
 
-    photo_ids = list(dict.fromkeys(pid for pid, _, _ in obs))  # first-seen order, linear
+    obs_photos, obs_marks, obs_lines = obs
+    photo_ids = list(dict.fromkeys(obs_photos))  # first-seen order, linear
     if order is not None:
         listed = {p for s in order for p in s}
-        for pid, _, line in obs:
+        for pid, line in zip(obs_photos, obs_lines):
             if pid not in listed:
                 problems.append(f"{obs_path}:{line}: photo {shorten(pid)} is not in {strip_order}")
                 listed.add(pid)  # report once
@@ -281,7 +283,7 @@ def _import_csv(observations, control, camera, strip_order, image_sigma_um, name
         strips = order
     else:
         strips = [photo_ids]
-    if not obs:
+    if not obs_marks:
         problems.append(f"{obs_path}: no observations")
     if problems:
         raise FormatError(problems)
@@ -298,9 +300,9 @@ def _import_csv(observations, control, camera, strip_order, image_sigma_um, name
             ph = Photo(id=pid, camera_id=cam.id, strip=s, position=k)
             by_photo[pid] = ph
             project.photos.append(ph)
-    marks_of = {pid: ph.measurements for pid, ph in by_photo.items()}
-    for pid, m, _ in obs:
-        marks_of[pid].append(m)
+    add_to = {pid: ph.measurements.append for pid, ph in by_photo.items()}
+    for pid, m in zip(obs_photos, obs_marks):
+        add_to[pid](m)
     for g in ground:
         project.points[g.id] = g
     set_measurement_kinds(project)

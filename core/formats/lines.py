@@ -171,10 +171,11 @@ class Table:
             and (self.count == self.count[0]).all() else None
 
     def column(self, j: int, rows=None, strip: bool = False) -> list[str]:
-        """Field ``j`` of the given rows (a boolean mask or indices; all rows when None), as a list;
-        ``strip``: each field ``str.strip``-ped (as the line-by-line readers strip CSV fields)."""
-        if rows is None and self.width is not None:
+        """Field ``j`` of the given rows (a boolean mask, indices or a slice; all rows when None), as a
+        list; ``strip``: each field ``str.strip``-ped (as the line-by-line readers strip CSV fields)."""
+        if (rows is None or isinstance(rows, slice)) and self.width is not None:
             out = self.words[j::self.width]  # rows of one width: a slice
+            out = out if rows is None else out[rows]
         else:
             start = self.start if rows is None else self.start[rows]
             out = self.tokens[start + j].tolist()
@@ -222,14 +223,43 @@ def table(text: str, sep: Optional[str] = None, first_line: int = 1) -> Optional
 def data_table(text: str, sep: Optional[str] = None, first_line: int = 1) -> Optional[tuple[Table, list[str]]]:
     """(``table`` of the lines that are not ``#`` comments, the stripped comment lines) as ``data_lines``
     sees them, line numbers kept; None where ``table`` declines or a ``#`` is left in a data line."""
-    import re
-
-    comments = re.findall(r"(?m)^[ \t]*(#[^\n]*?)[ \t\r]*$", text) if "#" in text else []
-    body = re.sub(r"(?m)^[ \t]*#[^\n]*$", "", text) if comments else text
-    if "#" in body:
+    found = _comment_lines(text)
+    if found is None:
         return None
+    body, comments = found
     t = table(body, sep, first_line)
     return (t, comments) if t is not None else None
+
+
+COMMENT_SEARCH_LIMIT = 64  # a text with more '#' than this has its comment lines found by a regex
+
+
+def _comment_lines(text: str) -> Optional[tuple[str, list[str]]]:
+    """(``text`` with its ``#`` comment lines made blank, the comments without the space around them),
+    or None when a '#' is in a data line. A few comments (a header block: the usual case) are found
+    from the '#' themselves, without a scan of the whole text by a regex."""
+    import re
+
+    if "#" not in text:
+        return text, []
+    if text.count("#") > COMMENT_SEARCH_LIMIT:
+        comments = re.findall(r"(?m)^[ \t]*(#[^\n]*?)[ \t\r]*$", text)
+        body = re.sub(r"(?m)^[ \t]*#[^\n]*$", "", text)
+        return (body, comments) if "#" not in body else None
+    comments, pieces, done = [], [], 0  # done: where the text not yet copied begins
+    at = text.find("#")
+    while at >= 0:
+        start = text.rfind("\n", 0, at) + 1
+        if text[start:at].strip(" \t"):
+            return None  # a '#' in a data line
+        end = text.find("\n", at)
+        end = len(text) if end < 0 else end
+        comments.append(text[at:end].rstrip(" \t\r"))
+        pieces.append(text[done:start])
+        done = end
+        at = text.find("#", end)
+    pieces.append(text[done:])
+    return "".join(pieces), comments
 
 
 def floats(tokens: list[str]) -> Optional[np.ndarray]:
