@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import csv
 import math
+from functools import partial
 from itertools import repeat
 from pathlib import Path
 from typing import Optional
@@ -165,9 +166,8 @@ def _observations_fast(text: str, ppx: float, ppy: float) -> Optional[tuple[list
         return None
     col = {h: t.column(j, strip=True) for j, h in enumerate(header)}
     photos, points = col["photo"], col["point"]
-    if not all(photos) or not all(points) or "#" in body and any(p.startswith("#") for p in photos) \
-            or len(set(zip(photos, points))) != len(photos):
-        return None
+    if not all(photos) or not all(points) or "#" in body and any(p.startswith("#") for p in photos):
+        return None  # (a point twice on a photo is left to the import's check, which then reads line by line)
     xs, ys = floats(col["x_mm"]), floats(col["y_mm"])
     if xs is None or ys is None:
         return None
@@ -252,8 +252,8 @@ def import_csv(observations, control, camera, strip_order=None, image_sigma_um: 
     from .guard import checked_import, reader_errors
 
     with reader_errors(observations):
-        return checked_import(_import_csv(observations, control, camera, strip_order, image_sigma_um, name),
-                              observations)
+        read = partial(_import_csv, observations, control, camera, strip_order, image_sigma_um, name)
+        return checked_import(read(), observations, reread=read)
 
 
 def _import_csv(observations, control, camera, strip_order, image_sigma_um, name) -> Project:

@@ -10,6 +10,7 @@ import logging
 from contextlib import contextmanager
 from operator import attrgetter
 from pathlib import Path
+from typing import Callable, Optional
 
 from ..model import Project
 from . import FormatError
@@ -48,8 +49,24 @@ def reader_errors(source):
             gc.enable()
 
 
-def checked_import(project: Project, source) -> Project:
-    """``project`` if the loader would accept it, else FormatError with the loader's problems named.
+@contextmanager
+def line_by_line():
+    """Every reader inside reads line by line (``lines.FAST_PATH`` off), as it does for a file with a problem."""
+    from . import lines
+
+    was = lines.FAST_PATH
+    lines.FAST_PATH = False
+    try:
+        yield
+    finally:
+        lines.FAST_PATH = was
+
+
+def checked_import(project: Project, source, reread: Optional[Callable[[], object]] = None) -> Project:
+    """``project`` if the loader would accept it, else FormatError with the loader's problems named;
+    but first, with ``reread`` (the read that gave ``project``), the file is read again line by line:
+    a problem of the file (a point twice on a photo, which a reader's fast path leaves to this check)
+    is then named as the reader names it, at its line.
     A photo whose measurements pass ``clean_measurements`` (column by column) goes through the loader's
     check without them, and the points without the points when they pass ``clean_points``: the same
     verdict in a fraction of the time for millions of measurements; and no photo at all when every photo
@@ -68,6 +85,9 @@ def checked_import(project: Project, source) -> Project:
     try:
         validate_project(shell, source)
     except ProjectFileError as exc:
+        if reread is not None:
+            with line_by_line():
+                reread()
         raise FormatError([f"{source}: the import would give a project that cannot be loaded: {p}"
                            for p in exc.problems]) from None
     return project

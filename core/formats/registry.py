@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Callable, Optional
 
 
@@ -51,7 +52,8 @@ class FormatEntry:
             raise FormatError(f"{self.name} import {self.merges}: it needs an existing project (--into PROJECT)")
         options = self._checked(options)
         with reader_errors(source):
-            return checked_import(self.function(source, into=into, **options), source)
+            read = partial(self.function, source, into=into, **options)
+            return checked_import(read(), source, reread=read)
 
     def write(self, project: Project, report, out, **options):
         """Write ``project`` (with the cameras a self-calibrating ``report`` estimated) to ``out``."""
