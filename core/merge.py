@@ -5,8 +5,8 @@ other."""
 from __future__ import annotations
 
 import copy
-from itertools import repeat
-from operator import attrgetter, eq
+from itertools import compress, repeat
+from operator import attrgetter, eq, ne
 
 import numpy as np
 
@@ -56,15 +56,15 @@ def merge_projects(base: Project, piece: Project) -> Project:
             pp_piece = piece.cameras[p.camera_id].principal_point_mm
             dx, dy = pp_new[0] - pp_piece[0], pp_new[1] - pp_piece[1]
         incoming = p.measurements
-        for m in incoming if "mm" in set(map(attrgetter("unit"), incoming)) else ():
+        for m in incoming if "mm" in map(attrgetter("unit"), incoming) else ():
             if m.unit == "mm":
                 m.x, m.y = m.x + dx, m.y + dy
                 if m.kind != "fiducial":
                     m.x, m.y = _as_measured(new, target, m.x, m.y)
         # a measurement of the same point (fiducial or not) replaces the old one, the last of the piece's winning:
         # one pass over the photo's list instead of one a measurement (linear, not quadratic, in the marks)
-        keys = list(zip(map(attrgetter("point_id"), incoming), map(eq, map(attrgetter("kind"), incoming),
-                                                                   repeat("fiducial"))))
+        fiducial = list(map(eq, map(attrgetter("kind"), incoming), repeat("fiducial")))
+        keys = list(zip(map(attrgetter("point_id"), incoming), fiducial))
         last = dict(zip(keys, incoming))
         if len(last) < len(incoming):  # a point given twice: the piece's last, in the order of those last ones
             last = {}
@@ -81,9 +81,11 @@ def merge_projects(base: Project, piece: Project) -> Project:
     marked = any(p.measurements for p in new.photos)  # else no kind to set (a file of control alone)
     kinds = {pid: measurement_kind(new.point_role(pid)) for pid in piece.points} if marked else {}  # once a point
     for p in new.photos if kinds else ():
-        for m in p.measurements:
-            if m.point_id in kinds and m.kind != "fiducial":
-                m.kind = kinds[m.point_id]
+        now = list(map(attrgetter("kind"), p.measurements))
+        wanted = list(map(kinds.get, map(attrgetter("point_id"), p.measurements), now))
+        for m, kind in compress(zip(p.measurements, wanted), map(ne, wanted, now)):  # only those that change
+            if m.kind != "fiducial":
+                m.kind = kind
     new.sort_photos()
     return new
 

@@ -83,8 +83,8 @@ def _near(cells: dict, xyz) -> Optional[str]:
     return best[1] if best else None
 
 
-def read_odm(path, sigma_m=None) -> tuple[Optional[str], dict[str, GroundPoint], list[tuple[str, Measurement, int]]]:
-    """(CRS, points, [(image name, mark in px, line)]) of a gcp_list.txt."""
+def read_odm(path, sigma_m=None) -> tuple[Optional[str], dict[str, GroundPoint], tuple[list, list, list]]:
+    """(CRS, points, (image names, marks in px, lines)) of a gcp_list.txt: the marks as three lists."""
     path = Path(path)
     sig = tuple(sigma_m) if sigma_m is not None else (0.0, 0.0, 0.0)
     problems: list[str] = []
@@ -148,10 +148,10 @@ def read_odm(path, sigma_m=None) -> tuple[Optional[str], dict[str, GroundPoint],
         problems.append(f"{path}: empty gcp_list (no CRS line)")
     if problems:
         raise FormatError(problems)
-    return crs, points, marks
+    return crs, points, tuple(map(list, zip(*marks))) if marks else ([], [], [])
 
 
-def _odm_fast(text: str, sig) -> Optional[tuple[str, dict[str, GroundPoint], list[tuple[str, Measurement, int]]]]:
+def _odm_fast(text: str, sig) -> Optional[tuple[str, dict[str, GroundPoint], tuple[list, list, list]]]:
     """``read_odm``'s result column by column for a clean gcp_list (tab-separated on every line, or
     spaces on every line) whose every row names its point; None otherwise (unnamed points, any
     problem: the line-by-line reader)."""
@@ -185,7 +185,8 @@ def _odm_fast(text: str, sig) -> Optional[tuple[str, dict[str, GroundPoint], lis
         return None
     check = np.zeros(len(names), bool)
     extra = np.flatnonzero(t.count > 7)
-    check[extra] = [w.lower() == "check" for w in t.column(7, extra)]
+    if len(extra):
+        check[extra] = [w.lower() == "check" for w in t.column(7, extra)]
     n = len(names)
     first = dict(zip(reversed(names), range(n - 1, -1, -1)))  # a point's first row
     at = np.fromiter(map(first.get, names), np.intp, n)
@@ -199,7 +200,7 @@ def _odm_fast(text: str, sig) -> Optional[tuple[str, dict[str, GroundPoint], lis
     kinds = ["check" if c else "control" for c in checks]
     marks = list(map(Measurement, names, vals[3].tolist(), vals[4].tolist(), repeat("px"), repeat(None),
                      repeat(True), kinds))
-    return _normal_crs(crs_line), points, list(zip(images, marks, t.lineno.tolist()))
+    return _normal_crs(crs_line), points, (images, marks, t.lineno.tolist())
 
 
 def read_metashape(path, sigma_m=None) -> tuple[Optional[str], dict[str, GroundPoint]]:
@@ -341,9 +342,9 @@ def read(source, into: Optional[Project] = None, flavour: str = "auto", sigma_m=
     if flavour not in FLAVOURS:
         raise FormatError(f"control-csv flavour {flavour!r} is not one of auto, {', '.join(FLAVOURS)}")
     piece = Project(name=Path(source).stem)
-    marks: list = []
+    images: list = []
     if flavour == "odm":
-        crs, points, marks = read_odm(source, sigma_m)
+        crs, points, (images, marks, _) = read_odm(source, sigma_m)
     else:
         crs, points = read_metashape(source, sigma_m)
     if sigma_m is None and into is not None:
@@ -353,22 +354,23 @@ def read(source, into: Optional[Project] = None, flavour: str = "auto", sigma_m=
                 g.sigma_m = old.sigma_m
     piece.control_crs = crs
     piece.points = points
-    if marks:
+    if images:
         if into is None:
             raise FormatError(f"{source}: a gcp_list's image marks need a project with the photos (--into PROJECT)")
         match = PhotoMatcher(into)
-        photo_of = {image: match(image) for image in dict.fromkeys(image for image, _, _ in marks)}
+        photo_of = {image: match(image) for image in dict.fromkeys(images)}
         unmatched = [image for image, photo in photo_of.items() if photo is None]
         by_photo: dict[str, Photo] = {}  # one a project photo, in the order of their first marks
         for photo in photo_of.values():
             if photo is not None and photo.id not in by_photo:
                 by_photo[photo.id] = Photo(id=photo.id, camera_id=photo.camera_id)
-        marks_of = {image: by_photo[photo.id].measurements for image, photo in photo_of.items() if photo is not None}
-        for image, m, _ in marks:
-            if image in marks_of:
-                marks_of[image].append(m)
+        add_to = {image: by_photo[photo.id].measurements.append for image, photo in photo_of.items()
+                  if photo is not None}
+        for image, m in zip(images, marks):
+            if image in add_to:
+                add_to[image](m)
         if not by_photo:
-            raise FormatError(f"{source}: no image name matches a photo of the project (first: {marks[0][0]})")
+            raise FormatError(f"{source}: no image name matches a photo of the project (first: {images[0]})")
         if unmatched:
             log.warning("control-csv: marks on %d image(s) not in the project dropped: %s",
                         len(set(unmatched)), ", ".join(shorten(u) for u in sorted(set(unmatched))[:10]))

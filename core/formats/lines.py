@@ -7,6 +7,8 @@ import math
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path, PurePath
+from itertools import compress, repeat
+from operator import attrgetter, ne
 from typing import Iterator, Optional
 
 import numpy as np
@@ -341,11 +343,10 @@ def set_measurement_kinds(piece: Project, into: Optional[Project] = None) -> Non
     kinds.update((g.id, measurement_kind(g.role)) for g in piece.points.values())
     kinds = {pid: kind for pid, kind in kinds.items() if kind != "tie"}  # the others are ties
     for p in piece.photos if kinds else ():
-        for m in p.measurements:
-            if m.point_id in kinds:
-                m.kind = kinds[m.point_id]
-            elif m.kind != "tie":
-                m.kind = "tie"
+        now = list(map(attrgetter("kind"), p.measurements))
+        wanted = list(map(kinds.get, map(attrgetter("point_id"), p.measurements), repeat("tie")))
+        for m, kind in compress(zip(p.measurements, wanted), map(ne, wanted, now)):  # only those that change
+            m.kind = kind
 
 
 def photo_name(photo: Photo) -> str:
