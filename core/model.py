@@ -150,9 +150,9 @@ class Photo:
 
     def copy(self) -> "Photo":
         """A deep copy (its orientation and measurements copied too)."""
-        eo = dataclasses.replace(self.approx_eo) if self.approx_eo is not None else None
+        eo = ExteriorOrientation(*_EO_FIELDS(self.approx_eo)) if self.approx_eo is not None else None
         return Photo(self.id, self.camera_id, self.image, self.strip, self.position, eo,
-                     [Measurement(*f) for f in map(_MEASUREMENT_FIELDS, self.measurements)])
+                     [Measurement(*f) for f in map(_MEASUREMENT_FIELDS, self.measurements)] if self.measurements else [])
 
 
 @dataclass(slots=True)
@@ -382,6 +382,7 @@ class Project:
 # every field of a measurement (of a ground point), in order: the copies' one C-level call
 _MEASUREMENT_FIELDS = operator.attrgetter(*(f.name for f in dataclasses.fields(Measurement)))
 _POINT_FIELDS = operator.attrgetter(*(f.name for f in dataclasses.fields(GroundPoint)))
+_EO_FIELDS = operator.attrgetter(*(f.name for f in dataclasses.fields(ExteriorOrientation)))
 
 
 def _controlled(g: GroundPoint) -> bool:

@@ -377,6 +377,15 @@ class PhotoMatcher:
             hit = self.by_id.get(PurePath(name).stem)
         return hit
 
+    def find_all(self, names: list[str]) -> list[Optional[Photo]]:
+        """The photo of each name (``self(name)`` of each), names that are ids found in one C-level pass."""
+        from operator import is_
+
+        hits = list(map(self.by_id.get, names))
+        for k in compress(range(len(hits)), map(is_, hits, repeat(None))):
+            hits[k] = self(names[k])
+        return hits
+
 
 def match_photo(project: Project, name: str) -> Optional[Photo]:
     """The photo called ``name`` by another system: its id, image file name or image stem."""

@@ -20,7 +20,6 @@ import logging
 from pathlib import Path
 from typing import Optional
 
-import numpy as np
 
 from ..atomic import write_atomic
 from ..model import ExteriorOrientation, Project
@@ -104,10 +103,10 @@ def _orientations_fast(text: str) -> Optional[tuple[list[tuple[str, ExteriorOrie
     if parsed is None or not len(parsed[0].count):
         return None
     t, comments = parsed
-    rows = np.arange(len(t.count))
-    if t.count[0] >= 2 and not is_number(t.tokens[t.start[0] + 1].strip()):
-        rows = rows[1:]  # a header line
-    if not len(rows) or (t.count[rows] < 7).any():
+    rows = slice(None)
+    if t.count[0] >= 2 and not is_number(t.words[1].strip()):
+        rows = slice(1, None)  # a header line
+    if not len(t.count[rows]) or (t.count[rows] < 7).any():
         return None
     names = t.column(0, rows, strip=True)
     values = [floats(t.column(j, rows, strip=True)) for j in range(1, 7)]
@@ -128,9 +127,8 @@ def read(source, into: Optional[Project] = None, strict: str = "no") -> Project:
     rows, crs = read_orientations(source)
     new = into.copy()
     problems, unmatched, done = [], [], 0
-    match = PhotoMatcher(new)
-    for name, eo, line in rows:
-        photo = match(name)
+    photos = PhotoMatcher(new).find_all([name for name, _, _ in rows])
+    for (name, eo, line), photo in zip(rows, photos):
         if photo is None:
             unmatched.append(name)
             if strict.lower() in ("yes", "true", "1"):
