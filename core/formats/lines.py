@@ -165,23 +165,47 @@ class Table:
         np.cumsum(self.count[:-1], out=start[1:])
         return start
 
-    @cached_property
-    def width(self) -> Optional[int]:
-        """The fields of every row when all rows have as many, else None."""
-        n = len(self.count)
-        return int(self.count[0]) if n and len(self.words) == n * int(self.count[0]) \
-            and (self.count == self.count[0]).all() else None
+    def first_fields(self) -> list[str]:
+        """The first field of each row."""
+        return list(map(self.words.__getitem__, self.start.tolist()))
 
     def column(self, j: int, rows=None, strip: bool = False) -> list[str]:
         """Field ``j`` of the given rows (a boolean mask, indices or a slice; all rows when None), as a
         list; ``strip``: each field ``str.strip``-ped (as the line-by-line readers strip CSV fields)."""
-        if (rows is None or isinstance(rows, slice)) and self.width is not None:
-            out = self.words[j::self.width]  # rows of one width: a slice
-            out = out if rows is None else out[rows]
-        else:
+        out = self._sliced(j, rows)
+        if out is None:
             start = self.start if rows is None else self.start[rows]
             out = self.tokens[start + j].tolist()
         return list(map(str.strip, out)) if strip and not self.bare else out
+
+    def _sliced(self, j: int, rows) -> Optional[list[str]]:
+        """``column(j, rows)`` as slices of ``words`` when the rows have one width and lie in few runs of
+        consecutive rows (every row of a CSV, the points of a PAT-B block): no object array, no index
+        array a field; None otherwise."""
+        n = len(self.count)
+        if rows is None or isinstance(rows, slice):
+            first, stop, step = (0, n, 1) if rows is None else rows.indices(n)
+            if step != 1:
+                return None
+            runs = [(first, stop)] if stop > first else []
+        else:
+            at = np.asarray(rows)
+            at = np.flatnonzero(at) if at.dtype == bool else at
+            cuts = np.flatnonzero(np.diff(at) != 1) + 1
+            if len(cuts) > max(64, len(at) // 256):
+                return None
+            runs = list(zip(at[np.r_[0, cuts]].tolist(), (at[np.r_[cuts - 1, len(at) - 1]] + 1).tolist())) \
+                if len(at) else []
+        if not runs:
+            return []
+        width = int(self.count[runs[0][0]])
+        if j >= width or any((self.count[a:b] != width).any() for a, b in runs):
+            return None
+        out: list[str] = []
+        for a, b in runs:
+            at = int(self.start[a])
+            out += self.words[at + j:at + width * (b - a):width]
+        return out
 
 
 ASCII_SPACE = " \t\r\x0b\x0c\x1c\x1d\x1e\x1f"  # what ``str.strip`` strips of an ASCII text, but "\n"
@@ -194,7 +218,7 @@ def table(text: str, sep: Optional[str] = None, first_line: int = 1) -> Optional
     a line that is not blank; ``first_line`` is the file's line number of the text's first line. None
     when the text has what only the line-by-line reader handles (other line breaks; quotes or NUL with
     a ``sep``)."""
-    from itertools import chain, repeat
+    from itertools import repeat
 
     if not FAST_PATH:
         return None
@@ -205,11 +229,11 @@ def table(text: str, sep: Optional[str] = None, first_line: int = 1) -> Optional
     lines = text.split("\n")
     if lines and lines[-1] == "":
         lines.pop()
-    if sep is None:
-        rows = list(map(str.split, lines))
-        count = np.fromiter(map(len, rows), np.intp, len(rows))
+    if sep is None:  # each line's fields counted (its split freed at once), then all split in one pass
+        count = np.fromiter(map(len, map(str.split, lines)), np.intp, len(lines))
+        del lines
         keep = np.flatnonzero(count)
-        words = list(chain.from_iterable(rows))
+        words = text.split()
     else:
         assert len(sep) == 1, sep
         keep = np.arange(len(lines))

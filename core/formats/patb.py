@@ -149,25 +149,25 @@ def _image_blocks_fast(t: Optional[Table], scale: float) -> Optional[list[ImageB
     record (or first), then point records (point x y) up to the next -99."""
     if t is None or not len(t.count):
         return None
-    first = t.tokens[t.start]
-    is_end = first == END
+    first = t.first_fields()
+    is_end = np.fromiter(map(END.__eq__, first), bool, len(first))
     after_end = np.r_[True, is_end[:-1]]
     header, point = ~is_end & after_end, ~is_end & ~after_end
     if not is_end[-1] or (t.count[is_end] != 1).any() or (t.count[point] != 3).any() \
             or (t.count[header] > 2).any():
         return None
     rows = np.flatnonzero(header)
-    photos = first[rows].tolist()
+    photos = [first[r] for r in rows.tolist()]
     if not all(map(_is_int, photos)) or len(set(photos)) != len(photos):
         return None
     problems: list[str] = []
-    focal = [number(t.tokens[t.start[r] + 1], "", "", problems) if t.count[r] == 2 else None for r in rows.tolist()]
+    focal = [number(t.words[t.start[r] + 1], "", "", problems) if t.count[r] == 2 else None for r in rows.tolist()]
     if problems or any(c is not None and c <= 0 for c in focal):
         return None
     xs, ys = floats(t.column(1, point)), floats(t.column(2, point))
     if xs is None or ys is None:
         return None
-    ids, xs, ys = first[point].tolist(), (xs * scale).tolist(), (ys * scale).tolist()
+    ids, xs, ys = t.column(0, point), (xs * scale).tolist(), (ys * scale).tolist()
     bounds = np.searchsorted(np.cumsum(header)[point] - 1, np.arange(len(rows) + 1)).tolist()
     blocks = []
     for k, (photo, c, line) in enumerate(zip(photos, focal, t.lineno[rows].tolist())):
@@ -287,23 +287,23 @@ def _control_fast(t: Optional[Table], sig) -> Optional[list[GroundPoint]]:
     """``read_control``'s points from the .con file's ``Table`` when every record is clean, else None."""
     if t is None:
         return None
-    first = t.tokens[t.start]
-    keep = ~((first == END) & (t.count == 1))  # -99 end marks
-    count, start = t.count[keep], t.start[keep]
+    first = t.first_fields()
+    keep = ~(np.fromiter(map(END.__eq__, first), bool, len(first)) & (t.count == 1))  # -99 end marks
+    count = t.count[keep]
     if not len(count) or not ((count == 4) | (count == 5)).all():
         return None
-    ids = first[keep].tolist()
-    xyz = [floats(t.tokens[start + j].tolist()) for j in (1, 2, 3)]
+    ids = t.column(0, keep)
+    xyz = [floats(t.column(j, keep)) for j in (1, 2, 3)]
     if any(v is None for v in xyz) or len(set(ids)) != len(ids):
         return None
-    codes = np.full(len(ids), 3)
     coded = np.flatnonzero(count == 5)
-    written = t.tokens[start[coded] + 4].tolist()
+    written = t.column(4, np.flatnonzero(keep)[coded])
     codes_written = {str(k) for k in CODE_ROLES}
     known = {c: int(c) for c in set(written) if c.lstrip("+") in codes_written}
     if len(known) < len(set(written)):
         return None
-    codes[coded] = [known[c] for c in written]
+    codes = np.full(len(ids), 3)
+    codes[coded] = list(map(known.__getitem__, written))
     X, Y, Z = (v.tolist() for v in xyz)
     for k in np.flatnonzero(codes == 1).tolist():  # horizontal: Z written 0 and ignored
         Z[k] = None
@@ -319,12 +319,12 @@ def _orientations_fast(t: Optional[Table], matrix: str) -> Optional[dict[str, tu
     PAT-B writes it (per photo a header and rows of 5 and 4 elements), else None."""
     if t is None or not len(t.count) or len(t.count) % 3 or not (t.count.reshape(-1, 3) == (4, 5, 4)).all():
         return None
-    heads = t.start[0::3]
-    photos = t.tokens[heads].tolist()
+    words = t.words  # 13 a photo: number, X0 Y0 Z0, then the nine elements
+    photos = words[0::13]
     if not all(map(_is_int, photos)) or END in photos or len(set(photos)) != len(photos):
         return None
-    centre = [floats(t.tokens[heads + j].tolist()) for j in (1, 2, 3)]
-    rows = [floats(t.tokens[t.start[k::3] + j].tolist()) for k, n in ((1, 5), (2, 4)) for j in range(n)]
+    centre = [floats(words[j::13]) for j in (1, 2, 3)]
+    rows = [floats(words[j::13]) for j in range(4, 13)]
     if any(v is None for v in centre + rows):
         return None
     R = np.stack(rows, axis=-1).reshape(-1, 3, 3)
