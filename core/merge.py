@@ -81,8 +81,10 @@ def merge_projects(base: Project, piece: Project) -> Project:
     marked = any(p.measurements for p in new.photos)  # else no kind to set (a file of control alone)
     kinds = {pid: measurement_kind(new.point_role(pid)) for pid in piece.points} if marked else {}  # once a point
     for p in new.photos if kinds else ():
-        now = list(map(attrgetter("kind"), p.measurements))
-        wanted = list(map(kinds.get, map(attrgetter("point_id"), p.measurements), now))
+        if not p.measurements:
+            continue
+        now, ids = zip(*map(attrgetter("kind", "point_id"), p.measurements))  # one visit a measurement
+        wanted = list(map(kinds.get, ids, now))
         for m, kind in compress(zip(p.measurements, wanted), map(ne, wanted, now)):  # only those that change
             if m.kind != "fiducial":
                 m.kind = kind

@@ -832,30 +832,28 @@ def _clean_measurement(m) -> Optional[Measurement]:
     return Measurement(pid, x, y, unit, sigma, active, kind, source, corr, msig)
 
 
-_POINT_ID, _X, _Y = (operator.attrgetter(f) for f in ("point_id", "x", "y"))
 _TEXT_FIELDS = ("unit", "kind", "source")  # the str fields of a measurement (of few distinct values)
 _NUMBER_FIELDS = ("active", "sigma_um", "correlation", "match_sigma_px")  # the bool and optional float ones
 _NUMBER_TYPES = ({bool}, {float, type(None)}, {float, type(None)}, {float, type(None)})
+_CHECKED_FIELDS = operator.attrgetter("point_id", "x", "y", *_TEXT_FIELDS, *_NUMBER_FIELDS)
 
 
 def clean_measurements(measurements) -> bool:
     """True when every Measurement of a photo's list would pass the loader's check without a problem
     and no point is measured twice on it (``_Validator.photo``), looked at field by field over the
-    whole list: what lets an import of millions of measurements be validated in C-level passes
-    (photo by photo: each pass over a photo's measurements finds them in the cache).
-    Only a speed-up, as ``_clean_measurement``: False sends the photo through the full check."""
+    whole list: what lets an import of millions of measurements be validated in C-level passes (the
+    fields taken in one pass over the objects: measurements spread over a large heap are each
+    visited once). Only a speed-up, as ``_clean_measurement``: False sends the photo through the
+    full check."""
     if not measurements:
         return True
-    ids, xs, ys = list(map(_POINT_ID, measurements)), list(map(_X, measurements)), list(map(_Y, measurements))
+    ids, xs, ys, *columns = zip(*map(_CHECKED_FIELDS, measurements))
     if not (set(map(type, ids)) == {str} and all(map(str.strip, ids)) and set(map(type, xs)) == {float}
             and set(map(type, ys)) == {float} and math.isfinite(sum(xs)) and math.isfinite(sum(ys))):
         return False  # (a sum is finite only if every term is)
-    columns = [list(map(operator.attrgetter(f), measurements)) for f in _TEXT_FIELDS]
-    for f, types in zip(_NUMBER_FIELDS, _NUMBER_TYPES):
-        column = list(map(operator.attrgetter(f), measurements))
+    for column, types in zip(columns[len(_TEXT_FIELDS):], _NUMBER_TYPES):
         if column.count(None) != len(column) and not set(map(type, column)) <= types:
             return False  # (else a set of values could hide a True behind a 1.0; all None is seen at once)
-        columns.append(column)
     # these fields take few distinct values: each combination goes through the record check once
     if not _combinations_pass(columns, _few_valued_pass):
         return False

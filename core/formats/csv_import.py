@@ -19,13 +19,15 @@ from __future__ import annotations
 import csv
 import math
 from functools import partial
-from itertools import repeat
+from itertools import count, repeat
 from pathlib import Path
 from typing import Optional
 
+import numpy as np
+
 from ..model import POINT_ROLES, Camera, GroundPoint, Measurement, Photo, Project, Settings
 from . import FormatError
-from .lines import csv_rows, floats, load_json, number, read_text, set_measurement_kinds, shorten, table
+from .lines import csv_rows, floats, load_json, number, pieces, read_text, set_measurement_kinds, shorten, table
 
 HEIGHT_ONLY_SIGMA_M = 1000.0
 
@@ -118,8 +120,9 @@ OBSERVATION_COLUMNS = (["photo", "point", "x_mm", "y_mm"], ["sigma_um"])
 
 def read_observations(path: Path, problems: list[str], principal_point_mm=(0.0, 0.0)) \
         -> tuple[list[str], list[Measurement], list[int]]:
-    """The photo, the measurement and the line of each observation (three lists), the measurement in
-    the fiducial frame: the file's principal-point-origin coordinates plus ``principal_point_mm``."""
+    """The photo, the measurement and the line of each observation (three lists; in the file's order,
+    or grouped by photo in the order of their first observations), the measurement in the fiducial
+    frame: the file's principal-point-origin coordinates plus ``principal_point_mm``."""
     text = _read_text(path, problems)
     if text is None:
         return [], [], []
@@ -153,34 +156,50 @@ def read_observations(path: Path, problems: list[str], principal_point_mm=(0.0, 
 
 
 def _observations_fast(text: str, ppx: float, ppy: float) -> Optional[tuple[list[str], list[Measurement], list[int]]]:
-    """``read_observations``'s result, column by column, for a clean file whose first line is the
-    header; None otherwise (the line-by-line reader names every problem)."""
+    """``read_observations``'s observations, read column by column a piece of the file at a time, for a
+    clean file whose first line is the header; None otherwise (the line-by-line reader names every
+    problem). Each piece's are grouped by photo (in the order of the photos' first observations in
+    the file; a photo's own in the file's order), and a point's id is one string however many photos
+    see it: a photo's measurements are made together and lie together in memory, so that what is
+    then done photo by photo (the import's check) does not wait on memory spread over gigabytes."""
     head, _, body = text.partition("\n")
     header = [c.strip() for c in head.split(",")]
     required, optional = OBSERVATION_COLUMNS
     if '"' in head or "#" in head or not set(required) <= set(header) <= set(required + optional) \
             or len(set(header)) != len(header):
         return None
-    t = table(body, ",", 2)
-    if t is None or not len(t.count) or (t.count != len(header)).any():
-        return None
-    col = {h: t.column(j, strip=True) for j, h in enumerate(header)}
-    photos, points = col["photo"], col["point"]
-    if not all(photos) or not all(points) or "#" in body and any(p.startswith("#") for p in photos):
-        return None  # (a point twice on a photo is left to the import's check, which then reads line by line)
-    xs, ys = floats(col["x_mm"]), floats(col["y_mm"])
-    if xs is None or ys is None:
-        return None
-    sigmas = [None] * len(photos)
-    if "sigma_um" in col and any(col["sigma_um"]):
-        given = [k for k, v in enumerate(col["sigma_um"]) if v]
-        values = floats([col["sigma_um"][k] for k in given])
-        if values is None or (values <= 0).any():
+    photos: list[str] = []
+    marks: list[Measurement] = []
+    lines: list[int] = []
+    first: dict[str, int] = {}  # photo -> the row of its first observation, the key that groups a piece's rows
+    point_ids: dict[str, str] = {}  # one string an id
+    for piece, first_line in pieces(body, 2):
+        t = table(piece, ",", first_line)
+        if t is None or (t.count != len(header)).any():
             return None
-        for k, v in zip(given, values.tolist()):
-            sigmas[k] = v
-    ms = list(map(Measurement, points, (xs + ppx).tolist(), (ys + ppy).tolist(), repeat("mm"), sigmas))
-    return photos, ms, t.lineno.tolist()
+        col = {h: t.column(j, strip=True) for j, h in enumerate(header)}
+        photo, point = col["photo"], col["point"]
+        if not all(photo) or not all(point) or "#" in piece and any(p.startswith("#") for p in photo):
+            return None  # (a point twice on a photo is left to the import's check, which then reads line by line)
+        x, y = floats(col["x_mm"]), floats(col["y_mm"])
+        if x is None or y is None:
+            return None
+        sigma = [None] * len(x)
+        if "sigma_um" in col and any(col["sigma_um"]):
+            given = [k for k, v in enumerate(col["sigma_um"]) if v]
+            values = floats([col["sigma_um"][k] for k in given])
+            if values is None or (values <= 0).any():
+                return None
+            for k, v in zip(given, values.tolist()):
+                sigma[k] = v
+        key = np.fromiter(map(first.setdefault, photo, count(len(photos))), np.intp, len(photo))
+        order = np.argsort(key, kind="stable")
+        x, y, order = (x[order] + ppx).tolist(), (y[order] + ppy).tolist(), order.tolist()
+        point = list(map(point_ids.setdefault, point, point))
+        photos += map(photo.__getitem__, order)
+        marks += map(Measurement, map(point.__getitem__, order), x, y, repeat("mm"), map(sigma.__getitem__, order))
+        lines += map(t.lineno.tolist().__getitem__, order)
+    return (photos, marks, lines) if marks else None
 
 
 def read_control(path: Path, problems: list[str]) -> list[GroundPoint]:

@@ -246,6 +246,23 @@ def table(text: str, sep: Optional[str] = None, first_line: int = 1) -> Optional
     return Table(words, keep + first_line, count[keep] if sep is None else count, bare)
 
 
+PIECE_CHARS = 1 << 20  # a fast path makes the fields of a large text a piece of about this many characters at a time
+
+
+def pieces(text: str, first_line: int = 1, size: int = PIECE_CHARS) -> Iterator[tuple[str, int]]:
+    """(piece, the file's line number of its first line): ``text`` cut after the first "\n" past every
+    ``size`` characters. A fast path reads a piece at a time: the strings of one piece's fields are
+    alive at once, not the whole file's tens of millions (which made a 200 MB file several times
+    slower than ten 20 MB ones: memory the machine must first map)."""
+    pos, line = 0, first_line
+    while pos < len(text):
+        end = text.find("\n", pos + size) + 1 or len(text)
+        piece = text[pos:end]
+        yield piece, line
+        line += piece.count("\n")
+        pos = end
+
+
 def data_table(text: str, sep: Optional[str] = None, first_line: int = 1) -> Optional[tuple[Table, list[str]]]:
     """(``table`` of the lines that are not ``#`` comments, the stripped comment lines) as ``data_lines``
     sees them, line numbers kept; None where ``table`` declines or a ``#`` is left in a data line."""
@@ -367,8 +384,10 @@ def set_measurement_kinds(piece: Project, into: Optional[Project] = None) -> Non
     kinds.update((g.id, measurement_kind(g.role)) for g in piece.points.values())
     kinds = {pid: kind for pid, kind in kinds.items() if kind != "tie"}  # the others are ties
     for p in piece.photos if kinds else ():
-        now = list(map(attrgetter("kind"), p.measurements))
-        wanted = list(map(kinds.get, map(attrgetter("point_id"), p.measurements), repeat("tie")))
+        if not p.measurements:
+            continue
+        now, ids = zip(*map(attrgetter("kind", "point_id"), p.measurements))  # one visit a measurement
+        wanted = list(map(kinds.get, ids, repeat("tie")))
         for m, kind in compress(zip(p.measurements, wanted), map(ne, wanted, now)):  # only those that change
             m.kind = kind
 
