@@ -44,6 +44,7 @@ from .lines import (
     measurement_pixels,
     number,
     photo_name,
+    pieces,
     read_text,
     shorten,
 )
@@ -280,23 +281,47 @@ METASHAPE_ENABLED = {"1": True, "true": True, "yes": True, "0": False, "false": 
 
 
 def _metashape_fast(text: str, default) -> Optional[tuple[Optional[str], dict[str, GroundPoint]]]:
-    """``read_metashape``'s result column by column for a clean comma-separated file whose rows all
-    have the same number of fields; None otherwise (the line-by-line reader names every problem)."""
-    parsed = data_table(text, ",") if "," in text else None
-    if parsed is None or not len(parsed[0].count):
+    """``read_metashape``'s result column by column, a piece of the file at a time (``pieces``), for a
+    clean comma-separated file whose rows all have the same number of fields; None otherwise (the
+    line-by-line reader names every problem)."""
+    if "," not in text:
         return None
-    t, comments = parsed
-    rows = slice(None)
-    second = t.words[1].strip() if t.count[0] >= 2 else ""
-    if second and not is_number(second):
-        rows = slice(1, None)  # a header row
-    n = int(t.count[rows][0]) if len(t.count[rows]) else 0
+    comments: list[str] = []
+    labels: list[str] = []
+    points: list[GroundPoint] = []
+    width = None  # the fields of every row, from the first that is not the header
+    for piece, first_line in pieces(text):
+        parsed = data_table(piece, ",", first_line)
+        if parsed is None:
+            return None
+        t, found = parsed
+        comments += found
+        rows = slice(None)
+        if width is None and len(t.count):
+            second = t.words[1].strip() if t.count[0] >= 2 else ""
+            if second and not is_number(second):
+                rows = slice(1, None)  # a header row
+            width = int(t.count[rows][0]) if len(t.count[rows]) else 0
+        if len(t.count[rows]):
+            got = _metashape_rows(t, rows, width, default)
+            if got is None:
+                return None
+            labels += got[0]
+            points += got[1]
+    if not labels or len(set(labels)) != len(labels):
+        return None
+    return _last_comment_crs(comments), dict(zip(labels, points))
+
+
+def _metashape_rows(t, rows, n: int, default) -> Optional[tuple[list[str], list[GroundPoint]]]:
+    """(labels, points) of the ``rows`` of a Metashape table that all have ``n`` fields, or None."""
     if n not in (4, 7, 8) or (t.count[rows] != n).any():
         return None
     col = [t.column(j, rows, strip=True) for j in range(n)]
     labels = col[0]
-    if not all(labels) or len(set(labels)) != len(labels):
+    if not all(labels):
         return None
+
     def present(c):  # which fields are not empty
         return np.ones(len(c), bool) if all(c) else np.fromiter(map(bool, c), bool, len(c))
 
@@ -332,8 +357,7 @@ def _metashape_fast(text: str, default) -> Optional[tuple[Optional[str], dict[st
 
     X, Y, Z = (listed(np.where(g, v, np.nan)) for g, v in zip(given[:3], values[:3]))
     sigmas = list(zip(*(listed(v) for v in sig)))
-    points = dict(zip(labels, map(GroundPoint, labels, X, Y, Z, sigmas, role.tolist())))
-    return _last_comment_crs(comments), points
+    return labels, list(map(GroundPoint, labels, X, Y, Z, sigmas, role.tolist()))
 
 
 def read(source, into: Optional[Project] = None, flavour: str = "auto", sigma_m=None) -> Project:

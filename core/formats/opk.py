@@ -33,6 +33,7 @@ from .lines import (
     number,
     photo_name,
     photo_orientations,
+    pieces,
     read_text,
     shorten,
     split_fields,
@@ -94,26 +95,38 @@ def _comment_crs(comments: list[str]) -> Optional[str]:
 
 
 def _orientations_fast(text: str) -> Optional[tuple[list[tuple[str, ExteriorOrientation, int]], Optional[str]]]:
-    """``read_orientations``'s result column by column for a clean file separated by commas on every
-    line or by spaces on every line; None otherwise (the line-by-line reader names every problem)."""
+    """``read_orientations``'s result column by column, a piece of the file at a time (``pieces``), for
+    a clean file separated by commas on every line or by spaces on every line; None otherwise (the
+    line-by-line reader names every problem)."""
     sep = "," if "," in text else None
     if sep is None and "\t" in text:
         return None
-    parsed = data_table(text, sep)
-    if parsed is None or not len(parsed[0].count):
+    out: list[tuple[str, ExteriorOrientation, int]] = []
+    every: list[str] = []  # the names
+    comments: list[str] = []
+    first = True  # the file's first data row may be a header
+    for piece, first_line in pieces(text):
+        parsed = data_table(piece, sep, first_line)
+        if parsed is None:
+            return None
+        t, found = parsed
+        comments += found
+        rows = slice(None)
+        if first and len(t.count):
+            first = False
+            if t.count[0] >= 2 and not is_number(t.words[1].strip()):
+                rows = slice(1, None)  # a header line
+        if (t.count[rows] < 7).any():
+            return None
+        names = t.column(0, rows, strip=True)
+        values = [floats(t.column(j, rows, strip=True)) for j in range(1, 7)]
+        if not all(names) or any(v is None for v in values):
+            return None
+        out += zip(names, map(ExteriorOrientation, *(v.tolist() for v in values)), t.lineno[rows].tolist())
+        every += names
+    if not out or len(set(every)) != len(every):
         return None
-    t, comments = parsed
-    rows = slice(None)
-    if t.count[0] >= 2 and not is_number(t.words[1].strip()):
-        rows = slice(1, None)  # a header line
-    if not len(t.count[rows]) or (t.count[rows] < 7).any():
-        return None
-    names = t.column(0, rows, strip=True)
-    values = [floats(t.column(j, rows, strip=True)) for j in range(1, 7)]
-    if not all(names) or len(set(names)) != len(names) or any(v is None for v in values):
-        return None
-    eos = list(map(ExteriorOrientation, *(v.tolist() for v in values)))
-    return list(zip(names, eos, t.lineno[rows].tolist())), _comment_crs(comments)
+    return out, _comment_crs(comments)
 
 
 def read(source, into: Optional[Project] = None, strict: str = "no") -> Project:
