@@ -902,35 +902,40 @@ def _clean_point(g) -> Optional[GroundPoint]:
     return GroundPoint(id=gid, X=xyz[0], Y=xyz[1], Z=xyz[2], sigma_m=tuple(sig), role=role, name=name)
 
 
+_POINT_CHECKED = operator.attrgetter("id", "X", "Y", "Z", "sigma_m", "role", "name")
+
+
 def clean_points(points) -> bool:
-    """As ``clean_measurements``, for a project's GroundPoints: True when each would pass the loader's
-    check without a problem and no id is given twice; False sends them through the full check."""
-    from itertools import chain, repeat
-    from operator import attrgetter, is_
+    """As ``clean_measurements``, for a project's GroundPoints (a list, or the project's dict: its keys
+    then show most ids unique at once): True when each would pass the loader's check without a problem
+    and no id is given twice; False sends them through the full check."""
+    from itertools import chain, compress, repeat
 
-    import numpy as np
-
-    points = list(points)
+    keys = list(points) if isinstance(points, dict) else None
+    points = list(points.values()) if isinstance(points, dict) else list(points)
     if not points:
         return True
-    ids = list(map(attrgetter("id"), points))
-    X, Y, Z = (list(map(attrgetter(a), points)) for a in ("X", "Y", "Z"))
-    if not (set(map(type, ids)) == {str} and all(ids) and len(set(ids)) == len(ids)
-            and set(map(type, chain(X, Y, Z))) <= {float, type(None)}
-            and set(map(type, map(attrgetter("sigma_m"), points))) <= {tuple}):
-        return False
-    missing = [list(map(is_, c, repeat(None))) for c in (X, Y, Z)]
-    values = np.array(list(chain(X, Y, Z)), dtype=float)  # None as NaN: as many NaN as None, no infinity
-    if np.isinf(values).any() or int(np.isnan(values).sum()) != sum(map(sum, missing)):
-        return False
+    ids, X, Y, Z, sigmas, roles, names = zip(*map(_POINT_CHECKED, points))  # one visit a point
+    if not (set(map(type, ids)) == {str} and all(ids)
+            and (keys is not None and all(map(operator.eq, keys, ids)) or len(set(ids)) == len(ids))
+            and set(map(type, sigmas)) <= {tuple}
+            and set(map(type, chain.from_iterable(sigmas))) <= {float, type(None)}):
+        return False  # (a sigma's type checked here: a set of sigmas could hide a True behind a 1.0)
+    missing = []
+    for c in (X, Y, Z):
+        none = c.count(None)  # at once: only None is None's equal
+        given = c if not none else list(compress(c, map(operator.is_not, c, repeat(None))))
+        if not set(map(type, given)) <= {float} or not math.isfinite(sum(given)):
+            return False  # (a sum is finite only if every term is)
+        missing.append(list(map(operator.is_, c, repeat(None))) if none else [False] * len(c))
+
     # roles, sigmas, names and which coordinates are given take few distinct values: each once through the record check
     def passes(combination) -> bool:
         role, no_x, no_y, no_z, sigma, name = combination
         return _clean_point({"id": "p", "role": role, "X": None if no_x else 0.0, "Y": None if no_y else 0.0,
                              "Z": None if no_z else 0.0, "sigma_m": list(sigma), "name": name}) is not None
 
-    return _combinations_pass([list(map(attrgetter("role"), points)), *missing,
-                               list(map(attrgetter("sigma_m"), points)), list(map(attrgetter("name"), points))], passes)
+    return _combinations_pass([roles, *missing, sigmas, names], passes)
 
 
 def clean_photos(photos, camera_ids) -> bool:

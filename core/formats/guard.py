@@ -81,7 +81,7 @@ def checked_import(project: Project, source, reread: Optional[Callable[[], objec
     else:
         photos = [dataclasses.replace(p, measurements=[]) if ok else p for p, ok in zip(project.photos, clean)]
     shell = dataclasses.replace(project, photos=photos,
-                                points={} if clean_points(project.points.values()) else project.points)
+                                points={} if clean_points(project.points) else project.points)
     try:
         validate_project(shell, source)
     except ProjectFileError as exc:

@@ -74,3 +74,16 @@ def test_clean_records_accept_the_common_case_and_the_guard_still_refuses_bad_on
         checked_import(project_of(good + [Measurement("a", 5.0, 6.0, "mm")]), "f.txt")
     with pytest.raises(FormatError, match="f.txt: the import would give a project that cannot be loaded"):
         checked_import(project_of(points=[GroundPoint("a", 1.0, 2.0, 3.0, (-1.0, 0.0, 0.0), "control")]), "f.txt")
+
+
+def test_a_value_equal_to_another_of_another_type_is_not_hidden():
+    """True == 1.0: a set of a column's values keeps one of them; the column checks look at the types,
+    so that a True correlation or sigma next to a 1.0 is seen (the full check refuses it)."""
+    ms = [Measurement("a", 1.0, 2.0, "mm", correlation=1.0), Measurement("b", 1.0, 2.0, "mm", correlation=True)]
+    gs = [GroundPoint("a", 1.0, 2.0, 3.0, (1.0, 0.0, 0.0), "control"),
+          GroundPoint("b", 1.0, 2.0, 3.0, (True, 0.0, 0.0), "control")]
+    assert not full_check_passes(project_of(ms)) and not clean_measurements(ms)
+    assert not full_check_passes(project_of(points=gs)) and not clean_points(gs)
+    assert clean_measurements(ms[:1]) and clean_points(gs[:1])
+    with pytest.raises(FormatError, match="correlation: not a number"):
+        checked_import(project_of(ms), "f.txt")
