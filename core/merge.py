@@ -75,7 +75,10 @@ def merge_projects(base: Project, piece: Project) -> Project:
         target.measurements = ([o for o in old if (o.point_id, o.kind == "fiducial") not in last] if old else []) \
             + list(last.values())
     points = list(piece.points.values())
-    new.points.update(zip(map(attrgetter("id"), points), points))
+    if all(map(eq, piece.points, map(attrgetter("id"), points))):
+        new.points.update(piece.points)  # keyed by their ids (as a reader gives them): one C-level merge
+    else:
+        new.points.update(zip(map(attrgetter("id"), points), points))
     from .formats.lines import measurement_kind
 
     marked = any(p.measurements for p in new.photos)  # else no kind to set (a file of control alone)

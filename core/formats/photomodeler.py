@@ -18,7 +18,8 @@ import numpy as np
 from ..atomic import write_atomic
 from ..model import Measurement
 from . import FormatError
-from .lines import Table, csv_rows, data_lines, floats, iter_lines, number, quoted, read_text, shorten, table
+from .lines import OTHER_LINE_BREAKS, csv_rows, data_lines, floats, iter_lines, number, pieces, quoted, read_text, \
+    shorten, table
 
 HEADER_START = "Object Point ID"
 
@@ -26,7 +27,11 @@ HEADER_START = "Object Point ID"
 def read_marks(path, photo_names: Optional[Sequence[str]] = None) -> dict[str, list[Measurement]]:
     """Marks per photo id: {photo id: [Measurement in px]}; FormatError on a bad line."""
     path = Path(path)
-    lines = read_text(path).splitlines()
+    text = read_text(path)
+    fast = _marks_fast(text, photo_names)
+    if fast is not None:
+        return fast
+    lines = text.splitlines()
     start = next((i for i, l in enumerate(lines) if l.startswith(HEADER_START)), None)
     if start is None:
         raise FormatError(f"{path}: no header line starting with {HEADER_START!r}")
@@ -36,9 +41,6 @@ def read_marks(path, photo_names: Optional[Sequence[str]] = None) -> dict[str, l
     except ValueError as exc:
         raise FormatError(f"{path}:{start + 1}: header lacks a column ({shorten(exc)})") from None
     body = "\n".join(lines[start + 1:])
-    fast = _marks_fast(table(body, ",", start + 2), (ci, cp, cx, cy), photo_names)
-    if fast is not None:
-        return fast
     problems: list[str] = []
     out: dict[str, list[Measurement]] = {}
     seen: set[tuple[str, str]] = set()
@@ -94,21 +96,58 @@ def read_marks(path, photo_names: Optional[Sequence[str]] = None) -> dict[str, l
     return out
 
 
-def _marks_fast(t: Optional[Table], columns, photo_names) -> Optional[dict[str, list[Measurement]]]:
-    """``read_marks``'s result from the marks' ``Table`` when every row is clean, else None."""
-    ci, cp, cx, cy = columns
-    if t is None or not len(t.count) or t.count.min() <= max(columns):
+def _header(text: str) -> Optional[tuple[int, list[str], str]]:
+    """(line number, fields, the text after it) of the marks' header line found without splitting the
+    whole file (the line-by-line reader's lines are those of ``splitlines``: None for a text with
+    other line breaks than "\n", or without the header)."""
+    if any(c in text for c in OTHER_LINE_BREAKS if c != "\r") or "\r" in text and "\r" in text.replace("\r\n", ""):
         return None
-    numbers = t.column(cp)
-    if max(map(len, numbers)) >= 20:
+    pos, lineno = 0, 1
+    while pos < len(text):
+        end = text.find("\n", pos)
+        end = len(text) if end < 0 else end
+        line = text[pos:end].removesuffix("\r")
+        if line.startswith(HEADER_START):
+            return lineno, [h.strip() for h in next(csv_rows(line), [])], text[end + 1:]
+        pos, lineno = end + 1, lineno + 1
+    return None
+
+
+def _marks_fast(text: str, photo_names) -> Optional[dict[str, list[Measurement]]]:
+    """``read_marks``'s result column by column, a piece of the file at a time (``pieces``), when every
+    row is clean, else None."""
+    found = _header(text)
+    if found is None:
         return None
+    lineno, header, body = found
     try:
-        nums = np.fromiter(map(int, numbers), np.int64, len(numbers))
+        columns = ci, cp, cx, cy = [header.index(h) for h in ("Object Point ID", "Photo #", "X (pixels)", "Y (pixels)")]
     except ValueError:
         return None
-    xs, ys, ids = floats(t.column(cx)), floats(t.column(cy)), t.column(ci, strip=True)
-    if xs is None or ys is None or not all(ids):
+    nums, ids, xs, ys = [], [], [], []
+    point_ids: dict[str, str] = {}  # one string an id
+    for piece, first_line in pieces(body, lineno + 1):
+        t = table(piece, ",", first_line)
+        if t is None or len(t.count) and t.count.min() <= max(columns):
+            return None
+        if not len(t.count):
+            continue
+        numbers = t.column(cp)
+        if max(map(len, numbers)) >= 20:
+            return None
+        try:
+            nums.append(np.fromiter(map(int, numbers), np.int64, len(numbers)))
+        except ValueError:
+            return None
+        x, y, point = floats(t.column(cx)), floats(t.column(cy)), t.column(ci, strip=True)
+        if x is None or y is None or not all(point):
+            return None
+        xs.append(x)
+        ys.append(y)
+        ids += map(point_ids.setdefault, point, point)
+    if not ids:
         return None
+    nums, xs, ys = np.concatenate(nums), np.concatenate(xs), np.concatenate(ys)
     if photo_names is not None:
         names = list(photo_names)
         if len(set(names)) != len(names) or nums.min() < 1 or nums.max() > len(names):
@@ -117,7 +156,7 @@ def _marks_fast(t: Optional[Table], columns, photo_names) -> Optional[dict[str, 
         names = None
     first_rows = np.unique(nums, return_index=True)[1]  # photos in the order of their first mark
     order = np.argsort(nums, kind="stable")
-    ids = np.array(ids, dtype=object)[order].tolist()
+    ids = list(map(ids.__getitem__, order.tolist()))
     bounds = np.r_[0, np.cumsum(np.bincount(nums[order] - nums.min()))].tolist()
     if any(len(set(ids[a:b])) != b - a for a, b in zip(bounds, bounds[1:])):
         return None  # a point marked twice on a photo: the line-by-line reader names it
