@@ -24,7 +24,7 @@ from __future__ import annotations
 import logging
 import math
 import re
-from itertools import repeat
+from itertools import count, repeat
 from pathlib import Path
 from typing import Optional
 
@@ -169,25 +169,41 @@ def _odm_fast(text: str, sig) -> Optional[tuple[str, dict[str, GroundPoint], tup
         return None
     body = text.split("\n", lineno)[-1] if text.count("\n") >= lineno else ""
     sep = "\t" if "\t" in body else None
-    parsed = data_table(body, sep, first_line=lineno + 1)
-    if parsed is None or not len(parsed[0].count) or (parsed[0].count < 7).any():
-        return None
-    t = parsed[0]
-    if sep is not None:  # fields stripped, and none empty (the reader drops empty ones)
-        if not t.bare:
-            t.words = list(map(str.strip, t.words))  # before a column is taken
-        if not all(t.words):
+    images: list[str] = []
+    names: list[str] = []
+    lines: list[int] = []
+    values: list[list[np.ndarray]] = [[], [], [], [], []]  # geo_x geo_y geo_z im_x im_y, a piece at a time
+    checks: list[np.ndarray] = []
+    one: dict[str, str] = {}  # one string an image name, one a point name
+    for piece, first_line in pieces(body, lineno + 1):
+        parsed = data_table(piece, sep, first_line)
+        if parsed is None:
             return None
-    vals = [floats(t.column(j)) for j in range(5)]
-    if any(v is None for v in vals):
+        t = parsed[0]
+        if (t.count < 7).any():
+            return None
+        if sep is not None:  # fields stripped, and none empty (the reader drops empty ones)
+            if not t.bare:
+                t.words = list(map(str.strip, t.words))  # before a column is taken
+            if not all(t.words):
+                return None
+        vals = [floats(t.column(j)) for j in range(5)]
+        if any(v is None for v in vals):
+            return None
+        check = np.zeros(len(t.count), bool)
+        extra = np.flatnonzero(t.count > 7)
+        if len(extra):
+            check[extra] = [w.lower() == "check" for w in t.column(7, extra)]
+        for j, v in enumerate(vals):
+            values[j].append(v)
+        checks.append(check)
+        images += map(one.setdefault, t.column(5), t.column(5))
+        names += map(one.setdefault, t.column(6), t.column(6))
+        lines += t.lineno.tolist()
+    if not names or len(set(zip(images, names))) != len(names):
         return None
-    images, names = t.column(5), t.column(6)
-    if len(set(zip(images, names))) != len(names):
-        return None
-    check = np.zeros(len(names), bool)
-    extra = np.flatnonzero(t.count > 7)
-    if len(extra):
-        check[extra] = [w.lower() == "check" for w in t.column(7, extra)]
+    vals = [np.concatenate(v) for v in values]
+    check = np.concatenate(checks)
     n = len(names)
     first = dict(zip(reversed(names), range(n - 1, -1, -1)))  # a point's first row
     at = np.fromiter(map(first.get, names), np.intp, n)
@@ -198,10 +214,16 @@ def _odm_fast(text: str, sig) -> Optional[tuple[str, dict[str, GroundPoint], tup
     X, Y, Z, checks = X.tolist(), Y.tolist(), Z.tolist(), check.tolist()
     points = {names[k]: GroundPoint(names[k], X[k], Y[k], Z[k], (None, None, None) if checks[k] else sig,
                                     "check" if checks[k] else "control") for k in rows}
-    kinds = ["check" if c else "control" for c in checks]
-    marks = list(map(Measurement, names, vals[3].tolist(), vals[4].tolist(), repeat("px"), repeat(None),
+    # the marks grouped by image (in the order of the images' first rows; an image's own in the file's order):
+    # made together, an image's marks lie together in memory for what is done photo by photo after
+    seen: dict[str, int] = {}
+    order = np.argsort(np.fromiter(map(seen.setdefault, images, count()), np.intp, n), kind="stable")
+    kinds = list(map(("control", "check").__getitem__, check[order].tolist()))
+    im_x, im_y, order = vals[3][order].tolist(), vals[4][order].tolist(), order.tolist()
+    marks = list(map(Measurement, map(names.__getitem__, order), im_x, im_y, repeat("px"), repeat(None),
                      repeat(True), kinds))
-    return _normal_crs(crs_line), points, (images, marks, t.lineno.tolist())
+    return _normal_crs(crs_line), points, (list(map(images.__getitem__, order)), marks,
+                                           list(map(lines.__getitem__, order)))
 
 
 def read_metashape(path, sigma_m=None) -> tuple[Optional[str], dict[str, GroundPoint]]:
