@@ -54,6 +54,7 @@ from .lines import (
     is_number,
     number,
     photo_orientations,
+    pieces,
     quoted,
     read_text,
     set_measurement_kinds,
@@ -183,7 +184,7 @@ def read_control(path, sigma_m: Optional[tuple[float, float, float]] = None) -> 
     path = Path(path)
     sig = tuple(sigma_m) if sigma_m is not None else (0.0, 0.0, 0.0)
     text = read_text(path)
-    fast = _control_fast(table(text), sig)
+    fast = _control_fast(text, sig)
     if fast is not None:
         return fast
     problems: list[str] = []
@@ -283,18 +284,33 @@ def read_orientations(path, matrix: str = "image_to_object") -> dict[str, tuple[
     return out
 
 
-def _control_fast(t: Optional[Table], sig) -> Optional[list[GroundPoint]]:
-    """``read_control``'s points from the .con file's ``Table`` when every record is clean, else None."""
+def _control_fast(text: str, sig) -> Optional[list[GroundPoint]]:
+    """``read_control``'s points when every record of the .con file is clean, else None; read a piece
+    of the file at a time (``pieces``)."""
+    points: list[GroundPoint] = []
+    for piece, first_line in pieces(text):
+        got = _control_rows(table(piece, None, first_line), sig)
+        if got is None:
+            return None
+        points += got
+    ids = list(map(attrgetter("id"), points))
+    return points if points and len(set(ids)) == len(ids) else None
+
+
+def _control_rows(t: Optional[Table], sig) -> Optional[list[GroundPoint]]:
+    """The points of a ``Table`` of .con records when every one is clean, else None."""
     if t is None:
         return None
     first = t.first_fields()
     keep = ~(np.fromiter(map(END.__eq__, first), bool, len(first)) & (t.count == 1))  # -99 end marks
     count = t.count[keep]
-    if not len(count) or not ((count == 4) | (count == 5)).all():
+    if not len(count):
+        return []
+    if not ((count == 4) | (count == 5)).all():
         return None
     ids = t.column(0, keep)
     xyz = [floats(t.column(j, keep)) for j in (1, 2, 3)]
-    if any(v is None for v in xyz) or len(set(ids)) != len(ids):
+    if any(v is None for v in xyz):
         return None
     coded = np.flatnonzero(count == 5)
     written = t.column(4, np.flatnonzero(keep)[coded])
