@@ -19,7 +19,8 @@ from __future__ import annotations
 import csv
 import math
 from functools import partial
-from itertools import count, repeat
+from itertools import compress, count, repeat
+from operator import ne
 from pathlib import Path
 from typing import Optional
 
@@ -319,9 +320,10 @@ def _import_csv(observations, control, camera, strip_order, image_sigma_um, name
             ph = Photo(id=pid, camera_id=cam.id, strip=s, position=k)
             by_photo[pid] = ph
             project.photos.append(ph)
-    add_to = {pid: ph.measurements.append for pid, ph in by_photo.items()}
-    for pid, m in zip(obs_photos, obs_marks):
-        add_to[pid](m)
+    add_to = {pid: ph.measurements.extend for pid, ph in by_photo.items()}
+    cuts = [0, *compress(range(1, len(obs_photos)), map(ne, obs_photos[1:], obs_photos)), len(obs_photos)]
+    for a, b in zip(cuts, cuts[1:]):  # each run of one photo's marks to it (the fast path gives them in runs)
+        add_to[obs_photos[a]](obs_marks[a:b])
     for g in ground:
         project.points[g.id] = g
     set_measurement_kinds(project)

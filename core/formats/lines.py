@@ -6,9 +6,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
-from pathlib import Path, PurePath
 from itertools import compress, repeat
 from operator import attrgetter, ne
+from pathlib import Path, PurePath
 from typing import Iterator, Optional
 
 import numpy as np
@@ -384,11 +384,14 @@ def set_measurement_kinds(piece: Project, into: Optional[Project] = None) -> Non
     kinds.update((g.id, measurement_kind(g.role)) for g in piece.points.values())
     kinds = {pid: kind for pid, kind in kinds.items() if kind != "tie"}  # the others are ties
     for p in piece.photos if kinds else ():
-        if not p.measurements:
+        ms = p.measurements
+        now = list(map(attrgetter("kind"), ms))
+        if now.count("tie") == len(now):  # the usual case (read as ties): only the marks of kinds' points change
+            for m in compress(ms, map(kinds.__contains__, map(attrgetter("point_id"), ms))):
+                m.kind = kinds[m.point_id]
             continue
-        now, ids = zip(*map(attrgetter("kind", "point_id"), p.measurements))  # one visit a measurement
-        wanted = list(map(kinds.get, ids, repeat("tie")))
-        for m, kind in compress(zip(p.measurements, wanted), map(ne, wanted, now)):  # only those that change
+        wanted = list(map(kinds.get, map(attrgetter("point_id"), ms), repeat("tie")))
+        for m, kind in compress(zip(ms, wanted), map(ne, wanted, now)):  # only those that change
             m.kind = kind
 
 

@@ -154,10 +154,11 @@ def _marks_fast(text: str, photo_names) -> Optional[dict[str, list[Measurement]]
             return None
     else:
         names = None
-    first_rows = np.unique(nums, return_index=True)[1]  # photos in the order of their first mark
     order = np.argsort(nums, kind="stable")
+    ordered = nums[order]
+    first_rows = order[np.r_[0, np.flatnonzero(np.diff(ordered)) + 1]]  # each photo's first mark
     ids = list(map(ids.__getitem__, order.tolist()))
-    bounds = np.r_[0, np.cumsum(np.bincount(nums[order] - nums.min()))].tolist()
+    bounds = np.r_[0, np.cumsum(np.bincount(ordered - nums.min()))].tolist()
     if any(len(set(ids[a:b])) != b - a for a, b in zip(bounds, bounds[1:])):
         return None  # a point marked twice on a photo: the line-by-line reader names it
     marks = list(map(Measurement, ids, xs[order].tolist(), ys[order].tolist(), repeat("px")))
