@@ -22,7 +22,7 @@ from functools import partial
 from itertools import compress, count, repeat
 from operator import ne
 from pathlib import Path
-from typing import Optional
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -120,8 +120,8 @@ OBSERVATION_COLUMNS = (["photo", "point", "x_mm", "y_mm"], ["sigma_um"])
 
 
 def read_observations(path: Path, problems: list[str], principal_point_mm=(0.0, 0.0)) \
-        -> tuple[list[str], list[Measurement], list[int]]:
-    """The photo, the measurement and the line of each observation (three lists; in the file's order,
+        -> tuple[list[str], list[Measurement], Sequence[int]]:
+    """The photo, the measurement and the line of each observation (three sequences; in the file's order,
     or grouped by photo in the order of their first observations), the measurement in the fiducial
     frame: the file's principal-point-origin coordinates plus ``principal_point_mm``."""
     text = _read_text(path, problems)
@@ -156,7 +156,7 @@ def read_observations(path: Path, problems: list[str], principal_point_mm=(0.0, 
     return tuple(map(list, zip(*out))) if out else ([], [], [])
 
 
-def _observations_fast(text: str, ppx: float, ppy: float) -> Optional[tuple[list[str], list[Measurement], list[int]]]:
+def _observations_fast(text: str, ppx: float, ppy: float) -> Optional[tuple[list[str], list[Measurement], np.ndarray]]:
     """``read_observations``'s observations, read column by column a piece of the file at a time, for a
     clean file whose first line is the header; None otherwise (the line-by-line reader names every
     problem). Each piece's are grouped by photo (in the order of the photos' first observations in
@@ -171,9 +171,9 @@ def _observations_fast(text: str, ppx: float, ppy: float) -> Optional[tuple[list
         return None
     photos: list[str] = []
     marks: list[Measurement] = []
-    lines: list[int] = []
+    lines: list[np.ndarray] = []
     first: dict[str, int] = {}  # photo -> the row of its first observation, the key that groups a piece's rows
-    point_ids: dict[str, str] = {}  # one string an id
+    one: dict[str, str] = {}  # one string an id (of a photo, of a point)
     for piece, first_line in pieces(body, 2):
         t = table(piece, ",", first_line)
         if t is None or (t.count != len(header)).any():
@@ -193,14 +193,14 @@ def _observations_fast(text: str, ppx: float, ppy: float) -> Optional[tuple[list
                 return None
             for k, v in zip(given, values.tolist()):
                 sigma[k] = v
+        photo, point = list(map(one.setdefault, photo, photo)), list(map(one.setdefault, point, point))
         key = np.fromiter(map(first.setdefault, photo, count(len(photos))), np.intp, len(photo))
         order = np.argsort(key, kind="stable")
+        lines.append(t.lineno[order])
         x, y, order = (x[order] + ppx).tolist(), (y[order] + ppy).tolist(), order.tolist()
-        point = list(map(point_ids.setdefault, point, point))
         photos += map(photo.__getitem__, order)
         marks += map(Measurement, map(point.__getitem__, order), x, y, repeat("mm"), map(sigma.__getitem__, order))
-        lines += map(t.lineno.tolist().__getitem__, order)
-    return (photos, marks, lines) if marks else None
+    return (photos, marks, np.concatenate(lines)) if marks else None
 
 
 def read_control(path: Path, problems: list[str]) -> list[GroundPoint]:
