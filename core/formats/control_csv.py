@@ -299,6 +299,7 @@ def _last_comment_crs(comments: list[str]) -> Optional[str]:
     return crs
 
 
+METASHAPE_ROLES = ("control", "vertical", "horizontal", "check")  # the roles of a Metashape row, by code
 METASHAPE_ENABLED = {"1": True, "true": True, "yes": True, "0": False, "false": False, "no": False}
 
 
@@ -370,7 +371,7 @@ def _metashape_rows(t, rows, n: int, default) -> Optional[tuple[list[str], list[
         if not set(words) <= set(METASHAPE_ENABLED):
             return None
         enabled = np.array([METASHAPE_ENABLED[e] for e in words])
-    role = np.where(~enabled, "check", np.where(vertical, "vertical", np.where(horizontal, "horizontal", "control")))
+    role = np.where(~enabled, 3, np.where(vertical, 1, np.where(horizontal, 2, 0)))  # in METASHAPE_ROLES
     # a sigma where the coordinate is given: the file's, else the default; none for check points
     sig = [np.where(g & enabled, np.where(sg, v, d), np.nan) for g, sg, v, d in zip(given[:3], given[3:], values[3:], default)]
 
@@ -379,7 +380,9 @@ def _metashape_rows(t, rows, n: int, default) -> Optional[tuple[list[str], list[
 
     X, Y, Z = (listed(np.where(g, v, np.nan)) for g, v in zip(given[:3], values[:3]))
     sigmas = list(zip(*(listed(v) for v in sig)))
-    return labels, list(map(GroundPoint, labels, X, Y, Z, sigmas, role.tolist()))
+    one: dict = {}  # one tuple for the points of the same sigmas (the usual case: all, the file's default)
+    sigmas = list(map(one.setdefault, sigmas, sigmas))
+    return labels, list(map(GroundPoint, labels, X, Y, Z, sigmas, map(METASHAPE_ROLES.__getitem__, role.tolist())))
 
 
 def read(source, into: Optional[Project] = None, flavour: str = "auto", sigma_m=None) -> Project:
