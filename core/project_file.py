@@ -18,6 +18,7 @@ import hashlib
 import json
 import logging
 import math
+import operator
 import os
 import typing
 import time
@@ -831,35 +832,41 @@ def _clean_measurement(m) -> Optional[Measurement]:
     return Measurement(pid, x, y, unit, sigma, active, kind, source, corr, msig)
 
 
+_TEXT_FIELDS = ("unit", "kind", "source")  # the str fields of a measurement (of few distinct values)
+_NUMBER_FIELDS = ("active", "sigma_um", "correlation", "match_sigma_px")  # the bool and optional float ones
+_NUMBER_TYPES = ({bool}, {float, type(None)}, {float, type(None)}, {float, type(None)})
+_CHECKED_FIELDS = operator.attrgetter("point_id", "x", "y", *_TEXT_FIELDS, *_NUMBER_FIELDS)
+
+
 def clean_measurements(measurements) -> bool:
     """True when every Measurement of a photo's list would pass the loader's check without a problem
     and no point is measured twice on it (``_Validator.photo``), looked at field by field over the
-    whole list: what lets an import of millions of measurements be validated in C-level passes.
-    Only a speed-up, as ``_clean_measurement``: False sends the photo through the full check."""
-    from operator import attrgetter
-
+    whole list: what lets an import of millions of measurements be validated in C-level passes (the
+    fields taken in one pass over the objects: measurements spread over a large heap are each
+    visited once). Only a speed-up, as ``_clean_measurement``: False sends the photo through the
+    full check."""
     if not measurements:
         return True
-    ids, xs, ys, actives = (list(map(attrgetter(f), measurements)) for f in ("point_id", "x", "y", "active"))
+    ids, xs, ys, *columns = zip(*map(_CHECKED_FIELDS, measurements))
     if not (set(map(type, ids)) == {str} and all(map(str.strip, ids)) and set(map(type, xs)) == {float}
-            and set(map(type, ys)) == {float} and set(map(type, actives)) == {bool}
-            and math.isfinite(sum(xs)) and math.isfinite(sum(ys))):  # a sum is finite only if every term is
+            and set(map(type, ys)) == {float} and math.isfinite(sum(xs)) and math.isfinite(sum(ys))):
+        return False  # (a sum is finite only if every term is)
+    for column, types in zip(columns[len(_TEXT_FIELDS):], _NUMBER_TYPES):
+        if column.count(None) != len(column) and not set(map(type, column)) <= types:
+            return False  # (else a set of values could hide a True behind a 1.0; all None is seen at once)
+    # these fields take few distinct values: each combination goes through the record check once
+    if not _combinations_pass(columns, _few_valued_pass):
         return False
-    # the other fields take few distinct values: each combination goes through the record check once
-    rest = [list(map(attrgetter(f), measurements)) for f in ("unit", "sigma_um", "kind", "source", "correlation",
-                                                             "match_sigma_px")]
-
-    def passes(combination) -> bool:
-        unit, sigma, kind, source, corr, msig = combination
-        return _clean_measurement({"point": "p", "x": 0.0, "y": 0.0, "unit": unit, "sigma_um": sigma, "active": True,
-                                   "kind": kind, "source": source, "correlation": corr,
-                                   "match_sigma_px": msig}) is not None
-
-    if not _combinations_pass(rest, passes):
-        return False
-    if "fiducial" in set(rest[2]):
-        return len(set(zip(ids, (k == "fiducial" for k in rest[2])))) == len(ids)
+    kinds = columns[1]
+    if "fiducial" in kinds:  # a fiducial may have a point's id
+        return len(set(zip(ids, (k == "fiducial" for k in kinds)))) == len(ids)
     return len(set(ids)) == len(ids)
+
+
+def _few_valued_pass(combination) -> bool:
+    """Whether a measurement with these ``_TEXT_FIELDS`` and ``_NUMBER_FIELDS`` passes the record check."""
+    record = dict(zip(_TEXT_FIELDS + _NUMBER_FIELDS, combination), point="p", x=0.0, y=0.0)
+    return _clean_measurement(record) is not None
 
 
 def _combinations_pass(columns: list[list], passes) -> bool:
@@ -895,35 +902,40 @@ def _clean_point(g) -> Optional[GroundPoint]:
     return GroundPoint(id=gid, X=xyz[0], Y=xyz[1], Z=xyz[2], sigma_m=tuple(sig), role=role, name=name)
 
 
+_POINT_CHECKED = operator.attrgetter("id", "X", "Y", "Z", "sigma_m", "role", "name")
+
+
 def clean_points(points) -> bool:
-    """As ``clean_measurements``, for a project's GroundPoints: True when each would pass the loader's
-    check without a problem and no id is given twice; False sends them through the full check."""
-    from itertools import chain, repeat
-    from operator import attrgetter, is_
+    """As ``clean_measurements``, for a project's GroundPoints (a list, or the project's dict: its keys
+    then show most ids unique at once): True when each would pass the loader's check without a problem
+    and no id is given twice; False sends them through the full check."""
+    from itertools import chain, compress, repeat
 
-    import numpy as np
-
-    points = list(points)
+    keys = list(points) if isinstance(points, dict) else None
+    points = list(points.values()) if isinstance(points, dict) else list(points)
     if not points:
         return True
-    ids = list(map(attrgetter("id"), points))
-    X, Y, Z = (list(map(attrgetter(a), points)) for a in ("X", "Y", "Z"))
-    if not (set(map(type, ids)) == {str} and all(ids) and len(set(ids)) == len(ids)
-            and set(map(type, chain(X, Y, Z))) <= {float, type(None)}
-            and set(map(type, map(attrgetter("sigma_m"), points))) <= {tuple}):
-        return False
-    missing = [list(map(is_, c, repeat(None))) for c in (X, Y, Z)]
-    values = np.array(list(chain(X, Y, Z)), dtype=float)  # None as NaN: as many NaN as None, no infinity
-    if np.isinf(values).any() or int(np.isnan(values).sum()) != sum(map(sum, missing)):
-        return False
+    ids, X, Y, Z, sigmas, roles, names = zip(*map(_POINT_CHECKED, points))  # one visit a point
+    if not (set(map(type, ids)) == {str} and all(ids)
+            and (keys is not None and all(map(operator.eq, keys, ids)) or len(set(ids)) == len(ids))
+            and set(map(type, sigmas)) <= {tuple}
+            and set(map(type, chain.from_iterable(sigmas))) <= {float, type(None)}):
+        return False  # (a sigma's type checked here: a set of sigmas could hide a True behind a 1.0)
+    missing = []
+    for c in (X, Y, Z):
+        none = c.count(None)  # at once: only None is None's equal
+        given = c if not none else list(compress(c, map(operator.is_not, c, repeat(None))))
+        if not set(map(type, given)) <= {float} or not math.isfinite(sum(given)):
+            return False  # (a sum is finite only if every term is)
+        missing.append(list(map(operator.is_, c, repeat(None))) if none else [False] * len(c))
+
     # roles, sigmas, names and which coordinates are given take few distinct values: each once through the record check
     def passes(combination) -> bool:
         role, no_x, no_y, no_z, sigma, name = combination
         return _clean_point({"id": "p", "role": role, "X": None if no_x else 0.0, "Y": None if no_y else 0.0,
                              "Z": None if no_z else 0.0, "sigma_m": list(sigma), "name": name}) is not None
 
-    return _combinations_pass([list(map(attrgetter("role"), points)), *missing,
-                               list(map(attrgetter("sigma_m"), points)), list(map(attrgetter("name"), points))], passes)
+    return _combinations_pass([roles, *missing, sigmas, names], passes)
 
 
 def clean_photos(photos, camera_ids) -> bool:

@@ -24,7 +24,7 @@ from __future__ import annotations
 import logging
 import math
 import re
-from itertools import repeat
+from itertools import count, repeat
 from pathlib import Path
 from typing import Optional
 
@@ -44,6 +44,7 @@ from .lines import (
     measurement_pixels,
     number,
     photo_name,
+    pieces,
     read_text,
     shorten,
 )
@@ -83,8 +84,8 @@ def _near(cells: dict, xyz) -> Optional[str]:
     return best[1] if best else None
 
 
-def read_odm(path, sigma_m=None) -> tuple[Optional[str], dict[str, GroundPoint], list[tuple[str, Measurement, int]]]:
-    """(CRS, points, [(image name, mark in px, line)]) of a gcp_list.txt."""
+def read_odm(path, sigma_m=None) -> tuple[Optional[str], dict[str, GroundPoint], tuple[list, list, list]]:
+    """(CRS, points, (image names, marks in px, lines)) of a gcp_list.txt: the marks as three lists."""
     path = Path(path)
     sig = tuple(sigma_m) if sigma_m is not None else (0.0, 0.0, 0.0)
     problems: list[str] = []
@@ -148,10 +149,10 @@ def read_odm(path, sigma_m=None) -> tuple[Optional[str], dict[str, GroundPoint],
         problems.append(f"{path}: empty gcp_list (no CRS line)")
     if problems:
         raise FormatError(problems)
-    return crs, points, marks
+    return crs, points, tuple(map(list, zip(*marks))) if marks else ([], [], [])
 
 
-def _odm_fast(text: str, sig) -> Optional[tuple[str, dict[str, GroundPoint], list[tuple[str, Measurement, int]]]]:
+def _odm_fast(text: str, sig) -> Optional[tuple[str, dict[str, GroundPoint], tuple[list, list, list]]]:
     """``read_odm``'s result column by column for a clean gcp_list (tab-separated on every line, or
     spaces on every line) whose every row names its point; None otherwise (unnamed points, any
     problem: the line-by-line reader)."""
@@ -168,24 +169,41 @@ def _odm_fast(text: str, sig) -> Optional[tuple[str, dict[str, GroundPoint], lis
         return None
     body = text.split("\n", lineno)[-1] if text.count("\n") >= lineno else ""
     sep = "\t" if "\t" in body else None
-    parsed = data_table(body, sep, first_line=lineno + 1)
-    if parsed is None or not len(parsed[0].count) or (parsed[0].count < 7).any():
-        return None
-    t = parsed[0]
-    if sep is not None:  # fields stripped, and none empty (the reader drops empty ones)
-        if not t.bare:
-            t.tokens[:] = list(map(str.strip, t.tokens.tolist()))
-        if not all(t.tokens):
+    images: list[str] = []
+    names: list[str] = []
+    lines: list[int] = []
+    values: list[list[np.ndarray]] = [[], [], [], [], []]  # geo_x geo_y geo_z im_x im_y, a piece at a time
+    checks: list[np.ndarray] = []
+    one: dict[str, str] = {}  # one string an image name, one a point name
+    for piece, first_line in pieces(body, lineno + 1):
+        parsed = data_table(piece, sep, first_line)
+        if parsed is None:
             return None
-    vals = [floats(t.column(j)) for j in range(5)]
-    if any(v is None for v in vals):
+        t = parsed[0]
+        if (t.count < 7).any():
+            return None
+        if sep is not None:  # fields stripped, and none empty (the reader drops empty ones)
+            if not t.bare:
+                t.words = list(map(str.strip, t.words))  # before a column is taken
+            if not all(t.words):
+                return None
+        vals = [floats(t.column(j)) for j in range(5)]
+        if any(v is None for v in vals):
+            return None
+        check = np.zeros(len(t.count), bool)
+        extra = np.flatnonzero(t.count > 7)
+        if len(extra):
+            check[extra] = [w.lower() == "check" for w in t.column(7, extra)]
+        for j, v in enumerate(vals):
+            values[j].append(v)
+        checks.append(check)
+        images += map(one.setdefault, t.column(5), t.column(5))
+        names += map(one.setdefault, t.column(6), t.column(6))
+        lines += t.lineno.tolist()
+    if not names or len(set(zip(images, names))) != len(names):
         return None
-    images, names = t.column(5), t.column(6)
-    if len(set(zip(images, names))) != len(names):
-        return None
-    check = np.zeros(len(names), bool)
-    extra = np.flatnonzero(t.count > 7)
-    check[extra] = [w.lower() == "check" for w in t.column(7, extra)]
+    vals = [np.concatenate(v) for v in values]
+    check = np.concatenate(checks)
     n = len(names)
     first = dict(zip(reversed(names), range(n - 1, -1, -1)))  # a point's first row
     at = np.fromiter(map(first.get, names), np.intp, n)
@@ -196,10 +214,16 @@ def _odm_fast(text: str, sig) -> Optional[tuple[str, dict[str, GroundPoint], lis
     X, Y, Z, checks = X.tolist(), Y.tolist(), Z.tolist(), check.tolist()
     points = {names[k]: GroundPoint(names[k], X[k], Y[k], Z[k], (None, None, None) if checks[k] else sig,
                                     "check" if checks[k] else "control") for k in rows}
-    kinds = ["check" if c else "control" for c in checks]
-    marks = list(map(Measurement, names, vals[3].tolist(), vals[4].tolist(), repeat("px"), repeat(None),
+    # the marks grouped by image (in the order of the images' first rows; an image's own in the file's order):
+    # made together, an image's marks lie together in memory for what is done photo by photo after
+    seen: dict[str, int] = {}
+    order = np.argsort(np.fromiter(map(seen.setdefault, images, count()), np.intp, n), kind="stable")
+    kinds = list(map(("control", "check").__getitem__, check[order].tolist()))
+    im_x, im_y, order = vals[3][order].tolist(), vals[4][order].tolist(), order.tolist()
+    marks = list(map(Measurement, map(names.__getitem__, order), im_x, im_y, repeat("px"), repeat(None),
                      repeat(True), kinds))
-    return _normal_crs(crs_line), points, list(zip(images, marks, t.lineno.tolist()))
+    return _normal_crs(crs_line), points, (list(map(images.__getitem__, order)), marks,
+                                           list(map(lines.__getitem__, order)))
 
 
 def read_metashape(path, sigma_m=None) -> tuple[Optional[str], dict[str, GroundPoint]]:
@@ -275,27 +299,52 @@ def _last_comment_crs(comments: list[str]) -> Optional[str]:
     return crs
 
 
+METASHAPE_ROLES = ("control", "vertical", "horizontal", "check")  # the roles of a Metashape row, by code
 METASHAPE_ENABLED = {"1": True, "true": True, "yes": True, "0": False, "false": False, "no": False}
 
 
 def _metashape_fast(text: str, default) -> Optional[tuple[Optional[str], dict[str, GroundPoint]]]:
-    """``read_metashape``'s result column by column for a clean comma-separated file whose rows all
-    have the same number of fields; None otherwise (the line-by-line reader names every problem)."""
-    parsed = data_table(text, ",") if "," in text else None
-    if parsed is None or not len(parsed[0].count):
+    """``read_metashape``'s result column by column, a piece of the file at a time (``pieces``), for a
+    clean comma-separated file whose rows all have the same number of fields; None otherwise (the
+    line-by-line reader names every problem)."""
+    if "," not in text:
         return None
-    t, comments = parsed
-    rows = np.arange(len(t.count))
-    second = t.tokens[t.start[0] + 1].strip() if t.count[0] >= 2 else ""
-    if second and not is_number(second):
-        rows = rows[1:]  # a header row
-    n = int(t.count[rows[0]]) if len(rows) else 0
+    comments: list[str] = []
+    labels: list[str] = []
+    points: list[GroundPoint] = []
+    width = None  # the fields of every row, from the first that is not the header
+    for piece, first_line in pieces(text):
+        parsed = data_table(piece, ",", first_line)
+        if parsed is None:
+            return None
+        t, found = parsed
+        comments += found
+        rows = slice(None)
+        if width is None and len(t.count):
+            second = t.words[1].strip() if t.count[0] >= 2 else ""
+            if second and not is_number(second):
+                rows = slice(1, None)  # a header row
+            width = int(t.count[rows][0]) if len(t.count[rows]) else 0
+        if len(t.count[rows]):
+            got = _metashape_rows(t, rows, width, default)
+            if got is None:
+                return None
+            labels += got[0]
+            points += got[1]
+    if not labels or len(set(labels)) != len(labels):
+        return None
+    return _last_comment_crs(comments), dict(zip(labels, points))
+
+
+def _metashape_rows(t, rows, n: int, default) -> Optional[tuple[list[str], list[GroundPoint]]]:
+    """(labels, points) of the ``rows`` of a Metashape table that all have ``n`` fields, or None."""
     if n not in (4, 7, 8) or (t.count[rows] != n).any():
         return None
     col = [t.column(j, rows, strip=True) for j in range(n)]
     labels = col[0]
-    if not all(labels) or len(set(labels)) != len(labels):
+    if not all(labels):
         return None
+
     def present(c):  # which fields are not empty
         return np.ones(len(c), bool) if all(c) else np.fromiter(map(bool, c), bool, len(c))
 
@@ -322,7 +371,7 @@ def _metashape_fast(text: str, default) -> Optional[tuple[Optional[str], dict[st
         if not set(words) <= set(METASHAPE_ENABLED):
             return None
         enabled = np.array([METASHAPE_ENABLED[e] for e in words])
-    role = np.where(~enabled, "check", np.where(vertical, "vertical", np.where(horizontal, "horizontal", "control")))
+    role = np.where(~enabled, 3, np.where(vertical, 1, np.where(horizontal, 2, 0)))  # in METASHAPE_ROLES
     # a sigma where the coordinate is given: the file's, else the default; none for check points
     sig = [np.where(g & enabled, np.where(sg, v, d), np.nan) for g, sg, v, d in zip(given[:3], given[3:], values[3:], default)]
 
@@ -331,8 +380,9 @@ def _metashape_fast(text: str, default) -> Optional[tuple[Optional[str], dict[st
 
     X, Y, Z = (listed(np.where(g, v, np.nan)) for g, v in zip(given[:3], values[:3]))
     sigmas = list(zip(*(listed(v) for v in sig)))
-    points = dict(zip(labels, map(GroundPoint, labels, X, Y, Z, sigmas, role.tolist())))
-    return _last_comment_crs(comments), points
+    one: dict = {}  # one tuple for the points of the same sigmas (the usual case: all, the file's default)
+    sigmas = list(map(one.setdefault, sigmas, sigmas))
+    return labels, list(map(GroundPoint, labels, X, Y, Z, sigmas, map(METASHAPE_ROLES.__getitem__, role.tolist())))
 
 
 def read(source, into: Optional[Project] = None, flavour: str = "auto", sigma_m=None) -> Project:
@@ -341,9 +391,9 @@ def read(source, into: Optional[Project] = None, flavour: str = "auto", sigma_m=
     if flavour not in FLAVOURS:
         raise FormatError(f"control-csv flavour {flavour!r} is not one of auto, {', '.join(FLAVOURS)}")
     piece = Project(name=Path(source).stem)
-    marks: list = []
+    images: list = []
     if flavour == "odm":
-        crs, points, marks = read_odm(source, sigma_m)
+        crs, points, (images, marks, _) = read_odm(source, sigma_m)
     else:
         crs, points = read_metashape(source, sigma_m)
     if sigma_m is None and into is not None:
@@ -353,22 +403,23 @@ def read(source, into: Optional[Project] = None, flavour: str = "auto", sigma_m=
                 g.sigma_m = old.sigma_m
     piece.control_crs = crs
     piece.points = points
-    if marks:
+    if images:
         if into is None:
             raise FormatError(f"{source}: a gcp_list's image marks need a project with the photos (--into PROJECT)")
         match = PhotoMatcher(into)
-        photo_of = {image: match(image) for image in dict.fromkeys(image for image, _, _ in marks)}
+        photo_of = {image: match(image) for image in dict.fromkeys(images)}
         unmatched = [image for image, photo in photo_of.items() if photo is None]
         by_photo: dict[str, Photo] = {}  # one a project photo, in the order of their first marks
         for photo in photo_of.values():
             if photo is not None and photo.id not in by_photo:
                 by_photo[photo.id] = Photo(id=photo.id, camera_id=photo.camera_id)
-        marks_of = {image: by_photo[photo.id].measurements for image, photo in photo_of.items() if photo is not None}
-        for image, m, _ in marks:
-            if image in marks_of:
-                marks_of[image].append(m)
+        add_to = {image: by_photo[photo.id].measurements.append for image, photo in photo_of.items()
+                  if photo is not None}
+        for image, m in zip(images, marks):
+            if image in add_to:
+                add_to[image](m)
         if not by_photo:
-            raise FormatError(f"{source}: no image name matches a photo of the project (first: {marks[0][0]})")
+            raise FormatError(f"{source}: no image name matches a photo of the project (first: {images[0]})")
         if unmatched:
             log.warning("control-csv: marks on %d image(s) not in the project dropped: %s",
                         len(set(unmatched)), ", ".join(shorten(u) for u in sorted(set(unmatched))[:10]))

@@ -18,13 +18,17 @@ from __future__ import annotations
 
 import csv
 import math
-from itertools import repeat
+from functools import partial
+from itertools import compress, count, repeat
+from operator import ne
 from pathlib import Path
-from typing import Optional
+from typing import Optional, Sequence
+
+import numpy as np
 
 from ..model import POINT_ROLES, Camera, GroundPoint, Measurement, Photo, Project, Settings
 from . import FormatError
-from .lines import csv_rows, floats, load_json, number, read_text, set_measurement_kinds, shorten, table
+from .lines import csv_rows, floats, load_json, number, pieces, read_text, set_measurement_kinds, shorten, table
 
 HEIGHT_ONLY_SIGMA_M = 1000.0
 
@@ -115,12 +119,14 @@ def read_camera(path: Path, problems: list[str]) -> Optional[Camera]:
 OBSERVATION_COLUMNS = (["photo", "point", "x_mm", "y_mm"], ["sigma_um"])
 
 
-def read_observations(path: Path, problems: list[str], principal_point_mm=(0.0, 0.0)) -> list[tuple[str, Measurement, int]]:
-    """(photo, measurement, line) of each observation, stored in the fiducial frame: the file's
-    principal-point-origin coordinates plus ``principal_point_mm``."""
+def read_observations(path: Path, problems: list[str], principal_point_mm=(0.0, 0.0)) \
+        -> tuple[list[str], list[Measurement], Sequence[int]]:
+    """The photo, the measurement and the line of each observation (three sequences; in the file's order,
+    or grouped by photo in the order of their first observations), the measurement in the fiducial
+    frame: the file's principal-point-origin coordinates plus ``principal_point_mm``."""
     text = _read_text(path, problems)
     if text is None:
-        return []
+        return [], [], []
     ppx, ppy = principal_point_mm
     fast = _observations_fast(text, ppx, ppy)
     if fast is not None:
@@ -147,39 +153,54 @@ def read_observations(path: Path, problems: list[str], principal_point_mm=(0.0, 
         if x is None or y is None or not photo or not point:
             continue
         out.append((photo, Measurement(point_id=point, x=x + ppx, y=y + ppy, unit="mm", sigma_um=sigma), line))
-    return out
+    return tuple(map(list, zip(*out))) if out else ([], [], [])
 
 
-def _observations_fast(text: str, ppx: float, ppy: float) -> Optional[list[tuple[str, Measurement, int]]]:
-    """``read_observations``'s result, column by column, for a clean file whose first line is the
-    header; None otherwise (the line-by-line reader names every problem)."""
+def _observations_fast(text: str, ppx: float, ppy: float) -> Optional[tuple[list[str], list[Measurement], np.ndarray]]:
+    """``read_observations``'s observations, read column by column a piece of the file at a time, for a
+    clean file whose first line is the header; None otherwise (the line-by-line reader names every
+    problem). Each piece's are grouped by photo (in the order of the photos' first observations in
+    the file; a photo's own in the file's order), and a point's id is one string however many photos
+    see it: a photo's measurements are made together and lie together in memory, so that what is
+    then done photo by photo (the import's check) does not wait on memory spread over gigabytes."""
     head, _, body = text.partition("\n")
     header = [c.strip() for c in head.split(",")]
     required, optional = OBSERVATION_COLUMNS
     if '"' in head or "#" in head or not set(required) <= set(header) <= set(required + optional) \
             or len(set(header)) != len(header):
         return None
-    t = table(body, ",", 2)
-    if t is None or not len(t.count) or (t.count != len(header)).any():
-        return None
-    col = {h: t.column(j, strip=True) for j, h in enumerate(header)}
-    photos, points = col["photo"], col["point"]
-    if not all(photos) or not all(points) or "#" in body and any(p.startswith("#") for p in photos) \
-            or len(set(zip(photos, points))) != len(photos):
-        return None
-    xs, ys = floats(col["x_mm"]), floats(col["y_mm"])
-    if xs is None or ys is None:
-        return None
-    sigmas = [None] * len(photos)
-    if "sigma_um" in col and any(col["sigma_um"]):
-        given = [k for k, v in enumerate(col["sigma_um"]) if v]
-        values = floats([col["sigma_um"][k] for k in given])
-        if values is None or (values <= 0).any():
+    photos: list[str] = []
+    marks: list[Measurement] = []
+    lines: list[np.ndarray] = []
+    first: dict[str, int] = {}  # photo -> the row of its first observation, the key that groups a piece's rows
+    one: dict[str, str] = {}  # one string an id (of a photo, of a point)
+    for piece, first_line in pieces(body, 2):
+        t = table(piece, ",", first_line)
+        if t is None or (t.count != len(header)).any():
             return None
-        for k, v in zip(given, values.tolist()):
-            sigmas[k] = v
-    ms = list(map(Measurement, points, (xs + ppx).tolist(), (ys + ppy).tolist(), repeat("mm"), sigmas))
-    return list(zip(photos, ms, t.lineno.tolist()))
+        col = {h: t.column(j, strip=True) for j, h in enumerate(header)}
+        photo, point = col["photo"], col["point"]
+        if not all(photo) or not all(point) or "#" in piece and any(p.startswith("#") for p in photo):
+            return None  # (a point twice on a photo is left to the import's check, which then reads line by line)
+        x, y = floats(col["x_mm"]), floats(col["y_mm"])
+        if x is None or y is None:
+            return None
+        sigma = [None] * len(x)
+        if "sigma_um" in col and any(col["sigma_um"]):
+            given = [k for k, v in enumerate(col["sigma_um"]) if v]
+            values = floats([col["sigma_um"][k] for k in given])
+            if values is None or (values <= 0).any():
+                return None
+            for k, v in zip(given, values.tolist()):
+                sigma[k] = v
+        photo, point = list(map(one.setdefault, photo, photo)), list(map(one.setdefault, point, point))
+        key = np.fromiter(map(first.setdefault, photo, count(len(photos))), np.intp, len(photo))
+        order = np.argsort(key, kind="stable")
+        lines.append(t.lineno[order])
+        x, y, order = (x[order] + ppx).tolist(), (y[order] + ppy).tolist(), order.tolist()
+        photos += map(photo.__getitem__, order)
+        marks += map(Measurement, map(point.__getitem__, order), x, y, repeat("mm"), map(sigma.__getitem__, order))
+    return (photos, marks, np.concatenate(lines)) if marks else None
 
 
 def read_control(path: Path, problems: list[str]) -> list[GroundPoint]:
@@ -251,8 +272,8 @@ def import_csv(observations, control, camera, strip_order=None, image_sigma_um: 
     from .guard import checked_import, reader_errors
 
     with reader_errors(observations):
-        return checked_import(_import_csv(observations, control, camera, strip_order, image_sigma_um, name),
-                              observations)
+        read = partial(_import_csv, observations, control, camera, strip_order, image_sigma_um, name)
+        return checked_import(read(), observations, reread=read)
 
 
 def _import_csv(observations, control, camera, strip_order, image_sigma_um, name) -> Project:
@@ -267,10 +288,11 @@ def _import_csv(observations, control, camera, strip_order, image_sigma_um, name
     if problems:
         raise FormatError(problems)
 
-    photo_ids = list(dict.fromkeys(pid for pid, _, _ in obs))  # first-seen order, linear
+    obs_photos, obs_marks, obs_lines = obs
+    photo_ids = list(dict.fromkeys(obs_photos))  # first-seen order, linear
     if order is not None:
         listed = {p for s in order for p in s}
-        for pid, _, line in obs:
+        for pid, line in zip(obs_photos, obs_lines):
             if pid not in listed:
                 problems.append(f"{obs_path}:{line}: photo {shorten(pid)} is not in {strip_order}")
                 listed.add(pid)  # report once
@@ -281,7 +303,7 @@ def _import_csv(observations, control, camera, strip_order, image_sigma_um, name
         strips = order
     else:
         strips = [photo_ids]
-    if not obs:
+    if not obs_marks:
         problems.append(f"{obs_path}: no observations")
     if problems:
         raise FormatError(problems)
@@ -298,9 +320,10 @@ def _import_csv(observations, control, camera, strip_order, image_sigma_um, name
             ph = Photo(id=pid, camera_id=cam.id, strip=s, position=k)
             by_photo[pid] = ph
             project.photos.append(ph)
-    marks_of = {pid: ph.measurements for pid, ph in by_photo.items()}
-    for pid, m, _ in obs:
-        marks_of[pid].append(m)
+    add_to = {pid: ph.measurements.extend for pid, ph in by_photo.items()}
+    cuts = [0, *compress(range(1, len(obs_photos)), map(ne, obs_photos[1:], obs_photos)), len(obs_photos)]
+    for a, b in zip(cuts, cuts[1:]):  # each run of one photo's marks to it (the fast path gives them in runs)
+        add_to[obs_photos[a]](obs_marks[a:b])
     for g in ground:
         project.points[g.id] = g
     set_measurement_kinds(project)

@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
+from itertools import compress, repeat
+from operator import attrgetter, ne
 from pathlib import Path, PurePath
 from typing import Iterator, Optional
 
@@ -143,18 +146,66 @@ class Table:
     """The fields of a text's non-blank lines, flat: what a reader's fast path converts column by
     column (C-level maps, numpy) instead of one Python step a line. Built by ``table``."""
 
-    tokens: np.ndarray  # every field of every row, in order (an object array of str)
+    words: list  # every field of every row, in order (str)
     lineno: np.ndarray  # the file's line number (from 1) of each row
     count: np.ndarray  # fields of each row
-    start: np.ndarray  # index in ``tokens`` of each row's first field
     bare: bool = True  # no field has white space to strip (split at white space, or a text without any)
 
+    @cached_property
+    def tokens(self) -> np.ndarray:
+        """``words`` as an object array (indexed by ``start``)."""
+        out = np.empty(len(self.words), dtype=object)
+        out[:] = self.words
+        return out
+
+    @cached_property
+    def start(self) -> np.ndarray:
+        """Index in ``tokens`` of each row's first field."""
+        start = np.zeros(len(self.count), np.intp)
+        np.cumsum(self.count[:-1], out=start[1:])
+        return start
+
+    def first_fields(self) -> list[str]:
+        """The first field of each row."""
+        return list(map(self.words.__getitem__, self.start.tolist()))
+
     def column(self, j: int, rows=None, strip: bool = False) -> list[str]:
-        """Field ``j`` of the given rows (a boolean mask or indices; all rows when None), as a list;
-        ``strip``: each field ``str.strip``-ped (as the line-by-line readers strip CSV fields)."""
-        start = self.start if rows is None else self.start[rows]
-        out = self.tokens[start + j].tolist()
+        """Field ``j`` of the given rows (a boolean mask, indices or a slice; all rows when None), as a
+        list; ``strip``: each field ``str.strip``-ped (as the line-by-line readers strip CSV fields)."""
+        out = self._sliced(j, rows)
+        if out is None:
+            start = self.start if rows is None else self.start[rows]
+            out = self.tokens[start + j].tolist()
         return list(map(str.strip, out)) if strip and not self.bare else out
+
+    def _sliced(self, j: int, rows) -> Optional[list[str]]:
+        """``column(j, rows)`` as slices of ``words`` when the rows have one width and lie in few runs of
+        consecutive rows (every row of a CSV, the points of a PAT-B block): no object array, no index
+        array a field; None otherwise."""
+        n = len(self.count)
+        if rows is None or isinstance(rows, slice):
+            first, stop, step = (0, n, 1) if rows is None else rows.indices(n)
+            if step != 1:
+                return None
+            runs = [(first, stop)] if stop > first else []
+        else:
+            at = np.asarray(rows)
+            at = np.flatnonzero(at) if at.dtype == bool else at
+            cuts = np.flatnonzero(np.diff(at) != 1) + 1
+            if len(cuts) > max(64, len(at) // 256):
+                return None
+            runs = list(zip(at[np.r_[0, cuts]].tolist(), (at[np.r_[cuts - 1, len(at) - 1]] + 1).tolist())) \
+                if len(at) else []
+        if not runs:
+            return []
+        width = int(self.count[runs[0][0]])
+        if j >= width or any((self.count[a:b] != width).any() for a, b in runs):
+            return None
+        out: list[str] = []
+        for a, b in runs:
+            at = int(self.start[a])
+            out += self.words[at + j:at + width * (b - a):width]
+        return out
 
 
 ASCII_SPACE = " \t\r\x0b\x0c\x1c\x1d\x1e\x1f"  # what ``str.strip`` strips of an ASCII text, but "\n"
@@ -163,10 +214,11 @@ FAST_PATH = True  # False: every reader goes line by line (the tests compare the
 
 def table(text: str, sep: Optional[str] = None, first_line: int = 1) -> Optional[Table]:
     """The ``Table`` of ``text`` split at runs of whitespace (``sep`` None, as ``str.split``) or at
-    ``sep`` (fields not stripped, as ``csv.reader`` without quotes gives them); a row is a line that
-    is not blank; ``first_line`` is the file's line number of the text's first line. None when the
-    text has what only the line-by-line reader handles (other line breaks; quotes or NUL with a ``sep``)."""
-    from itertools import chain, repeat
+    ``sep``, one character (fields not stripped, as ``csv.reader`` without quotes gives them); a row is
+    a line that is not blank; ``first_line`` is the file's line number of the text's first line. None
+    when the text has what only the line-by-line reader handles (other line breaks; quotes or NUL with
+    a ``sep``)."""
+    from itertools import repeat
 
     if not FAST_PATH:
         return None
@@ -177,38 +229,80 @@ def table(text: str, sep: Optional[str] = None, first_line: int = 1) -> Optional
     lines = text.split("\n")
     if lines and lines[-1] == "":
         lines.pop()
-    if sep is None:
-        rows = list(map(str.split, lines))
-        count = np.fromiter(map(len, rows), np.intp, len(rows))
+    if sep is None:  # each line's fields counted (its split freed at once), then all split in one pass
+        count = np.fromiter(map(len, map(str.split, lines)), np.intp, len(lines))
+        del lines
         keep = np.flatnonzero(count)
+        words = text.split()
     else:
-        rows = list(map(str.split, lines, repeat(sep)))
-        count = np.fromiter(map(len, rows), np.intp, len(rows))
-        blank = np.fromiter(map(str.isspace, lines), bool, len(lines)) | (count == 1) & \
-            (np.fromiter(map(len, lines), np.intp, len(lines)) == 0)
-        keep = np.flatnonzero(~blank)
-        if len(keep) < len(rows):
-            rows = [rows[k] for k in keep.tolist()]
-    count = count[keep]
-    tokens = np.empty(int(count.sum()), dtype=object)
-    tokens[:] = list(chain.from_iterable(rows))
-    start = np.zeros(len(count), np.intp)
-    np.cumsum(count[:-1], out=start[1:])
+        assert len(sep) == 1, sep
+        keep = np.arange(len(lines))
+        if "" in lines or any(map(str.isspace, lines)):  # blank lines are no rows
+            keep = np.flatnonzero([bool(t) and not t.isspace() for t in lines])
+            lines = [lines[k] for k in keep.tolist()]
+        count = np.fromiter(map(str.count, lines, repeat(sep)), np.intp, len(lines)) + 1
+        words = sep.join(lines).split(sep) if lines else []  # (one character: no separator across a join)
     bare = sep is None or text.isascii() and not any(c in text for c in ASCII_SPACE)
-    return Table(tokens, keep + first_line, count, start, bare)
+    return Table(words, keep + first_line, count[keep] if sep is None else count, bare)
+
+
+PIECE_CHARS = 1 << 20  # a fast path makes the fields of a large text a piece of about this many characters at a time
+
+
+def pieces(text: str, first_line: int = 1, size: int = PIECE_CHARS) -> Iterator[tuple[str, int]]:
+    """(piece, the file's line number of its first line): ``text`` cut after the first "\n" past every
+    ``size`` characters. A fast path reads a piece at a time: the strings of one piece's fields are
+    alive at once, not the whole file's tens of millions (which made a 200 MB file several times
+    slower than ten 20 MB ones: memory the machine must first map)."""
+    pos, line = 0, first_line
+    while pos < len(text):
+        end = text.find("\n", pos + size) + 1 or len(text)
+        piece = text[pos:end]
+        yield piece, line
+        line += piece.count("\n")
+        pos = end
 
 
 def data_table(text: str, sep: Optional[str] = None, first_line: int = 1) -> Optional[tuple[Table, list[str]]]:
     """(``table`` of the lines that are not ``#`` comments, the stripped comment lines) as ``data_lines``
     sees them, line numbers kept; None where ``table`` declines or a ``#`` is left in a data line."""
-    import re
-
-    comments = re.findall(r"(?m)^[ \t]*(#[^\n]*?)[ \t\r]*$", text) if "#" in text else []
-    body = re.sub(r"(?m)^[ \t]*#[^\n]*$", "", text) if comments else text
-    if "#" in body:
+    found = _comment_lines(text)
+    if found is None:
         return None
+    body, comments = found
     t = table(body, sep, first_line)
     return (t, comments) if t is not None else None
+
+
+COMMENT_SEARCH_LIMIT = 64  # a text with more '#' than this has its comment lines found by a regex
+
+
+def _comment_lines(text: str) -> Optional[tuple[str, list[str]]]:
+    """(``text`` with its ``#`` comment lines made blank, the comments without the space around them),
+    or None when a '#' is in a data line. A few comments (a header block: the usual case) are found
+    from the '#' themselves, without a scan of the whole text by a regex."""
+    import re
+
+    if "#" not in text:
+        return text, []
+    if text.count("#") > COMMENT_SEARCH_LIMIT:
+        comments = re.findall(r"(?m)^[ \t]*(#[^\n]*?)[ \t\r]*$", text)
+        body = re.sub(r"(?m)^[ \t]*#[^\n]*$", "", text)
+        return (body, comments) if "#" not in body else None
+    comments, pieces, done = [], [], 0  # done: where the text not yet copied begins
+    at = text.find("#")
+    while at >= 0:
+        start = text.rfind("\n", 0, at) + 1
+        if text[start:at].strip(" \t"):
+            return None  # a '#' in a data line
+        end = text.find("\n", at)
+        end = len(text) if end < 0 else end
+        comments.append(text[at:end].rstrip(" \t\r"))
+        pieces.append(text[done:start])
+        done = end
+        at = text.find("#", end)
+    pieces.append(text[done:])
+    return "".join(pieces), comments
 
 
 def floats(tokens: list[str]) -> Optional[np.ndarray]:
@@ -290,11 +384,15 @@ def set_measurement_kinds(piece: Project, into: Optional[Project] = None) -> Non
     kinds.update((g.id, measurement_kind(g.role)) for g in piece.points.values())
     kinds = {pid: kind for pid, kind in kinds.items() if kind != "tie"}  # the others are ties
     for p in piece.photos if kinds else ():
-        for m in p.measurements:
-            if m.point_id in kinds:
+        ms = p.measurements
+        now = list(map(attrgetter("kind"), ms))
+        if now.count("tie") == len(now):  # the usual case (read as ties): only the marks of kinds' points change
+            for m in compress(ms, map(kinds.__contains__, map(attrgetter("point_id"), ms))):
                 m.kind = kinds[m.point_id]
-            elif m.kind != "tie":
-                m.kind = "tie"
+            continue
+        wanted = list(map(kinds.get, map(attrgetter("point_id"), ms), repeat("tie")))
+        for m, kind in compress(zip(ms, wanted), map(ne, wanted, now)):  # only those that change
+            m.kind = kind
 
 
 def photo_name(photo: Photo) -> str:
@@ -324,6 +422,15 @@ class PhotoMatcher:
         if hit is None:
             hit = self.by_id.get(PurePath(name).stem)
         return hit
+
+    def find_all(self, names: list[str]) -> list[Optional[Photo]]:
+        """The photo of each name (``self(name)`` of each), names that are ids found in one C-level pass."""
+        from operator import is_
+
+        hits = list(map(self.by_id.get, names))
+        for k in compress(range(len(hits)), map(is_, hits, repeat(None))):
+            hits[k] = self(names[k])
+        return hits
 
 
 def match_photo(project: Project, name: str) -> Optional[Photo]:
