@@ -1,9 +1,8 @@
 """Bringing control and approximate orientation into the project from the GUI.
 
 ``ControlImportDialog``: a control CSV (``core.formats.control_csv``: OpenDroneMap's
-gcp_list.txt or Metashape's reference CSV; or DBAT's / PhotoModeler's control list
-``id, name, X, Y, Z[, sX, sY, sZ]``, ``core.formats.photomodeler.read_dbat_control``,
-which "detect" falls back to) with the CRS chosen by EPSG code or name
+gcp_list.txt, Metashape's reference CSV or DBAT's / PhotoModeler's control list
+``id, name, X, Y, Z[, sX, sY, sZ]``, which "detect" falls back to) with the CRS chosen by EPSG code or name
 (``app.crs_picker``) for files that do not name one, and the sigma for control the
 file gives none. Preview shows what the file holds before anything changes; OK makes
 the import one undo step (``ReplaceContent`` with the importer's merged copy).
@@ -43,25 +42,14 @@ from triplet_at.app.gui.widgets import compact_table, problem_label, ok_cancel_l
 PREVIEW_COLUMNS = ["Point", "Name", "Role", "X", "Y", "Z", "σ (m)"]
 
 
-DBAT = "dbat"  # the flavour of DBAT's control list (not a control-csv flavour: it has a name column)
+DBAT = "dbat"  # DBAT's / PhotoModeler's control list (core.formats.control_csv's "dbat" flavour: it has a name column)
 
 
 def read_control(project: Project, path, flavour: str = "auto", sigma_m=None, crs: str = "") -> Project:
     """The project with the file's control merged; ``crs`` for a file that names none (FormatError if they differ).
-    ``auto`` reads a file neither control-csv flavour reads as a DBAT control list when it is one."""
-    if flavour == DBAT:
-        new = _read_dbat(project, path, sigma_m)
-    else:
-        try:
-            new = importer("control-csv").read(str(path), into=project, flavour=flavour,
-                                               **({"sigma_m": tuple(sigma_m)} if sigma_m is not None else {}))
-        except FormatError as csv_error:
-            if flavour != "auto":
-                raise
-            try:
-                new = _read_dbat(project, path, sigma_m)
-            except FormatError:
-                raise csv_error from None
+    ``auto``: control-csv's detection (a file neither gcp_list nor Metashape reads as a DBAT list when it is one)."""
+    new = importer("control-csv").read(str(path), into=project, flavour=flavour,
+                                       **({"sigma_m": tuple(sigma_m)} if sigma_m is not None else {}))
     file_crs = _file_crs(project, new)
     if crs:
         if file_crs and file_crs != crs:
@@ -70,22 +58,6 @@ def read_control(project: Project, path, flavour: str = "auto", sigma_m=None, cr
             raise FormatError(f"the project's control is in {project.control_crs}, not the chosen {crs}")
         new.control_crs = crs
     return new
-
-
-def _read_dbat(project: Project, path, sigma_m=None) -> Project:
-    """The project with DBAT's control list merged: control points with their names, the file's sigmas
-    (``sigma_m`` for rows without, else fixed)."""
-    from triplet_at.core.formats.guard import checked_import, reader_errors
-    from triplet_at.core.formats.photomodeler import read_dbat_control
-    from triplet_at.core.merge import merge_projects
-    from triplet_at.core.model import GroundPoint
-
-    piece = Project(name=project.name)
-    with reader_errors(path):
-        for pid, name, X, Y, Z, sig in read_dbat_control(path):
-            sigma = sig if sig is not None else (tuple(sigma_m) if sigma_m is not None else (0.0, 0.0, 0.0))
-            piece.points[pid] = GroundPoint(id=pid, name=name, X=X, Y=Y, Z=Z, sigma_m=sigma, role="control")
-        return checked_import(merge_projects(project, piece), path)
 
 
 def _file_crs(before: Project, after: Project) -> Optional[str]:

@@ -14,6 +14,9 @@
   comment (written so) or Metashape's ``#CoordinateSystem: ... (EPSG::2056)``. An
   empty x and y makes vertical control, an empty z horizontal control; enabled 0
   makes a check point.
+``dbat`` -- DBAT's / PhotoModeler's control list ``id, name, X, Y, Z[, sX, sY, sZ]`` (``#`` comments; the
+  name is kept), ``core.formats.photomodeler.read_dbat_control``; no CRS. ``auto`` reads a file that is
+  not a gcp_list and that the Metashape reader refuses as a DBAT list when it is one.
 
 Import adds or replaces ground points in a copy of the project (``project.control_crs``
 takes the file's CRS; a different CRS already set is an error); ODM's image marks
@@ -51,7 +54,7 @@ from .lines import (
 
 log = logging.getLogger(__name__)
 
-FLAVOURS = ("odm", "metashape")
+FLAVOURS = ("odm", "metashape", "dbat")
 SAME_POINT_M = 1e-3  # rows of one gcp_name must agree to this
 
 
@@ -226,6 +229,13 @@ def _odm_fast(text: str, sig) -> Optional[tuple[str, dict[str, GroundPoint], tup
                                            list(map(lines.__getitem__, order)))
 
 
+def _is_header(fields) -> bool:
+    """A Metashape header row ('Label, X, Y, Z, ...'): words, not numbers, where x, y and z go. A row with one
+    word there is a data row with an error (or DBAT's 'id, name, X, Y, Z' list), not a header to skip."""
+    coords = [str(t).strip() for t in list(fields)[1:4]]
+    return len(coords) == 3 and all(c and not is_number(c) for c in coords)
+
+
 def read_metashape(path, sigma_m=None) -> tuple[Optional[str], dict[str, GroundPoint]]:
     """(CRS, points) of a Metashape reference CSV."""
     path = Path(path)
@@ -243,8 +253,8 @@ def read_metashape(path, sigma_m=None) -> tuple[Optional[str], dict[str, GroundP
         f = [t.strip() for t in s.split(",")] if "," in s else [t.strip() for t in re.split(r"\t| +", s)]
         if first:
             first = False
-            if len(f) >= 2 and f[1] and not is_number(f[1]):
-                continue  # a header row
+            if _is_header(f):
+                continue
         if len(f) not in (4, 7, 8):
             problems.append(f"{where}: {len(f)} fields, expected 4, 7 or 8 (label, x, y, z[, sx, sy, sz[, enabled]])")
             continue
@@ -321,9 +331,8 @@ def _metashape_fast(text: str, default) -> Optional[tuple[Optional[str], dict[st
         comments += found
         rows = slice(None)
         if width is None and len(t.count):
-            second = t.words[1].strip() if t.count[0] >= 2 else ""
-            if second and not is_number(second):
-                rows = slice(1, None)  # a header row
+            if _is_header(t.words[:int(t.count[0])]):
+                rows = slice(1, None)
             width = int(t.count[rows][0]) if len(t.count[rows]) else 0
         if len(t.count[rows]):
             got = _metashape_rows(t, rows, width, default)
@@ -387,15 +396,28 @@ def _metashape_rows(t, rows, n: int, default) -> Optional[tuple[list[str], list[
 
 def read(source, into: Optional[Project] = None, flavour: str = "auto", sigma_m=None) -> Project:
     """A copy of ``into`` (or a new project of ground points) with the file's control merged."""
-    flavour = detect_flavour(source) if flavour == "auto" else flavour
+    from .photomodeler import dbat_control_points
+
+    detect = flavour == "auto"
+    flavour = detect_flavour(source) if detect else flavour
     if flavour not in FLAVOURS:
         raise FormatError(f"control-csv flavour {flavour!r} is not one of auto, {', '.join(FLAVOURS)}")
     piece = Project(name=Path(source).stem)
     images: list = []
     if flavour == "odm":
         crs, points, (images, marks, _) = read_odm(source, sigma_m)
+    elif flavour == "dbat":
+        crs, points = None, dbat_control_points(source, sigma_m)
     else:
-        crs, points = read_metashape(source, sigma_m)
+        try:
+            crs, points = read_metashape(source, sigma_m)
+        except FormatError as metashape_error:
+            if not detect:
+                raise
+            try:  # 'id, name, X, Y, Z[, sX, sY, sZ]': a name where Metashape has x
+                crs, points = None, dbat_control_points(source, sigma_m)
+            except FormatError:
+                raise metashape_error from None
     if sigma_m is None and into is not None:
         for g in points.values():  # the file has no sigma: keep the project's for points it has
             old = into.points.get(g.id)

@@ -169,6 +169,17 @@ def _marks_fast(text: str, photo_names) -> Optional[dict[str, list[Measurement]]
     return out
 
 
+def dbat_control_points(path, sigma_m=None) -> dict:
+    """DBAT's control list as control points {id: GroundPoint}, with their names; the file's sigmas, else
+    ``sigma_m`` (m), else fixed (sigma 0)."""
+    from ..model import GroundPoint
+
+    default = tuple(float(v) for v in sigma_m) if sigma_m is not None else (0.0, 0.0, 0.0)
+    return {pid: GroundPoint(id=pid, name=name, X=X, Y=Y, Z=Z, sigma_m=sig if sig is not None else default,
+                             role="control")
+            for pid, name, X, Y, Z, sig in read_dbat_control(path)}
+
+
 def read_dbat_control(path) -> list[tuple[str, str, float, float, float, Optional[tuple[float, float, float]]]]:
     """DBAT control file: ``id, name, X, Y, Z[, sX, sY, sZ]`` with ``#`` comments."""
     path = Path(path)
@@ -282,7 +293,7 @@ def read(source, into=None, photo_names: Optional[Sequence[str]] = None, camera=
     ``into``'s photo order, else the numbers themselves. A new project needs a
     ``camera`` JSON file; ``control`` is an optional DBAT control file.
     """
-    from ..model import GroundPoint, Photo, Project
+    from ..model import Photo, Project
     from .lines import set_measurement_kinds
 
     names = list(photo_names) if photo_names else (preamble_photo_names(source)
@@ -308,9 +319,7 @@ def read(source, into=None, photo_names: Optional[Sequence[str]] = None, camera=
         else:
             piece.photos.append(Photo(id=pid, camera_id=cam.id, position=k, measurements=marks.get(pid, [])))
     if control is not None:
-        for pid, name, X, Y, Z, sig in read_dbat_control(control):
-            piece.points[pid] = GroundPoint(id=pid, name=name, X=X, Y=Y, Z=Z,
-                                            sigma_m=sig if sig is not None else (0.0, 0.0, 0.0), role="control")
+        piece.points.update(dbat_control_points(control))
     set_measurement_kinds(piece, into)
     if into is None:
         return piece

@@ -108,10 +108,10 @@ def _entries() -> tuple[dict[str, FormatEntry], dict[str, FormatEntry]]:
             merges="sets the approximate orientation of the project's photos",
             options={"strict": ("text", "yes: an image name matching no photo is an error (default no)")}),
         "control-csv": FormatEntry(
-            "control-csv", "Control points with a CRS (OpenDroneMap gcp_list.txt, Metashape reference CSV)",
+            "control-csv", "Control points (OpenDroneMap gcp_list.txt, Metashape reference CSV, DBAT control list)",
             "Control CSV (*.txt *.csv)", control_csv.read,
             merges="adds ground points (and, from a gcp_list, their image marks on the project's photos)",
-            options={"flavour": ("text", "odm, metashape or auto (default)"),
+            options={"flavour": ("text", "odm, metashape, dbat or auto (default)"),
                      "sigma_m": ("floats3", "sigma of control without one in the file, m (default 0: fixed)")}),
         "photomodeler": FormatEntry(
             "photomodeler", "PhotoModeler 2D points export (pixel marks)", "PhotoModeler marks (*.txt)",

@@ -120,3 +120,44 @@ def test_crs_conflicts_and_local_systems(tmp_path):
         control_csv.write(strasbourg_project(), None, tmp_path / "gcp_list.txt")
     with pytest.raises(FormatError, match="need a project"):
         control_csv.read(control_csv.write(p, None, tmp_path / "g.txt")[0])
+
+
+def test_dbat_control_list_read_by_name_and_by_detection(tmp_path):
+    """DBAT's / PhotoModeler's 'id, name, X, Y, Z[, sX, sY, sZ]' (the Strasbourg ctrlpts-*.txt): flavour dbat,
+    and what auto falls back to when the Metashape reader refuses the name column; names and sigmas kept."""
+    from triplet_at.core.samples import STRASBOURG
+
+    src = STRASBOURG / "control" / "ctrlpts-weighted.txt"
+    for flavour in ("dbat", "auto"):
+        p = control_csv.read(str(src), flavour=flavour)
+        assert len(p.points) == 16 and all(g.role == "control" for g in p.points.values())
+        g = next(iter(p.points.values()))
+        assert g.name and g.name != g.id and min(g.sigma_m) > 0
+    fixed = control_csv.read(str(STRASBOURG / "control" / "ctrlpts-fixed.txt"), flavour="dbat")
+    assert all(g.sigma_m == (0.0, 0.0, 0.0) for g in fixed.points.values())
+    given = control_csv.read(str(STRASBOURG / "control" / "ctrlpts-fixed.txt"), flavour="dbat", sigma_m=(0.02, 0.02, 0.05))
+    assert all(g.sigma_m == (0.02, 0.02, 0.05) for g in given.points.values())
+    # a file that is neither: the Metashape reader's message, not DBAT's
+    bad = tmp_path / "bad.csv"
+    bad.write_text("p1, B2.16, 2.0, 3.0, 4.0, 5.0, 6.0\n")  # 7 fields: neither a Metashape nor a DBAT row
+    with pytest.raises(FormatError) as e:
+        control_csv.read(str(bad))
+    assert "bad.csv:1" in str(e.value)
+    # a first row with a word where x goes is a row in error, not a header to skip: every bad line is named
+    bad.write_text("p1, B2.16, 2.0, 3.0\np2, B2.17, 2.0, 3.0\n")
+    with pytest.raises(FormatError) as e:
+        control_csv.read(str(bad), flavour="metashape")
+    assert "bad.csv:1:2" in str(e.value) and "bad.csv:2:2" in str(e.value)
+    header = tmp_path / "header.csv"
+    header.write_text("Label, X, Y, Z\np1, 1.0, 2.0, 3.0\n")
+    assert list(control_csv.read(str(header)).points) == ["p1"]
+
+
+def test_import_control_csv_dbat_from_the_command_line(tmp_path, capsys):
+    from triplet_at.app.cli import main
+    from triplet_at.core.project_file import load_project
+    from triplet_at.core.samples import STRASBOURG
+
+    out = tmp_path / "c.tat"
+    assert main(["import", "control-csv", str(STRASBOURG / "control" / "ctrlpts-weighted.txt"), "-o", str(out)]) == 0
+    assert len(load_project(out).points) == 16
