@@ -66,16 +66,17 @@ class MemoryEstimate:
 
 def estimate_memory(project: Project, method: str) -> MemoryEstimate:
     """The peak memory a solve of ``method`` is expected to need for ``project``."""
+    from itertools import chain
+
     import numpy as np
     import scipy.sparse as sp
     from scipy.sparse import csgraph
 
-    photo_index, point_index = [], []
-    points: dict[str, int] = {}
-    for i, ph in enumerate(project.photos):
-        ids = [m.point_id for m in ph.measurements if m.kind != "fiducial" and m.active]
-        photo_index.extend([i] * len(ids))
-        point_index.extend(points.setdefault(pid, len(points)) for pid in ids)
+    per_photo = [[m.point_id for m in ph.measurements if m.kind != "fiducial" and m.active] for ph in project.photos]
+    photo_index = np.repeat(np.arange(len(per_photo)), [len(ids) for ids in per_photo])
+    names = list(chain.from_iterable(per_photo))
+    points = {q: i for i, q in enumerate(dict.fromkeys(names))}  # numbered in the order first seen
+    point_index = np.fromiter(map(points.__getitem__, names), np.intp, len(names))
     n_photos, n_obs = len(project.photos), len(photo_index)
     band = 0
     if n_obs:

@@ -428,9 +428,9 @@ def _run(project: Project, config: StripConfig, method: str, progress, cancelled
     step(0.0, "refining image coordinates")
     obs = collect(project)
     all_obs, obs_check = obs, None
+    role = {q: g.role for q, g in project.points.items()}  # a point not in project.points is a tie
     if not config.check_points_as_ties:  # independent check: their images stay out of the windows
-        is_check = np.array([project.point_role(q) == "check" and project.points[q].has_xyz()
-                             for q in obs.point_ids], bool)
+        is_check = np.array([role.get(q) == "check" and project.points[q].has_xyz() for q in obs.point_ids], bool)
         obs_check = is_check[obs.point_index] if obs.n else np.zeros(0, bool)
         obs = obs.select(~obs_check)
     index = {pid: i for i, pid in enumerate(obs.photo_ids)}
@@ -449,8 +449,8 @@ def _run(project: Project, config: StripConfig, method: str, progress, cancelled
     step(0.1, f"orienting {len(windows)} {WINDOW_NAMES[k]}s")
     wcfg = dataclasses.replace(config.window, model_covariances=config.fit == "models")  # the models' weights
     try:
-        kept = np.array([project.point_role(q) in CONTROL_ROLES or project.point_role(q) == "check"
-                         for q in obs.point_ids], bool)  # never removed whole: the datum and the test
+        kept_roles = {*CONTROL_ROLES, "check"}  # never removed whole: the datum and the test
+        kept = np.array([role.get(q) in kept_roles for q in obs.point_ids], bool)
         wrun = orient_windows(obs, windows, wcfg, keep_points=kept)
     except WindowError as exc:
         raise SolveError(str(exc), exc.photos) from None
@@ -1064,6 +1064,26 @@ def not_located_lines(entries: list[dict], k: int) -> list[str]:
     return out
 
 
+def _point_residuals(project, obs, ground) -> tuple[list[PointResidual], list[PointResidual]]:
+    """The control and check points' residuals (adjusted or intersected minus given, m; NaN where a
+    coordinate is not given or not controlled) with their numbers of active rays, in ``ground``'s order."""
+    tested = {*CONTROL_ROLES, "check"}
+    sel = [(q, g) for q, g in ((q, project.points.get(q)) for q in ground) if g is not None and g.role in tested]
+    if not sel:
+        return [], []
+    rays = np.bincount(obs.point_index[obs.active], minlength=len(obs.point_ids))
+    ray_of = dict(zip(obs.point_ids, rays.tolist()))
+    given = np.array([(g.X, g.Y, g.Z) for _, g in sel], float)  # None -> NaN
+    d = np.array([ground[q] for q, _ in sel], float) - given
+    role = np.array([g.role for _, g in sel])
+    d[role == "horizontal", 2] = np.nan
+    d[role == "vertical", :2] = np.nan
+    ctrl_res, check_res = [], []
+    for (q, g), (dx, dy, dz) in zip(sel, d.tolist()):
+        (check_res if g.role == "check" else ctrl_res).append(PointResidual(q, g.role, dx, dy, dz, ray_of.get(q, 0)))
+    return ctrl_res, check_res
+
+
 def _report(project, obs, wrun: WindowRun, models, fits, ground, eo_ground, res_info, method, config, seconds,
             warnings) -> SolveReport:
     k = wrun.k
@@ -1108,24 +1128,10 @@ def _report(project, obs, wrun: WindowRun, models, fits, ground, eo_ground, res_
     warnings.extend(not_located_lines(wrun.not_located, k))
     residuals = ObservationResiduals(photo_of, point_of,
                                      v, w, r, flags, flagged, mdb)
-    roles = {q: project.point_role(q) for q in obs.point_ids}
-    for q in project.points:
-        if q not in roles:
-            roles[q] = project.point_role(q)
-    rays = np.bincount(obs.point_index[obs.active], minlength=len(obs.point_ids))
-    ray_of = dict(zip(obs.point_ids, rays))
-    ctrl_res, check_res = [], []
-    for q, x in ground.items():
-        g = project.points.get(q)
-        if g is None or not (g.role in CONTROL_ROLES or g.role == "check"):
-            continue
-        d = [np.nan if c is None else xi - c for xi, c in zip(x.tolist(), (g.X, g.Y, g.Z))]
-        if g.role == "horizontal":
-            d[2] = np.nan
-        if g.role == "vertical":
-            d[:2] = [np.nan, np.nan]
-        item = PointResidual(q, g.role, float(d[0]), float(d[1]), float(d[2]), int(ray_of.get(q, 0)))
-        (check_res if g.role == "check" else ctrl_res).append(item)
+    role = {q: g.role for q, g in project.points.items()}
+    roles = {q: role.get(q, "tie") for q in obs.point_ids}
+    roles.update((q, r) for q, r in role.items() if q not in roles)
+    ctrl_res, check_res = _point_residuals(project, obs, ground)
     vv = sum(w_.sigma0 ** 2 * w_.redundancy for w_ in wrun.windows if w_.redundancy > 0)
     red = sum(w_.redundancy for w_ in wrun.windows)
     sigma0 = float(np.sqrt(vv / red)) if red > 0 else float("nan")
