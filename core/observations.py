@@ -9,6 +9,7 @@ point (fiducials excluded). Solvers index photos and points by position in
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from itertools import chain
 from typing import Optional
 
 import numpy as np
@@ -46,34 +47,21 @@ class ImageObservations:
 
 
 def collect(project: Project) -> ImageObservations:
-    from .refinement import refine_photo  # late: refinement imports this module's types
+    from .refinement import refine_photos  # late: refinement imports this module's types
 
     photo_ids = [p.id for p in project.photos]
-    counts, names, xy, sig, act, measured = [], [], [], [], [], []
-    focal = np.empty(len(photo_ids))
-    warnings: list[str] = []
+    refined = refine_photos(project, project.photos)  # names an unknown camera
+    focal = np.array([project.cameras[p.camera_id].focal_mm for p in project.photos], float)
+    ms = list(chain.from_iterable(refined.measurements))
     default_sigma_mm = project.settings.image_sigma_um * 1e-3
-    for k, photo in enumerate(project.photos):
-        cam = project.cameras[photo.camera_id]
-        focal[k] = cam.focal_mm
-        refined = refine_photo(project, photo)
-        warnings.extend(refined.warnings)
-        measured.append(refined.measured_mm.reshape(-1, 2))
-        xy.append(refined.xy_mm.reshape(-1, 2))
-        ms = refined.measurements
-        counts.append(len(ms))
-        names.extend([m.point_id for m in ms])
-        sig.extend([m.sigma_um * 1e-3 if m.sigma_um else default_sigma_mm for m in ms])
-        act.extend([m.active for m in ms])
+    names = [m.point_id for m in ms]
     point_ids = sorted(set(names))
     pindex = {p: i for i, p in enumerate(point_ids)}
-    rows_point = [pindex[q] for q in names]
     return ImageObservations(
         photo_ids=photo_ids, point_ids=point_ids,
-        photo_index=np.repeat(np.arange(len(photo_ids), dtype=np.intp), counts),
-        point_index=np.asarray(rows_point, dtype=np.intp),
-        xy_mm=np.concatenate(xy).astype(float) if xy else np.zeros((0, 2)), sigma_mm=np.asarray(sig, dtype=float),
-        active=np.asarray(act, dtype=bool), focal_mm=focal, warnings=warnings,
-        measured_mm=np.concatenate(measured).reshape(-1, 2) if measured else np.zeros((0, 2)),
-        camera_ids=[p.camera_id for p in project.photos],
+        photo_index=np.repeat(np.arange(len(photo_ids), dtype=np.intp), [len(m) for m in refined.measurements]),
+        point_index=np.fromiter(map(pindex.__getitem__, names), np.intp, len(names)),
+        xy_mm=refined.xy_mm, sigma_mm=np.array([m.sigma_um * 1e-3 if m.sigma_um else default_sigma_mm for m in ms], float),
+        active=np.array([m.active for m in ms], bool), focal_mm=focal, warnings=refined.warnings,
+        measured_mm=refined.measured_mm, camera_ids=[p.camera_id for p in project.photos],
     )

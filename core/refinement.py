@@ -15,6 +15,7 @@ In the classic order:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from itertools import chain
 from typing import Callable, Optional
 
 import numpy as np
@@ -23,7 +24,7 @@ from .corrections import correct_photo_coordinates, distort_photo_coordinates
 from .interior import InteriorOrientation, RefinementError, interior_orientation
 from .model import Camera, Measurement, Photo, Project
 
-__all__ = ["RefinementError", "RefinedPhoto", "refine_photo", "pixel_to_fiducial_frame", "photo_interior_orientation",
+__all__ = ["RefinementError", "RefinedPhoto", "RefinedPhotos", "refine_photo", "refine_photos", "pixel_to_fiducial_frame", "photo_interior_orientation",
            "predict_pixels"]
 
 
@@ -76,29 +77,60 @@ _IO_CACHE_SIZE = 20000
 
 def refine_photo(project: Project, photo: Photo) -> RefinedPhoto:
     """Refined photo coordinates (mm, principal point at the origin) of the photo's point measurements."""
-    camera = project.cameras.get(photo.camera_id)
-    if camera is None:
-        raise RefinementError(f"photo {photo.id}: unknown camera {photo.camera_id!r}")
-    ms = photo.points()
-    warnings: list[str] = []
-    n = len(ms)
-    xy = np.empty((n, 2))
-    xy[:, 0] = [m.x for m in ms]
-    xy[:, 1] = [m.y for m in ms]
-    units = [m.unit == "px" for m in ms]
-    io = None
-    if any(units):
-        to_mm, io = _pixel_transform(project, camera, photo, warnings)
-        if all(units):
-            xy = to_mm(xy)
-        else:
-            px = np.array(units, dtype=bool)
-            xy[px] = to_mm(xy[px])
+    r = refine_photos(project, [photo])
+    return RefinedPhoto(photo.id, r.measurements[0], r.xy_mm, r.warnings, r.interiors[0], r.measured_mm)
+
+
+@dataclass
+class RefinedPhotos:
+    """:func:`refine_photo` of several photos, their rows one after the other (photo by photo)."""
+
+    measurements: list[list[Measurement]]  # per photo: its point measurements, in order
+    xy_mm: np.ndarray  # (n, 2) refined photo coordinates of all photos' rows
+    measured_mm: np.ndarray  # (n, 2) fiducial-frame mm before the camera's corrections
+    warnings: list[str]
+    interiors: list[Optional[InteriorOrientation]]
+
+
+def refine_photos(project: Project, photos: list[Photo]) -> RefinedPhotos:
+    """Refined photo coordinates of the point measurements of ``photos``: the pixel step photo by photo
+    (each its own interior orientation), the principal point and the corrections in one pass over the rows
+    of all photos that share a camera (and, for refraction and curvature, a flying height); the same values
+    as photo by photo, the corrections being the same function of every row."""
+    measurements, warnings = [], []
+    for photo in photos:
+        if photo.camera_id not in project.cameras:
+            raise RefinementError(f"photo {photo.id}: unknown camera {photo.camera_id!r}")
+        measurements.append(photo.points())
+    counts = [len(ms) for ms in measurements]
+    row_photo = np.repeat(np.arange(len(photos)), counts)
+    starts = np.r_[0, np.cumsum(counts)[:-1]].astype(np.intp) if photos else np.zeros(0, np.intp)
+    flat = list(chain.from_iterable(measurements))
+    xy = np.array([(m.x, m.y) for m in flat], float).reshape(-1, 2)
+    px = np.array([m.unit == "px" for m in flat], bool)
+    interiors: list[Optional[InteriorOrientation]] = [None] * len(photos)
+    n_px = np.bincount(row_photo[px], minlength=len(photos))
+    for i in np.flatnonzero(n_px).tolist():  # in photo order (their warnings too)
+        photo = photos[i]
+        to_mm, interiors[i] = _pixel_transform(project, project.cameras[photo.camera_id], photo, warnings)
+        rows = starts[i] + np.flatnonzero(px[starts[i]:starts[i] + counts[i]])
+        xy[rows] = to_mm(xy[rows])
     measured = xy.copy()
-    if camera.principal_point_mm[0] or camera.principal_point_mm[1]:
-        xy -= np.asarray(camera.principal_point_mm, float)
-    xy = correct_photo_coordinates(project, camera, xy, photo)
-    return RefinedPhoto(photo.id, ms, xy, warnings, io, measured)
+    s = project.settings
+    by_height = s.apply_refraction or s.apply_earth_curvature  # the corrections depend on the photo's height
+    groups: dict[tuple, int] = {}
+    group_of = np.array([groups.setdefault((p.camera_id, p.approx_eo.Z0 if by_height and p.approx_eo is not None
+                                            else None), len(groups)) for p in photos], np.intp)
+    first = {g: i for i, g in reversed(list(enumerate(group_of.tolist())))}
+    for g in range(len(groups)):
+        rows = np.flatnonzero(group_of[row_photo] == g)
+        photo = photos[first[g]]  # names the photo in an error: the first of its group, as photo by photo
+        camera = project.cameras[photo.camera_id]
+        part = xy[rows]
+        if camera.principal_point_mm[0] or camera.principal_point_mm[1]:
+            part -= np.asarray(camera.principal_point_mm, float)
+        xy[rows] = correct_photo_coordinates(project, camera, part, photo)
+    return RefinedPhotos(measurements, xy, measured, warnings, interiors)
 
 
 def predict_pixels(project: Project, photo: Photo, xy_photo_mm: np.ndarray) -> np.ndarray:

@@ -220,3 +220,44 @@ def test_fused_corrections_equal_the_sum_of_the_single_ones():
     project.settings.apply_refraction = project.settings.apply_earth_curvature = False
     cam.distortion = Distortion()
     assert not photo_corrections(project, cam, xy).any()
+
+
+def test_refining_photos_together_equals_photo_by_photo():
+    """refine_photos (one pass over the rows of a camera and flying height, as collect uses it) gives the
+    values, interior orientations and warnings of refine_photo photo by photo: two cameras (one without
+    fiducials, its principal point off the centre), pixels and mm mixed, photos at different heights, a
+    photo without points and one without measured fiducials."""
+    import dataclasses
+
+    from triplet_at.core.refinement import refine_photos
+
+    project, cam = calgary_project(refraction=True, curvature=True)
+    cam.distortion.radial_table = [(40.0, 3.0), (80.0, 5.0), (120.0, -4.0)]
+    cam.pixel_size_mm = 0.012  # for its photo without measured fiducials (a warning)
+    other = dataclasses.replace(calgary_camera(), id="px", fiducials_mm={}, pixel_size_mm=0.012,
+                                principal_point_mm=(0.02, -0.015), distortion=Distortion(k1=1e-8, p1=2e-7))
+    project.cameras["px"] = other
+    template = project.photos[0]
+    rng = np.random.default_rng(4)
+    photos = []
+    for i in range(7):
+        camera_id = "px" if i % 3 == 2 else "rc"
+        ms = [] if camera_id == "px" or i == 4 else [dataclasses.replace(m) for m in template.fiducials()]
+        ms += [Measurement(f"p{j}", rng.uniform(800, 19000), rng.uniform(1000, 19000), "px") for j in range(6)]
+        if i % 2:  # some points already in the fiducial frame (mm)
+            ms += [Measurement(f"q{j}", rng.uniform(-100, 100), rng.uniform(-100, 100), "mm") for j in range(3)]
+        if i == 5:
+            ms = []
+        eo = ExteriorOrientation(0.0, 0.0, 1800.0 + 100 * (i % 2)) if i != 1 else None
+        photos.append(Photo(f"ph{i}", camera_id, measurements=ms, approx_eo=eo))
+    project.photos = photos
+    together = refine_photos(project, photos)
+    singles = [refine_photo(project, p) for p in photos]
+    assert np.array_equal(together.xy_mm, np.concatenate([s.xy_mm for s in singles]))
+    assert np.array_equal(together.measured_mm, np.concatenate([s.measured_mm for s in singles]))
+    assert together.warnings == [w for s in singles for w in s.warnings] and together.warnings
+    assert [io is None for io in together.interiors] == [s.interior is None for s in singles] == \
+        [p.camera_id == "px" or p.id == "ph4" or p.id == "ph5" for p in photos]
+    assert [len(ms) for ms in together.measurements] == [len(s.measurements) for s in singles]
+    # the corrections differ by height and camera: a grouping error would have shown above
+    assert len({tuple(s.xy_mm[0]) for s in singles if len(s.xy_mm)}) > 1
