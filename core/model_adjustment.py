@@ -46,6 +46,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
+from itertools import compress, repeat
 from typing import Optional
 
 import numpy as np
@@ -147,6 +148,13 @@ class ModelProblem:
     csigma: Optional[np.ndarray] = None  # (c, 3) of the control rows (m, nan: not controlled)
     msuspect: Optional[np.ndarray] = None  # (n,) bool: model rows of a point whose images hold an error that the
     #                                        windows detected but could not locate (``WindowRun.not_located``)
+    is_centre: Optional[np.ndarray] = None  # (G,) bool: the ground points that are projection centres
+
+    def centre_mask(self) -> np.ndarray:
+        """(G,) bool: the ground points that are projection centres (their ids start with ``CENTRE_PREFIX``)."""
+        if self.is_centre is None:
+            self.is_centre = np.array([q.startswith(CENTRE_PREFIX) for q in self.ground_ids], bool)
+        return self.is_centre
 
 
 @dataclass
@@ -977,13 +985,15 @@ def build_problem(project, obs, wrun, strips_windows: list[list[int]], config: M
     # ground points: model points and projection centres, numbered in the order first seen
     names = [q for w in wins for q in (*w.point_ids, *(CENTRE_PREFIX + p for p in w.photo_ids))]
     gid: dict[str, int] = {q: i for i, q in enumerate(dict.fromkeys(names))}
-    mg = np.array([gid[q] for q in names], np.intp)
+    mg = np.fromiter(map(gid.__getitem__, names), np.intp, len(names))
     # variance-component groups: points with 2 / 3 / 4+ rays, centres
     mgroup = np.full(len(mw), 3, np.intp)
     mgroup[row_pt] = np.clip(rays, 2, 4) - 2
     group_names = ["points 2 rays", "points 3 rays", "points 4+ rays", "centres"]
     ground_ids = list(gid)
     G = len(ground_ids)
+    is_centre = np.zeros(G, bool)
+    is_centre[mg[row_cen.ravel()]] = True
     # control
     controlled = {q for q, g in project.points.items() if g.role in ("control", "horizontal", "vertical")}
     ctrl = [q for q in ground_ids if q in controlled and not q.startswith(CENTRE_PREFIX)]
@@ -1001,7 +1011,7 @@ def build_problem(project, obs, wrun, strips_windows: list[list[int]], config: M
     start_info = X0
     X0.values = X0.values - offset
     Xg = np.full((G, 3), np.nan)
-    at = np.array([X0.index.get(q, -1) for q in ground_ids], np.intp)
+    at = np.fromiter(map(X0.index.get, ground_ids, repeat(-1)), np.intp, G)
     Xg[at >= 0] = X0.values[at[at >= 0]]
     src_rows = np.isfinite(Xg[mg]).all(axis=1)
     sc, Rm, tm, cnt = similarity_closed_form_batched(mx[src_rows], Xg[mg[src_rows]], mw[src_rows], M)
@@ -1042,7 +1052,8 @@ def build_problem(project, obs, wrun, strips_windows: list[list[int]], config: M
     return ModelProblem(n_models=M, ground_ids=ground_ids, mw=mw, mg=mg, mx=mx, mp=P,
                         cg=cg, cx=cx, cp=cW, offset=offset, scale=sc, rotation=Rm, translation=tm, points=Xg,
                         model_names=[window_label(w.photo_ids) for w in wins], msigma=msig_g, csigma=csig,
-                        mgroup=mgroup, group_names=group_names, start=start_info, msuspect=msuspect)
+                        mgroup=mgroup, group_names=group_names, start=start_info, msuspect=msuspect,
+                        is_centre=is_centre)
 
 
 @dataclass
@@ -1074,16 +1085,17 @@ def _start_points(project, wrun, strips_windows, ctrl, cxyz, cW, config, warning
     index: dict[str, int] = {}  # every point and centre of every strip
     strips = []  # per strip: the indices of its points then its centres, their model coordinates
     for m in models:
-        names = [*m.points, *(CENTRE_PREFIX + p for p in m.centres)]
+        names = [*m.point_ids, *(CENTRE_PREFIX + p for p in m.photo_ids)]
         strips.append((np.array([index.setdefault(q, len(index)) for q in names], np.intp),
-                       np.array([*m.points.values(), *m.centres.values()]).reshape(-1, 3)))
+                       np.concatenate([m.point_xyz, m.centre_xyz]).reshape(-1, 3)))
     G = len(index)
     ctrl_of = np.full(G, -1, np.intp)  # the control row of a point (centres are never control)
     for c, q in enumerate(ctrl):
         if q in index:
             ctrl_of[index[q]] = c
     is_centre = np.zeros(G, bool)
-    is_centre[[i for q, i in index.items() if q.startswith(CENTRE_PREFIX)]] = True
+    for m, (ids, _) in zip(models, strips):
+        is_centre[ids[len(m.point_ids):]] = True  # every strip's rows: its points, then its centres
     total, count = np.zeros((G, 3)), np.zeros(G, np.intp)  # the sum and number of the positions placed
     placed = np.zeros(len(models), bool)
     fits = [None] * len(models)
@@ -1110,7 +1122,7 @@ def _start_points(project, wrun, strips_windows, ctrl, cxyz, cW, config, warning
             dst = np.where(is_c[:, None], cxyz[c], total[ids] / count[ids, None])[use]
         W = np.where(is_c[:, None], cW[c], tie_w)[use]
         try:
-            fit = fit_to_control(xyz[use], dst, W, np.array([m.centres[p] for p in m.photo_ids]),
+            fit = fit_to_control(xyz[use], dst, W, m.centre_xyz,
                                  config.polynomial_degree if n_ctrl else 0)
         except SolveError as exc:
             raise SolveError(f"strip of photos {m.photo_ids[0]}..{m.photo_ids[-1]}: {exc}", m.photo_ids) from None
@@ -1171,14 +1183,13 @@ def solve_models(project, obs, wrun, strips_windows, method, strip_config, t0, w
     if not sol.converged:
         warnings.append(f"model adjustment: not converged in {cfg.max_iterations} iterations "
                         f"(last change {sol.last_change_m * 1e3:.1f} mm)")
-    ground, centres_g, rot_g = {}, {}, {}
     wins = wrun.windows
-    for q, x, ok in zip(prob.ground_ids, sol.points, sol.determined.tolist()):
-        if ok:
-            if q.startswith(CENTRE_PREFIX):
-                centres_g[q[len(CENTRE_PREFIX):]] = x
-            else:
-                ground[q] = x
+    is_centre = prob.centre_mask()
+    at_point, at_centre = sol.determined & ~is_centre, sol.determined & is_centre
+    ground = dict(zip(compress(prob.ground_ids, at_point.tolist()), sol.points[at_point]))
+    centres_g = {q[len(CENTRE_PREFIX):]: x for q, x in zip(compress(prob.ground_ids, at_centre.tolist()),
+                                                           sol.points[at_centre])}
+    rot_g = {}
     M_all = rotation_matrix(np.stack([w.eo[:, 3:] for w in wins])) @ np.transpose(sol.rotation, (0, 2, 1))[:, None]
     ref = 0 if wrun.k == 2 else 1
     for wi, w in enumerate(wins):
@@ -1261,8 +1272,8 @@ def _add_statistics(report, prob: ModelProblem, sol: ModelSolution, cfg: ModelAd
     if report.global_test is not None and not report.global_test.passed:
         report.warnings.append(report.global_test.line() + f"; snooping: {w_reason}")
     sd = window_sigma0 * np.sqrt(np.diagonal(sol.point_cofactor, axis1=1, axis2=2))
-    report.point_sigmas = {q: x for q, x, ok in zip(prob.ground_ids, sd, sol.determined.tolist())
-                           if ok and not q.startswith(CENTRE_PREFIX)}
+    at_point = sol.determined & ~prob.centre_mask()
+    report.point_sigmas = dict(zip(compress(prob.ground_ids, at_point.tolist()), sd[at_point]))
     for rj in sol.rejected:
         if rj["kind"] == "control":
             report.warnings.append(f"control {rj['point']} {rj['axis']}: {rj['v_m']:+.3f} m from the adjusted "

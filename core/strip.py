@@ -12,6 +12,8 @@ import dataclasses
 import logging
 import time
 from dataclasses import dataclass, field
+from functools import cached_property
+from itertools import chain
 from typing import Optional
 
 import numpy as np
@@ -78,13 +80,27 @@ class Join:
 
 @dataclass
 class StripModel:
-    """One strip in its own model system (the first window's), from chained windows."""
+    """One strip in its own model system (the first window's), from chained windows: arrays, and the
+    same as dicts by photo and point id (built when first asked for)."""
 
     photo_ids: list[str]
-    centres: dict[str, np.ndarray]
-    rotations: dict[str, np.ndarray]  # photo id -> M (model -> image)
-    points: dict[str, np.ndarray]
+    centre_xyz: np.ndarray  # (photos, 3) in photo_ids' order
+    rotation_stack: np.ndarray  # (photos, 3, 3) M (model -> image)
+    point_ids: list[str]  # sorted
+    point_xyz: np.ndarray  # (points, 3)
     joins: list[Join]
+
+    @cached_property
+    def centres(self) -> dict[str, np.ndarray]:
+        return dict(zip(self.photo_ids, self.centre_xyz))
+
+    @cached_property
+    def rotations(self) -> dict[str, np.ndarray]:  # photo id -> M (model -> image)
+        return dict(zip(self.photo_ids, self.rotation_stack))
+
+    @cached_property
+    def points(self) -> dict[str, np.ndarray]:
+        return dict(zip(self.point_ids, self.point_xyz))
 
 
 # ----------------------------------------------------------------------------- chaining
@@ -98,12 +114,13 @@ def chain_windows(run: WindowRun, window_ids: list[int]) -> StripModel:
     k = run.k
     photo_ids = list(dict.fromkeys(p for w in wins for p in w.photo_ids))
     pindex = {p: i for i, p in enumerate(photo_ids)}
-    all_pts = sorted({q for w in wins for q in w.point_ids})
+    names = list(chain.from_iterable(w.point_ids for w in wins))
+    all_pts = sorted(set(names))
     gindex = {q: i for i, q in enumerate(all_pts)}
     G = len(all_pts)
     n_pts = np.array([len(w.point_ids) for w in wins])
     pw = np.repeat(np.arange(W), n_pts)  # window of every window-point
-    gid = np.array([gindex[q] for w in wins for q in w.point_ids], dtype=np.intp)
+    gid = np.fromiter(map(gindex.__getitem__, names), np.intp, len(names))
     xyz = np.concatenate([w.points for w in wins]) if W else np.zeros((0, 3))
     eo = np.stack([w.eo for w in wins])  # (W, k, 6)
     cphoto = np.array([[pindex[p] for p in w.photo_ids] for w in wins])  # (W, k)
@@ -158,9 +175,8 @@ def chain_windows(run: WindowRun, window_ids: list[int]) -> StripModel:
     # every photo's rotation from the first window it is in (photos are numbered in that order)
     _, first = np.unique(cphoto.ravel(), return_index=True)
     wf, sf = np.divmod(first, k)
-    rot = dict(zip(photo_ids, rotation_matrix(eo[wf, sf, 3:]) @ np.transpose(T_R[wf], (0, 2, 1))))
-    return StripModel(photo_ids, {p: Cm[i] for i, p in enumerate(photo_ids)}, rot,
-                      {q: Pm[i] for i, q in enumerate(all_pts)}, joins)
+    rot = rotation_matrix(eo[wf, sf, 3:]) @ np.transpose(T_R[wf], (0, 2, 1))
+    return StripModel(photo_ids, Cm, rot, all_pts, Pm, joins)
 
 
 def _compose(scale: np.ndarray, R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
