@@ -532,7 +532,7 @@ class _Adjuster:
         own = JtP @ (J - Vinv[p.mg] @ np.transpose(JtP, (0, 2, 1)))
         buf[self.flat_diag.ravel()] += _summed(self.by_model, own).ravel()
         rhs = _summed(self.by_model, bw - (WV @ bg[p.mg][..., None])[..., 0])
-        return dict(buf=buf, rhs=rhs.ravel(), Vinv=Vinv, bg=bg, WV=WV, determined=determined, y=y, P=mwt)
+        return dict(buf=buf, rhs=rhs.ravel(), Vinv=Vinv, bg=bg, WV=WV, determined=determined, y=y, P=mwt, J=J)
 
     def step(self, ne, fac):
         """The corrections of the models (M, 7) and points (G, 3): d from the reduced system, then
@@ -604,7 +604,8 @@ def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -
             fresh = fixed is None
             if fresh:
                 ne = A.normals(e, y, ec, mwt, cwt)
-                fixed = (ne, A.levels.factor(ne.pop("buf"), prob.model_names or None))  # the chords need no matrix
+                del ne["J"]  # the chords need neither the Jacobians nor the matrix (factorised in place)
+                fixed = (ne, A.levels.factor(ne.pop("buf"), prob.model_names or None))
             else:
                 ne = A.normals(e, y, ec, mwt, cwt, matrix=fixed[0])
             d, dX = A.step(ne, fixed[1])
@@ -690,12 +691,13 @@ def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha, linearised=None) -> d
     the normal equations and their factorisation made within the tolerance of the solution, when given)."""
     p = A.prob
     e, y, ec = A.linearise(s, R, t, X, mwt, cwt)
-    J = _jacobian(y)
     if linearised is not None:
         ne, fac = linearised
+        J = _jacobian(y)  # at the solution (the normals are of the step before)
     else:
         ne = A.normals(e, y, ec, mwt, cwt)
         fac = A.levels.factor(ne.pop("buf"), p.model_names or None)
+        J = ne["J"]
     Z = A.levels.selected_inverse(fac, overwrite=True)  # the factorisation is not needed after it
     Vinv = ne["Vinv"]
     # Q_ag = -sum_b Z_ab W_bg V^-1 (model row o_a = (a, g)): the row's own model's block, then the point pairs

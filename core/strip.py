@@ -13,7 +13,7 @@ import logging
 import time
 from dataclasses import dataclass, field
 from functools import cached_property
-from itertools import chain
+from itertools import chain, compress
 from typing import Optional
 
 import numpy as np
@@ -993,17 +993,17 @@ def _resect_all(project, obs: ImageObservations, ground, centres_g, rotations_g,
 
     ids = obs.photo_ids
     start = np.zeros((len(ids), 6))
-    known = np.array([q in ground for q in obs.point_ids], bool)
+    known = np.fromiter(map(ground.__contains__, obs.point_ids), bool, len(obs.point_ids))
     xyz = np.zeros((len(obs.point_ids), 3))
     if known.any():
-        xyz[known] = np.array([ground[q] for q, ok in zip(obs.point_ids, known.tolist()) if ok])
+        xyz[known] = np.array(list(map(ground.__getitem__, compress(obs.point_ids, known.tolist()))))
     have = known[obs.point_index] & obs.active
     pts = xyz[obs.point_index]
-    oriented = np.array([p in centres_g for p in ids], bool)
+    oriented = np.fromiter(map(centres_g.__contains__, ids), bool, len(ids))
     if oriented.any():
-        placed = [p for p in ids if p in centres_g]
-        start[oriented, :3] = np.array([centres_g[p] for p in placed])
-        start[oriented, 3:] = angles_from_matrix(np.stack([rotations_g[p] for p in placed]))
+        placed = list(compress(ids, oriented.tolist()))
+        start[oriented, :3] = np.array(list(map(centres_g.__getitem__, placed)))
+        start[oriented, 3:] = angles_from_matrix(np.stack(list(map(rotations_g.__getitem__, placed))))
     for i, p in enumerate(ids):
         if oriented[i]:
             continue
@@ -1019,7 +1019,7 @@ def _resect_all(project, obs: ImageObservations, ground, centres_g, rotations_g,
                             f"and it sees {len(rows)} adjusted point(s) (at least {MIN_RESECTION_POINTS} to resect it)")
     sel = np.nonzero(have & oriented[obs.photo_index])[0]
     res = resect(obs.photo_index[sel], obs.xy_mm[sel], pts[sel], obs.focal_mm, start, obs.sigma_mm[sel])
-    stuck = [p for i, p in enumerate(ids) if oriented[i] and not res.converged[i]]
+    stuck = list(compress(ids, (oriented & ~res.converged).tolist()))
     if stuck:
         warnings.append(f"the resection of photo(s) {', '.join(stuck[:10])} reached its iteration cap of "
                         f"{res.iterations} without converging: check their measurements")
