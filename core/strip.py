@@ -12,6 +12,8 @@ import dataclasses
 import logging
 import time
 from dataclasses import dataclass, field
+from functools import cached_property
+from itertools import chain, compress
 from typing import Optional
 
 import numpy as np
@@ -78,13 +80,27 @@ class Join:
 
 @dataclass
 class StripModel:
-    """One strip in its own model system (the first window's), from chained windows."""
+    """One strip in its own model system (the first window's), from chained windows: arrays, and the
+    same as dicts by photo and point id (built when first asked for)."""
 
     photo_ids: list[str]
-    centres: dict[str, np.ndarray]
-    rotations: dict[str, np.ndarray]  # photo id -> M (model -> image)
-    points: dict[str, np.ndarray]
+    centre_xyz: np.ndarray  # (photos, 3) in photo_ids' order
+    rotation_stack: np.ndarray  # (photos, 3, 3) M (model -> image)
+    point_ids: list[str]  # sorted
+    point_xyz: np.ndarray  # (points, 3)
     joins: list[Join]
+
+    @cached_property
+    def centres(self) -> dict[str, np.ndarray]:
+        return dict(zip(self.photo_ids, self.centre_xyz))
+
+    @cached_property
+    def rotations(self) -> dict[str, np.ndarray]:  # photo id -> M (model -> image)
+        return dict(zip(self.photo_ids, self.rotation_stack))
+
+    @cached_property
+    def points(self) -> dict[str, np.ndarray]:
+        return dict(zip(self.point_ids, self.point_xyz))
 
 
 # ----------------------------------------------------------------------------- chaining
@@ -98,12 +114,13 @@ def chain_windows(run: WindowRun, window_ids: list[int]) -> StripModel:
     k = run.k
     photo_ids = list(dict.fromkeys(p for w in wins for p in w.photo_ids))
     pindex = {p: i for i, p in enumerate(photo_ids)}
-    all_pts = sorted({q for w in wins for q in w.point_ids})
+    names = list(chain.from_iterable(w.point_ids for w in wins))
+    all_pts = sorted(set(names))
     gindex = {q: i for i, q in enumerate(all_pts)}
     G = len(all_pts)
     n_pts = np.array([len(w.point_ids) for w in wins])
     pw = np.repeat(np.arange(W), n_pts)  # window of every window-point
-    gid = np.array([gindex[q] for w in wins for q in w.point_ids], dtype=np.intp)
+    gid = np.fromiter(map(gindex.__getitem__, names), np.intp, len(names))
     xyz = np.concatenate([w.points for w in wins]) if W else np.zeros((0, 3))
     eo = np.stack([w.eo for w in wins])  # (W, k, 6)
     cphoto = np.array([[pindex[p] for p in w.photo_ids] for w in wins])  # (W, k)
@@ -158,9 +175,8 @@ def chain_windows(run: WindowRun, window_ids: list[int]) -> StripModel:
     # every photo's rotation from the first window it is in (photos are numbered in that order)
     _, first = np.unique(cphoto.ravel(), return_index=True)
     wf, sf = np.divmod(first, k)
-    rot = dict(zip(photo_ids, rotation_matrix(eo[wf, sf, 3:]) @ np.transpose(T_R[wf], (0, 2, 1))))
-    return StripModel(photo_ids, {p: Cm[i] for i, p in enumerate(photo_ids)}, rot,
-                      {q: Pm[i] for i, q in enumerate(all_pts)}, joins)
+    rot = rotation_matrix(eo[wf, sf, 3:]) @ np.transpose(T_R[wf], (0, 2, 1))
+    return StripModel(photo_ids, Cm, rot, all_pts, Pm, joins)
 
 
 def _compose(scale: np.ndarray, R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -428,9 +444,9 @@ def _run(project: Project, config: StripConfig, method: str, progress, cancelled
     step(0.0, "refining image coordinates")
     obs = collect(project)
     all_obs, obs_check = obs, None
+    role = {q: g.role for q, g in project.points.items()}  # a point not in project.points is a tie
     if not config.check_points_as_ties:  # independent check: their images stay out of the windows
-        is_check = np.array([project.point_role(q) == "check" and project.points[q].has_xyz()
-                             for q in obs.point_ids], bool)
+        is_check = np.array([role.get(q) == "check" and project.points[q].has_xyz() for q in obs.point_ids], bool)
         obs_check = is_check[obs.point_index] if obs.n else np.zeros(0, bool)
         obs = obs.select(~obs_check)
     index = {pid: i for i, pid in enumerate(obs.photo_ids)}
@@ -449,8 +465,8 @@ def _run(project: Project, config: StripConfig, method: str, progress, cancelled
     step(0.1, f"orienting {len(windows)} {WINDOW_NAMES[k]}s")
     wcfg = dataclasses.replace(config.window, model_covariances=config.fit == "models")  # the models' weights
     try:
-        kept = np.array([project.point_role(q) in CONTROL_ROLES or project.point_role(q) == "check"
-                         for q in obs.point_ids], bool)  # never removed whole: the datum and the test
+        kept_roles = {*CONTROL_ROLES, "check"}  # never removed whole: the datum and the test
+        kept = np.array([role.get(q) in kept_roles for q in obs.point_ids], bool)
         wrun = orient_windows(obs, windows, wcfg, keep_points=kept)
     except WindowError as exc:
         raise SolveError(str(exc), exc.photos) from None
@@ -977,17 +993,17 @@ def _resect_all(project, obs: ImageObservations, ground, centres_g, rotations_g,
 
     ids = obs.photo_ids
     start = np.zeros((len(ids), 6))
-    known = np.array([q in ground for q in obs.point_ids], bool)
+    known = np.fromiter(map(ground.__contains__, obs.point_ids), bool, len(obs.point_ids))
     xyz = np.zeros((len(obs.point_ids), 3))
     if known.any():
-        xyz[known] = np.array([ground[q] for q, ok in zip(obs.point_ids, known.tolist()) if ok])
+        xyz[known] = np.array(list(map(ground.__getitem__, compress(obs.point_ids, known.tolist()))))
     have = known[obs.point_index] & obs.active
     pts = xyz[obs.point_index]
-    oriented = np.array([p in centres_g for p in ids], bool)
+    oriented = np.fromiter(map(centres_g.__contains__, ids), bool, len(ids))
     if oriented.any():
-        placed = [p for p in ids if p in centres_g]
-        start[oriented, :3] = np.array([centres_g[p] for p in placed])
-        start[oriented, 3:] = angles_from_matrix(np.stack([rotations_g[p] for p in placed]))
+        placed = list(compress(ids, oriented.tolist()))
+        start[oriented, :3] = np.array(list(map(centres_g.__getitem__, placed)))
+        start[oriented, 3:] = angles_from_matrix(np.stack(list(map(rotations_g.__getitem__, placed))))
     for i, p in enumerate(ids):
         if oriented[i]:
             continue
@@ -1003,7 +1019,7 @@ def _resect_all(project, obs: ImageObservations, ground, centres_g, rotations_g,
                             f"and it sees {len(rows)} adjusted point(s) (at least {MIN_RESECTION_POINTS} to resect it)")
     sel = np.nonzero(have & oriented[obs.photo_index])[0]
     res = resect(obs.photo_index[sel], obs.xy_mm[sel], pts[sel], obs.focal_mm, start, obs.sigma_mm[sel])
-    stuck = [p for i, p in enumerate(ids) if oriented[i] and not res.converged[i]]
+    stuck = list(compress(ids, (oriented & ~res.converged).tolist()))
     if stuck:
         warnings.append(f"the resection of photo(s) {', '.join(stuck[:10])} reached its iteration cap of "
                         f"{res.iterations} without converging: check their measurements")
@@ -1064,6 +1080,26 @@ def not_located_lines(entries: list[dict], k: int) -> list[str]:
     return out
 
 
+def _point_residuals(project, obs, ground) -> tuple[list[PointResidual], list[PointResidual]]:
+    """The control and check points' residuals (adjusted or intersected minus given, m; NaN where a
+    coordinate is not given or not controlled) with their numbers of active rays, in ``ground``'s order."""
+    tested = {*CONTROL_ROLES, "check"}
+    sel = [(q, g) for q, g in ((q, project.points.get(q)) for q in ground) if g is not None and g.role in tested]
+    if not sel:
+        return [], []
+    rays = np.bincount(obs.point_index[obs.active], minlength=len(obs.point_ids))
+    ray_of = dict(zip(obs.point_ids, rays.tolist()))
+    given = np.array([(g.X, g.Y, g.Z) for _, g in sel], float)  # None -> NaN
+    d = np.array([ground[q] for q, _ in sel], float) - given
+    role = np.array([g.role for _, g in sel])
+    d[role == "horizontal", 2] = np.nan
+    d[role == "vertical", :2] = np.nan
+    ctrl_res, check_res = [], []
+    for (q, g), (dx, dy, dz) in zip(sel, d.tolist()):
+        (check_res if g.role == "check" else ctrl_res).append(PointResidual(q, g.role, dx, dy, dz, ray_of.get(q, 0)))
+    return ctrl_res, check_res
+
+
 def _report(project, obs, wrun: WindowRun, models, fits, ground, eo_ground, res_info, method, config, seconds,
             warnings) -> SolveReport:
     k = wrun.k
@@ -1108,24 +1144,10 @@ def _report(project, obs, wrun: WindowRun, models, fits, ground, eo_ground, res_
     warnings.extend(not_located_lines(wrun.not_located, k))
     residuals = ObservationResiduals(photo_of, point_of,
                                      v, w, r, flags, flagged, mdb)
-    roles = {q: project.point_role(q) for q in obs.point_ids}
-    for q in project.points:
-        if q not in roles:
-            roles[q] = project.point_role(q)
-    rays = np.bincount(obs.point_index[obs.active], minlength=len(obs.point_ids))
-    ray_of = dict(zip(obs.point_ids, rays))
-    ctrl_res, check_res = [], []
-    for q, x in ground.items():
-        g = project.points.get(q)
-        if g is None or not (g.role in CONTROL_ROLES or g.role == "check"):
-            continue
-        d = [np.nan if c is None else xi - c for xi, c in zip(x.tolist(), (g.X, g.Y, g.Z))]
-        if g.role == "horizontal":
-            d[2] = np.nan
-        if g.role == "vertical":
-            d[:2] = [np.nan, np.nan]
-        item = PointResidual(q, g.role, float(d[0]), float(d[1]), float(d[2]), int(ray_of.get(q, 0)))
-        (check_res if g.role == "check" else ctrl_res).append(item)
+    role = {q: g.role for q, g in project.points.items()}
+    roles = {q: role.get(q, "tie") for q in obs.point_ids}
+    roles.update((q, r) for q, r in role.items() if q not in roles)
+    ctrl_res, check_res = _point_residuals(project, obs, ground)
     vv = sum(w_.sigma0 ** 2 * w_.redundancy for w_ in wrun.windows if w_.redundancy > 0)
     red = sum(w_.redundancy for w_ in wrun.windows)
     sigma0 = float(np.sqrt(vv / red)) if red > 0 else float("nan")
