@@ -899,9 +899,9 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
         N = ne["N"]
         fin = np.isfinite(N).all(axis=(1, 2))
         N[~fin] = np.eye(F)
-        cond[wins], finite[wins] = np.where(fin, equilibrated_condition(N), np.inf), fin
         with np.errstate(all="ignore"):
             Qf[wins] = Qf_c = np.linalg.inv(N)
+        cond[wins], finite[wins] = np.where(fin, degenerate_condition(N, Qf_c), np.inf), fin
         q[rows] = _image_cofactors(cells, ne, Qf_c)
         v[rows], depth[rows], vv[wins] = cells.rows(ne["v"]), cells.rows(ne["depth"]), ne["vv"]
         Qp[pts_sel] = cells.points(ne["Qp"])
@@ -1082,6 +1082,22 @@ def equilibrated_condition(N: np.ndarray) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         out = ev.max(axis=-1) / ev.min(axis=-1)
     return np.where((d > 0).all(axis=-1), np.where(np.isnan(out), np.inf, out), np.inf)
+
+
+def degenerate_condition(N: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """``equilibrated_condition`` of the normal matrices ``N`` (batched) where it can reach
+    DEGENERATE_CONDITION, else an upper bound of it below that, from ``Q = N^-1``: for a positive definite
+    D N D (unit diagonal, F x F) lambda_max <= its trace F and 1 / lambda_min <= trace((D N D)^-1)
+    = sum_i Q_ii N_ii. The bound costs a few products; the eigenvalues are computed only where it is not
+    below the threshold (or not finite, as for a singular N)."""
+    dn = np.diagonal(N, axis1=-2, axis2=-1)
+    with np.errstate(all="ignore"):
+        bound = N.shape[-1] * (np.diagonal(Q, axis1=-2, axis2=-1) * dn).sum(axis=-1)
+        out = np.where(np.isfinite(bound) & (bound >= 1.0) & (dn > 0).all(axis=-1), bound, np.inf)
+    doubt = np.flatnonzero(~(out < DEGENERATE_CONDITION))
+    if len(doubt):
+        out[doubt] = equilibrated_condition(N[doubt])
+    return out
 
 
 ITERATION_CAP_ACCEPT = 1e-5  # at the iteration cap a window whose last change is below this (model units / rad) is kept
