@@ -80,6 +80,27 @@ def inv3_components(a00, a01, a02, a11, a12, a22) -> list[np.ndarray]:
     return [np.where(ok, c / det, 0.0) for c in cof]
 
 
+def cholesky3_components(a00, a01, a02, a11, a12, a22) -> list[np.ndarray]:
+    """The Cholesky factors R (A = R^T R, R upper triangular) of symmetric 3x3 blocks given by their six
+    elements (arrays of one shape): (r01, r02, r12, 1 / r00, 1 / r11, 1 / r22), the diagonal as reciprocals
+    (the solves multiply). All zeros where a block is singular by ``inv3``'s test (its inverse R^-1 R^-T is
+    then zero, as ``inv3_components`` gives)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        i00 = 1.0 / np.sqrt(a00)
+        r01, r02 = a01 * i00, a02 * i00
+        p1 = a11 - r01 * r01
+        i11 = 1.0 / np.sqrt(p1)
+        r12 = (a12 - r01 * r02) * i11
+        p2 = a22 - r02 * r02 - r12 * r12
+        i22 = 1.0 / np.sqrt(p2)
+        det = a00 * p1 * p2
+    scale = np.abs(a00)
+    for a in (a01, a02, a11, a12, a22):
+        scale = np.maximum(scale, np.abs(a))
+    ok = _regular(det, scale) & (a00 > 0) & (p1 > 0) & (p2 > 0)
+    return [np.where(ok, c, 0.0) for c in (r01, r02, r12, i00, i11, i22)]
+
+
 class GroupStack:
     """Sums of products ``A_i^T B_i`` over the rows i of every group as one batched matrix product: the
     rows of each group laid out in a zero-padded stack (n groups, largest group, ...), so the sums run

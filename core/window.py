@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import TripletError
-from .batched import inv3_components, skew
+from .batched import cholesky3_components, inv3_components, skew
 from .geometry import angles_from_matrix, collinearity_components, collinearity_jacobian, rotation_matrix
 from .observations import ImageObservations
 from .reliability import (INSEPARABLE_RHO, R_UNCHECKED, above_upper_bound, critical_value, global_test,
@@ -783,34 +783,39 @@ def _normals(cells: _Cells, eo: np.ndarray, pts: np.ndarray, final: bool = False
     Lp = L[:, :, 0].copy()
     for s_ in range(1, k):
         Lp += L[:, :, s_]
-    Q6 = inv3_components(Lp[0, 0], Lp[0, 1], Lp[0, 2], Lp[1, 1], Lp[1, 2], Lp[2, 2])
-    Qp = np.stack([Q6[0], Q6[1], Q6[2], Q6[1], Q6[3], Q6[4], Q6[2], Q6[4], Q6[5]]).reshape(3, 3, W, Pm)
-    # X = L_o N_pp^-1 for the free unknowns (F, 3, W, Pm), = -N_op N_pp^-1; the elimination sum_p X [L_o | -b_p]^T
-    # is one product per window, on copies of both laid out by window (one call each: a photo's (W, Pm) rows
-    # are short)
+    # the elimination sum_p N_op N_pp^-1 [N_po | -b_p] = G G^T with G = [L_o | -b_p] R^-1, N_pp = R^T R (Cholesky
+    # per point), G laid out by window (F + 1, 3 Pm) for one product per window; R^-1 applied row by row
+    R = cholesky3_components(Lp[0, 0], Lp[0, 1], Lp[0, 2], Lp[1, 1], Lp[1, 2], Lp[2, 2])
+    r01, r02, r12, i00, i11, i22 = R
     fs, fe = cells.free_slot, cells.free_element
-    Lu = np.empty((F + 1, 3, W, Pm))
-    for i in range(F):  # (a fancy index L[fe, :, fs] is slower)
-        Lu[i] = L[fe[i], :, fs[i]]
-    Lu[F] = Lp[6]
-    del L
-    X = np.empty((F, 3, W, Pm))
-    tmp = np.empty((3, W, Pm))
-    for i in range(F):
-        np.multiply(Lu[i, 0], Qp[0], out=X[i])
-        X[i] += np.multiply(Lu[i, 1], Qp[1], out=tmp)
-        X[i] += np.multiply(Lu[i, 2], Qp[2], out=tmp)
-    Xw = np.ascontiguousarray(X.transpose(2, 0, 1, 3))
-    Lw = np.ascontiguousarray(Lu.transpose(2, 0, 1, 3))
-    red = Xw.reshape(W, F, 3 * Pm) @ np.swapaxes(Lw.reshape(W, F + 1, 3 * Pm), 1, 2)  # (W, F, F + 1)
-    del Lw
+    G = np.empty((W, F + 1, 3, Pm))
+    tmp = np.empty((W, Pm))
+    for i in range(F + 1):
+        a = L[fe[i], :, fs[i]] if i < F else Lp[6]  # (a fancy index L[fe, :, fs] is slower)
+        g0, g1, g2 = G[:, i, 0], G[:, i, 1], G[:, i, 2]  # g R = a
+        np.multiply(a[0], i00, out=g0)
+        np.subtract(a[1], np.multiply(g0, r01, out=tmp), out=g1)
+        g1 *= i11
+        np.subtract(a[2], np.multiply(g0, r02, out=tmp), out=g2)
+        g2 -= np.multiply(g1, r12, out=tmp)
+        g2 *= i22
+    Gw = G.reshape(W, F + 1, 3 * Pm)
+    red = Gw[:, :F] @ np.swapaxes(Gw, 1, 2)  # (W, F, F + 1)
     diag = np.zeros((W, F, F))
     ia, ib = np.nonzero(fs[:, None] == fs[None, :])  # the pairs of unknowns of one photo
     diag[:, ia, ib] = Nd[fe[ia], fe[ib], fs[ia]].T
-    out.update(N=diag - red[:, :, :F], rhs=Nd[fe, 6, fs].T - red[:, :, F],
-               Qp=Qp, Lf=Lu[:F], nbp=Lp[6], vv=As[-1].sum(axis=0))
-    if final:  # for the statistics
-        out["X"] = X
+    out.update(N=diag - red[:, :, :F], rhs=Nd[fe, 6, fs].T - red[:, :, F], G=G, R=R, vv=As[-1].sum(axis=0))
+    if final:  # for the statistics: N_pp^-1 and X = L_o N_pp^-1 = -N_op N_pp^-1 (F, 3, W, Pm)
+        Q6 = inv3_components(Lp[0, 0], Lp[0, 1], Lp[0, 2], Lp[1, 1], Lp[1, 2], Lp[2, 2])
+        Qp = np.stack([Q6[0], Q6[1], Q6[2], Q6[1], Q6[3], Q6[4], Q6[2], Q6[4], Q6[5]]).reshape(3, 3, W, Pm)
+        X = np.empty((F, 3, W, Pm))
+        tmp = np.empty((3, W, Pm))
+        for i in range(F):
+            a = L[fe[i], :, fs[i]]
+            np.multiply(a[0], Qp[0], out=X[i])
+            X[i] += np.multiply(a[1], Qp[1], out=tmp)
+            X[i] += np.multiply(a[2], Qp[2], out=tmp)
+        out["Qp"], out["X"] = Qp, X
     return out
 
 
@@ -819,11 +824,16 @@ COVARIANCE_CHUNK = 256  # windows at a time in the model covariances
 
 
 def _point_step(ne: dict, d_free: np.ndarray) -> np.ndarray:
-    """The points' corrections (3, W, Pm) from the orientation's (W, F): N_pp^-1 (b_p - N_po d)."""
-    t = -ne["nbp"]
-    for a in range(d_free.shape[1]):
-        t += ne["Lf"][a] * d_free[:, a, None]
-    return (ne["Qp"] * t).sum(axis=1)
+    """The points' corrections (3, W, Pm) from the orientation's (W, F): N_pp^-1 (b_p - N_po d)
+    = R^-1 (G_o^T d - G_b^T) with ``_normals``' G = [L_o | -b_p] R^-1 (G_o its orientation rows, G_b the last)."""
+    G = ne["G"]
+    W, F1, _, Pm = G.shape
+    r01, r02, r12, i00, i11, i22 = ne["R"]
+    y = (d_free[:, None, :] @ G[:, :F1 - 1].reshape(W, F1 - 1, 3 * Pm)).reshape(W, 3, Pm) - G[:, -1]  # R^-T t
+    x2 = y[:, 2] * i22
+    x1 = (y[:, 1] - r12 * x2) * i11
+    x0 = (y[:, 0] - r01 * x1 - r02 * x2) * i00
+    return np.stack([x0, x1, x2])
 
 
 MAX_PADDING = 1.5  # the cells of one solve (windows x their most points) at most this many times their points
