@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import TripletError
-from .batched import cholesky3_components, inv3_components, skew
+from .batched import cholesky3_components, inv3_components, inverse_3x3_symmetric, skew
 from .geometry import angles_from_matrix, collinearity_components, collinearity_jacobian, rotation_matrix
 from .observations import ImageObservations
 from .reliability import (INSEPARABLE_RHO, R_UNCHECKED, above_upper_bound, critical_value, global_test,
@@ -1056,22 +1056,33 @@ def inner_datum_covariances(Qp: np.ndarray, X: np.ndarray, Q: np.ndarray, xyz: n
     H = np.zeros((W, Nn, 3, 7))
     H[..., 0] = x
     H[..., 1:4] = -skew(x)
-    H[..., 4:] = np.eye(3) * valid[..., None, None]
+    for a in range(3):
+        H[..., a, 4 + a] = valid
     Hn = H  # (W, Nn, 3, 7): every node's rows
     H = H.reshape(W, 3 * Nn, 7)
-    Ht = np.swapaxes(H, 1, 2)
-    HM = H @ np.linalg.inv(Ht @ H)  # S = I - HM H^T, the projection onto the inner datum
+    Ht = np.ascontiguousarray(np.swapaxes(H, 1, 2))
+    # M = H^T H is block diagonal for centred coordinates (sum x = 0, x x x = 0): sum |x|^2, sum (|x|^2 I - x x^T)
+    # and n I, inverted block by block
+    sq = (x * x).sum(axis=(1, 2))
+    Minv = np.zeros((W, 7, 7))
+    Minv[:, 0, 0] = 1.0 / sq
+    Minv[:, 1:4, 1:4] = inverse_3x3_symmetric(sq[:, None, None] * np.eye(3) - np.swapaxes(x, 1, 2) @ x)[0]
+    Minv[:, 4:, 4:] = np.eye(3) / valid.sum(axis=1)[:, None, None]
+    HM = H @ Minv  # S = I - HM H^T, the projection onto the inner datum
     HMn = HM.reshape(W, Nn, 3, 7)
     # S C S^T = (S F) Q (S F)^T + S D S^T, D block diagonal: only the 3 x 3 diagonal blocks
     SF = F - HM @ (Ht @ F)
     SFQ = (SF @ Q).reshape(W, Nn, 3, Fn)
     CS = SFQ @ np.swapaxes(SF.reshape(W, Nn, 3, Fn), 2, 3)
-    D = np.zeros((W, Nn, 3, 3))
-    D[:, :Pm] = Qp
-    HtD = np.swapaxes(Hn, 2, 3) @ D  # (W, Nn, 7, 3)
-    TD = np.swapaxes(HtD, 1, 2).reshape(W, 7, 3 * Nn) @ H  # H^T D H
-    HMHtD = HMn @ HtD
-    CS += D - HMHtD - np.swapaxes(HMHtD, 2, 3) + (HM @ TD).reshape(W, Nn, 3, 7) @ np.swapaxes(HMn, 2, 3)
+    # S D S^T's blocks: D_i - G_i Y_i - (G_i Y_i)^T + G_i T G_i^T (G = HM, Y_i = H_i^T D_i, T = H^T D H) = D_i + Z_i
+    # + Z_i^T with Z_i = G_i (T G_i^T / 2 - Y_i); D is the points' blocks (0 at the centres)
+    Y = np.zeros((W, Nn, 7, 3))
+    Y[:, :Pm] = np.swapaxes(Hn[:, :Pm], 2, 3) @ Qp
+    T = np.swapaxes(Y, 1, 2).reshape(W, 7, 3 * Nn) @ H
+    V = 0.5 * np.swapaxes((T @ np.swapaxes(HM, 1, 2)).reshape(W, 7, Nn, 3), 1, 2) - Y
+    Z = HMn @ V
+    CS += Z + np.swapaxes(Z, 2, 3)
+    CS[:, :Pm] += Qp
     return CS
 
 

@@ -20,3 +20,47 @@ def test_degenerate_condition_bounds_the_condition_and_is_exact_where_it_matters
     np.testing.assert_allclose(fast[near], exact[near])
     assert (fast[10:] >= exact[10:] * (1 - 1e-12)).all() and (fast[10:] < 11 * 11 * exact[10:]).all()
     assert ((fast > wm.DEGENERATE_CONDITION) == (exact > wm.DEGENERATE_CONDITION)).all()
+
+
+def test_inner_datum_covariances_match_the_dense_s_transformation():
+    """inner_datum_covariances (block-diagonal H^T H of the centred nodes, the points' blocks by one product per
+    node): the 3 x 3 diagonal blocks of the dense S C S^T, S = I - H (H^T H)^-1 H^T, over the valid nodes."""
+    rng = np.random.default_rng(7)
+    W, Pm, k = 3, 6, 3
+    free = np.flatnonzero(~wm.datum_mask(k).ravel())
+    Fn, Nn = len(free), Pm + k
+    B = rng.normal(size=(W, Pm, 3, 5))
+    Qp = B @ np.swapaxes(B, 2, 3) / 5  # the points' own blocks, symmetric positive definite
+    X = rng.normal(size=(W, Pm, Fn, 3))
+    A = rng.normal(size=(W, 2 * Fn, Fn))
+    Q = np.swapaxes(A, 1, 2) @ A / Fn
+    xyz = rng.normal(size=(W, Nn, 3)) + np.array([0.0, 0.0, -2.5])
+    valid = np.ones((W, Nn), bool)
+    valid[1, 4:Pm] = False  # a window with fewer points: padded
+    Qp[~valid[:, :Pm]] = 0.0
+    X[~valid[:, :Pm]] = 0.0
+    out = wm.inner_datum_covariances(Qp, X, Q, xyz, valid, free)
+    for w in range(W):
+        nodes = np.flatnonzero(valid[w])
+        F = np.zeros((Nn, 3, Fn))
+        F[:Pm] = -np.swapaxes(X[w], 1, 2)
+        for i, u in enumerate(free):
+            if u % 6 < 3:
+                F[Pm + u // 6, u % 6, i] = -1.0
+        F = F[nodes].reshape(-1, Fn)
+        D = np.zeros((len(nodes) * 3, len(nodes) * 3))
+        for j, nd in enumerate(nodes):
+            if nd < Pm:
+                D[3 * j:3 * j + 3, 3 * j:3 * j + 3] = Qp[w, nd]
+        C = D + F @ Q[w] @ F.T
+        x = xyz[w, nodes] - xyz[w, nodes].mean(axis=0)
+        H = np.zeros((len(nodes), 3, 7))
+        H[:, :, 0] = x
+        H[:, :, 1:4] = -wm.skew(x)
+        H[:, :, 4:] = np.eye(3)
+        H = H.reshape(-1, 7)
+        S = np.eye(len(H)) - H @ np.linalg.solve(H.T @ H, H.T)
+        SCS = S @ C @ S.T
+        for j, nd in enumerate(nodes):
+            ref = SCS[3 * j:3 * j + 3, 3 * j:3 * j + 3]
+            np.testing.assert_allclose(out[w, nd], ref, rtol=1e-9, atol=1e-12 * np.abs(SCS).max())
