@@ -68,23 +68,11 @@ def inv3(m: np.ndarray) -> np.ndarray:
     return inv
 
 
-def inv3_components(a00, a01, a02, a11, a12, a22) -> list[np.ndarray]:
-    """``inv3`` on blocks given by their six elements (arrays of one shape, e.g. one per point): the six
-    elements (00, 01, 02, 11, 12, 22) of the inverses, zeros where a block is singular (the same test)."""
-    cof, det = _cofactors(a00, a01, a02, a11, a12, a22)
-    scale = np.abs(a00)
-    for a in (a01, a02, a11, a12, a22):
-        scale = np.maximum(scale, np.abs(a))
-    ok = _regular(det, scale)
-    det = np.where(ok, det, 1.0)
-    return [np.where(ok, c / det, 0.0) for c in cof]
-
-
 def cholesky3_components(a00, a01, a02, a11, a12, a22) -> list[np.ndarray]:
     """The Cholesky factors R (A = R^T R, R upper triangular) of symmetric 3x3 blocks given by their six
     elements (arrays of one shape): (r01, r02, r12, 1 / r00, 1 / r11, 1 / r22), the diagonal as reciprocals
     (the solves multiply). All zeros where a block is singular by ``inv3``'s test (its inverse R^-1 R^-T is
-    then zero, as ``inv3_components`` gives)."""
+    then zero, as ``inv3`` gives)."""
     with np.errstate(divide="ignore", invalid="ignore"):
         i00 = 1.0 / np.sqrt(a00)
         r01, r02 = a01 * i00, a02 * i00

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import TripletError
-from .batched import cholesky3_components, inv3_components, inverse_3x3_symmetric, skew
+from .batched import cholesky3_components, inverse_3x3_symmetric, skew
 from .geometry import angles_from_matrix, collinearity_components, collinearity_jacobian, rotation_matrix
 from .observations import ImageObservations
 from .reliability import (INSEPARABLE_RHO, R_UNCHECKED, above_upper_bound, critical_value, global_test,
@@ -805,16 +805,20 @@ def _normals(cells: _Cells, eo: np.ndarray, pts: np.ndarray, final: bool = False
     ia, ib = np.nonzero(fs[:, None] == fs[None, :])  # the pairs of unknowns of one photo
     diag[:, ia, ib] = Nd[fe[ia], fe[ib], fs[ia]].T
     out.update(N=diag - red[:, :, :F], rhs=Nd[fe, 6, fs].T - red[:, :, F], G=G, R=R, vv=As[-1].sum(axis=0))
-    if final:  # for the statistics: N_pp^-1 and X = L_o N_pp^-1 = -N_op N_pp^-1 (F, 3, W, Pm)
-        Q6 = inv3_components(Lp[0, 0], Lp[0, 1], Lp[0, 2], Lp[1, 1], Lp[1, 2], Lp[2, 2])
-        Qp = np.stack([Q6[0], Q6[1], Q6[2], Q6[1], Q6[3], Q6[4], Q6[2], Q6[4], Q6[5]]).reshape(3, 3, W, Pm)
-        X = np.empty((F, 3, W, Pm))
-        tmp = np.empty((3, W, Pm))
+    if final:  # for the statistics: N_pp^-1 = U U^T (U = R^-1) and X = L_o N_pp^-1 = G R^-T = -N_op N_pp^-1
+        u01, u12 = -r01 * i00 * i11, -r12 * i11 * i22
+        u02 = -(r02 * i00 + r12 * u01) * i22
+        q01, q02, q12 = u01 * i11 + u02 * u12, u02 * i22, u12 * i22
+        Qp = np.stack([i00 * i00 + u01 * u01 + u02 * u02, q01, q02, q01, i11 * i11 + u12 * u12, q12,
+                       q02, q12, i22 * i22]).reshape(3, 3, W, Pm)
+        X = np.empty((F, 3, W, Pm))  # x R^T = g, row by row
         for i in range(F):
-            a = L[fe[i], :, fs[i]]
-            np.multiply(a[0], Qp[0], out=X[i])
-            X[i] += np.multiply(a[1], Qp[1], out=tmp)
-            X[i] += np.multiply(a[2], Qp[2], out=tmp)
+            g0, g1, g2 = G[:, i, 0], G[:, i, 1], G[:, i, 2]
+            np.multiply(g2, i22, out=X[i, 2])
+            np.subtract(g1, r12 * X[i, 2], out=X[i, 1])
+            X[i, 1] *= i11
+            np.subtract(g0, r01 * X[i, 1] + r02 * X[i, 2], out=X[i, 0])
+            X[i, 0] *= i00
         out["Qp"], out["X"] = Qp, X
     return out
 

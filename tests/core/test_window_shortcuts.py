@@ -64,3 +64,24 @@ def test_inner_datum_covariances_match_the_dense_s_transformation():
         for j, nd in enumerate(nodes):
             ref = SCS[3 * j:3 * j + 3, 3 * j:3 * j + 3]
             np.testing.assert_allclose(out[w, nd], ref, rtol=1e-9, atol=1e-12 * np.abs(SCS).max())
+
+
+def test_cholesky3_components_factor_regular_blocks_and_zero_singular_ones():
+    """cholesky3_components: R^T R = A on positive definite blocks; a block of one ray (rank 2) gives zeros, as
+    inv3 does."""
+    from triplet_at.core.batched import cholesky3_components, inv3
+
+    rng = np.random.default_rng(3)
+    B = rng.normal(size=(50, 3, 4))
+    A = B @ np.swapaxes(B, 1, 2)
+    A[:5] = np.einsum("ni,nj->nij", B[:5, :, 0], B[:5, :, 0]) + np.einsum("ni,nj->nij", B[:5, :, 1], B[:5, :, 1])
+    r01, r02, r12, i00, i11, i22 = cholesky3_components(A[:, 0, 0], A[:, 0, 1], A[:, 0, 2], A[:, 1, 1], A[:, 1, 2],
+                                                        A[:, 2, 2])
+    with np.errstate(divide="ignore"):
+        R = np.zeros((50, 3, 3))
+        R[:, 0, 0], R[:, 1, 1], R[:, 2, 2] = 1 / i00, 1 / i11, 1 / i22
+    R[:, 0, 1], R[:, 0, 2], R[:, 1, 2] = r01, r02, r12
+    np.testing.assert_allclose(np.swapaxes(R[5:], 1, 2) @ R[5:], A[5:], rtol=1e-12, atol=1e-12 * np.abs(A).max())
+    assert (inv3(A[:5]) == 0).all()
+    for c in (r01, r02, r12, i00, i11, i22):
+        assert (c[:5] == 0).all() and (c[5:] != 0).all()
