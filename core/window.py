@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import TripletError
-from .batched import inv3_components, skew
+from .batched import cholesky3_components, inverse_3x3_symmetric, skew
 from .geometry import angles_from_matrix, collinearity_components, collinearity_jacobian, rotation_matrix
 from .observations import ImageObservations
 from .reliability import (INSEPARABLE_RHO, R_UNCHECKED, above_upper_bound, critical_value, global_test,
@@ -783,34 +783,43 @@ def _normals(cells: _Cells, eo: np.ndarray, pts: np.ndarray, final: bool = False
     Lp = L[:, :, 0].copy()
     for s_ in range(1, k):
         Lp += L[:, :, s_]
-    Q6 = inv3_components(Lp[0, 0], Lp[0, 1], Lp[0, 2], Lp[1, 1], Lp[1, 2], Lp[2, 2])
-    Qp = np.stack([Q6[0], Q6[1], Q6[2], Q6[1], Q6[3], Q6[4], Q6[2], Q6[4], Q6[5]]).reshape(3, 3, W, Pm)
-    # X = L_o N_pp^-1 for the free unknowns (F, 3, W, Pm), = -N_op N_pp^-1; the elimination sum_p X [L_o | -b_p]^T
-    # is one product per window, on copies of both laid out by window (one call each: a photo's (W, Pm) rows
-    # are short)
+    # the elimination sum_p N_op N_pp^-1 [N_po | -b_p] = G G^T with G = [L_o | -b_p] R^-1, N_pp = R^T R (Cholesky
+    # per point), G laid out by window (F + 1, 3 Pm) for one product per window; R^-1 applied row by row
+    R = cholesky3_components(Lp[0, 0], Lp[0, 1], Lp[0, 2], Lp[1, 1], Lp[1, 2], Lp[2, 2])
+    r01, r02, r12, i00, i11, i22 = R
     fs, fe = cells.free_slot, cells.free_element
-    Lu = np.empty((F + 1, 3, W, Pm))
-    for i in range(F):  # (a fancy index L[fe, :, fs] is slower)
-        Lu[i] = L[fe[i], :, fs[i]]
-    Lu[F] = Lp[6]
-    del L
-    X = np.empty((F, 3, W, Pm))
-    tmp = np.empty((3, W, Pm))
-    for i in range(F):
-        np.multiply(Lu[i, 0], Qp[0], out=X[i])
-        X[i] += np.multiply(Lu[i, 1], Qp[1], out=tmp)
-        X[i] += np.multiply(Lu[i, 2], Qp[2], out=tmp)
-    Xw = np.ascontiguousarray(X.transpose(2, 0, 1, 3))
-    Lw = np.ascontiguousarray(Lu.transpose(2, 0, 1, 3))
-    red = Xw.reshape(W, F, 3 * Pm) @ np.swapaxes(Lw.reshape(W, F + 1, 3 * Pm), 1, 2)  # (W, F, F + 1)
-    del Lw
+    G = np.empty((W, F + 1, 3, Pm))
+    tmp = np.empty((W, Pm))
+    for i in range(F + 1):
+        a = L[fe[i], :, fs[i]] if i < F else Lp[6]  # (a fancy index L[fe, :, fs] is slower)
+        g0, g1, g2 = G[:, i, 0], G[:, i, 1], G[:, i, 2]  # g R = a
+        np.multiply(a[0], i00, out=g0)
+        np.subtract(a[1], np.multiply(g0, r01, out=tmp), out=g1)
+        g1 *= i11
+        np.subtract(a[2], np.multiply(g0, r02, out=tmp), out=g2)
+        g2 -= np.multiply(g1, r12, out=tmp)
+        g2 *= i22
+    Gw = G.reshape(W, F + 1, 3 * Pm)
+    red = Gw[:, :F] @ np.swapaxes(Gw, 1, 2)  # (W, F, F + 1)
     diag = np.zeros((W, F, F))
     ia, ib = np.nonzero(fs[:, None] == fs[None, :])  # the pairs of unknowns of one photo
     diag[:, ia, ib] = Nd[fe[ia], fe[ib], fs[ia]].T
-    out.update(N=diag - red[:, :, :F], rhs=Nd[fe, 6, fs].T - red[:, :, F],
-               Qp=Qp, Lf=Lu[:F], nbp=Lp[6], vv=As[-1].sum(axis=0))
-    if final:  # for the statistics
-        out["X"] = X
+    out.update(N=diag - red[:, :, :F], rhs=Nd[fe, 6, fs].T - red[:, :, F], G=G, R=R, vv=As[-1].sum(axis=0))
+    if final:  # for the statistics: N_pp^-1 = U U^T (U = R^-1) and X = L_o N_pp^-1 = G R^-T = -N_op N_pp^-1
+        u01, u12 = -r01 * i00 * i11, -r12 * i11 * i22
+        u02 = -(r02 * i00 + r12 * u01) * i22
+        q01, q02, q12 = u01 * i11 + u02 * u12, u02 * i22, u12 * i22
+        Qp = np.stack([i00 * i00 + u01 * u01 + u02 * u02, q01, q02, q01, i11 * i11 + u12 * u12, q12,
+                       q02, q12, i22 * i22]).reshape(3, 3, W, Pm)
+        X = np.empty((F, 3, W, Pm))  # x R^T = g, row by row
+        for i in range(F):
+            g0, g1, g2 = G[:, i, 0], G[:, i, 1], G[:, i, 2]
+            np.multiply(g2, i22, out=X[i, 2])
+            np.subtract(g1, r12 * X[i, 2], out=X[i, 1])
+            X[i, 1] *= i11
+            np.subtract(g0, r01 * X[i, 1] + r02 * X[i, 2], out=X[i, 0])
+            X[i, 0] *= i00
+        out["Qp"], out["X"] = Qp, X
     return out
 
 
@@ -819,11 +828,16 @@ COVARIANCE_CHUNK = 256  # windows at a time in the model covariances
 
 
 def _point_step(ne: dict, d_free: np.ndarray) -> np.ndarray:
-    """The points' corrections (3, W, Pm) from the orientation's (W, F): N_pp^-1 (b_p - N_po d)."""
-    t = -ne["nbp"]
-    for a in range(d_free.shape[1]):
-        t += ne["Lf"][a] * d_free[:, a, None]
-    return (ne["Qp"] * t).sum(axis=1)
+    """The points' corrections (3, W, Pm) from the orientation's (W, F): N_pp^-1 (b_p - N_po d)
+    = R^-1 (G_o^T d - G_b^T) with ``_normals``' G = [L_o | -b_p] R^-1 (G_o its orientation rows, G_b the last)."""
+    G = ne["G"]
+    W, F1, _, Pm = G.shape
+    r01, r02, r12, i00, i11, i22 = ne["R"]
+    y = (d_free[:, None, :] @ G[:, :F1 - 1].reshape(W, F1 - 1, 3 * Pm)).reshape(W, 3, Pm) - G[:, -1]  # R^-T t
+    x2 = y[:, 2] * i22
+    x1 = (y[:, 1] - r12 * x2) * i11
+    x0 = (y[:, 0] - r01 * x1 - r02 * x2) * i00
+    return np.stack([x0, x1, x2])
 
 
 MAX_PADDING = 1.5  # the cells of one solve (windows x their most points) at most this many times their points
@@ -899,9 +913,9 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
         N = ne["N"]
         fin = np.isfinite(N).all(axis=(1, 2))
         N[~fin] = np.eye(F)
-        cond[wins], finite[wins] = np.where(fin, equilibrated_condition(N), np.inf), fin
         with np.errstate(all="ignore"):
             Qf[wins] = Qf_c = np.linalg.inv(N)
+        cond[wins], finite[wins] = np.where(fin, degenerate_condition(N, Qf_c), np.inf), fin
         q[rows] = _image_cofactors(cells, ne, Qf_c)
         v[rows], depth[rows], vv[wins] = cells.rows(ne["v"]), cells.rows(ne["depth"]), ne["vv"]
         Qp[pts_sel] = cells.points(ne["Qp"])
@@ -1046,22 +1060,33 @@ def inner_datum_covariances(Qp: np.ndarray, X: np.ndarray, Q: np.ndarray, xyz: n
     H = np.zeros((W, Nn, 3, 7))
     H[..., 0] = x
     H[..., 1:4] = -skew(x)
-    H[..., 4:] = np.eye(3) * valid[..., None, None]
+    for a in range(3):
+        H[..., a, 4 + a] = valid
     Hn = H  # (W, Nn, 3, 7): every node's rows
     H = H.reshape(W, 3 * Nn, 7)
-    Ht = np.swapaxes(H, 1, 2)
-    HM = H @ np.linalg.inv(Ht @ H)  # S = I - HM H^T, the projection onto the inner datum
+    Ht = np.ascontiguousarray(np.swapaxes(H, 1, 2))
+    # M = H^T H is block diagonal for centred coordinates (sum x = 0, x x x = 0): sum |x|^2, sum (|x|^2 I - x x^T)
+    # and n I, inverted block by block
+    sq = (x * x).sum(axis=(1, 2))
+    Minv = np.zeros((W, 7, 7))
+    Minv[:, 0, 0] = 1.0 / sq
+    Minv[:, 1:4, 1:4] = inverse_3x3_symmetric(sq[:, None, None] * np.eye(3) - np.swapaxes(x, 1, 2) @ x)[0]
+    Minv[:, 4:, 4:] = np.eye(3) / valid.sum(axis=1)[:, None, None]
+    HM = H @ Minv  # S = I - HM H^T, the projection onto the inner datum
     HMn = HM.reshape(W, Nn, 3, 7)
     # S C S^T = (S F) Q (S F)^T + S D S^T, D block diagonal: only the 3 x 3 diagonal blocks
     SF = F - HM @ (Ht @ F)
     SFQ = (SF @ Q).reshape(W, Nn, 3, Fn)
     CS = SFQ @ np.swapaxes(SF.reshape(W, Nn, 3, Fn), 2, 3)
-    D = np.zeros((W, Nn, 3, 3))
-    D[:, :Pm] = Qp
-    HtD = np.swapaxes(Hn, 2, 3) @ D  # (W, Nn, 7, 3)
-    TD = np.swapaxes(HtD, 1, 2).reshape(W, 7, 3 * Nn) @ H  # H^T D H
-    HMHtD = HMn @ HtD
-    CS += D - HMHtD - np.swapaxes(HMHtD, 2, 3) + (HM @ TD).reshape(W, Nn, 3, 7) @ np.swapaxes(HMn, 2, 3)
+    # S D S^T's blocks: D_i - G_i Y_i - (G_i Y_i)^T + G_i T G_i^T (G = HM, Y_i = H_i^T D_i, T = H^T D H) = D_i + Z_i
+    # + Z_i^T with Z_i = G_i (T G_i^T / 2 - Y_i); D is the points' blocks (0 at the centres)
+    Y = np.zeros((W, Nn, 7, 3))
+    Y[:, :Pm] = np.swapaxes(Hn[:, :Pm], 2, 3) @ Qp
+    T = np.swapaxes(Y, 1, 2).reshape(W, 7, 3 * Nn) @ H
+    V = 0.5 * np.swapaxes((T @ np.swapaxes(HM, 1, 2)).reshape(W, 7, Nn, 3), 1, 2) - Y
+    Z = HMn @ V
+    CS += Z + np.swapaxes(Z, 2, 3)
+    CS[:, :Pm] += Qp
     return CS
 
 
@@ -1082,6 +1107,22 @@ def equilibrated_condition(N: np.ndarray) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         out = ev.max(axis=-1) / ev.min(axis=-1)
     return np.where((d > 0).all(axis=-1), np.where(np.isnan(out), np.inf, out), np.inf)
+
+
+def degenerate_condition(N: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """``equilibrated_condition`` of the normal matrices ``N`` (batched) where it can reach
+    DEGENERATE_CONDITION, else an upper bound of it below that, from ``Q = N^-1``: for a positive definite
+    D N D (unit diagonal, F x F) lambda_max <= its trace F and 1 / lambda_min <= trace((D N D)^-1)
+    = sum_i Q_ii N_ii. The bound costs a few products; the eigenvalues are computed only where it is not
+    below the threshold (or not finite, as for a singular N)."""
+    dn = np.diagonal(N, axis1=-2, axis2=-1)
+    with np.errstate(all="ignore"):
+        bound = N.shape[-1] * (np.diagonal(Q, axis1=-2, axis2=-1) * dn).sum(axis=-1)
+        out = np.where(np.isfinite(bound) & (bound >= 1.0) & (dn > 0).all(axis=-1), bound, np.inf)
+    doubt = np.flatnonzero(~(out < DEGENERATE_CONDITION))
+    if len(doubt):
+        out[doubt] = equilibrated_condition(N[doubt])
+    return out
 
 
 ITERATION_CAP_ACCEPT = 1e-5  # at the iteration cap a window whose last change is below this (model units / rad) is kept
