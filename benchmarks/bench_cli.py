@@ -13,7 +13,7 @@ lays out blocks and strips: 60 % forward / 30 % side overlap, alternating flight
 image noise, surveyed control with noise at its sigma; with ``--start approx``, the default, every
 photo has an approximate orientation as from GNSS/INS) into ``--folder`` and reused while they exist.
 
-For every case it prints
+The package's bytecode is compiled first (``compileall``), as an installed wheel has it. For every case it prints
 
 * the whole process, from outside: several runs after a warm-up, min / median / max of the CPU and
   wall seconds and the peak memory of every finished child (its resource usage; quote the median);
@@ -274,6 +274,10 @@ def main():
         ap.error(f"unknown case(s) {', '.join(unknown)} (one of {', '.join(CASES)})")
     threads = os.environ.get("OPENBLAS_NUM_THREADS", "1 (the command's choice for the bundle)")
     method = args.method
+    # the program's bytecode, as pip writes it when it installs the wheel: where PYTHONDONTWRITEBYTECODE is set
+    # (this workplace) an editable tree would otherwise be compiled again by every run (0.1-0.3 s of each)
+    subprocess.run([sys.executable, "-m", "compileall", "-q", *(str(ROOT / d) for d in ("core", "app", "triplet_at"))],
+                   check=True)
     print(f"triplet-at solve --method {method}, whole process; start {args.start}; OpenBLAS threads {threads}")
     for name in names:
         path = project_file(Path(args.folder), name, args.seed, args.start, args.rewrite)
