@@ -118,31 +118,36 @@ def test_a_principal_point_typed_as_the_certificate_gives_it_is_refused_with_the
     assert cam.principal_point_mm == (26.577, -38.811)
 
 
-def test_the_camera_dock_refuses_a_principal_point_outside_the_image(window, qtbot):
-    """The same slip in the Camera dock's field: not applied, the reason under the dock."""
+def _camera_dock_with_strasbourg(window):
+    """The Camera dock showing the Strasbourg camera, put into the document as one command; (panel, camera id)."""
+    from triplet_at.app.gui.docks.camera import CameraPanel
     from triplet_at.core.commands import SetCamera
     from triplet_at.core.samples import strasbourg_camera
 
-    c = window.controller
     cam = strasbourg_camera()
-    assert c.push(SetCamera(cam.id, cam))
-    from triplet_at.app.gui.docks.camera import CameraPanel
-
+    assert window.controller.push(SetCamera(cam.id, cam))
     panel = window.findChild(CameraPanel)
     panel.reload_cameras()
+    return panel, cam.id
+
+
+def test_the_camera_dock_refuses_a_principal_point_outside_the_image(window, qtbot):
+    """The same slip in the Camera dock's field: not applied, the reason under the dock."""
+    c = window.controller
+    panel, cam_id = _camera_dock_with_strasbourg(window)
     edit = panel.edits["ppy"]
     edit.setFocus()
     edit.selectAll()
     qtbot.keyClicks(edit, "38.811")
     qtbot.keyClick(edit, Qt.Key.Key_Return)
-    assert c.project.cameras[cam.id].principal_point_mm == (26.577, -38.811)
+    assert c.project.cameras[cam_id].principal_point_mm == (26.577, -38.811)
     assert "did you mean -38.811?" in panel.status.text()
     assert edit.text() == "-38.811"
     assert panel.status.isVisible() and panel.status.y() < panel.fiducials.y()  # under the fields, not below the fold
     edit.selectAll()
     qtbot.keyClicks(edit, "-38.9")
     qtbot.keyClick(edit, Qt.Key.Key_Return)
-    assert c.project.cameras[cam.id].principal_point_mm == (26.577, -38.9)
+    assert c.project.cameras[cam_id].principal_point_mm == (26.577, -38.9)
     assert panel.status.text() == ""
 
 
@@ -315,16 +320,8 @@ def test_the_strip_order_says_one_photo_and_how_to_start_a_strip(window, qtbot):
 def test_the_camera_dock_gives_the_pixel_size_in_micrometres(window, qtbot):
     """The wizard's camera page asks the pixel size in µm (6), the Camera dock showed it in mm (0.006): one unit,
     µm, in both; retyping the same value makes no undo step."""
-    from triplet_at.core.commands import SetCamera
-    from triplet_at.core.samples import strasbourg_camera
-
-    from triplet_at.app.gui.docks.camera import CameraPanel
-
     c = window.controller
-    cam = strasbourg_camera()
-    assert c.push(SetCamera(cam.id, cam))
-    panel = window.findChild(CameraPanel)
-    panel.reload_cameras()
+    panel, cam_id = _camera_dock_with_strasbourg(window)
     edit = panel.edits["pixel"]
     assert edit.text() == "6"
     steps = c.stack.count()
@@ -333,7 +330,7 @@ def test_the_camera_dock_gives_the_pixel_size_in_micrometres(window, qtbot):
         edit.selectAll()
         qtbot.keyClicks(edit, text)
         qtbot.keyClick(edit, Qt.Key.Key_Return)
-        assert c.project.cameras[cam.id].pixel_size_mm == pytest.approx(expected)
+        assert c.project.cameras[cam_id].pixel_size_mm == pytest.approx(expected)
     assert c.stack.count() == steps + 1
 
 
