@@ -772,42 +772,21 @@ def _choose_test(requested: str, gt) -> tuple[str, str]:
     if gt.passed:
         return "w", f"{state}: Baarda's w-test with the a-priori sigma"
     if reliability.round_test(gt) == "w":
-        return "w", f"{state}: {_PESSIMISTIC}"
+        return "w", f"{state}: {reliability.PESSIMISTIC_SIGMA0}"
     return "tau", f"{state}: Pope's tau-test with the estimated sigma0"
-
-
-_PESSIMISTIC = ("sigma0 is below the lower bound (the a-priori sigma is pessimistic), so Baarda's w-test with the "
-                "a-priori sigma, which then removes less rather than more")
 
 
 def _auto_reason(gt0, gt1, per_test: dict) -> str:
     """Why "auto" snooping used the tests it used: the global test before, the removals by test, and after."""
-    def sigma0_line(gt):
-        return (f"sigma0 {gt.sigma0:.3f}" + (f", the data suggest an image sigma of {gt.suggested_sigma_image_um:.2f} "
-                                             "um" if gt.suggested_sigma_image_um and not gt.passed else ""))
-
-    text = (f"the global test, re-run every round, {'accepts' if gt0.passed else 'rejects'} the a-priori sigma "
-            f"before snooping (sigma0 {gt0.sigma0:.3f})")
-    used = []
-    if per_test.get("tau"):
-        used.append(f"Pope's tau-test with the estimated sigma0 while it rejected it as too optimistic "
-                    f"({per_test['tau']} removed)")
-    if per_test.get("w"):
-        used.append(f"Baarda's w-test with the a-priori sigma while it did not ({per_test['w']} removed)")
-    text += "; " + ("; ".join(used) if used else "no observation failed its test")
-    if gt1 is None:
-        return text
-    if gt1.passed:
-        return text + f"; after snooping it accepts the a-priori sigma ({sigma0_line(gt1)})"
-    if reliability.round_test(gt1) == "tau":
-        return text + (f"; after snooping it still rejects the a-priori sigma ({sigma0_line(gt1)}): the a-priori "
-                       "sigma looks too optimistic, so Pope's tau-test with the estimated sigma0 judged the "
-                       "observations by the precision the data show")
-    text += f"; after snooping {sigma0_line(gt1)}: {_PESSIMISTIC}"
-    if gt1.suggested_sigma_image_um:
-        text += (f" (and misses blunders it would find with the image sigma the data suggest, "
-                 f"{gt1.suggested_sigma_image_um:.2f} um: solve again with it to test at that precision)")
-    return text
+    before = (f"the global test, re-run every round, {'accepts' if gt0.passed else 'rejects'} the a-priori sigma "
+              f"before snooping (sigma0 {gt0.sigma0:.3f})")
+    after = None
+    if gt1 is not None:
+        after = f"sigma0 {gt1.sigma0:.3f}" + (f", the data suggest an image sigma of {gt1.suggested_sigma_image_um:.2f} "
+                                             "um" if gt1.suggested_sigma_image_um and not gt1.passed else "")
+    return reliability.auto_snooping_reason(
+        before, per_test, "Pope's tau-test with the estimated sigma0 while it rejected it as too optimistic", gt1, "it",
+        after, "Pope's tau-test with the estimated sigma0")
 
 
 def _critical(test: str, alpha: float, redundancy: int) -> float:

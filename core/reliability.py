@@ -138,3 +138,33 @@ def round_test(gt) -> str:
     the residuals, and sigma0 falls further). ``above_upper_bound`` gives it for many adjustments at once.
     """
     return "tau" if gt is not None and bool(above_upper_bound(gt.sigma0, gt.redundancy, gt.alpha)) else "w"
+
+
+PESSIMISTIC_SIGMA0 = ("sigma0 is below the lower bound (the a-priori sigma is pessimistic), so Baarda's w-test with "
+                      "the a-priori sigma, which then removes less rather than more")
+
+
+def auto_snooping_reason(before: str, removed_by_test: dict, tau_used: str, gt1, subject: str, after: str,
+                         tau_judged: str) -> str:
+    """Why "auto" snooping used the tests it used, as the bundle and the windows say it: ``before`` (the global
+    test before snooping), the removals by test (``tau_used``: how the tau-test judged while the global test
+    rejected the a-priori sigma), and what ``subject`` (the global test after) says, ``after`` its figures;
+    ``tau_judged`` names the tau-test where the a-priori sigma still looks optimistic."""
+    used = []
+    if removed_by_test.get("tau"):
+        used.append(f"{tau_used} ({removed_by_test['tau']} removed)")
+    if removed_by_test.get("w"):
+        used.append(f"Baarda's w-test with the a-priori sigma while it did not ({removed_by_test['w']} removed)")
+    text = before + "; " + ("; ".join(used) if used else "no observation failed its test")
+    if gt1 is None:
+        return text
+    if gt1.passed:
+        return text + f"; after snooping {subject} accepts the a-priori sigma ({after})"
+    if round_test(gt1) == "tau":
+        return text + (f"; after snooping {subject} still rejects the a-priori sigma ({after}): the a-priori sigma "
+                       f"looks too optimistic, so {tau_judged} judged the observations by the precision the data show")
+    text += f"; after snooping {after}: {PESSIMISTIC_SIGMA0}"
+    if gt1.suggested_sigma_image_um:
+        text += (f" (and misses blunders it would find with the image sigma the data suggest, "
+                 f"{gt1.suggested_sigma_image_um:.2f} um: solve again with it to test at that precision)")
+    return text

@@ -22,7 +22,7 @@ import scipy.sparse as sp
 from .geometry import angles_from_matrix, rotation_matrix
 from .model import CONTROL_ROLES, ExteriorOrientation, Project
 from .observations import ImageObservations, collect
-from .reliability import critical_value, round_test
+from .reliability import auto_snooping_reason, critical_value
 from .report import FLAG_BLUNDER, FLAG_INACTIVE, ObservationResiduals, PointResidual, SolveError, SolveReport
 from .resection import resect
 from .solve import register
@@ -548,29 +548,16 @@ def _auto_reason(project, wrun: WindowRun, global_alpha: float) -> str:
     text = (f"the global test of every {name}, re-run every round, rejects the a-priori sigma as too optimistic "
             f"(with the other {name}s' together) in {n_tau0} of {n_win} before snooping (sigma0 of the {name}s "
             f"{gt0.sigma0:.3f})")
-    by_test = wrun.removed_by_test
-    used = []
-    if by_test.get("tau"):
-        used.append(f"the tau-test, Baarda's w over the {name}s' robust sigma0 (1.4826 x median |w|, "
-                    f"{wrun.robust_sigma0:.3f} at the end), while it rejected it ({by_test['tau']} removed)")
-    if by_test.get("w"):
-        used.append(f"Baarda's w-test with the a-priori sigma while it did not ({by_test['w']} removed)")
-    text += "; " + ("; ".join(used) if used else "no observation failed its test")
-    if gt1 is None:
-        return text
-    suggest = (f", the data suggest an image sigma of {gt1.suggested_sigma_image_um:.2f} um"
-               if gt1.suggested_sigma_image_um and not gt1.passed else "")
-    after = f"sigma0 {gt1.sigma0:.3f}{suggest}; tau in {n_tau1} of {n_win}"
-    if gt1.passed:
-        return text + f"; after snooping the {name}s' global test accepts the a-priori sigma ({after})"
-    if round_test(gt1) == "tau":
-        return text + (f"; after snooping the {name}s' global test still rejects the a-priori sigma ({after}): the "
-                       "a-priori sigma looks too optimistic, so the tau-test with the estimated sigma0 (robust sigma0 "
-                       f"{wrun.robust_sigma0:.3f}) judged the observations by the precision the data show")
-    return text + (f"; after snooping {after}: sigma0 is below the lower bound (the a-priori sigma is pessimistic), "
-                   "so Baarda's w-test with the a-priori sigma, which then removes less rather than more"
-                   + (f" (and misses blunders it would find with an image sigma of {gt1.suggested_sigma_image_um:.2f} "
-                      "um: solve again with it)" if gt1.suggested_sigma_image_um else ""))
+    after = None
+    if gt1 is not None:
+        suggest = (f", the data suggest an image sigma of {gt1.suggested_sigma_image_um:.2f} um"
+                   if gt1.suggested_sigma_image_um and not gt1.passed else "")
+        after = f"sigma0 {gt1.sigma0:.3f}{suggest}; tau in {n_tau1} of {n_win}"
+    return auto_snooping_reason(
+        text, wrun.removed_by_test,
+        f"the tau-test, Baarda's w over the {name}s' robust sigma0 (1.4826 x median |w|, {wrun.robust_sigma0:.3f} at "
+        "the end), while it rejected it", gt1, f"the {name}s' global test", after,
+        f"the tau-test with the estimated sigma0 (robust sigma0 {wrun.robust_sigma0:.3f})")
 
 
 def _add_tests(project, report: SolveReport, wrun: WindowRun, models, fits, fit_stats, control_tests,
