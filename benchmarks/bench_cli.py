@@ -126,27 +126,36 @@ def _command_imports() -> None:
     import triplet_at.core.solve  # noqa: F401
 
 
+class _Steps(dict):
+    """CPU seconds of the steps of a child, each from the end of the one before: ``lap(name)``."""
+
+    def __init__(self):
+        super().__init__()
+        self.t = time.process_time()
+
+    def lap(self, name: str) -> None:
+        now = time.process_time()
+        self[name] = now - self.t
+        self.t = now
+
+
 def child_breakdown(path: str, save_copy: str) -> None:
     """In a fresh process: the steps of ``solve --method bundle --save``, one by one (CPU s; JSON on stdout)."""
     clock = time.process_time
-    steps = {}
-    t = clock()
+    steps = _Steps()
     _command_imports()
     from triplet_at.app.cli.guard import store_results
     from triplet_at.app.cli.main import _test_lines, build_parser
     from triplet_at.core.project_file import content_without_results, load_project_with_fingerprint
     from triplet_at.core.solve import config_from_settings, solve_project
 
-    steps["imports"] = clock() - t
-    t = clock()
+    steps.lap("imports")
     build_parser("solve").parse_args(["solve", path, "--method", "bundle"])  # as main() builds it
-    steps["parser"] = clock() - t
-    t = clock()
+    steps.lap("parser")
     project, fingerprint = load_project_with_fingerprint(path)
-    steps["load"] = clock() - t
-    t = clock()
+    steps.lap("load")
     loaded = content_without_results(project)
-    steps["--save snapshot"] = clock() - t
+    steps.lap("--save snapshot")
     cfg = config_from_settings(project, "bundle")
     start = None
     if cfg.initial == "auto" and any(ph.approx_eo is None for ph in project.photos):
@@ -169,14 +178,13 @@ def child_breakdown(path: str, save_copy: str) -> None:
     steps["adjustment"] = times["adjustment"]
     steps["statistics"] = times["statistics"] - times["adjustment"]
     steps["snooping"] = times["full"] - times["statistics"]
-    t = clock()
+    steps.t = clock()
     report.brief()
     _test_lines(report)
-    steps["report"] = clock() - t
-    t = clock()
+    steps.lap("report")
     store_results(save_copy, loaded, "bundle", report.summary(), settings=project.settings,
                   solved=(fingerprint, project))
-    steps["--save"] = clock() - t
+    steps.lap("--save")
     snooping = report.snooping or {}
     print(json.dumps({"steps": steps, "removed": snooping.get("removed"), "statistics_computed":
                       snooping.get("statistics_computed"), "iterations": report.iterations,
@@ -186,18 +194,16 @@ def child_breakdown(path: str, save_copy: str) -> None:
 def child_breakdown_triplets(path: str) -> None:
     """In a fresh process: the steps of ``solve --method triplets`` (CPU s; JSON on stdout)."""
     clock = time.process_time
-    steps = {}
-    t = clock()
+    steps = _Steps()
     _command_imports()
     from triplet_at.app.cli.main import _test_lines
     from triplet_at.core import model_adjustment, strip
     from triplet_at.core.project_file import load_project_with_fingerprint
     from triplet_at.core.solve import solve_project
 
-    steps["imports"] = clock() - t
-    t = clock()
+    steps.lap("imports")
     project, _ = load_project_with_fingerprint(path)
-    steps["load"] = clock() - t
+    steps.lap("load")
     stages = {"windows": (strip, "orient_windows"), "model adjustment": (model_adjustment, "solve_models"),
               "resection": (strip, "resect")}
     spent = dict.fromkeys(stages, 0.0)
@@ -213,13 +219,12 @@ def child_breakdown_triplets(path: str) -> None:
 
     for label, (module, name) in stages.items():
         setattr(module, name, timed(label, getattr(module, name)))
-    t = clock()
+    steps.t = clock()
     report = solve_project(project, "triplets")
-    steps["solve"] = clock() - t
-    t = clock()
+    steps.lap("solve")
     report.brief()
     _test_lines(report)
-    steps["report"] = clock() - t
+    steps.lap("report")
     spent["model adjustment"] -= spent["resection"]  # the resection runs inside it: counted once
     print(json.dumps({"steps": steps, "of the solve": spent, "iterations": report.iterations,
                       "photos": len(project.photos)}))
