@@ -118,8 +118,8 @@ def test_bad_input_names_the_photo(synthetic):
         find_tie_points(project, lambda ph: images[ph.id], cfg, photo_ids=["1-04"])
 
 
-def test_cli_autotie_progress_and_save(tmp_path, capsys):
-    from triplet_at.app.cli.main import main
+def _two_photo_project(tmp_path):
+    """The synthetic strip's photos 1-01 and 1-02 with their images, saved as tmp_path/two.tat."""
     from triplet_at.core.project_file import save_project
 
     p = load_project(SYN / "synthetic-strip.tat")
@@ -128,6 +128,13 @@ def test_cli_autotie_progress_and_save(tmp_path, capsys):
         ph.image = str(SYN / ph.image)
     path = tmp_path / "two.tat"
     save_project(p, path, keep_backup=False)
+    return path
+
+
+def test_cli_autotie_progress_and_save(tmp_path, capsys):
+    from triplet_at.app.cli.main import main
+
+    path = _two_photo_project(tmp_path)
     assert main(["autotie", str(path), "--per-area", "2", "--max-per-photo", "12", "--save"]) == 0
     cap = capsys.readouterr()
     assert "[1/4] features of 1-01" in cap.err and "tie points done" in cap.err  # the progress line
@@ -235,12 +242,8 @@ def test_cli_autotie_save_refuses_a_file_edited_while_measuring(tmp_path, capsys
     from triplet_at.app.cli.main import main
     from triplet_at.core.project_file import save_project
 
-    p = load_project(SYN / "synthetic-strip.tat")
-    p.photos = [ph for ph in p.photos if ph.id in ("1-01", "1-02")]
-    for ph in p.photos:
-        ph.image = str(SYN / ph.image)
-    path = tmp_path / "two.tat"
-    save_project(p, path, keep_backup=False)
+    path = _two_photo_project(tmp_path)
+    before = load_project(path).photos[0].measurements[0].x
     real = ties.find_tie_points
 
     def edited_meanwhile(*args, **kwargs):
@@ -256,4 +259,4 @@ def test_cli_autotie_save_refuses_a_file_edited_while_measuring(tmp_path, capsys
     assert len(errors) == 1 and "changed on disk while the photos were being measured" in errors[0]
     q = load_project(path)
     assert not [m for _, m in q.iter_measurements() if m.automatic]
-    assert q.photos[0].measurements[0].x == pytest.approx(p.photos[0].measurements[0].x + 0.5)
+    assert q.photos[0].measurements[0].x == pytest.approx(before + 0.5)
