@@ -381,8 +381,8 @@ def orient_windows(obs: ImageObservations, windows: list[list[int]], config: Win
         chosen = cand[np.argsort(-aw[cand])]
         # an observation found wrong in one window is wrong in every window that holds it -- unless
         # that would leave a photo of some window with too few points to be oriented: then it stays,
-        # reported as suspect (the operator decides)
-        n_img = np.bincount(batch.win * k + batch.slot, weights=batch.use, minlength=len(batch.photos) * k)
+        # reported as suspect (the operator decides); n_img: the images of every photo of every window, as
+        # counted above for the held ones (nothing was removed since)
         keep = np.zeros(len(chosen), bool)
         touched = np.zeros(len(batch.photos), bool)
         bad_obs = np.zeros(obs.n, bool)
