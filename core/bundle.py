@@ -592,7 +592,7 @@ def _bundle_adjust(obs, initial_eo, initial_points, control, cfg, prior_eo, fixe
                                         "axis": "xy"[ax], test_name: float(wv), "w": float(wv),
                                         "v_um": float(sol["v"][i, ax] * 1e3), "round": n_rounds, "by": "data snooping"})
                         flagged_axes.append((int(i), int(ax)))
-                        _not_located(stats, removed[-1], i, ax, test_name, wv, ids_c, ids_p, obs, warnings)
+                        _not_located(stats, removed[-1], i, ax, test_name, wv, ids_c, obs, warnings)
                         used[i] = False
                         blunder[i] = True
                         log.info("data snooping: removing %s on photo %s (%s = %.2f)", removed[-1]["point"],
@@ -1274,12 +1274,12 @@ def _statistics(prob: _Problem, sol: dict, use_obs, pt_used, weight_factor, alph
     return out
 
 
-def _not_located(stats, entry: dict, i: int, axis: int, test: str, w: float, ids_c, ids_p, obs, warnings) -> None:
+def _not_located(stats, entry: dict, i: int, axis: int, test: str, w: float, ids_c, obs, warnings) -> None:
     """An image coordinate snooping removes whose test cannot be told from another image's of its point
     (|rho| >= reliability.INSEPARABLE_RHO: two rays of a point, its y-parallax): the error is detected, not
     located. The entry and a warning name the images to check; the removal stands (one of them has to go, and
     the point is then left out if it is no longer determined)."""
-    tied = [(o, b, rho) for o, b, rho in test_correlations(stats, i, axis) if abs(rho) >= reliability.INSEPARABLE_RHO]
+    tied = [(o, b, rho) for o, b, rho in w_test_correlations(stats, i, axis) if abs(rho) >= reliability.INSEPARABLE_RHO]
     if not tied:
         return
     entry["not_located"] = [{"photo": ids_c[obs.photo_index[o]], "axis": "xy"[b], "rho": rho} for o, b, rho in tied]
@@ -1289,7 +1289,7 @@ def _not_located(stats, entry: dict, i: int, axis: int, test: str, w: float, ids
                     f"image is wrong; removed on photo {entry['photo']} -- check every one of them")
 
 
-def test_correlations(stats: dict, i: int, axis: int) -> list[tuple[int, int, float]]:
+def w_test_correlations(stats: dict, i: int, axis: int) -> list[tuple[int, int, float]]:
     """The correlation of the w-test of coordinate ``axis`` of image observation ``i`` with the w-tests of
     every other coordinate of its point's images (the same image's other axis included): (observation,
     axis, rho), |rho| largest first. rho = Qvv_ab / sqrt(Qvv_aa Qvv_bb), Qvv = P^-1 - A Q_xx A^T. |rho| near 1:

@@ -104,7 +104,7 @@ def test_extrapolated_stop_leaves_the_solution_unchanged(monkeypatch):
 
 
 def test_w_test_correlations_equal_the_dense_cofactor_matrix():
-    """bundle.test_correlations (from the blocks the statistics keep: Q_cc on the pattern of S, Q_cp, Q_pp)
+    """bundle.w_test_correlations (from the blocks the statistics keep: Q_cc on the pattern of S, Q_cp, Q_pp)
     against rho = Qvv_ab / sqrt(Qvv_aa Qvv_bb) from the dense inverse of the whole normal matrix."""
     from triplet_at.core import bundle as B
     from triplet_at.core.solve import solve_project
@@ -143,7 +143,7 @@ def test_w_test_correlations_equal_the_dense_cofactor_matrix():
     checked = 0
     for i in (0, 7, n // 2, n - 1):
         for a in (0, 1):
-            got = B.test_correlations(stats, i, a)
+            got = B.w_test_correlations(stats, i, a)
             assert got and abs(got[0][2]) >= abs(got[-1][2])
             for o, b, rho in got:
                 ref = Qvv[2 * i + a, 2 * o + b] / np.sqrt(Qvv[2 * i + a, 2 * i + a] * Qvv[2 * o + b, 2 * o + b])
