@@ -209,16 +209,7 @@ class SolveReport:
         if self.flagged_control:
             shown = ", ".join(f"{p}/{a}" for p, a in self.flagged_control[:8])
             lines.append(f"  flagged control {len(self.flagged_control)}: {shown}")
-        removed, kept = self.counts.get("not_located_removed", 0), self.counts.get("not_located_kept", 0)
-        if removed or kept:  # the strip methods: errors detected whose image cannot be told
-            lines.append(f"  detected, not located on one image: {removed} tie point(s) removed with all their "
-                         f"images in that window, {kept} control/check point(s) kept (see the warnings)")
-        if self.snooping.get("test") and (self.snooping.get("removed") or not (self.global_test is None
-                                                                               or self.global_test.passed)):
-            s = self.snooping
-            crit = f", critical {s['critical']:.2f}" if isinstance(s.get("critical"), (int, float)) else ""
-            lines.append(f"  data snooping: {s['test']}-test{crit}, {s.get('removed', 0)} removed: "
-                         f"{s.get('reason', '')}")
+        lines += ["  " + line for line in (self.not_located_line(), self.snooping_line()) if line]
         for cam in self.cameras:  # self-calibration: the estimated camera with sigmas, tests, correlations
             lines += ["  " + line for line in cam.lines()]
         if self.orientation_tests:
@@ -226,6 +217,22 @@ class SolveReport:
         for w in self.warnings[:10]:
             lines.append(f"  warning: {w}")
         return "\n".join(lines)
+
+    def not_located_line(self) -> str:
+        """The strip methods' errors detected whose image cannot be told, counted ("" without any)."""
+        removed, kept = self.counts.get("not_located_removed", 0), self.counts.get("not_located_kept", 0)
+        if not (removed or kept):
+            return ""
+        return (f"detected, not located on one image: {removed} tie point(s) removed with all their images in that "
+                f"window, {kept} control/check point(s) kept (see the warnings)")
+
+    def snooping_line(self) -> str:
+        """What data snooping did and why, where it removed something or the global test rejects ("" else)."""
+        s = self.snooping
+        if not s.get("test") or not (s.get("removed") or not (self.global_test is None or self.global_test.passed)):
+            return ""
+        crit = f", critical {s['critical']:.2f}" if isinstance(s.get("critical"), (int, float)) else ""
+        return f"data snooping: {s['test']}-test{crit}, {s.get('removed', 0)} removed: {s.get('reason', '')}"
 
     def orientation_line(self) -> str:
         """One line on the direct observations of the orientation (GNSS/INS): RMS of v per element, flagged."""

@@ -102,17 +102,10 @@ def report_html(report) -> str:
     gt = getattr(report, "global_test", None)
     if gt is not None:
         out.append(f"<p style='margin:2px 0;color:{'#1e8449' if gt.passed else '#a04000'}'>{_esc(gt.line())}</p>")
-    counts = getattr(report, "counts", None) or {}
-    removed, kept = counts.get("not_located_removed", 0), counts.get("not_located_kept", 0)
-    if removed or kept:
-        out.append(f"<p style='margin:2px 0;color:#a04000'>detected, not located on one image: {removed} tie "
-                   f"point(s) removed with all their images in that window, {kept} control/check point(s) kept "
-                   "(see the warnings)</p>")
-    sn = getattr(report, "snooping", None) or {}
-    if sn.get("test") and (sn.get("removed") or (gt is not None and not gt.passed)):
-        crit = f", critical {sn['critical']:.2f}" if isinstance(sn.get("critical"), (int, float)) else ""
-        out.append(f"<p style='margin:2px 0'>data snooping: {_esc(sn['test'])}-test{crit}, {sn.get('removed', 0)} "
-                   f"removed: {_esc(sn.get('reason', ''))}</p>")
+    if report.not_located_line():
+        out.append(f"<p style='margin:2px 0;color:#a04000'>{_esc(report.not_located_line())}</p>")
+    if report.snooping_line():
+        out.append(f"<p style='margin:2px 0'>{_esc(report.snooping_line())}</p>")
     rejected = [t for t in tests if t.flagged]
     if rejected:
         shown = ", ".join(f"{t.photo_id} {t.element}" for t in rejected[:12]) + (" …" if len(rejected) > 12 else "")
