@@ -10,6 +10,7 @@ a-priori sigma; the operator may also look at the a-posteriori version).
 """
 from __future__ import annotations
 
+from functools import lru_cache
 from statistics import NormalDist
 
 import numpy as np
@@ -112,10 +113,21 @@ def chi2_quantile(p: float, dof):
 
     Through ``scipy.special`` (chi2 = 2 Gamma(dof / 2)): importing ``scipy.stats`` costs a second.
     """
+    if np.ndim(dof) == 0:
+        return _chi2_quantile_scalar(float(p), float(dof))
     from scipy.special import gammaincinv
 
-    q = 2.0 * gammaincinv(np.asarray(dof, float) / 2.0, p)
-    return float(q) if np.ndim(q) == 0 else q
+    return 2.0 * gammaincinv(np.asarray(dof, float) / 2.0, p)
+
+
+@lru_cache(maxsize=4096)
+def _chi2_quantile_scalar(p: float, dof: float) -> float:
+    """``chi2_quantile`` of one redundancy, remembered: the windows' global tests ask for the same few
+    (each window's own redundancy, and the rest of the strip's) every snooping round, and the inverse of the
+    incomplete gamma function takes about 0.1 ms at a redundancy of thousands."""
+    from scipy.special import gammaincinv
+
+    return float(2.0 * gammaincinv(dof / 2.0, p))
 
 
 def above_upper_bound(sigma0, redundancy, alpha: float = 0.05) -> np.ndarray:
@@ -125,7 +137,20 @@ def above_upper_bound(sigma0, redundancy, alpha: float = 0.05) -> np.ndarray:
     s0, f = np.broadcast_arrays(np.asarray(sigma0, float), np.asarray(redundancy, float))
     ok = (f > 0) & np.isfinite(s0)
     with np.errstate(all="ignore"):
-        return ok & (np.where(ok, s0, 0.0) ** 2 * f > chi2_quantile(1.0 - alpha / 2.0, np.maximum(f, 1.0)))
+        return ok & (np.where(ok, s0, 0.0) ** 2 * f > _chi2_quantiles(1.0 - alpha / 2.0, np.maximum(f, 1.0)))
+
+
+def _chi2_quantiles(p: float, dof: np.ndarray) -> np.ndarray:
+    """``chi2_quantile`` of many redundancies, once per distinct value where they are few (many
+    adjustments of one layout share a few)."""
+    if dof.size > 64:
+        values, which = np.unique(dof, return_inverse=True)
+        if len(values) <= 64:
+            return np.array([_chi2_quantile_scalar(p, float(f)) for f in values])[which].reshape(dof.shape)
+        return chi2_quantile(p, dof)
+    if dof.ndim == 0:
+        return np.asarray(_chi2_quantile_scalar(p, float(dof)))
+    return np.array([_chi2_quantile_scalar(p, float(f)) for f in dof.ravel()]).reshape(dof.shape)
 
 
 def round_test(gt) -> str:

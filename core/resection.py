@@ -11,6 +11,8 @@ import numpy as np
 from .batched import GroupStack
 from .geometry import collinearity_jacobian, collinearity_staged
 
+SUBSET_SHARE = 0.5  # an iteration linearises only the photos not yet converged once they are this share or fewer
+
 
 @dataclass
 class ResectionResult:
@@ -33,16 +35,26 @@ def resect(photo: np.ndarray, xy_mm: np.ndarray, points: np.ndarray, focal_mm: n
     converged = np.zeros(m, bool)
     it = 0
     groups = GroupStack(photo, m)
+    N = np.zeros((m, 6, 6))  # every photo's normal matrix of its last iteration
+    todo, rows, sub = np.arange(m), slice(None), groups  # the photos iterated, their rows and stack
     for it in range(1, max_iterations + 1):
-        xy_c, J, _ = collinearity_jacobian(eo, points, photo, focal_mm[photo])
-        v = xy_mm - xy_c
+        still = np.flatnonzero(~converged)
+        if len(still) <= SUBSET_SHARE * len(todo):  # most have converged: only the others from here on
+            todo = still
+            renumber = np.full(m, -1)
+            renumber[todo] = np.arange(len(todo))
+            rows = np.flatnonzero(renumber[photo] >= 0)
+            sub = GroupStack(renumber[photo[rows]], len(todo))
+        ph = photo[rows]
+        xy_c, J, _ = collinearity_jacobian(eo[todo], points[rows], sub.index, focal_mm[ph])
+        v = xy_mm[rows] - xy_c
         J = J[..., :6]  # X0 Y0 Z0 omega phi kappa
-        Nb = groups.gram(J * w[:, None, None], np.concatenate([J, v[..., None]], axis=2))  # (m, 6, 7): N | b
-        N, b = Nb[..., :6], Nb[..., 6]
-        dx = np.linalg.solve(N + np.eye(6) * 1e-12, b[..., None])[..., 0]  # solvable without points (reported)
-        dx[converged] = 0.0
-        eo += dx
-        converged |= np.abs(dx).max(axis=1) < tolerance
+        Nb = sub.gram(J * w[rows, None, None], np.concatenate([J, v[..., None]], axis=2))  # N | b, (todo, 6, 7)
+        dx = np.linalg.solve(Nb[..., :6] + np.eye(6) * 1e-12, Nb[..., 6, None])[..., 0]  # solvable without points
+        dx[converged[todo]] = 0.0
+        N[todo] = Nb[..., :6]
+        eo[todo] += dx
+        converged[todo] |= np.abs(dx).max(axis=1) < tolerance
         if converged.all():
             break
     if converged.all():  # the last normal matrix, its step below the tolerance, serves the sigmas

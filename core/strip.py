@@ -1093,10 +1093,13 @@ def _report(project, obs, wrun: WindowRun, models, fits, ground, eo_ground, res_
     n_obs = obs.n
     # one row per observation: from the window in which it is best checked (largest rx + ry)
     best = np.full(n_obs, -1)
-    order = np.lexsort((wrun.r.sum(axis=1), wrun.obs_index))  # by observation, then rx + ry
-    last = order[np.flatnonzero(np.r_[wrun.obs_index[order][1:] != wrun.obs_index[order][:-1], True])] \
-        if len(order) else order
-    best[wrun.obs_index[last]] = last
+    # every observation's row of the largest rx + ry (the last row among equal ones; nan counts as largest)
+    rs = wrun.r.sum(axis=1)
+    rs = np.where(np.isnan(rs), np.inf, rs)
+    top = np.full(n_obs, -np.inf)
+    np.maximum.at(top, wrun.obs_index, rs)
+    cand = np.flatnonzero(rs == top[wrun.obs_index])
+    np.maximum.at(best, wrun.obs_index[cand], cand)
     rejected_any = np.zeros(n_obs, bool)
     np.logical_or.at(rejected_any, wrun.obs_index, wrun.rejected)
     # a rejected observation is shown from the window that rejected it: its residual there is the

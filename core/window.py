@@ -533,24 +533,11 @@ def window_tests(config: WindowConfig, state: dict) -> tuple[np.ndarray, np.ndar
     rest_red = red_ok.sum() - red_ok
     with np.errstate(all="ignore"):
         rest_s0 = np.sqrt((vpv.sum() - vpv) / rest_red)
-    tau = (_above_upper_bounds(s0, red, config.global_alpha)
-           & _above_upper_bounds(rest_s0, rest_red, config.global_alpha))
+    tau = (above_upper_bound(s0, red, config.global_alpha)
+           & above_upper_bound(rest_s0, rest_red, config.global_alpha))
     scale = np.full(len(red), windows_robust_sigma0(state) if tau.any() else np.nan)
     crit[tau] = t_critical_value(config.alpha, red_ok.sum())
     return tau, scale, crit
-
-
-def _above_upper_bounds(sigma0: np.ndarray, redundancy: np.ndarray, alpha: float) -> np.ndarray:
-    """``above_upper_bound`` of every window, one chi-square quantile per distinct redundancy (windows share
-    a few)."""
-    values, which = np.unique(redundancy, return_inverse=True)
-    if len(values) > 64:
-        return above_upper_bound(sigma0, redundancy, alpha)
-    out = np.zeros(len(redundancy), bool)
-    for i, f in enumerate(values):
-        sel = which == i
-        out[sel] = above_upper_bound(sigma0[sel], f, alpha)
-    return out
 
 
 def windows_robust_sigma0(state: dict) -> float:
