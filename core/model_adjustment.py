@@ -959,17 +959,17 @@ def build_problem(project, obs, wrun, strips_windows: list[list[int]], config: M
     from .strip import control_weights
 
     wins = wrun.windows
+    a = wrun.arrays
     M = len(wins)
-    focal = dict(zip(obs.photo_ids, obs.focal_mm))
     sigma_img = float(np.median(obs.sigma_mm)) if obs.n else 0.005
     # the rows: every window's model points, then its projection centres
     k = wrun.k
-    n_pt = np.array([len(w.point_ids) for w in wins])
+    n_pt = np.diff(a.point_start)
     pw = np.repeat(np.arange(M), n_pt)
-    mpts = np.concatenate([w.points for w in wins])
-    rays = np.concatenate([w.point_rays for w in wins]).astype(int)
-    cen = np.stack([w.eo[:, :3] for w in wins])  # (M, k, 3)
-    focal_w = np.median(np.array([[focal[p] for p in w.photo_ids] for w in wins]), axis=1)
+    mpts = a.points
+    rays = a.point_rays.astype(int)
+    cen = a.eo[:, :, :3]  # (M, k, 3)
+    focal_w = np.median(obs.focal_mm[a.photos], axis=1)
     ps, cs = model_sigmas(mpts, rays, pw, cen, focal_w, sigma_img)
     n_rows = n_pt + k
     first = np.r_[0, np.cumsum(n_rows)[:-1]]  # the first row of every window
@@ -985,14 +985,23 @@ def build_problem(project, obs, wrun, strips_windows: list[list[int]], config: M
     centroid = np.stack([np.bincount(mw, weights=xyz[:, i], minlength=M) for i in range(3)], axis=1) / n_rows[:, None]
     mx = xyz - centroid[mw]
     # ground points: model points and projection centres, numbered in the order first seen
-    names = [q for w in wins for q in (*w.point_ids, *(CENTRE_PREFIX + p for p in w.photo_ids))]
-    gid: dict[str, int] = {q: i for i, q in enumerate(dict.fromkeys(names))}
-    mg = np.fromiter(map(gid.__getitem__, names), np.intp, len(names))
+    # every row's ground point: a model point's point, a centre's photo (after all points), numbered in the order
+    # they first come
+    P = len(a.point_ids)
+    key = np.empty(len(mw), np.intp)
+    key[row_pt] = a.point
+    key[row_cen.ravel()] = P + a.photos.ravel()
+    used, first_at, inverse = np.unique(key, return_index=True, return_inverse=True)
+    by_first = np.argsort(first_at, kind="stable")
+    rank = np.empty(len(used), np.intp)
+    rank[by_first] = np.arange(len(used))
+    mg = rank[inverse]
+    ground_ids = [a.point_ids[q] if q < P else CENTRE_PREFIX + a.photo_ids[q - P] for q in used[by_first].tolist()]
+    gid: dict[str, int] = {q: i for i, q in enumerate(ground_ids)}
     # variance-component groups: points with 2 / 3 / 4+ rays, centres
     mgroup = np.full(len(mw), 3, np.intp)
     mgroup[row_pt] = np.clip(rays, 2, 4) - 2
     group_names = ["points 2 rays", "points 3 rays", "points 4+ rays", "centres"]
-    ground_ids = list(gid)
     G = len(ground_ids)
     is_centre = np.zeros(G, bool)
     is_centre[mg[row_cen.ravel()]] = True
@@ -1032,7 +1041,7 @@ def build_problem(project, obs, wrun, strips_windows: list[list[int]], config: M
         if wrun.model_covariances is None:
             raise ValueError("model adjustment: the windows were oriented without their model covariances "
                              "(WindowConfig.model_covariances)")
-        CS, n_pt = wrun.model_covariances, np.array([len(w.point_ids) for w in wins])  # the windows' own
+        CS, n_pt = wrun.model_covariances, np.diff(a.point_start)  # the windows' own
         Pm = CS.shape[1] - wrun.k
         valid = np.concatenate([np.arange(Pm)[None, :] < n_pt[:, None], np.ones((len(n_pt), wrun.k), bool)], axis=1)
         Cm = CS[valid]  # every window's points, then its centres

@@ -13,7 +13,7 @@ import logging
 import time
 from dataclasses import dataclass, field
 from functools import cached_property
-from itertools import chain, compress
+from itertools import compress
 from typing import Optional
 
 import numpy as np
@@ -112,18 +112,24 @@ def chain_windows(run: WindowRun, window_ids: list[int]) -> StripModel:
     wins = [run.windows[i] for i in window_ids]
     W = len(wins)
     k = run.k
-    photo_ids = list(dict.fromkeys(p for w in wins for p in w.photo_ids))
-    pindex = {p: i for i, p in enumerate(photo_ids)}
-    names = list(chain.from_iterable(w.point_ids for w in wins))
-    all_pts = sorted(set(names))
-    gindex = {q: i for i, q in enumerate(all_pts)}
+    a = run.arrays
+    sel = np.asarray(window_ids, np.intp)
+    # the photos in the order they first come, the points in the observations' (by name)
+    flat = a.photos[sel].ravel()
+    used, first_at, cphoto = np.unique(flat, return_index=True, return_inverse=True)
+    rank = np.empty(len(used), np.intp)
+    rank[np.argsort(first_at, kind="stable")] = np.arange(len(used))
+    photo_order = used[np.argsort(first_at, kind="stable")]
+    photo_ids = [a.photo_ids[i] for i in photo_order.tolist()]
+    cphoto = rank[cphoto].reshape(W, k)  # (W, k)
+    rows = a.rows(sel)
+    gpts, gid = np.unique(a.point[rows], return_inverse=True)
+    all_pts = [a.point_ids[i] for i in gpts.tolist()]
     G = len(all_pts)
-    n_pts = np.array([len(w.point_ids) for w in wins])
+    n_pts = np.diff(a.point_start)[sel]
     pw = np.repeat(np.arange(W), n_pts)  # window of every window-point
-    gid = np.fromiter(map(gindex.__getitem__, names), np.intp, len(names))
-    xyz = np.concatenate([w.points for w in wins]) if W else np.zeros((0, 3))
-    eo = np.stack([w.eo for w in wins])  # (W, k, 6)
-    cphoto = np.array([[pindex[p] for p in w.photo_ids] for w in wins])  # (W, k)
+    xyz = a.points[rows]
+    eo = a.eo[sel]  # (W, k, 6)
     # correspondences of join j (window j+1 onto window j): the k-1 common centres, then common points
     J = W - 1
     src_c = eo[1:, :k - 1, :3].reshape(-1, 3)

@@ -29,6 +29,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
+from typing import Optional
 
 import numpy as np
 
@@ -144,6 +145,28 @@ class WindowSolution:
 
 
 @dataclass
+class WindowArrays:
+    """Every window's solution as arrays, for the stages that join the windows (``WindowRun.windows`` holds the
+    same values window by window): photos and points as indices of the observations' ``photo_ids`` and
+    ``point_ids`` (the names: ``photo_ids[i]``)."""
+
+    photo_ids: list[str]  # the observations' (ImageObservations.photo_ids)
+    point_ids: list[str]  # the observations' (sorted: ``collect``)
+    photos: np.ndarray  # (W, k) photo indices of every window
+    eo: np.ndarray  # (W, k, 6) as WindowSolution.eo
+    point_start: np.ndarray  # (W + 1,) window w's model points are rows point_start[w]:point_start[w + 1]
+    point: np.ndarray  # (Pt,) point index of every window's model point, by window (WindowSolution.point_ids)
+    points: np.ndarray  # (Pt, 3) their model coordinates (WindowSolution.points)
+    point_rays: np.ndarray  # (Pt,) (WindowSolution.point_rays)
+
+    def rows(self, windows: np.ndarray) -> np.ndarray:
+        """The model-point rows of ``windows`` (indices, in that order)."""
+        start, end = self.point_start[windows], self.point_start[np.asarray(windows) + 1]
+        n = end - start
+        return np.repeat(start - np.r_[0, np.cumsum(n)[:-1]], n) + np.arange(int(n.sum()))
+
+
+@dataclass
 class WindowRun:
     """The outcome of orienting all windows of one strip."""
 
@@ -177,6 +200,7 @@ class WindowRun:
     removed_by_test: dict = field(default_factory=dict)  # "w" / "tau" -> image points removed by that test
     model_covariances: np.ndarray = None  # (W, Pm + k, 3, 3) with config.model_covariances: every window's model
     #                                       points (in WindowSolution.points order, padded), then its centres
+    arrays: Optional[WindowArrays] = None  # the windows' solutions as arrays
 
 
 class WindowError(TripletError):
@@ -1284,9 +1308,12 @@ def _finish(obs, batch, config, state, rejected, seconds, rejected_axis, rejecte
             point_rays=rays_model[seg], counts=counts, message=msg, rejected=rej, model_turn_deg=turn_list[wi]))
     quarter_obs = (np.round(np.degrees(theta[batch.win]) / 90.0).astype(int) % 2).astype(np.int8)
     cov = _model_covariances(batch, state, model_pts, pts_of) if config.model_covariances else None
+    arrays = WindowArrays(obs.photo_ids, obs.point_ids, batch.photos, eo_true, np.asarray(pts_of, np.intp),
+                          batch.pt_global[model_pts], points_model, rays_model)
     return WindowRun(k=k, windows=windows, obs_index=batch.obs_index, win=batch.win, v_mm=v_true, r=r, w=w_true,
                      mdb_mm=mdb, rejected=rejected, rejected_axis=rejected_axis ^ quarter_obs, inactive=inactive,
-                     seconds=seconds, r_flight=r_flight, found=found, iteration_notes=notes, model_covariances=cov)
+                     seconds=seconds, r_flight=r_flight, found=found, iteration_notes=notes, model_covariances=cov,
+                     arrays=arrays)
 
 
 def _model_covariances(batch: WindowBatch, state: dict, model_pts: np.ndarray, bounds: list[int]) -> np.ndarray:
