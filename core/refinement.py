@@ -23,6 +23,7 @@ import numpy as np
 from .corrections import correct_photo_coordinates, distort_photo_coordinates
 from .interior import InteriorOrientation, RefinementError, interior_orientation
 from .model import Camera, Measurement, Photo, Project
+from .observations import attribute_array
 
 __all__ = ["RefinementError", "RefinedPhoto", "RefinedPhotos", "refine_photo", "refine_photos", "pixel_to_fiducial_frame", "photo_interior_orientation",
            "predict_pixels"]
@@ -106,7 +107,7 @@ def refine_photos(project: Project, photos: list[Photo]) -> RefinedPhotos:
     row_photo = np.repeat(np.arange(len(photos)), counts)
     starts = np.r_[0, np.cumsum(counts)[:-1]].astype(np.intp) if photos else np.zeros(0, np.intp)
     flat = list(chain.from_iterable(measurements))
-    xy = np.array([(m.x, m.y) for m in flat], float).reshape(-1, 2)
+    xy = np.column_stack([attribute_array(flat, "x", float), attribute_array(flat, "y", float)])
     px = np.array([m.unit == "px" for m in flat], bool)
     interiors: list[Optional[InteriorOrientation]] = [None] * len(photos)
     n_px = np.bincount(row_photo[px], minlength=len(photos))
