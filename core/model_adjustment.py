@@ -333,6 +333,8 @@ def _stored(result: np.ndarray, target: np.ndarray) -> np.ndarray:
 
 CHORD_RATE = 0.25  # the normal matrix is kept while every step is at most this fraction of the one before
 CHORD_LIMIT_M = 1.0  # ... and, where a factorisation is cheap, renewed after a fresh step larger than this (m)
+STATISTICS_REUSE = 1e-4  # the statistics reuse a normal matrix formed within this x the models' size (their
+#                          rotations, and so the Jacobians, then differ from the solution's by about as much)
 CHEAP_LEVEL_MODELS = 16  # a factorisation is cheap (about a chord iteration) when no level has more models:
 #                          a strip (levels of 2-4 models) then converges in 3 iterations instead of 5 (the chord
 #                          steps after the first large one contract slowly there); a block (levels of 40 models
@@ -451,6 +453,10 @@ class _Adjuster:
         self.same_level = same
         self.pa_sorted, self.pb_sorted = ka[pair_order], kb[pair_order]
         self.by_model = summation_operator(prob.mw, M)
+        # the models' typical size in the ground (m): the median of their rows' RMS distance from the centre
+        size = np.sqrt(np.bincount(prob.mw, weights=(prob.mx ** 2).sum(axis=1), minlength=M)
+                       / np.maximum(np.bincount(prob.mw, minlength=M), 1)) * prob.scale
+        self.extent_m = float(np.median(size)) if M else 0.0
         self.by_point = summation_operator(prob.mg, G)
         self.buffer: Optional[np.ndarray] = None  # the level system's (``normals``)
         self.chunks = self._chunks(np.searchsorted(segment, np.arange(len(keys) + 1)))
@@ -598,13 +604,14 @@ def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -
         nonlocal total_it, final
         change, previous, fixed, fresh = np.inf, np.inf, None, False
         cheap = A.levels.n_levels == 0 or int(A.levels.sizes.max()) <= CHEAP_LEVEL_MODELS
+        moved = 0.0  # the ground corrections (m, the largest of each step) since the matrix kept was formed
         for it in range(cfg.max_iterations):
             total_it += 1
             e, y, ec = A.linearise(s, R, t, X, mwt, cwt)
             fresh = fixed is None
             if fresh:
-                ne = A.normals(e, y, ec, mwt, cwt)
-                del ne["J"]  # the chords need neither the Jacobians nor the matrix (factorised in place)
+                moved = 0.0
+                ne = A.normals(e, y, ec, mwt, cwt)  # (its Jacobians kept for the statistics, with the factors)
                 fixed = (ne, A.levels.factor(ne.pop("buf"), prob.model_names or None))
             else:
                 ne = A.normals(e, y, ec, mwt, cwt, matrix=fixed[0])
@@ -618,9 +625,12 @@ def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -
                 raise SolveError("model adjustment: the solution diverged (too little control to fix the block's "
                                  "datum, or models that do not fit together: check the control and the strips' "
                                  "common points)")
+            moved += change
             if change < cfg.tolerance_m:
-                # the statistics reuse a factorisation made within a tolerance of the solution
-                final = fixed if fresh else None
+                # the statistics reuse the factorisation kept when it was made near enough to the solution that
+                # its Jacobians are those of the solution to STATISTICS_REUSE (relative): the cofactors and
+                # tests to 4 digits and more; else they linearise once more at the solution
+                final = fixed if fresh or moved <= STATISTICS_REUSE * A.extent_m else None
                 return s, R, t, X, True, change
             if change > CHORD_RATE * previous or (fresh and cheap and change > CHORD_LIMIT_M):
                 fixed = None  # not contracting fast enough, or far off and cheap to refactor: a fresh linearisation
@@ -691,9 +701,9 @@ def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha, linearised=None) -> d
     the normal equations and their factorisation made within the tolerance of the solution, when given)."""
     p = A.prob
     e, y, ec = A.linearise(s, R, t, X, mwt, cwt)
-    if linearised is not None:
+    if linearised is not None:  # the normals, their factors and Jacobians of a linearisation near the solution
         ne, fac = linearised
-        J = _jacobian(y)  # at the solution (the normals are of the step before)
+        J = ne["J"]  # (with the matrix's own Jacobians the redundancy numbers sum to the redundancy)
     else:
         ne = A.normals(e, y, ec, mwt, cwt)
         fac = A.levels.factor(ne.pop("buf"), p.model_names or None)
