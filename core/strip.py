@@ -14,6 +14,7 @@ import time
 from dataclasses import dataclass, field
 from functools import cached_property
 from itertools import compress
+from operator import attrgetter
 from typing import Optional
 
 import numpy as np
@@ -27,8 +28,8 @@ from .report import FLAG_BLUNDER, FLAG_INACTIVE, ObservationResiduals, PointResi
 from .resection import resect
 from .solve import register
 from .transform import Similarity, fit_similarity, similarity_closed_form_batched
-from .window import (WINDOW_NAMES, WindowConfig, WindowError, WindowRun, orient_windows, stage_test, strip_windows,
-                     window_label, windows_global_test, windows_vpv)
+from .window import (WINDOW_NAMES, WindowConfig, WindowError, WindowRun, datum_mask, orient_windows, stage_test,
+                     strip_windows, window_label, windows_global_test, windows_vpv)
 
 log = logging.getLogger(__name__)
 
@@ -1077,19 +1078,22 @@ def _point_residuals(project, obs, ground) -> tuple[list[PointResidual], list[Po
     """The control and check points' residuals (adjusted or intersected minus given, m; NaN where a
     coordinate is not given or not controlled) with their numbers of active rays, in ``ground``'s order."""
     tested = {*CONTROL_ROLES, "check"}
-    sel = [(q, g) for q, g in ((q, project.points.get(q)) for q in ground) if g is not None and g.role in tested]
-    if not sel:
+    pts = project.points
+    ids = [q for q in ground if q in pts and pts[q].role in tested]
+    if not ids:
         return [], []
     rays = np.bincount(obs.point_index[obs.active], minlength=len(obs.point_ids))
     ray_of = dict(zip(obs.point_ids, rays.tolist()))
-    given = np.array([(g.X, g.Y, g.Z) for _, g in sel], float)  # None -> NaN
-    d = np.array([ground[q] for q, _ in sel], float) - given
-    role = np.array([g.role for _, g in sel])
+    gs = list(map(pts.__getitem__, ids))
+    given = np.array(list(map(attrgetter("X", "Y", "Z"), gs)), float)  # None -> NaN
+    d = np.array(list(map(ground.__getitem__, ids)), float) - given
+    roles = list(map(attrgetter("role"), gs))
+    role = np.array(roles)
     d[role == "horizontal", 2] = np.nan
     d[role == "vertical", :2] = np.nan
     ctrl_res, check_res = [], []
-    for (q, g), (dx, dy, dz) in zip(sel, d.tolist()):
-        (check_res if g.role == "check" else ctrl_res).append(PointResidual(q, g.role, dx, dy, dz, ray_of.get(q, 0)))
+    for q, r, (dx, dy, dz) in zip(ids, roles, d.tolist()):
+        (check_res if r == "check" else ctrl_res).append(PointResidual(q, r, dx, dy, dz, ray_of.get(q, 0)))
     return ctrl_res, check_res
 
 
@@ -1140,9 +1144,8 @@ def _report(project, obs, wrun: WindowRun, models, fits, ground, eo_ground, res_
     warnings.extend(not_located_lines(wrun.not_located, k))
     residuals = ObservationResiduals(photo_of, point_of,
                                      v, w, r, flags, flagged, mdb)
-    role = {q: g.role for q, g in project.points.items()}
-    roles = {q: role.get(q, "tie") for q in obs.point_ids}
-    roles.update((q, r) for q, r in role.items() if q not in roles)
+    roles = dict.fromkeys(obs.point_ids, "tie")  # the observations' points first, then the project's others
+    roles.update(zip(project.points, map(attrgetter("role"), project.points.values())))
     ctrl_res, check_res = _point_residuals(project, obs, ground)
     vv = sum(w_.sigma0 ** 2 * w_.redundancy for w_ in wrun.windows if w_.redundancy > 0)
     red = sum(w_.redundancy for w_ in wrun.windows)
@@ -1156,7 +1159,7 @@ def _report(project, obs, wrun: WindowRun, models, fits, ground, eo_ground, res_
     fit_detail = [{"photos": [m.photo_ids[0], m.photo_ids[-1]], "scale": f.similarity.scale, "degree": f.degree,
                    "degree_reason": f.degree_reason, "sigma0": f.sigma0} for m, f in zip(models, fits)]
     strip_ties = getattr(fits[0], "ties", None) if fits else None
-    n_unknowns = sum(sum(c["unknowns"] for c in w_.counts) for w_ in wrun.windows)
+    n_unknowns = len(wrun.windows) * int((~datum_mask(k)).sum())  # every window's free orientation elements
     counts = {
         "window": kind, "k": k, "windows": len(wrun.windows),
         "unknowns_per_window": sum(c["unknowns"] for c in wrun.windows[0].counts),
