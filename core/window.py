@@ -791,25 +791,30 @@ def _normals(cells: _Cells, eo: np.ndarray, pts: np.ndarray, final: bool = False
         if b < 6:
             Nd[b, a] = As[i]
     # the points' blocks: N_pp and minus their right-hand sides, summed over their rays: (7, 3, W, Pm)
-    Lp = L[:, :, 0].copy()
-    for s_ in range(1, k):
-        Lp += L[:, :, s_]
+    Lp = np.empty((7, 3, W, Pm))  # (rows 3-5, the angles', are not needed)
+    for o in (0, 1, 2, 6):
+        np.add(L[o, :, 0], L[o, :, 1], out=Lp[o])
+        for s_ in range(2, k):
+            Lp[o] += L[o, :, s_]
     # the elimination sum_p N_op N_pp^-1 [N_po | -b_p] = G G^T with G = [L_o | -b_p] R^-1, N_pp = R^T R (Cholesky
     # per point), G laid out by window (F + 1, 3 Pm) for one product per window; R^-1 applied row by row
     R = cholesky3_components(Lp[0, 0], Lp[0, 1], Lp[0, 2], Lp[1, 1], Lp[1, 2], Lp[2, 2])
     r01, r02, r12, i00, i11, i22 = R
     fs, fe = cells.free_slot, cells.free_element
-    G = np.empty((W, F + 1, 3, Pm))
-    tmp = np.empty((W, Pm))
-    for i in range(F + 1):
-        a = L[fe[i], :, fs[i]] if i < F else Lp[6]  # (a fancy index L[fe, :, fs] is slower)
-        g0, g1, g2 = G[:, i, 0], G[:, i, 1], G[:, i, 2]  # g R = a
-        np.multiply(a[0], i00, out=g0)
-        np.subtract(a[1], np.multiply(g0, r01, out=tmp), out=g1)
-        g1 *= i11
-        np.subtract(a[2], np.multiply(g0, r02, out=tmp), out=g2)
-        g2 -= np.multiply(g1, r12, out=tmp)
-        g2 *= i22
+    a = np.empty((F + 1, 3, W, Pm))  # every free unknown's L_o, then -b_p: all rows at once (few large operations)
+    a[:F] = L[fe, :, fs]
+    a[F] = Lp[6]
+    Gt = np.empty((3, F + 1, W, Pm))
+    g0, g1, g2 = Gt  # g R = a
+    tmp = np.empty((F + 1, W, Pm))
+    np.multiply(a[:, 0], i00, out=g0)
+    np.subtract(a[:, 1], np.multiply(g0, r01, out=tmp), out=g1)
+    g1 *= i11
+    np.subtract(a[:, 2], np.multiply(g0, r02, out=tmp), out=g2)
+    g2 -= np.multiply(g1, r12, out=tmp)
+    g2 *= i22
+    G = np.ascontiguousarray(Gt.transpose(2, 1, 0, 3))  # (W, F + 1, 3, Pm): by window for its products
+    del a, Gt, tmp
     Gw = G.reshape(W, F + 1, 3 * Pm)
     red = Gw[:, :F] @ np.swapaxes(Gw, 1, 2)  # (W, F, F + 1)
     diag = np.zeros((W, F, F))
