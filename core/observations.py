@@ -62,14 +62,16 @@ def collect(project: Project) -> ImageObservations:
     ms = list(chain.from_iterable(refined.measurements))
     default_sigma_mm = project.settings.image_sigma_um * 1e-3
     names = list(map(attrgetter("point_id"), ms))
-    own = np.array(list(map(attrgetter("sigma_um"), ms)), float).reshape(-1)  # None (the default) -> nan
+    own = list(map(attrgetter("sigma_um"), ms))  # None (or 0): the project's
+    sigma = (np.full(len(ms), default_sigma_mm) if own.count(None) == len(own) else
+             np.array([x * 1e-3 if x else default_sigma_mm for x in own], float))
     point_ids = sorted(set(names))
     pindex = {p: i for i, p in enumerate(point_ids)}
     return ImageObservations(
         photo_ids=photo_ids, point_ids=point_ids,
         photo_index=np.repeat(np.arange(len(photo_ids), dtype=np.intp), [len(m) for m in refined.measurements]),
         point_index=np.fromiter(map(pindex.__getitem__, names), np.intp, len(names)),
-        xy_mm=refined.xy_mm, sigma_mm=np.where(np.isfinite(own) & (own != 0), own * 1e-3, default_sigma_mm),
+        xy_mm=refined.xy_mm, sigma_mm=sigma,
         active=attribute_array(ms, "active", bool), focal_mm=focal, warnings=refined.warnings,
         measured_mm=refined.measured_mm, camera_ids=[p.camera_id for p in project.photos],
     )

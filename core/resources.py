@@ -138,13 +138,27 @@ def size_text(nbytes: float) -> str:
     return f"{nbytes:.0f} B"
 
 
+def largest_estimate_bytes(project: Project, method: str) -> float:
+    """An upper bound of ``estimate_memory``'s total, without its graph: every measurement an observation and
+    the band as wide as the photos."""
+    n_photos = len(project.photos)
+    n_obs = sum(len(ph.measurements) for ph in project.photos)
+    system = BAND_COPIES * 8.0 * CAMERA_UNKNOWNS ** 2 * n_photos * max(n_photos, 1)
+    if method != "bundle":
+        system *= STRIP_SYSTEM_SHARE
+    return BASE_BYTES + METHOD_FACTOR.get(method, 1.0) * (BYTES_PER_OBSERVATION * n_obs + system)
+
+
 def check_memory(project: Project, method: str, max_memory_bytes: Optional[float] = None,
-                 available: Optional[float] = None) -> MemoryEstimate:
+                 available: Optional[float] = None, quick: bool = False) -> Optional[MemoryEstimate]:
     """The estimate, or MemoryLimitError naming the method, the estimate and the memory available
-    (the smaller of ``max_memory_bytes`` and the machine's / cgroup's), with the methods that fit."""
-    est = estimate_memory(project, method)
+    (the smaller of ``max_memory_bytes`` and the machine's / cgroup's), with the methods that fit.
+    ``quick``: None without estimating where even ``largest_estimate_bytes`` fits (the same refusals)."""
     free = available_memory_bytes() if available is None else available
     limits = [(v, why) for v, why in ((max_memory_bytes, "--max-memory"), (free, "available")) if v is not None]
+    if quick and (not limits or largest_estimate_bytes(project, method) <= min(limits)[0]):
+        return None
+    est = estimate_memory(project, method)
     if not limits:
         return est
     limit, why = min(limits)

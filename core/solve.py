@@ -45,7 +45,7 @@ def solve_project(project: Project, method: Optional[str] = None, config=None, p
         raise SolveError(f"method {method} is not available in this build")
     from .resources import check_memory
 
-    check_memory(project, method, max_memory_bytes)
+    check_memory(project, method, max_memory_bytes, quick=True)
     stage = STAGES[method]
     if config is None:
         config = config_from_settings(project, method)

@@ -33,6 +33,21 @@ def test_refusal_names_the_methods_that_fit():
     assert check_memory(p, "pairs", available=(pairs + quads) / 2).method == "pairs"
 
 
+@pytest.mark.parametrize("method", ["pairs", "triplets", "quads", "bundle"])
+def test_the_quick_check_refuses_as_the_estimate_does(method):
+    """The solve's quick check skips the estimate (its photo graph) only where the largest the project could
+    need fits: every limit below the estimate is still refused, every limit above it passes."""
+    block, _ = make_block(3, 12, seed=5)
+    p = block.project
+    est = resources.estimate_memory(p, method).total_bytes
+    bound = resources.largest_estimate_bytes(p, method)
+    assert bound >= est
+    assert check_memory(p, method, available=bound, quick=True) is None  # no estimate needed
+    assert check_memory(p, method, available=(est + bound) / 2, quick=True).total_bytes == est
+    with pytest.raises(MemoryLimitError):
+        check_memory(p, method, available=0.99 * est, quick=True)
+
+
 def test_enough_memory_solves():
     block, _ = make_block(2, 8, seed=3)
     assert solve_project(block.project, "triplets", max_memory_bytes=parse_size("4G")).usable
