@@ -18,7 +18,6 @@ from operator import attrgetter
 from typing import Optional
 
 import numpy as np
-import scipy.sparse as sp
 
 from .geometry import angles_from_matrix, rotation_matrix
 from .model import CONTROL_ROLES, ExteriorOrientation, Project
@@ -653,11 +652,15 @@ def strip_breaks(obs: ImageObservations, strip: list[int], k: int) -> list[Strip
     pos = np.full(len(obs.photo_ids), -1)
     pos[strip] = np.arange(len(strip))
     use = obs.active & (pos[obs.photo_index] >= 0)
-    seen = sp.csr_matrix((np.ones(int(use.sum())), (pos[obs.photo_index[use]], obs.point_index[use])),
-                         shape=(len(strip), len(obs.point_ids)))
-    seen.data[:] = 1.0  # a point measured twice on a photo is seen once
-    two = np.asarray(seen[:-1].multiply(seen[1:]).sum(axis=1)).ravel().astype(int).tolist()
-    three = np.asarray(seen[:-2].multiply(seen[1:-1]).multiply(seen[2:]).sum(axis=1)).ravel().astype(int).tolist()
+    # every (point, position) once (a point measured twice on a photo is seen once), by point then position:
+    # a point on positions i and i + 1 has them next to each other, on i, i + 1 and i + 2 two apart
+    n = len(strip)
+    key = np.unique(obs.point_index[use].astype(np.int64) * n + pos[obs.photo_index[use]])
+    q, i = np.divmod(key, n)
+    nxt = (q[1:] == q[:-1]) & (i[1:] == i[:-1] + 1)
+    two = np.bincount(i[:-1][nxt], minlength=max(n - 1, 0))[:max(n - 1, 0)].tolist()
+    run3 = (q[2:] == q[:-2]) & (i[2:] == i[:-2] + 2)  # (positions are distinct per point: i + 1 between)
+    three = np.bincount(i[:-2][run3], minlength=max(n - 2, 0))[:max(n - 2, 0)].tolist()
     breaks: list[StripBreak] = []
     min_pair = MIN_PAIR_POINTS.get(k, 1)
     for i in range(len(strip) - 1):
@@ -677,12 +680,12 @@ def split_at_breaks(project: Project, obs: ImageObservations, strips: list[list[
     enough for a window and control enough for its own fit (2 planimetric and 3 height control points
     seen on two of its photos); otherwise a SolveError with the break in words."""
     out: list[list[int]] = []
-    ctrl = {g.id: g for g in project.control_points()}
     for s in strips:
         breaks = strip_breaks(obs, s, k) if len(s) >= k else []
         if not breaks:
             out.append(s)
             continue
+        ctrl = {g.id: g for g in project.control_points()}
         text = "; ".join(b.text() for b in breaks)
         parts, start = [], 0
         for b in breaks:
