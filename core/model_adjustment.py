@@ -459,6 +459,7 @@ class _Adjuster:
         self.extent_m = float(np.median(size)) if M else 0.0
         self.by_point = summation_operator(prob.mg, G)
         self.buffer: Optional[np.ndarray] = None  # the level system's (``normals``)
+        self._point_blocks: Optional[tuple] = None  # (``point_blocks``)
         self.chunks = self._chunks(np.searchsorted(segment, np.arange(len(keys) + 1)))
 
     def _chunks(self, seg_start: np.ndarray) -> list[_PairChunk]:
@@ -494,6 +495,19 @@ class _Adjuster:
                 best, cost = pos, c
         return best
 
+    def point_blocks(self, mwt, cwt) -> tuple[np.ndarray, np.ndarray]:
+        """The points' inverse normal blocks V^-1 (G, 3, 3) and which coordinates they determine: sums of the
+        weights alone, the same at every linearisation (kept until ``weights_changed``)."""
+        if self._point_blocks is None:
+            V = _summed(self.by_point, mwt)
+            V[:, [0, 1, 2], [0, 1, 2]] += sum_by(cwt, self.prob.cg, self.G)
+            Vinv = inv3(V)
+            self._point_blocks = Vinv, np.diagonal(Vinv, axis1=1, axis2=2) > 0
+        return self._point_blocks
+
+    def weights_changed(self) -> None:
+        self._point_blocks = None
+
     def linearise(self, s, R, t, X, mwt, cwt):
         """(e, y, ec): the model rows' computed minus "observed" ground positions, y = s R x (the Jacobian
         [y, -[y]x, I] of a row, ``_jacobian``) and the control rows' X - X_given."""
@@ -515,10 +529,7 @@ class _Adjuster:
             return dict(matrix, rhs=rhs.ravel(), bg=bg)
         J = _jacobian(y)
         JtP = np.transpose(J, (0, 2, 1)) @ mwt  # (n, 7, 3)
-        V = _summed(self.by_point, mwt)
-        V[:, [0, 1, 2], [0, 1, 2]] += sum_by(cwt, p.cg, self.G)
-        Vinv = inv3(V)
-        determined = np.diagonal(Vinv, axis1=1, axis2=2) > 0
+        Vinv, determined = self.point_blocks(mwt, cwt)
         # reduced system S = U - sum W V^-1 W^T over pairs on a point, W = -J^T P the block of (model, point);
         # rhs = b_w - sum W V^-1 b_g
         WV = -(JtP @ Vinv[p.mg])
@@ -649,6 +660,7 @@ def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -
                 f = _variance_components(prob.mgroup, stats, mwt, len(factors))
                 factors *= f
                 mwt /= f[prob.mgroup][:, None, None]
+                A.weights_changed()
                 s, R, t, X, converged, change = gauss_newton(s, R, t, X)
                 stats = _statistics(A, s, R, t, X, mwt, cwt, cfg.alpha, final)
         if not cfg.snooping or round_ == cfg.max_snooping_rounds:
@@ -659,6 +671,7 @@ def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -
             tested = dict(stats, w_model=stats["w_model"] / scale, w_control=stats["w_control"] / scale)
             limit = float(tau_critical_value(cfg.alpha, f))
         removed = _snoop(prob, tested, mwt, cwt, model_used, control_used, limit, round_ + 1)
+        A.weights_changed()
         if not removed:
             break
         rejected += removed
