@@ -621,7 +621,7 @@ def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -
             e, y, ec = A.linearise(s, R, t, X, mwt, cwt)
             fresh = fixed is None
             if fresh:
-                moved = 0.0
+                moved, ne = 0.0, None  # (the memory of the one before free for this one's)
                 ne = A.normals(e, y, ec, mwt, cwt)  # (its Jacobians kept for the statistics, with the factors)
                 fixed = (ne, A.levels.factor(ne.pop("buf"), prob.model_names or None))
             else:
