@@ -904,38 +904,70 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
     F = int((~datum_mask(k)).sum())
     converged = np.zeros(W, bool)
     last_step = np.zeros(W)  # the largest correction of each window's last iteration (model units / rad)
+    tol = _step_tolerance(config)
     iterations = 0
-    # the windows still iterated (all at first; once most have converged, only the others), in chunks
-    todo = np.arange(W)
-    every = chunks = _chunks(batch, todo, wgt)
-    for it in range(config.max_iterations):
-        iterations = it + 1
-        still = np.flatnonzero(~converged)
-        if len(still) <= SUBSET_SHARE * len(todo):
-            todo = still
-            chunks = _chunks(batch, todo, wgt)
-        for chunk in chunks:
-            _iterate(chunk, eo, pts, converged, last_step, config)
-        if converged.all():
-            break
-    # residuals and statistics at the solution, chunk by chunk
-    win, pt = batch.win, batch.pt
-    n = len(win)
+    n = len(batch.win)
     q, v, depth = np.empty((n, 2, 2)), np.empty((n, 2)), np.empty(n)
     vv, cond, finite, Qf = np.empty(W), np.empty(W), np.empty(W, bool), np.empty((W, F, F))
     Qp, X = np.empty((P, 3, 3)), np.empty((P, F, 3))
-    for wins, rows, pts_sel, cells in every:
-        ne = _normals(cells, eo[wins], pts[pts_sel], final=True)
-        N = ne["N"]
-        fin = np.isfinite(N).all(axis=(1, 2))
-        N[~fin] = np.eye(F)
-        with np.errstate(all="ignore"):
-            Qf[wins] = Qf_c = np.linalg.inv(N)
-        cond[wins], finite[wins] = np.where(fin, degenerate_condition(N, Qf_c), np.inf), fin
-        q[rows] = _image_cofactors(cells, ne, Qf_c)
-        v[rows], depth[rows], vv[wins] = cells.rows(ne["v"]), cells.rows(ne["depth"]), ne["vv"]
-        Qp[pts_sel] = cells.points(ne["Qp"])
-        X[pts_sel] = cells.points(ne["X"])  # -N_op N_pp^-1 of the points, at the batch's points: (P, F, 3)
+    pending = np.arange(W)  # the windows whose solution their statistics' linearisation has not confirmed yet
+    every = _chunks(batch, pending, wgt)
+    while True:
+        # the pending windows iterated (all at first; once most have converged, only the others), in chunks,
+        # until each has converged or is expected to have (``_iterate``)
+        todo = pending
+        chunks = every if len(pending) == W else _chunks(batch, pending, wgt)
+        while iterations < config.max_iterations and not converged[pending].all():
+            iterations += 1
+            still = pending[~converged[pending]]
+            if len(still) <= SUBSET_SHARE * len(todo):
+                todo = still
+                chunks = _chunks(batch, todo, wgt)
+            for chunk in chunks:
+                _iterate(chunk, eo, pts, converged, last_step, config)
+        # residuals and statistics at the solution, chunk by chunk; the step of the same normal equations
+        # confirms that a window has converged, else it is taken and the window iterated on
+        redo = []
+        for chunk in (every if len(pending) == W else _chunks(batch, pending, wgt)):
+            wins, rows, pts_sel, cells = chunk
+            ne = _normals(cells, eo[wins], pts[pts_sel], final=True)
+            N = ne["N"]
+            fin = np.isfinite(N).all(axis=(1, 2))
+            N[~fin] = np.eye(F)
+            with np.errstate(all="ignore"):
+                Qf[wins] = Qf_c = np.linalg.inv(N)
+            cond[wins], finite[wins] = np.where(fin, degenerate_condition(N, Qf_c), np.inf), fin
+            q[rows] = _image_cofactors(cells, ne, Qf_c)
+            Qp[pts_sel] = cells.points(ne["Qp"])
+            X[pts_sel] = cells.points(ne["X"])  # -N_op N_pp^-1 of the points, at the batch's points: (P, F, 3)
+            # the step of these normal equations, taken: a converged window's is below the tolerance (its
+            # residuals those after it, v - J d, to the step's square; its cofactors those of the step's start,
+            # within the tolerance of the solution, as an adjustment's last normal matrix); a window expected to
+            # have converged whose step is not is iterated on
+            with np.errstate(all="ignore"):
+                d_free = (Qf_c @ ne["rhs"][..., None])[..., 0]
+                d_cells = _point_step(ne, d_free)
+            d_pt = cells.points(d_cells)
+            step = _largest_step(cells, d_free, d_pt)
+            take = converged[wins] & fin & np.isfinite(step)  # (not the diverged, nor those at the cap)
+            d_free[~take] = 0.0
+            d_cells[:, ~take] = 0.0
+            d_pt[~take[cells.point_window]] = 0.0
+            d_eo = np.zeros((len(wins), k, 6))
+            d_eo.reshape(len(wins), -1)[:, cells.free] = d_free
+            eo[wins] += d_eo
+            pts[pts_sel] += d_pt
+            vl = _residuals_after(ne, cells, d_eo, d_cells)
+            v[rows], depth[rows], vv[wins] = cells.rows(vl), cells.rows(ne["depth"]), ((vl * cells.sw) ** 2).sum(axis=(0, 1, 3))
+            again = take & ~(step < tol)
+            if again.any():  # expected to have converged, but not so: on
+                converged[wins[again]] = False
+                last_step[wins[again]] = step[again]
+                redo.append(wins[again])
+        if not redo or iterations >= config.max_iterations:
+            break
+        pending = np.concatenate(redo)
+    win, pt = batch.win, batch.pt
     r = np.where(use[:, None], 1.0 - np.diagonal(q, axis1=1, axis2=2) * wgt[:, None], 0.0)
     r = np.clip(r, 0.0, 1.0)
     # per window sigma0 and redundancy
@@ -974,7 +1006,8 @@ def _chunks(batch: WindowBatch, windows: np.ndarray, wgt: np.ndarray) -> list[tu
 def _iterate(chunk: tuple, eo: np.ndarray, pts: np.ndarray, converged: np.ndarray, last_step: np.ndarray,
              config: WindowConfig) -> None:
     """One Gauss-Newton step of a chunk's windows (``_chunks``), in place: their orientations ``eo``, points
-    ``pts``, and which have converged (the largest correction below the tolerance; a converged window stays)."""
+    ``pts``, and which have converged (the largest correction below the tolerance, or the next one expected
+    below it from the last two, ``EXPECTED_MARGIN``: the statistics pass confirms it; a converged window stays)."""
     wins, _, pts_sel, cells = chunk
     k = eo.shape[1]
     Wc = len(wins)
@@ -1003,15 +1036,46 @@ def _iterate(chunk: tuple, eo: np.ndarray, pts: np.ndarray, converged: np.ndarra
     d_pt_ = np.where(done[cells.point_window, None], 0.0, d_pt_)
     eo[wins] += d_eo.reshape(Wc, k, 6)
     pts[pts_sel] += d_pt_
-    step = np.abs(d_eo).max(axis=1)
-    a = np.abs(d_pt_)
-    step = np.fmax(step, np.fmax.reduceat(np.maximum(np.maximum(a[:, 0], a[:, 1]), a[:, 2]), cells.first_point))
+    step = np.fmax(np.abs(d_eo).max(axis=1), _largest_step(cells, None, d_pt_))
     diverged = ~np.isfinite(step) | (step > 1e3)
     if diverged.any():  # freeze a diverged window (reported), keep the others going
         done |= diverged
         eo[wins[diverged]] = np.nan
+    tol = _step_tolerance(config)
+    previous = last_step[wins]
+    with np.errstate(all="ignore"):  # the next step expected below the tolerance: s_k+1 ~ s_k^2 (s_k / s_k-1^2)
+        expected = (previous > 0) & (step < 1e-2) & (step ** 3 < EXPECTED_MARGIN * tol * previous ** 2)
     last_step[wins] = np.where(done, last_step[wins], step)
-    converged[wins] = done | (step < max(config.tolerance, 1e-12) * 1e3)  # corrections at 1e-7 level
+    converged[wins] = done | (step < tol) | expected
+
+
+EXPECTED_MARGIN = 0.1  # a window is expected to have converged when its next step is predicted below a tenth
+#                        of the tolerance (the steps of a window fall quadratically, 1e-1, 1e-2, 1e-4, 1e-8 on
+#                        the long strip); its statistics pass, at that solution, confirms it by its own step
+
+
+def _residuals_after(ne: dict, cells: _Cells, d_eo: np.ndarray, d_cells: np.ndarray) -> np.ndarray:
+    """The residuals (2, k, W, Pm) after a step (d_eo (W, k, 6), the points' d_cells (3, W, Pm)) from the
+    linearisation ``ne`` (``_normals(final=True)``) it was taken from: v - J d, J d = sum_o J_o d_o - J_c d_p."""
+    J = ne["J"]
+    de = d_eo.transpose(2, 1, 0)[..., None]  # (6, k, W, 1)
+    out = ne["v"].copy()
+    for j in range(6):
+        out -= J[:, j] * (de[j] - d_cells[j] if j < 3 else de[j])
+    return out
+
+
+def _step_tolerance(config: WindowConfig) -> float:
+    """A window has converged when its largest correction (model units / rad) is below this: 1e-7."""
+    return max(config.tolerance, 1e-12) * 1e3
+
+
+def _largest_step(cells: _Cells, d_free: Optional[np.ndarray], d_pt: np.ndarray) -> np.ndarray:
+    """Every window's largest correction (W,): of its free unknowns ``d_free`` (W, F) when given and of its
+    points ``d_pt`` (P, 3), at the cells' points."""
+    a = np.abs(d_pt)
+    out = np.fmax.reduceat(np.maximum(np.maximum(a[:, 0], a[:, 1]), a[:, 2]), cells.first_point)
+    return out if d_free is None else np.fmax(out, np.abs(d_free).max(axis=1))
 
 
 def _image_cofactors(cells: _Cells, ne: dict, Qf: np.ndarray) -> np.ndarray:

@@ -251,7 +251,9 @@ def test_pairs_and_quads_through_the_same_machinery(method):
 def test_window_covariances_equal_the_dense_inverse(k):
     """The models' covariances the window solver returns from its own final solution (points eliminated,
     the inner datum by the S-transformation of the diagonal blocks only) equal those from each window's
-    full inverse -- with a blunder, so that data snooping re-solves some windows first."""
+    full inverse -- with a blunder, so that data snooping re-solves some windows first. The solver's come from the
+    linearisation of every window's last step (below the convergence tolerance, 1e-7 model units), the dense
+    inverse from one at the solution: equal to 1e-7 of the largest element (they differ by 3e-9 to 2e-8)."""
     from triplet_at.core.model_adjustment import window_covariances_dense
     from triplet_at.core.observations import collect
     from triplet_at.core.window import WindowConfig, orient_windows, strip_windows
@@ -265,12 +267,15 @@ def test_window_covariances_equal_the_dense_inverse(k):
     assert run.rejected.any()
     dense = window_covariances_dense(obs, run)
     Pm = run.model_covariances.shape[1] - k
+    worst = 0.0
     for wi, (dp, dc) in enumerate(dense):
         own_p, own_c = run.model_covariances[wi, :len(dp)], run.model_covariances[wi, Pm:]
-        assert np.abs(own_p - dp).max() < 1e-9 * np.abs(dp).max() and np.abs(own_c - dc).max() < 1e-9 * np.abs(dc).max()
+        assert np.abs(own_p - dp).max() < 1e-7 * np.abs(dp).max() and np.abs(own_c - dc).max() < 1e-7 * np.abs(dc).max()
+        worst = max(worst, np.abs(own_p - dp).max() / np.abs(dp).max(), np.abs(own_c - dc).max() / np.abs(dc).max())
         assert not run.model_covariances[wi, len(dp):Pm].any()  # padding
         # inner datum: the similarity's seven directions carry no variance
         assert np.all(np.linalg.eigvalsh(own_p) > -1e-12 * np.abs(own_p).max())
+    print(f"k = {k}: largest difference to the dense inverse {worst:.1e} of the largest element")
 
 
 def test_statistics_scale_with_a_common_scaling_of_all_a_priori_sigmas():
