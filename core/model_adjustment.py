@@ -396,6 +396,7 @@ def _summed(operator, values: np.ndarray) -> np.ndarray:
     return np.asarray(operator @ values.reshape(len(values), -1)).reshape((operator.shape[0],) + values.shape[1:])
 
 
+ROW_CHUNK = 4096  # model rows a chunk in the statistics: their (chunk, 7, 7) blocks stay small
 PAIR_CHUNK = 4096  # point pairs a chunk: their (chunk, 7, 7) products stay in the cache, no large temporaries
 
 
@@ -727,8 +728,15 @@ def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha, linearised=None) -> d
     # (a, b) in chunks, each for both its rows (Z_ba = Z_ab^T)
     Zm = Z[A.flat_models]  # (model pairs, 7, 7)
     WVn = ne["WV"]  # (n, 7, 3): W_og V_g^-1 for every model row
-    Qww = Z[A.flat_diag][p.mw]  # (n, 7, 7): the model's own block, every row
-    Qwg = -(Qww @ WVn)
+    Zd = Z[A.flat_diag]  # (M, 7, 7): every model's own block
+    n = len(p.mw)
+    Qwg, JQJ = np.empty((n, NP, 3)), np.empty((n, 3, 3))
+    for r0 in range(0, n, ROW_CHUNK):  # the rows' own model block, gathered a chunk at a time (not (n, 7, 7))
+        sl = slice(r0, r0 + ROW_CHUNK)
+        Qww = Zd[p.mw[sl]]
+        np.matmul(Qww, WVn[sl], out=Qwg[sl])
+        np.matmul(J[sl] @ Qww, np.transpose(J[sl], (0, 2, 1)), out=JQJ[sl])  # J Q_ww J^T
+    np.negative(Qwg, out=Qwg)
     for ch in A.chunks:
         a, b = A.pa_sorted[ch.pairs], A.pb_sorted[ch.pairs]
         Zab = Zm[A.pair_segment[ch.pairs]]
@@ -737,7 +745,7 @@ def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha, linearised=None) -> d
     # Q_gg = V^-1 + V^-1 sum_ab W_ag^T Z_ab W_bg V^-1 = V^-1 - sum_a (W_ag V^-1)^T Q_ag
     Qgg = Vinv - _summed(A.by_point, np.transpose(WVn, (0, 2, 1)) @ Qwg)
     Jq = J @ Qwg  # (n, 3, 3)
-    q = J @ Qww @ np.transpose(J, (0, 2, 1)) - Jq - np.transpose(Jq, (0, 2, 1)) + Qgg[p.mg]
+    q = JQJ - Jq - np.transpose(Jq, (0, 2, 1)) + Qgg[p.mg]
     row_used = np.abs(mwt).reshape(len(mwt), -1).max(axis=1) > 0 if len(mwt) else np.zeros(0, bool)
     Qll = inv3(mwt)  # the cofactors of the model coordinates (P^-1; 0 for a removed row)
     Qvv = np.where(row_used[:, None, None], Qll - q, 0.0)
