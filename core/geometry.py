@@ -142,17 +142,18 @@ def rotation_with_derivatives(angles: np.ndarray) -> np.ndarray:
     return (mono @ _ROTATION_BASIS).reshape(len(a), 4, 3, 3)
 
 
-def collinearity_jacobian(eo: np.ndarray, points: np.ndarray, photo_index: np.ndarray, focal_mm: np.ndarray):
+def collinearity_jacobian(eo: np.ndarray, points: np.ndarray, photo_index: np.ndarray, focal_mm: np.ndarray,
+                          photo_only: bool = False):
     """Photo coordinates and the full row of partials of every observation, for the solvers.
 
     ``eo (m, 6)`` photos (X0, Y0, Z0, omega, phi, kappa radians); ``points (n, 3)`` the ground
     point of each observation; ``photo_index (n,)``; ``focal_mm (n,)``. Returns ``xy (n, 2)``
-    mm, ``J (n, 2, 9)`` d(x, y) / d(X0, Y0, Z0, omega, phi, kappa, X, Y, Z) and the depth
-    ``w (n,)`` (negative in front of the camera): the values of ``collinearity`` with the
-    rotation and its derivatives computed once per photo.
+    mm, ``J (n, 2, 9)`` d(x, y) / d(X0, Y0, Z0, omega, phi, kappa, X, Y, Z) (``photo_only``: the first
+    six, (n, 2, 6)) and the depth ``w (n,)`` (negative in front of the camera): the values of
+    ``collinearity`` with the rotation and its derivatives computed once per photo.
     """
     xy, w, jacobian = collinearity_staged(eo, points, photo_index, focal_mm)
-    return xy, jacobian(), w
+    return xy, jacobian(photo_only), w
 
 
 def collinearity_staged(eo: np.ndarray, points: np.ndarray, photo_index: np.ndarray, focal_mm: np.ndarray):
@@ -171,11 +172,13 @@ def collinearity_staged(eo: np.ndarray, points: np.ndarray, photo_index: np.ndar
     xn = q[:, 0, :2] * inv_w[:, None]  # (u/w, v/w)
     xy = xn * -focal_mm[:, None]
 
-    def jacobian() -> np.ndarray:
+    def jacobian(photo_only: bool = False) -> np.ndarray:
+        """J (n, 2, 9); ``photo_only``: the photo's six columns alone (n, 2, 6), for a resection."""
         # x = -c u / w: dx = -c/w (du - (u/w) dw), the same for y with v; rows of H are d(u, v, w)
-        hc = np.zeros((len(eo), 3, 9))
+        hc = np.zeros((len(eo), 3, 6 if photo_only else 9))
         np.negative(rot[:, 0], out=hc[:, :, 0:3])  # d(u, v, w)/d(X0, Y0, Z0) = -M
-        hc[:, :, 6:9] = rot[:, 0]  # d(u, v, w)/d(X, Y, Z) = M
+        if not photo_only:
+            hc[:, :, 6:9] = rot[:, 0]  # d(u, v, w)/d(X, Y, Z) = M
         h = hc[photo_index]
         h[:, :, 3:6] = q[:, 1:, :].transpose(0, 2, 1)  # d(u, v, w)/d(omega, phi, kappa)
         J = h[:, :2, :] - xn[:, :, None] * h[:, 2:3, :]

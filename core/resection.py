@@ -46,9 +46,8 @@ def resect(photo: np.ndarray, xy_mm: np.ndarray, points: np.ndarray, focal_mm: n
             rows = np.flatnonzero(renumber[photo] >= 0)
             sub = GroupStack(renumber[photo[rows]], len(todo))
         ph = photo[rows]
-        xy_c, J, _ = collinearity_jacobian(eo[todo], points[rows], sub.index, focal_mm[ph])
-        v = xy_mm[rows] - xy_c
-        J = J[..., :6]  # X0 Y0 Z0 omega phi kappa
+        xy_c, J, _ = collinearity_jacobian(eo[todo], points[rows], sub.index, focal_mm[ph], photo_only=True)
+        v = xy_mm[rows] - xy_c  # J: by X0 Y0 Z0 omega phi kappa
         Nb = sub.gram(J * w[rows, None, None], np.concatenate([J, v[..., None]], axis=2))  # N | b, (todo, 6, 7)
         dx = np.linalg.solve(Nb[..., :6] + np.eye(6) * 1e-12, Nb[..., 6, None])[..., 0]  # solvable without points
         dx[converged[todo]] = 0.0
@@ -60,9 +59,8 @@ def resect(photo: np.ndarray, xy_mm: np.ndarray, points: np.ndarray, focal_mm: n
     if converged.all():  # the last normal matrix, its step below the tolerance, serves the sigmas
         v = xy_mm - collinearity_staged(eo, points, photo, focal_mm[photo])[0]
     else:
-        xy_c, J, _ = collinearity_jacobian(eo, points, photo, focal_mm[photo])
+        xy_c, J, _ = collinearity_jacobian(eo, points, photo, focal_mm[photo], photo_only=True)
         v = xy_mm - xy_c
-        J = J[..., :6]
         N = groups.gram(J * w[:, None, None], J)
     nobs = np.bincount(photo, minlength=m)
     red = 2 * nobs - 6
