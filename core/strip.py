@@ -1156,7 +1156,7 @@ def _report(project, obs, wrun: WindowRun, models, fits, ground, eo_ground, res_
     kind = WINDOW_NAMES[k]
     windows_detail = [{"photos": w_.photo_ids, "sigma0": w_.sigma0, "iterations": w_.iterations,
                        "redundancy": w_.redundancy, "converged": w_.converged, "counts": w_.counts,
-                       "rejected": [list(x) for x in w_.rejected]} for w_ in wrun.windows]
+                       "rejected": list(map(list, w_.rejected))} for w_ in wrun.windows]
     joins = [{"photos": j.photos, "common_centres": j.common_centres, "common_points": j.common_points,
               "rms_model": j.rms_model, "max_model": j.max_model, "scale": j.scale} for m in models for j in m.joins]
     fit_detail = [{"photos": [m.photo_ids[0], m.photo_ids[-1]], "scale": f.similarity.scale, "degree": f.degree,
