@@ -191,10 +191,11 @@ def _compose(scale: np.ndarray, R: np.ndarray, t: np.ndarray) -> tuple[np.ndarra
     J = len(scale)
     T_scale, T_R, T_t = np.ones(J + 1), np.tile(np.eye(3), (J + 1, 1, 1)), np.zeros((J + 1, 3))
     T_scale[1:] = np.cumprod(scale)
-    sr = [np.eye(3)]
-    for j in range(J):  # the rotations in sequence (a 3 x 3 product each, in Python floats' time)
-        sr.append(sr[-1] @ R[j])
-    T_R[:] = sr
+    T_R[1:] = R
+    step = 1
+    while step <= J:  # the running products R_0 R_1 ... R_j by doubling: a batched product per power of two
+        T_R[step:] = T_R[:-step] @ T_R[step:]
+        step *= 2
     T_t[1:] = np.cumsum(T_scale[:-1, None] * (T_R[:-1] @ t[..., None])[..., 0], axis=0)
     return T_scale, T_R, T_t
 
