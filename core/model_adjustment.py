@@ -1225,19 +1225,21 @@ def solve_models(project, obs, wrun, strips_windows, method, strip_config, t0, w
     if not sol.converged:
         warnings.append(f"model adjustment: not converged in {cfg.max_iterations} iterations "
                         f"(last change {sol.last_change_m * 1e3:.1f} mm)")
-    wins = wrun.windows
     is_centre = prob.centre_mask()
     at_point, at_centre = sol.determined & ~is_centre, sol.determined & is_centre
     ground = dict(zip(compress(prob.ground_ids, at_point.tolist()), sol.points[at_point]))
     centres_g = {q[len(CENTRE_PREFIX):]: x for q, x in zip(compress(prob.ground_ids, at_centre.tolist()),
                                                            sol.points[at_centre])}
-    rot_g = {}
-    M_all = rotation_matrix(np.stack([w.eo[:, 3:] for w in wins])) @ np.transpose(sol.rotation, (0, 2, 1))[:, None]
-    ref = 0 if wrun.k == 2 else 1
-    for wi, w in enumerate(wins):
-        for s_, p in enumerate(w.photo_ids):
-            if p not in rot_g or s_ == ref:  # the window's reference photo preferred
-                rot_g[p] = M_all[wi, s_]
+    # every photo's ground rotation from the window in which it is the reference photo, else the first it is in
+    a = wrun.arrays
+    M_all = (rotation_matrix(a.eo[:, :, 3:]) @ np.transpose(sol.rotation, (0, 2, 1))[:, None]).reshape(-1, 3, 3)
+    flat = a.photos.ravel()
+    photos, first = np.unique(flat, return_index=True)
+    choice = np.full(len(a.photo_ids), -1)
+    choice[photos] = first
+    ref = np.flatnonzero(np.arange(len(flat)) % wrun.k == (0 if wrun.k == 2 else 1))
+    choice[flat[ref]] = ref
+    rot_g = dict(zip([a.photo_ids[i] for i in photos.tolist()], M_all[choice[photos]]))
     if step:
         step(0.85, "resection")
     eo_ground, res_info = _resect_all(project, obs, ground, centres_g, rot_g, warnings)
