@@ -498,7 +498,8 @@ class _Adjuster:
 
     def point_blocks(self, mwt, cwt) -> tuple[np.ndarray, np.ndarray]:
         """The points' inverse normal blocks V^-1 (G, 3, 3) and which coordinates they determine: sums of the
-        weights alone, the same at every linearisation (kept until ``weights_changed``)."""
+        weights alone, the same at every linearisation. Formed from ``mwt`` and ``cwt`` at the first call and kept:
+        whoever changes the weights calls ``weights_changed``."""
         if self._point_blocks is None:
             V = _summed(self.by_point, mwt)
             V[:, [0, 1, 2], [0, 1, 2]] += sum_by(cwt, self.prob.cg, self.G)
@@ -614,6 +615,7 @@ def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -
         tolerance, is within a third of the remaining error) and, on systems cheap to factorise, after
         a step above ``CHORD_LIMIT_M``."""
         nonlocal total_it, final
+        final = None  # (set only where this round converges: never a factorisation of an earlier round)
         change, previous, fixed, fresh = np.inf, np.inf, None, False
         cheap = A.levels.n_levels == 0 or int(A.levels.sizes.max()) <= CHEAP_LEVEL_MODELS
         moved = 0.0  # the ground corrections (m, the largest of each step) since the matrix kept was formed
@@ -637,7 +639,7 @@ def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -
                 raise SolveError("model adjustment: the solution diverged (too little control to fix the block's "
                                  "datum, or models that do not fit together: check the control and the strips' "
                                  "common points)")
-            moved += change
+            moved += max(change, float(np.abs(d[:, :4]).max(initial=0.0)) * A.extent_m)  # (turns and scales as well)
             if change < cfg.tolerance_m:
                 # the statistics reuse the factorisation kept when it was made near enough to the solution that
                 # its Jacobians are those of the solution to STATISTICS_REUSE (relative): the cofactors and
@@ -711,8 +713,9 @@ def _variance_components(group: np.ndarray, st: dict, mwt: np.ndarray, n_groups:
 
 
 def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha, linearised=None) -> dict:
-    """Residuals, sigma0, redundancy numbers, w and MDB from the selected inverse (of ``linearised``,
-    the normal equations and their factorisation made within the tolerance of the solution, when given)."""
+    """Residuals, sigma0, redundancy numbers, w and MDB from the selected inverse (of ``linearised``, when
+    given: the normal equations, their factorisation and Jacobians of a linearisation within STATISTICS_REUSE
+    of the models' size from the solution; else of one at the solution)."""
     p = A.prob
     e, y, ec = A.linearise(s, R, t, X, mwt, cwt)
     if linearised is not None:  # the normals, their factors and Jacobians of a linearisation near the solution
@@ -1020,7 +1023,7 @@ def build_problem(project, obs, wrun, strips_windows: list[list[int]], config: M
     # they first come
     P = len(a.point_ids)
     key = np.empty(len(mw), np.intp)
-    key[row_pt] = a.point
+    key[row_pt] = a.point_index
     key[row_cen.ravel()] = P + a.photos.ravel()
     used, first_at, inverse = np.unique(key, return_index=True, return_inverse=True)
     by_first = np.argsort(first_at, kind="stable")

@@ -123,7 +123,7 @@ def chain_windows(run: WindowRun, window_ids: list[int]) -> StripModel:
     photo_ids = [a.photo_ids[i] for i in photo_order.tolist()]
     cphoto = rank[cphoto].reshape(W, k)  # (W, k)
     rows = a.rows(sel)
-    gpts, gid = np.unique(a.point[rows], return_inverse=True)
+    gpts, gid = np.unique(a.point_index[rows], return_inverse=True)
     all_pts = [a.point_ids[i] for i in gpts.tolist()]
     G = len(all_pts)
     n_pts = np.diff(a.point_start)[sel]

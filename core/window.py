@@ -72,7 +72,7 @@ class WindowConfig:
     """How windows are oriented. Defaults follow the paper and the project settings."""
 
     k: int = 3  # photos per window
-    max_iterations: int = 30
+    max_iterations: int = 30  # Gauss-Newton steps, the one that confirms a window's convergence included
     tolerance: float = 1e-10  # converged when the largest correction (model units / rad) < 1000 x this
     snooping: bool = True  # Baarda data snooping, iterative
     alpha: float = 0.001  # significance level of data snooping
@@ -155,7 +155,7 @@ class WindowArrays:
     photos: np.ndarray  # (W, k) photo indices of every window
     eo: np.ndarray  # (W, k, 6) as WindowSolution.eo
     point_start: np.ndarray  # (W + 1,) window w's model points are rows point_start[w]:point_start[w + 1]
-    point: np.ndarray  # (Pt,) point index of every window's model point, by window (WindowSolution.point_ids)
+    point_index: np.ndarray  # (Pt,) point index of every window's model point, by window (WindowSolution.point_ids)
     points: np.ndarray  # (Pt, 3) their model coordinates (WindowSolution.points)
     point_rays: np.ndarray  # (Pt,) (WindowSolution.point_rays)
 
@@ -760,8 +760,8 @@ def _normals(cells: _Cells, eo: np.ndarray, pts: np.ndarray, final: bool = False
             v *= cells.sw
         else:
             out["depth"] = collinearity_components(M, d, cells.wfocal, np.cos(kappa), np.sin(kappa), cells.wxy, J, v)
-    # per image, each its own array (k, W, Pm): L (7, 3) = [J_o | v]^T J_c and the angle products A (10):
-    # angle-angle (33 34 35 44 45 55), angle-residual (3v 4v 5v) and the residual's square
+    # per image, each its own array (k, W, Pm): L (7, 3) = [J_o | v]^T J_c and the angle products A (9):
+    # angle-angle (33 34 35 44 45 55) and angle-residual (3v 4v 5v)
     L = np.empty((7, 3) + cells.shape)
     rows = [J[:, o] for o in range(6)] + [v]
     tmp = np.empty(cells.shape)
@@ -772,7 +772,7 @@ def _normals(cells: _Cells, eo: np.ndarray, pts: np.ndarray, final: bool = False
             else:
                 np.multiply(rows[o][0], J[0, j], out=L[o, j])
                 L[o, j] += np.multiply(rows[o][1], J[1, j], out=tmp)
-    pairs = [(3, 3), (3, 4), (3, 5), (4, 4), (4, 5), (5, 5), (3, 6), (4, 6), (5, 6), (6, 6)]
+    pairs = [(3, 3), (3, 4), (3, 5), (4, 4), (4, 5), (5, 5), (3, 6), (4, 6), (5, 6)]
     A = np.empty((len(pairs),) + cells.shape)
     for i, (a, b) in enumerate(pairs):
         np.multiply(rows[a][0], rows[b][0], out=A[i])
@@ -786,7 +786,7 @@ def _normals(cells: _Cells, eo: np.ndarray, pts: np.ndarray, final: bool = False
     Nd[:, :3] = Ls[:6]
     Nd[:3, 3:6] = np.swapaxes(Ls[3:6], 0, 1)
     Nd[:3, 6] = Ls[6]
-    for i, (a, b) in enumerate(pairs[:-1]):
+    for i, (a, b) in enumerate(pairs):
         Nd[a, b] = As[i]
         if b < 6:
             Nd[b, a] = As[i]
@@ -820,7 +820,7 @@ def _normals(cells: _Cells, eo: np.ndarray, pts: np.ndarray, final: bool = False
     diag = np.zeros((W, F, F))
     ia, ib = np.nonzero(fs[:, None] == fs[None, :])  # the pairs of unknowns of one photo
     diag[:, ia, ib] = Nd[fe[ia], fe[ib], fs[ia]].T
-    out.update(N=diag - red[:, :, :F], rhs=Nd[fe, 6, fs].T - red[:, :, F], G=G, R=R, vv=As[-1].sum(axis=0))
+    out.update(N=diag - red[:, :, :F], rhs=Nd[fe, 6, fs].T - red[:, :, F], G=G, R=R)
     if final:  # for the statistics: N_pp^-1 = U U^T (U = R^-1) and X = L_o N_pp^-1 = G R^-T = -N_op N_pp^-1
         u01, u12 = -r01 * i00 * i11, -r12 * i11 * i22
         u02 = -(r02 * i00 + r12 * u01) * i22
@@ -916,7 +916,7 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
         # the pending windows iterated (all at first; once most have converged, only the others), in chunks,
         # until each has converged or is expected to have (``_iterate``)
         todo = pending
-        chunks = every if len(pending) == W else _chunks(batch, pending, wgt)
+        chunks = pending_chunks = every if len(pending) == W else _chunks(batch, pending, wgt)
         while iterations < config.max_iterations and not converged[pending].all():
             iterations += 1
             still = pending[~converged[pending]]
@@ -927,8 +927,9 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
                 _iterate(chunk, eo, pts, converged, last_step, config)
         # residuals and statistics at the solution, chunk by chunk; the step of the same normal equations
         # confirms that a window has converged, else it is taken and the window iterated on
-        redo = []
-        for chunk in (every if len(pending) == W else _chunks(batch, pending, wgt)):
+        redo, stepped = [], False
+        capped = iterations >= config.max_iterations
+        for chunk in pending_chunks:
             wins, rows, pts_sel, cells = chunk
             ne = _normals(cells, eo[wins], pts[pts_sel], final=True)
             N = ne["N"]
@@ -950,6 +951,15 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
             d_pt = cells.points(d_cells)
             step = _largest_step(cells, d_free, d_pt)
             take = converged[wins] & fin & np.isfinite(step)  # (not the diverged, nor those at the cap)
+            if capped:  # no step left: a window whose step is not below the tolerance has not converged
+                late = take & ~(step < tol)
+                converged[wins[late]] = False
+                last_step[wins[late]] = step[late]
+                take[:] = False
+            blown = take & (step > 1e3)
+            if blown.any():  # diverged after all: frozen and reported, as in ``_iterate``
+                eo[wins[blown]] = np.nan
+                take &= ~blown
             d_free[~take] = 0.0
             d_cells[:, ~take] = 0.0
             d_pt[~take[cells.point_window]] = 0.0
@@ -959,11 +969,13 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
             pts[pts_sel] += d_pt
             vl = _residuals_after(ne, cells, d_eo, d_cells)
             v[rows], depth[rows], vv[wins] = cells.rows(vl), cells.rows(ne["depth"]), ((vl * cells.sw) ** 2).sum(axis=(0, 1, 3))
+            last_step[wins[take]] = step[take]
+            stepped |= bool(take.any())
             again = take & ~(step < tol)
             if again.any():  # expected to have converged, but not so: on
                 converged[wins[again]] = False
-                last_step[wins[again]] = step[again]
                 redo.append(wins[again])
+        iterations += stepped  # (the confirming step is a Gauss-Newton step of its own)
         if not redo or iterations >= config.max_iterations:
             break
         pending = np.concatenate(redo)

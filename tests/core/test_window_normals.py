@@ -122,3 +122,38 @@ def test_windows_of_unequal_size_solved_in_groups_give_the_same_state(monkeypatc
         a = np.asarray(one[key], float)  # ~1e-10, to the rounding of the solution (model units)
         atol = 1e-13 if key == "last_step" else 1e-10 * np.nanmax(np.abs(a), initial=0.0)
         np.testing.assert_allclose(np.asarray(grouped[key], float), a, rtol=1e-9, atol=atol, err_msg=key)
+
+
+def test_a_window_expected_to_converge_too_early_is_iterated_on(monkeypatch):
+    """A window stops iterating when its next step is expected below the tolerance; the statistics pass takes the
+    step of its own normal equations and confirms it. Where the expectation is wrong (here forced after every
+    pass, for every window) the step is not below the tolerance, the window iterates on, and the outcome is the
+    same as without the shortcut; at the iteration cap an unconfirmed window is not reported converged and no
+    window takes more steps than the cap."""
+    from triplet_at.core.synthetic_block import make_block
+
+    s, _ = make_block(2, 7, seed=9)
+    tie = next(m for m in s.project.photos[3].points() if s.project.point_role(m.point_id) == "tie")
+    tie.y += 0.08  # a blunder: data snooping re-solves windows from their solution as well
+    obs = collect(s.project)
+    wins = [w for st in s.project.strips() for w in wm.strip_windows([obs.photo_ids.index(p.id) for p in st], 3)]
+    cfg = wm.WindowConfig(k=3, model_covariances=True)
+    monkeypatch.setattr(wm, "EXPECTED_MARGIN", 0.0)  # the reference: no window stops before its step is small
+    ref = wm.orient_windows(obs, wins, cfg)
+    iterate, confirmations = wm._iterate, []
+
+    def too_early(chunk, eo, pts, converged, last_step, config):
+        iterate(chunk, eo, pts, converged, last_step, config)
+        confirmations.append(int((~converged[chunk[0]]).sum()))
+        converged[chunk[0]] |= np.isfinite(eo[chunk[0]]).all(axis=(1, 2))  # every window "expected" at once
+
+    monkeypatch.setattr(wm, "_iterate", too_early)
+    run = wm.orient_windows(obs, wins, cfg)
+    assert sum(confirmations) > 0  # some were expected too early, and the statistics pass sent them back
+    assert all(w.converged for w in run.windows) and np.array_equal(run.rejected, ref.rejected)
+    eo, eo_ref = (np.stack([w.eo for w in r.windows]) for r in (run, ref))
+    assert np.abs(eo - eo_ref).max() < 1e-9
+    assert np.nanmax(np.abs(run.w - ref.w)) < 1e-5 and np.nanmax(np.abs(run.r - ref.r)) < 1e-7
+    capped = wm.orient_windows(obs, wins, wm.WindowConfig(k=3, max_iterations=2, model_covariances=True))
+    assert max(w.iterations for w in capped.windows) <= 2
+    assert not all(w.converged for w in capped.windows)  # two steps are not enough: the others are not confirmed
