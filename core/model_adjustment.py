@@ -409,6 +409,8 @@ class _PairChunk:
     model_sum: object  # (models, pairs) summation operator
     rows: np.ndarray  # the model rows of the chunk's pairs
     row_sum: object  # (rows, 2 pairs) summation operator: the pairs' a, then their b
+    same: np.ndarray  # (models,) bool: the model pairs of one level
+    transposed: np.ndarray  # their transposed blocks' places in the level system (``_Adjuster.flat_transposed``)
 
 
 def _pairs(mg: np.ndarray, G: int):
@@ -462,18 +464,23 @@ class _Adjuster:
         self.buffer: Optional[np.ndarray] = None  # the level system's (``normals``)
         self._point_blocks: Optional[tuple] = None  # (``point_blocks``)
         self.chunks = self._chunks(np.searchsorted(segment, np.arange(len(keys) + 1)))
+        self.row_chunks = [(slice(r, r + ROW_CHUNK), summation_operator(prob.mw[r:r + ROW_CHUNK], M))
+                           for r in range(0, len(prob.mw), ROW_CHUNK)]  # the rows by model, a chunk at a time
 
     def _chunks(self, seg_start: np.ndarray) -> list[_PairChunk]:
         """The pairs in chunks of about ``PAIR_CHUNK`` that end where a model pair ends."""
         out, m0 = [], 0
+        transposed_at = np.cumsum(self.same_level) - 1  # a same-level model pair's row of flat_transposed
         n_models = len(seg_start) - 1
         while m0 < n_models:
             m1 = max(int(np.searchsorted(seg_start, seg_start[m0] + PAIR_CHUNK, side="right")) - 1, m0 + 1)
             m1 = min(m1, n_models)
             sl = slice(int(seg_start[m0]), int(seg_start[m1]))
             rows, local = np.unique(np.r_[self.pa_sorted[sl], self.pb_sorted[sl]], return_inverse=True)
+            same = self.same_level[m0:m1]
             out.append(_PairChunk(sl, slice(m0, m1), summation_operator(self.pair_segment[sl] - m0, m1 - m0), rows,
-                                  summation_operator(local, len(rows))))
+                                  summation_operator(local, len(rows)), same,
+                                  self.flat_transposed[transposed_at[m0:m1][same]]))
             m0 = m1
         return out
 
@@ -535,21 +542,24 @@ class _Adjuster:
         # reduced system S = U - sum W V^-1 W^T over pairs on a point, W = -J^T P the block of (model, point);
         # rhs = b_w - sum W V^-1 b_g
         WV = -(JtP @ Vinv[p.mg])
-        pairs = np.empty((len(self.flat_models), NP, NP))
-        for ch in self.chunks:  # -W_a V^-1 W_b^T of the point pairs, summed by model pair
-            blocks = WV[self.pa_sorted[ch.pairs]] @ JtP[self.pb_sorted[ch.pairs]].transpose(0, 2, 1)
-            pairs[ch.models] = (ch.model_sum @ blocks.reshape(-1, NP * NP)).reshape(-1, NP, NP)
         # one buffer for every normal matrix of the adjustment (a matrix is factorised in place and, for the
         # statistics, inverted in place: the earlier one is no longer needed when a new one is formed)
         if self.buffer is None:
             self.buffer = np.zeros(self.levels.size)
         buf = self.buffer
         buf.fill(0.0)
-        buf[self.flat_models.ravel()] = pairs.ravel()
-        buf[self.flat_transposed.ravel()] += np.transpose(pairs[self.same_level], (0, 2, 1)).ravel()
-        # every row's own: U - W V^-1 W^T = J^T P (J - V^-1 P J)
-        own = JtP @ (J - Vinv[p.mg] @ np.transpose(JtP, (0, 2, 1)))
-        buf[self.flat_diag.ravel()] += _summed(self.by_model, own).ravel()
+        for ch in self.chunks:  # -W_a V^-1 W_b^T of the point pairs, summed by model pair, into their blocks
+            blocks = WV[self.pa_sorted[ch.pairs]] @ JtP[self.pb_sorted[ch.pairs]].transpose(0, 2, 1)
+            part = (ch.model_sum @ blocks.reshape(-1, NP * NP)).reshape(-1, NP, NP)
+            buf[self.flat_models[ch.models].ravel()] = part.ravel()
+            if len(ch.transposed):  # (model pairs of one level: their other triangle too)
+                buf[ch.transposed.ravel()] += np.transpose(part[ch.same], (0, 2, 1)).ravel()
+        # every row's own: U - W V^-1 W^T = J^T P (J - V^-1 P J), a chunk of rows at a time
+        own = np.zeros((self.M, NP * NP))
+        for sl, by_model in self.row_chunks:
+            JtPs = JtP[sl]
+            own += by_model @ (JtPs @ (J[sl] - Vinv[p.mg[sl]] @ np.transpose(JtPs, (0, 2, 1)))).reshape(-1, NP * NP)
+        buf[self.flat_diag.ravel()] += own.ravel()
         rhs = _summed(self.by_model, bw - (WV @ bg[p.mg][..., None])[..., 0])
         return dict(buf=buf, rhs=rhs.ravel(), Vinv=Vinv, bg=bg, WV=WV, determined=determined, y=y, P=mwt, J=J)
 
