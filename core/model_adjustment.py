@@ -490,12 +490,13 @@ class _Adjuster:
         if len(t) < 2:
             return np.zeros(len(t))
         d = t[:, :2] - t[:, :2].mean(axis=0)
-        _, _, vt = np.linalg.svd(d, full_matrices=False)
-        # start from the end whose levels are smallest: try both principal axes, keep the cheaper
+        _, spread, vt = np.linalg.svd(d, full_matrices=False)
+        # start from the end whose levels are smallest: try both principal axes, keep the cheaper (a strip, ten
+        # times longer than wide, along its length)
         best, cost = None, np.inf
         adj = sp.csr_matrix((np.ones(len(self.pa)), (self.prob.mw[self.pa], self.prob.mw[self.pb])),
                             shape=(len(t), len(t)))
-        for axis in vt:
+        for axis in (vt[:1] if spread[0] > 10.0 * spread[-1] else vt):
             pos = d @ axis
             lv = _bfs_levels(adj, pos)
             c = float((np.bincount(lv).astype(float) ** 3).sum())
