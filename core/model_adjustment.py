@@ -758,13 +758,16 @@ def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha, linearised=None) -> d
         Qwg[ch.rows] -= _summed(ch.row_sum, ZW)
     # Q_gg = V^-1 + V^-1 sum_ab W_ag^T Z_ab W_bg V^-1 = V^-1 - sum_a (W_ag V^-1)^T Q_ag
     Qgg = Vinv - _summed(A.by_point, np.transpose(WVn, (0, 2, 1)) @ Qwg)
-    Jq = J @ Qwg  # (n, 3, 3)
-    q = JQJ - Jq - np.transpose(Jq, (0, 2, 1)) + Qgg[p.mg]
     row_used = np.abs(mwt).reshape(len(mwt), -1).max(axis=1) > 0 if len(mwt) else np.zeros(0, bool)
-    Qll = inv3(mwt)  # the cofactors of the model coordinates (P^-1; 0 for a removed row)
-    Qvv = np.where(row_used[:, None, None], Qll - q, 0.0)
-    r_model = np.where(row_used[:, None], np.clip(np.diagonal(Qvv @ mwt, axis1=1, axis2=2), 0.0, 1.0), 0.0)
-    PQP = np.diagonal(mwt @ Qvv @ mwt, axis1=1, axis2=2)
+    r_model, PQP = np.empty((n, 3)), np.empty((n, 3))
+    for r0 in range(0, n, ROW_CHUNK):  # the rows' residual cofactors, a chunk at a time
+        sl = slice(r0, r0 + ROW_CHUNK)
+        Jq = J[sl] @ Qwg[sl]  # (rows, 3, 3)
+        q = JQJ[sl] - Jq - np.transpose(Jq, (0, 2, 1)) + Qgg[p.mg[sl]]
+        Qll = inv3(mwt[sl])  # the cofactors of the model coordinates (P^-1; 0 for a removed row)
+        Qvv = np.where(row_used[sl, None, None], Qll - q, 0.0)
+        r_model[sl] = np.where(row_used[sl, None], np.clip(np.diagonal(Qvv @ mwt[sl], axis1=1, axis2=2), 0.0, 1.0), 0.0)
+        PQP[sl] = np.diagonal(mwt[sl] @ Qvv @ mwt[sl], axis1=1, axis2=2)
     qc = np.diagonal(Qgg[p.cg], axis1=1, axis2=2) if len(p.cg) else np.zeros((0, 3))
     r_control = np.where(cwt > 0, np.clip(1.0 - qc * cwt, 0.0, 1.0), 0.0)
     v_model = -e
@@ -786,7 +789,7 @@ def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha, linearised=None) -> d
         w_model = np.where(ok_m, Pv / np.sqrt(PQP), np.nan)
         mdb_model = np.where(ok_m, d0 / np.sqrt(PQP), np.nan)
         w_control = np.where(ok_c, v_control / (sig_c * np.sqrt(r_control)), np.nan)
-    pair_c, pair_o, rho = _control_model_correlation(p, Qgg, Jq, mwt, cwt, r_control, PQP, row_used)
+    pair_c, pair_o, rho = _control_model_correlation(p, Qgg, J, Qwg, mwt, cwt, r_control, PQP, row_used)
     return dict(pair_c=pair_c, pair_o=pair_o, rho=rho, v_model=v_model, r_model=r_model, w_model=w_model, mdb_model=mdb_model,
                 v_control=v_control, r_control=r_control, w_control=w_control,
                 mdb_control=minimal_detectable_blunder(np.nan_to_num(sig_c), r_control, alpha),
@@ -794,7 +797,7 @@ def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha, linearised=None) -> d
                 vpv_rows=vpv_rows, row_used=row_used)
 
 
-def _control_model_correlation(p: ModelProblem, Qgg, Jq, mwt, cwt, r_control, PQP, row_used):
+def _control_model_correlation(p: ModelProblem, Qgg, J, Qwg, mwt, cwt, r_control, PQP, row_used):
     """The correlation of every control coordinate's w-test with those of its point's model coordinates (same
     axis): pairs (control row, model row) and rho (m, 3), nan where either is not tested.
 
@@ -805,7 +808,8 @@ def _control_model_correlation(p: ModelProblem, Qgg, Jq, mwt, cwt, r_control, PQ
     ctrl_of[p.cg] = np.arange(len(p.cg))
     po = np.flatnonzero((ctrl_of[p.mg] >= 0) & row_used) if len(p.cg) else np.zeros(0, int)
     pc = ctrl_of[p.mg[po]]
-    cross = cwt[pc][:, :, None] * ((Qgg[p.mg[po]] - np.transpose(Jq[po], (0, 2, 1))) @ mwt[po])
+    Jq = J[po] @ Qwg[po]
+    cross = cwt[pc][:, :, None] * ((Qgg[p.mg[po]] - np.transpose(Jq, (0, 2, 1))) @ mwt[po])
     with np.errstate(all="ignore"):
         rho = np.diagonal(cross, axis1=1, axis2=2) / np.sqrt(cwt[pc] * r_control[pc] * PQP[po])
     return pc, po, np.where((cwt[pc] > 0) & (r_control[pc] > R_UNCHECKED) & (PQP[po] > 0), rho, np.nan)
