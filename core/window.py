@@ -1362,11 +1362,11 @@ def _finish(obs, batch, config, state, rejected, seconds, rejected_axis, rejecte
     for wi, (conv, diverged, bad_depth, last_step, cond, sigma0, redundancy) in enumerate(flags):
         seg = slice(pts_of[wi], pts_of[wi + 1])
         ids = ids_all[wi]
-        counts = [{"photo": ids[sl], "unknowns": unknowns[sl], "images": images[wi][sl],
-                   "equations": 2 * images[wi][sl]} for sl in range(k)]
+        counts = [{"photo": p_, "unknowns": u_, "images": m_, "equations": 2 * m_}
+                  for p_, u_, m_ in zip(ids, unknowns, images[wi])]
         rej = [(obs.photo_ids[obs.photo_index[batch.obs_index[i]]], obs.point_ids[batch.pt_global[batch.pt[i]]],
                 "xy"[rejected_axis[i] ^ quarters[wi]], float(rejected_w[i]))
-               for i in rej_rows[rej_of[wi]:rej_of[wi + 1]]]
+               for i in rej_rows[rej_of[wi]:rej_of[wi + 1]]] if rej_of[wi] < rej_of[wi + 1] else []
         msg = ""
         if diverged:
             msg = f"{WINDOW_NAMES.get(k)} {window_label(ids)}: the solution diverged (check the measurements and the photo order)"
