@@ -1099,10 +1099,10 @@ def build_problem(project, obs, wrun, strips_windows: list[list[int]], config: M
         Cm[:, [0, 1, 2], [0, 1, 2]] = msig ** 2
     else:
         raise SolveError(f"model adjustment: weights must be 'window' or 'simple' (got {config.weights!r})")
-    Cm = Cm + np.eye(3) * ((0.05 * msig.min(axis=1)) ** 2)[:, None, None]  # a floor: never an infinite weight
+    Cm[:, [0, 1, 2], [0, 1, 2]] += ((0.05 * msig.min(axis=1)) ** 2)[:, None]  # a floor: never an infinite weight
     Rw = Rm[mw]
     Cg = (sc[mw] ** 2)[:, None, None] * (Rw @ Cm @ np.transpose(Rw, (0, 2, 1)))
-    Cg = Cg * (1.0 + config.shared_images * (wrun.k - 1))
+    Cg *= 1.0 + config.shared_images * (wrun.k - 1)
     P = inv3(Cg)
     msig_g = np.sqrt(np.diagonal(Cg, axis1=1, axis2=2))
     with np.errstate(divide="ignore"):

@@ -1267,9 +1267,8 @@ def _initial_points(batch: WindowBatch, eo: np.ndarray) -> np.ndarray:
     k = batch.k
     f = reference_photo(k)
     P = len(batch.pt_window)
-    R = rotation_matrix(eo[..., 3:]).reshape(-1, 9)[batch.win * k + batch.slot]  # (n, 9): M of every image
-    x, y, c = batch.xy[:, 0], batch.xy[:, 1], -batch.focal
-    rect = np.column_stack([R[:, i] * x + R[:, 3 + i] * y + R[:, 6 + i] * c for i in range(3)])  # M^T (x, y, -c)
+    R = rotation_matrix(eo[..., 3:]).reshape(-1, 3, 3)[batch.win * k + batch.slot]  # (n, 3, 3): M of every image
+    rect = (np.column_stack([batch.xy, -batch.focal])[:, None, :] @ R)[:, 0]  # M^T (x, y, -c)
     rays = np.full((P, k, 3), np.nan)
     use = batch.use
     rays[batch.pt[use], batch.slot[use]] = rect[use]
