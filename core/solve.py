@@ -8,7 +8,9 @@ call only this.
 """
 from __future__ import annotations
 
+import gc
 import importlib
+from contextlib import contextmanager
 from typing import Callable, Optional
 
 from .methods import REGISTRY
@@ -49,9 +51,28 @@ def solve_project(project: Project, method: Optional[str] = None, config=None, p
     stage = STAGES[method]
     if config is None:
         config = config_from_settings(project, method)
-    if not project.control_crs:
-        return stage(project, config=config, method=method, progress=progress, cancelled=cancelled)
-    return _solve_in_local_frame(project, stage, method, config, progress, cancelled)
+    with fewer_collections():
+        if not project.control_crs:
+            return stage(project, config=config, method=method, progress=progress, cancelled=cancelled)
+        return _solve_in_local_frame(project, stage, method, config, progress, cancelled)
+
+
+SOLVE_GC_THRESHOLD = 20_000  # Python's cyclic collector runs after this many new objects during a solve (700 by
+#                              default): a solve makes many short-lived objects and few cycles; at 700 the
+#                              collections took 7 ms of a 0.3 s solve of a 1000-photo strip, at 20 000 under 1 ms
+
+
+@contextmanager
+def fewer_collections(threshold: int = SOLVE_GC_THRESHOLD):
+    """The cyclic garbage collector's first threshold raised to ``threshold`` for the duration (never lowered;
+    restored after, cycles made meanwhile collected then as usual)."""
+    old = gc.get_threshold()
+    if 0 < old[0] < threshold:
+        gc.set_threshold(threshold, *old[1:])
+    try:
+        yield
+    finally:
+        gc.set_threshold(*old)
 
 
 def config_from_settings(project: Project, method: str):
