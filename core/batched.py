@@ -21,6 +21,16 @@ def sum_by(values: np.ndarray, index: np.ndarray, n: int) -> np.ndarray:
     return out.reshape((n,) + shape)
 
 
+def first_seen_order(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct ``keys`` in the order they first come, and every key's number among them:
+    ``distinct[number] == keys``."""
+    distinct, first_at, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    order = np.argsort(first_at, kind="stable")
+    rank = np.empty(len(distinct), np.intp)
+    rank[order] = np.arange(len(distinct))
+    return distinct[order], rank[inverse.reshape(-1)]
+
+
 def skew(y: np.ndarray) -> np.ndarray:
     """The cross-product matrices [y]x of vectors y (..., 3): [y]x z = y x z."""
     S = np.zeros(y.shape[:-1] + (3, 3))

@@ -58,7 +58,7 @@ from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.linalg.lapack import dpotri as _potri
 from scipy.linalg.lapack import dtrtrs as _trtrs
 
-from .batched import inv3, skew, sum_by
+from .batched import first_seen_order, inv3, skew, sum_by
 from .sparse_normal import summation_operator
 from .geometry import rotation_matrix
 from .reliability import (
@@ -72,7 +72,7 @@ from .reliability import (
 )
 from .report import ControlTest, SolveError
 from .transform import similarity_closed_form_batched
-from .window import stage_test, window_label, windows_global_test
+from .window import reference_photo, stage_test, window_label, windows_global_test
 
 log = logging.getLogger(__name__)
 
@@ -1040,12 +1040,8 @@ def build_problem(project, obs, wrun, strips_windows: list[list[int]], config: M
     key = np.empty(len(mw), np.intp)
     key[row_pt] = a.point_index
     key[row_cen.ravel()] = P + a.photos.ravel()
-    used, first_at, inverse = np.unique(key, return_index=True, return_inverse=True)
-    by_first = np.argsort(first_at, kind="stable")
-    rank = np.empty(len(used), np.intp)
-    rank[by_first] = np.arange(len(used))
-    mg = rank[inverse]
-    ground_ids = [a.point_ids[q] if q < P else CENTRE_PREFIX + a.photo_ids[q - P] for q in used[by_first].tolist()]
+    keys, mg = first_seen_order(key)
+    ground_ids = [a.point_ids[q] if q < P else CENTRE_PREFIX + a.photo_ids[q - P] for q in keys.tolist()]
     gid: dict[str, int] = {q: i for i, q in enumerate(ground_ids)}
     # variance-component groups: points with 2 / 3 / 4+ rays, centres
     mgroup = np.full(len(mw), 3, np.intp)
@@ -1255,7 +1251,7 @@ def solve_models(project, obs, wrun, strips_windows, method, strip_config, t0, w
     photos, first = np.unique(flat, return_index=True)
     choice = np.full(len(a.photo_ids), -1)
     choice[photos] = first
-    ref = np.flatnonzero(np.arange(len(flat)) % wrun.k == (0 if wrun.k == 2 else 1))
+    ref = np.flatnonzero(np.arange(len(flat)) % wrun.k == reference_photo(wrun.k))
     choice[flat[ref]] = ref
     rot_g = dict(zip([a.photo_ids[i] for i in photos.tolist()], M_all[choice[photos]]))
     if step:

@@ -19,6 +19,7 @@ from typing import Optional
 
 import numpy as np
 
+from .batched import first_seen_order
 from .geometry import angles_from_matrix, rotation_matrix
 from .model import CONTROL_ROLES, ExteriorOrientation, Project
 from .observations import ImageObservations, collect
@@ -115,13 +116,9 @@ def chain_windows(run: WindowRun, window_ids: list[int]) -> StripModel:
     a = run.arrays
     sel = np.asarray(window_ids, np.intp)
     # the photos in the order they first come, the points in the observations' (by name)
-    flat = a.photos[sel].ravel()
-    used, first_at, cphoto = np.unique(flat, return_index=True, return_inverse=True)
-    rank = np.empty(len(used), np.intp)
-    rank[np.argsort(first_at, kind="stable")] = np.arange(len(used))
-    photo_order = used[np.argsort(first_at, kind="stable")]
+    photo_order, cphoto = first_seen_order(a.photos[sel].ravel())
     photo_ids = [a.photo_ids[i] for i in photo_order.tolist()]
-    cphoto = rank[cphoto].reshape(W, k)  # (W, k)
+    cphoto = cphoto.reshape(W, k)  # (W, k)
     rows = a.rows(sel)
     gpts, gid = np.unique(a.point_index[rows], return_inverse=True)
     all_pts = [a.point_ids[i] for i in gpts.tolist()]
@@ -1163,12 +1160,12 @@ def _report(project, obs, wrun: WindowRun, models, fits, ground, eo_ground, res_
     fit_detail = [{"photos": [m.photo_ids[0], m.photo_ids[-1]], "scale": f.similarity.scale, "degree": f.degree,
                    "degree_reason": f.degree_reason, "sigma0": f.sigma0} for m, f in zip(models, fits)]
     strip_ties = getattr(fits[0], "ties", None) if fits else None
-    n_unknowns = len(wrun.windows) * int((~datum_mask(k)).sum())  # every window's free orientation elements
+    per_window = int((~datum_mask(k)).sum())  # every window's free orientation elements
     counts = {
         "window": kind, "k": k, "windows": len(wrun.windows),
-        "unknowns_per_window": sum(c["unknowns"] for c in wrun.windows[0].counts),
+        "unknowns_per_window": per_window,
         "paper_table_first_window": wrun.windows[0].counts,
-        "orientation_unknowns": n_unknowns,
+        "orientation_unknowns": len(wrun.windows) * per_window,
         "observations": int(2 * obs.active.sum()),
         "images_per_photo": {p: int(c) for p, c in zip(obs.photo_ids, np.bincount(obs.photo_index[obs.active], minlength=len(obs.photo_ids)))},
         "unchecked_x": int(((r[:, 0] < 1e-3) & obs.active).sum()),
