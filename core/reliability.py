@@ -143,14 +143,10 @@ def above_upper_bound(sigma0, redundancy, alpha: float = 0.05) -> np.ndarray:
 def _chi2_quantiles(p: float, dof: np.ndarray) -> np.ndarray:
     """``chi2_quantile`` of many redundancies, once per distinct value where they are few (many
     adjustments of one layout share a few)."""
-    if dof.size > 64:
-        values, which = np.unique(dof, return_inverse=True)
-        if len(values) <= 64:
-            return np.array([_chi2_quantile_scalar(p, float(f)) for f in values])[which].reshape(dof.shape)
+    values, which = np.unique(dof, return_inverse=True)
+    if len(values) > 64:
         return chi2_quantile(p, dof)
-    if dof.ndim == 0:
-        return np.asarray(_chi2_quantile_scalar(p, float(dof)))
-    return np.array([_chi2_quantile_scalar(p, float(f)) for f in dof.ravel()]).reshape(dof.shape)
+    return np.array([_chi2_quantile_scalar(p, float(f)) for f in values])[which].reshape(dof.shape)
 
 
 def round_test(gt) -> str:

@@ -88,11 +88,15 @@ def estimate_memory(project: Project, method: str) -> MemoryEstimate:
         coo = graph.tocoo()
         band = int(np.abs(rank[coo.row] - rank[coo.col]).max())
     factor = METHOD_FACTOR.get(method, 1.0)
-    system = BAND_COPIES * 8.0 * CAMERA_UNKNOWNS ** 2 * n_photos * (band + 1)
-    if method != "bundle":
-        system *= STRIP_SYSTEM_SHARE
     return MemoryEstimate(method, n_photos, len(points), n_obs, factor * BYTES_PER_OBSERVATION * n_obs,
-                          factor * system)
+                          factor * _system_bytes(method, n_photos, band))
+
+
+def _system_bytes(method: str, n_photos: int, band: int) -> float:
+    """The reduced camera system of ``n_photos`` with ``band`` photos off the diagonal, its factor and selected
+    inverse (before the method's factor); the strip methods' level system is a share of the bundle's band."""
+    system = BAND_COPIES * 8.0 * CAMERA_UNKNOWNS ** 2 * n_photos * (band + 1)
+    return system * STRIP_SYSTEM_SHARE if method != "bundle" else system
 
 
 def available_memory_bytes(proc: str = "/proc", cgroup: str = "/sys/fs/cgroup") -> Optional[float]:
@@ -143,9 +147,7 @@ def largest_estimate_bytes(project: Project, method: str) -> float:
     the band as wide as the photos."""
     n_photos = len(project.photos)
     n_obs = sum(len(ph.measurements) for ph in project.photos)
-    system = BAND_COPIES * 8.0 * CAMERA_UNKNOWNS ** 2 * n_photos * max(n_photos, 1)
-    if method != "bundle":
-        system *= STRIP_SYSTEM_SHARE
+    system = _system_bytes(method, n_photos, max(n_photos - 1, 0))
     return BASE_BYTES + METHOD_FACTOR.get(method, 1.0) * (BYTES_PER_OBSERVATION * n_obs + system)
 
 
