@@ -683,6 +683,10 @@ def split_at_breaks(project: Project, obs: ImageObservations, strips: list[list[
         if not breaks:
             out.append(s)
             continue
+        ids = [obs.photo_ids[p] for p in s]
+        if not (np.isin(obs.photo_index, s) & obs.active).any():  # not a break: nothing measured yet
+            raise SolveError(f"no image points are measured on the photos of the strip {ids[0]}..{ids[-1]}: "
+                             "measure points on them (or import marks) and solve again", ids)
         ctrl = {g.id: g for g in project.control_points()}
         text = "; ".join(b.text() for b in breaks)
         parts, start = [], 0

@@ -159,6 +159,22 @@ def test_strip_break_without_control_for_a_part_stops_with_the_message():
     assert ids[1] in e.value.photos
 
 
+def test_a_strip_with_nothing_measured_says_so_not_a_break_between_every_photo():
+    """Photos just added (no image point yet): one line saying nothing is measured, not a break between every
+    pair of photos and every part too short (what the GUI showed after the new-project wizard)."""
+    from triplet_at.core.report import SolveError
+    from triplet_at.core.synthetic import make_strip
+
+    project = make_strip(6, seed=1).project
+    for p in project.photos:
+        p.measurements = [m for m in p.measurements if m.kind == "fiducial"]
+    with pytest.raises(SolveError) as e:
+        solve_project(project, "triplets")
+    msg, ids = str(e.value), [p.id for p in project.photos]
+    assert msg.startswith(f"no image points are measured on the photos of the strip {ids[0]}..{ids[-1]}: ")
+    assert "break" not in msg and e.value.photos == ids
+
+
 def test_pairs_break_where_two_photos_share_too_few_points():
     from triplet_at.core.report import SolveError
     from triplet_at.core.synthetic_cases import dense_strip
