@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .formats.photomodeler import read_dbat_control, read_marks
+from .formats.photomodeler import dbat_control_points, read_marks
 from .model import Camera, GroundPoint, Measurement, Photo, Project, Settings
 
 def _resources_folder() -> Path:
@@ -54,10 +54,8 @@ def strasbourg_project(marks: str = "op0", control: str = "weighted", with_image
                    strip=strip, position=pos)
         ph.measurements = marks_by_photo.get(pid, [])
         project.photos.append(ph)
-    ctrl = read_dbat_control(STRASBOURG / "control" / f"ctrlpts-{'weighted' if control == 'weighted' else 'fixed'}.txt")
-    for pid, name, X, Y, Z, sig in ctrl:
-        project.points[pid] = GroundPoint(id=pid, name=name, X=X, Y=Y, Z=Z,
-                                          sigma_m=sig if sig is not None else (0.0, 0.0, 0.0), role="control")
+    project.points.update(dbat_control_points(
+        STRASBOURG / "control" / f"ctrlpts-{'weighted' if control == 'weighted' else 'fixed'}.txt"))
     for _, m in project.iter_measurements():
         if project.point_role(m.point_id) != "tie":
             m.kind = "control"
