@@ -41,11 +41,11 @@ class InteriorPanel(QWidget):
         controller.current_photo_changed.connect(lambda _p: self.refresh())
         self.refresh()
 
-    def _fit_table(self, photo_id) -> None:
-        """Room for every calibrated fiducial of the photo's camera (up to ROWS_KEPT rows): the dock's default
-        height showed two; no table at all for a camera without fiducials (pixel scans), just the line."""
+    def _fit_table(self) -> None:
+        """Room for every calibrated fiducial of the current photo's camera (up to ROWS_KEPT rows): the dock's
+        default height showed two; no table at all for a camera without fiducials (pixel scans), just the line."""
         c = self.controller
-        photo = c.project.photo(photo_id) if photo_id in c.project.photo_ids() else None
+        photo = c.current_photo()
         cam = c.project.cameras.get(photo.camera_id) if photo is not None else None
         n = len(cam.fiducials_mm) if cam is not None else 0
         self.table.setVisible(n > 0)
@@ -60,7 +60,7 @@ class InteriorPanel(QWidget):
         self.table.setRowCount(0)
         self.bad = []
         photo_id = c.current_photo_id
-        self._fit_table(photo_id)
+        self._fit_table()
         if not photo_id:
             self.summary.setText("no photo")
             self.result = None

@@ -102,10 +102,11 @@ def report_html(report) -> str:
     gt = getattr(report, "global_test", None)
     if gt is not None:
         out.append(f"<p style='margin:2px 0;color:{'#1e8449' if gt.passed else '#a04000'}'>{_esc(gt.line())}</p>")
-    if report.not_located_line():
-        out.append(f"<p style='margin:2px 0;color:#a04000'>{_esc(report.not_located_line())}</p>")
-    if report.snooping_line():
-        out.append(f"<p style='margin:2px 0'>{_esc(report.snooping_line())}</p>")
+    not_located, snooping = report.not_located_line(), report.snooping_line()
+    if not_located:
+        out.append(f"<p style='margin:2px 0;color:#a04000'>{_esc(not_located)}</p>")
+    if snooping:
+        out.append(f"<p style='margin:2px 0'>{_esc(snooping)}</p>")
     rejected = [t for t in tests if t.flagged]
     if rejected:
         shown = ", ".join(f"{t.photo_id} {t.element}" for t in rejected[:12]) + (" …" if len(rejected) > 12 else "")
