@@ -54,6 +54,8 @@ import scipy.sparse as sp
 from scipy.sparse import csgraph
 from scipy.linalg.blas import dsyrk as _syrk
 from scipy.linalg.blas import dtrsm as _trsm
+from scipy.linalg.lapack import dpbtrf as _pbtrf
+from scipy.linalg.lapack import dpbtrs as _pbtrs
 from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.linalg.lapack import dpotri as _potri
 from scipy.linalg.lapack import dtrtrs as _trtrs
@@ -189,6 +191,7 @@ class ModelSolution:
     variance_factors: dict = field(default_factory=dict)  # group -> factor on its a-priori sigma
     levels: int = 0
     largest_level: int = 0
+    band: int = 0  # the half-bandwidth (scalars) of the reduced system when it was solved as a band, else 0
 
 
 # ----------------------------------------------------------------------------- linear algebra
@@ -199,10 +202,15 @@ class LevelSystem:
     breadth-first search from the models at one end of the block (``position``: a coordinate per
     model along the block's long axis), so coupled models are at most one level apart; consecutive levels are
     merged while together they hold at most ``merged_models`` models.
+
+    A system narrow in the level order (a strip: half-bandwidth ``kd`` at most ``BAND_MAX_KD``, or ``band``
+    forced) is factorised and solved as a band (LAPACK ``pbtrf``/``pbtrs``, one call each instead of one per
+    level); its selected inverse takes the band factor's blocks on the levels, which are the block
+    factorisation's (a block-tridiagonal matrix has no fill outside its blocks).
     """
 
     def __init__(self, n_models: int, pair_a: np.ndarray, pair_b: np.ndarray, position: np.ndarray,
-                 merged_models: int = 1):
+                 merged_models: int = 1, band: Optional[bool] = None):
         M = n_models
         adj = sp.csr_matrix((np.ones(len(pair_a)), (pair_a, pair_b)), shape=(M, M))
         self.level = _merge_small_levels(_bfs_levels(adj, position), merged_models)
@@ -224,6 +232,14 @@ class LevelSystem:
         self.d_off = np.r_[0, np.cumsum(d_len)[:-1]] if L else np.zeros(0, int)
         self.o_off = int(d_len.sum()) + (np.r_[0, np.cumsum(o_len)[:-1]] if L else np.zeros(0, int))
         self.size = int(d_len.sum() + o_len.sum())
+        # the half-bandwidth (scalars) of the system in the level order: coupled models at most this far apart
+        position_of = np.empty(M, np.intp)
+        position_of[order] = np.arange(M)
+        self.kd = NP * int(np.abs(position_of[pair_a] - position_of[pair_b]).max(initial=0)) + NP - 1
+        self.banded = bool(M) and (self.kd <= BAND_MAX_KD if band is None else band)
+        self._level_runs: Optional[tuple] = None  # (``_runs``)
+        self.band_factors = 0  # the factorisations made as a band
+        self._masks: dict = {}  # (``_band_mask``)
 
     def flat_index(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Flat buffer indices (k, 7, 7) of the blocks (a, b), and a mask of the pairs stored
@@ -251,6 +267,95 @@ class LevelSystem:
         return D, B
 
     def factor(self, buf: np.ndarray, names=None):
+        """The factorisation of the system in ``buf``: as a band (``_BandFactor``, ``buf`` kept) where the system
+        is narrow and the band's pivots pass the same test as the levels' (they are never larger: the same pivots,
+        scaled by the original diagonal instead of the updated one); else by levels (``factor_levels``, in place)."""
+        if self.banded:
+            ab = self._band_from_levels(buf)  # (N, kd + 1): column j's band, the diagonal last (LAPACK's storage)
+            kd = self.kd
+            d = np.sqrt(np.abs(ab[:, kd]))
+            d[d == 0] = 1.0
+            padded = np.r_[np.ones(kd), d]
+            ab /= np.lib.stride_tricks.as_strided(padded, shape=ab.shape, strides=(8, 8))  # d of the row j - kd + r
+            ab /= d[:, None]
+            c, info = _pbtrf(ab.T, lower=0, overwrite_ab=1)
+            if info == 0 and c[-1].min(initial=1.0) >= 1e-7:
+                self.band_factors += 1
+                return _BandFactor(c, d, buf)
+        return self.factor_levels(buf, names)
+
+    def _runs(self):
+        """The levels in runs of equal size (first level, count, size) and the pairs of consecutive levels in
+        runs of equal sizes (first level, count, size, size of the next)."""
+        if self._level_runs is None:
+            n = self.n.tolist()
+            diag, off = [], []
+            for i, ni in enumerate(n):
+                if diag and diag[-1][2] == ni and diag[-1][0] + diag[-1][1] == i:
+                    diag[-1][1] += 1
+                else:
+                    diag.append([i, 1, ni])
+                if i + 1 < len(n):
+                    if off and off[-1][2:] == [ni, n[i + 1]]:
+                        off[-1][1] += 1
+                    else:
+                        off.append([i, 1, ni, n[i + 1]])
+            self._level_runs = diag, off
+        return self._level_runs
+
+    def _band_view(self, flat: np.ndarray, level: int, count: int, rows: int, cols: int, shift: int) -> np.ndarray:
+        """(count, rows, cols): the blocks S[v + r, v + shift + c] of ``count`` levels of one size from ``level``
+        (v each one's first unknown) in upper band storage (``flat``, column-major (kd + 1, N): S[i, j] at
+        kd + i + j kd). Entries outside the band alias others: read or write them masked (``_band_mask``)."""
+        kd, v = self.kd, int(self.vstart[level])
+        start = kd + v + (v + shift) * kd
+        return np.lib.stride_tricks.as_strided(flat[start:], shape=(count, rows, cols),
+                                               strides=(8 * rows * (kd + 1), 8, 8 * kd))
+
+    def _band_mask(self, rows: int, cols: int, shift: int) -> np.ndarray:
+        """The entries (rows, cols) of a block (``_band_view``) inside the upper band: 0 <= shift + c - r <= kd."""
+        key = (rows, cols, shift)
+        if key not in self._masks:
+            t = shift + np.arange(cols)[None, :] - np.arange(rows)[:, None]
+            self._masks[key] = (t >= 0) & (t <= self.kd)
+        return self._masks[key]
+
+    def _band_from_levels(self, buf: np.ndarray) -> np.ndarray:
+        """The upper band storage (N, kd + 1) of the system in the level buffer (C order: LAPACK's column-major
+        (kd + 1, N)), zeros outside the level blocks."""
+        kd, N = self.kd, int(self.n.sum())
+        ab = np.zeros((N, kd + 1))
+        flat = ab.ravel()
+        diag, off = self._runs()
+        for i, cnt, n in diag:
+            src = buf[self.d_off[i]:self.d_off[i] + cnt * n * n].reshape(cnt, n, n)
+            np.copyto(self._band_view(flat, i, cnt, n, n, 0), src, where=self._band_mask(n, n, 0))
+        for i, cnt, n, m in off:
+            src = buf[self.o_off[i]:self.o_off[i] + cnt * n * m].reshape(cnt, n, m)
+            np.copyto(self._band_view(flat, i, cnt, n, m, n), src, where=self._band_mask(n, m, n))
+        return ab
+
+    def _levels_from_band(self, fac: "_BandFactor"):
+        """The level factorisation (``factor_levels``' form) from the band factor, written into its buffer:
+        U_i the band factor's diagonal block of level i (the Jacobi scales d the band's), Y_i its block
+        (level i, level i + 1) x diag(d_i+1) (the band factor is of D^-1 S D^-1)."""
+        c, d, buf = fac.c, fac.d, fac.buf
+        flat = c.ravel(order="F")
+        diag, off = self._runs()
+        for i, cnt, n in diag:  # U_i column-major where D_i was: D_i[a, b] = U_i[b, a], zeros below U's diagonal
+            dst = buf[self.d_off[i]:self.d_off[i] + cnt * n * n].reshape(cnt, n, n)
+            np.multiply(self._band_view(flat, i, cnt, n, n, 0), self._band_mask(n, n, 0), out=dst.transpose(0, 2, 1))
+        for i, cnt, n, m in off:
+            dst = buf[self.o_off[i]:self.o_off[i] + cnt * n * m].reshape(cnt, n, m)
+            np.multiply(self._band_view(flat, i, cnt, n, m, n), self._band_mask(n, m, n), out=dst)
+            dst *= np.lib.stride_tricks.as_strided(d[int(self.vstart[i]) + n:], shape=(cnt, 1, m),
+                                                   strides=(8 * n, 0, 8))  # the columns' d: level i + 1's
+        D, B = self.blocks(buf)
+        U = [Di.T for Di in D]  # (``factor_levels``' layout)
+        scales = [d[v:v + n] for v, n in zip(self.vstart.tolist(), self.n.tolist())]
+        return U, scales, B, buf
+
+    def factor_levels(self, buf: np.ndarray, names=None):
         """Block LDL^T in place of ``buf`` (which it overwrites): D~_0 = D_0, G_i = D~_i^-1 B_i,
         D~_{i+1} = D_{i+1} - B_i^T G_i; every D~_i kept as the Cholesky factor of its Jacobi-scaled form,
         D~_i = diag(d_i) U_i^T U_i diag(d_i) (U_i upper triangular, stored column-major where D_i was: its
@@ -286,8 +391,18 @@ class LevelSystem:
     def solve(self, fac, rhs: np.ndarray) -> np.ndarray:
         """x for S x = rhs, rhs (M * 7,) in model order: forward u_i = U_i^-T (y_i / d_i),
         y_{i+1} -= Y_i^T u_i; backward x_i = diag(d_i)^-1 U_i^-1 (u_i - Y_i x_{i+1})."""
-        U, scales, Y, _ = fac
         y = rhs.reshape(-1, NP)[self.order].ravel()
+        if isinstance(fac, _BandFactor):
+            x, info = _pbtrs(fac.c, y / fac.d, lower=0)
+            x /= fac.d
+        else:
+            x = self._solve_levels(fac, y)
+        out = np.empty_like(x)
+        out.reshape(-1, NP)[self.order] = x.reshape(-1, NP)
+        return out
+
+    def _solve_levels(self, fac, y: np.ndarray) -> np.ndarray:
+        U, scales, Y, _ = fac
         L = self.n_levels
         seg = [slice(self.vstart[i], self.vstart[i] + self.n[i]) for i in range(L)]
         u = [None] * L
@@ -300,14 +415,14 @@ class LevelSystem:
         for i in range(L - 1, -1, -1):
             t = u[i] if i == L - 1 else u[i] - Y[i] @ x[seg[i + 1]]
             x[seg[i]] = _trtrs(U[i], t, lower=0)[0] / scales[i]
-        out = np.empty_like(x)
-        out.reshape(-1, NP)[self.order] = x.reshape(-1, NP)
-        return out
+        return x
 
     def selected_inverse(self, fac, overwrite: bool = False) -> np.ndarray:
         """The inverse on the level blocks (diagonal and first off-diagonal), same buffer layout:
         Z_LL = D~_L^-1, Z_i,i+1 = -G_i Z_i+1,i+1, Z_ii = D~_i^-1 + G_i Z_i+1,i+1 G_i^T. With ``overwrite``
         in place of the factorisation (which it uses up, level by level from the last: no new memory)."""
+        if isinstance(fac, _BandFactor):
+            fac = self._levels_from_band(fac)
         U, scales, Y, buf = fac
         L = self.n_levels
         Z = buf if overwrite else np.empty(self.size)  # every block is written
@@ -322,6 +437,21 @@ class LevelSystem:
             np.matmul(zo[i], G.T, out=zd[i])
             np.subtract(inv, zd[i], out=zd[i])
         return Z
+
+
+BAND_MAX_KD = 64  # a level system at most this many scalars wide in the level order is factorised as a band: a
+#                   strip's (half-bandwidth 13-27) in 1.5 ms instead of 7 ms over its 250 levels, its solves in
+#                   0.3 ms instead of 2.4; a block's (20 x 50: 150-660) stays with the levels
+
+
+@dataclass
+class _BandFactor:
+    """A band Cholesky factor (``LevelSystem.factor``): c (kd + 1, N) the upper factor of D^-1 S D^-1 in LAPACK's
+    band storage, d (N,) the Jacobi scales, buf the level buffer of S (kept: the selected inverse writes there)."""
+
+    c: np.ndarray
+    d: np.ndarray
+    buf: np.ndarray
 
 
 def _stored(result: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -698,6 +828,7 @@ def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -
                          control_used=control_used, point_cofactor=st["Qgg"], rejected=rejected, rounds=rounds,
                          seconds=time.perf_counter() - t0, levels=A.levels.n_levels,
                          largest_level=int(A.levels.sizes.max()) if A.levels.n_levels else 0,
+                         band=A.levels.kd if A.levels.band_factors else 0,
                          sigma0_apriori=sigma0_apriori,
                          variance_factors={(prob.group_names[j] if j < len(prob.group_names) else str(j)):
                                            float(np.sqrt(factors[j])) for j in range(len(factors))})
@@ -1365,6 +1496,7 @@ def _add_statistics(report, prob: ModelProblem, sol: ModelSolution, cfg: ModelAd
         "snooping_rounds": sol.rounds, "sigma0_apriori_weights": sol.sigma0_apriori,
         "variance_factors": sol.variance_factors, "rejected": sol.rejected, "seconds": sol.seconds,
         "levels": sol.levels, "largest_level_models": sol.largest_level,
+        "band_half_width": sol.band,
         "rms_model_residual_m": np.sqrt(np.mean(sol.v_model[used] ** 2, axis=0)).tolist() if used.any() else None,
         "redundancy_numbers_model": float(sol.r_model.sum()), "redundancy_numbers_control": float(sol.r_control.sum()),
         "largest_w": _largest_w(prob, sol),

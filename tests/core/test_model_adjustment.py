@@ -11,6 +11,7 @@ from scipy.stats import chi2
 
 from triplet_at.core.model_adjustment import (
     LevelSystem,
+    _BandFactor,
     ModelAdjustmentConfig,
     ModelProblem,
     adjust,
@@ -325,15 +326,18 @@ def test_statistics_scale_with_a_common_scaling_of_all_a_priori_sigmas():
     assert np.isclose(10.0 * s2.sigma0, s1.sigma0, rtol=1e-10)
 
 
-def test_merged_levels_in_place_equal_the_dense_solve_and_inverse():
-    """Levels merged up to 4 models, the factorisation in place of the matrix and the selected inverse in
-    place of the factorisation: against numpy's dense solve and inverse."""
+@pytest.mark.parametrize("band", [False, True])
+@pytest.mark.parametrize("M, reach", [(23, 2), (30, 3), (17, 1)])
+def test_merged_levels_in_place_equal_the_dense_solve_and_inverse(band, M, reach):
+    """Levels merged up to 4 models (of several sizes along the system), factorised by levels in place of the
+    matrix or as a band, and the selected inverse in place of the factorisation: against numpy's dense solve
+    and inverse."""
     rng = np.random.default_rng(7)
-    M = 23
-    near = np.abs(np.subtract.outer(np.arange(M), np.arange(M))) <= 2  # models coupled up to two apart
+    near = np.abs(np.subtract.outer(np.arange(M), np.arange(M))) <= reach  # models coupled up to reach apart
     pa, pb = np.nonzero(near)
-    ls = LevelSystem(M, pa, pb, np.arange(M, dtype=float), merged_models=4)
+    ls = LevelSystem(M, pa, pb, np.arange(M, dtype=float), merged_models=4, band=band)
     assert ls.n_levels < M // 2 and ls.sizes.max() <= 4 and (np.abs(ls.level[pa] - ls.level[pb]) <= 1).all()
+    assert ls.kd == 7 * reach + 6  # (the models in order along the system)
     F = rng.normal(size=(7 * M, 7 * M))
     S = np.kron(near, np.ones((7, 7))) * (F @ F.T) + 7 * M * np.eye(7 * M)
     by_block = S.reshape(M, 7, M, 7).transpose(0, 2, 1, 3)  # (a, b) -> the 7 x 7 block
@@ -341,6 +345,7 @@ def test_merged_levels_in_place_equal_the_dense_solve_and_inverse():
     buf = np.zeros(ls.size)
     buf[flat] = by_block[pa[keep], pb[keep]]
     fac = ls.factor(buf)
+    assert isinstance(fac, _BandFactor) == band and ls.band_factors == band
     rhs = rng.normal(size=7 * M)
     assert np.allclose(ls.solve(fac, rhs), np.linalg.solve(S, rhs), atol=1e-12)
     Z = ls.selected_inverse(fac, overwrite=True)
@@ -381,16 +386,18 @@ def _dense_statistics(prob, sol):
     return Qgg, r_model, np.where(prob.cp > 0, r_control, 0.0)
 
 
-@pytest.mark.parametrize("chunk", [4096, 37])
-def test_statistics_equal_the_dense_inverse(monkeypatch, chunk):
-    """Point cofactors and redundancy numbers (merged levels, the point pairs in chunks, every row's own block)
-    against the inverse of the whole normal matrix."""
+@pytest.mark.parametrize("chunk, band", [(4096, True), (37, True), (4096, False)])
+def test_statistics_equal_the_dense_inverse(monkeypatch, chunk, band):
+    """Point cofactors and redundancy numbers (merged levels, the point pairs in chunks, every row's own block;
+    the reduced system as a band or by levels) against the inverse of the whole normal matrix."""
     import triplet_at.core.model_adjustment as ma
 
     monkeypatch.setattr(ma, "PAIR_CHUNK", chunk)
+    monkeypatch.setattr(ma, "BAND_MAX_KD", 10_000 if band else -1)
     prob, _ = _problem(20, seed=4)
     sol = adjust(prob, ModelAdjustmentConfig(snooping=False, tolerance_m=1e-9))
     assert sol.levels < 20  # merged
+    assert (sol.band > 0) == band
     Qgg, r_model, r_control = _dense_statistics(prob, sol)
     scale = np.abs(Qgg).max()
     assert np.abs(sol.point_cofactor - Qgg).max() < 1e-9 * scale
