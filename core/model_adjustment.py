@@ -57,7 +57,7 @@ from scipy.linalg.blas import dtrsm as _trsm
 from scipy.linalg.lapack import dpbtrf as _pbtrf
 from scipy.linalg.lapack import dpbtrs as _pbtrs
 from scipy.linalg.lapack import dpotrf as _potrf
-from scipy.linalg.lapack import dpotri as _potri
+from scipy.linalg.lapack import dtrtri as _trtri
 from scipy.linalg.lapack import dtrtrs as _trtrs
 
 from .batched import first_seen_order, inv3, skew, sum_by
@@ -420,23 +420,46 @@ class LevelSystem:
     def selected_inverse(self, fac, overwrite: bool = False) -> np.ndarray:
         """The inverse on the level blocks (diagonal and first off-diagonal), same buffer layout:
         Z_LL = D~_L^-1, Z_i,i+1 = -G_i Z_i+1,i+1, Z_ii = D~_i^-1 + G_i Z_i+1,i+1 G_i^T. With ``overwrite``
-        in place of the factorisation (which it uses up, level by level from the last: no new memory)."""
+        in place of the factorisation (which it uses up, from the last level: no new memory but a chunk's).
+
+        The levels' own parts, D~_i^-1 = diag(d_i)^-1 U_i^-1 U_i^-T diag(d_i)^-1 and G_i = diag(d_i)^-1 U_i^-1 Y_i,
+        are independent of each other: formed for a chunk of up to ``INVERSE_CHUNK_LEVELS`` levels of one size at
+        once, then the recursion runs through the chunk (a strip's 250 levels: 4 ms instead of 10)."""
         if isinstance(fac, _BandFactor):
             fac = self._levels_from_band(fac)
         U, scales, Y, buf = fac
         L = self.n_levels
         Z = buf if overwrite else np.empty(self.size)  # every block is written
         zd, zo = self.blocks(Z)
-        zd[L - 1][:] = _cho_inverse(U[L - 1], scales[L - 1])
-        for i in range(L - 2, -1, -1):
-            d = scales[i]
-            G = _trtrs(U[i], Y[i], lower=0)[0] / d[:, None]
-            np.matmul(G, zd[i + 1], out=zo[i])
-            zo[i] *= -1.0
-            inv = _cho_inverse(U[i], d)
-            np.matmul(zo[i], G.T, out=zd[i])
-            np.subtract(inv, zd[i], out=zd[i])
+        for i0, cnt, n in reversed(self._runs()[0]):
+            for hi in range(i0 + cnt, i0, -INVERSE_CHUNK_LEVELS):
+                lo = max(i0, hi - INVERSE_CHUNK_LEVELS)
+                Ui = np.stack([_trtri(U[i], lower=0)[0] for i in range(lo, hi)])  # (c, n, n): U_i^-1
+                d = np.stack(scales[lo:hi])  # (c, n)
+                Dinv = Ui @ Ui.transpose(0, 2, 1)
+                Dinv /= d[:, :, None]
+                Dinv /= d[:, None, :]
+                inner = [i for i in range(lo, hi) if i < L - 1 and self.n[i + 1] == n]  # (Y_i square: batched)
+                G = {}
+                if inner:
+                    Gs = Ui[:len(inner)] @ np.stack([Y[i] for i in inner])
+                    Gs /= d[:len(inner), :, None]
+                    G = dict(zip(inner, Gs))
+                if hi - 1 < L - 1 and hi - 1 not in G:  # (the chunk's last level, before one of another size)
+                    G[hi - 1] = (Ui[-1] @ Y[hi - 1]) / d[-1][:, None]
+                for i in range(hi - 1, lo - 1, -1):
+                    if i == L - 1:
+                        zd[i][:] = Dinv[i - lo]
+                        continue
+                    np.matmul(G[i], zd[i + 1], out=zo[i])  # G_i Z_i+1,i+1 (negated below, once for the chunk)
+                    np.matmul(zo[i], G[i].T, out=zd[i])
+                    zd[i] += Dinv[i - lo]
+                end = self.o_off[hi - 1] + self.n[hi - 1] * (self.n[hi] if hi < L else 0)
+                Z[self.o_off[lo]:end] *= -1.0
         return Z
+
+
+INVERSE_CHUNK_LEVELS = 64  # levels of one size whose own inverse parts are formed together (their memory: a chunk's)
 
 
 BAND_MAX_KD = 64  # a level system at most this many scalars wide in the level order is factorised as a band: a
@@ -469,16 +492,6 @@ CHEAP_LEVEL_MODELS = 16  # a factorisation is cheap (about a chord iteration) wh
 #                          a strip (levels of 2-4 models) then converges in 3 iterations instead of 5 (the chord
 #                          steps after the first large one contract slowly there); a block (levels of 40 models
 #                          on 20 x 50) saves a factorisation (50-60 ms) for two or three chord steps (10 ms each)
-
-
-def _cho_inverse(U, d):
-    """D~^-1, full (symmetric), from its factor (U upper triangular, column-major, zeros below)."""
-    inv = _potri(U, lower=0)[0]  # the upper triangle (zeros below)
-    inv = inv + inv.T
-    inv[np.diag_indices_from(inv)] *= 0.5
-    inv /= d[:, None]
-    inv /= d[None, :]
-    return inv
 
 
 MERGED_LEVEL_MODELS = 4  # consecutive levels are merged up to this many models: below it a level's dense
