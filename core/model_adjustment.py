@@ -636,10 +636,12 @@ class _Adjuster:
         _, spread, vt = np.linalg.svd(d, full_matrices=False)
         # start from the end whose levels are smallest: try both principal axes, keep the cheaper (a strip, ten
         # times longer than wide, along its length)
+        if spread[0] > 10.0 * spread[-1]:
+            return d @ vt[0]  # (one axis to try)
         best, cost = None, np.inf
         adj = sp.csr_matrix((np.ones(len(self.pa)), (self.prob.mw[self.pa], self.prob.mw[self.pb])),
                             shape=(len(t), len(t)))
-        for axis in (vt[:1] if spread[0] > 10.0 * spread[-1] else vt):
+        for axis in vt:
             pos = d @ axis
             lv = _bfs_levels(adj, pos)
             c = float((np.bincount(lv).astype(float) ** 3).sum())
@@ -1248,7 +1250,7 @@ def build_problem(project, obs, wrun, strips_windows: list[list[int]], config: M
     with np.errstate(divide="ignore"):
         csig = np.where(given, 1.0 / np.sqrt(np.where(given, cW, 1.0)), np.nan)
     not_located = {e["point"] for e in wrun.not_located if e["action"] == "kept"}
-    msuspect = np.array([ground_ids[g] in not_located for g in mg], bool) if not_located else np.zeros(len(mg), bool)
+    msuspect = np.isin(mg, [gid[q] for q in not_located if q in gid])
     return ModelProblem(n_models=M, ground_ids=ground_ids, mw=mw, mg=mg, mx=mx, mp=P,
                         cg=cg, cx=cx, cp=cW, offset=offset, scale=sc, rotation=Rm, translation=tm, points=Xg,
                         model_names=[window_label(w.photo_ids) for w in wins], msigma=msig_g, csigma=csig,
