@@ -57,6 +57,7 @@ from scipy.linalg.blas import dtrsm as _trsm
 from scipy.linalg.lapack import dpbtrf as _pbtrf
 from scipy.linalg.lapack import dpbtrs as _pbtrs
 from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dpotri as _potri
 from scipy.linalg.lapack import dtrtri as _trtri
 from scipy.linalg.lapack import dtrtrs as _trtrs
 
@@ -432,8 +433,12 @@ class LevelSystem:
         Z = buf if overwrite else np.empty(self.size)  # every block is written
         zd, zo = self.blocks(Z)
         for i0, cnt, n in reversed(self._runs()[0]):
-            for hi in range(i0 + cnt, i0, -INVERSE_CHUNK_LEVELS):
-                lo = max(i0, hi - INVERSE_CHUNK_LEVELS)
+            per = min(INVERSE_CHUNK_LEVELS, max(1, INVERSE_CHUNK_BYTES // (24 * n * n)))
+            for hi in range(i0 + cnt, i0, -per):
+                lo = max(i0, hi - per)
+                if hi - lo == 1:  # one level (a large one): LAPACK's triangular solve and inverse
+                    self._inverse_level(lo, U, scales, Y, zd, zo)
+                    continue
                 Ui = np.stack([_trtri(U[i], lower=0)[0] for i in range(lo, hi)])  # (c, n, n): U_i^-1
                 d = np.stack(scales[lo:hi])  # (c, n)
                 Dinv = Ui @ Ui.transpose(0, 2, 1)
@@ -458,8 +463,33 @@ class LevelSystem:
                 Z[self.o_off[lo]:end] *= -1.0
         return Z
 
+    def _inverse_level(self, i: int, U, scales, Y, zd, zo) -> None:
+        """The selected inverse's step at level i alone (``selected_inverse``)."""
+        d = scales[i]
+        if i == self.n_levels - 1:
+            zd[i][:] = _cho_inverse(U[i], d)
+            return
+        G = _trtrs(U[i], Y[i], lower=0)[0] / d[:, None]
+        np.matmul(G, zd[i + 1], out=zo[i])
+        zo[i] *= -1.0
+        inv = _cho_inverse(U[i], d)
+        np.matmul(zo[i], G.T, out=zd[i])
+        np.subtract(inv, zd[i], out=zd[i])
+
 
 INVERSE_CHUNK_LEVELS = 64  # levels of one size whose own inverse parts are formed together (their memory: a chunk's)
+INVERSE_CHUNK_BYTES = 4 << 20  # ... and at most this much of it: a block's large levels (20 x 50: 287 unknowns) one
+#                                at a time, by LAPACK's triangular solve and inverse as before (no time nor memory more)
+
+
+def _cho_inverse(U, d):
+    """D~^-1, full (symmetric), from its factor (U upper triangular, column-major, zeros below)."""
+    inv = _potri(U, lower=0)[0]  # the upper triangle (zeros below)
+    inv = inv + inv.T
+    inv[np.diag_indices_from(inv)] *= 0.5
+    inv /= d[:, None]
+    inv /= d[None, :]
+    return inv
 
 
 BAND_MAX_KD = 64  # a level system at most this many scalars wide in the level order is factorised as a band: a

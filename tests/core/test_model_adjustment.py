@@ -326,7 +326,7 @@ def test_statistics_scale_with_a_common_scaling_of_all_a_priori_sigmas():
     assert np.isclose(10.0 * s2.sigma0, s1.sigma0, rtol=1e-10)
 
 
-@pytest.mark.parametrize("band, chunk", [(False, 64), (True, 64), (True, 2)])
+@pytest.mark.parametrize("band, chunk", [(False, 64), (True, 64), (True, 2), (False, 1)])
 @pytest.mark.parametrize("M, reach", [(23, 2), (30, 3), (17, 1)])
 def test_merged_levels_in_place_equal_the_dense_solve_and_inverse(band, chunk, M, reach, monkeypatch):
     """Levels merged up to 4 models (of several sizes along the system), factorised by levels in place of the
