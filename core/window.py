@@ -20,9 +20,14 @@ The solution is rigorous least squares over all collinearity equations of the
 window (``core.geometry``), the model coordinates of the points eliminated from
 the normal equations (the reduced system is the 11 x 11 of the paper for a
 triplet), Gauss-Newton iterations to convergence; initial model coordinates come
-from the paper's intersection formula (x-parallax in the X-Z plane). Every
-window gets sigma0, residuals, redundancy numbers, standardised residuals and
-iterative data snooping.
+from the paper's intersection formula (x-parallax in the X-Z plane). The start:
+every (k-1)-th window of a strip from level flight (equal heights, kappa from the
+image motion); the windows between, once their two neighbours have converged,
+from those neighbours' solutions (they hold all of its photos; joined by their
+common photo and points): their first step is then ~2e-4 instead of ~0.1, and
+they converge in two iterations instead of three or four. Every window gets
+sigma0, residuals, redundancy numbers, standardised residuals and iterative data
+snooping.
 """
 from __future__ import annotations
 
@@ -896,11 +901,6 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
     rays = np.bincount(batch.pt[batch.use], minlength=P)
     use = batch.use & (rays[batch.pt] >= 2)
     wgt = np.where(use, 1.0 / batch.sigma ** 2, 0.0)
-    if start is None:
-        eo = _initial_eo(batch)
-        pts = _initial_points(batch, eo)
-    else:
-        eo, pts = start["eo"].copy(), start["points"].copy()
     F = int((~datum_mask(k)).sum())
     converged = np.zeros(W, bool)
     last_step = np.zeros(W)  # the largest correction of each window's last iteration (model units / rad)
@@ -911,20 +911,31 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
     vv, cond, finite, Qf = np.empty(W), np.empty(W), np.empty(W, bool), np.empty((W, F, F))
     Qp, X = np.empty((P, 3, 3)), np.empty((P, F, 3))
     pending = np.arange(W)  # the windows whose solution their statistics' linearisation has not confirmed yet
-    every = _chunks(batch, pending, wgt)
+    if start is not None:
+        eo, pts = start["eo"].copy(), start["points"].copy()
+        every = _chunks(batch, pending, wgt)
+    else:
+        # the windows in two waves: every (k-1)-th window of a run of overlapping windows from the level-flight
+        # start, then the windows between, each from its two neighbours' solutions (``_start_from_neighbours``)
+        eo = _initial_eo(batch)
+        pts = np.zeros((P, 3))
+        first, second, left, right = _waves(batch)
+        every = []
+        for wave in (first, second):
+            if not len(wave):
+                continue
+            if wave is second:
+                _start_from_neighbours(batch, second, left, right, eo, pts, converged)
+            sub, _, pts_sel = _sub_batch(batch, wave)
+            pts[pts_sel] = _initial_points(sub, eo[wave])
+            chunks = _chunks(batch, wave, wgt)
+            every += chunks
+            iterations = max(iterations, _passes(batch, wave, chunks, eo, pts, converged, last_step, config, wgt))
     while True:
         # the pending windows iterated (all at first; once most have converged, only the others), in chunks,
         # until each has converged or is expected to have (``_iterate``)
-        todo = pending
         chunks = pending_chunks = every if len(pending) == W else _chunks(batch, pending, wgt)
-        while iterations < config.max_iterations and not converged[pending].all():
-            iterations += 1
-            still = pending[~converged[pending]]
-            if len(still) <= SUBSET_SHARE * len(todo):
-                todo = still
-                chunks = _chunks(batch, todo, wgt)
-            for chunk in chunks:
-                _iterate(chunk, eo, pts, converged, last_step, config)
+        iterations = _passes(batch, pending, chunks, eo, pts, converged, last_step, config, wgt, iterations)
         # residuals and statistics at the solution, chunk by chunk; the step of the same normal equations
         # confirms that a window has converged, else it is taken and the window iterated on
         redo, stepped = [], False
@@ -996,6 +1007,114 @@ def _solve(batch: WindowBatch, config: WindowConfig, start=None) -> dict:
                 converged=converged & ~bad_depth & ok, diverged=~ok,
                 iterations=iterations, cond=cond, bad_depth=bad_depth, last_step=last_step,
                 Qf=Qf, Qp=Qp, X=X)
+
+
+def _passes(batch: WindowBatch, windows: np.ndarray, chunks: list, eo, pts, converged, last_step, config,
+            wgt, iterations: int = 0) -> int:
+    """Gauss-Newton passes over ``windows`` (in ``chunks``; once most have converged, only the others) until each
+    has converged or is expected to have, or the iteration cap: the iterations counted up from ``iterations``."""
+    todo = windows
+    while iterations < config.max_iterations and not converged[windows].all():
+        iterations += 1
+        still = windows[~converged[windows]]
+        if len(still) <= SUBSET_SHARE * len(todo):
+            todo = still
+            chunks = _chunks(batch, todo, wgt)
+        for chunk in chunks:
+            _iterate(chunk, eo, pts, converged, last_step, config)
+    return iterations
+
+
+def _waves(batch: WindowBatch) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(first, second, left, right): the windows solved from the level-flight start (every (k-1)-th of a run
+    of consecutive windows overlapping by k - 1 photos, and a run's last), the others, and for each of those
+    its neighbours in the first wave: the one before, whose last photo is the one after's first (together
+    they hold all its photos)."""
+    k, W = batch.k, len(batch.photos)
+    if k < 3 or W < 3:
+        return np.arange(W), np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros(0, np.intp)
+    joined = np.r_[False, (batch.photos[1:, :-1] == batch.photos[:-1, 1:]).all(axis=1)]  # follows the one before
+    run_start = np.maximum.accumulate(np.where(~joined, np.arange(W), 0))
+    run_end = np.r_[np.flatnonzero(~joined)[1:], W][np.cumsum(~joined) - 1] - 1  # every window's run's last
+    offset = (np.arange(W) - run_start) % (k - 1)
+    left = np.arange(W) - offset
+    right = left + (k - 1)
+    between = (offset > 0) & (right <= run_end)
+    second = np.flatnonzero(between)
+    return np.flatnonzero(~between), second, left[second], right[second]
+
+
+MIN_NEIGHBOUR_POINTS = 3  # a window starts from its neighbours when these share this many points (their scale)
+
+
+def _start_from_neighbours(batch: WindowBatch, windows: np.ndarray, left: np.ndarray, right: np.ndarray,
+                           eo: np.ndarray, pts: np.ndarray, converged: np.ndarray) -> None:
+    """Start values of ``windows`` from the solutions of their neighbours ``left`` and ``right`` (``_waves``), in
+    place of their level-flight start in ``eo``: the right one's model joined to the left one's by their common
+    photo (its rotation and centre) and the ratio of their common points' distances from it (the median), then
+    every photo of the window taken from the model that holds it, in the window's datum (its reference photo
+    the identity at X = f, the first photo at X = 0) and turned axes. A window whose neighbours have not both
+    converged, or share fewer than MIN_NEIGHBOUR_POINTS points, keeps its start."""
+    k = batch.k
+    f = reference_photo(k)
+    ok = converged[left] & converged[right]
+    # the common points of every pair of neighbours, by point: their distances from the common photo
+    bounds = np.asarray(_bounds(batch.pt_window, len(batch.photos)))
+    G = int(batch.pt_global.max(initial=0)) + 1
+    pl, il = _window_points(bounds, left)
+    pr, ir = _window_points(bounds, right)
+    _, a, b = np.intersect1d(il * G + batch.pt_global[pl], ir * G + batch.pt_global[pr], assume_unique=True,
+                             return_indices=True)
+    pair = il[a]
+    with np.errstate(all="ignore"):
+        ratio = (np.linalg.norm(pts[pl[a]] - eo[left[pair], k - 1, :3], axis=1)
+                 / np.linalg.norm(pts[pr[b]] - eo[right[pair], 0, :3], axis=1))
+    cnt = np.bincount(pair, minlength=len(windows))
+    order = np.lexsort((ratio, pair))
+    mid = np.r_[0, np.cumsum(cnt)[:-1]] + (cnt - 1) // 2
+    lam = np.where(cnt > 0, ratio[order][np.minimum(mid, max(len(order) - 1, 0))], np.nan) if len(order) else \
+        np.full(len(windows), np.nan)
+    ok &= (cnt >= MIN_NEIGHBOUR_POINTS) & np.isfinite(lam) & (lam > 0)
+    if not ok.any():
+        return
+    windows, left, right, lam = windows[ok], left[ok], right[ok], lam[ok]
+    theta = batch.theta
+
+    def true_axes(w):  # (m, k, 3, 3) the photos' rotations in the true photo axes, (m, k, 3) the centres
+        turn = rotation_matrix(np.column_stack([np.zeros(len(w)), np.zeros(len(w)), -theta[w]]))
+        return turn[:, None] @ rotation_matrix(eo[w, :, 3:]), eo[w, :, :3]
+
+    ML, CL = true_axes(left)
+    MR, CR = true_axes(right)
+    A = np.transpose(ML[:, k - 1], (0, 2, 1)) @ MR[:, 0]  # the right model's axes into the left's
+    At = np.transpose(A, (0, 2, 1))
+    MR = MR @ At[:, None]
+    CR = lam[:, None, None] * ((CR - CR[:, :1]) @ At) + CL[:, k - 1:]  # lambda A (C - C_0) + the common centre
+    # the window's photos: strip positions (window - left) + slot, from the left model up to its last photo
+    pos = (windows - left)[:, None] + np.arange(k)[None, :]
+    from_left = pos <= k - 1
+    m = np.arange(len(windows))[:, None]
+    M = np.where(from_left[..., None, None], ML[m, np.minimum(pos, k - 1)], MR[m, np.maximum(pos - (k - 1), 0)])
+    C = np.where(from_left[..., None], CL[m, np.minimum(pos, k - 1)], CR[m, np.maximum(pos - (k - 1), 0)])
+    # into the window's datum: X_j = mu B (X - C_f) + (f, 0, 0), B = R3(theta_j) M_f (the reference photo's axes)
+    turn = rotation_matrix(np.column_stack([np.zeros(len(windows)), np.zeros(len(windows)), theta[windows]]))
+    B = turn @ M[:, f]
+    Bt = np.transpose(B, (0, 2, 1))
+    d = (C - C[:, f:f + 1]) @ Bt  # (m, k, 3): B (C - C_f)
+    with np.errstate(all="ignore"):
+        mu = -f / d[:, 0, 0]
+    good = np.isfinite(mu) & (mu > 0)
+    Mw = turn[:, None] @ M @ Bt[:, None]
+    start = np.concatenate([mu[:, None, None] * d + np.array([f, 0.0, 0.0]), angles_from_matrix(Mw)], axis=2)
+    good &= np.isfinite(start).all(axis=(1, 2))
+    eo[windows[good]] = start[good]
+
+
+def _window_points(bounds: np.ndarray, windows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The points of ``windows`` (their indices, sorted by window) and for each the position of its window."""
+    n = bounds[windows + 1] - bounds[windows]
+    owner = np.repeat(np.arange(len(windows)), n)
+    return bounds[windows][owner] + np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n), owner
 
 
 WINDOW_CHUNK_CELLS = 12_000  # cells (slots x windows x points) linearised at a time: small temporaries, reused memory

@@ -227,3 +227,56 @@ def test_x_error_on_a_control_point_is_kept_and_reported_not_located():
     assert target not in run.windows[e["window"]].point_ids
     others = [w for i, w in enumerate(run.windows) if i != e["window"] and target in w.point_ids]
     assert others  # the point's two-ray models in the neighbouring windows are still there
+
+
+def test_waves_between_every_k_minus_1th_window_of_a_run():
+    """The windows between every (k-1)-th of a run of overlapping windows start from their neighbours; a run's
+    last window, and every window where the overlap breaks, from the level-flight start."""
+    from types import SimpleNamespace
+
+    from triplet_at.core.window import _waves
+
+    strip = lambda first, n, k: [list(range(p, p + k)) for p in range(first, first + n)]  # noqa: E731
+    batch = SimpleNamespace(k=3, photos=np.array(strip(0, 4, 3) + strip(10, 3, 3)))
+    first, second, left, right = _waves(batch)
+    assert first.tolist() == [0, 2, 3, 4, 6] and second.tolist() == [1, 5]
+    assert left.tolist() == [0, 4] and right.tolist() == [2, 6]
+    batch = SimpleNamespace(k=4, photos=np.array(strip(0, 7, 4)))
+    first, second, left, right = _waves(batch)
+    assert first.tolist() == [0, 3, 6] and second.tolist() == [1, 2, 4, 5]
+    assert left.tolist() == [0, 0, 3, 3] and right.tolist() == [3, 3, 6, 6]
+    assert len(_waves(SimpleNamespace(k=2, photos=np.array(strip(0, 5, 2))))[1]) == 0  # pairs share one photo
+
+
+@pytest.mark.parametrize("k, kappa, heading", [(3, 0, 0), (3, 37, 200), (4, 90, 0)])
+def test_windows_between_start_from_their_neighbours(k, kappa, heading, monkeypatch):
+    """A window between two solved neighbours starts from their solutions, joined by their common photo and
+    points and put in its datum and turned axes: within 1e-3 of its own solution where the level-flight start
+    is more than 1e-2 off; the windows converge to the same solution as from the level-flight start; a window
+    whose neighbour has not converged keeps the level-flight start."""
+    import triplet_at.core.window as wm
+
+    s = make_strip(12, seed=6, kappa_deg=kappa, heading_deg=heading)
+    obs = collect(s.project)
+    batch = wm.build_batch(obs, strip_windows(list(range(len(obs.photo_ids))), k), k)
+    batch.use = obs.active[batch.obs_index]
+    first, second, left, right = wm._waves(batch)
+    assert len(second) >= 2
+    with monkeypatch.context() as m:
+        m.setattr(wm, "_waves", lambda b: (np.arange(len(b.photos)), *(np.zeros(0, np.intp),) * 3))
+        level = wm._solve(batch, WindowConfig(k=k))
+    both = wm._solve(batch, WindowConfig(k=k))
+    assert both["converged"].all() and level["converged"].all()
+    np.testing.assert_allclose(both["eo"], level["eo"], atol=1e-8)
+    np.testing.assert_allclose(both["points"], level["points"], atol=1e-8)
+    np.testing.assert_allclose(both["w"], level["w"], atol=1e-6)
+    eo = level["eo"].copy()
+    eo[second] = wm._initial_eo(batch)[second]
+    assert np.abs(eo[second] - level["eo"][second]).max() > 1e-2
+    converged = np.ones(len(batch.photos), bool)
+    converged[right[-1]] = False
+    kept = (left == right[-1]) | (right == right[-1])
+    assert kept.any() and not kept.all()
+    wm._start_from_neighbours(batch, second, left, right, eo, level["points"], converged)
+    np.testing.assert_allclose(eo[second[~kept]], level["eo"][second[~kept]], atol=1e-3)
+    assert np.array_equal(eo[second[kept]], wm._initial_eo(batch)[second[kept]])

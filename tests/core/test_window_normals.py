@@ -118,9 +118,11 @@ def test_windows_of_unequal_size_solved_in_groups_give_the_same_state(monkeypatc
     grouped = wm._solve_grouped(batch, cfg, max_padding=1.0)
     assert len(sizes) >= 2 and sum(sizes) == len(batch.photos)
     assert set(grouped) == set(one)
-    for key in one:  # the same to rounding (the padding changes the order of some sums); the last corrections,
-        a = np.asarray(one[key], float)  # ~1e-10, to the rounding of the solution (model units)
-        atol = 1e-13 if key == "last_step" else 1e-10 * np.nanmax(np.abs(a), initial=0.0)
+    for key in one:  # the same to rounding (the padding changes the order of some sums, and a window at a group's
+        # border starts from the level-flight start instead of its neighbours, ``window._waves``); the last
+        # corrections, ~1e-10, to the rounding of the solution (model units)
+        a = np.asarray(one[key], float)
+        atol = 1e-11 if key == "last_step" else 1e-10 * np.nanmax(np.abs(a), initial=0.0)
         np.testing.assert_allclose(np.asarray(grouped[key], float), a, rtol=1e-9, atol=atol, err_msg=key)
 
 
