@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import itertools
 import operator
 from dataclasses import dataclass, field
 from typing import Callable, Iterable, Iterator, Literal, Optional, get_args
@@ -143,7 +144,7 @@ class Photo:
 
     def points(self) -> list[Measurement]:
         """Measurements of ground points (everything but fiducials)."""
-        return [m for m in self.measurements if m.kind != "fiducial"]
+        return list(itertools.compress(self.measurements, map("fiducial".__ne__, map(_KIND, self.measurements))))
 
     def fiducials(self) -> list[Measurement]:
         return [m for m in self.measurements if m.kind == "fiducial"]
@@ -383,6 +384,7 @@ class Project:
 _MEASUREMENT_FIELDS = operator.attrgetter(*(f.name for f in dataclasses.fields(Measurement)))
 _POINT_FIELDS = operator.attrgetter(*(f.name for f in dataclasses.fields(GroundPoint)))
 _EO_FIELDS = operator.attrgetter(*(f.name for f in dataclasses.fields(ExteriorOrientation)))
+_KIND = operator.attrgetter("kind")
 
 
 def _controlled(g: GroundPoint) -> bool:
