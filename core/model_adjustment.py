@@ -47,6 +47,7 @@ import logging
 import time
 from dataclasses import dataclass, field
 from itertools import compress, repeat
+from collections.abc import Sequence
 from typing import Optional
 
 import numpy as np
@@ -143,7 +144,7 @@ class ModelProblem:
     rotation: np.ndarray  # (M, 3, 3) start
     translation: np.ndarray  # (M, 3) start (= the centroid's ground position)
     points: np.ndarray  # (G, 3) start
-    model_names: list[str] = field(default_factory=list)
+    model_names: Sequence[str] = field(default_factory=list)  # (``ModelNames``)
     msigma: Optional[np.ndarray] = None  # (n, 3) the a-priori sigmas of the model rows (m)
     mgroup: Optional[np.ndarray] = None  # (n,) variance-component group of every model row
     group_names: list[str] = field(default_factory=list)
@@ -152,12 +153,29 @@ class ModelProblem:
     msuspect: Optional[np.ndarray] = None  # (n,) bool: model rows of a point whose images hold an error that the
     #                                        windows detected but could not locate (``WindowRun.not_located``)
     is_centre: Optional[np.ndarray] = None  # (G,) bool: the ground points that are projection centres
+    mcov: Optional[np.ndarray] = None  # (n, 3, 3) the model rows' covariances, of which ``mp`` are the inverses
 
     def centre_mask(self) -> np.ndarray:
         """(G,) bool: the ground points that are projection centres (their ids start with ``CENTRE_PREFIX``)."""
         if self.is_centre is None:
             self.is_centre = np.array([q.startswith(CENTRE_PREFIX) for q in self.ground_ids], bool)
         return self.is_centre
+
+
+class ModelNames(Sequence):
+    """Every model's name, its window's photos (``window_label``), formed when asked for (messages and the
+    report's largest residuals name a few of a strip's thousand)."""
+
+    def __init__(self, windows):
+        self._windows = windows
+
+    def __len__(self) -> int:
+        return len(self._windows)
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [window_label(w.photo_ids) for w in self._windows[i]]
+        return window_label(self._windows[i].photo_ids)
 
 
 @dataclass
@@ -837,11 +855,17 @@ def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -
             previous = change
         return s, R, t, X, False, change
 
+    def row_covariances():
+        """The model rows' covariances, the inverses of ``mwt`` (the variance factors applied), when kept."""
+        if prob.mcov is None or not (factors != 1.0).any():
+            return prob.mcov
+        return prob.mcov * factors[prob.mgroup][:, None, None]
+
     final = None
     for round_ in range(cfg.max_snooping_rounds + 1 if cfg.snooping else 1):
         rounds = round_
         s, R, t, X, converged, change = gauss_newton(s, R, t, X)
-        stats = _statistics(A, s, R, t, X, mwt, cwt, cfg.alpha, final)
+        stats = _statistics(A, s, R, t, X, mwt, cwt, cfg.alpha, final, row_covariances())
         if round_ == 0:
             sigma0_apriori = stats["sigma0"]
             # Foerstner's variance components of the model-row groups: sigma_j^2 = v'Pv_j / r_j
@@ -851,7 +875,7 @@ def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -
                 mwt /= f[prob.mgroup][:, None, None]
                 A.weights_changed()
                 s, R, t, X, converged, change = gauss_newton(s, R, t, X)
-                stats = _statistics(A, s, R, t, X, mwt, cwt, cfg.alpha, final)
+                stats = _statistics(A, s, R, t, X, mwt, cwt, cfg.alpha, final, row_covariances())
         if not cfg.snooping or round_ == cfg.max_snooping_rounds:
             break
         tested, limit = stats, crit
@@ -899,10 +923,11 @@ def _variance_components(group: np.ndarray, st: dict, mwt: np.ndarray, n_groups:
     return np.where(np.isfinite(f) & (f > 0), f, 1.0)
 
 
-def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha, linearised=None) -> dict:
+def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha, linearised=None, qll=None) -> dict:
     """Residuals, sigma0, redundancy numbers, w and MDB from the selected inverse (of ``linearised``, when
     given: the normal equations, their factorisation and Jacobians of a linearisation within STATISTICS_REUSE
-    of the models' size from the solution; else of one at the solution)."""
+    of the models' size from the solution; else of one at the solution). ``qll``: the model rows' covariances
+    (n, 3, 3), the inverses of ``mwt`` where a row is used (else they are inverted here)."""
     p = A.prob
     e, y, ec = A.linearise(s, R, t, X, mwt, cwt)
     if linearised is not None:  # the normals, their factors and Jacobians of a linearisation near the solution
@@ -934,13 +959,15 @@ def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha, linearised=None) -> d
         Qwg[ch.rows] -= _summed(ch.row_sum, ZW)
     # Q_gg = V^-1 + V^-1 sum_ab W_ag^T Z_ab W_bg V^-1 = V^-1 - sum_a (W_ag V^-1)^T Q_ag
     Qgg = Vinv - _summed(A.by_point, np.transpose(WVn, (0, 2, 1)) @ Qwg)
-    row_used = np.abs(mwt).reshape(len(mwt), -1).max(axis=1) > 0 if len(mwt) else np.zeros(0, bool)
+    row_used = mwt[:, 0, 0] > 0  # (a row's weights are positive definite, a removed row's zero)
     r_model, PQP = np.empty((n, 3)), np.empty((n, 3))
     for r0 in range(0, n, ROW_CHUNK):  # the rows' residual cofactors, a chunk at a time
         sl = slice(r0, r0 + ROW_CHUNK)
         Jq = J[sl] @ Qwg[sl]  # (rows, 3, 3)
         q = JQJ[sl] - Jq - np.transpose(Jq, (0, 2, 1)) + Qgg[p.mg[sl]]
-        Qll = inv3(mwt[sl])  # the cofactors of the model coordinates (P^-1; 0 for a removed row)
+        # the cofactors of the model coordinates: P^-1 (the covariance the weights came from, when kept; a removed
+        # row's do not count)
+        Qll = inv3(mwt[sl]) if qll is None else qll[sl]
         Qvv = np.where(row_used[sl, None, None], Qll - q, 0.0)
         r_model[sl] = np.where(row_used[sl, None], np.clip(np.diagonal(Qvv @ mwt[sl], axis1=1, axis2=2), 0.0, 1.0), 0.0)
         PQP[sl] = np.diagonal(mwt[sl] @ Qvv @ mwt[sl], axis1=1, axis2=2)
@@ -1283,9 +1310,9 @@ def build_problem(project, obs, wrun, strips_windows: list[list[int]], config: M
     msuspect = np.isin(mg, [gid[q] for q in not_located if q in gid])
     return ModelProblem(n_models=M, ground_ids=ground_ids, mw=mw, mg=mg, mx=mx, mp=P,
                         cg=cg, cx=cx, cp=cW, offset=offset, scale=sc, rotation=Rm, translation=tm, points=Xg,
-                        model_names=[window_label(w.photo_ids) for w in wins], msigma=msig_g, csigma=csig,
+                        model_names=ModelNames(wins), msigma=msig_g, csigma=csig,
                         mgroup=mgroup, group_names=group_names, start=start_info, msuspect=msuspect,
-                        is_centre=is_centre)
+                        is_centre=is_centre, mcov=Cg)
 
 
 @dataclass

@@ -406,3 +406,23 @@ def test_statistics_equal_the_dense_inverse(monkeypatch, chunk, band):
     assert np.abs(sol.point_cofactor - Qgg).max() < 1e-9 * scale
     assert np.abs(sol.r_model - r_model).max() < 1e-9
     assert np.abs(sol.r_control - r_control).max() < 1e-9
+
+
+def test_kept_row_covariances_give_the_statistics_of_the_inverted_weights():
+    """The statistics take the model rows' cofactors from the covariances the weights were inverted from
+    (``ModelProblem.mcov``), scaled by the variance components: the same redundancy numbers and w as from
+    inverting the weights again, with and without variance components."""
+    import dataclasses
+
+    prob, truth = _problem(12, seed=5)
+    prob.mgroup = np.arange(len(prob.mw)) % 2  # two variance-component groups
+    prob.group_names = ["even", "odd"]
+    prob.mp[prob.mgroup == 1] /= 4.0  # the odd rows' a-priori sigmas twice the true ones: a factor 1/2 to find
+    kept = dataclasses.replace(prob, mcov=np.linalg.inv(prob.mp), mp=prob.mp.copy())
+    for vc in (0, 2):
+        cfg = ModelAdjustmentConfig(snooping=False, variance_components=vc)
+        a, b = adjust(kept, cfg), adjust(dataclasses.replace(prob, mp=prob.mp.copy()), cfg)
+        np.testing.assert_allclose(a.r_model, b.r_model, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(a.w_model, b.w_model, rtol=1e-9, atol=1e-12)
+        assert a.variance_factors == pytest.approx(b.variance_factors)
+    assert a.variance_factors["odd"] < 0.7 * a.variance_factors["even"]  # (the components did their work)
