@@ -144,7 +144,8 @@ class Photo:
 
     def points(self) -> list[Measurement]:
         """Measurements of ground points (everything but fiducials)."""
-        return list(itertools.compress(self.measurements, map("fiducial".__ne__, map(_KIND, self.measurements))))
+        return list(itertools.compress(self.measurements,
+                                       map(operator.ne, itertools.repeat("fiducial"), map(_KIND, self.measurements))))
 
     def fiducials(self) -> list[Measurement]:
         return [m for m in self.measurements if m.kind == "fiducial"]

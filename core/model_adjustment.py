@@ -154,6 +154,7 @@ class ModelProblem:
     #                                        windows detected but could not locate (``WindowRun.not_located``)
     is_centre: Optional[np.ndarray] = None  # (G,) bool: the ground points that are projection centres
     mcov: Optional[np.ndarray] = None  # (n, 3, 3) the model rows' covariances, of which ``mp`` are the inverses
+    #                                    (change them together: ``adjust`` checks a sample and else ignores mcov)
 
     def centre_mask(self) -> np.ndarray:
         """(G,) bool: the ground points that are projection centres (their ids start with ``CENTRE_PREFIX``)."""
@@ -210,7 +211,7 @@ class ModelSolution:
     variance_factors: dict = field(default_factory=dict)  # group -> factor on its a-priori sigma
     levels: int = 0
     largest_level: int = 0
-    band: int = 0  # the half-bandwidth (scalars) of the reduced system when it was solved as a band, else 0
+    band: int = 0  # the half-bandwidth (scalars) of the reduced system when a factorisation of it was a band, else 0
 
 
 # ----------------------------------------------------------------------------- linear algebra
@@ -361,12 +362,13 @@ class LevelSystem:
         c, d, buf = fac.c, fac.d, fac.buf
         flat = c.ravel(order="F")
         diag, off = self._runs()
+        buf.fill(0.0)  # (the entries outside the band: only those inside are copied, never the views' aliases)
         for i, cnt, n in diag:  # U_i column-major where D_i was: D_i[a, b] = U_i[b, a], zeros below U's diagonal
             dst = buf[self.d_off[i]:self.d_off[i] + cnt * n * n].reshape(cnt, n, n)
-            np.multiply(self._band_view(flat, i, cnt, n, n, 0), self._band_mask(n, n, 0), out=dst.transpose(0, 2, 1))
+            np.copyto(dst.transpose(0, 2, 1), self._band_view(flat, i, cnt, n, n, 0), where=self._band_mask(n, n, 0))
         for i, cnt, n, m in off:
             dst = buf[self.o_off[i]:self.o_off[i] + cnt * n * m].reshape(cnt, n, m)
-            np.multiply(self._band_view(flat, i, cnt, n, m, n), self._band_mask(n, m, n), out=dst)
+            np.copyto(dst, self._band_view(flat, i, cnt, n, m, n), where=self._band_mask(n, m, n))
             dst *= np.lib.stride_tricks.as_strided(d[int(self.vstart[i]) + n:], shape=(cnt, 1, m),
                                                    strides=(8 * n, 0, 8))  # the columns' d: level i + 1's
         D, B = self.blocks(buf)
@@ -451,7 +453,7 @@ class LevelSystem:
         Z = buf if overwrite else np.empty(self.size)  # every block is written
         zd, zo = self.blocks(Z)
         for i0, cnt, n in reversed(self._runs()[0]):
-            per = min(INVERSE_CHUNK_LEVELS, max(1, INVERSE_CHUNK_BYTES // (24 * n * n)))
+            per = min(INVERSE_CHUNK_LEVELS, max(1, INVERSE_CHUNK_BYTES // (32 * n * n)))  # (4 arrays of n x n)
             for hi in range(i0 + cnt, i0, -per):
                 lo = max(i0, hi - per)
                 if hi - lo == 1:  # one level (a large one): LAPACK's triangular solve and inverse
@@ -496,8 +498,9 @@ class LevelSystem:
 
 
 INVERSE_CHUNK_LEVELS = 64  # levels of one size whose own inverse parts are formed together (their memory: a chunk's)
-INVERSE_CHUNK_BYTES = 4 << 20  # ... and at most this much of it: a block's large levels (20 x 50: 287 unknowns) one
-#                                at a time, by LAPACK's triangular solve and inverse as before (no time nor memory more)
+INVERSE_CHUNK_BYTES = 4 << 20  # ... and at most this much of it (four n x n arrays a level): a block's large levels
+#                                (20 x 50: 287 unknowns) one at a time, by LAPACK's triangular solve and inverse as
+#                                before (no time nor memory more)
 
 
 def _cho_inverse(U, d):
@@ -855,11 +858,17 @@ def adjust(prob: ModelProblem, config: Optional[ModelAdjustmentConfig] = None) -
             previous = change
         return s, R, t, X, False, change
 
+    # the model rows' covariances, when kept and still the inverses of the weights (a sample of rows checked:
+    # whoever changes ``mp`` without ``mcov`` gets the weights inverted again, not wrong statistics)
+    sample = np.linspace(0, len(prob.mw) - 1, min(len(prob.mw), 16)).astype(np.intp)
+    mcov = prob.mcov if prob.mcov is not None and np.allclose(
+        prob.mcov[sample] @ prob.mp[sample], np.eye(3), rtol=0.0, atol=1e-6) else None
+
     def row_covariances():
         """The model rows' covariances, the inverses of ``mwt`` (the variance factors applied), when kept."""
-        if prob.mcov is None or not (factors != 1.0).any():
-            return prob.mcov
-        return prob.mcov * factors[prob.mgroup][:, None, None]
+        if mcov is None or not (factors != 1.0).any():
+            return mcov
+        return mcov * factors[prob.mgroup][:, None, None]
 
     final = None
     for round_ in range(cfg.max_snooping_rounds + 1 if cfg.snooping else 1):

@@ -77,7 +77,7 @@ class WindowConfig:
     """How windows are oriented. Defaults follow the paper and the project settings."""
 
     k: int = 3  # photos per window
-    max_iterations: int = 30  # Gauss-Newton steps, the one that confirms a window's convergence included
+    max_iterations: int = 30  # Gauss-Newton steps of a window, the one that confirms its convergence included
     tolerance: float = 1e-10  # converged when the largest correction (model units / rad) < 1000 x this
     snooping: bool = True  # Baarda data snooping, iterative
     alpha: float = 0.001  # significance level of data snooping
@@ -1027,9 +1027,9 @@ def _passes(batch: WindowBatch, windows: np.ndarray, chunks: list, eo, pts, conv
 
 def _waves(batch: WindowBatch) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(first, second, left, right): the windows solved from the level-flight start (every (k-1)-th of a run
-    of consecutive windows overlapping by k - 1 photos, and a run's last), the others, and for each of those
-    its neighbours in the first wave: the one before, whose last photo is the one after's first (together
-    they hold all its photos)."""
+    of consecutive windows overlapping by k - 1 photos, and those after a run's last (k-1)-th), the others, and
+    for each of those its neighbours in the first wave: the one before, whose last photo is the one after's
+    first (together they hold all its photos)."""
     k, W = batch.k, len(batch.photos)
     if k < 3 or W < 3:
         return np.arange(W), np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros(0, np.intp)
@@ -1065,10 +1065,11 @@ def _start_from_neighbours(batch: WindowBatch, windows: np.ndarray, left: np.nda
     pr, ir = _window_points(bounds, right)
     _, a, b = np.intersect1d(il * G + batch.pt_global[pl], ir * G + batch.pt_global[pr], assume_unique=True,
                              return_indices=True)
-    pair = il[a]
     with np.errstate(all="ignore"):
-        ratio = (np.linalg.norm(pts[pl[a]] - eo[left[pair], k - 1, :3], axis=1)
-                 / np.linalg.norm(pts[pr[b]] - eo[right[pair], 0, :3], axis=1))
+        ratio = (np.linalg.norm(pts[pl[a]] - eo[left[il[a]], k - 1, :3], axis=1)
+                 / np.linalg.norm(pts[pr[b]] - eo[right[il[a]], 0, :3], axis=1))
+    finite = np.isfinite(ratio) & (ratio > 0)
+    pair, ratio = il[a][finite], ratio[finite]
     cnt = np.bincount(pair, minlength=len(windows))
     order = np.lexsort((ratio, pair))
     mid = np.r_[0, np.cumsum(cnt)[:-1]] + (cnt - 1) // 2
@@ -1126,7 +1127,7 @@ def _chunks(batch: WindowBatch, windows: np.ndarray, wgt: np.ndarray) -> list[tu
     memory freed by one chunk serves the next (fresh pages cost as much as several passes over them)."""
     counts = np.bincount(batch.pt_window, minlength=len(batch.photos))[windows]
     per = max(1, WINDOW_CHUNK_CELLS // (batch.k * max(int(counts.max(initial=1)), 1)))
-    per = -(-len(windows) // max(1, round(len(windows) / per)))  # chunks of equal size (not a small last one)
+    per = max(1, -(-len(windows) // max(1, round(len(windows) / per))))  # equal chunks (not a small last one)
     out = []
     for a in range(0, len(windows), per):
         wins = windows[a:a + per]

@@ -426,3 +426,8 @@ def test_kept_row_covariances_give_the_statistics_of_the_inverted_weights():
         np.testing.assert_allclose(a.w_model, b.w_model, rtol=1e-9, atol=1e-12)
         assert a.variance_factors == pytest.approx(b.variance_factors)
     assert a.variance_factors["odd"] < 0.7 * a.variance_factors["even"]  # (the components did their work)
+    # weights changed without their covariances: those are not used (the weights are inverted again)
+    cfg = ModelAdjustmentConfig(snooping=False)
+    stale = adjust(dataclasses.replace(kept, mp=2.0 * prob.mp), cfg)
+    fresh = adjust(dataclasses.replace(prob, mp=2.0 * prob.mp), cfg)
+    np.testing.assert_allclose(stale.r_model, fresh.r_model, rtol=1e-9, atol=1e-12)

@@ -265,8 +265,18 @@ def test_windows_between_start_from_their_neighbours(k, kappa, heading, monkeypa
     with monkeypatch.context() as m:
         m.setattr(wm, "_waves", lambda b: (np.arange(len(b.photos)), *(np.zeros(0, np.intp),) * 3))
         level = wm._solve(batch, WindowConfig(k=k))
-    both = wm._solve(batch, WindowConfig(k=k))
+    started, compose = {}, wm._start_from_neighbours
+
+    def spy(batch_, windows, left_, right_, eo_, pts_, converged_):
+        compose(batch_, windows, left_, right_, eo_, pts_, converged_)
+        started["eo"] = eo_[windows].copy()
+
+    with monkeypatch.context() as m:
+        m.setattr(wm, "_start_from_neighbours", spy)
+        both = wm._solve(batch, WindowConfig(k=k))
     assert both["converged"].all() and level["converged"].all()
+    # the solve started the windows between from their neighbours: near their solution
+    np.testing.assert_allclose(started["eo"], level["eo"][second], atol=1e-3)
     np.testing.assert_allclose(both["eo"], level["eo"], atol=1e-8)
     np.testing.assert_allclose(both["points"], level["points"], atol=1e-8)
     np.testing.assert_allclose(both["w"], level["w"], atol=1e-6)
@@ -280,3 +290,16 @@ def test_windows_between_start_from_their_neighbours(k, kappa, heading, monkeypa
     wm._start_from_neighbours(batch, second, left, right, eo, level["points"], converged)
     np.testing.assert_allclose(eo[second[~kept]], level["eo"][second[~kept]], atol=1e-3)
     assert np.array_equal(eo[second[kept]], wm._initial_eo(batch)[second[kept]])
+    # a left neighbour not converged, or too few common points: the level-flight start kept
+    start = level["eo"].copy()
+    start[second] = wm._initial_eo(batch)[second]
+    converged = np.ones(len(batch.photos), bool)
+    converged[left[0]] = False
+    kept = (left == left[0]) | (right == left[0])
+    eo = start.copy()
+    wm._start_from_neighbours(batch, second, left, right, eo, level["points"], converged)
+    assert np.array_equal(eo[second[kept]], start[second[kept]]) and not np.array_equal(eo, start)
+    monkeypatch.setattr(wm, "MIN_NEIGHBOUR_POINTS", 10_000)
+    eo = start.copy()
+    wm._start_from_neighbours(batch, second, left, right, eo, level["points"], np.ones(len(batch.photos), bool))
+    assert np.array_equal(eo, start)
