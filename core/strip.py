@@ -1171,7 +1171,8 @@ def _report(project, obs, wrun: WindowRun, models, fits, ground, eo_ground, res_
         "paper_table_first_window": wrun.windows[0].counts,
         "orientation_unknowns": len(wrun.windows) * per_window,
         "observations": int(2 * obs.active.sum()),
-        "images_per_photo": {p: int(c) for p, c in zip(obs.photo_ids, np.bincount(obs.photo_index[obs.active], minlength=len(obs.photo_ids)))},
+        "images_per_photo": dict(zip(obs.photo_ids, np.bincount(obs.photo_index[obs.active],
+                                                               minlength=len(obs.photo_ids)).tolist())),
         "unchecked_x": int(((r[:, 0] < 1e-3) & obs.active).sum()),
         "unchecked_y": int(((r[:, 1] < 1e-3) & obs.active).sum()),
         "not_located_removed": sum(1 for e in wrun.not_located if e["action"] == "removed"),
@@ -1193,5 +1194,5 @@ def _report(project, obs, wrun: WindowRun, models, fits, ground, eo_ground, res_
         details={"windows": windows_detail, "joins": joins, "control_fit": fit_detail, "strip_ties": strip_ties,
                  "count_table": f"{kind} {window_label(typical.photo_ids)}:\n{typical.count_table()}",
                  "window_seconds": wrun.seconds, "critical_value": crit,
-                 "resection_sigma0": {p: float(s) for p, s in zip(obs.photo_ids, res_info["sigma0"])}},
+                 "resection_sigma0": dict(zip(obs.photo_ids, np.asarray(res_info["sigma0"], float).tolist()))},
         warnings=warnings)
