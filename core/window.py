@@ -1122,9 +1122,10 @@ WINDOW_CHUNK_CELLS = 12_000  # cells (slots x windows x points) linearised at a 
 
 
 def _chunks(batch: WindowBatch, windows: np.ndarray, wgt: np.ndarray) -> list[tuple]:
-    """The windows (sorted) in equal chunks of about WINDOW_CHUNK_CELLS cells (at most 1.5 x): (windows, their rows, their points,
-    their cells), each chunk a sub-batch. The temporaries of a chunk's normal equations stay a few MB: the
-    memory freed by one chunk serves the next (fresh pages cost as much as several passes over them)."""
+    """The windows (sorted) in equal chunks of about WINDOW_CHUNK_CELLS cells (at most 1.5 x): (windows, their
+    rows, their points, their cells), each chunk a sub-batch. The temporaries of a chunk's normal equations stay
+    a few MB: the memory freed by one chunk serves the next (fresh pages cost as much as several passes over
+    them)."""
     counts = np.bincount(batch.pt_window, minlength=len(batch.photos))[windows]
     per = max(1, WINDOW_CHUNK_CELLS // (batch.k * max(int(counts.max(initial=1)), 1)))
     per = max(1, -(-len(windows) // max(1, round(len(windows) / per))))  # equal chunks (not a small last one)
