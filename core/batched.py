@@ -21,6 +21,19 @@ def sum_by(values: np.ndarray, index: np.ndarray, n: int) -> np.ndarray:
     return out.reshape((n,) + shape)
 
 
+def concatenated_ranges(starts: np.ndarray, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The indices of the ranges ``starts[i] .. starts[i] + lengths[i]``, one after the other, and for each the
+    number ``i`` of its range."""
+    lengths = np.asarray(lengths)
+    owner = np.repeat(np.arange(len(lengths)), lengths)
+    within = np.arange(int(lengths.sum())) - np.repeat(np.cumsum(lengths) - lengths, lengths)
+    return np.asarray(starts)[owner] + within, owner
+
+
+SUBSET_SHARE = 0.5  # a batched iteration (windows, resections) linearises only the items not yet converged once
+#                     they are this share or fewer of those it linearised last
+
+
 def first_seen_order(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The distinct ``keys`` in the order they first come, and every key's number among them:
     ``distinct[number] == keys``."""

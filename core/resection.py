@@ -8,10 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .batched import GroupStack
+from .batched import SUBSET_SHARE, GroupStack
 from .geometry import collinearity_jacobian, collinearity_staged
-
-SUBSET_SHARE = 0.5  # an iteration linearises only the photos not yet converged once they are this share or fewer
 
 
 @dataclass

@@ -39,7 +39,7 @@ from typing import Optional
 import numpy as np
 
 from .errors import TripletError
-from .batched import cholesky3_components, inverse_3x3_symmetric, skew
+from .batched import SUBSET_SHARE, cholesky3_components, concatenated_ranges, inverse_3x3_symmetric, skew
 from .geometry import angles_from_matrix, collinearity_components, collinearity_jacobian, rotation_matrix
 from .observations import ImageObservations
 from .reliability import (INSEPARABLE_RHO, R_UNCHECKED, above_upper_bound, critical_value, global_test,
@@ -166,9 +166,8 @@ class WindowArrays:
 
     def rows(self, windows: np.ndarray) -> np.ndarray:
         """The model-point rows of ``windows`` (indices, in that order)."""
-        start, end = self.point_start[windows], self.point_start[np.asarray(windows) + 1]
-        n = end - start
-        return np.repeat(start - np.r_[0, np.cumsum(n)[:-1]], n) + np.arange(int(n.sum()))
+        windows = np.asarray(windows)
+        return concatenated_ranges(self.point_start[windows], np.diff(self.point_start)[windows])[0]
 
 
 @dataclass
@@ -491,8 +490,7 @@ def ray_correlations(batch: WindowBatch, state: dict, rows: np.ndarray, axis: np
     p = batch.pt[rows]
     starts = np.searchsorted(batch.pt, p)  # the rows of a point are contiguous (sorted by window, point, slot)
     n = np.searchsorted(batch.pt, p, side="right") - starts
-    owner = np.repeat(np.arange(C), n)
-    member = np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n) + np.repeat(starts, n)
+    member, owner = concatenated_ranges(starts, n)
     ok = state["use"][member]
     owner, member = owner[ok], member[ok]
     slot = batch.slot[member]
@@ -844,7 +842,6 @@ def _normals(cells: _Cells, eo: np.ndarray, pts: np.ndarray, final: bool = False
     return out
 
 
-SUBSET_SHARE = 0.5  # an iteration solves only the windows not yet converged once they are this share or fewer
 COVARIANCE_CHUNK = 256  # windows at a time in the model covariances
 
 
@@ -1061,8 +1058,8 @@ def _start_from_neighbours(batch: WindowBatch, windows: np.ndarray, left: np.nda
     # the common points of every pair of neighbours, by point: their distances from the common photo
     bounds = np.asarray(_bounds(batch.pt_window, len(batch.photos)))
     G = int(batch.pt_global.max(initial=0)) + 1
-    pl, il = _window_points(bounds, left)
-    pr, ir = _window_points(bounds, right)
+    pl, il = concatenated_ranges(bounds[left], bounds[left + 1] - bounds[left])  # the neighbours' points
+    pr, ir = concatenated_ranges(bounds[right], bounds[right + 1] - bounds[right])
     _, a, b = np.intersect1d(il * G + batch.pt_global[pl], ir * G + batch.pt_global[pr], assume_unique=True,
                              return_indices=True)
     with np.errstate(all="ignore"):
@@ -1109,13 +1106,6 @@ def _start_from_neighbours(batch: WindowBatch, windows: np.ndarray, left: np.nda
     start = np.concatenate([mu[:, None, None] * d + np.array([f, 0.0, 0.0]), angles_from_matrix(Mw)], axis=2)
     good &= np.isfinite(start).all(axis=(1, 2))
     eo[windows[good]] = start[good]
-
-
-def _window_points(bounds: np.ndarray, windows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The points of ``windows`` (their indices, sorted by window) and for each the position of its window."""
-    n = bounds[windows + 1] - bounds[windows]
-    owner = np.repeat(np.arange(len(windows)), n)
-    return bounds[windows][owner] + np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n), owner
 
 
 WINDOW_CHUNK_CELLS = 12_000  # cells (slots x windows x points) linearised at a time: small temporaries, reused memory
