@@ -969,11 +969,11 @@ def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha, linearised=None, qll=
     # Q_gg = V^-1 + V^-1 sum_ab W_ag^T Z_ab W_bg V^-1 = V^-1 - sum_a (W_ag V^-1)^T Q_ag
     Qgg = Vinv - _summed(A.by_point, np.transpose(WVn, (0, 2, 1)) @ Qwg)
     row_used = mwt[:, 0, 0] > 0  # (a row's weights are positive definite, a removed row's zero)
-    r_model, PQP = np.empty((n, 3)), np.empty((n, 3))
+    r_model, PQP, Jq = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3, 3))
     for r0 in range(0, n, ROW_CHUNK):  # the rows' residual cofactors, a chunk at a time
         sl = slice(r0, r0 + ROW_CHUNK)
-        Jq = J[sl] @ Qwg[sl]  # (rows, 3, 3)
-        q = JQJ[sl] - Jq - np.transpose(Jq, (0, 2, 1)) + Qgg[p.mg[sl]]
+        np.matmul(J[sl], Qwg[sl], out=Jq[sl])  # (rows, 3, 3)
+        q = JQJ[sl] - Jq[sl] - np.transpose(Jq[sl], (0, 2, 1)) + Qgg[p.mg[sl]]
         # the cofactors of the model coordinates: P^-1 (the covariance the weights came from, when kept; a removed
         # row's do not count)
         Qll = inv3(mwt[sl]) if qll is None else qll[sl]
@@ -1001,7 +1001,7 @@ def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha, linearised=None, qll=
         w_model = np.where(ok_m, Pv / np.sqrt(PQP), np.nan)
         mdb_model = np.where(ok_m, d0 / np.sqrt(PQP), np.nan)
         w_control = np.where(ok_c, v_control / (sig_c * np.sqrt(r_control)), np.nan)
-    pair_c, pair_o, rho = _control_model_correlation(p, Qgg, J, Qwg, mwt, cwt, r_control, PQP, row_used)
+    pair_c, pair_o, rho = _control_model_correlation(p, Qgg, Jq, mwt, cwt, r_control, PQP, row_used)
     return dict(pair_c=pair_c, pair_o=pair_o, rho=rho, v_model=v_model, r_model=r_model, w_model=w_model, mdb_model=mdb_model,
                 v_control=v_control, r_control=r_control, w_control=w_control,
                 mdb_control=minimal_detectable_blunder(np.nan_to_num(sig_c), r_control, alpha),
@@ -1009,7 +1009,7 @@ def _statistics(A: _Adjuster, s, R, t, X, mwt, cwt, alpha, linearised=None, qll=
                 vpv_rows=vpv_rows, row_used=row_used)
 
 
-def _control_model_correlation(p: ModelProblem, Qgg, J, Qwg, mwt, cwt, r_control, PQP, row_used):
+def _control_model_correlation(p: ModelProblem, Qgg, Jq, mwt, cwt, r_control, PQP, row_used):
     """The correlation of every control coordinate's w-test with those of its point's model coordinates (same
     axis): pairs (control row, model row) and rho (m, 3), nan where either is not tested.
 
@@ -1020,8 +1020,7 @@ def _control_model_correlation(p: ModelProblem, Qgg, J, Qwg, mwt, cwt, r_control
     ctrl_of[p.cg] = np.arange(len(p.cg))
     po = np.flatnonzero((ctrl_of[p.mg] >= 0) & row_used) if len(p.cg) else np.zeros(0, int)
     pc = ctrl_of[p.mg[po]]
-    Jq = J[po] @ Qwg[po]
-    cross = cwt[pc][:, :, None] * ((Qgg[p.mg[po]] - np.transpose(Jq, (0, 2, 1))) @ mwt[po])
+    cross = cwt[pc][:, :, None] * ((Qgg[p.mg[po]] - np.transpose(Jq[po], (0, 2, 1))) @ mwt[po])
     with np.errstate(all="ignore"):
         rho = np.diagonal(cross, axis1=1, axis2=2) / np.sqrt(cwt[pc] * r_control[pc] * PQP[po])
     return pc, po, np.where((cwt[pc] > 0) & (r_control[pc] > R_UNCHECKED) & (PQP[po] > 0), rho, np.nan)
