@@ -15,8 +15,7 @@ In the classic order:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from itertools import chain, repeat
-from operator import attrgetter, eq
+from itertools import chain
 from typing import Callable, Optional
 
 import numpy as np
@@ -109,7 +108,7 @@ def refine_photos(project: Project, photos: list[Photo]) -> RefinedPhotos:
     starts = np.r_[0, np.cumsum(counts)[:-1]].astype(np.intp) if photos else np.zeros(0, np.intp)
     flat = list(chain.from_iterable(measurements))
     xy = np.column_stack([attribute_array(flat, "x", float), attribute_array(flat, "y", float)])
-    px = np.fromiter(map(eq, repeat("px"), map(attrgetter("unit"), flat)), bool, len(flat))
+    px = attribute_array(flat, "unit", object) == "px"
     interiors: list[Optional[InteriorOrientation]] = [None] * len(photos)
     n_px = np.bincount(row_photo[px], minlength=len(photos))
     for i in np.flatnonzero(n_px).tolist():  # in photo order (their warnings too)
